@@ -1,0 +1,316 @@
+"""Error-state dynamics of the calibration filter (DESIGN.md §4).
+
+δ means GINS minus true model. The dynamics are linearized about the
+true-model trajectory (L, V_N, V_E, q, f^p of the true model, held for one
+communication step) at the fixed site of :class:`~ginscal.components.ins.Site`.
+
+State layouts (SI: δL, δl in rad, δV in m/s, sensor errors as in
+:mod:`ginscal.components.sensors`, in the order of ``SENSOR_ERROR_NAMES``):
+
+- case 1 (18): ``[δL, δl, δV_N, δV_E, δφ, δθ, δψ, 11 sensor errors]``, ε = [δφ, δθ, δψ]
+  the small-angle platform error in n axes, C(q_G) = (I + [ε×]) C(q_T);
+- cases 2 and 3 (19): ``[δL, δl, δV_N, δV_E, δq0, δq1, δq2, δq3, 11 sensor errors]``,
+  δq = q_G − q_T additive.
+
+The sensor errors are random constants, so the sensor rows of F are zero;
+the builders write only the navigation rows (all of them, at every call) of
+a preallocated F whose sensor rows stay zero, so F can be reused step after
+step.
+
+Radii R_M, R_N are those at the reference latitude plus the site height
+(the computer's radii, :func:`ginscal.components.ins.navigation_rates`);
+their latitude derivatives are kept (DESIGN.md §4).
+"""
+from __future__ import annotations
+
+import math
+import operator
+from typing import NamedTuple
+
+import numpy as np
+
+from . import earth
+from .ins import Site, torquing_command
+from .sensors import SENSOR_ERROR_NAMES
+from .transform import dcm_from_quat, quat_rate_matrix
+
+N_SENSOR = len(SENSOR_ERROR_NAMES)
+"""Number of sensor error states (11)."""
+
+NAV_NAMES_EULER = ("d_latitude", "d_longitude", "d_v_north", "d_v_east", "d_phi", "d_theta", "d_psi")
+"""Navigation error states of case 1."""
+NAV_NAMES_QUATERNION = ("d_latitude", "d_longitude", "d_v_north", "d_v_east",
+                        "d_q0", "d_q1", "d_q2", "d_q3")
+"""Navigation error states of cases 2 and 3."""
+
+_B_X = SENSOR_ERROR_NAMES.index("accel_bias_x")
+assert SENSOR_ERROR_NAMES[:7] == ("gyro_bias_x", "gyro_bias_y", "gyro_bias_z", "mass_unbalance_ix",
+                                 "mass_unbalance_sx", "mass_unbalance_iy", "mass_unbalance_sy")
+assert SENSOR_ERROR_NAMES[_B_X:] == ("accel_bias_x", "accel_bias_y", "accel_scale_x", "accel_scale_y")
+
+
+def nav_names(case: int) -> tuple[str, ...]:
+    """Navigation error state names of filter ``case`` (1, 2 or 3)."""
+    return NAV_NAMES_EULER if case == 1 else NAV_NAMES_QUATERNION
+
+
+def state_names(case: int) -> tuple[str, ...]:
+    """All state names of filter ``case``: navigation errors, then the 11 sensor errors."""
+    return nav_names(case) + SENSOR_ERROR_NAMES
+
+
+class Reference(NamedTuple):
+    """The true-model quantities at one instant that the error model needs (Python floats).
+
+    Attributes
+    ----------
+    q : true platform attitude q_p^n (4-tuple).
+    fx, fy : true specific force in platform axes [m/s²].
+    vn, ve : true (computed) velocity [m/s].
+    g : site gravity [m/s²]; n : ω_in^n [rad/s] (3-tuple).
+    rm, rn : R_M + h, R_N + h at the reference latitude [m]; drm, drn their
+        latitude derivatives [m/rad]; cos_lat, tan_lat.
+    coriolis : c = 2Ω sinL + V_E tanL / R_N [rad/s], the factor of V̇_N = f̃_x − c V_E,
+        V̇_E = f̃_y + c V_N; dc_dlat = ∂c/∂L [rad/s/rad]; dc_dve = ∂c/∂V_E [1/m].
+    w : ω_cmd of the true model [rad/s] (3-tuple), its inertial platform rate ω_ip,T.
+    dw_dlat : ∂ω_cmd/∂L [rad/s/rad] (3-tuple, with the radius derivatives).
+    """
+
+    q: tuple[float, float, float, float]
+    fx: float
+    fy: float
+    vn: float
+    ve: float
+    g: float
+    n: tuple[float, float, float]
+    rm: float
+    rn: float
+    drm: float
+    drn: float
+    cos_lat: float
+    tan_lat: float
+    coriolis: float
+    dc_dlat: float
+    dc_dve: float
+    w: tuple[float, float, float]
+    dw_dlat: tuple[float, float, float]
+
+
+def reference_point(site: Site, lat: float, vn: float, ve: float, q, fx: float, fy: float) -> Reference:
+    """The linearization point from the true model's outputs at one instant.
+
+    Parameters
+    ----------
+    site : the test site (gravity, ω_in^n, height).
+    lat : true-model latitude [rad]; vn, ve : true-model velocity [m/s].
+    q : (4,) true-model attitude; fx, fy : true-model specific force [m/s²].
+    """
+    h = site.height
+    rm = earth.meridian_radius(lat) + h
+    rn = earth.prime_vertical_radius(lat) + h
+    drm = earth.meridian_radius_derivative(lat)
+    drn = earth.prime_vertical_radius_derivative(lat)
+    s, c = math.sin(lat), math.cos(lat)
+    t = s / c
+    sec2 = 1.0 / (c * c)
+    ve_drn = ve * drn / (rn * rn)
+    coriolis = 2.0 * earth.RATE * s + ve * t / rn
+    dc_dlat = 2.0 * earth.RATE * c + ve * sec2 / rn - t * ve_drn
+    # ω_cmd = [Ω cosL + V_E/R_N, −V_N/R_M, −Ω sinL − V_E tanL/R_N] differentiated in L
+    dw_dlat = (-earth.RATE * s - ve_drn, vn * drm / (rm * rm), -earth.RATE * c - ve * sec2 / rn + t * ve_drn)
+    return Reference(tuple(map(float, q)), float(fx), float(fy), float(vn), float(ve), site.gravity,
+                     site.earth_rate, rm, rn, drm, drn, c, t, coriolis, dc_dlat, t / rn,
+                     torquing_command(lat, vn, ve, h), dw_dlat)
+
+
+def rate_error_rows(m, ref: Reference, att) -> list[tuple]:
+    """Rows of M ∂δω/∂x: the platform rate error δω mapped by a (k, 3) matrix M (DESIGN.md §4).
+
+    δω = δω_cmd + δω_sensor: δω_cmd = ∂ω_cmd/∂L δL + [0, −1/R_M, 0] δV_N
+    + [1/R_N, 0, −tanL/R_N] δV_E; δω_sensor = the coefficients of
+    :func:`ginscal.components.sensors.gyro_drift` at the true f^p
+    (w_dx, w_dy, w_dz, m_ix f_x, m_sx f_y, m_iy f_y, m_sy f_x).
+
+    Parameters
+    ----------
+    m : k rows of 3 (e.g. C(q_T) for ε̇, ½ U(q_T) for δq̇).
+    att : k rows for the attitude columns (the rate error itself does not
+        depend on the attitude error at first order; the caller puts the
+        attitude kinematics there).
+
+    Returns
+    -------
+    k full rows of F: [δL, δl, δV_N, δV_E, attitude, w_dx, w_dy, w_dz, m_ix, m_sx,
+    m_iy, m_sy, and 0 for B_x, B_y, K_x, K_y].
+    """
+    a, b, c = ref.dw_dlat
+    fx, fy, inv_rm, inv_rn, tan_rn = ref.fx, ref.fy, 1.0 / ref.rm, 1.0 / ref.rn, ref.tan_lat / ref.rn
+    return [(m0 * a + m1 * b + m2 * c, 0.0, -m1 * inv_rm, m0 * inv_rn - m2 * tan_rn, *row_att,
+             m0, m1, m2, m0 * fx, m0 * fy, m1 * fy, m1 * fx, 0.0, 0.0, 0.0, 0.0)
+            for (m0, m1, m2), row_att in zip(m, att)]
+
+
+_EYE3 = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
+_ZERO_ATT = ((0.0,) * 4,) * 3
+
+
+def rate_error(x: np.ndarray, ref: Reference) -> list[float]:
+    """First-order platform rate error δω [rad/s] of the case-2/3 state x (19,), by :func:`rate_error_rows`."""
+    xs = x.tolist()
+    return [sum(map(operator.mul, row, xs)) for row in rate_error_rows(_EYE3, ref, _ZERO_ATT)]
+
+
+def navigation_rows(ref: Reference, att_vn, att_ve) -> list[tuple]:
+    """The position and velocity rows of F (DESIGN.md §4, with the radius-derivative terms)::
+
+        δL̇   = δV_N / R_M − V_N R_M'/R_M² δL
+        δl̇   = δV_E / (R_N cosL) + (V_E tanL/(R_N cosL) − V_E R_N'/(R_N² cosL)) δL
+        δV̇_N = δf_x − (c + V_E ∂c/∂V_E) δV_E − ∂c/∂L V_E δL
+        δV̇_E = δf_y + c δV_N + V_N ∂c/∂V_E δV_E + ∂c/∂L V_N δL
+        δf_x = (attitude term) + B_x + K_x f_x,  δf_y = (attitude term) + B_y + K_y f_y
+
+    with c, ∂c/∂L, ∂c/∂V_E of :class:`Reference`.
+
+    Parameters
+    ----------
+    att_vn, att_ve : the attitude columns of the δV_N and δV_E rows (case specific:
+        :func:`system_matrix_euler`, :func:`system_matrix_quaternion`).
+
+    Returns
+    -------
+    4 full rows [δL, δl, δV_N, δV_E, attitude, 11 sensor errors].
+    """
+    rm, rn, vn, ve = ref.rm, ref.rn, ref.vn, ref.ve
+    rn_cos = rn * ref.cos_lat
+    za = (0.0,) * len(att_vn)
+    zg = (0.0,) * 7
+    return [(-vn * ref.drm / (rm * rm), 0.0, 1.0 / rm, 0.0, *za, *zg, 0.0, 0.0, 0.0, 0.0),
+            (ve * (ref.tan_lat - ref.drn / rn) / rn_cos, 0.0, 0.0, 1.0 / rn_cos, *za, *zg, 0.0, 0.0, 0.0, 0.0),
+            (-ref.dc_dlat * ve, 0.0, 0.0, -(ref.coriolis + ref.dc_dve * ve), *att_vn, *zg, 1.0, 0.0, ref.fx, 0.0),
+            (ref.dc_dlat * vn, 0.0, ref.coriolis, ref.dc_dve * vn, *att_ve, *zg, 0.0, 1.0, 0.0, ref.fy)]
+
+
+def system_matrix_euler(F: np.ndarray, ref: Reference) -> np.ndarray:
+    """Case 1 system matrix (18, 18), written into F and returned (DESIGN.md §4).
+
+    ε̇ = −ω_in^n × ε + C(q_T) δω, δω of :func:`rate_error_rows`;
+    [δf_x, δf_y] = first two components of C(q_T)ᵀ [g δθ, −g δφ, 0] (+ accelerometer errors).
+    """
+    g, (n1, n2, n3) = ref.g, ref.n
+    c = dcm_from_quat(ref.q).tolist()
+    (c11, c12, _), (c21, c22, _) = c[0], c[1]
+    F[:7] = (navigation_rows(ref, (-g * c21, g * c11, 0.0), (-g * c22, g * c12, 0.0))
+             + rate_error_rows(c, ref, ((0.0, n3, -n2), (-n3, 0.0, n1), (n2, -n1, 0.0))))
+    return F
+
+
+def quaternion_kinematics_matrix(w, n) -> tuple:
+    """∂q̇/∂q of q̇ = ½ q ⊗ [0, w] − ½ [0, n] ⊗ q, as 4 row tuples (DESIGN.md §3).
+
+    Parameters
+    ----------
+    w : (3,) body rate ω_ip^p [rad/s]; n : (3,) frame rate ω_in^n [rad/s].
+    """
+    ax, ay, az = 0.5 * (w[0] - n[0]), 0.5 * (w[1] - n[1]), 0.5 * (w[2] - n[2])
+    bx, by, bz = 0.5 * (w[0] + n[0]), 0.5 * (w[1] + n[1]), 0.5 * (w[2] + n[2])
+    return ((0.0, -ax, -ay, -az), (ax, 0.0, bz, -by), (ay, -bz, 0.0, bx), (az, by, -bx, 0.0))
+
+
+def tilt_coupling(q, g: float) -> tuple:
+    """∂(−g C31(q))/∂q and ∂(−g C32(q))/∂q, two 4-tuples [m/s²] (DESIGN.md §4).
+
+    −g δC31 = 2g (q2 δq0 − q3 δq1 + q0 δq2 − q1 δq3),
+    −g δC32 = −2g (q1 δq0 + q0 δq1 + q3 δq2 + q2 δq3).
+    Evaluated at q_T it gives the case-2 velocity rows; at δq, the Jacobian of
+    the second-order terms −g ΔC31, −g ΔC32.
+    """
+    q0, q1, q2, q3 = q
+    k = 2.0 * g
+    return (k * q2, -k * q3, k * q0, -k * q1), (-k * q1, -k * q0, -k * q3, -k * q2)
+
+
+def _half_u(q) -> list:
+    """½ U(q) as nested lists (:func:`ginscal.components.transform.quat_rate_matrix`)."""
+    return (0.5 * quat_rate_matrix(q)).tolist()
+
+
+def system_matrix_quaternion(F: np.ndarray, ref: Reference) -> np.ndarray:
+    """Cases 2/3 system matrix (19, 19), written into F and returned (DESIGN.md §4).
+
+    δq̇ = ½ δq ⊗ [0, ω_ip,T] − ½ [0, ω_in^n] ⊗ δq + ½ U(q_T) δω,
+    δf_x = −g δC31 + B_x + K_x f_x, δf_y = −g δC32 + B_y + K_y f_y.
+    """
+    F[:8] = (navigation_rows(ref, *tilt_coupling(ref.q, ref.g))
+             + rate_error_rows(_half_u(ref.q), ref, quaternion_kinematics_matrix(ref.w, ref.n)))
+    return F
+
+
+def system_matrix(F: np.ndarray, ref: Reference, case: int) -> np.ndarray:
+    """The system matrix of ``case`` (1: Euler, 2 and 3: quaternion) into F (only its first rows are written)."""
+    return system_matrix_euler(F, ref) if case == 1 else system_matrix_quaternion(F, ref)
+
+
+def second_order_terms(x: np.ndarray, ref: Reference, dw=None) -> np.ndarray:
+    """Case-3 second-order terms s(x), shape (19,) (DESIGN.md §4, paper eq. 8, 12).
+
+    Velocity rows, Δv = (2δω_ie + δω_en) × δV + ΔC f with the sign of §3
+    (only the vertical rate error δc = ∂c/∂L δL + ∂c/∂V_E δV_E multiplies the
+    horizontal δV; the vertical channel is not mechanized)::
+
+        s_VN = −δc δV_E − g ΔC31,   ΔC31 = 2(δq1 δq3 − δq0 δq2)
+        s_VE =  δc δV_N − g ΔC32,   ΔC32 = 2(δq2 δq3 + δq0 δq1)
+
+    attitude rows: ½ δq ⊗ [0, δω] = ½ U(δq) δω, δω of :func:`rate_error`
+    (first order; pass it as ``dw`` if already computed).
+
+    Other second-order products of the exact difference are not modelled
+    (DESIGN.md keeps only these): δL δV and δL² in the position, Coriolis and
+    torquing terms, and the sensor-error products K δf, m δf (the
+    accelerometer and gyro see the GINS specific force, the model the true one).
+    """
+    dlat, _, dvn, dve, dq0, dq1, dq2, dq3 = x[:8].tolist()
+    w = rate_error(x, ref) if dw is None else dw
+    dc = ref.dc_dlat * dlat + ref.dc_dve * dve
+    g2 = 2.0 * ref.g
+    return np.array([0.0, 0.0,
+                     -dc * dve - g2 * (dq1 * dq3 - dq0 * dq2),
+                     dc * dvn - g2 * (dq2 * dq3 + dq0 * dq1),
+                     *(a * w[0] + b * w[1] + c * w[2] for a, b, c in _half_u((dq0, dq1, dq2, dq3))),
+                     *(0.0,) * (x.shape[0] - 8)])
+
+
+def add_second_order_jacobian(A: np.ndarray, x: np.ndarray, ref: Reference, dw=None) -> np.ndarray:
+    """A += ∂s/∂x at x, s of :func:`second_order_terms`; returns A (19, 19).
+
+    Velocity rows: ∂(−δc δV_E)/∂(δL, δV_E) = (−∂c/∂L δV_E, −δc − ∂c/∂V_E δV_E),
+    ∂(δc δV_N)/∂(δL, δV_N, δV_E) = (∂c/∂L δV_N, δc, ∂c/∂V_E δV_N), the ΔC terms by
+    :func:`tilt_coupling` at δq. Attitude rows: the [0, δω] kinematics in δq and
+    ½ U(δq) ∂δω/∂x in the other states (``dw``: δω if already computed).
+    """
+    dlat, _, dvn, dve, *dq = x[:8].tolist()
+    w = rate_error(x, ref) if dw is None else dw
+    dc = ref.dc_dlat * dlat + ref.dc_dve * dve
+    row_n, row_e = tilt_coupling(dq, ref.g)
+    A[2, 0:8] += (-ref.dc_dlat * dve, 0.0, 0.0, -dc - ref.dc_dve * dve, *row_n)
+    A[3, 0:8] += (ref.dc_dlat * dvn, 0.0, dc, ref.dc_dve * dvn, *row_e)
+    A[4:8] += rate_error_rows(_half_u(dq), ref, quaternion_kinematics_matrix(w, (0.0, 0.0, 0.0)))
+    return A
+
+
+def process_noise_density(ref: Reference, case: int, q_velocity: float, q_attitude: float) -> np.ndarray:
+    """Continuous process-noise density of the navigation states, shape (n_nav, n_nav).
+
+    White accelerations of density ``q_velocity`` [m²/s³] on each horizontal
+    velocity error; a white platform rate of density ``q_attitude`` [rad²/s]
+    per platform axis, mapped to ε by C(q_T) (case 1: q_attitude I₃, C
+    orthogonal) or to δq by ½ U(q_T) (cases 2, 3: ¼ q_attitude U Uᵀ).
+    """
+    n = len(nav_names(case))
+    qc = np.zeros((n, n))
+    qc[2, 2] = qc[3, 3] = q_velocity
+    if case == 1:
+        qc[4:7, 4:7] = q_attitude * np.eye(3)
+    else:
+        u = quat_rate_matrix(ref.q)
+        qc[4:8, 4:8] = 0.25 * q_attitude * (u @ u.T)
+    return qc

@@ -1,0 +1,153 @@
+"""One run of the gimballed INS at rest (DESIGN.md §3).
+
+The state is ``x = [L, l, V_N, V_E, q0, q1, q2, q3]`` (shape (8,)): the
+navigation computer's latitude and longitude [rad], its velocity [m/s] and
+the physical platform attitude q = q_p^n. Height is fixed at the site height;
+the vertical channel is not mechanized. The same equations serve the GINS
+(with sensor errors) and the true model (``SensorErrors()``, all zero).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import earth
+from .sensors import SensorErrors, accelerometer_output, gyro_drift
+
+STATE_NAMES = ("latitude", "longitude", "v_north", "v_east", "q0", "q1", "q2", "q3")
+"""Names of the INS state components, in order."""
+
+
+@dataclass(frozen=True)
+class Site:
+    """The fixed test site: position, gravity and Earth rate there.
+
+    Attributes
+    ----------
+    latitude, longitude : rad
+    height : m
+    gravity : normal gravity g(L0, h0) [m/s²]
+    earth_rate : ω_in^n = [Ω cos L0, 0, −Ω sin L0] [rad/s] (vehicle at rest)
+    """
+
+    latitude: float
+    longitude: float
+    height: float
+    gravity: float
+    earth_rate: tuple[float, float, float]
+
+    @classmethod
+    def at(cls, latitude: float, longitude: float, height: float = 0.0) -> "Site":
+        """The site at (L0 [rad], l0 [rad], h0 [m]) with WGS-84 gravity and rate."""
+        return cls(latitude, longitude, height, earth.normal_gravity(latitude, height),
+                   earth.earth_rate_ned(latitude))
+
+
+def torquing_command(lat: float, v_north: float, v_east: float, height: float) -> tuple[float, float, float]:
+    """Platform torquing command ω_cmd in platform axes [rad/s] (DESIGN.md §3).
+
+    ω_cmd = [Ω cos L + V_E/(R_N+h), −V_N/(R_M+h), −Ω sin L − V_E tan L/(R_N+h)].
+    """
+    rn = earth.prime_vertical_radius(lat) + height
+    rm = earth.meridian_radius(lat) + height
+    return (earth.RATE * math.cos(lat) + v_east / rn,
+            -v_north / rm,
+            -earth.RATE * math.sin(lat) - v_east * math.tan(lat) / rn)
+
+
+def specific_force_platform(q: np.ndarray, gravity: float) -> tuple[float, float, float]:
+    """Specific force at rest sensed in platform axes f^p = C(q)ᵀ [0, 0, −g] [m/s²].
+
+    f_x = −g C31, f_y = −g C32, f_z = −g C33 (DESIGN.md §3).
+    """
+    q0, q1, q2, q3 = q
+    return (-gravity * 2.0 * (q1 * q3 - q0 * q2),
+            -gravity * 2.0 * (q2 * q3 + q0 * q1),
+            -gravity * (q0 * q0 - q1 * q1 - q2 * q2 + q3 * q3))
+
+
+def navigation_rates(lat: float, v_north: float, v_east: float, fx: float, fy: float,
+                     height: float) -> tuple[float, float, float, float]:
+    """Navigation computer rates (L̇, l̇, V̇_N, V̇_E) (DESIGN.md §3).
+
+    L̇ = V_N/(R_M+h), l̇ = V_E/((R_N+h) cos L),
+    V̇_N = f̃_x − (2Ω sin L + V_E tan L/(R_N+h)) V_E,
+    V̇_E = f̃_y + (2Ω sin L + V_E tan L/(R_N+h)) V_N,
+    with f̃ the accelerometer outputs in platform (≈ computed) axes [m/s²].
+    """
+    rn = earth.prime_vertical_radius(lat) + height
+    rm = earth.meridian_radius(lat) + height
+    coriolis = 2.0 * earth.RATE * math.sin(lat) + v_east * math.tan(lat) / rn
+    return (v_north / rm,
+            v_east / (rn * math.cos(lat)),
+            fx - coriolis * v_east,
+            fy + coriolis * v_north)
+
+
+def ins_derivative(x: np.ndarray, site: Site, errors: SensorErrors) -> np.ndarray:
+    """ẋ of the INS state (8,) at rest on ``site`` with ``errors`` (DESIGN.md §3).
+
+    The platform's inertial rate is ω_ip^p = ω_cmd + δω; q̇ = ½ q ⊗ [0, ω_ip^p]
+    − ½ [0, ω_in^n] ⊗ q.
+    """
+    lat, _, vn, ve, q0, q1, q2, q3 = x
+    fx, fy, _ = specific_force_platform(x[4:], site.gravity)
+    ax, ay = accelerometer_output(errors, fx, fy)
+    dlat, dlon, dvn, dve = navigation_rates(lat, vn, ve, ax, ay, site.height)
+    cx, cy, cz = torquing_command(lat, vn, ve, site.height)
+    ex, ey, ez = gyro_drift(errors, fx, fy)
+    wx, wy, wz = cx + ex, cy + ey, cz + ez
+    nx, ny, nz = site.earth_rate
+    # ½ q ⊗ [0, w] − ½ [0, n] ⊗ q, expanded
+    return np.array([
+        dlat, dlon, dvn, dve,
+        0.5 * (-q1 * (wx - nx) - q2 * (wy - ny) - q3 * (wz - nz)),
+        0.5 * (q0 * (wx - nx) + q2 * (wz + nz) - q3 * (wy + ny)),
+        0.5 * (q0 * (wy - ny) - q1 * (wz + nz) + q3 * (wx + nx)),
+        0.5 * (q0 * (wz - nz) + q1 * (wy + ny) - q2 * (wx + nx)),
+    ])
+
+
+def rk4_step(x: np.ndarray, h: float, site: Site, errors: SensorErrors) -> np.ndarray:
+    """One classical Runge–Kutta step of :func:`ins_derivative`, then q renormalized.
+
+    Parameters
+    ----------
+    x : (8,) state at t.
+    h : step [s].
+
+    Returns
+    -------
+    (8,) state at t + h.
+    """
+    k1 = ins_derivative(x, site, errors)
+    k2 = ins_derivative(x + (0.5 * h) * k1, site, errors)
+    k3 = ins_derivative(x + (0.5 * h) * k2, site, errors)
+    k4 = ins_derivative(x + h * k3, site, errors)
+    y = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    y[4:] /= math.sqrt(float(y[4:] @ y[4:]))
+    return y
+
+
+def initial_state(site: Site, v_north: float, v_east: float) -> np.ndarray:
+    """x(0): computed position at the site, the injected velocity, q = [1, 0, 0, 0]."""
+    return np.array([site.latitude, site.longitude, v_north, v_east, 1.0, 0.0, 0.0, 0.0])
+
+
+def integrate(x0: np.ndarray, h: float, steps: int, site: Site, errors: SensorErrors,
+              substeps: int = 1) -> np.ndarray:
+    """The trajectory of ``steps`` RK4 steps of size h (``substeps`` each).
+
+    Returns
+    -------
+    (steps + 1, 8) states at t = 0, h, …, steps·h.
+    """
+    out = np.empty((steps + 1, 8))
+    out[0] = x = np.asarray(x0, dtype=float)
+    for k in range(steps):
+        for _ in range(substeps):
+            x = rk4_step(x, h / substeps, site, errors)
+        out[k + 1] = x
+    return out

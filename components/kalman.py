@@ -1,0 +1,236 @@
+"""Kalman filter numerics: discretization, Joseph update, covariance health (DESIGN.md §4).
+
+The error model's F has the block form ``[[A11, A12], [0, 0]]``: ``n``
+navigation states with dynamics, then random-constant states. Everything
+here uses that structure: only the first ``n`` rows of Φ = expm(F h) differ
+from the identity, Φ_top = [e^{A11 h}, ∫₀ʰ e^{A11 τ} dτ A12], and only the
+navigation rows and columns of P change in a propagation.
+
+Truncated Taylor series instead of a general expm: in the natural scaling of
+the error states (δV in m/s, δL in 1/(R ω_s), δq in ω_s/(2g), ε in ω_s/g) every
+row of A11 sums to at most ω_s plus Coriolis and platform rates — 1.6e-3 rad/s
+along the paper's test, below :data:`RATE_BOUND` — so the remainder after N
+terms is below (RATE_BOUND h)^{N+1}/(N+1)! · e^{RATE_BOUND h} of the scaled
+entries. :func:`series_terms` picks N for :data:`SERIES_TOLERANCE` (h = 1 s:
+N = 4, 3e-16) and refuses steps longer than MAX_SERIES_ARGUMENT / RATE_BOUND.
+
+The per-step functions call BLAS/LAPACK directly (``scipy.linalg.blas``,
+``scipy.linalg.lapack``): for 19 × 19 matrices the cost is the call
+overhead, and one ``dgemm`` does a Horner step that numpy needs three calls for.
+"""
+from __future__ import annotations
+
+import math
+from functools import lru_cache
+
+import numpy as np
+from scipy.linalg.blas import dgemm, dgemv
+from scipy.linalg.lapack import dposv, dpotrf, dpotrs
+
+RATE_BOUND = 2e-3
+"""Bound on the scaled ∞-norm of A11 [rad/s] (tests check it along the paper's test)."""
+SERIES_TOLERANCE = 1e-15
+"""Largest remainder of the truncated series, relative to the scaled entries."""
+MAX_SERIES_ARGUMENT = 0.5
+"""Largest RATE_BOUND·h handled by the truncated series."""
+PSD_TOLERANCE = 1e-3
+"""Most negative eigenvalue allowed for the correlation matrix of P.
+
+P is singular by construction (see :func:`check_covariance`), so round-off
+makes some of its eigenvalues slightly negative; on the paper's test the
+correlation matrix's smallest eigenvalue stays above −2e-6 over 5000 s
+(Joseph form). A filter gone wrong gives O(0.1 … 1).
+"""
+
+
+class FilterHealthError(ValueError):
+    """The filter's numbers went bad; the message names the quantity."""
+
+
+@lru_cache(maxsize=None)
+def _eye(n: int) -> np.ndarray:
+    """A read-only n × n identity (cached: np.eye costs as much as a small matmul)."""
+    eye = np.eye(n)
+    eye.flags.writeable = False
+    return eye
+
+
+def series_terms(h: float, rate: float = RATE_BOUND, tolerance: float = SERIES_TOLERANCE) -> int:
+    """The number N of Taylor terms with (rate h)^{N+1}/(N+1)! e^{rate h} ≤ tolerance.
+
+    Returns 0 for h = 0 (Φ = I).
+
+    Raises
+    ------
+    ValueError
+        If rate·h exceeds :data:`MAX_SERIES_ARGUMENT` (h > 250 s at RATE_BOUND).
+    """
+    a = rate * h
+    if a > MAX_SERIES_ARGUMENT:
+        raise ValueError(f"step {h:g} s is too long for the truncated-series discretization "
+                         f"(at most {MAX_SERIES_ARGUMENT / rate:g} s)")
+    n, term = 0, math.exp(a)
+    while term * a / (n + 1) > tolerance:
+        n += 1
+        term *= a / n
+    return n
+
+
+def expm_series(m: np.ndarray, terms: int) -> np.ndarray:
+    """e^M by its Taylor series to M^terms/terms! (Horner), any square M (already times h)."""
+    eye = _eye(m.shape[0])
+    y = eye
+    for k in range(terms, 0, -1):
+        y = dgemm(1.0 / k, m, y, 1.0, eye)
+    return y
+
+
+def transition_top(f_top: np.ndarray, h: float, terms: int) -> np.ndarray:
+    """Φ_top, the first n rows of expm(F h) for F = [[f_top], [0]] (DESIGN.md §4).
+
+    Parameters
+    ----------
+    f_top : (n, N) first n rows of F (its remaining rows are zero).
+    h : step [s]; terms : Taylor terms (:func:`series_terms`).
+
+    Returns
+    -------
+    (n, N) = [I 0] + Σ_{k=1..terms} h^k/k! A11^{k−1} f_top, by Horner.
+    """
+    n = f_top.shape[0]
+    y1 = f_top * h
+    b = y1[:, :n]
+    y = y1
+    for k in range(terms, 1, -1):
+        y = dgemm(1.0 / k, b, y, 1.0, y1)
+    if y is y1:
+        y = y1.copy()
+    y[:, :n] += _eye(n)
+    return y
+
+
+def integrated_transition_apply(a11: np.ndarray, b: np.ndarray, h: float, terms: int) -> np.ndarray:
+    """Γ b = ∫₀ʰ e^{A11 τ} dτ b = h Σ_{k=0..terms} (A11 h)^k b/(k+1)!, shape (n,) (Horner)."""
+    y = b
+    for k in range(terms + 1, 1, -1):
+        y = dgemv(h / k, a11, y, 1.0, b)
+    return y * h
+
+
+def van_loan_process_noise(a11: np.ndarray, qc: np.ndarray, h: float, terms: int) -> np.ndarray:
+    """Q_d = ∫₀ʰ e^{A11 τ} Qc e^{A11ᵀ τ} dτ by Van Loan's method, shape (n, n).
+
+    expm([[−A11, Qc], [0, A11ᵀ]] h) = [[·, e^{−A11 h} Q_d], [0, e^{A11ᵀ h}]]
+    (C. F. Van Loan, IEEE TAC 23(3), 1978), the exponential by
+    :func:`expm_series` (the same scaled norm as A11; one more term for the
+    coupling block). Only the navigation block of Q_d is non-zero, the
+    sensor states being noise-free random constants.
+    """
+    n = a11.shape[0]
+    m = np.zeros((2 * n, 2 * n))
+    m[:n, :n] = -a11
+    m[:n, n:] = qc
+    m[n:, n:] = a11.T
+    e = expm_series(m * h, terms + 1)
+    qd = e[n:, n:].T @ e[:n, n:]
+    return 0.5 * (qd + qd.T)
+
+
+def propagate_covariance(p: np.ndarray, phi_top: np.ndarray) -> None:
+    """P ← Φ P Φᵀ in place, for Φ = [[phi_top], [0 I]] (n navigation rows).
+
+    The random-constant block P22 is left as it is; the result is symmetric up
+    to round-off in the P11 block (the caller symmetrizes).
+    """
+    n = phi_top.shape[0]
+    t = phi_top @ p
+    p[:n, n:] = t[:, n:]
+    p[n:, :n] = t[:, n:].T
+    p[:n, :n] = t @ phi_top.T
+
+
+def joseph_update(x: np.ndarray, p: np.ndarray, z: np.ndarray, r: np.ndarray):
+    """Measurement update for z = H x + v, H = [I_m 0], R diagonal, Joseph form.
+
+    P⁺ = (I − K H) P (I − K H)ᵀ + K R Kᵀ, K = P Hᵀ S⁻¹, S = H P Hᵀ + R (Cholesky).
+    (I − K H) is formed first: with R ≪ H P Hᵀ the entries 1 − K_ii are small,
+    and forming them before multiplying keeps P⁺ accurate relative to itself.
+    P⁺ is symmetric up to round-off.
+
+    Parameters
+    ----------
+    x : (N,) prior state; p : (N, N) prior covariance; z : (m,) measurement;
+    r : (m, m) diagonal measurement noise covariance R.
+
+    Returns
+    -------
+    x⁺ (N,), P⁺ (N, N), innovation ν = z − x[:m] (m,), NIS νᵀ S⁻¹ ν.
+
+    Raises
+    ------
+    FilterHealthError
+        If S is not positive definite.
+    """
+    m, size = z.shape[0], x.shape[0]
+    nu = z - x[:m]
+    chol, kt, info = dposv(p[:m, :m] + r, p[:m], lower=1)
+    if info != 0:
+        raise FilterHealthError(f"innovation covariance S is not positive definite (LAPACK dposv info {info})")
+    k = kt.T
+    i_kh = _eye(size).copy()
+    i_kh[:, :m] -= k
+    p_new = dgemm(1.0, i_kh @ p, i_kh, 1.0, (k * r.diagonal()) @ kt, trans_b=True)
+    return x + k @ nu, p_new, nu, float(nu @ dpotrs(chol, nu, lower=1)[0])
+
+
+def check_finite(a: np.ndarray, name: str) -> None:
+    """Raise :class:`FilterHealthError` naming ``name`` if ``a`` has a NaN or infinite entry.
+
+    A sum is finite exactly when every term is (an overflowing sum of finite
+    terms is caught as well, which is as bad).
+    """
+    if not math.isfinite(a.sum()):
+        flat = np.ravel(a)
+        bad = np.flatnonzero(~np.isfinite(flat))
+        what = f"entry {int(bad[0])} of {flat.size} is {flat[bad[0]]}" if bad.size else "it overflows"
+        raise FilterHealthError(f"{name} is not finite ({what})")
+
+
+def check_covariance(p: np.ndarray, name: str = "P", names=None) -> None:
+    """Check that P is finite and positive semi-definite to round-off.
+
+    Semi-definite, not definite: P is singular by construction — the
+    navigation errors start known (P0 = 0 there) and are driven only by the
+    noise-free constant sensor errors, and in cases 2/3 the component of δq
+    along q_T never gets variance at first order. The test is therefore that
+    P + :data:`PSD_TOLERANCE`·diag(P) has a Cholesky factor, i.e. that the
+    correlation matrix C_ij = P_ij / sqrt(P_ii P_jj) has no eigenvalue below
+    −PSD_TOLERANCE (diagonal scaling does not change whether Cholesky
+    succeeds; P's entries span many decades in SI units). Symmetry is not
+    tested here: the filter symmetrizes P after every step.
+
+    Raises
+    ------
+    FilterHealthError
+        Naming the quantity (``name``, and the state from ``names`` where one is at fault).
+    """
+    check_finite(p, f"covariance {name}")
+    shifted = p.copy()
+    d = p.diagonal()
+    shifted.flat[::p.shape[0] + 1] = d * (1.0 + PSD_TOLERANCE) + 1e-300
+    if dpotrf(shifted, lower=1, clean=0, overwrite_a=1)[1] != 0:
+        label = (lambda i: names[i]) if names is not None else (lambda i: f"state {i}")
+        if d.min() < 0.0:
+            i = int(d.argmin())
+            raise FilterHealthError(f"covariance {name} has a negative variance {d[i]:.3g} of {label(i)}")
+        inv_s = np.maximum(d, 1e-300) ** -0.5
+        w, v = np.linalg.eigh(0.5 * (p + p.T) * inv_s * inv_s[:, None])
+        i = int(np.abs(v[:, 0]).argmax())
+        raise FilterHealthError(f"covariance {name} is not positive semi-definite: its correlation matrix "
+                                f"has eigenvalue {w[0]:.3g} (direction mostly {label(i)})")
+
+
+def symmetrize(p: np.ndarray) -> None:
+    """P ← ½ (P + Pᵀ) in place."""
+    p += p.T
+    p *= 0.5

@@ -1,0 +1,175 @@
+"""The GINS platform and the true model as co-simulation models (DESIGN.md §3).
+
+Both run :mod:`ginscal.components.ins`; the GINS with its 11 sensor errors and
+quantized velocity output, the true model error-free. Defaults are the
+paper's test: 36.4° N, 127.4° E, h = 0, −1500 ft/s injected on the east
+channel.
+"""
+from __future__ import annotations
+
+import math
+from typing import Any, Mapping
+
+import numpy as np
+
+from . import ins
+from .sensors import (SENSOR_ERROR_NAMES, VELOCITY_QUANTUM, SensorErrors, VelocityQuantizer,
+                      accelerometer_output)
+from .transform import azimuth_angle, tilt_angle
+from .units import DEG, FOOT
+from .variables import Model, output, parameter
+
+PAPER_LATITUDE = 36.4 * DEG
+PAPER_LONGITUDE = 127.4 * DEG
+PAPER_V0_EAST = -1500.0 * FOOT
+
+SITE_PARAMETERS = (
+    parameter("latitude0", "rad", "Latitude of the test site (geodetic, WGS-84)", PAPER_LATITUDE, "deg"),
+    parameter("longitude0", "rad", "Longitude of the test site", PAPER_LONGITUDE, "deg"),
+    parameter("height0", "m", "Height of the test site above the ellipsoid", 0.0, "ft"),
+)
+INJECTION_PARAMETERS = (
+    parameter("v0_north", "m/s", "Velocity error injected into the north channel at t = 0", 0.0, "ft/s"),
+    parameter("v0_east", "m/s", "Velocity error injected into the east channel at t = 0", PAPER_V0_EAST, "ft/s"),
+    parameter("max_step", "s", "Largest RK4 step; a longer communication step is sub-stepped", 1.0),
+)
+
+_SENSOR_DOC = {
+    "gyro_bias_x": ("rad/s", "deg/h", "Bias of the x (north) gyro"),
+    "gyro_bias_y": ("rad/s", "deg/h", "Bias of the y (east) gyro"),
+    "gyro_bias_z": ("rad/s", "deg/h", "Bias of the z (vertical) gyro"),
+    "mass_unbalance_ix": ("rad.s/m", "deg/h/g", "x gyro drift per specific force along its input axis (f_x)"),
+    "mass_unbalance_sx": ("rad.s/m", "deg/h/g", "x gyro drift per specific force along its spin axis (f_y)"),
+    "mass_unbalance_iy": ("rad.s/m", "deg/h/g", "y gyro drift per specific force along its input axis (f_y)"),
+    "mass_unbalance_sy": ("rad.s/m", "deg/h/g", "y gyro drift per specific force along its spin axis (f_x)"),
+    "accel_bias_x": ("m/s2", "ug", "Bias of the x (north) accelerometer"),
+    "accel_bias_y": ("m/s2", "ug", "Bias of the y (east) accelerometer"),
+    "accel_scale_x": ("1", "ppm", "Scale-factor error of the x accelerometer"),
+    "accel_scale_y": ("1", "ppm", "Scale-factor error of the y accelerometer"),
+}
+"""SI unit, display unit and meaning of each sensor error coefficient."""
+
+SENSOR_PARAMETERS = tuple(
+    parameter(name, _SENSOR_DOC[name][0], _SENSOR_DOC[name][2], 0.0, _SENSOR_DOC[name][1])
+    for name in SENSOR_ERROR_NAMES)
+
+
+def _ins_outputs(accel_doc: str) -> tuple:
+    return (
+        output("latitude", "rad", "Latitude computed by the navigation computer", "deg"),
+        output("longitude", "rad", "Longitude computed by the navigation computer", "deg"),
+        output("v_north", "m/s", "North velocity output of the navigation computer", "ft/s"),
+        output("v_east", "m/s", "East velocity output of the navigation computer", "ft/s"),
+        output("q0", "1", "Platform attitude quaternion q_p^n, scalar part (platform to true NED)"),
+        output("q1", "1", "Platform attitude quaternion q_p^n, x part"),
+        output("q2", "1", "Platform attitude quaternion q_p^n, y part"),
+        output("q3", "1", "Platform attitude quaternion q_p^n, z part"),
+        output("f_x", "m/s2", f"x {accel_doc}", "ug"),
+        output("f_y", "m/s2", f"y {accel_doc}", "ug"),
+        output("f_z", "m/s2", f"z {accel_doc}", "g"),
+        output("tilt", "rad", "Angle between the platform z axis and true down", "deg"),
+        output("azimuth", "rad", "Heading of the platform x axis from true north", "deg"),
+    )
+
+
+class InsModel(Model):
+    """Shared run of GinsPlatform and TrueModel; subclasses choose the errors."""
+
+    def __init__(self, parameters: Mapping[str, Any] | None = None):
+        p = self.with_defaults(parameters)
+        self.parameters = p
+        self.site = ins.Site.at(p["latitude0"], p["longitude0"], p["height0"])
+        self.errors = self._sensor_errors(p)
+        self.max_step = float(p["max_step"])
+        if not self.max_step > 0.0:
+            raise ValueError(f"max_step must be > 0 s, got {self.max_step}")
+        self.inputs = {}
+        self.x = ins.initial_state(self.site, p["v0_north"], p["v0_east"])
+        self.noise = self._next_noise()
+
+    def _sensor_errors(self, p: Mapping[str, Any]) -> SensorErrors:
+        return SensorErrors()
+
+    def _next_noise(self) -> tuple[float, float]:
+        return (0.0, 0.0)
+
+    def do_step(self, t: float, h: float) -> None:
+        """Advance the INS state from t to t + h (RK4, sub-stepped to ``max_step``)."""
+        n = max(1, math.ceil(h / self.max_step - 1e-9))
+        x = self.x
+        for _ in range(n):
+            x = ins.rk4_step(x, h / n, self.site, self.errors)
+        self.x = x
+        self.noise = self._next_noise()
+
+    def _sensed_force(self) -> tuple[float, float, float]:
+        return ins.specific_force_platform(self.x[4:], self.site.gravity)
+
+    def outputs(self) -> dict[str, float]:
+        x = self.x
+        fx, fy, fz = self._sensed_force()
+        return {
+            "latitude": float(x[0]), "longitude": float(x[1]),
+            "v_north": float(x[2]) + self.noise[0], "v_east": float(x[3]) + self.noise[1],
+            "q0": float(x[4]), "q1": float(x[5]), "q2": float(x[6]), "q3": float(x[7]),
+            "f_x": fx, "f_y": fy, "f_z": fz,
+            "tilt": tilt_angle(x[4:]), "azimuth": azimuth_angle(x[4:]),
+        }
+
+    def get_state(self) -> dict:
+        return {"x": [float(v) for v in self.x], "noise": list(self.noise)}
+
+    def set_state(self, state: dict) -> None:
+        self.x = np.array(state["x"], dtype=float)
+        self.noise = tuple(state["noise"])
+
+
+class GinsPlatformModel(InsModel):
+    """The gimballed INS under test: sensor errors and quantized velocity output."""
+
+    name = "GinsPlatform"
+    description = ("Gimballed local-level INS at rest with an injected velocity error, "
+                   "11 sensor error coefficients and quantized velocity output (ginscal)")
+    variables = (
+        *SITE_PARAMETERS, *INJECTION_PARAMETERS, *SENSOR_PARAMETERS,
+        parameter("velocity_quantum", "m/s",
+                  "Velocity output quantum; outputs carry uniform noise of this width (0 disables)",
+                  VELOCITY_QUANTUM, "ft/s"),
+        parameter("seed", "1", "Seed of the velocity quantization noise", 0, type="Integer"),
+        *_ins_outputs("accelerometer output (sensor errors included)"),
+    )
+
+    def __init__(self, parameters: Mapping[str, Any] | None = None):
+        p = self.with_defaults(parameters)
+        if not p["velocity_quantum"] >= 0.0:
+            raise ValueError(f"velocity_quantum must be >= 0 m/s, got {p['velocity_quantum']}")
+        self.quantizer = VelocityQuantizer(p["velocity_quantum"], p["seed"])
+        super().__init__(p)
+
+    def _sensor_errors(self, p):
+        return SensorErrors(**{name: float(p[name]) for name in SENSOR_ERROR_NAMES})
+
+    def _next_noise(self):
+        return self.quantizer.sample()
+
+    def _sensed_force(self):
+        fx, fy, fz = super()._sensed_force()
+        ax, ay = accelerometer_output(self.errors, fx, fy)
+        return ax, ay, fz
+
+    def get_state(self) -> dict:
+        return {**super().get_state(), "rng": self.quantizer.get_state()}
+
+    def set_state(self, state: dict) -> None:
+        super().set_state(state)
+        self.quantizer.set_state(state["rng"])
+
+
+class TrueModelModel(InsModel):
+    """The error-free software copy of the same test (DESIGN.md §1)."""
+
+    name = "TrueModel"
+    description = ("Error-free model of the same INS test: same injected velocity error, "
+                   "no sensor errors, no quantization; reference for the calibration filter (ginscal)")
+    variables = (*SITE_PARAMETERS, *INJECTION_PARAMETERS,
+                 *_ins_outputs("specific force in platform axes"))

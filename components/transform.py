@@ -1,0 +1,88 @@
+"""Quaternions and attitude: Hamilton product, direction cosines, tilt, azimuth.
+
+DESIGN.md §2: quaternions are scalar first, q = [q0 q1 q2 q3] = q_p^n, so that
+v^n = C(q) v^p. Functions take and return numpy arrays of shape (4,) or
+(3, 3); the hot paths use scalar arithmetic, which for these sizes is faster
+than vectorised numpy.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+def quat_product(p: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Hamilton product p ⊗ q, both shape (4,), scalar first."""
+    p0, p1, p2, p3 = p
+    q0, q1, q2, q3 = q
+    return np.array([
+        p0 * q0 - p1 * q1 - p2 * q2 - p3 * q3,
+        p0 * q1 + p1 * q0 + p2 * q3 - p3 * q2,
+        p0 * q2 - p1 * q3 + p2 * q0 + p3 * q1,
+        p0 * q3 + p1 * q2 - p2 * q1 + p3 * q0,
+    ])
+
+
+def quat_rate(q: np.ndarray, omega_body: np.ndarray, omega_frame: np.ndarray) -> np.ndarray:
+    """Kinematics q̇ = ½ q ⊗ [0, ω_body] − ½ [0, ω_frame] ⊗ q (DESIGN.md §3).
+
+    Parameters
+    ----------
+    q : (4,) attitude q_p^n.
+    omega_body : (3,) inertial rate of p in p axes, ω_ip^p [rad/s].
+    omega_frame : (3,) inertial rate of n in n axes, ω_in^n [rad/s].
+    """
+    return 0.5 * (quat_product(q, np.array([0.0, *omega_body]))
+                  - quat_product(np.array([0.0, *omega_frame]), q))
+
+
+def dcm_from_quat(q: np.ndarray) -> np.ndarray:
+    """Direction cosine matrix C(q), shape (3, 3), v^n = C v^p (DESIGN.md §2)."""
+    q0, q1, q2, q3 = q
+    return np.array([
+        [q0 * q0 + q1 * q1 - q2 * q2 - q3 * q3, 2 * (q1 * q2 - q0 * q3), 2 * (q1 * q3 + q0 * q2)],
+        [2 * (q1 * q2 + q0 * q3), q0 * q0 - q1 * q1 + q2 * q2 - q3 * q3, 2 * (q2 * q3 - q0 * q1)],
+        [2 * (q1 * q3 - q0 * q2), 2 * (q2 * q3 + q0 * q1), q0 * q0 - q1 * q1 - q2 * q2 + q3 * q3],
+    ])
+
+
+def quat_rate_matrix(q: np.ndarray) -> np.ndarray:
+    """U(q), shape (4, 3): ½ U(q) δω is the change of q̇ for a body-rate change δω.
+
+    U(q) = [[-q1,-q2,-q3],[q0,-q3,q2],[q3,q0,-q1],[-q2,q1,q0]] (DESIGN.md §4),
+    so that q ⊗ [0, ω] = U(q) ω.
+    """
+    q0, q1, q2, q3 = q
+    return np.array([[-q1, -q2, -q3], [q0, -q3, q2], [q3, q0, -q1], [-q2, q1, q0]])
+
+
+def normalize(q: np.ndarray) -> np.ndarray:
+    """q / |q|."""
+    return q / math.sqrt(float(q @ q))
+
+
+def tilt_angle(q: np.ndarray) -> float:
+    """Angle between the platform z axis and the true down direction [rad].
+
+    The platform z axis in n is the third column of C(q), so
+    tilt = atan2(sqrt(C13² + C23²), C33) (accurate at small and large angles,
+    unlike arccos C33).
+    """
+    q0, q1, q2, q3 = q
+    c13, c23 = 2 * (q1 * q3 + q0 * q2), 2 * (q2 * q3 - q0 * q1)
+    return math.atan2(math.hypot(c13, c23), q0 * q0 - q1 * q1 - q2 * q2 + q3 * q3)
+
+
+def azimuth_angle(q: np.ndarray) -> float:
+    """Heading of the platform x axis from true north about down [rad], atan2(C21, C11)."""
+    q0, q1, q2, q3 = q
+    return math.atan2(2 * (q1 * q2 + q0 * q3), q0 * q0 + q1 * q1 - q2 * q2 - q3 * q3)
+
+
+def euler_from_small_dcm(dc: np.ndarray) -> np.ndarray:
+    """Small-angle vector ε = [δφ, δθ, δψ] from C_G C_Tᵀ = I + [ε×] (DESIGN.md §4, case 1).
+
+    Uses the antisymmetric part of ``dc`` (3, 3).
+    """
+    return 0.5 * np.array([dc[2, 1] - dc[1, 2], dc[0, 2] - dc[2, 0], dc[1, 0] - dc[0, 1]])

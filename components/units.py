@@ -1,0 +1,103 @@
+"""Units: SI units of the models, display units and their factors.
+
+DESIGN.md §2: SI inside the code; user-facing files and FMU display units
+may use ft/s, deg, deg/h, deg/h/g, µg, ppm.
+
+Each SI unit is described by its exponents of the FMI base units
+(``kg m s A K mol cd rad``) so that the FMU model descriptions can declare
+``UnitDefinitions``; each display unit by the factor that converts it to SI
+(``value_SI = factor * value_display``).
+"""
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+FOOT = 0.3048
+"""1 ft in m (exact)."""
+STANDARD_GRAVITY = 9.80665
+"""1 g in m/s² (exact, the conventional value used for g-units)."""
+DEG = math.pi / 180.0
+"""1 deg in rad."""
+DEG_PER_HOUR = DEG / 3600.0
+"""1 deg/h in rad/s."""
+
+
+class SIUnit(NamedTuple):
+    """An SI unit as exponents of the FMI 2.0 base units."""
+
+    m: int = 0
+    s: int = 0
+    rad: int = 0
+
+
+SI_UNITS: dict[str, SIUnit] = {
+    "1": SIUnit(),
+    "m": SIUnit(m=1),
+    "s": SIUnit(s=1),
+    "rad": SIUnit(rad=1),
+    "m/s": SIUnit(m=1, s=-1),
+    "m/s2": SIUnit(m=1, s=-2),
+    "rad/s": SIUnit(s=-1, rad=1),
+    # gyro drift per unit specific force: (rad/s) / (m/s²)
+    "rad.s/m": SIUnit(m=-1, s=1, rad=1),
+    # process-noise spectral densities
+    "m2/s3": SIUnit(m=2, s=-3),
+    "rad2/s": SIUnit(s=-1, rad=2),
+    "1/s": SIUnit(s=-1),
+}
+"""The SI units used by the models, by name."""
+
+
+class DisplayUnit(NamedTuple):
+    """A unit people write, with its SI unit and the factor to SI."""
+
+    si: str
+    factor: float
+
+
+DISPLAY_UNITS: dict[str, DisplayUnit] = {
+    # the SI units themselves
+    **{name: DisplayUnit(name, 1.0) for name in SI_UNITS},
+    "m/s^2": DisplayUnit("m/s2", 1.0),
+    "ft": DisplayUnit("m", FOOT),
+    "km": DisplayUnit("m", 1000.0),
+    "min": DisplayUnit("s", 60.0),
+    "h": DisplayUnit("s", 3600.0),
+    "deg": DisplayUnit("rad", DEG),
+    "arcmin": DisplayUnit("rad", DEG / 60.0),
+    "arcsec": DisplayUnit("rad", DEG / 3600.0),
+    "ft/s": DisplayUnit("m/s", FOOT),
+    "knot": DisplayUnit("m/s", 1852.0 / 3600.0),
+    "g": DisplayUnit("m/s2", STANDARD_GRAVITY),
+    "mg": DisplayUnit("m/s2", 1e-3 * STANDARD_GRAVITY),
+    "ug": DisplayUnit("m/s2", 1e-6 * STANDARD_GRAVITY),
+    "µg": DisplayUnit("m/s2", 1e-6 * STANDARD_GRAVITY),
+    "ppm": DisplayUnit("1", 1e-6),
+    "%": DisplayUnit("1", 1e-2),
+    "deg/s": DisplayUnit("rad/s", DEG),
+    "deg/h": DisplayUnit("rad/s", DEG_PER_HOUR),
+    "deg/h/g": DisplayUnit("rad.s/m", DEG_PER_HOUR / STANDARD_GRAVITY),
+}
+"""Every unit accepted in scenario files and used as an FMU display unit."""
+
+
+def to_si(value: float, unit: str) -> tuple[float, str]:
+    """Convert ``value`` in ``unit`` to SI.
+
+    Returns
+    -------
+    (value_si, si_unit_name)
+
+    Raises
+    ------
+    KeyError
+        If the unit is unknown.
+    """
+    display = DISPLAY_UNITS[unit]
+    return value * display.factor, display.si
+
+
+def display_units_of(si: str) -> list[str]:
+    """The display units (other than ``si`` itself) whose SI unit is ``si``."""
+    return [name for name, d in DISPLAY_UNITS.items() if d.si == si and name != si]

@@ -1,0 +1,291 @@
+/* ginscal FMU loader: binaries/linux64/<id>.so of a pythonfmu FMU that also
+ * runs in hosts without a Python interpreter of their own.
+ *
+ * pythonfmu's binary leaves the Python C API unresolved: it loads only in a
+ * process that already has libpython. This library takes its place in the
+ * FMU; the original is kept next to it as <id>.pythonfmu.so. At the first
+ * fmi2Instantiate it makes sure Python runs in the process (python_runtime.c:
+ * nothing to do in a Python host; otherwise libpython is loaded globally and
+ * started with the home and site-packages recorded at build time), then loads
+ * the original and forwards every FMI 2.0 function to it. When Python or
+ * numpy cannot be found, fmi2Instantiate logs what is missing through the
+ * host's logger and returns NULL; every other function returns fmi2Error on
+ * a NULL instance, and fmi2Fatal without calling the original once that
+ * instance has returned fmi2Fatal, instead of crashing.
+ *
+ * Build (ginscal.fmus.native.compile_loader does this):
+ *   gcc -std=c11 -O2 -fPIC -shared -fvisibility=hidden -I<fmpy>/c-code \
+ *       ginscal_loader.c python_runtime.c loader_config.c -o <id>.so \
+ *       -ldl -lpthread -Wl,-z,nodelete
+ */
+#define _GNU_SOURCE
+#include "fmi2Functions.h"
+#include "python_runtime.h"
+
+#include <dlfcn.h>
+#include <limits.h>
+#include <pthread.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+/* Every FMI 2.0 function, as X(name). */
+#define FMI2_FUNCTIONS(X)                                                                    \
+    X(fmi2GetTypesPlatform) X(fmi2GetVersion) X(fmi2SetDebugLogging) X(fmi2Instantiate)      \
+    X(fmi2FreeInstance) X(fmi2SetupExperiment) X(fmi2EnterInitializationMode)                 \
+    X(fmi2ExitInitializationMode) X(fmi2Terminate) X(fmi2Reset) X(fmi2GetReal)               \
+    X(fmi2GetInteger) X(fmi2GetBoolean) X(fmi2GetString) X(fmi2SetReal) X(fmi2SetInteger)    \
+    X(fmi2SetBoolean) X(fmi2SetString) X(fmi2GetFMUstate) X(fmi2SetFMUstate)                 \
+    X(fmi2FreeFMUstate) X(fmi2SerializedFMUstateSize) X(fmi2SerializeFMUstate)               \
+    X(fmi2DeSerializeFMUstate) X(fmi2GetDirectionalDerivative) X(fmi2EnterEventMode)         \
+    X(fmi2NewDiscreteStates) X(fmi2EnterContinuousTimeMode) X(fmi2CompletedIntegratorStep)   \
+    X(fmi2SetTime) X(fmi2SetContinuousStates) X(fmi2GetDerivatives) X(fmi2GetEventIndicators) \
+    X(fmi2GetContinuousStates) X(fmi2GetNominalsOfContinuousStates)                           \
+    X(fmi2SetRealInputDerivatives) X(fmi2GetRealOutputDerivatives) X(fmi2DoStep)             \
+    X(fmi2CancelStep) X(fmi2GetStatus) X(fmi2GetRealStatus) X(fmi2GetIntegerStatus)          \
+    X(fmi2GetBooleanStatus) X(fmi2GetStringStatus)
+
+/* The original binary's functions (NULL where it has none). */
+static struct {
+#define FIELD(name) name##TYPE *name;
+    FMI2_FUNCTIONS(FIELD)
+#undef FIELD
+} target;
+
+static void (*release_pythonfmu_state)(void);
+
+static pthread_mutex_t target_lock = PTHREAD_MUTEX_INITIALIZER;
+static int target_decided, target_ok;
+static char target_error[4096];
+
+/* What the loader hands the host: the original's instance and the host's
+ * callbacks, so that errors found here reach the host's logger too. */
+typedef struct {
+    fmi2Component inner;
+    const fmi2CallbackFunctions *callbacks;
+    char *name;
+    int fatal; /* the original returned fmi2Fatal: never call it again */
+} instance;
+
+static void log_to_host(const fmi2CallbackFunctions *cb, fmi2String name, fmi2Status status,
+                        const char *category, const char *message)
+{
+    if (cb && cb->logger) cb->logger(cb->componentEnvironment, name ? name : "", status, category, "%s", message);
+    else fprintf(stderr, "[%s] %s\n", name ? name : "ginscal loader", message);
+}
+
+/* This library's own path; the folder it is in goes into DIR. */
+static int own_path(char *path, size_t size)
+{
+    Dl_info info;
+    if (!dladdr((void *)&target, &info) || !info.dli_fname) return -1;
+    snprintf(path, size, "%s", info.dli_fname);
+    return 0;
+}
+
+/* The resources folder from the URI the host passes; else ../../resources. */
+static void resources_dir(fmi2String uri, const char *self, char *out, size_t size)
+{
+    const char *p = uri;
+    size_t n = 0;
+    if (p && strncmp(p, "file:", 5) == 0) {
+        p += 5;
+        if (strncmp(p, "//localhost/", 12) == 0) p += 11;
+        else if (strncmp(p, "///", 3) == 0) p += 2;
+        while (*p && n + 1 < size) {
+            unsigned int byte;
+            if (*p == '%' && sscanf(p + 1, "%2x", &byte) == 1) { out[n++] = (char)byte; p += 3; }
+            else out[n++] = *p++;
+        }
+        while (n > 1 && out[n - 1] == '/') n--;
+        out[n] = '\0';
+        return;
+    }
+    snprintf(out, size, "%s", self);
+    *strrchr(out, '/') = '\0';
+    strncat(out, "/../../resources", size - strlen(out) - 1);
+}
+
+/* pythonfmu 0.7.0 keeps its interpreter guard in a static shared_ptr that the
+ * exit handlers destroy, and then its library destructor assigns to it again:
+ * a write into freed memory that corrupts the heap and can abort the host at
+ * exit. Releasing the guard first, from an exit handler registered after the
+ * library was loaded (so it runs before the library's own), leaves the later
+ * assignments nothing to free. */
+static void release_pythonfmu_state_at_exit(void)
+{
+    if (release_pythonfmu_state) release_pythonfmu_state();
+}
+
+/* Start Python when needed and load <id>.pythonfmu.so; once per process. */
+static int load_target(fmi2String resource_uri)
+{
+    char self[PATH_MAX], resources[PATH_MAX], original[PATH_MAX + 16], err[4096];
+    void *lib;
+    pthread_mutex_lock(&target_lock);
+    if (target_decided) goto done;
+    target_decided = 1;
+    if (own_path(self, sizeof self) != 0) {
+        snprintf(target_error, sizeof target_error, "ginscal loader: cannot find its own file (dladdr)");
+        goto done;
+    }
+    resources_dir(resource_uri, self, resources, sizeof resources);
+    if (ginscal_python_ready(resources, err, sizeof err) != 0) {
+        snprintf(target_error, sizeof target_error, "ginscal loader: %s", err);
+        goto done;
+    }
+    snprintf(original, sizeof original, "%.*s.pythonfmu.so", (int)(strlen(self) - 3), self);
+    lib = dlopen(original, RTLD_NOW | RTLD_LOCAL | RTLD_NODELETE);
+    if (!lib) {
+        snprintf(target_error, sizeof target_error,
+                 "ginscal loader: cannot load the pythonfmu binary %s: %s", original, dlerror());
+        goto done;
+    }
+#define RESOLVE(name) *(void **)(&target.name) = dlsym(lib, #name);
+    FMI2_FUNCTIONS(RESOLVE)
+#undef RESOLVE
+    if (!target.fmi2Instantiate || !target.fmi2FreeInstance) {
+        snprintf(target_error, sizeof target_error,
+                 "ginscal loader: %s exports no fmi2Instantiate/fmi2FreeInstance", original);
+        goto done;
+    }
+    *(void **)(&release_pythonfmu_state) = dlsym(lib, "finalizePythonInterpreter");
+    if (release_pythonfmu_state) atexit(release_pythonfmu_state_at_exit);
+    target_ok = 1;
+done:
+    pthread_mutex_unlock(&target_lock);
+    return target_ok ? 0 : -1;
+}
+
+FMI2_Export const char *fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
+
+FMI2_Export const char *fmi2GetVersion(void) { return fmi2Version; }
+
+FMI2_Export fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType,
+                                          fmi2String fmuGUID, fmi2String fmuResourceLocation,
+                                          const fmi2CallbackFunctions *functions,
+                                          fmi2Boolean visible, fmi2Boolean loggingOn)
+{
+    instance *inst;
+    fmi2Component inner;
+    if (load_target(fmuResourceLocation) != 0) {
+        log_to_host(functions, instanceName, fmi2Error, "logStatusError", target_error);
+        return NULL;
+    }
+    inner = target.fmi2Instantiate(instanceName, fmuType, fmuGUID, fmuResourceLocation,
+                                   functions, visible, loggingOn);
+    if (!inner) return NULL; /* pythonfmu has logged why */
+    inst = calloc(1, sizeof *inst);
+    if (!inst) {
+        target.fmi2FreeInstance(inner);
+        log_to_host(functions, instanceName, fmi2Error, "logStatusError", "ginscal loader: out of memory");
+        return NULL;
+    }
+    inst->inner = inner;
+    inst->callbacks = functions;
+    inst->name = strdup(instanceName ? instanceName : "");
+    return inst;
+}
+
+FMI2_Export void fmi2FreeInstance(fmi2Component c)
+{
+    instance *inst = c;
+    if (!inst) return;
+    if (!inst->fatal) target.fmi2FreeInstance(inst->inner); /* else leaked: freeing can crash */
+    free(inst->name);
+    free(inst);
+}
+
+static fmi2Status not_provided(fmi2Component c, const char *function)
+{
+    instance *inst = c;
+    char message[256];
+    snprintf(message, sizeof message, "%s is not provided by this FMU (pythonfmu, co-simulation)", function);
+    log_to_host(inst->callbacks, inst->name, fmi2Error, "logStatusError", message);
+    return fmi2Error;
+}
+
+static fmi2Status after_fatal(fmi2Component c, const char *function)
+{
+    instance *inst = c;
+    char message[256];
+    snprintf(message, sizeof message, "%s refused: this instance returned fmi2Fatal before "
+             "(pythonfmu can crash when called again); only fmi2FreeInstance is allowed", function);
+    log_to_host(inst->callbacks, inst->name, fmi2Fatal, "logStatusFatal", message);
+    return fmi2Fatal;
+}
+
+static fmi2Status remember(fmi2Component c, fmi2Status status)
+{
+    if (status == fmi2Fatal) ((instance *)c)->fatal = 1;
+    return status;
+}
+
+/* A forwarding function: fmi2Error on a NULL instance, fmi2Fatal without a
+ * call once the instance has returned fmi2Fatal, the original's result
+ * otherwise. ARGS names the instance argument `c`, unwrapped as INNER. */
+#define INNER (((instance *)c)->inner)
+#define FORWARD(name, params, args)                                  \
+    FMI2_Export fmi2Status name params                               \
+    {                                                                \
+        if (!c) return fmi2Error;                                    \
+        if (((instance *)c)->fatal) return after_fatal(c, #name);    \
+        if (!target.name) return not_provided(c, #name);             \
+        return remember(c, target.name args);                        \
+    }
+
+typedef const fmi2ValueReference vrs_t[];
+
+FORWARD(fmi2SetDebugLogging, (fmi2Component c, fmi2Boolean on, size_t n, const fmi2String cats[]),
+        (INNER, on, n, cats))
+FORWARD(fmi2SetupExperiment, (fmi2Component c, fmi2Boolean tolDef, fmi2Real tol, fmi2Real start,
+                              fmi2Boolean stopDef, fmi2Real stop),
+        (INNER, tolDef, tol, start, stopDef, stop))
+FORWARD(fmi2EnterInitializationMode, (fmi2Component c), (INNER))
+FORWARD(fmi2ExitInitializationMode, (fmi2Component c), (INNER))
+FORWARD(fmi2Terminate, (fmi2Component c), (INNER))
+FORWARD(fmi2Reset, (fmi2Component c), (INNER))
+FORWARD(fmi2GetReal, (fmi2Component c, vrs_t vr, size_t n, fmi2Real v[]), (INNER, vr, n, v))
+FORWARD(fmi2GetInteger, (fmi2Component c, vrs_t vr, size_t n, fmi2Integer v[]), (INNER, vr, n, v))
+FORWARD(fmi2GetBoolean, (fmi2Component c, vrs_t vr, size_t n, fmi2Boolean v[]), (INNER, vr, n, v))
+FORWARD(fmi2GetString, (fmi2Component c, vrs_t vr, size_t n, fmi2String v[]), (INNER, vr, n, v))
+FORWARD(fmi2SetReal, (fmi2Component c, vrs_t vr, size_t n, const fmi2Real v[]), (INNER, vr, n, v))
+FORWARD(fmi2SetInteger, (fmi2Component c, vrs_t vr, size_t n, const fmi2Integer v[]), (INNER, vr, n, v))
+FORWARD(fmi2SetBoolean, (fmi2Component c, vrs_t vr, size_t n, const fmi2Boolean v[]), (INNER, vr, n, v))
+FORWARD(fmi2SetString, (fmi2Component c, vrs_t vr, size_t n, const fmi2String v[]), (INNER, vr, n, v))
+FORWARD(fmi2GetFMUstate, (fmi2Component c, fmi2FMUstate *s), (INNER, s))
+FORWARD(fmi2SetFMUstate, (fmi2Component c, fmi2FMUstate s), (INNER, s))
+FORWARD(fmi2FreeFMUstate, (fmi2Component c, fmi2FMUstate *s), (INNER, s))
+FORWARD(fmi2SerializedFMUstateSize, (fmi2Component c, fmi2FMUstate s, size_t *size), (INNER, s, size))
+FORWARD(fmi2SerializeFMUstate, (fmi2Component c, fmi2FMUstate s, fmi2Byte b[], size_t size),
+        (INNER, s, b, size))
+FORWARD(fmi2DeSerializeFMUstate, (fmi2Component c, const fmi2Byte b[], size_t size, fmi2FMUstate *s),
+        (INNER, b, size, s))
+FORWARD(fmi2GetDirectionalDerivative, (fmi2Component c, vrs_t unknown, size_t nu, vrs_t known,
+                                       size_t nk, const fmi2Real dv_known[], fmi2Real dv_unknown[]),
+        (INNER, unknown, nu, known, nk, dv_known, dv_unknown))
+FORWARD(fmi2EnterEventMode, (fmi2Component c), (INNER))
+FORWARD(fmi2NewDiscreteStates, (fmi2Component c, fmi2EventInfo *info), (INNER, info))
+FORWARD(fmi2EnterContinuousTimeMode, (fmi2Component c), (INNER))
+FORWARD(fmi2CompletedIntegratorStep, (fmi2Component c, fmi2Boolean noSet, fmi2Boolean *enter,
+                                      fmi2Boolean *terminate),
+        (INNER, noSet, enter, terminate))
+FORWARD(fmi2SetTime, (fmi2Component c, fmi2Real time), (INNER, time))
+FORWARD(fmi2SetContinuousStates, (fmi2Component c, const fmi2Real x[], size_t n), (INNER, x, n))
+FORWARD(fmi2GetDerivatives, (fmi2Component c, fmi2Real dx[], size_t n), (INNER, dx, n))
+FORWARD(fmi2GetEventIndicators, (fmi2Component c, fmi2Real z[], size_t n), (INNER, z, n))
+FORWARD(fmi2GetContinuousStates, (fmi2Component c, fmi2Real x[], size_t n), (INNER, x, n))
+FORWARD(fmi2GetNominalsOfContinuousStates, (fmi2Component c, fmi2Real x[], size_t n), (INNER, x, n))
+FORWARD(fmi2SetRealInputDerivatives, (fmi2Component c, vrs_t vr, size_t n, const fmi2Integer order[],
+                                      const fmi2Real v[]),
+        (INNER, vr, n, order, v))
+FORWARD(fmi2GetRealOutputDerivatives, (fmi2Component c, vrs_t vr, size_t n, const fmi2Integer order[],
+                                       fmi2Real v[]),
+        (INNER, vr, n, order, v))
+FORWARD(fmi2DoStep, (fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean noSetPrior), (INNER, t, h, noSetPrior))
+FORWARD(fmi2CancelStep, (fmi2Component c), (INNER))
+FORWARD(fmi2GetStatus, (fmi2Component c, const fmi2StatusKind s, fmi2Status *v), (INNER, s, v))
+FORWARD(fmi2GetRealStatus, (fmi2Component c, const fmi2StatusKind s, fmi2Real *v), (INNER, s, v))
+FORWARD(fmi2GetIntegerStatus, (fmi2Component c, const fmi2StatusKind s, fmi2Integer *v), (INNER, s, v))
+FORWARD(fmi2GetBooleanStatus, (fmi2Component c, const fmi2StatusKind s, fmi2Boolean *v), (INNER, s, v))
+FORWARD(fmi2GetStringStatus, (fmi2Component c, const fmi2StatusKind s, fmi2String *v), (INNER, s, v))

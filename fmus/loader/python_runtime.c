@@ -1,0 +1,218 @@
+/* Finding and starting the Python interpreter a pythonfmu binary needs, in a
+ * process that may have none. See python_runtime.h.
+ *
+ * Only functions of CPython's stable C API are used, through dlsym, so the
+ * loader compiles without Python's headers and works with any libpython 3.
+ */
+#define _GNU_SOURCE
+#include "python_runtime.h"
+#include "loader_config.h"
+
+#include <dlfcn.h>
+#include <pthread.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <sys/stat.h>
+#include <wchar.h>
+
+typedef void *PyObj;
+
+typedef struct {
+    int (*IsInitialized)(void);
+    const char *(*GetVersion)(void);
+    void (*SetProgramName)(const wchar_t *);
+    void (*SetPythonHome)(const wchar_t *);
+    void (*InitializeEx)(int);
+    void *(*SaveThread)(void);
+    int (*GILEnsure)(void);
+    void (*GILRelease)(int);
+    PyObj (*ImportModule)(const char *);
+    PyObj (*CallMethod)(PyObj, const char *, const char *, ...);
+    PyObj (*GetAttrString)(PyObj, const char *);
+    PyObj (*SysGetObject)(const char *);
+    void (*ErrFetch)(PyObj *, PyObj *, PyObj *);
+    PyObj (*Str)(PyObj);
+    const char *(*AsUTF8)(PyObj);
+    void (*DecRef)(PyObj);
+} python_api;
+
+static pthread_mutex_t lock = PTHREAD_MUTEX_INITIALIZER;
+static int decided;           /* 1 once the first call has finished */
+static int ready;             /* its result */
+static char first_error[4096];
+
+static int file_exists(const char *path)
+{
+    struct stat st;
+    return stat(path, &st) == 0;
+}
+
+/* A UTF-8 string as a newly allocated wide string; never freed, as the
+ * legacy configuration functions require static storage. */
+static wchar_t *widen(const char *s)
+{
+    size_t n = strlen(s), i = 0;
+    wchar_t *w = calloc(n + 1, sizeof(wchar_t));
+    const unsigned char *p = (const unsigned char *)s;
+    if (!w) return NULL;
+    while (*p) {
+        unsigned long cp = *p++;
+        int extra = cp >= 0xF0 ? 3 : cp >= 0xE0 ? 2 : cp >= 0xC0 ? 1 : 0;
+        if (extra) cp &= 0x3F >> extra;
+        while (extra-- > 0 && (*p & 0xC0) == 0x80) cp = (cp << 6) | (*p++ & 0x3F);
+        w[i++] = (wchar_t)cp;
+    }
+    return w;
+}
+
+static int resolve_api(void *lib, python_api *api, char *err, size_t err_size)
+{
+#define SYM(field, name)                                                              \
+    do {                                                                              \
+        *(void **)(&api->field) = dlsym(lib, name);                                   \
+        if (!api->field) {                                                            \
+            snprintf(err, err_size, "the loaded libpython has no %s: not a CPython 3 " \
+                     "library, set GINSCAL_LIBPYTHON", name);                         \
+            return -1;                                                                \
+        }                                                                             \
+    } while (0)
+    SYM(IsInitialized, "Py_IsInitialized");
+    SYM(GetVersion, "Py_GetVersion");
+    SYM(SetProgramName, "Py_SetProgramName");
+    SYM(SetPythonHome, "Py_SetPythonHome");
+    SYM(InitializeEx, "Py_InitializeEx");
+    SYM(SaveThread, "PyEval_SaveThread");
+    SYM(GILEnsure, "PyGILState_Ensure");
+    SYM(GILRelease, "PyGILState_Release");
+    SYM(ImportModule, "PyImport_ImportModule");
+    SYM(CallMethod, "PyObject_CallMethod");
+    SYM(GetAttrString, "PyObject_GetAttrString");
+    SYM(SysGetObject, "PySys_GetObject");
+    SYM(ErrFetch, "PyErr_Fetch");
+    SYM(Str, "PyObject_Str");
+    SYM(AsUTF8, "PyUnicode_AsUTF8");
+    SYM(DecRef, "Py_DecRef");
+#undef SYM
+    return 0;
+}
+
+/* str(o) into OUT; "?" when that fails. */
+static void str_of(const python_api *api, PyObj o, char *out, size_t size)
+{
+    PyObj s = o ? api->Str(o) : NULL;
+    const char *u = s ? api->AsUTF8(s) : NULL;
+    snprintf(out, size, "%s", u ? u : "?");
+    if (s) api->DecRef(s);
+}
+
+/* The pending exception as "Type: message"; clears it. */
+static void fetch_error(const python_api *api, char *out, size_t size)
+{
+    PyObj type = NULL, value = NULL, tb = NULL, name;
+    char tname[128], msg[1024];
+    api->ErrFetch(&type, &value, &tb);
+    name = type ? api->GetAttrString(type, "__name__") : NULL;
+    str_of(api, name, tname, sizeof tname);
+    str_of(api, value, msg, sizeof msg);
+    snprintf(out, size, "%s: %s", tname, msg);
+    if (name) api->DecRef(name);
+    if (type) api->DecRef(type);
+    if (value) api->DecRef(value);
+    if (tb) api->DecRef(tb);
+}
+
+/* With the GIL: add the site directories, import the required modules. */
+static int check_modules(const python_api *api, const ginscal_config *cfg, char *err, size_t err_size)
+{
+    char what[1200], path[2048];
+    int i, ok = 0;
+    int gil = api->GILEnsure();
+    PyObj site = api->ImportModule("site");
+    for (i = 0; site && i < cfg->n_site_packages; i++) {
+        PyObj r = file_exists(cfg->site_packages[i])
+                      ? api->CallMethod(site, "addsitedir", "s", cfg->site_packages[i]) : NULL;
+        if (r) api->DecRef(r);
+        else if (file_exists(cfg->site_packages[i])) fetch_error(api, what, sizeof what);
+    }
+    if (site) api->DecRef(site);
+    else fetch_error(api, what, sizeof what);
+    for (i = 0; i < cfg->n_required_modules; i++) {
+        PyObj m = api->ImportModule(cfg->required_modules[i]);
+        if (m) { api->DecRef(m); continue; }
+        fetch_error(api, what, sizeof what);
+        str_of(api, api->SysGetObject("path"), path, sizeof path);
+        snprintf(err, err_size, "the Python started from %s (home %s) cannot import %s (%s); "
+                 "sys.path = %s. Set GINSCAL_PYTHON to the python of the environment ginscal "
+                 "is installed in, or rebuild the FMUs there", cfg->python, cfg->home,
+                 cfg->required_modules[i], what, path);
+        ok = -1;
+        break;
+    }
+    api->GILRelease(gil);
+    return ok;
+}
+
+/* Load libpython and start it unless it runs already. */
+static int start_python(const char *resources_dir, char *err, size_t err_size)
+{
+    static ginscal_config cfg; /* large: keep it off the host's stack */
+    char cfg_path[PATH_MAX + 32], landmark[PATH_MAX + 16], version[16];
+    python_api api;
+    void *lib;
+    const char *env_lib = getenv("GINSCAL_LIBPYTHON");
+    const char *env_python = getenv("GINSCAL_PYTHON");
+    int (*host_initialized)(void);
+
+    *(void **)(&host_initialized) = dlsym(RTLD_DEFAULT, "Py_IsInitialized");
+    if (host_initialized && host_initialized()) return 0; /* a Python host: just forward */
+
+    snprintf(cfg_path, sizeof cfg_path, "%s/ginscal_python.json", resources_dir);
+    if (ginscal_read_config(cfg_path, &cfg, err, err_size) != 0) return -1;
+    if (env_lib && *env_lib) snprintf(cfg.libpython, PATH_MAX, "%s", env_lib);
+    lib = dlopen(cfg.libpython, RTLD_NOW | RTLD_GLOBAL);
+    if (!lib) {
+        snprintf(err, err_size, "cannot load libpython %s (%s%s): this host has no Python of "
+                 "its own, so the FMU needs the shared library of the Python it was built "
+                 "with; set GINSCAL_LIBPYTHON to it (`ginscal host-env` prints the path)",
+                 cfg.libpython, env_lib && *env_lib ? "from GINSCAL_LIBPYTHON; " : "",
+                 dlerror());
+        return -1;
+    }
+    if (resolve_api(lib, &api, err, err_size) != 0) return -1;
+    if (api.IsInitialized()) return 0; /* a host that had loaded it privately */
+
+    snprintf(version, sizeof version, "%s", api.GetVersion());
+    version[strspn(version, "0123456789.")] = '\0';
+    if (strchr(version, '.') && strchr(strchr(version, '.') + 1, '.'))
+        *strchr(strchr(version, '.') + 1, '.') = '\0'; /* "3.11.7" -> "3.11" */
+    if (env_python && *env_python
+        && ginscal_config_from_python(env_python, version, &cfg, err, err_size) != 0)
+        return -1;
+    snprintf(landmark, sizeof landmark, "%s/os.py", cfg.stdlib);
+    if (!file_exists(landmark)) {
+        snprintf(err, err_size, "Python %s standard library not found: %s does not exist "
+                 "(home %s, %s); set GINSCAL_PYTHON to a python%s executable",
+                 version, landmark, cfg.home,
+                 env_python && *env_python ? "from GINSCAL_PYTHON" : "recorded at FMU build time",
+                 version);
+        return -1;
+    }
+    api.SetProgramName(widen(cfg.python));
+    api.SetPythonHome(widen(cfg.home));
+    api.InitializeEx(0); /* 0: leave the host's signal handlers alone */
+    api.SaveThread();    /* release the GIL: pythonfmu takes it per call, from any thread */
+    return check_modules(&api, &cfg, err, err_size);
+}
+
+int ginscal_python_ready(const char *resources_dir, char *err, size_t err_size)
+{
+    pthread_mutex_lock(&lock);
+    if (!decided) {
+        ready = start_python(resources_dir, first_error, sizeof first_error) == 0;
+        decided = 1;
+    }
+    pthread_mutex_unlock(&lock);
+    if (!ready) snprintf(err, err_size, "%s", first_error);
+    return ready ? 0 : -1;
+}

@@ -1,0 +1,12 @@
+"""FMU ``CalibrationFilter``: the calibration Kalman filter (DESIGN.md §4, §5)."""
+from ginscal_fmu.components.filters import CalibrationFilterModel
+from ginscal_fmu.slave import ModelSlave, keep_alive
+
+
+class CalibrationFilter(ModelSlave):
+    """:class:`CalibrationFilterModel` as an FMI 2.0 co-simulation slave."""
+
+    model_class = CalibrationFilterModel
+
+
+keep_alive(globals())  # one reference per execution of this script (PITFALLS.md)

@@ -1,0 +1,366 @@
+"""What the master drives: the FMU and the direct backend.
+
+Both backends create :class:`Instance` objects with one life cycle
+(DESIGN.md §5): ``initialize(parameters, start, stop)`` (setupExperiment,
+parameters, enter/exit initialization mode), then per communication step
+``set_inputs()`` (inputs from the master's vector of current outputs, the
+values at t), ``do_step(t, h)``, ``get_outputs()`` (this instance's outputs,
+now at t + h, written into the same vector), then ``terminate()``;
+``reset()`` makes an instance ready for the next run.
+
+- :class:`FmuInstance` runs an FMI 2.0 co-simulation FMU with fmpy's
+  ``FMU2Slave``: every FMU file is extracted once per process; the per-step
+  calls go through ctypes prototypes that take raw addresses, so one
+  ``fmi2SetReal``, ``fmi2DoStep`` and ``fmi2GetReal`` per instance and step
+  touch only preallocated memory. The FMU log (instantiated with logging on)
+  feeds warnings to the master and the failure message.
+- :class:`DirectInstance` runs the same :data:`ginscal.components.MODELS`
+  class in-process: same floats in, same floats out.
+
+A model exception or an FMU status above warning raises
+:class:`InstanceFailure`. An FMU that returned fmi2Fatal is never called
+again (pythonfmu can segfault): it is neither terminated nor freed, and
+``reset()`` replaces it by a new instantiation.
+"""
+from __future__ import annotations
+
+import atexit
+import collections
+import ctypes
+import shutil
+import tempfile
+from ctypes import CFUNCTYPE, c_double, c_int, c_size_t, c_uint, c_void_p
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+
+from ..components import MODELS
+from .interfaces import FmuNotAvailable, ModelInterface, builtin_fmu
+
+__all__ = ["BACKENDS", "DirectInstance", "FmuInstance", "FmuNotAvailable", "Instance", "InstanceFailure",
+           "builtin_fmu"]
+
+STATUS_LABELS = ("ok", "warning", "discard", "error", "fatal", "pending")
+"""fmi2Status values, by code."""
+
+
+class InstanceFailure(RuntimeError):
+    """An instance failed: a model exception or an FMU status above warning.
+
+    Attributes
+    ----------
+    instance : instance name.
+    message : one line: what failed and why (with the FMU's log).
+    fatal : the instance must not be called again.
+    """
+
+    def __init__(self, instance: str, message: str, fatal: bool = False):
+        super().__init__(f"{instance}: {message}")
+        self.instance = instance
+        self.message = message
+        self.fatal = fatal
+
+
+# --------------------------------------------------------------------------- instances
+
+class Instance:
+    """One model instance in a master (the interface both backends implement).
+
+    Parameters
+    ----------
+    name : instance name.
+    interface : the model's variables.
+    inputs : the connected inputs, in the order of ``sources``.
+    sources : column (in ``current``) of the source output of each connected input.
+    first_column : column of this instance's first recorded output.
+    current : the master's current outputs, (n_columns,) float64, C-contiguous:
+        inputs are read from it, outputs written to it (columns
+        ``first_column`` on, in :attr:`outputs` order).
+    events : shared list the instance appends (instance, level, message) to.
+    """
+
+    def __init__(self, name: str, interface: ModelInterface, inputs: tuple[str, ...],
+                 sources: tuple[int, ...], first_column: int, current: np.ndarray, events: list):
+        if not (current.flags.c_contiguous and current.dtype == np.float64 and current.ndim == 1):
+            raise ValueError("the current outputs must be a C-contiguous float64 vector")
+        self.name = name
+        self.interface = interface
+        self.inputs = tuple(inputs)
+        self.sources = np.asarray(sources, dtype=np.intp)
+        self.outputs = tuple(v.name for v in interface.recorded_outputs)
+        self.first_column = first_column
+        self.current = current
+        self.events = events
+
+    def initialize(self, parameters: Mapping[str, Any], start: float, stop: float) -> None:
+        raise NotImplementedError
+
+    def set_inputs(self) -> None:
+        raise NotImplementedError
+
+    def do_step(self, t: float, h: float) -> None:
+        raise NotImplementedError
+
+    def get_outputs(self) -> None:
+        raise NotImplementedError
+
+    def terminate(self) -> None:
+        raise NotImplementedError
+
+    def reset(self) -> None:
+        raise NotImplementedError
+
+    def close(self) -> None:
+        raise NotImplementedError
+
+
+class DirectInstance(Instance):
+    """A built-in model run in-process through its :class:`Model` class."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        if self.interface.fmu is not None:
+            raise ValueError(f"{self.name}: the direct backend runs built-in models only, "
+                             f"not {self.interface.fmu}")
+        self.model_class = MODELS[self.interface.identifier]
+        self.model = None
+        self._starts = {v.name: v.start for v in self.interface.of_causality("input")}
+
+    def _failure(self, what: str, error: Exception) -> InstanceFailure:
+        text = " ".join(str(error).split())
+        return InstanceFailure(self.name, f"{what} raised {type(error).__name__}: {text}")
+
+    def initialize(self, parameters, start, stop):
+        try:
+            self.model = self.model_class(dict(parameters))
+            self.model.set_inputs(self._starts)
+        except Exception as error:
+            raise self._failure("initialization", error) from error
+
+    def set_inputs(self):
+        if self.inputs:
+            self.model.set_inputs(dict(zip(self.inputs, self.current.take(self.sources).tolist())))
+
+    def do_step(self, t, h):
+        try:
+            self.model.do_step(t, h)
+        except Exception as error:
+            raise self._failure("do_step", error) from error
+
+    def get_outputs(self):
+        try:
+            out = self.model.outputs()
+            self.current[self.first_column:self.first_column + len(self.outputs)] = [
+                out[name] for name in self.outputs]
+        except Exception as error:
+            raise self._failure("outputs", error) from error
+
+    def terminate(self):
+        pass
+
+    def reset(self):
+        self.model = None
+
+    def close(self):
+        self.model = None
+
+
+# --- FMU support: extraction once per process, one logger for every instance
+
+_EXTRACTED: dict[tuple[str, int, int], str] = {}
+_TEMP_DIRS: list[str] = []
+
+
+def _remove_temp_dirs() -> None:
+    for folder in _TEMP_DIRS:
+        shutil.rmtree(folder, ignore_errors=True)
+
+
+atexit.register(_remove_temp_dirs)
+
+
+def extracted(path: Path) -> str:
+    """The folder where ``path`` is extracted, extracting it on first use in this process."""
+    from fmpy import extract
+
+    stat = path.stat()
+    key = (str(path), stat.st_size, stat.st_mtime_ns)
+    if key not in _EXTRACTED:
+        folder = tempfile.mkdtemp(prefix=f"ginscal-{path.stem}-")
+        _TEMP_DIRS.append(folder)
+        _EXTRACTED[key] = extract(str(path), unzipdir=folder)
+    return _EXTRACTED[key]
+
+
+_LISTENERS: dict[int, "FmuInstance"] = {}
+"""componentEnvironment id → instance whose FMU log it receives."""
+
+
+def _log_message(environment, instance_name, status, category, message) -> None:
+    listener = _LISTENERS.get(environment or 0)
+    if listener is not None:
+        listener.log_message(status, (category or b"").decode("utf-8", "replace"),
+                             (message or b"").decode("utf-8", "replace"))
+
+
+_PROTOTYPES = {
+    "fmi2SetupExperiment": (c_int, c_void_p, c_int, c_double, c_double, c_int, c_double),
+    "fmi2EnterInitializationMode": (c_int, c_void_p),
+    "fmi2ExitInitializationMode": (c_int, c_void_p),
+    "fmi2Terminate": (c_int, c_void_p),
+    "fmi2Reset": (c_int, c_void_p),
+    "fmi2SetReal": (c_int, c_void_p, c_void_p, c_size_t, c_void_p),
+    "fmi2SetInteger": (c_int, c_void_p, c_void_p, c_size_t, c_void_p),
+    "fmi2GetReal": (c_int, c_void_p, c_void_p, c_size_t, c_void_p),
+    "fmi2DoStep": (c_int, c_void_p, c_double, c_double, c_int),
+}
+"""FMI 2.0 functions the master calls, with every pointer as a plain address."""
+
+
+class FmuInstance(Instance):
+    """An FMI 2.0 co-simulation FMU run with fmpy's ``FMU2Slave``."""
+
+    LOG_LINES = 20
+    """FMU log lines kept for the failure message."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        iface = self.interface
+        fmu = iface if iface.fmu is not None else builtin_fmu(iface.identifier)
+        self.fmu_interface = fmu
+        self.unzip_dir = extracted(fmu.fmu)
+        refs = fmu.value_references
+        self._out_refs = (c_uint * len(self.outputs))(*(refs[n] for n in self.outputs))
+        self._in_refs = (c_uint * len(self.inputs))(*(refs[n] for n in self.inputs))
+        self._in_buffer = np.zeros(len(self.inputs))
+        self._out_refs_at = ctypes.addressof(self._out_refs)
+        self._in_refs_at = ctypes.addressof(self._in_refs)
+        self._in_buffer_at = self._in_buffer.ctypes.data
+        self._outputs_at = self.current.ctypes.data + 8 * self.first_column
+        self.log = collections.deque(maxlen=self.LOG_LINES)
+        self.state = "new"
+        self._instantiate()
+
+    def _instantiate(self) -> None:
+        from fmpy import calloc, free
+        from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
+                               fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
+        from fmpy.logging import addLoggerProxy
+
+        fmu = self.fmu_interface
+        self.slave = FMU2Slave(guid=fmu.guid, unzipDirectory=self.unzip_dir,
+                               modelIdentifier=fmu.identifier, instanceName=self.name)
+        callbacks = fmi2CallbackFunctions()
+        self._logger = fmi2CallbackLoggerTYPE(_log_message)
+        callbacks.logger = self._logger
+        callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        self._environment = id(self)
+        callbacks.componentEnvironment = self._environment
+        addLoggerProxy(ctypes.byref(callbacks))
+        _LISTENERS[self._environment] = self
+        try:
+            self.slave.instantiate(callbacks=callbacks, loggingOn=True)
+        except Exception as error:
+            self.state = "fatal"
+            raise InstanceFailure(self.name, self._message("fmi2Instantiate failed", error), True) from None
+        self._c = self.slave.component
+        self._f = {name: CFUNCTYPE(*signature)((name, self.slave.dll))
+                   for name, signature in _PROTOTYPES.items()}
+        self._set_real = self._f["fmi2SetReal"]
+        self._do_step = self._f["fmi2DoStep"]
+        self._get_real = self._f["fmi2GetReal"]
+        self.state = "instantiated"
+
+    def log_message(self, status: int, category: str, message: str) -> None:
+        """Receive one FMU log message (called by the FMU through the logger)."""
+        text = " ".join(message.split())
+        self.log.append((status, category, text))
+        if status == 1:
+            self.events.append((self.name, "warning", text))
+        elif status >= 2:
+            self.events.append((self.name, "error", text))
+
+    def _message(self, what: str, error: Exception | None = None) -> str:
+        logged = [text for status, _, text in self.log if status >= 2]
+        detail = "; ".join(logged[-3:]) or (" ".join(str(error).split()) if error else "")
+        return f"{what}: {detail}" if detail else what
+
+    def _check(self, status: int, function: str) -> None:
+        """Act on a non-zero fmi2Status: warning → event, worse → InstanceFailure."""
+        if status == 1:
+            self.events.append((self.name, "warning", f"{function} returned warning"))
+            return
+        label = STATUS_LABELS[status] if 0 <= status < len(STATUS_LABELS) else f"status {status}"
+        self.state = "fatal" if status >= 4 or status < 0 else "error"
+        raise InstanceFailure(self.name, self._message(f"{function} returned {label}"),
+                              fatal=self.state == "fatal")
+
+    def _call(self, function: str, *args) -> None:
+        status = self._f[function](self._c, *args)
+        if status:
+            self._check(status, function)
+
+    def _set_values(self, function: str, names: list[str], values: np.ndarray) -> None:
+        if names:
+            refs = (c_uint * len(names))(*(self.fmu_interface.value_references[n] for n in names))
+            self._call(function, ctypes.addressof(refs), len(names), values.ctypes.data)
+
+    def initialize(self, parameters, start, stop):
+        if self.state != "instantiated":
+            self.reset()
+        self.log.clear()
+        self.state = "initializing"
+        kinds = {v.name: v.type for v in self.fmu_interface.of_causality("parameter")}
+        reals = [n for n in parameters if kinds[n] == "Real"]
+        integers = [n for n in parameters if kinds[n] == "Integer"]
+        self._call("fmi2SetupExperiment", 0, 0.0, start, 1, stop)
+        self._set_values("fmi2SetReal", reals, np.array([parameters[n] for n in reals], dtype=np.float64))
+        self._set_values("fmi2SetInteger", integers, np.array([parameters[n] for n in integers], dtype=np.intc))
+        self._call("fmi2EnterInitializationMode")
+        self._call("fmi2ExitInitializationMode")
+        self.state = "running"
+
+    def set_inputs(self):
+        if self.inputs:
+            self.current.take(self.sources, out=self._in_buffer)
+            status = self._set_real(self._c, self._in_refs_at, len(self.inputs), self._in_buffer_at)
+            if status:
+                self._check(status, "fmi2SetReal")
+
+    def do_step(self, t, h):
+        status = self._do_step(self._c, t, h, 1)
+        if status:
+            self._check(status, "fmi2DoStep")
+
+    def get_outputs(self):
+        status = self._get_real(self._c, self._out_refs_at, len(self.outputs), self._outputs_at)
+        if status:
+            self._check(status, "fmi2GetReal")
+
+    def terminate(self):
+        if self.state == "running":
+            self.state = "terminated"
+            self._call("fmi2Terminate")
+
+    def reset(self):
+        """Back to the instantiated state: fmi2Reset, or a new instance after a fatal error."""
+        if self.state == "fatal":  # never call it again; leave it allocated
+            _LISTENERS.pop(self._environment, None)
+            self._instantiate()
+            return
+        if self.state != "instantiated":
+            self._call("fmi2Reset")
+            self.state = "instantiated"
+
+    def close(self):
+        _LISTENERS.pop(self._environment, None)
+        if self.state in ("fatal", "closed"):
+            return
+        self.state = "closed"
+        self.slave.freeInstance()
+
+
+BACKENDS: dict[str, type[Instance]] = {"fmu": FmuInstance, "direct": DirectInstance}
+"""Backend name → instance class."""

@@ -1,0 +1,199 @@
+"""The ``ginscal`` command.
+
+::
+
+    ginscal run SCENARIO.yaml [-o OUTDIR] [--backend fmu|direct] [--run-index K] [--no-build]
+    ginscal validate SCENARIO.yaml
+    ginscal build-fmus [-o DIR] [--force] [NAMES...]
+
+Exit status: 0 success, 1 a run that failed (one line on stderr: which
+instance failed at which time and why), 2 an invalid scenario or command
+line (one line on stderr, never a traceback).
+
+Built-in FMUs: on the FMU backend ``ginscal run`` first (re)builds the FMUs
+of the scenario's built-in models that are missing or were built from other
+sources (:func:`ginscal.fmus.build.ensure_built`, a few seconds, into
+``fmus/build/``), saying so on stderr; with ``--no-build`` it refuses
+instead (exit 2, telling to run ``ginscal build-fmus``). The library API
+(:class:`~ginscal.orchestrator.master.Master`) never builds: it raises
+:class:`~ginscal.orchestrator.backends.FmuNotAvailable`.
+
+Rerun: ``ginscal run`` takes the ``--rerun-*`` options of
+:mod:`ginscal.orchestrator.rerun_sink` (save, spawn, connect, serve). Rerun
+takes about a second to import, so those options are added to the parser
+only when the command line names one of them or asks for help.
+
+Other commands plug in through :data:`COMMANDS`: ``name -> "module:function"``;
+the function receives the command's ``argparse`` subparser and must set
+``handler`` (``args -> int``) with ``set_defaults``. An entry whose module
+does not exist (yet) is left out. Commands that parse their own arguments
+are in :data:`PASSTHROUGH`: ``name -> "module:main"``, called as ``main(argv)``.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+import time
+from pathlib import Path
+
+PASSTHROUGH = {
+    "build-fmus": ("ginscal.fmus.build:main", "build the co-simulation FMUs"),
+    "host-env": ("ginscal.orchestrator.hostenv:main",
+                 "print the environment a non-Python FMI host needs"),
+}
+"""Commands with their own argument parser: name → ("module:main", help)."""
+
+COMMANDS = {
+    "mc": "ginscal.orchestrator.montecarlo:configure_cli",
+    "export-ssp": "ginscal.orchestrator.ssp:configure_cli",
+}
+"""Commands added by other modules: name → "module:function(subparser)"."""
+
+
+def _resolve(target: str):
+    """The function ``"module:function"`` names, or None while that module (or function) does not exist."""
+    module, _, function = target.partition(":")
+    try:
+        return getattr(importlib.import_module(module), function, None)
+    except ModuleNotFoundError as error:
+        if error.name and module.startswith(error.name):
+            return None
+        raise
+
+
+def _fail(message: str, status: int = 2) -> int:
+    print(f"ginscal: error: {' '.join(message.split())}", file=sys.stderr)
+    return status
+
+
+def cmd_validate(args) -> int:
+    from .scenario import ScenarioError, load_scenario
+
+    try:
+        s = load_scenario(args.scenario)
+    except ScenarioError as error:
+        return _fail(str(error))
+    random = f", {len(s.random.normal) + len(s.random.seeds)} drawn parameters" if s.random else ""
+    print(f"{args.scenario}: valid: {s.name}, {len(s.instances)} instances, "
+          f"{len(s.connections)} connections, {s.n_steps} steps of {s.step:g} s{random}")
+    return 0
+
+
+def _ensure_fmus(scenario, build: bool) -> None:
+    """Build the stale built-in FMUs of ``scenario`` (``build``) or refuse them."""
+    from ..fmus.build import build_fmu, is_stale
+    from .backends import builtin_fmu
+
+    for model in dict.fromkeys(spec.model for spec in scenario.instances.values()
+                               if spec.interface.fmu is None):
+        if build and is_stale(model):
+            print(f"ginscal: building the {model} FMU (missing or out of date) ...", file=sys.stderr)
+            build_fmu(model)
+        builtin_fmu(model)  # raises FmuNotAvailable when still unusable
+
+
+def _rerun_sinks(args) -> list:
+    """The Rerun sinks the ``--rerun-*`` options ask for (RerunOptionError if one cannot work)."""
+    if not any(k.startswith("rerun_") for k in vars(args)):
+        return []
+    from .rerun_sink import sinks_from_args
+
+    return sinks_from_args(args, "run")
+
+
+def cmd_run(args) -> int:
+    from .backends import FmuNotAvailable, InstanceFailure
+    from .master import Master
+    from .results import estimates, estimates_markdown, write_results
+    from .scenario import ScenarioError, load_scenario
+    from .sinks import ProgressSink
+
+    try:
+        scenario = load_scenario(args.scenario)
+    except ScenarioError as error:
+        return _fail(str(error))
+    if args.run_index < 0:
+        return _fail(f"--run-index must be >= 0, got {args.run_index}")
+    fmu_instances = [n for n, spec in scenario.instances.items() if spec.interface.fmu is not None]
+    if args.backend == "direct" and fmu_instances:
+        return _fail(f"{scenario.source}: instances.{fmu_instances[0]}.fmu: "
+                     f"the direct backend runs built-in models only")
+    out_dir = Path(args.output) if args.output else Path("out") / scenario.name
+    started = time.perf_counter()
+    try:
+        sinks = [ProgressSink(sys.stderr), *_rerun_sinks(args)]
+    except ValueError as error:  # RerunOptionError: an output that cannot work here
+        return _fail(str(error))
+    try:
+        if args.backend == "fmu":
+            _ensure_fmus(scenario, build=not args.no_build)
+        with Master(scenario, args.backend) as master:
+            result = master.run(args.run_index, sinks)
+    except FmuNotAvailable as error:
+        return _fail(str(error))
+    except InstanceFailure as error:
+        return _fail(f"instance {error.instance} failed at instantiation: {error.message}", 1)
+    paths = write_results(result, out_dir)
+    table = estimates(result)
+    if table:
+        print(estimates_markdown(table))
+    print(f"wrote {', '.join(sorted(p.name for p in paths.values()))} to {out_dir}/")
+    simulated = result.time[-1] - result.time[0] if len(result.time) else 0.0
+    print(f"simulated {simulated:g} s in {result.wall_time:.2f} s wall time "
+          f"({args.backend} backend; {time.perf_counter() - started:.2f} s with setup and files)")
+    if not result.ok:
+        return _fail(str(result.failure), 1)
+    return 0
+
+
+def build_parser(rerun: bool = True) -> argparse.ArgumentParser:
+    """The ``ginscal`` argument parser with every available command (``rerun``: the --rerun-* options)."""
+    parser = argparse.ArgumentParser(
+        prog="ginscal", description="System-level calibration of a gimballed INS by co-simulation.")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+
+    run = sub.add_parser("run", help="run a scenario once and write its result files",
+                         description="Run a scenario once; write signals.parquet, "
+                                     "scenario.resolved.yaml, summary.json (and estimates.*).")
+    run.add_argument("scenario", metavar="SCENARIO.yaml")
+    run.add_argument("-o", "--output", metavar="OUTDIR", help="output folder (default: out/<scenario name>)")
+    run.add_argument("--backend", choices=("fmu", "direct"), default="fmu",
+                     help="fmu: the built FMUs through fmpy (default); direct: the model classes in-process")
+    run.add_argument("--run-index", type=int, default=0, metavar="K",
+                     help="which draw of the scenario's random parameters (default 0)")
+    run.add_argument("--no-build", action="store_true",
+                     help="refuse missing or out-of-date built-in FMUs instead of building them")
+    run.set_defaults(handler=cmd_run)
+    if rerun and _resolve("ginscal.orchestrator.rerun_sink:add_rerun_arguments") is not None:
+        _resolve("ginscal.orchestrator.rerun_sink:add_rerun_arguments")(run)
+
+    validate = sub.add_parser("validate", help="check a scenario file", description="Validate a scenario file.")
+    validate.add_argument("scenario", metavar="SCENARIO.yaml")
+    validate.set_defaults(handler=cmd_validate)
+
+    for name, (target, help_) in PASSTHROUGH.items():
+        sub.add_parser(name, help=help_, add_help=False)
+    for name, target in COMMANDS.items():
+        configure = _resolve(target)
+        if configure is not None:
+            summary = (sys.modules[configure.__module__].__doc__ or "").strip().split("\n")[0]
+            configure(sub.add_parser(name, help=summary))
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``ginscal``; returns the exit status."""
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv and argv[0] in PASSTHROUGH:
+        main_ = _resolve(PASSTHROUGH[argv[0]][0])
+        if main_ is None:
+            return _fail(f"the {argv[0]} command is not available")
+        return main_(argv[1:])
+    parser = build_parser(rerun=any(a.startswith("--rerun") or a in ("-h", "--help") for a in argv))
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exit_:  # argparse: --help (0) or a usage error (2), already printed
+        return int(exit_.code or 0)
+    return args.handler(args)

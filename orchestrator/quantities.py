@@ -1,0 +1,135 @@
+"""Unit-bearing values in scenario files: ``-1500 ft/s``, ``0.01 deg/h``, ``5000 s``.
+
+A value is either a number, taken as SI (or dimensionless), or a string
+``"<number> <unit>"`` whose unit is a key of
+:data:`ginscal.components.units.DISPLAY_UNITS`. The unit's SI dimension must
+equal the declared unit of the variable it is written to (DESIGN.md §2:
+SI inside the code).
+
+Conversion is decimal-exact: the number as written is multiplied by the
+shortest decimal form of the unit's factor and rounded once to the nearest
+double, so ``-1500 ft/s`` is exactly ``-457.2`` m/s (a binary product
+``-1500 * 0.3048`` would give ``-457.20000000000005``).
+"""
+from __future__ import annotations
+
+import decimal
+import math
+from decimal import Decimal
+from numbers import Integral, Real
+
+from ..components.units import DISPLAY_UNITS, SI_UNITS, SIUnit
+
+INT32_RANGE = (-2**31, 2**31 - 1)
+"""Range of an FMI 2.0 Integer (C ``int``)."""
+
+_CONTEXT = decimal.Context(prec=60)
+
+
+class QuantityError(ValueError):
+    """A value that cannot be used for a variable; the message is one line."""
+
+
+def dimension_of(unit: str) -> SIUnit | None:
+    """The SI dimension of a unit name (SI or display unit), or None if unknown."""
+    if unit in SI_UNITS:
+        return SI_UNITS[unit]
+    if unit in DISPLAY_UNITS:
+        return SI_UNITS[DISPLAY_UNITS[unit].si]
+    return None
+
+
+def same_dimension(unit_a: str, unit_b: str) -> bool:
+    """True if both units are known and have the same SI dimension."""
+    a, b = dimension_of(unit_a), dimension_of(unit_b)
+    return a is not None and a == b
+
+
+def _factor(unit: str) -> Decimal:
+    return Decimal(repr(DISPLAY_UNITS[unit].factor))
+
+
+def parse_number_with_unit(text: str) -> tuple[Decimal, str | None]:
+    """Split ``"<number> [unit]"`` into the decimal number and the unit (or None)."""
+    number, _, unit = text.strip().partition(" ")
+    try:
+        value = Decimal(number)
+    except decimal.InvalidOperation:
+        raise QuantityError(f"{text!r} is not '<number> <unit>'") from None
+    if not value.is_finite():
+        raise QuantityError(f"{text!r} is not finite")
+    unit = unit.strip() or None
+    if unit is not None and unit not in DISPLAY_UNITS:
+        raise QuantityError(f"unknown unit {unit!r} in {text!r} (known: {', '.join(DISPLAY_UNITS)})")
+    return value, unit
+
+
+def to_si(number: Decimal | float, unit: str) -> float:
+    """``number`` in ``unit`` as the nearest double in SI (decimal-exact product)."""
+    return float(_CONTEXT.multiply(Decimal(number), _factor(unit)))
+
+
+def parse_quantity(value, unit: str, type: str = "Real") -> float | int:
+    """A scenario value for a variable declared in SI ``unit``, in SI.
+
+    Parameters
+    ----------
+    value : int, float or str
+        A number (SI) or ``"<number> <display unit>"``. A string holding only a
+        number is a number (YAML reads ``1e-3`` as a string).
+    unit : str
+        The variable's declared SI unit.
+    type : "Real" or "Integer"
+        Integer variables take integers only (no bool, float or unit).
+
+    Raises
+    ------
+    QuantityError
+        Wrong type, non-finite number, unknown unit or a unit of another dimension.
+    """
+    if type == "Integer":
+        if isinstance(value, bool) or not isinstance(value, Integral):
+            raise QuantityError(f"expected an integer, got {value!r}")
+        if not INT32_RANGE[0] <= value <= INT32_RANGE[1]:
+            raise QuantityError(f"{value} is outside the 32-bit integer range")
+        return int(value)
+    if isinstance(value, bool) or not isinstance(value, (Real, str)):
+        raise QuantityError(f"expected a number or '<number> <unit>', got {value!r}")
+    if isinstance(value, Real):
+        if not math.isfinite(value):
+            raise QuantityError(f"{value!r} is not finite")
+        return float(value)
+    number, given = parse_number_with_unit(value)
+    if given is None:
+        return float(number)
+    if not same_dimension(given, unit):
+        raise QuantityError(f"unit {given!r} converts to {DISPLAY_UNITS[given].si!r}, "
+                            f"but the variable is in {unit!r}")
+    result = to_si(number, given)
+    if not math.isfinite(result):
+        raise QuantityError(f"{value!r} overflows")
+    return result
+
+
+def from_si(value: float, unit: str) -> float:
+    """An SI value expressed in ``unit`` (binary division; for display only)."""
+    return value / DISPLAY_UNITS[unit].factor
+
+
+def format_quantity(value: float, unit: str) -> str:
+    """``value`` [SI] as ``"<number> <unit>"`` with the fewest digits that round-trip.
+
+    :func:`parse_quantity` of the result gives back exactly ``value``; 17
+    significant digits always suffice (relative error 5e-17 < half an ulp).
+    """
+    if not math.isfinite(value):
+        raise QuantityError(f"{value!r} is not finite")
+    if value == 0.0:
+        return f"{'-' if math.copysign(1.0, value) < 0 else ''}0 {unit}"
+    exact = _CONTEXT.divide(Decimal(value), _factor(unit))
+    for digits in range(1, 18):
+        rounded = decimal.Context(prec=digits).plus(exact)
+        text = format(rounded, "f" if -6 <= rounded.adjusted() < 17 else "g")
+        if to_si(Decimal(text), unit) == value:
+            break
+    return f"{text} {unit}"

@@ -1,0 +1,169 @@
+"""Rerun recording of a Monte Carlo batch: every run's estimation error, RMS and mean σ.
+
+One recording per batch (DESIGN.md §6). For each filter case and estimated
+parameter, the view ``/mc/<case>/<parameter>`` shows
+
+- ``/mc/<case>/<parameter>/run-XXXXX``: x̂ − x of run XXXXX over time (thin grey
+  lines; the first ``max_runs`` runs added);
+- ``/mc/<case>/<parameter>/rms``: the Monte Carlo RMS of x̂ − x over time;
+- ``/mc/<case>/<parameter>/mean_sigma``: ± the mean filter σ over time,
+
+all in the parameter's display unit (deg/h, deg/h/g, ug, ppm for the sensor
+errors). ``<case>`` is ``case<k>`` for an integer case k, else the key given.
+
+Usage (the Monte Carlo driver)::
+
+    rec = McRecorder(RerunOptions(save=Path("mc.rrd")), max_runs=20)
+    for result in results:          # in any order
+        rec.add_run(result.run_index, time, errors, sigmas)
+    rec.finish(rms, mean_sigma)     # or finish() to use the runs added
+
+``errors[case][parameter]`` and ``sigmas[case][parameter]`` are (n,) arrays
+in SI on the ``time`` grid (n,) [s]; ``rms`` and ``mean_sigma`` likewise.
+"""
+from __future__ import annotations
+
+from typing import Callable, Mapping
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+
+from ginscal.orchestrator import rerun_views as views
+from ginscal.orchestrator.rerun_sink import (RerunOptions, _stderr, close_recording, open_recording,
+                                             scalar_column, serve_forever, time_column)
+
+Curves = Mapping[object, Mapping[str, np.ndarray]]
+"""case -> parameter -> (n,) values [SI]."""
+
+RUN_COLOR = (140, 140, 140)
+RMS_COLOR = (255, 140, 30)
+SIGMA_COLOR = (60, 150, 230)
+
+
+def case_part(case) -> str:
+    """The entity path part of a filter case: ``case<k>`` for an integer k."""
+    if isinstance(case, (int, np.integer)) and not isinstance(case, bool):
+        return f"case{int(case)}"
+    return views.part(str(case))
+
+
+def parameter_unit(parameter: str) -> str:
+    """Display unit of the estimation error of ``parameter`` (that of the filter's ``est_``)."""
+    return views.declared_display_unit(views.FILTER_MODEL, f"est_{parameter}", "1")
+
+
+def mc_blueprint(curves: Curves) -> rrb.Blueprint:
+    """One tab per case, one plot per parameter (its runs, RMS and ± mean σ)."""
+    tabs = []
+    for case, per in curves.items():
+        plots = [rrb.TimeSeriesView(origin=f"/mc/{case_part(case)}/{p}",
+                                    name=f"{p} error [{parameter_unit(p)}]", axis_x=views.whole_run_axis(),
+                                    plot_legend=rrb.PlotLegend(visible=False)) for p in per]
+        tabs.append(rrb.Grid(*plots, name=case_part(case), grid_columns=4))
+    return rrb.Blueprint(rrb.Tabs(*tabs), rrb.TimePanel(timeline=views.TIMELINE, state="collapsed", play_state="following"),
+                         rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"))
+
+
+class McRecorder:
+    """Streams a Monte Carlo batch to Rerun (see the module docstring).
+
+    Parameters
+    ----------
+    options : where the recording goes (file, viewer, server).
+    max_runs : how many runs get their own line (the first added); all runs
+        count in the RMS and mean σ that :meth:`finish` computes when not given them.
+    name : recording name.
+    """
+
+    def __init__(self, options: RerunOptions, max_runs: int = 20, name: str = "Monte Carlo",
+                 announce: Callable[[str], None] = _stderr):
+        self.options = options.validate()
+        self.max_runs = int(max_runs)
+        self.name = name
+        self.announce = announce
+        self.rec: rr.RecordingStream | None = None
+        self.lined = 0
+        self.count = 0
+        self._time: np.ndarray | None = None
+        self._sq: dict = {}
+        self._sigma: dict = {}
+
+    def _open(self, curves: Curves) -> None:
+        if self.rec is None:
+            self.rec = open_recording(self.options, self.name, mc_blueprint(curves), self.announce)
+            for case, per in curves.items():
+                for p in per:
+                    base = f"/mc/{case_part(case)}/{p}"
+                    self.rec.log(f"{base}/rms", rr.SeriesLines(colors=[RMS_COLOR], widths=[2.5],
+                                                               names=["RMS"]), static=True)
+                    self.rec.log(f"{base}/mean_sigma", rr.SeriesLines(
+                        colors=[SIGMA_COLOR] * 2, widths=[2.0] * 2,
+                        names=["+ mean σ", "− mean σ"]), static=True)
+
+    def add_run(self, run_index: int, time: np.ndarray, errors: Curves, sigmas: Curves | None = None) -> bool:
+        """Add one run: x̂ − x (and the filter σ) of every case and parameter, (n,) SI.
+
+        Returns whether the run got its own lines (the first ``max_runs`` do).
+        """
+        time = np.asarray(time, dtype=float)
+        if self._time is None:
+            self._time = time
+        elif time.shape != self._time.shape or not np.array_equal(time, self._time):
+            raise ValueError(f"run {run_index}: time grid differs from the first run's "
+                             f"({time.size} vs {self._time.size} points)")
+        self._open(errors)
+        self.count += 1
+        for case, per in errors.items():
+            for p, e in per.items():
+                e = np.asarray(e, dtype=float)
+                self._sq[case, p] = self._sq.get((case, p), 0.0) + e * e
+                if sigmas is not None and p in sigmas.get(case, {}):
+                    self._sigma[case, p] = self._sigma.get((case, p), 0.0) + np.asarray(sigmas[case][p], float)
+        if self.lined >= self.max_runs:
+            return False
+        self.lined += 1
+        index = [time_column(time)]
+        for case, per in errors.items():
+            for p, e in per.items():
+                path = f"/mc/{case_part(case)}/{p}/run-{int(run_index):05d}"
+                self.rec.log(path, rr.SeriesLines(colors=[RUN_COLOR], widths=[0.8], names=[f"run {run_index}"]),
+                             static=True)
+                self.rec.send_columns(path, indexes=index,
+                                      columns=[scalar_column(views.to_display(e, parameter_unit(p)))])
+        return True
+
+    def finish(self, rms: Curves | None = None, mean_sigma: Curves | None = None,
+               time: np.ndarray | None = None) -> None:
+        """Log the RMS and mean σ curves (computed over the runs added when not given) and close."""
+        time = self._time if time is None else np.asarray(time, dtype=float)
+        if time is None:
+            raise ValueError("McRecorder.finish needs the time grid when no run was added")
+        if rms is None:
+            rms = self._nested({k: np.sqrt(v / self.count) for k, v in self._sq.items()})
+        if mean_sigma is None:
+            mean_sigma = self._nested({k: v / self.count for k, v in self._sigma.items()})
+        self._open(rms or mean_sigma)
+        index = [time_column(time)]
+        for case, per in rms.items():
+            for p, r in per.items():
+                self.rec.send_columns(f"/mc/{case_part(case)}/{p}/rms", indexes=index,
+                                      columns=[scalar_column(views.to_display(r, parameter_unit(p)))])
+        for case, per in mean_sigma.items():
+            for p, s in per.items():
+                s = views.to_display(s, parameter_unit(p))
+                self.rec.send_columns(f"/mc/{case_part(case)}/{p}/mean_sigma", indexes=index,
+                                      columns=[scalar_column(np.column_stack([s, -s]))])
+        close_recording(self.rec, keep_serving=self.options.serve)
+
+    def serve_forever(self) -> None:
+        """Keep the servers of ``--rerun-serve`` up until Ctrl-C."""
+        if self.rec is not None and self.options.serve:
+            serve_forever(self.rec, self.announce)
+
+    @staticmethod
+    def _nested(flat: dict) -> dict:
+        out: dict = {}
+        for (case, p), v in flat.items():
+            out.setdefault(case, {})[p] = v
+        return out

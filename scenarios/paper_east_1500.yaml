@@ -1,0 +1,80 @@
+# The paper's test (DESIGN.md §1): a gimballed INS at rest at 36.4 N 127.4 E,
+# aligned, gets a -1500 ft/s error written into its east velocity at t = 0.
+# Its 11 sensor errors are random constants drawn from Table 1 of the paper
+# (1 sigma below) with the quantization-noise seed, one draw per run index
+# (`ginscal run --run-index K`). An error-free true model runs alongside, and
+# three calibration filters (cases 1, 2, 3) estimate the sensor errors from
+# GINS - true, each fed by the same GINS/true pair (Jacobi coupling, 1 s).
+name: paper_east_1500
+description: Paper test - 36.4 N 127.4 E, -1500 ft/s east injected, Table 1 sensor errors, filter cases 1-3, 5000 s at 1 s
+
+time:
+  start: 0 s
+  stop: 5000 s
+  step: 1 s
+
+# Set on every instance that declares a parameter of that name (the site also
+# tells each filter where it is).
+parameters:
+  latitude0: 36.4 deg
+  longitude0: 127.4 deg
+  height0: 0 m
+  v0_north: 0 ft/s
+  v0_east: -1500 ft/s
+
+instances:
+  gins:
+    model: GinsPlatform
+    parameters:
+      velocity_quantum: 0.15 ft/s
+  truth:
+    model: TrueModel
+  case1:
+    model: CalibrationFilter
+    parameters: {case: 1}
+  case2:
+    model: CalibrationFilter
+    parameters: {case: 2}
+  case3:
+    model: CalibrationFilter
+    parameters: {case: 3}
+
+connections:
+  - from: gins
+    to: [case1, case2, case3]
+    variables:
+      latitude: gins_latitude
+      longitude: gins_longitude
+      v_north: gins_v_north
+      v_east: gins_v_east
+  - from: truth
+    to: [case1, case2, case3]
+    variables:
+      latitude: ref_latitude
+      longitude: ref_longitude
+      v_north: ref_v_north
+      v_east: ref_v_east
+      q0: ref_q0
+      q1: ref_q1
+      q2: ref_q2
+      q3: ref_q3
+      f_x: ref_f_x
+      f_y: ref_f_y
+      f_z: ref_f_z
+
+# Table 1 of the paper, 1 sigma (mean 0); drawn per run index from the seed.
+random:
+  seed: 20240613
+  normal:
+    gins.gyro_bias_x: 0.01 deg/h
+    gins.gyro_bias_y: 0.01 deg/h
+    gins.gyro_bias_z: 0.1 deg/h
+    gins.mass_unbalance_ix: 0.2 deg/h/g
+    gins.mass_unbalance_sx: 0.2 deg/h/g
+    gins.mass_unbalance_iy: 0.2 deg/h/g
+    gins.mass_unbalance_sy: 0.2 deg/h/g
+    gins.accel_bias_x: 100 ug
+    gins.accel_bias_y: 100 ug
+    gins.accel_scale_x: 300 ppm
+    gins.accel_scale_y: 300 ppm
+  seeds: [gins.seed]

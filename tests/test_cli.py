@@ -1,0 +1,111 @@
+"""The ``ginscal`` command end to end, in child processes (``python -m ginscal``)."""
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from ginscal.components import MODELS
+from ginscal.orchestrator.results import RESOLVED, SIGNALS, SUMMARY, read_signals
+
+ROOT = Path(__file__).resolve().parent.parent
+TRUE_MODEL = ROOT / "scenarios" / "paper_true_model.yaml"
+
+
+def ginscal(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "ginscal", *map(str, args)], capture_output=True, text=True,
+                          cwd=cwd, timeout=300)
+
+
+def test_run_writes_the_three_files(built_fmus, tmp_path):
+    out = tmp_path / "tmp"
+    child = ginscal("run", TRUE_MODEL, "-o", out)
+    assert child.returncode == 0, child.stderr
+    assert "Traceback" not in child.stderr
+    assert f"to {out}/" in child.stdout and "wall time" in child.stdout
+    signals = read_signals(out / SIGNALS)
+    declared = [f"{i}.{v.name}" for i, m in (("truth", "TrueModel"), ("gins", "GinsPlatform"))
+                for v in MODELS[m].of_causality("output")]
+    assert signals.columns == tuple(declared)
+    assert signals.units == tuple(v.unit for m in ("TrueModel", "GinsPlatform")
+                                  for v in MODELS[m].of_causality("output"))
+    assert signals.values.shape == (5001, len(declared)) and np.array_equal(signals.time, np.arange(5001.0))
+    assert np.isfinite(signals.values).all()
+    summary = json.loads((out / SUMMARY).read_text())
+    assert (summary["scenario"], summary["backend"], summary["status"], summary["steps"]) == \
+        ("paper_true_model", "fmu", "ok", 5000)
+    assert summary["wall_time_s"] > 0
+    resolved = yaml.safe_load((out / RESOLVED).read_text())
+    assert resolved["instances"]["gins"]["parameters"]["v0_east"] == "-457.2 m/s"
+
+
+@pytest.mark.parametrize("case, field", [
+    ("unknown_key", "instances.gins.modle"),
+    ("wrong_dimension", "parameters.v0_east"),
+    ("bad_time", "time"),
+])
+def test_invalid_scenario_exits_2_with_one_line(case, field, tmp_path):
+    data = yaml.safe_load(TRUE_MODEL.read_text())
+    if case == "unknown_key":
+        data["instances"]["gins"]["modle"] = "x"
+    elif case == "wrong_dimension":
+        data["parameters"]["v0_east"] = "-1500 ft"
+    else:
+        data["time"]["stop"] = "10.5 s"
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(yaml.safe_dump(data))
+    for command in ("run", "validate"):
+        child = ginscal(command, bad, cwd=tmp_path)
+        assert child.returncode == 2
+        assert "Traceback" not in child.stderr
+        lines = child.stderr.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith(f"ginscal: error: {bad}: {field}: "), child.stderr
+    assert not (tmp_path / "out").exists()
+
+
+def test_validate_accepts_a_valid_file():
+    child = ginscal("validate", TRUE_MODEL)
+    assert child.returncode == 0 and "valid: paper_true_model, 2 instances" in child.stdout
+
+
+@pytest.mark.parametrize("backend", ["fmu", "direct"])
+def test_failed_run_exits_1_naming_instance_time_and_reason(backend, built_fmus, tmp_path):
+    data = yaml.safe_load(TRUE_MODEL.read_text())
+    data["instances"]["gins"]["parameters"]["max_step"] = "0 s"  # the model refuses it
+    data["time"]["stop"] = "20 s"
+    bad = tmp_path / "fails.yaml"
+    bad.write_text(yaml.safe_dump(data))
+    child = ginscal("run", bad, "-o", tmp_path / "out", "--backend", backend)
+    assert child.returncode == 1, child.stderr
+    assert "Traceback" not in child.stderr
+    errors = [line for line in child.stderr.splitlines() if line.startswith("ginscal: error:")]
+    assert len(errors) == 1
+    assert errors[0].startswith("ginscal: error: instance gins failed at t = 0 s: ")
+    assert "max_step must be > 0" in errors[0]
+    summary = json.loads((tmp_path / "out" / SUMMARY).read_text())
+    assert summary["status"].startswith("failed: ") and summary["failure"]["instance"] == "gins"
+
+
+def test_run_index_changes_the_draws(tmp_path):
+    data = yaml.safe_load(TRUE_MODEL.read_text())
+    data["time"]["stop"] = "10 s"
+    data["random"] = {"seed": 1, "normal": {"gins.accel_bias_x": "100 ug"}, "seeds": ["gins.seed"]}
+    path = tmp_path / "drawn.yaml"
+    path.write_text(yaml.safe_dump(data))
+    drawn = []
+    for k in (0, 1, 0):
+        child = ginscal("run", path, "-o", tmp_path / f"k{k}", "--backend", "direct", "--run-index", k)
+        assert child.returncode == 0, child.stderr
+        drawn.append(json.loads((tmp_path / f"k{k}" / SUMMARY).read_text())["drawn"])
+    assert drawn[0] == drawn[2] != drawn[1]
+    assert set(drawn[0]) == {"gins.accel_bias_x", "gins.seed"}
+
+
+def test_usage_errors_exit_2_and_build_fmus_is_passed_through():
+    child = ginscal("frobnicate")
+    assert child.returncode == 2 and "Traceback" not in child.stderr
+    child = ginscal("build-fmus", "--help")
+    assert child.returncode == 0 and "ginscal build-fmus" in child.stdout

@@ -1,0 +1,38 @@
+"""Monte Carlo statistics (orchestrator/mc_metrics.py)."""
+import numpy as np
+import pytest
+
+from ginscal.orchestrator import mc_metrics
+
+
+def test_nees_interval_covers_a_consistent_filter_95_percent_of_the_time():
+    rng = np.random.default_rng(0)
+    runs, batches, sigma = 100, 4000, 2.5
+    errors = rng.normal(0.0, sigma, size=(batches, runs))
+    nees = np.mean((errors / sigma) ** 2, axis=1)
+    lo, hi = mc_metrics.nees_bounds(runs)
+    coverage = np.mean((nees >= lo) & (nees <= hi))
+    # binomial standard error of a 95 % coverage over 4000 batches ≈ 0.0034
+    assert abs(coverage - 0.95) < 4 * np.sqrt(0.95 * 0.05 / batches)
+    assert lo < 1.0 < hi
+
+
+def test_summary_of_an_overconfident_filter():
+    rng = np.random.default_rng(1)
+    truth_sigma = np.array([1.0, 10.0, 0.1])
+    errors = rng.normal(0.0, truth_sigma, size=(400, 3))
+    reported = np.broadcast_to(truth_sigma / 2, errors.shape)   # claims half the true spread
+    s = mc_metrics.summarize_errors(errors, reported, prior_sigma=truth_sigma * 4)
+    # NEES of a filter that halves its σ ≈ 4; the χ² standard error at 400 runs ≈ 4·sqrt(2/400)
+    np.testing.assert_allclose(s.nees, 4.0, atol=4 * 4 * np.sqrt(2 / 400))
+    assert not s.consistent.any()
+    np.testing.assert_allclose(s.rms_error, np.sqrt(np.mean(errors ** 2, axis=0)))
+    np.testing.assert_allclose(s.rms_over_prior, s.rms_error / (truth_sigma * 4))
+    np.testing.assert_allclose(s.sigma_over_prior, 0.125)
+
+
+def test_summary_rejects_mismatched_shapes():
+    with pytest.raises(ValueError, match="shapes"):
+        mc_metrics.summarize_errors(np.zeros((3, 2)), np.ones((3, 2)), np.ones(3))
+    with pytest.raises(ValueError, match="at least one run"):
+        mc_metrics.nees_bounds(0)

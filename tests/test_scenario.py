@@ -1,0 +1,296 @@
+"""Scenario files: valid ones load, each malformed one is one error naming its field.
+
+Also the unit-bearing values (:mod:`ginscal.orchestrator.quantities`) and the
+seeded draws (:mod:`ginscal.orchestrator.draws`, DESIGN.md §6).
+"""
+import copy
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from scipy import stats
+
+from ginscal.components import MODELS
+from ginscal.components.sensors import SENSOR_ERROR_NAMES, TABLE1_SIGMA
+from ginscal.components.units import DISPLAY_UNITS, FOOT
+from ginscal.orchestrator.draws import SEED_BOUND, RandomSpec, draw_parameters
+from ginscal.orchestrator.quantities import QuantityError, format_quantity, parse_quantity
+from ginscal.orchestrator.scenario import ScenarioError, load_scenario, scenario_from_dict
+
+SCENARIOS = Path(__file__).resolve().parent.parent / "scenarios"
+needs_filter = pytest.mark.skipif("CalibrationFilter" not in MODELS, reason="components/filters.py missing")
+
+BASE = {
+    "name": "small",
+    "time": {"start": "0 s", "stop": "10 s", "step": "1 s"},
+    "parameters": {"latitude0": "36.4 deg", "v0_east": "-1500 ft/s"},
+    "instances": {
+        "gins": {"model": "GinsPlatform", "parameters": {"seed": 3, "gyro_bias_x": "0.01 deg/h"}},
+        "truth": {"model": "TrueModel"},
+        "kf": {"model": "CalibrationFilter", "parameters": {"case": 2}},
+    },
+    "connections": [
+        "gins.latitude -> kf.gins_latitude",
+        {"from": "truth", "to": "kf", "variables": {"latitude": "ref_latitude", "v_east": "ref_v_east"}},
+    ],
+    "random": {"seed": 5, "normal": {"gins.accel_bias_x": "100 ug"}, "seeds": ["gins.seed"]},
+}
+"""A small valid scenario; each malformed case below changes one thing."""
+
+
+def changed(path, value):
+    """BASE with the item at ``path`` (keys / list indices) set to ``value`` (or deleted: ...)."""
+    data = copy.deepcopy(BASE)
+    node = data
+    for key in path[:-1]:
+        node = node[key]
+    if value is ...:
+        del node[path[-1]]
+    else:
+        node[path[-1]] = value
+    return data
+
+
+MALFORMED = [
+    # (what, data, field path in the message, words of the message)
+    ("unknown top-level key", changed(("nme",), "x"), "nme", "unknown key"),
+    ("unknown instance key", changed(("instances", "gins", "modle"), "x"), "instances.gins.modle", "unknown key"),
+    ("unknown time key", changed(("time", "end"), "5 s"), "time.end", "unknown key"),
+    ("missing field", changed(("time",), ...), "time", "required"),
+    ("missing time step", changed(("time", "step"), ...), "time.step", "required"),
+    ("missing group variables", changed(("connections", 1, "variables"), ...), "connections[1].variables",
+     "required"),
+    ("wrong type: name", changed(("name",), 5), "name", "string"),
+    ("wrong type: parameters", changed(("instances", "gins", "parameters"), [1, 2]), "instances.gins.parameters",
+     "dictionary"),
+    ("wrong type: random seed", changed(("random", "seed"), "x"), "random.seed", "integer"),
+    ("bad name", changed(("name",), "a b"), "name", "pattern"),
+    ("bad instance name", changed(("instances", "1gins"), {"model": "TrueModel"}), "instances.1gins", "must match"),
+    ("model and fmu", changed(("instances", "truth", "fmu"), "x.fmu"), "instances.truth", "exactly one"),
+    ("unknown model", changed(("instances", "truth", "model"), "TruModel"), "instances.truth.model",
+     "unknown model"),
+    ("missing FMU file", changed(("instances", "truth"), {"fmu": "nowhere.fmu"}), "instances.truth.fmu",
+     "no FMU file"),
+    ("unknown unit", changed(("parameters", "v0_east"), "-1500 ft/sec"), "parameters.v0_east", "unknown unit"),
+    ("wrong dimension", changed(("instances", "gins", "parameters", "v0_east"), "-1500 ft"),
+     "instances.gins.parameters.v0_east", "'ft' converts to 'm', but the variable is in 'm/s'"),
+    ("not a quantity", changed(("parameters", "latitude0"), "north"), "parameters.latitude0", "not '<number>"),
+    ("bool for a Real", changed(("parameters", "latitude0"), True), "parameters.latitude0", "expected a number"),
+    ("non-finite", changed(("parameters", "latitude0"), math.inf), "parameters.latitude0", "not finite"),
+    ("non-finite string", changed(("parameters", "latitude0"), "nan deg"), "parameters.latitude0", "not finite"),
+    ("float for an Integer", changed(("instances", "gins", "parameters", "seed"), 1.0),
+     "instances.gins.parameters.seed", "integer"),
+    ("bool for an Integer", changed(("instances", "kf", "parameters", "case"), True),
+     "instances.kf.parameters.case", "integer"),
+    ("unit on an Integer", changed(("instances", "gins", "parameters", "seed"), "3 1"),
+     "instances.gins.parameters.seed", "integer"),
+    ("unknown global parameter", changed(("parameters", "latitude"), "1 deg"), "parameters.latitude",
+     "no instance declares"),
+    ("unknown instance parameter", changed(("instances", "truth", "parameters"), {"seed": 1}),
+     "instances.truth.parameters.seed", "has no parameter"),
+    ("output set as parameter", changed(("instances", "gins", "parameters", "tilt"), 0.1),
+     "instances.gins.parameters.tilt", "is an output, not a parameter"),
+    ("connection syntax", changed(("connections", 0), "gins.latitude => kf.gins_latitude"), "connections[0]",
+     "is not 'instance.output -> instance.input'"),
+    ("connection item type", changed(("connections", 0), 5), "connections[0]", "string or a mapping"),
+    ("missing source instance", changed(("connections", 0), "gns.latitude -> kf.gins_latitude"),
+     "connections[0]", "no instance 'gns'"),
+    ("missing target instance", changed(("connections", 1, "to"), ["kf", "kf2"]),
+     "connections[1].variables.latitude", "no instance 'kf2'"),
+    ("missing output", changed(("connections", 0), "gins.latitud -> kf.gins_latitude"), "connections[0]",
+     "has no output 'latitud'"),
+    ("missing input", changed(("connections", 1, "variables", "v_east"), "ref_v_est"),
+     "connections[1].variables.v_east", "has no input 'ref_v_est'"),
+    ("input as source", changed(("connections", 0), "kf.gins_latitude -> gins.latitude"), "connections[0]",
+     "is an input, not an output"),
+    ("output as target", changed(("connections", 0), "gins.latitude -> truth.latitude"), "connections[0]",
+     "is an output, not an input"),
+    ("parameter as target", changed(("connections", 0), "gins.latitude -> kf.latitude0"), "connections[0]",
+     "is a parameter, not an input"),
+    ("two connections into one input", changed(("connections", 1, "variables", "latitude"), "gins_latitude"),
+     "connections[1].variables.latitude", "already connected"),
+    ("connection of another dimension", changed(("connections", 0), "gins.v_north -> kf.gins_latitude"),
+     "connections[0]", "connects 'm/s' to 'rad'"),
+    ("bad time: stop before start", changed(("time", "stop"), "-1 s"), "time", "must be after start"),
+    ("bad time: zero step", changed(("time", "step"), "0 s"), "time", "step must be > 0"),
+    ("bad time: fractional steps", changed(("time", "stop"), "10.5 s"), "time", "whole number of steps"),
+    ("bad time: unit", changed(("time", "stop"), "10 m"), "time.stop", "converts to 'm', but the variable is in 's'"),
+    ("random: unknown parameter", changed(("random", "normal", "gins.gyro_bias_q"), "1 deg/h"),
+     "random.normal.gins.gyro_bias_q", "has no parameter"),
+    ("random: not instance.parameter", changed(("random", "normal", "gyro_bias_x"), "1 deg/h"),
+     "random.normal.gyro_bias_x", "not 'instance.parameter'"),
+    ("random: negative sigma", changed(("random", "normal", "gins.accel_bias_x"), "-1 ug"),
+     "random.normal.gins.accel_bias_x", ">= 0"),
+    ("random: Integer drawn normal", changed(("random", "normal", "gins.seed"), 1), "random.normal.gins.seed",
+     "under 'seeds'"),
+    ("random: Real drawn as seed", changed(("random", "seeds"), ["gins.latitude0"]), "random.seeds[0]",
+     "not an Integer parameter"),
+    ("random: negative base seed", changed(("random", "seed"), -1), "random.seed", "greater than or equal"),
+]
+
+
+@needs_filter
+@pytest.mark.parametrize("what, data, field, words", MALFORMED, ids=[m[0] for m in MALFORMED])
+def test_malformed_scenario_is_one_error_naming_the_field(what, data, field, words):
+    with pytest.raises(ScenarioError) as info:
+        scenario_from_dict(data, source="bad.yaml")
+    message = str(info.value)
+    assert "\n" not in message
+    assert message.startswith(f"bad.yaml: {field}: "), message
+    assert words in message, message
+
+
+@needs_filter
+def test_base_scenario_resolves_globals_overrides_and_connections():
+    s = scenario_from_dict(BASE, source="base.yaml")
+    assert s.n_steps == 10 and (s.start, s.stop, s.step) == (0.0, 10.0, 1.0)
+    # a global parameter reaches every instance that declares it, the filter included
+    assert s.instances["kf"].parameters["latitude0"] == s.instances["truth"].parameters["latitude0"] \
+        == parse_quantity("36.4 deg", "rad")
+    assert "v0_east" not in s.instances["kf"].parameters  # the filter declares no v0_east
+    assert s.instances["gins"].parameters["gyro_bias_x"] == parse_quantity("0.01 deg/h", "rad/s")
+    assert [str(c) for c in s.connections] == [
+        "gins.latitude -> kf.gins_latitude", "truth.latitude -> kf.ref_latitude", "truth.v_east -> kf.ref_v_east"]
+    resolved = s.resolved_parameters(0)
+    assert set(resolved["truth"]) == {v.name for v in MODELS["TrueModel"].of_causality("parameter")}
+    drawn = s.drawn(0)
+    assert resolved["gins"]["seed"] == drawn["gins", "seed"] != 3  # the draw goes on top
+    assert resolved["gins"]["accel_bias_x"] == drawn["gins", "accel_bias_x"] != 0.0
+
+
+def test_instance_value_overrides_the_global_one():
+    data = {"name": "o", "time": {"start": 0, "stop": 1, "step": 1},
+            "parameters": {"v0_east": "-1500 ft/s"},
+            "instances": {"a": {"model": "TrueModel", "parameters": {"v0_east": "-1000 ft/s"}},
+                          "b": {"model": "TrueModel"}}}
+    s = scenario_from_dict(data)
+    assert s.instances["a"].parameters["v0_east"] == -304.8
+    assert s.instances["b"].parameters["v0_east"] == -457.2
+
+
+def test_yaml_merge_keys_and_numeric_strings(tmp_path):
+    path = tmp_path / "m.yaml"
+    path.write_text("""
+name: merged
+time: {start: 0 s, stop: 2 s, step: 1 s}
+parameters: &site {latitude0: 36.4 deg, longitude0: 127.4 deg}
+instances:
+  truth: {model: TrueModel, parameters: {<<: *site, height0: 1e3}}
+""")
+    s = load_scenario(path)
+    assert s.instances["truth"].parameters["height0"] == 1000.0  # YAML 1.1 reads 1e3 as a string
+    assert s.instances["truth"].parameters["longitude0"] == parse_quantity("127.4 deg", "rad")
+
+
+def test_invalid_yaml_names_the_line(tmp_path):
+    path = tmp_path / "broken.yaml"
+    path.write_text("name: x\ntime: {start: 0 s\n")
+    with pytest.raises(ScenarioError, match=r"broken\.yaml: line \d+, column \d+: invalid YAML") as info:
+        load_scenario(path)
+    assert "\n" not in str(info.value)
+    path.write_text("- a list\n")
+    with pytest.raises(ScenarioError, match=r"broken\.yaml: \(top level\): expected a mapping"):
+        load_scenario(path)
+
+
+@pytest.mark.parametrize("name", ["paper_true_model", pytest.param("paper_east_1500", marks=needs_filter)])
+def test_shipped_scenarios_load(name):
+    s = load_scenario(SCENARIOS / f"{name}.yaml")
+    assert s.name == name and s.n_steps == 5000 and s.step == 1.0
+    assert s.instances["gins"].parameters["v0_east"] == -457.2
+    assert s.instances["truth"].parameters["latitude0"] == parse_quantity("36.4 deg", "rad")
+
+
+@needs_filter
+def test_paper_scenario_draws_table1_and_wires_three_cases():
+    s = load_scenario(SCENARIOS / "paper_east_1500.yaml")
+    sigma = dict(s.random.normal)
+    assert list(sigma) == [("gins", n) for n in SENSOR_ERROR_NAMES]
+    for name in SENSOR_ERROR_NAMES:  # Table 1, to the last bit of its decimal form
+        assert sigma["gins", name] == pytest.approx(getattr(TABLE1_SIGMA, name), rel=1e-15)
+    assert s.random.seeds == (("gins", "seed"),)
+    assert {n: spec.parameters.get("case") for n, spec in s.instances.items() if spec.model == "CalibrationFilter"} \
+        == {"case1": 1, "case2": 2, "case3": 3}
+    for case in ("case1", "case2", "case3"):
+        feeds = {(c.source, c.output, c.input) for c in s.connections if c.target == case}
+        expected = {("gins", v, f"gins_{v}") for v in ("latitude", "longitude", "v_north", "v_east")}
+        expected |= {("truth", v, f"ref_{v}") for v in ("latitude", "longitude", "v_north", "v_east",
+                                                      "q0", "q1", "q2", "q3", "f_x", "f_y", "f_z")}
+        assert feeds == expected
+
+
+# --------------------------------------------------------------------------- units
+
+def test_injected_velocity_is_exact():
+    assert parse_quantity("-1500 ft/s", "m/s") == -457.2
+    assert parse_quantity("-1500 ft/s", "m/s") != -1500 * FOOT  # the binary product is one ulp off
+
+
+@pytest.mark.parametrize("unit", list(DISPLAY_UNITS))
+def test_every_display_unit_round_trips(unit):
+    si = DISPLAY_UNITS[unit].si
+    rng = np.random.default_rng(abs(hash(unit)) % 2**32)
+    values = rng.standard_normal(200) * 10.0 ** rng.integers(-12, 8, 200)
+    for value in [0.0, -0.0, 1.0, *values]:
+        text = format_quantity(float(value), unit)
+        assert text.endswith(f" {unit}")
+        assert parse_quantity(text, si) == value
+        assert math.copysign(1, parse_quantity(text, si)) == math.copysign(1, value)
+    # a value written in the unit reads back as written
+    assert format_quantity(parse_quantity(f"0.01 {unit}", si), unit) == f"0.01 {unit}"
+    assert parse_quantity(f"2 {unit}", si) == pytest.approx(2 * DISPLAY_UNITS[unit].factor, rel=1e-16)
+
+
+def test_quantity_refusals():
+    with pytest.raises(QuantityError, match="unknown unit"):
+        parse_quantity("1 furlong", "m")
+    with pytest.raises(QuantityError, match="'deg/h' converts to 'rad/s'"):
+        parse_quantity("1 deg/h", "rad")
+    with pytest.raises(QuantityError, match="32-bit"):
+        parse_quantity(2**31, "1", "Integer")
+    assert parse_quantity("1e-3", "m") == 0.001 and parse_quantity(7, "1", "Integer") == 7
+
+
+# --------------------------------------------------------------------------- draws
+
+SPEC = RandomSpec(20240613, tuple((("gins", n), getattr(TABLE1_SIGMA, n)) for n in SENSOR_ERROR_NAMES),
+                  (("gins", "seed"), ("other", "seed")))
+
+
+@pytest.mark.parametrize("k", [0, 1, 7, 99])
+def test_run_draws_do_not_depend_on_the_number_of_runs(k):
+    drawn = draw_parameters(SPEC, k)
+    for n in (k + 1, k + 5, 1000):
+        rng = np.random.default_rng(np.random.SeedSequence(SPEC.seed).spawn(n)[k])
+        normal = rng.standard_normal(len(SPEC.normal)) * SPEC.sigmas
+        seeds = rng.integers(0, 2**31 - 1, len(SPEC.seeds))
+        assert list(drawn.values()) == [*normal.tolist(), *seeds.tolist()]
+    assert list(drawn) == [key for key, _ in SPEC.normal] + list(SPEC.seeds)
+    assert draw_parameters(SPEC, k) == drawn
+    assert draw_parameters(SPEC, k + 1) != drawn
+
+
+def test_draw_statistics_match_the_configured_sigma():
+    """Σx²/σ² over n runs is χ²(n) per parameter (known zero mean); the mean is N(0, σ²/n).
+
+    Two-sided bounds at a total false-alarm probability of 1e-4 over the 11
+    parameters (Bonferroni); the draws are deterministic, the bound is what
+    a correct sampler meets.
+    """
+    n = 4000
+    draws = np.array([[draw_parameters(SPEC, k)["gins", name] for name in SENSOR_ERROR_NAMES] for k in range(n)])
+    seeds = np.array([[draw_parameters(SPEC, k)[key] for key in SPEC.seeds] for k in range(200)])
+    alpha = 1e-4 / (2 * len(SENSOR_ERROR_NAMES))
+    low, high = stats.chi2.ppf([alpha / 2, 1 - alpha / 2], n)
+    z = stats.norm.ppf(1 - alpha / 2)
+    chi2 = (draws ** 2).sum(axis=0) / SPEC.sigmas ** 2
+    assert np.all((low < chi2) & (chi2 < high)), chi2 / n
+    assert np.all(np.abs(draws.mean(axis=0)) < z * SPEC.sigmas / np.sqrt(n))
+    assert seeds.min() >= 0 and seeds.max() < SEED_BOUND and len(np.unique(seeds)) == seeds.size
+
+
+def test_negative_run_index_is_refused():
+    with pytest.raises(ValueError, match="run index"):
+        draw_parameters(SPEC, -1)

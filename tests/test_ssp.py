@@ -1,0 +1,136 @@
+"""SSP 1.0 export: schema validity, structure and the parameter set read back."""
+import contextlib
+import io
+import zipfile
+from pathlib import Path
+
+import pytest
+from fmpy.ssp.ssd import read_ssd as fmpy_read_ssd
+from lxml import etree
+
+from ginscal.fmus import native
+from ginscal.orchestrator import ssp
+from ginscal.orchestrator.cli import main as cli_main
+from ginscal.orchestrator.scenario import load_scenario
+
+ROOT = Path(__file__).resolve().parents[1]
+PAPER = ROOT / "scenarios" / "paper_east_1500.yaml"
+RUN = 3
+
+
+@pytest.fixture(scope="module")
+def scenario(built_fmus):
+    return load_scenario(PAPER).with_time(stop=20.0)
+
+
+@pytest.fixture(scope="module")
+def archives(scenario, tmp_path_factory):
+    """The scenario exported as written and as Monte Carlo run RUN."""
+    root = tmp_path_factory.mktemp("ssp")
+    return {None: ssp.export_ssp(scenario, root / "nominal.ssp"),
+            RUN: ssp.export_ssp(scenario, root / f"run{RUN}.ssp", run_index=RUN)}
+
+
+def components(path):
+    return {c.get("name"): c for c in ssp.read_ssd(path).iter(f"{{{ssp.SSD}}}Component")}
+
+
+def test_archives_validate_against_the_ssp_schemas(archives):
+    for path in archives.values():
+        ssp.validate_ssp(path)  # raises on any problem
+        system = fmpy_read_ssd(str(path), validate=True).system  # fmpy's reader, its own schema check
+        assert len(system.elements) == 5
+
+
+def test_the_validator_rejects_a_broken_archive(archives, tmp_path):
+    broken = tmp_path / "broken.ssp"
+    with zipfile.ZipFile(archives[None]) as src, zipfile.ZipFile(broken, "w") as dst:
+        for item in src.infolist():
+            data = src.read(item)
+            if item.filename == ssp.SSD_NAME:
+                data = data.replace(b'kind="output"', b'kind="sideways"', 1)
+            dst.writestr(item, data)
+    with pytest.raises(ssp.SspError, match="sideways"):
+        ssp.validate_ssp(broken)
+
+
+def test_every_connector_is_declared(scenario, archives):
+    found = components(archives[None])
+    assert list(found) == list(scenario.instances)
+    for name, spec in scenario.instances.items():
+        connectors = found[name].find(f"{{{ssp.SSD}}}Connectors")
+        declared = [(c.get("name"), c.get("kind"), etree.QName(c[0]).localname, c[0].get("unit"))
+                    for c in connectors]
+        assert declared == [(v.name, v.causality, v.type, v.unit if v.type == "Real" else None)
+                            for v in spec.interface.variables]
+
+
+def test_connections_round_trip(scenario, archives):
+    found = [(c.get("startElement"), c.get("startConnector"), c.get("endElement"), c.get("endConnector"))
+             for c in ssp.read_ssd(archives[None]).iter(f"{{{ssp.SSD}}}Connection")]
+    assert found == [(c.source, c.output, c.target, c.input) for c in scenario.connections]
+    assert len(found) == 45
+
+
+def test_default_experiment(scenario, archives):
+    experiment = ssp.read_ssd(archives[None]).find(f"{{{ssp.SSD}}}DefaultExperiment")
+    assert float(experiment.get("startTime")) == scenario.start
+    assert float(experiment.get("stopTime")) == scenario.stop
+    step = experiment.find(f".//{{{ssp.OSP}}}FixedStepAlgorithm")
+    assert float(step.get("baseStepSize")) == scenario.step
+
+
+def flat(values):
+    return {(i, p): v for i, params in values.items() for p, v in params.items()}
+
+
+def test_one_parameter_set_holds_every_parameter(scenario, archives):
+    sets = ssp.read_parameter_sets(archives[None])
+    assert list(sets) == [scenario.name]
+    expected = flat(ssp.parameter_values(scenario))
+    assert sets[scenario.name] == expected  # exact: SI values written with repr()
+    assert len(expected) == sum(len(s.interface.of_causality("parameter")) for s in scenario.instances.values())
+    assert isinstance(sets[scenario.name][("gins", "seed")], int)
+    assert sets[scenario.name][("gins", "v0_east")] == -457.2  # -1500 ft/s, decimal-exact
+
+
+def test_run_k_exports_that_runs_draws(scenario, archives):
+    name = ssp.parameter_set_name(scenario, RUN)
+    values = ssp.read_parameter_sets(archives[RUN])[name]
+    assert values == flat(scenario.resolved_parameters(RUN))
+    drawn = scenario.drawn(RUN)
+    assert len(drawn) == 12
+    nominal = ssp.read_parameter_sets(archives[None])[scenario.name]
+    for key, value in drawn.items():
+        assert values[key] == value != nominal[key]
+    assert {k: v for k, v in values.items() if k not in drawn} == {k: v for k, v in nominal.items() if k not in drawn}
+
+
+def test_fmus_are_in_the_archive_with_the_loader(archives, tmp_path):
+    with zipfile.ZipFile(archives[None]) as z:
+        fmus = sorted(n for n in z.namelist() if n.endswith(".fmu"))
+        assert fmus == ["resources/CalibrationFilter.fmu", "resources/GinsPlatform.fmu", "resources/TrueModel.fmu"]
+        for name in fmus:
+            (tmp_path / Path(name).name).write_bytes(z.read(name))
+            assert native.has_loader(tmp_path / Path(name).name), name
+
+
+def test_export_ssp_command(tmp_path, built_fmus):
+    short = tmp_path / "short.yaml"
+    short.write_text(PAPER.read_text().replace("stop: 5000 s", "stop: 12 s"))
+    out = tmp_path / "system.ssp"
+    text = io.StringIO()
+    with contextlib.redirect_stdout(text):
+        assert cli_main(["export-ssp", str(short), "-o", str(out), "--run", "1"]) == 0
+    assert "paper_east_1500_run1" in text.getvalue() and out.is_file()
+    ssp.validate_ssp(out)
+    assert float(ssp.read_ssd(out).find(f"{{{ssp.SSD}}}DefaultExperiment").get("stopTime")) == 12.0
+
+
+def test_export_ssp_command_refuses_a_bad_scenario(tmp_path, capsys):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(PAPER.read_text().replace("model: TrueModel", "model: NoSuchModel"))
+    assert ssp.main([str(bad), "-o", str(tmp_path / "x.ssp")]) == 2
+    err = capsys.readouterr().err
+    assert "NoSuchModel" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "x.ssp").exists()
