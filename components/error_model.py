@@ -59,6 +59,17 @@ def state_names(case: int) -> tuple[str, ...]:
     return nav_names(case) + SENSOR_ERROR_NAMES
 
 
+def vector_groups(case: int) -> np.ndarray:
+    """Group number of each state, states of one vector quantity sharing one, shape (N,).
+
+    Position (δL, δl), velocity (δV_N, δV_E), attitude (ε or δq); each sensor
+    error alone. Used to scale the covariance for its health check
+    (:func:`ginscal.components.kalman.check_covariance`).
+    """
+    n = len(nav_names(case))
+    return np.array([0, 0, 1, 1] + [2] * (n - 4) + list(range(3, 3 + N_SENSOR)))
+
+
 class Reference(NamedTuple):
     """The true-model quantities at one instant that the error model needs (Python floats).
 
@@ -230,8 +241,8 @@ def tilt_coupling(q, g: float) -> tuple:
 
 
 def _half_u(q) -> list:
-    """½ U(q) as nested lists (:func:`ginscal.components.transform.quat_rate_matrix`)."""
-    return (0.5 * quat_rate_matrix(q)).tolist()
+    """½ U(q) = U(q/2) as nested lists (U of :func:`ginscal.components.transform.quat_rate_matrix` is linear)."""
+    return quat_rate_matrix([0.5 * v for v in q]).tolist()
 
 
 def system_matrix_quaternion(F: np.ndarray, ref: Reference) -> np.ndarray:
@@ -291,9 +302,10 @@ def add_second_order_jacobian(A: np.ndarray, x: np.ndarray, ref: Reference, dw=N
     w = rate_error(x, ref) if dw is None else dw
     dc = ref.dc_dlat * dlat + ref.dc_dve * dve
     row_n, row_e = tilt_coupling(dq, ref.g)
-    A[2, 0:8] += (-ref.dc_dlat * dve, 0.0, 0.0, -dc - ref.dc_dve * dve, *row_n)
-    A[3, 0:8] += (ref.dc_dlat * dvn, 0.0, dc, ref.dc_dve * dvn, *row_e)
-    A[4:8] += rate_error_rows(_half_u(dq), ref, quaternion_kinematics_matrix(w, (0.0, 0.0, 0.0)))
+    zero = (0.0,) * (A.shape[1] - 8)
+    A[2:8] += np.array([(-ref.dc_dlat * dve, 0.0, 0.0, -dc - ref.dc_dve * dve, *row_n, *zero),
+                        (ref.dc_dlat * dvn, 0.0, dc, ref.dc_dve * dvn, *row_e, *zero),
+                        *rate_error_rows(_half_u(dq), ref, quaternion_kinematics_matrix(w, (0.0, 0.0, 0.0)))])
     return A
 
 

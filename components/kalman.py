@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 from functools import lru_cache
+from typing import NamedTuple
 
 import numpy as np
 from scipy.linalg.blas import dgemm, dgemv
@@ -34,17 +35,27 @@ SERIES_TOLERANCE = 1e-15
 MAX_SERIES_ARGUMENT = 0.5
 """Largest RATE_BOUND·h handled by the truncated series."""
 PSD_TOLERANCE = 1e-3
-"""Most negative eigenvalue allowed for the correlation matrix of P.
+"""Most negative eigenvalue allowed for the scaled covariance D⁻¹ P D⁻¹ (see :func:`check_covariance`).
 
-P is singular by construction (see :func:`check_covariance`), so round-off
-makes some of its eigenvalues slightly negative; on the paper's test the
-correlation matrix's smallest eigenvalue stays above −2e-6 over 5000 s
-(Joseph form). A filter gone wrong gives O(0.1 … 1).
+P is singular by construction, so round-off makes some of its eigenvalues
+slightly negative: on the paper's test (5000 s, cases 1–3, both
+linearizations, four Table 1 draws and each sensor error alone) the smallest
+is −3e-7. A filter gone wrong gives O(0.1 … 1).
 """
+SYMMETRY_TOLERANCE = 1e-8
+"""Largest asymmetry of the scaled covariance D⁻¹ P D⁻¹ before symmetrization."""
 
 
 class FilterHealthError(ValueError):
     """The filter's numbers went bad; the message names the quantity."""
+
+
+@lru_cache(maxsize=None)
+def _shift(n: int, tolerance: float) -> np.ndarray:
+    """tolerance · I (n × n), read-only."""
+    shift = tolerance * np.eye(n)
+    shift.flags.writeable = False
+    return shift
 
 
 @lru_cache(maxsize=None)
@@ -179,7 +190,7 @@ def joseph_update(x: np.ndarray, p: np.ndarray, z: np.ndarray, r: np.ndarray):
     k = kt.T
     i_kh = _eye(size).copy()
     i_kh[:, :m] -= k
-    p_new = dgemm(1.0, i_kh @ p, i_kh, 1.0, (k * r.diagonal()) @ kt, trans_b=True)
+    p_new = dgemm(1.0, i_kh @ p, i_kh, 1.0, k @ (r @ kt), trans_b=True)
     return x + k @ nu, p_new, nu, float(nu @ dpotrs(chol, nu, lower=1)[0])
 
 
@@ -196,37 +207,76 @@ def check_finite(a: np.ndarray, name: str) -> None:
         raise FilterHealthError(f"{name} is not finite ({what})")
 
 
-def check_covariance(p: np.ndarray, name: str = "P", names=None) -> None:
-    """Check that P is finite and positive semi-definite to round-off.
+class StateGroups(NamedTuple):
+    """Groups of consecutive states that form one vector quantity (see :func:`state_groups`)."""
+
+    starts: np.ndarray
+    """First state of each group."""
+    index: np.ndarray
+    """Group of each state."""
+
+
+def state_groups(index) -> StateGroups:
+    """The :class:`StateGroups` of a per-state group number (non-decreasing, consecutive groups)."""
+    index = np.asarray(index)
+    return StateGroups(np.flatnonzero(np.diff(index, prepend=index[0] - 1)), np.searchsorted(np.unique(index), index))
+
+
+def covariance_scale(p: np.ndarray, groups: StateGroups | None = None) -> np.ndarray:
+    """The variances that P is measured against in :func:`check_covariance`, shape (N,).
+
+    diag(P), except that the states of a group (one vector quantity, e.g. the
+    four δq components) all get the largest variance of their group
+    (``groups`` None: each state alone).
+    """
+    d = p.diagonal()
+    if groups is None:
+        return d.copy()
+    return np.maximum.reduceat(d, groups.starts)[groups.index]
+
+
+def check_covariance(p: np.ndarray, name: str = "P", names=None, groups: StateGroups | None = None) -> None:
+    """Check that P is finite, symmetric and positive semi-definite to round-off.
+
+    Works on C = D⁻¹ P D⁻¹, D² = :func:`covariance_scale` (P's entries span many
+    decades in SI units): |C − Cᵀ| ≤ :data:`SYMMETRY_TOLERANCE` (the caller
+    symmetrizes P afterwards), no variance is negative, and
+    C + :data:`PSD_TOLERANCE`·I has a Cholesky factor.
 
     Semi-definite, not definite: P is singular by construction — the
     navigation errors start known (P0 = 0 there) and are driven only by the
     noise-free constant sensor errors, and in cases 2/3 the component of δq
-    along q_T never gets variance at first order. The test is therefore that
-    P + :data:`PSD_TOLERANCE`·diag(P) has a Cholesky factor, i.e. that the
-    correlation matrix C_ij = P_ij / sqrt(P_ii P_jj) has no eigenvalue below
-    −PSD_TOLERANCE (diagonal scaling does not change whether Cholesky
-    succeeds; P's entries span many decades in SI units). Symmetry is not
-    tested here: the filter symmetrizes P after every step.
+    along q_T never gets variance at first order. That component is mostly
+    δq0, whose own variance is tiny while the platform is near level, so the
+    δq states are scaled together (``groups``); scaled by its own variance,
+    round-off in it reaches −1e-2. A NaN fails the symmetry test (the message
+    then says "not finite").
 
     Raises
     ------
     FilterHealthError
         Naming the quantity (``name``, and the state from ``names`` where one is at fault).
     """
-    check_finite(p, f"covariance {name}")
-    shifted = p.copy()
+    label = (lambda i: names[i]) if names is not None else (lambda i: f"state {i}")
     d = p.diagonal()
-    shifted.flat[::p.shape[0] + 1] = d * (1.0 + PSD_TOLERANCE) + 1e-300
-    if dpotrf(shifted, lower=1, clean=0, overwrite_a=1)[1] != 0:
-        label = (lambda i: names[i]) if names is not None else (lambda i: f"state {i}")
-        if d.min() < 0.0:
-            i = int(d.argmin())
-            raise FilterHealthError(f"covariance {name} has a negative variance {d[i]:.3g} of {label(i)}")
-        inv_s = np.maximum(d, 1e-300) ** -0.5
+    if d.min() < 0.0:
+        i = int(d.argmin())
+        raise FilterHealthError(f"covariance {name} has a negative variance {d[i]:.3g} of {label(i)}")
+    inv_s = (covariance_scale(p, groups) + 1e-300) ** -0.5
+    c = p * inv_s
+    c *= inv_s[:, None]
+    asym = np.abs(c - c.T)
+    worst = asym.max()
+    if not worst <= SYMMETRY_TOLERANCE:
+        check_finite(p, f"covariance {name}")
+        i, j = np.unravel_index(int(asym.argmax()), asym.shape)
+        raise FilterHealthError(f"covariance {name} is not symmetric: scaled asymmetry "
+                                f"{worst:.3g} between {label(i)} and {label(j)}")
+    c += _shift(c.shape[0], PSD_TOLERANCE)
+    if dpotrf(c, lower=1, clean=0, overwrite_a=1)[1] != 0:
         w, v = np.linalg.eigh(0.5 * (p + p.T) * inv_s * inv_s[:, None])
         i = int(np.abs(v[:, 0]).argmax())
-        raise FilterHealthError(f"covariance {name} is not positive semi-definite: its correlation matrix "
+        raise FilterHealthError(f"covariance {name} is not positive semi-definite: its scaled matrix "
                                 f"has eigenvalue {w[0]:.3g} (direction mostly {label(i)})")
 
 

@@ -26,7 +26,7 @@ import pythonfmu
 from pythonfmu.builder import FmuBuilder
 
 from .. import components
-from . import __version__
+from . import __version__, native
 from .slave import BUILD_INFO
 
 HERE = Path(__file__).parent
@@ -76,7 +76,8 @@ def bundle_hash() -> str:
 
 def source_hash(name: str) -> str:
     """Content hash of everything the FMU ``name`` is built from (this build step included)."""
-    return _digest(_bundled_files(name), bundle_hash(), (HERE / "build.py").read_text(encoding="utf-8"))
+    return _digest(_bundled_files(name), bundle_hash(), (HERE / "build.py").read_text(encoding="utf-8"),
+                   native.loader_digest(), json.dumps(native.python_environment(), sort_keys=True))
 
 
 def _package_init() -> str:
@@ -155,6 +156,11 @@ def build_fmu(name: str, dest: Path | None = None) -> Path:
             with _isolated_imports(stage):
                 FmuBuilder.build_FMU(stage / f"{SLAVE_SCRIPTS[name]}.py", dest=partial,
                                      project_files=[stage / PACKAGE, stage / BUILD_INFO], **BUILD_OPTIONS)
+            try:  # hosts without Python of their own need the native loader (docs/hosts.md)
+                native.install_loader(partial)
+            except native.NativeLoaderError as exc:
+                warnings.warn(f"{name}: FMU built without the native loader, so it needs a Python "
+                              f"host or `ginscal host-env` ({exc})", stacklevel=2)
             os.replace(partial, target)
         finally:
             partial.unlink(missing_ok=True)

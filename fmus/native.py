@@ -11,6 +11,12 @@ loads and starts that Python itself (no ``LD_PRELOAD``, ``PYTHONHOME`` or
 ``PYTHONPATH`` needed); in a Python host it only forwards. The environment
 variables ``GINSCAL_LIBPYTHON`` (a libpython3.X.so.1.0) and
 ``GINSCAL_PYTHON`` (a python executable, venv or not) override the recording.
+
+In every host the loader also guards against two pythonfmu 0.7.0 crashes: it
+never calls an instance again after it returned fmi2Fatal, and it releases
+pythonfmu's interpreter guard before that library's own exit-time clean-up
+writes into the freed guard (heap corruption at process exit, seen under
+valgrind in fmpy too). See docs/hosts.md.
 """
 from __future__ import annotations
 
@@ -175,6 +181,12 @@ def _renamed(info: zipfile.ZipInfo, name: str) -> zipfile.ZipInfo:
     return copy
 
 
+def is_pythonfmu(fmu_path: str | Path) -> bool:
+    """Whether ``fmu_path`` was built by pythonfmu (it has ``resources/slavemodule.txt``)."""
+    with zipfile.ZipFile(fmu_path) as fmu:
+        return "resources/slavemodule.txt" in fmu.namelist()
+
+
 def has_loader(fmu_path: str | Path) -> bool:
     """Whether ``fmu_path`` carries the loader (and its kept original)."""
     with zipfile.ZipFile(fmu_path) as fmu:
@@ -210,8 +222,9 @@ def install_loader(fmu_path: str | Path, required_modules: Iterable[str] = DEFAU
             ident = model_identifier(src)
             binary, original = f"{PLATFORM_DIR}/{ident}.so", f"{PLATFORM_DIR}/{ident}{ORIGINAL_SUFFIX}"
             names = src.namelist()
-            if binary not in names:
-                raise NativeLoaderError(f"{fmu_path} has no {binary}: not a Linux pythonfmu FMU")
+            if binary not in names or "resources/slavemodule.txt" not in names:
+                raise NativeLoaderError(f"{fmu_path} is not a Linux pythonfmu FMU (no {binary} "
+                                        f"or no resources/slavemodule.txt)")
             replaced = {binary, original, f"resources/{CONFIG_NAME}"}
             for info in src.infolist():
                 if info.filename not in replaced:

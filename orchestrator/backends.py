@@ -18,9 +18,21 @@ now at t + h, written into the same vector), then ``terminate()``;
   class in-process: same floats in, same floats out.
 
 A model exception or an FMU status above warning raises
-:class:`InstanceFailure`. An FMU that returned fmi2Fatal is never called
-again (pythonfmu can segfault): it is neither terminated nor freed, and
-``reset()`` replaces it by a new instantiation.
+:class:`InstanceFailure`. What an instance receives after a failure follows
+FMI 2.0 (§2.1.3, the state machine of §4.2.4):
+
+- fmi2Discard or fmi2Error: nothing but ``fmi2Reset`` (the next run) or
+  ``fmi2FreeInstance`` (close); it is not terminated.
+- fmi2Fatal (pythonfmu returns it for every Python exception, and calling
+  such an instance again can segfault): nothing at all. It is abandoned —
+  neither terminated nor freed, its callbacks kept alive for the life of
+  the process — and ``reset()`` replaces it by a new instantiation. Other
+  instances, of the same FMU included, go on being terminated and freed:
+  the standard would forbid that too, but a pythonfmu FMU's instances are
+  independent Python objects and a process-wide stop would lose every other
+  run of a Monte Carlo worker.
+- fmi2Instantiate failing, or the FMU's library failing to load: an
+  :class:`InstanceFailure` (fatal), never a crash.
 """
 from __future__ import annotations
 
@@ -140,7 +152,10 @@ class DirectInstance(Instance):
 
     def set_inputs(self):
         if self.inputs:
-            self.model.set_inputs(dict(zip(self.inputs, self.current.take(self.sources).tolist())))
+            try:
+                self.model.set_inputs(dict(zip(self.inputs, self.current.take(self.sources).tolist())))
+            except Exception as error:
+                raise self._failure("set_inputs", error) from error
 
     def do_step(self, t, h):
         try:
@@ -195,6 +210,8 @@ def extracted(path: Path) -> str:
 
 _LISTENERS: dict[int, "FmuInstance"] = {}
 """componentEnvironment id → instance whose FMU log it receives."""
+_ABANDONED: list[tuple] = []
+"""(slave, callbacks) of every instance that returned fmi2Fatal: never called, never freed."""
 
 
 def _log_message(environment, instance_name, status, category, message) -> None:
@@ -249,8 +266,13 @@ class FmuInstance(Instance):
         from fmpy.logging import addLoggerProxy
 
         fmu = self.fmu_interface
-        self.slave = FMU2Slave(guid=fmu.guid, unzipDirectory=self.unzip_dir,
-                               modelIdentifier=fmu.identifier, instanceName=self.name)
+        try:  # loads the FMU's shared library
+            self.slave = FMU2Slave(guid=fmu.guid, unzipDirectory=self.unzip_dir,
+                                   modelIdentifier=fmu.identifier, instanceName=self.name)
+        except Exception as error:
+            self.state = "closed"
+            raise InstanceFailure(self.name, f"cannot load {fmu.fmu.name}: "
+                                  f"{' '.join(str(error).split())}", True) from None
         callbacks = fmi2CallbackFunctions()
         self._logger = fmi2CallbackLoggerTYPE(_log_message)
         callbacks.logger = self._logger
@@ -260,10 +282,12 @@ class FmuInstance(Instance):
         callbacks.componentEnvironment = self._environment
         addLoggerProxy(ctypes.byref(callbacks))
         _LISTENERS[self._environment] = self
+        self._callbacks = callbacks
         try:
             self.slave.instantiate(callbacks=callbacks, loggingOn=True)
         except Exception as error:
-            self.state = "fatal"
+            self.state = "closed"  # no instance: nothing to call or free
+            _LISTENERS.pop(self._environment, None)
             raise InstanceFailure(self.name, self._message("fmi2Instantiate failed", error), True) from None
         self._c = self.slave.component
         self._f = {name: CFUNCTYPE(*signature)((name, self.slave.dll))
@@ -293,9 +317,18 @@ class FmuInstance(Instance):
             self.events.append((self.name, "warning", f"{function} returned warning"))
             return
         label = STATUS_LABELS[status] if 0 <= status < len(STATUS_LABELS) else f"status {status}"
-        self.state = "fatal" if status >= 4 or status < 0 else "error"
+        if status >= 4 or status < 0:  # fatal, pending (never asked for) or garbage: never call it again
+            self._abandon()
+        else:
+            self.state = "error"
         raise InstanceFailure(self.name, self._message(f"{function} returned {label}"),
                               fatal=self.state == "fatal")
+
+    def _abandon(self) -> None:
+        """Never call this instance again; keep what the FMU may still point to alive."""
+        self.state = "fatal"
+        _ABANDONED.append((self.slave, self._callbacks, self._logger))
+        _LISTENERS.pop(self._environment, None)
 
     def _call(self, function: str, *args) -> None:
         status = self._f[function](self._c, *args)
@@ -346,8 +379,7 @@ class FmuInstance(Instance):
 
     def reset(self):
         """Back to the instantiated state: fmi2Reset, or a new instance after a fatal error."""
-        if self.state == "fatal":  # never call it again; leave it allocated
-            _LISTENERS.pop(self._environment, None)
+        if self.state in ("fatal", "closed"):  # never call a fatal one again; it stays allocated
             self._instantiate()
             return
         if self.state != "instantiated":
@@ -355,7 +387,7 @@ class FmuInstance(Instance):
             self.state = "instantiated"
 
     def close(self):
-        _LISTENERS.pop(self._environment, None)
+        _LISTENERS.pop(getattr(self, "_environment", None), None)
         if self.state in ("fatal", "closed"):
             return
         self.state = "closed"

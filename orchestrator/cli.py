@@ -6,9 +6,23 @@
     ginscal validate SCENARIO.yaml
     ginscal build-fmus [-o DIR] [--force] [NAMES...]
 
-Exit status: 0 success, 1 a run that failed (one line on stderr: which
-instance failed at which time and why), 2 an invalid scenario or command
-line (one line on stderr, never a traceback).
+Exit status (docs/guarantees.md): 0 success; 1 a run that failed (one
+line on stderr: which instance failed at which time and why; the result
+files are written and say so) or result files that could not be written;
+2 an invalid scenario, command line, output folder, or FMUs that are not
+built (one line on stderr); 3 an internal error, i.e. a bug (one line; set
+``GINSCAL_TRACEBACK=1`` to see the traceback); 128 + N a run stopped by
+signal N (130: Ctrl-C, 143: SIGTERM) — the run stops at the next
+communication point and its files are written, marked failed; a second
+signal ends the command at once. Never a traceback otherwise. Warnings
+(an unconnected FMU input, an FMU's warning, a Python ``RuntimeWarning``)
+are one line each, ``ginscal: warning: ...``.
+
+Result files are written into a hidden staging folder inside OUTDIR and
+moved into place one by one, ``summary.json`` last (and removed first):
+every file in OUTDIR is whole, and when ``summary.json`` is there every
+result file next to it belongs to the run it describes (files of an earlier
+run that this run does not write are removed).
 
 Built-in FMUs: on the FMU backend ``ginscal run`` first (re)builds the FMUs
 of the scenario's built-in models that are missing or were built from other
@@ -32,9 +46,15 @@ are in :data:`PASSTHROUGH`: ``name -> "module:main"``, called as ``main(argv)``.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
+import os
+import shutil
+import signal
 import sys
+import tempfile
 import time
+import warnings
 from pathlib import Path
 
 PASSTHROUGH = {
@@ -67,6 +87,15 @@ def _fail(message: str, status: int = 2) -> int:
     return status
 
 
+def _warn(message: str) -> None:
+    print(f"ginscal: warning: {' '.join(str(message).split())}", file=sys.stderr)
+
+
+def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    """``warnings.showwarning`` for the command: one line, no source line."""
+    _warn(f"{category.__name__}: {message} ({Path(filename).name}:{lineno})")
+
+
 def cmd_validate(args) -> int:
     from .scenario import ScenarioError, load_scenario
 
@@ -74,6 +103,8 @@ def cmd_validate(args) -> int:
         s = load_scenario(args.scenario)
     except ScenarioError as error:
         return _fail(str(error))
+    for warning in s.warnings:
+        _warn(warning)
     random = f", {len(s.random.normal) + len(s.random.seeds)} drawn parameters" if s.random else ""
     print(f"{args.scenario}: valid: {s.name}, {len(s.instances)} instances, "
           f"{len(s.connections)} connections, {s.n_steps} steps of {s.step:g} s{random}")
@@ -102,10 +133,71 @@ def _rerun_sinks(args) -> list:
     return sinks_from_args(args, "run")
 
 
+def _output_problem(out_dir: Path) -> str | None:
+    """Why results cannot be written to ``out_dir`` (checked before a run), or None."""
+    existing = out_dir
+    while not existing.exists() and existing != existing.parent:
+        existing = existing.parent
+    if not existing.is_dir():
+        return f"cannot write results to {out_dir}: {existing} is not a folder"
+    if not os.access(existing, os.W_OK | os.X_OK):
+        return f"cannot write results to {out_dir}: {existing} is not writable"
+    return None
+
+
+def write_run_files(result, out_dir: Path) -> dict[str, Path]:
+    """Write a run's files into ``out_dir`` so that no reader ever sees a half-written set.
+
+    :func:`~ginscal.orchestrator.results.write_results` writes them into a
+    hidden staging folder in ``out_dir``; ``summary.json`` is removed, result
+    files of an earlier run that this one does not write are removed, the
+    new files are moved in (``os.replace``: each appears whole), and
+    ``summary.json`` comes last. Returns name → path.
+    """
+    from .results import ESTIMATES_CSV, ESTIMATES_MD, RESOLVED, SIGNALS, SUMMARY, write_results
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    stage = Path(tempfile.mkdtemp(prefix=".ginscal-partial-", dir=out_dir))
+    try:
+        staged = write_results(result, stage)
+        (out_dir / SUMMARY).unlink(missing_ok=True)
+        for name in (SIGNALS, RESOLVED, ESTIMATES_CSV, ESTIMATES_MD):
+            if name not in staged:
+                (out_dir / name).unlink(missing_ok=True)
+        for name in sorted(staged, key=lambda n: n == SUMMARY):
+            os.replace(staged[name], out_dir / name)
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)
+    result.out_dir = out_dir
+    return {name: out_dir / name for name in staged}
+
+
+@contextlib.contextmanager
+def _stop_on_signals(master):
+    """SIGINT/SIGTERM ask ``master`` to stop at its next communication point; a second one ends at once.
+
+    Yields a list that holds the first signal's number once one arrived.
+    """
+    received: list[int] = []
+
+    def handler(signum, frame):
+        if received:
+            raise KeyboardInterrupt
+        received.append(signum)
+        master.request_stop()
+
+    previous = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield received
+    finally:
+        for sig, old in previous.items():
+            signal.signal(sig, old)
+
+
 def cmd_run(args) -> int:
     from .backends import FmuNotAvailable, InstanceFailure
     from .master import Master
-    from .results import estimates, estimates_markdown, write_results
+    from .results import estimates, estimates_markdown
     from .scenario import ScenarioError, load_scenario
     from .sinks import ProgressSink
 
@@ -113,6 +205,8 @@ def cmd_run(args) -> int:
         scenario = load_scenario(args.scenario)
     except ScenarioError as error:
         return _fail(str(error))
+    for warning in scenario.warnings:
+        _warn(warning)
     if args.run_index < 0:
         return _fail(f"--run-index must be >= 0, got {args.run_index}")
     fmu_instances = [n for n, spec in scenario.instances.items() if spec.interface.fmu is not None]
@@ -120,6 +214,9 @@ def cmd_run(args) -> int:
         return _fail(f"{scenario.source}: instances.{fmu_instances[0]}.fmu: "
                      f"the direct backend runs built-in models only")
     out_dir = Path(args.output) if args.output else Path("out") / scenario.name
+    problem = _output_problem(out_dir)
+    if problem:
+        return _fail(problem)
     started = time.perf_counter()
     try:
         sinks = [ProgressSink(sys.stderr), *_rerun_sinks(args)]
@@ -128,13 +225,16 @@ def cmd_run(args) -> int:
     try:
         if args.backend == "fmu":
             _ensure_fmus(scenario, build=not args.no_build)
-        with Master(scenario, args.backend) as master:
+        with Master(scenario, args.backend) as master, _stop_on_signals(master) as signals:
             result = master.run(args.run_index, sinks)
     except FmuNotAvailable as error:
         return _fail(str(error))
     except InstanceFailure as error:
         return _fail(f"instance {error.instance} failed at instantiation: {error.message}", 1)
-    paths = write_results(result, out_dir)
+    try:
+        paths = write_run_files(result, out_dir)
+    except OSError as error:
+        return _fail(f"cannot write results to {out_dir}: {error.strerror or error}", 1)
     table = estimates(result)
     if table:
         print(estimates_markdown(table))
@@ -143,7 +243,7 @@ def cmd_run(args) -> int:
     print(f"simulated {simulated:g} s in {result.wall_time:.2f} s wall time "
           f"({args.backend} backend; {time.perf_counter() - started:.2f} s with setup and files)")
     if not result.ok:
-        return _fail(str(result.failure), 1)
+        return _fail(str(result.failure), 128 + signals[0] if signals else 1)
     return 0
 
 
@@ -184,8 +284,22 @@ def build_parser(rerun: bool = True) -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of ``ginscal``; returns the exit status."""
+    """Entry point of ``ginscal``; returns the exit status (module docstring)."""
     argv = sys.argv[1:] if argv is None else list(argv)
+    with warnings.catch_warnings():
+        warnings.showwarning = _show_warning
+        try:
+            return _main(argv)
+        except KeyboardInterrupt:
+            return _fail("interrupted", 130)
+        except Exception as error:  # a bug: one line, the traceback on request
+            if os.environ.get("GINSCAL_TRACEBACK"):
+                raise
+            return _fail(f"internal error: {type(error).__name__}: {error} "
+                         f"(set GINSCAL_TRACEBACK=1 to see the traceback)", 3)
+
+
+def _main(argv: list[str]) -> int:
     if argv and argv[0] in PASSTHROUGH:
         main_ = _resolve(PASSTHROUGH[argv[0]][0])
         if main_ is None:

@@ -1,15 +1,31 @@
 """Model interfaces: the variables of a model as the orchestrator sees them.
 
 A :class:`ModelInterface` lists a model's variables (name, causality, type,
-SI unit, display unit, start) — from the :class:`~ginscal.components.variables.Model`
+SI unit, display unit, start), their declared ranges and the inputs that must
+be connected — from the :class:`~ginscal.components.variables.Model`
 declarations of a built-in model (:func:`builtin_interface`), or from an
 FMU's ``modelDescription.xml`` (:func:`fmu_interface`, with the value
 references). :func:`builtin_fmu` finds the built FMU of a built-in model and
 refuses it when it is missing or stale. The orchestrator knows nothing of
-the physics: only instances, variables, units and connections.
+the physics: only instances, variables, units, ranges and connections.
+
+Ranges are the model's own declarations: FMI ``min``/``max`` attributes of an
+FMU variable (or of its declared type), and for a built-in model the
+``min``/``max`` attributes of its :class:`Variable` declarations when they
+have them. :meth:`ModelInterface.range_violation` is the one check used for
+scenario values (:mod:`.scenario`) and drawn values (:mod:`.master`).
+
+Required inputs: every input of a built-in model is required (a model that
+declares a class attribute ``optional_inputs`` exempts those names), because
+the start values of a built-in model's inputs are placeholders, not data
+(the CalibrationFilter's are the paper's site at rest: a filter fed by them
+computes nonsense silently). An FMU's inputs are not required (FMI gives each
+a start value and no way to say it must be fed), except for an FMU of a
+built-in model, whose inputs are those of the model.
 """
 from __future__ import annotations
 
+import math
 import os
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -36,6 +52,9 @@ class ModelInterface:
     fmu : the FMU file for models read from an FMU, None for built-in models.
     value_references : variable name → FMI value reference (FMU models only).
     guid : the FMU's GUID (FMU models only).
+    ranges : variable name → (min, max) [SI], either None when not declared;
+        only variables that declare a bound are listed.
+    required_inputs : the inputs a scenario must connect.
     """
 
     identifier: str
@@ -44,6 +63,8 @@ class ModelInterface:
     fmu: Path | None = None
     value_references: Mapping[str, int] = field(default_factory=dict)
     guid: str | None = None
+    ranges: Mapping[str, tuple[float | None, float | None]] = field(default_factory=dict)
+    required_inputs: frozenset[str] = frozenset()
 
     @cached_property
     def by_name(self) -> dict[str, Variable]:
@@ -59,11 +80,68 @@ class ModelInterface:
         """The Real outputs: what the master records, in declaration order."""
         return tuple(v for v in self.of_causality("output") if v.type == "Real")
 
+    def range_violation(self, name: str, value: float | int) -> str | None:
+        """Why ``value`` [SI] is outside the declared range of ``name``, or None if it is not.
+
+        The text names the bounds in the variable's display unit, e.g.
+        ``"must be in [-90 deg, 90 deg] (GinsPlatform declares it)"``.
+        """
+        low, high = self.ranges.get(name, (None, None))
+        if (low is None or value >= low) and (high is None or value <= high):
+            return None
+        variable = self.by_name[name]
+        shown = lambda bound: _show_bound(bound, variable)
+        if low is not None and high is not None:
+            bounds = f"must be in [{shown(low)}, {shown(high)}]"
+        else:
+            bounds = f"must be >= {shown(low)}" if low is not None else f"must be <= {shown(high)}"
+        return f"{bounds} ({self.identifier} declares it)"
+
+
+def _show_bound(bound: float, variable: Variable) -> str:
+    """A bound [SI] as the user reads it: in the display unit when the unit table knows it."""
+    from .quantities import DISPLAY_UNITS, format_quantity
+
+    if variable.type == "Integer":
+        return str(int(bound))
+    if variable.display_unit in DISPLAY_UNITS:
+        return format_quantity(bound, variable.display_unit)
+    return repr(bound) if variable.unit == "1" else f"{bound!r} {variable.unit}"
+
+
+def _declared_bound(value) -> float | None:
+    """A ``min``/``max`` declaration as a number (None when absent or not a finite number)."""
+    if value is None:
+        return None
+    try:
+        bound = float(value)
+    except (TypeError, ValueError):
+        return None
+    return bound if math.isfinite(bound) else None
+
+
+def _builtin_required_inputs(model) -> frozenset[str]:
+    optional = set(getattr(model, "optional_inputs", ()))
+    return frozenset(v.name for v in model.of_causality("input") if v.name not in optional)
+
 
 def builtin_interface(identifier: str) -> ModelInterface:
     """The interface of a built-in model (a key of :data:`ginscal.components.MODELS`)."""
     model = MODELS[identifier]
-    return ModelInterface(identifier, model.description, tuple(model.variables))
+    ranges = {}
+    for v in model.variables:
+        low, high = _declared_bound(getattr(v, "min", None)), _declared_bound(getattr(v, "max", None))
+        if low is not None or high is not None:
+            ranges[v.name] = (low, high)
+    return ModelInterface(identifier, model.description, tuple(model.variables), ranges=ranges,
+                          required_inputs=_builtin_required_inputs(model))
+
+
+def _fmu_range(v) -> tuple[float | None, float | None]:
+    declared = v.declaredType
+    low = _declared_bound(v.min if v.min is not None else getattr(declared, "min", None))
+    high = _declared_bound(v.max if v.max is not None else getattr(declared, "max", None))
+    return low, high
 
 
 def _fmu_variable(v) -> Variable | None:
@@ -85,8 +163,14 @@ def fmu_interface(path: str | os.PathLike) -> ModelInterface:
 
     Variables other than Real/Integer parameters, inputs and outputs are left
     out. Cached per file (path, size, modification time).
+
+    Raises
+    ------
+    ValueError
+        Not an FMI 2.0 co-simulation FMU, or no binary for this platform
+        (one line). fmpy's own errors for unreadable files pass through.
     """
-    from fmpy import read_model_description
+    from fmpy import platform, read_model_description, supported_platforms
 
     path = Path(path).resolve()
     stat = path.stat()
@@ -94,13 +178,28 @@ def fmu_interface(path: str | os.PathLike) -> ModelInterface:
     if key not in _FMU_INTERFACES:
         md = read_model_description(str(path))
         if md.fmiVersion != "2.0" or md.coSimulation is None:
-            raise ValueError(f"{path} is not an FMI 2.0 co-simulation FMU")
+            kind = "co-simulation" if md.coSimulation is not None else "model-exchange only"
+            raise ValueError(f"not an FMI 2.0 co-simulation FMU (FMI {md.fmiVersion}, {kind})")
+        platforms = supported_platforms(str(path))
+        if platform not in platforms:
+            raise ValueError(f"has no binary for this platform ({platform}); it has: "
+                             f"{', '.join(p for p in platforms) or 'none'}")
         variables = [(v, _fmu_variable(v)) for v in md.modelVariables]
+        kept = [(v, var) for v, var in variables if var is not None]
+        identifier = md.coSimulation.modelIdentifier
+        ranges = {var.name: _fmu_range(v) for v, var in kept if _fmu_range(v) != (None, None)}
+        required = (_builtin_required_inputs(MODELS[identifier]) if identifier in MODELS else frozenset())
         _FMU_INTERFACES[key] = ModelInterface(
-            md.coSimulation.modelIdentifier, md.description or "",
-            tuple(var for _, var in variables if var is not None), path,
-            {var.name: v.valueReference for v, var in variables if var is not None}, md.guid)
+            identifier, md.description or "", tuple(var for _, var in kept), path,
+            {var.name: v.valueReference for v, var in kept}, md.guid, ranges, required)
     return _FMU_INTERFACES[key]
+
+
+def project_fmu_dir() -> Path:
+    """The project's FMU folder (where ``ginscal build-fmus`` writes), resolved."""
+    from ..fmus.build import DEFAULT_BUILD_DIR
+
+    return Path(DEFAULT_BUILD_DIR).resolve()
 
 
 def builtin_fmu(identifier: str) -> ModelInterface:

@@ -13,9 +13,22 @@ The recording is preallocated, (n + 1, n_columns) float64, columns
 ``instance.variable`` for every Real output in instance then declaration
 order. A :class:`Master` keeps its instances between runs (Monte Carlo
 resets and reuses them); :func:`run_scenario` is the one-call API.
+
+When things go wrong (docs/guarantees.md) a run is neither a crash nor a
+silent NaN: :meth:`Master.run` returns a :class:`RunResult` with ``status``
+"failed: …" and a :class:`Failure` naming the instance, the time and the
+reason, with the rows recorded before the failure. Causes: an instance
+failure (:class:`~.backends.InstanceFailure`: a model exception, an FMU
+status above warning), a non-finite output (the first row holding one ends
+the recording, so every recorded row is finite; rows are checked before the
+sinks see them and at the end), a drawn parameter outside its declared
+range, a recording larger than the machine's memory, or a stop request
+(:meth:`Master.request_stop`, e.g. Ctrl-C in the CLI); see
+:class:`Failure` for its time.
 """
 from __future__ import annotations
 
+import os
 import time as _time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -33,14 +46,38 @@ DEFAULT_BLOCK_STEPS = 100
 
 @dataclass(frozen=True)
 class Failure:
-    """Why a run stopped: which instance, at which time [s], what it said."""
+    """Why a run stopped: which instance (None: not an instance), at which time [s], what it said.
 
-    instance: str
+    ``time`` is the start of the communication step that failed (t0 for
+    initialization, the last communication point recorded for termination
+    and for a stop request).
+    """
+
+    instance: str | None
     time: float
     message: str
 
     def __str__(self) -> str:
+        if self.instance is None:
+            return f"run stopped at t = {self.time:g} s: {self.message}"
         return f"instance {self.instance} failed at t = {self.time:g} s: {self.message}"
+
+
+def physical_memory() -> int | None:
+    """Bytes of physical memory of this machine, or None if unknown."""
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def first_nonfinite(values: np.ndarray, start: int, stop: int) -> tuple[int, int] | None:
+    """(row, column) of the first non-finite entry of ``values[start:stop]`` in row order, or None."""
+    finite = np.isfinite(values[start:stop])
+    if finite.all():
+        return None
+    row, column = np.argwhere(~finite)[0]
+    return start + int(row), int(column)
 
 
 @dataclass
@@ -97,7 +134,14 @@ class Master:
     ------
     InstanceFailure
         An instance could not be created (e.g. fmi2Instantiate failed).
+
+    Attributes
+    ----------
+    stop_requested : set by :meth:`request_stop`; a run checks it at every
+        communication point and ends as failed ("stop requested").
     """
+
+    stop_requested: bool = False
 
     def __init__(self, scenario: Scenario, backend: str = "fmu"):
         if backend not in BACKENDS:
@@ -138,6 +182,13 @@ class Master:
             instance.close()
         self.instances = []
 
+    def request_stop(self) -> None:
+        """Make the current run (and any later one) stop at its next communication point.
+
+        Safe to call from a signal handler: it only sets :attr:`stop_requested`.
+        """
+        self.stop_requested = True
+
     def run_info(self, run_index: int, parameters: dict) -> RunInfo:
         s = self.scenario
         return RunInfo(s.name, run_index, s.start, s.step, s.n_steps,
@@ -146,53 +197,39 @@ class Master:
 
     def run(self, run_index: int = 0, sinks: Sequence[Sink] = (),
             block_steps: int = DEFAULT_BLOCK_STEPS) -> RunResult:
-        """One run with the draws of ``run_index``; sinks are told as it goes."""
+        """One run with the draws of ``run_index``; sinks are told as it goes.
+
+        A failing instance, a non-finite output or a stop request do not
+        raise: the :class:`RunResult` says "failed: …" (module docstring).
+        Every recorded row is finite.
+        """
         s = self.scenario
         parameters = s.resolved_parameters(run_index)
         drawn = s.drawn(run_index)
         t0, h, n = s.start, s.step, s.n_steps
         time = t0 + np.arange(n + 1, dtype=np.float64) * h
-        values = np.empty((n + 1, len(self.columns)))
         started = _time.perf_counter()
+        failure = self._check_drawn(drawn, run_index, t0)
+        values = self._recording(n + 1)
+        if values is None:
+            failure = failure or Failure(None, t0, self._memory_message(n + 1))
+            values = np.empty((0, len(self.columns)))
         for sink in sinks:
             sink.start(self.run_info(run_index, parameters))
         self._event(sinks, t0, "info", f"run {run_index} of {s.name} started ({self.backend} backend, "
                                        f"{n} steps of {h:g} s)")
-        rows, emitted, failure, t = 0, 0, None, t0
-        try:
-            current = self.current
-            current[:] = np.nan
-            for instance in self.instances:
-                instance.initialize(parameters[instance.name], t0, s.stop)
-            for instance in self.instances:
-                instance.get_outputs()
-            values[0] = current
-            rows = 1
-            setters = [i.set_inputs for i in self.instances if i.inputs]
-            steppers = [i.do_step for i in self.instances]
-            getters = [i.get_outputs for i in self.instances]
-            events = self.events
-            for k in range(n):
-                t = t0 + k * h
-                for set_inputs in setters:
-                    set_inputs()
-                for do_step in steppers:
-                    do_step(t, h)
-                for get_outputs in getters:
-                    get_outputs()
-                values[k + 1] = current
-                rows = k + 2
-                if events:
-                    self._drain(sinks, t + h)
-                if rows - emitted >= block_steps:
-                    emitted = self._block(sinks, time, values, emitted, rows)
-        except InstanceFailure as error:
-            failure = Failure(error.instance, t, error.message)
-        finally:
-            failure = self._terminate(failure, t)
+        self._t, self._rows, self._emitted = t0, 0, 0
+        if failure is None:
+            try:
+                failure = self._steps(parameters, time, values, sinks, block_steps)
+            except InstanceFailure as error:
+                failure = Failure(error.instance, self._t, error.message)
+            finally:
+                failure = self._terminate(failure, float(time[self._rows - 1]) if self._rows else t0)
+        failure, rows = self._nonfinite(failure, time, values)
         wall = _time.perf_counter() - started
         self._drain(sinks, float(time[rows - 1]) if rows else t0)
-        self._block(sinks, time, values, emitted, rows)
+        self._block(sinks, time, values, self._emitted, rows)
         status = "ok" if failure is None else f"failed: {failure}"
         if failure is None:
             self._event(sinks, float(time[rows - 1]), "info", f"run finished in {wall:.3f} s")
@@ -202,6 +239,88 @@ class Master:
             sink.finish(status)
         return RunResult(s, self.backend, run_index, time[:rows], values[:rows], self.columns,
                          self.units, parameters, drawn, status, failure, wall)
+
+    def _steps(self, parameters, time: np.ndarray, values: np.ndarray, sinks: Sequence[Sink],
+               block_steps: int) -> Failure | None:
+        """Initialize, then step every instance; the progress is in ``_t``, ``_rows``, ``_emitted``.
+
+        Returns early (None) at a block holding a non-finite value, which
+        :meth:`_nonfinite` then reports; raises :class:`InstanceFailure`.
+        """
+        s = self.scenario
+        t0, h, n = s.start, s.step, s.n_steps
+        current = self.current
+        current[:] = np.nan
+        for instance in self.instances:
+            instance.initialize(parameters[instance.name], t0, s.stop)
+        for instance in self.instances:
+            instance.get_outputs()
+        values[0] = current
+        self._rows = 1
+        setters = [i.set_inputs for i in self.instances if i.inputs]
+        steppers = [i.do_step for i in self.instances]
+        getters = [i.get_outputs for i in self.instances]
+        events = self.events
+        for k in range(n):
+            if self.stop_requested:  # at the communication point t_k, the last row recorded
+                return Failure(None, t0 + k * h, "stop requested")
+            self._t = t = t0 + k * h
+            for set_inputs in setters:
+                set_inputs()
+            for do_step in steppers:
+                do_step(t, h)
+            for get_outputs in getters:
+                get_outputs()
+            values[k + 1] = current
+            self._rows = rows = k + 2
+            if events:
+                self._drain(sinks, t + h)
+            if rows - self._emitted >= block_steps:
+                if first_nonfinite(values, self._emitted, rows) is not None:
+                    return None  # no sink sees the block; _nonfinite reports it
+                self._emitted = self._block(sinks, time, values, self._emitted, rows)
+        return None
+
+    def _nonfinite(self, failure: Failure | None, time: np.ndarray,
+                   values: np.ndarray) -> tuple[Failure | None, int]:
+        """(failure, rows to keep): the recording ends before its first non-finite row.
+
+        That output is then the failure; an instance failure reported later
+        in the run is its consequence (the value fed it) and gives way.
+        """
+        bad = first_nonfinite(values, self._emitted, self._rows)
+        if bad is None:
+            return failure, self._rows
+        row, column = bad
+        instance, _, variable = self.columns[column].partition(".")
+        where = (f"at t = {time[0]:g} s (initial outputs)" if row == 0 else
+                 f"at t = {time[row]:g} s (after the step from {time[row - 1]:g} s)")
+        return Failure(instance, float(time[max(row - 1, 0)]),
+                       f"output {variable} is not finite ({float(values[row, column])!r}) {where}"), row
+
+    def _recording(self, n_rows: int) -> np.ndarray | None:
+        """The preallocated recording, or None when it would not fit in the machine's memory."""
+        memory = physical_memory()
+        if memory is not None and n_rows * len(self.columns) * 8 > memory:
+            return None
+        try:
+            return np.empty((n_rows, len(self.columns)))
+        except MemoryError:
+            return None
+
+    def _memory_message(self, n_rows: int) -> str:
+        memory = physical_memory()
+        return (f"the recording of {n_rows} rows x {len(self.columns)} columns needs "
+                f"{n_rows * len(self.columns) * 8 / 2**30:.1f} GiB, more than the memory available"
+                + (f" ({memory / 2**30:.1f} GiB)" if memory else "") + "; shorten the run or lengthen the step")
+
+    def _check_drawn(self, drawn: dict, run_index: int, t0: float) -> Failure | None:
+        """A drawn value outside the range its variable declares (it is never passed to the model)."""
+        for (instance, name), value in drawn.items():
+            why = self.scenario.instances[instance].interface.range_violation(name, value)
+            if why:
+                return Failure(instance, t0, f"parameter {name} = {value!r} drawn for run {run_index} {why}")
+        return None
 
     def _terminate(self, failure: Failure | None, t: float) -> Failure | None:
         """Terminate every instance that can be; the first failure wins."""

@@ -14,7 +14,9 @@ double, so ``-1500 ft/s`` is exactly ``-457.2`` m/s (a binary product
 from __future__ import annotations
 
 import decimal
+import difflib
 import math
+import reprlib
 from decimal import Decimal
 from numbers import Integral, Real
 
@@ -28,6 +30,21 @@ _CONTEXT = decimal.Context(prec=60)
 
 class QuantityError(ValueError):
     """A value that cannot be used for a variable; the message is one line."""
+
+
+_SHORT = reprlib.Repr()
+_SHORT.maxlevel, _SHORT.maxdict, _SHORT.maxlist, _SHORT.maxtuple = 2, 4, 4, 4
+_SHORT.maxstring = _SHORT.maxother = 60
+
+
+def shown(value) -> str:
+    """A bounded, one-line ``repr`` of any value, for error messages.
+
+    Scenario files can hold deeply nested or aliased structures (a YAML
+    alias bomb repeats one list exponentially): a plain ``repr`` of such a
+    value would not finish.
+    """
+    return " ".join(_SHORT.repr(value).split())
 
 
 def dimension_of(unit: str) -> SIUnit | None:
@@ -55,12 +72,14 @@ def parse_number_with_unit(text: str) -> tuple[Decimal, str | None]:
     try:
         value = Decimal(number)
     except decimal.InvalidOperation:
-        raise QuantityError(f"{text!r} is not '<number> <unit>'") from None
+        raise QuantityError(f"{shown(text)} is not '<number> <unit>'") from None
     if not value.is_finite():
-        raise QuantityError(f"{text!r} is not finite")
+        raise QuantityError(f"{shown(text)} is not finite")
     unit = unit.strip() or None
     if unit is not None and unit not in DISPLAY_UNITS:
-        raise QuantityError(f"unknown unit {unit!r} in {text!r} (known: {', '.join(DISPLAY_UNITS)})")
+        hint = difflib.get_close_matches(unit, DISPLAY_UNITS, 1)
+        known = f"did you mean {hint[0]!r}?" if hint else f"known: {', '.join(DISPLAY_UNITS)}"
+        raise QuantityError(f"unknown unit {shown(unit)} in {shown(text)} ({known})")
     return value, unit
 
 
@@ -89,25 +108,27 @@ def parse_quantity(value, unit: str, type: str = "Real") -> float | int:
     """
     if type == "Integer":
         if isinstance(value, bool) or not isinstance(value, Integral):
-            raise QuantityError(f"expected an integer, got {value!r}")
+            raise QuantityError(f"expected an integer, got {shown(value)}")
         if not INT32_RANGE[0] <= value <= INT32_RANGE[1]:
             raise QuantityError(f"{value} is outside the 32-bit integer range")
         return int(value)
     if isinstance(value, bool) or not isinstance(value, (Real, str)):
-        raise QuantityError(f"expected a number or '<number> <unit>', got {value!r}")
+        raise QuantityError(f"expected a number or '<number> <unit>', got {shown(value)}")
     if isinstance(value, Real):
-        if not math.isfinite(value):
-            raise QuantityError(f"{value!r} is not finite")
-        return float(value)
+        try:
+            result = float(value)
+        except OverflowError:  # an integer beyond the double range
+            raise QuantityError(f"{shown(value)} overflows") from None
+        if not math.isfinite(result):
+            raise QuantityError(f"{shown(value)} is not finite")
+        return result
     number, given = parse_number_with_unit(value)
-    if given is None:
-        return float(number)
-    if not same_dimension(given, unit):
+    if given is not None and not same_dimension(given, unit):
         raise QuantityError(f"unit {given!r} converts to {DISPLAY_UNITS[given].si!r}, "
                             f"but the variable is in {unit!r}")
-    result = to_si(number, given)
+    result = float(number) if given is None else to_si(number, given)
     if not math.isfinite(result):
-        raise QuantityError(f"{value!r} overflows")
+        raise QuantityError(f"{shown(value)} overflows")
     return result
 
 

@@ -58,7 +58,8 @@ def mc_blueprint(curves: Curves) -> rrb.Blueprint:
     tabs = []
     for case, per in curves.items():
         plots = [rrb.TimeSeriesView(origin=f"/mc/{case_part(case)}/{p}",
-                                    name=f"{p} error [{parameter_unit(p)}]", axis_x=views.whole_run_axis(),
+                                    name=f"{views.SENSOR_SYMBOLS.get(p, p)} error [{parameter_unit(p)}]",
+                                    axis_x=views.whole_run_axis(),
                                     plot_legend=rrb.PlotLegend(visible=False)) for p in per]
         tabs.append(rrb.Grid(*plots, name=case_part(case), grid_columns=4))
     return rrb.Blueprint(rrb.Tabs(*tabs), rrb.TimePanel(timeline=views.TIMELINE, state="collapsed", play_state="following"),

@@ -4,8 +4,9 @@
 (:mod:`ginscal.orchestrator.sinks`): ``start(info)`` opens one Rerun
 recording with the default blueprint of :mod:`~ginscal.orchestrator.rerun_views`,
 ``block(time, values)`` forwards rows with ``send_columns`` (coalesced to at
-most one send per ``flush_interval`` of wall time, default 1 s, so a live
-viewer fills in every second at little cost), ``event`` logs a ``TextLog`` line,
+most one send per ``flush_interval`` of wall time, default 1 s, and at most
+MAX_DUTY of the time between sends, so a live viewer fills in every second at
+little cost), ``event`` logs a ``TextLog`` line,
 ``finish(status)`` flushes and closes. Any combination of outputs works at
 once (Rerun's ``set_sinks`` with ``FileSink``/``GrpcSink``/``GrpcServerSink``).
 
@@ -36,8 +37,12 @@ if TYPE_CHECKING:  # the master's interface; duck-typed at run time
 
 APPLICATION_ID = "ginscal"
 TIMELINE = views.TIMELINE
+MAX_DUTY = 0.05
+"""At most this fraction of wall time goes into sends between two of them (the rest waits)."""
 MAX_TRACK_POINTS = 2000
-"""The map track logged at each flush is thinned to at most this many points."""
+"""The map track is thinned to at most this many points."""
+TRACK_EVERY = 50
+"""The map track (the whole track so far) is logged every this many rows, and at each send's last."""
 _LEVELS = {"info": rr.TextLogLevel.INFO, "warning": rr.TextLogLevel.WARN, "error": rr.TextLogLevel.ERROR}
 
 
@@ -169,6 +174,8 @@ def open_recording(options: RerunOptions, name: str, blueprint,
     """
     options.validate()
     rec = rr.RecordingStream(APPLICATION_ID, recording_id=uuid.uuid4(), send_properties=True)
+    rec.set_log_time_enabled(False)  # the one timeline is simulation time
+    rec.set_log_tick_enabled(False)
     sinks = []
     if options.save is not None:
         sinks.append(rr.FileSink(str(options.save)))
@@ -224,30 +231,29 @@ class RerunSink:
         self.rec: rr.RecordingStream | None = None
         self.plan: views.RunPlan | None = None
         self._pending: list[tuple[np.ndarray, np.ndarray]] = []
-        self._tracks: dict[str, list[np.ndarray]] = {}
-        self._last_send = 0.0
+        self._tracks: dict[str, np.ndarray] = {}
+        self._next_send = 0.0
         self._last_time: float | None = None
 
     # -- Sink protocol -------------------------------------------------------------
     def start(self, info: RunInfo) -> None:
         """Open the recording for this run and log what does not change."""
+        self.close()  # a sink reused for another run starts a new recording
         self.plan = views.plan_run(info, self.options.tilt_exaggeration)
         self.rec = open_recording(self.options, f"{info.scenario_name} run {info.run_index}",
                                   views.run_blueprint(self.plan), self.announce)
-        self._pending, self._tracks = [], {p.instance: [] for p in self.plan.platforms}
+        self._pending, self._tracks = [], {p.instance: np.empty((0, 2)) for p in self.plan.platforms}
         self._last_time = None
-        self._log_static(info)
-        self.event(info.t0, "info", f"start: scenario {info.scenario_name}, run {info.run_index}, "
-                                    f"{info.n_steps} steps of {info.step:g} s from t0 = {info.t0:g} s")
+        self._log_static(info)  # the master reports the start itself (Sink.event)
         injection = _injection_text(info)
         if injection:
             self.event(info.t0, "info", injection)
-        self._last_send = _time.perf_counter()
+        self._next_send = _time.perf_counter() + self.options.flush_interval
 
     def block(self, time: np.ndarray, values: np.ndarray) -> None:
         """Take new rows (time (n,) s, values (n, ncols) SI); send when the interval is up."""
         self._pending.append((np.asarray(time, dtype=float), np.asarray(values, dtype=float)))
-        if _time.perf_counter() - self._last_send >= self.options.flush_interval:
+        if _time.perf_counter() >= self._next_send:
             self._send()
 
     def event(self, time: float, level: str, message: str) -> None:
@@ -312,8 +318,20 @@ class RerunSink:
                 views.legend_markdown(f), media_type="text/markdown"), static=True)
 
     def _send(self) -> None:
-        """Forward the pending rows to Rerun: one send_columns per entity."""
-        self._last_send = _time.perf_counter()
+        """Forward the pending rows to Rerun: one send_columns per entity.
+
+        The next send waits ``flush_interval``, or longer if this one took more
+        than MAX_DUTY of that: a send costs about the same whatever its rows,
+        so the sink's share of the run's time stays small on any machine.
+        """
+        started = _time.perf_counter()
+        try:
+            self._send_pending()
+        finally:
+            took = _time.perf_counter() - started
+            self._next_send = started + took + max(self.options.flush_interval, took / MAX_DUTY)
+
+    def _send_pending(self) -> None:
         if not self._pending or self.rec is None:
             return
         t = np.concatenate([b[0] for b in self._pending])
@@ -324,7 +342,6 @@ class RerunSink:
         index = [time_column(t)]
         for s in plan.series:
             rec.send_columns(s.path, indexes=index, columns=[scalar_column(s.compute(v))])
-        last = [time_column(t[-1:])]
         for p in plan.platforms:
             name = views.part(p.instance)
             if p.quaternion:
@@ -338,9 +355,18 @@ class RerunSink:
                 lat_lon = np.degrees(v[:, list(p.position)])
                 rec.send_columns(f"/map/{name}/position", indexes=index,
                                  columns=rr.GeoPoints.columns(positions=lat_lon))
-                self._tracks[p.instance].append(lat_lon)
-                rec.send_columns(f"/map/{name}/track", indexes=last, columns=rr.GeoLineStrings.columns(
-                    line_strings=[_thin(np.concatenate(self._tracks[p.instance]))]))
+                first = len(self._tracks[p.instance])  # the run's row index of this send's first row
+                track = self._tracks[p.instance] = np.concatenate([self._tracks[p.instance], lat_lon])
+                ends = _track_rows(first, len(track))
+                rec.send_columns(f"/map/{name}/track", indexes=[time_column(t[ends - first])],
+                                 columns=rr.GeoLineStrings.columns(
+                                     line_strings=[_thin(track[:e + 1]) for e in ends]))
+
+
+def _track_rows(first: int, stop: int) -> np.ndarray:
+    """Rows first..stop-1 of a run at which the track is logged: every TRACK_EVERY-th and the last."""
+    rows = np.arange(-(-first // TRACK_EVERY) * TRACK_EVERY, stop, TRACK_EVERY)
+    return rows if rows.size and rows[-1] == stop - 1 else np.append(rows, stop - 1)
 
 
 def _thin(track: np.ndarray) -> np.ndarray:
@@ -364,28 +390,25 @@ def _injection_text(info: RunInfo) -> str | None:
 
 # -- CLI ---------------------------------------------------------------------------
 
-def _rrd_arg(value: str) -> Path:
-    try:
-        return check_rrd_path(value)
-    except RerunOptionError as e:
-        raise argparse.ArgumentTypeError(str(e)) from None
-
-
-def _url_arg(value: str) -> str:
-    try:
-        return check_grpc_url(value)
-    except RerunOptionError as e:
-        raise argparse.ArgumentTypeError(str(e)) from None
+def _argument(check: Callable):
+    """An argparse ``type`` that reports a RerunOptionError as argparse's own error line."""
+    def convert(value: str):
+        try:
+            return check(value)
+        except RerunOptionError as e:
+            raise argparse.ArgumentTypeError(str(e)) from None
+    convert.__name__ = check.__name__
+    return convert
 
 
 def add_rerun_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the ``--rerun-*`` options (see docs/rerun.md) to ``parser``."""
     g = parser.add_argument_group("Rerun visualisation (any combination)")
-    g.add_argument("--rerun-save", metavar="PATH.rrd", type=_rrd_arg,
+    g.add_argument("--rerun-save", metavar="PATH.rrd", type=_argument(check_rrd_path),
                    help="save the recording to an .rrd file (open it later with `rerun PATH.rrd`)")
     g.add_argument("--rerun-spawn", action="store_true",
                    help="start a native Rerun viewer and stream to it (needs a display)")
-    g.add_argument("--rerun-connect", metavar="URL", type=_url_arg,
+    g.add_argument("--rerun-connect", metavar="URL", type=_argument(check_grpc_url),
                    help="stream to a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy")
     g.add_argument("--rerun-serve", action="store_true",
                    help="serve the recording over gRPC on 127.0.0.1 and a web viewer; prints the URL")

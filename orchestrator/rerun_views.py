@@ -13,7 +13,8 @@ Units: values are logged in display units (DESIGN.md §2): model outputs in
 the ``display_unit`` of their :class:`~ginscal.components.variables.Variable`,
 sensor-error estimates in the display unit of the matching GinsPlatform
 parameter (deg/h, deg/h/g, ug, ppm), and error quantities (GINS − true,
-``est_d_*``, innovations) in :data:`ERROR_DISPLAY_UNITS` (arcsec, ft/s).
+``est_d_*``, innovations) in :data:`ERROR_DISPLAY_UNITS` (arcsec, ft/s), the
+units the filter declares for its own outputs.
 """
 from __future__ import annotations
 
@@ -60,13 +61,15 @@ def to_display(values_si: np.ndarray, unit: str) -> np.ndarray:
     return np.asarray(values_si, dtype=float) / DISPLAY_UNITS[unit].factor
 
 
+def _declared(model: str, variable: str):
+    cls = MODELS.get(model)
+    return next((v for v in getattr(cls, "variables", ()) if v.name == variable), None)
+
+
 def declared_display_unit(model: str, variable: str, si_unit: str) -> str:
     """The ``display_unit`` declared for ``variable`` of ``model``, else ``si_unit``."""
-    cls = MODELS.get(model)
-    for v in getattr(cls, "variables", ()):
-        if v.name == variable:
-            return v.display_unit or si_unit
-    return si_unit
+    v = _declared(model, variable)
+    return (v.display_unit or si_unit) if v is not None else si_unit
 
 
 def sensor_display_unit(name: str) -> str:
@@ -310,54 +313,58 @@ def _filter_unit(f: FilterInfo, variable: str, cols: _Columns) -> str:
     return declared_display_unit(FILTER_MODEL, variable, error_display_unit(si))
 
 
+def _estimate_series(f: FilterInfo, cols: _Columns, name: str, path: str, title: str, unit: str,
+                     reference, reference_name: str) -> list[Series]:
+    """The estimate ``est_<name>`` of filter f with ± ``sigma_<name>`` and a reference.
+
+    ``reference(scale)`` gives the reference in display units (a constant, or a
+    function of the values block), or None when there is none.
+    """
+    est = cols.get(f.instance, f"est_{name}")
+    if est is None:
+        return []
+    sig = cols.get(f.instance, f"sigma_{name}")
+    scale = DISPLAY_UNITS[unit].factor
+    ref = reference(scale)
+    return [Series(path, f"{title} [{unit}]", unit, *_band_style(CASE_COLORS.get(f.case, SIGMA_COLOR),
+                   sig is not None, reference_name if ref is not None else None), _band(est, sig, scale, ref))]
+
+
 def _filter_series(f: FilterInfo, pair, info: RunInfo, cols: _Columns) -> list[Series]:
-    out = []
+    base = f"/filters/{part(f.instance)}"
     color = CASE_COLORS.get(f.case, SIGMA_COLOR)
-    gins = pair[0].instance if pair else next(
-        (n for n, m in info.instances.items() if m == GINS_MODEL), None)
+    gins = pair[0].instance if pair else next((n for n, m in info.instances.items() if m == GINS_MODEL), None)
     truth = info.parameters.get(gins, {}) if gins else {}
-    for name in SENSOR_ERROR_NAMES:
-        est = cols.get(f.instance, f"est_{name}")
-        if est is None:
-            continue
-        sig = cols.get(f.instance, f"sigma_{name}")
-        unit = sensor_display_unit(name)
-        scale = DISPLAY_UNITS[unit].factor
-        ref = truth[name] / scale if name in truth else None
-        out.append(Series(f"/filters/{part(f.instance)}/sensor/{name}", f"{SENSOR_SYMBOLS[name]} [{unit}]", unit,
-                          *_band_style(color, sig is not None, "true value" if ref is not None else None),
-                          _band(est, sig, scale, ref)))
+    out = []
+    for name in SENSOR_ERROR_NAMES:  # the true value is the GinsPlatform parameter of that name
+        out += _estimate_series(f, cols, name, f"{base}/sensor/{name}", SENSOR_SYMBOLS[name],
+                                sensor_display_unit(name),
+                                lambda scale, name=name: truth[name] / scale if name in truth else None,
+                                "true value")
     for group, variables in (("position", ("latitude", "longitude")), ("velocity", ("v_north", "v_east"))):
         idx = cols.all(f.instance, [f"innovation_{v}" for v in variables])
-        if idx is None:
-            continue
-        unit = _filter_unit(f, f"innovation_{variables[0]}", cols)
-        out.append(Series(f"/filters/{part(f.instance)}/innovation/{group}",
-                          f"innovation, {group} [{unit}]", unit, variables,
-                          (color, SIGMA_COLOR), (1.5, 1.5),
-                          lambda v, idx=idx, unit=unit: to_display(v[:, list(idx)], unit)))
+        if idx is not None:
+            unit = _filter_unit(f, f"innovation_{variables[0]}", cols)
+            out.append(Series(f"{base}/innovation/{group}", f"innovation, {group} [{unit}]", unit, variables,
+                              (color, SIGMA_COLOR), (1.5, 1.5),
+                              lambda v, idx=idx, unit=unit: to_display(v[:, list(idx)], unit)))
     nis = cols.get(f.instance, "nis")
     if nis is not None:
-        out.append(Series(f"/filters/{part(f.instance)}/nis", "NIS [1]", "1", ("NIS",), (color,), (1.5,),
+        out.append(Series(f"{base}/nis", "NIS [1]", "1", ("NIS",), (color,), (1.5,),
                           lambda v, nis=nis: v[:, [nis]]))
-    quat = (pair[0].quaternion, pair[1].quaternion) if pair else (None, None)
+    qg, qt = (pair[0].quaternion, pair[1].quaternion) if pair else (None, None)
     shown = {1: (EULER_ERRORS,), 2: (QUATERNION_ERRORS,), 3: (QUATERNION_ERRORS,)}.get(
         f.case, (EULER_ERRORS, QUATERNION_ERRORS))  # the filter outputs 0 for the other kind
     for names in shown:
         for k, name in enumerate(names):
-            est = cols.get(f.instance, f"est_{name}")
-            if est is None:
+            if cols.get(f.instance, f"est_{name}") is None:
                 continue
-            sig = cols.get(f.instance, f"sigma_{name}")
-            unit = _filter_unit(f, f"est_{name}", cols)
-            scale = DISPLAY_UNITS[unit].factor
-            ref = None
-            if None not in quat:
-                ref = (lambda v, qg=list(quat[0]), qt=list(quat[1]), names=names, k=k, scale=scale:
-                       actual_attitude_error(v[:, qg], v[:, qt], names)[:, k] / scale)
-            out.append(Series(f"/filters/{part(f.instance)}/attitude/{name}", f"{name} [{unit}]", unit,
-                              *_band_style(color, sig is not None, "GINS vs true" if ref else None),
-                              _band(est, sig, scale, ref)))
+            actual = None if qg is None or qt is None else (
+                lambda scale, names=names, k=k: lambda v: actual_attitude_error(
+                    v[:, list(qg)], v[:, list(qt)], names)[:, k] / scale)
+            out += _estimate_series(f, cols, name, f"{base}/attitude/{name}", name,
+                                    _filter_unit(f, f"est_{name}", cols),
+                                    actual or (lambda scale: None), "GINS vs true")
     return out
 
 
@@ -389,7 +396,8 @@ def scenario_markdown(info: RunInfo) -> str:
     for inst, model in info.instances.items():
         lines += [f"## {inst} ({model})", "", "| parameter | value | unit |", "|---|---|---|"]
         for name, value in info.parameters.get(inst, {}).items():
-            unit = declared_display_unit(model, name, "1")
+            v = _declared(model, name)
+            unit = declared_display_unit(model, name, v.unit) if v is not None else ""
             shown = to_display(value, unit) if unit in DISPLAY_UNITS else value
             lines.append(f"| {name} | {float(shown):.6g} | {unit} |")
         lines.append("")
@@ -423,7 +431,7 @@ def run_blueprint(plan: RunPlan) -> rrb.Blueprint:
                                        eye_up=(0.0, 0.0, -1.0)),
         line_grid=rrb.LineGrid3D(visible=False))]
     if any(p.position for p in plan.platforms):
-        left.append(rrb.MapView(origin="/map", name="indicated tracks", zoom=5.0))
+        left.append(rrb.MapView(origin="/map", name="indicated tracks", zoom=6.0))
     left.append(rrb.TextLogView(origin="/events", name="events"))
     tabs = [rrb.Grid(*_views(plan.series, "/attitude/"), *_views(plan.series, "/nav_error/"),
                      name="navigation", grid_columns=2)]

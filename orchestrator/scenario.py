@@ -14,13 +14,25 @@ Format (see ``scenarios/paper_true_model.yaml``)::
         variables: {latitude: gins_latitude}
     random: {seed: 1, normal: {gins.gyro_bias_x: 0.01 deg/h}, seeds: [gins.seed]}
 
-The file is read with ``yaml.safe_load``, its structure checked with
-pydantic (unknown keys refused everywhere), then its meaning: models and
-FMUs exist, values have units of the right dimension
-(:mod:`.quantities`), parameters are parameters, connections go from an
-output to an input of the same dimension, an input has at most one
-connection, the time grid is whole. Every problem is a
-:class:`ScenarioError` of one line: ``FILE: FIELD.PATH: what is wrong``.
+A scenario file is data. It is read as YAML with the safe loader and checked
+node by node before anything is built: only the plain data tags (mappings,
+sequences, strings, numbers, booleans, null, timestamps) are allowed — a
+``!!python/object`` or any other tag is an error, not an object — and a key
+given twice in one mapping is an error (YAML would silently keep the last).
+Then its structure is checked with pydantic (unknown keys refused
+everywhere), then its meaning: models and FMUs exist, ``fmu:`` paths
+(relative to the scenario's folder) stay inside the scenario's folder or the
+project's FMU folder, values have units of the right dimension
+(:mod:`.quantities`) and lie in the ranges the models declare, each
+built-in model accepts its parameters (it is constructed once, as a run
+would), parameters are parameters, connections go from an output to an
+input of the same dimension, an input has at most one connection, every
+required input (:mod:`.interfaces`) has one, the time grid is whole.
+
+Every problem is a :class:`ScenarioError` of one line,
+``FILE: FIELD.PATH: what is wrong`` (``FILE: line L, column C: ...`` for
+YAML syntax). An unconnected input that is not required (an FMU's) is
+not an error: it is listed in :attr:`Scenario.warnings`.
 """
 from __future__ import annotations
 
@@ -29,7 +41,7 @@ import difflib
 import re
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Mapping
 
 import pydantic
 import yaml
@@ -37,14 +49,16 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 
 from ..components import MODELS
 from ..components.variables import Variable
-from .interfaces import ModelInterface, builtin_interface, fmu_interface
+from .interfaces import ModelInterface, builtin_interface, fmu_interface, project_fmu_dir
 from .draws import RandomSpec, draw_parameters
-from .quantities import QuantityError, parse_quantity, same_dimension
+from .quantities import QuantityError, parse_quantity, same_dimension, shown
 
 INSTANCE_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
 CONNECTION = re.compile(r"\s*([A-Za-z_]\w*)\.(\S+)\s*->\s*([A-Za-z_]\w*)\.(\S+)\s*")
 GRID_TOLERANCE = 1e-9
 """(stop − start)/step must be an integer within this relative tolerance."""
+MAX_FILE_BYTES = 8 * 2**20
+"""Largest scenario file read (the paper's is 2.5 kB): a guard against feeding it something else."""
 
 
 def _a(word: str) -> str:
@@ -116,14 +130,18 @@ def field_path(*parts) -> str:
 
 def _pydantic_message(source: str, error: pydantic.ValidationError, *prefix) -> ScenarioError:
     first = error.errors()[0]
+    loc = list(first["loc"])
     message = {"extra_forbidden": "unknown key", "missing": "required field missing"}.get(
         first["type"], first["msg"].removeprefix("Value error, "))
-    if first["type"] not in ("extra_forbidden", "missing") and "input" in first:
-        message += f" (got {first['input']!r})"
+    if loc and loc[-1] == "[key]":  # a mapping key of the wrong type
+        loc.pop()
+        message = f"key {shown(loc[-1])} must be a string" if loc else "keys must be strings"
+    elif first["type"] not in ("extra_forbidden", "missing") and "input" in first:
+        message += f" (got {shown(first['input'])})"
     more = error.error_count() - 1
     if more:
         message += f" (and {more} more problem{'s' if more > 1 else ''})"
-    return ScenarioError(f"{source}: {field_path(*prefix, *first['loc'])}: {message}")
+    return ScenarioError(f"{source}: {field_path(*prefix, *loc)}: {message}")
 
 
 # --------------------------------------------------------------------------- resolved scenario
@@ -167,6 +185,8 @@ class Scenario:
     instances : name → :class:`InstanceSpec`, file order.
     connections : every connection, one per connected input.
     random : the seeded draws, or None.
+    warnings : one line each (``FILE: FIELD.PATH: ...``): what is allowed but
+        probably unintended (an FMU input left unconnected).
     """
 
     name: str
@@ -179,6 +199,7 @@ class Scenario:
     instances: dict[str, InstanceSpec]
     connections: tuple[Connection, ...]
     random: RandomSpec | None = None
+    warnings: tuple[str, ...] = ()
 
     def with_time(self, start: float | None = None, stop: float | None = None,
                   step: float | None = None) -> "Scenario":
@@ -225,27 +246,98 @@ def load_scenario(path: str | Path) -> Scenario:
     """Read, validate and resolve a scenario file. Raises :class:`ScenarioError`."""
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
+        if path.stat().st_size > MAX_FILE_BYTES:
+            raise ScenarioError(f"{path}: (top level): {path.stat().st_size} bytes is too large "
+                                f"for a scenario file (at most {MAX_FILE_BYTES})")
+        raw = path.read_bytes()
     except OSError as error:
-        raise ScenarioError(f"{path}: cannot read: {error.strerror or error}") from None
+        raise ScenarioError(f"{path}: (top level): cannot read: {error.strerror or error}") from None
     try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as error:
-        mark = getattr(error, "problem_mark", None)
-        where = f"line {mark.line + 1}, column {mark.column + 1}" if mark else "(top level)"
-        what = getattr(error, "problem", None) or str(error)
-        raise ScenarioError(f"{path}: {where}: invalid YAML: {' '.join(str(what).split())}") from None
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as error:
+        raise ScenarioError(f"{path}: (top level): not UTF-8 text (byte {error.start} is "
+                            f"{raw[error.start]:#04x})") from None
+    data = read_yaml(text, str(path))
     return scenario_from_dict(data, source=str(path), base_dir=path.parent)
 
 
+_DATA_TAGS = frozenset(tag for tag in yaml.SafeLoader.yaml_constructors if tag is not None)
+"""The tags of plain data: what the safe loader builds (no objects)."""
+_MERGE = "tag:yaml.org,2002:merge"
+
+
+def _where(mark) -> str:
+    return f"line {mark.line + 1}, column {mark.column + 1}"
+
+
+def _check_node(node, path: tuple, source: str, seen: set) -> None:
+    """Refuse non-data tags and duplicate keys anywhere under ``node`` (each node once)."""
+    if id(node) in seen:  # an alias: already checked (also stops recursive aliases)
+        return
+    seen.add(id(node))
+    if node.tag not in _DATA_TAGS:
+        tag = node.tag.replace("tag:yaml.org,2002:", "!!")
+        raise ScenarioError(f"{source}: {field_path(*path)}: tag {tag!r} is not allowed: scenario "
+                            f"files are plain data ({_where(node.start_mark)})")
+    if isinstance(node, yaml.MappingNode):
+        keys: dict[str, Any] = {}
+        for key, value in node.value:
+            if key.tag == _MERGE:  # '<<: *anchor' merges are allowed; explicit keys override them
+                _check_node(value, path, source, seen)
+                continue
+            _check_node(key, path, source, seen)
+            name = key.value if isinstance(key, yaml.ScalarNode) else "?"
+            if name in keys and name != "?":
+                raise ScenarioError(f"{source}: {field_path(*path, name)}: key given twice "
+                                    f"({_where(keys[name].start_mark)} and {_where(key.start_mark)})")
+            keys[name] = key
+            _check_node(value, path + (name,), source, seen)
+    elif isinstance(node, yaml.SequenceNode):
+        for i, item in enumerate(node.value):
+            _check_node(item, path + (i,), source, seen)
+
+
+def read_yaml(text: str, source: str = "<scenario>") -> Any:
+    """Parse scenario text as plain YAML data. Raises :class:`ScenarioError`."""
+    loader = yaml.SafeLoader(text)
+    try:
+        node = loader.get_single_node()
+        if node is None:
+            raise ScenarioError(f"{source}: (top level): the file is empty")
+        _check_node(node, (), source, set())
+        return loader.construct_document(node)
+    except ScenarioError:
+        raise
+    except yaml.YAMLError as error:
+        mark = getattr(error, "problem_mark", None)
+        where = _where(mark) if mark else "(top level)"
+        what = getattr(error, "problem", None) or str(error)
+        raise ScenarioError(f"{source}: {where}: invalid YAML: {' '.join(str(what).split())}") from None
+    except RecursionError:
+        raise ScenarioError(f"{source}: (top level): invalid YAML: nested too deeply") from None
+    except (ValueError, TypeError, OverflowError) as error:  # e.g. a timestamp 2024-13-45
+        raise ScenarioError(f"{source}: (top level): invalid YAML value: "
+                            f"{' '.join(str(error).split())}") from None
+    finally:
+        loader.dispose()
+
+
 def scenario_from_dict(data: Any, source: str = "<scenario>", base_dir: str | Path = ".") -> Scenario:
-    """Validate and resolve a scenario given as parsed YAML. Raises :class:`ScenarioError`."""
+    """Validate and resolve a scenario given as parsed YAML. Raises :class:`ScenarioError`.
+
+    ``base_dir`` is the scenario's folder: ``fmu:`` paths are relative to it
+    and must stay inside it (or inside the project's FMU folder).
+    """
+    if data is None:
+        raise ScenarioError(f"{source}: (top level): the scenario is empty")
     if not isinstance(data, dict):
         raise ScenarioError(f"{source}: (top level): expected a mapping, got {type(data).__name__}")
     try:
         raw = _File.model_validate(data)
     except pydantic.ValidationError as error:
         raise _pydantic_message(source, error) from None
+    except RecursionError:
+        raise ScenarioError(f"{source}: (top level): nested too deeply") from None
     return _Resolver(source, Path(base_dir)).resolve(raw)
 
 
@@ -255,15 +347,24 @@ class _Resolver:
     def __init__(self, source: str, base_dir: Path):
         self.source = source
         self.base_dir = base_dir
+        self.origin: dict[tuple[str, str], tuple] = {}
+        """(instance, parameter) → field path of the value the scenario sets."""
+        self.warnings: list[str] = []
 
     def error(self, path: tuple, message: str) -> ScenarioError:
         return ScenarioError(f"{self.source}: {field_path(*path)}: {message}")
 
-    def value(self, value: Any, variable: Variable, path: tuple) -> float | int:
+    def value(self, value: Any, variable: Variable, path: tuple,
+              interface: ModelInterface | None = None) -> float | int:
+        """``value`` in SI for ``variable``, inside the range ``interface`` declares for it."""
         try:
-            return parse_quantity(value, variable.unit, variable.type)
+            result = parse_quantity(value, variable.unit, variable.type)
         except QuantityError as error:
             raise self.error(path, str(error)) from None
+        violation = interface.range_violation(variable.name, result) if interface else None
+        if violation:
+            raise self.error(path, f"{shown(value)} is out of range: {variable.name} {violation}")
+        return result
 
     def resolve(self, raw: _File) -> Scenario:
         t = raw.time
@@ -277,10 +378,13 @@ class _Resolver:
         parameters = self.parameters(raw)
         instances = {name: InstanceSpec(name, self.interfaces[name], parameters[name])
                      for name in raw.instances}
+        for spec in instances.values():
+            self.check_construction(spec)
         connections = self.connections(raw.connections)
         random = self.random(raw.random) if raw.random is not None else None
+        self.check_inputs(instances, connections)
         return Scenario(raw.name, raw.description or "", self.source, start, stop, step, n_steps,
-                        instances, connections, random)
+                        instances, connections, random, tuple(self.warnings))
 
     def interface(self, name: str, spec: _Instance) -> ModelInterface:
         path = ("instances", name)
@@ -288,30 +392,46 @@ class _Resolver:
             raise self.error(path, f"instance name {name!r} must match {INSTANCE_NAME.pattern}")
         if spec.model is not None:
             if spec.model not in MODELS:
-                raise self.error(path + ("model",), f"unknown model {spec.model!r} "
-                                 f"(built-in models: {', '.join(MODELS)})")
+                hint = difflib.get_close_matches(spec.model, MODELS, 1)
+                raise self.error(path + ("model",), f"unknown model {shown(spec.model)} "
+                                 + (f"(did you mean {hint[0]!r}?)" if hint else
+                                    f"(built-in models: {', '.join(MODELS)})"))
             return builtin_interface(spec.model)
-        fmu = self.base_dir / spec.fmu
-        if not fmu.is_file():
-            raise self.error(path + ("fmu",), f"no FMU file {str(fmu)!r}")
+        fmu = self.fmu_path(spec.fmu, path + ("fmu",))
         try:
             return fmu_interface(fmu)
         except Exception as error:  # fmpy raises several kinds for a bad file
-            raise self.error(path + ("fmu",), f"cannot read {str(fmu)!r}: "
-                             f"{' '.join(str(error).split())}") from None
+            raise self.error(path + ("fmu",), f"{spec.fmu!r} is not a usable FMU: "
+                             f"{' '.join(str(error).split()) or type(error).__name__}") from None
+
+    def fmu_path(self, given: str, path: tuple) -> Path:
+        """The FMU file ``given`` names (relative to the scenario's folder), if it may be used.
+
+        The resolved path (symbolic links followed) must lie inside the
+        scenario's folder or the project's FMU folder: a scenario file is data
+        and does not get to load code from anywhere else.
+        """
+        fmu = (self.base_dir / given).resolve()
+        roots = (self.base_dir.resolve(), project_fmu_dir())
+        if not any(fmu.is_relative_to(root) for root in roots):
+            raise self.error(path, f"{given!r} leaves the scenario's folder ({roots[0]}) and the "
+                             f"project's FMU folder ({roots[1]}): FMUs must be in one of them")
+        if not fmu.is_file():
+            raise self.error(path, f"no FMU file {str(fmu)!r}")
+        return fmu
 
     def variable(self, instance: str, name: str, causality: str, path: tuple) -> Variable:
         """The variable ``instance.name``, which must have ``causality``."""
         if instance not in self.interfaces:
             hint = difflib.get_close_matches(instance, self.interfaces, 1)
-            raise self.error(path, f"no instance {instance!r}"
+            raise self.error(path, f"no instance {shown(instance)}"
                              + (f" (did you mean {hint[0]!r}?)" if hint else ""))
         iface = self.interfaces[instance]
         variable = iface.by_name.get(name)
         if variable is None:
             names = [v.name for v in iface.of_causality(causality)]
             hint = difflib.get_close_matches(name, names, 1)
-            raise self.error(path, f"{instance} ({iface.identifier}) has no {causality} {name!r}"
+            raise self.error(path, f"{instance} ({iface.identifier}) has no {causality} {shown(name)}"
                              + (f" (did you mean {hint[0]!r}?)" if hint else ""))
         if variable.causality != causality:
             raise self.error(path, f"{instance}.{name} is {_a(variable.causality)}, "
@@ -324,15 +444,48 @@ class _Resolver:
             declaring = [(instance, iface.by_name[name]) for instance, iface in self.interfaces.items()
                          if name in iface.by_name and iface.by_name[name].causality == "parameter"]
             if not declaring:
-                raise self.error(("parameters", name), f"no instance declares a parameter {name!r}")
+                raise self.error(("parameters", name), f"no instance declares a parameter {shown(name)}")
             for instance, variable in declaring:
-                values[instance][name] = self.value(value, variable, ("parameters", name))
+                values[instance][name] = self.value(value, variable, ("parameters", name),
+                                                    self.interfaces[instance])
+                self.origin[instance, name] = ("parameters", name)
         for instance, spec in raw.instances.items():
             for name, value in spec.parameters.items():
                 path = ("instances", instance, "parameters", name)
                 variable = self.variable(instance, name, "parameter", path)
-                values[instance][name] = self.value(value, variable, path)
+                values[instance][name] = self.value(value, variable, path, self.interfaces[instance])
+                self.origin[instance, name] = path
         return values
+
+    def check_construction(self, spec: InstanceSpec) -> None:
+        """Build a built-in model once with the scenario's values, as a run does.
+
+        The model's own checks (``case`` must be 1, 2 or 3, ...) then give a
+        scenario error naming the instance and, when one value alone is
+        refused, the field that sets it. FMU instances are checked when they
+        are initialized (a run), against their declared ranges here.
+        """
+        if spec.interface.fmu is not None:
+            return
+        model = MODELS[spec.model]
+
+        def refusal(parameters: Mapping[str, float | int]) -> str | None:
+            try:
+                model(dict(parameters))
+            except Exception as error:  # any exception of the model's constructor is its refusal
+                return " ".join(str(error).split()) or type(error).__name__
+            return None
+
+        why = refusal(spec.parameters)
+        if why is None:
+            return
+        alone = [name for name in spec.parameters if refusal({name: spec.parameters[name]})]
+        named = [name for name in spec.parameters if re.search(rf"\b{re.escape(name)}\b", why)]
+        culprit = next(iter([n for n in alone if n in named] or alone or named), None)
+        if culprit is None:
+            raise self.error(("instances", spec.name), f"the {spec.model} model refuses its parameters: {why}")
+        raise self.error(self.origin[spec.name, culprit], f"the {spec.model} model of instance {spec.name} "
+                         f"refuses {culprit} = {shown(spec.parameters[culprit])}: {why}")
 
     def connections(self, items: list[Any]) -> tuple[Connection, ...]:
         result: list[Connection] = []
@@ -342,7 +495,7 @@ class _Resolver:
             if isinstance(item, str):
                 match = CONNECTION.fullmatch(item)
                 if match is None:
-                    raise self.error(path, f"{item!r} is not 'instance.output -> instance.input'")
+                    raise self.error(path, f"{shown(item)} is not 'instance.output -> instance.input'")
                 pairs = [(Connection(*match.groups()), path)]
             elif isinstance(item, dict):
                 try:
@@ -373,6 +526,21 @@ class _Resolver:
             raise self.error(path, f"input {c.target}.{c.input} is already connected ({fed[key]})")
         fed[key] = str(c)
 
+    def check_inputs(self, instances: dict[str, InstanceSpec], connections: tuple[Connection, ...]) -> None:
+        """A required input left unconnected is an error; any other one a warning."""
+        fed = {(c.target, c.input) for c in connections}
+        for name, spec in instances.items():
+            loose = [v for v in spec.interface.of_causality("input") if (name, v.name) not in fed]
+            required = [v.name for v in loose if v.name in spec.interface.required_inputs]
+            if required:
+                listed = ", ".join(required[:3]) + (f" (and {len(required) - 3} more)" if len(required) > 3 else "")
+                raise self.error(("instances", name), f"input{'s' if len(required) > 1 else ''} {listed} "
+                                 f"of {spec.model} must be connected (its start values are placeholders, "
+                                 f"not data)")
+            for v in loose:
+                self.warnings.append(f"{self.source}: {field_path('instances', name)}: input {v.name} is "
+                                     f"not connected; it keeps its start value {v.start!r}")
+
     def random(self, raw: _Random) -> RandomSpec:
         normal = []
         for key, sigma in raw.normal.items():
@@ -382,7 +550,7 @@ class _Resolver:
                 raise self.error(path, f"{key} is an Integer parameter; draw it under 'seeds'")
             value = self.value(sigma, variable, path)
             if not value >= 0.0:
-                raise self.error(path, f"1-sigma must be >= 0, got {sigma!r}")
+                raise self.error(path, f"1-sigma must be >= 0, got {shown(sigma)}")
             normal.append((self.split(key, path), value))
         seeds = []
         for i, key in enumerate(raw.seeds):
@@ -398,5 +566,5 @@ class _Resolver:
     def split(self, key: str, path: tuple) -> tuple[str, str]:
         instance, dot, name = key.partition(".")
         if not dot or not name:
-            raise self.error(path, f"{key!r} is not 'instance.parameter'")
+            raise self.error(path, f"{shown(key)} is not 'instance.parameter'")
         return instance, name

@@ -1,4 +1,4 @@
-"""Export a scenario as an SSP 1.0 archive for third-party FMI masters (ecos, libcosim).
+"""export a scenario as an SSP 1.0 archive for third-party FMI masters (ecos, libcosim)
 
 ``export_ssp(scenario, "system.ssp", run_index=None)`` writes a zip holding
 
@@ -14,8 +14,9 @@
   ``ginscal run --run-index k`` uses them). It is bound inline on each
   component, under the same name, because ecos and libcosim read
   component-level bindings only (with names relative to the component);
-- the FMUs under ``resources/``, each carrying the native loader
-  (:mod:`ginscal.fmus.native`), so that masters without Python run them.
+- the FMUs under ``resources/``; pythonfmu FMUs carry the native loader
+  (:mod:`ginscal.fmus.native`, installed into the archive's copy when the
+  built FMU has none), so that masters without Python run them.
 
 The SSD and each parameter set are validated against fmpy's copy of the SSP
 1.0 schemas (:func:`validate_ssp`, with lxml). Command line:
@@ -84,7 +85,7 @@ def instance_fmus(scenario: Scenario) -> dict[str, Path]:
     FmuNotAvailable
         A built-in model's FMU is missing or stale (``ginscal build-fmus``).
     """
-    from .backends import builtin_fmu
+    from .interfaces import builtin_fmu
 
     files = {}
     for name, spec in scenario.instances.items():
@@ -179,11 +180,11 @@ def system_structure(scenario: Scenario, sources: dict[str, str],
 
 
 def _with_loader(fmu: Path, tmp: Path) -> Path:
-    """``fmu``, or a copy of it with the native loader when it has none (warns if it cannot)."""
+    """``fmu``, or a copy of a pythonfmu FMU with the native loader when it has none (warns if it cannot)."""
     from ..fmus import native
 
     try:
-        if native.has_loader(fmu):
+        if not native.is_pythonfmu(fmu) or native.has_loader(fmu):
             return fmu
         copy = tmp / f"{len(list(tmp.iterdir()))}_{fmu.name}"
         shutil.copyfile(fmu, copy)
@@ -300,7 +301,7 @@ def read_parameter_sets(path: str | Path) -> dict[str, dict[tuple[str, str], flo
 
 def run_cli(args) -> int:
     """``ginscal export-ssp``: build stale built-in FMUs, export, print a summary."""
-    from .backends import FmuNotAvailable
+    from .interfaces import FmuNotAvailable
     from .cli import _ensure_fmus, _fail
     from .scenario import ScenarioError, load_scenario
 

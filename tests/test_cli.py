@@ -66,16 +66,64 @@ def test_invalid_scenario_exits_2_with_one_line(case, field, tmp_path):
     assert not (tmp_path / "out").exists()
 
 
+@pytest.mark.parametrize("edit, field", [
+    (lambda text: text.replace("latitude0: 36.4 deg", "latitude0: !!python/object/apply:os.system ['touch MARKER']"),
+     "parameters.latitude0"),
+    (lambda text: text.replace("  gins:\n", "  truth:\n    model: TrueModel\n  gins:\n"), "instances.truth"),
+    (lambda text: text + "time: {start: 0 s\n", "line "),
+])
+def test_non_data_yaml_exits_2_with_one_line_and_runs_nothing(edit, field, tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(edit(TRUE_MODEL.read_text()))
+    for command in ("validate", "run"):
+        child = ginscal(command, bad, cwd=tmp_path)
+        assert child.returncode == 2 and "Traceback" not in child.stderr
+        lines = child.stderr.splitlines()
+        assert len(lines) == 1 and lines[0].startswith(f"ginscal: error: {bad}: {field}"), child.stderr
+    assert not (tmp_path / "MARKER").exists() and not (tmp_path / "out").exists()
+
+
+def test_warnings_are_one_line_each(tmp_path):
+    """An FMU input left unconnected is allowed, and said."""
+    import faulty_fmu
+
+    fmu = faulty_fmu.build(tmp_path / "fmu")
+    path = tmp_path / "fmu" / "loose.yaml"
+    path.write_text(yaml.safe_dump({"name": "loose", "time": {"start": "0 s", "stop": "2 s", "step": "1 s"},
+                                    "instances": {"f": {"fmu": fmu.name}}}))
+    child = ginscal("validate", path)
+    assert child.returncode == 0, child.stderr
+    assert child.stderr.splitlines() == [f"ginscal: warning: {path}: instances.f: input u is not connected; "
+                                         f"it keeps its start value 0.0"]
+
+
 def test_validate_accepts_a_valid_file():
     child = ginscal("validate", TRUE_MODEL)
     assert child.returncode == 0 and "valid: paper_true_model, 2 instances" in child.stdout
 
 
-@pytest.mark.parametrize("backend", ["fmu", "direct"])
-def test_failed_run_exits_1_naming_instance_time_and_reason(backend, built_fmus, tmp_path):
+def test_model_refusing_a_parameter_is_an_invalid_scenario(tmp_path):
+    """The model's own check at construction is one line naming the instance and the field."""
     data = yaml.safe_load(TRUE_MODEL.read_text())
     data["instances"]["gins"]["parameters"]["max_step"] = "0 s"  # the model refuses it
-    data["time"]["stop"] = "20 s"
+    bad = tmp_path / "refused.yaml"
+    bad.write_text(yaml.safe_dump(data))
+    for command in ("validate", "run"):
+        child = ginscal(command, bad, "--backend", "direct", cwd=tmp_path) if command == "run" else \
+            ginscal(command, bad, cwd=tmp_path)
+        assert child.returncode == 2, child.stderr
+        assert child.stderr.splitlines() == [
+            f"ginscal: error: {bad}: instances.gins.parameters.max_step: the GinsPlatform model of instance "
+            f"gins refuses max_step = 0.0: max_step must be > 0 s, got 0.0"]
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.skipif("CalibrationFilter" not in MODELS, reason="components/filters.py missing")
+@pytest.mark.parametrize("backend", ["fmu", "direct"])
+def test_failed_run_exits_1_naming_instance_time_and_reason(backend, built_fmus, tmp_path):
+    """A step the filter cannot discretize fails at its first step: exit 1, files written and marked."""
+    data = yaml.safe_load((ROOT / "scenarios" / "paper_east_1500.yaml").read_text())
+    data["time"].update(step="300 s", stop="600 s")
     bad = tmp_path / "fails.yaml"
     bad.write_text(yaml.safe_dump(data))
     child = ginscal("run", bad, "-o", tmp_path / "out", "--backend", backend)
@@ -83,10 +131,13 @@ def test_failed_run_exits_1_naming_instance_time_and_reason(backend, built_fmus,
     assert "Traceback" not in child.stderr
     errors = [line for line in child.stderr.splitlines() if line.startswith("ginscal: error:")]
     assert len(errors) == 1
-    assert errors[0].startswith("ginscal: error: instance gins failed at t = 0 s: ")
-    assert "max_step must be > 0" in errors[0]
+    assert errors[0].startswith("ginscal: error: instance case1 failed at t = 0 s: ")
+    assert "step 300 s is too long" in errors[0]
     summary = json.loads((tmp_path / "out" / SUMMARY).read_text())
-    assert summary["status"].startswith("failed: ") and summary["failure"]["instance"] == "gins"
+    assert summary["status"] == "failed: " + errors[0].removeprefix("ginscal: error: ")
+    assert summary["failure"]["instance"] == "case1" and summary["failure"]["time_s"] == 0.0
+    assert summary["rows"] == 1  # the outputs at t0, nothing after
+    assert read_signals(tmp_path / "out" / SIGNALS).values.shape[0] == 1
 
 
 def test_run_index_changes_the_draws(tmp_path):

@@ -119,9 +119,10 @@ class JacobiProbe(Fmi2Slave):
 
 
 class ProbeModel(Model):
-    """The same probe as a built-in model (direct backend)."""
+    """The same probe as a built-in model (direct backend); its input may stay unconnected."""
 
     name = "JacobiProbe"
+    optional_inputs = ("u",)
     description = "clock and last seen input"
     variables = (parameter("clock0", "1", "clock at the start", 0.0),
                  parameter("fail_at", "1", "fail in the step from this time on", -1.0),
@@ -173,8 +174,8 @@ def probe_scenario(kind, order=("a", "b"), fail_at=None, warn_at=None, stop=20.0
 @pytest.mark.parametrize("backend", ["fmu", "direct"])
 @pytest.mark.parametrize("order", [("a", "b"), ("b", "a")])
 def test_input_during_a_step_is_the_source_output_at_its_start(backend, order, probe_fmu, probe_model):
-    kind = {"fmu": str(probe_fmu)} if backend == "fmu" else {"model": "JacobiProbe"}
-    scenario = scenario_from_dict(probe_scenario(kind, order, start=100.0, stop=110.0))
+    kind = {"fmu": probe_fmu.name} if backend == "fmu" else {"model": "JacobiProbe"}
+    scenario = scenario_from_dict(probe_scenario(kind, order, start=100.0, stop=110.0), base_dir=probe_fmu.parent)
     result = run_scenario(scenario, backend)
     t = 100.0 + 0.5 * np.arange(21)  # computed, not accumulated
     assert np.array_equal(result.time, t)
@@ -186,7 +187,7 @@ def test_input_during_a_step_is_the_source_output_at_its_start(backend, order, p
 
 
 def test_fmu_warning_reaches_the_sinks(probe_fmu):
-    scenario = scenario_from_dict(probe_scenario({"fmu": str(probe_fmu)}, warn_at=3.0))
+    scenario = scenario_from_dict(probe_scenario({"fmu": probe_fmu.name}, warn_at=3.0), base_dir=probe_fmu.parent)
     sink = RecordingSink()
     result = run_scenario(scenario, "fmu", sinks=[sink])
     assert result.ok
@@ -199,7 +200,7 @@ import json, sys
 from ginscal.orchestrator.master import Master
 from ginscal.orchestrator.scenario import scenario_from_dict
 {setup}
-scenario = scenario_from_dict(json.loads(sys.argv[1]))
+scenario = scenario_from_dict(json.loads(sys.argv[1]), base_dir=sys.argv[3])
 out = []
 with Master(scenario, sys.argv[2]) as master:
     for _ in range(2):  # the second run reuses the instances, the failed one included
@@ -213,13 +214,14 @@ print(json.dumps(out))
 
 @pytest.mark.parametrize("backend", ["fmu", "direct"])
 def test_a_failing_instance_stops_the_run_and_is_reused_safely(backend, probe_fmu):
-    kind = {"fmu": str(probe_fmu)} if backend == "fmu" else {"model": "JacobiProbe"}
+    kind = {"fmu": probe_fmu.name} if backend == "fmu" else {"model": "JacobiProbe"}
     setup = ("" if backend == "fmu" else
              f"sys.path.insert(0, {str(Path(__file__).parent)!r})\n"
              "from test_master import ProbeModel\nfrom ginscal.components import MODELS\n"
              "MODELS['JacobiProbe'] = ProbeModel")
     data = probe_scenario(kind, fail_at=3.0)
-    child = subprocess.run([sys.executable, "-c", FAILURE_SCRIPT.format(setup=setup), json.dumps(data), backend],
+    child = subprocess.run([sys.executable, "-c", FAILURE_SCRIPT.format(setup=setup), json.dumps(data), backend,
+                            str(probe_fmu.parent)],
                            capture_output=True, text=True, timeout=120)
     assert child.returncode == 0, child.stderr
     first, second = json.loads(child.stdout.strip().splitlines()[-1])
@@ -324,3 +326,43 @@ def test_estimates_table_pairs_est_and_sigma_outputs_with_the_feeding_parameter(
     text = (tmp_path / "estimates.md").read_text()
     assert text.count("### case") == 3 and "| gins.accel_bias_y | ug |" in text
     assert len((tmp_path / "estimates.csv").read_text().splitlines()) == 1 + len(rows)
+
+
+# --------------------------------------------------------------------------- determinism
+
+def bits(signals) -> np.ndarray:
+    """The recorded values as their 64-bit patterns (NaN payloads and -0.0 included)."""
+    return np.ascontiguousarray(signals.values).view(np.uint64)
+
+
+@pytest.mark.skipif("CalibrationFilter" not in MODELS, reason="components/filters.py missing")
+def test_same_scenario_and_seed_give_bit_identical_signal_files(built_fmus, tmp_path):
+    """Reruns (in other processes) give the same bytes; the two backends the same bits in every column.
+
+    The files of the two backends differ only in the ``ginscal.backend`` entry
+    of the schema metadata.
+    """
+    import hashlib
+
+    import pyarrow.parquet as pq
+
+    data = yaml.safe_load((SCENARIOS / "paper_east_1500.yaml").read_text())
+    data["time"]["stop"] = "120 s"
+    path = tmp_path / "paper.yaml"
+    path.write_text(yaml.safe_dump(data))
+    for name, backend in (("fmu_a", "fmu"), ("fmu_b", "fmu"), ("direct_a", "direct")):
+        child = subprocess.run([sys.executable, "-m", "ginscal", "run", str(path), "-o", str(tmp_path / name),
+                                "--backend", backend, "--run-index", "3"], capture_output=True, text=True, timeout=300)
+        assert child.returncode == 0, child.stderr
+    run_scenario(load_scenario(path), "direct", run_index=3, out_dir=tmp_path / "direct_b")  # this process
+    digest = {name: hashlib.sha256((tmp_path / name / SIGNALS).read_bytes()).hexdigest()
+              for name in ("fmu_a", "fmu_b", "direct_a", "direct_b")}
+    assert digest["fmu_a"] == digest["fmu_b"] and digest["direct_a"] == digest["direct_b"]
+    fmu, direct = (read_signals(tmp_path / name / SIGNALS) for name in ("fmu_a", "direct_a"))
+    assert fmu.columns == direct.columns and fmu.values.shape == (121, len(fmu.columns))
+    assert np.array_equal(bits(fmu), bits(direct)) and np.array_equal(fmu.time, direct.time)
+    schemas = [pq.read_schema(tmp_path / name / SIGNALS) for name in ("fmu_a", "direct_a")]
+    metadata = [dict(s.metadata) for s in schemas]
+    assert [m.pop(b"ginscal.backend") for m in metadata] == [b"fmu", b"direct"]
+    assert metadata[0] == metadata[1]
+    assert schemas[0].remove_metadata() == schemas[1].remove_metadata()

@@ -19,7 +19,6 @@ import csv
 import importlib.util
 import io
 import json
-import os
 import stat
 import subprocess
 import sys
@@ -183,7 +182,7 @@ def test_ecos_engine_full_length(ecos, ecos_host, built_fmus, tmp_path_factory):
     case = ginscal_case(tmp_path_factory, ROOT / "scenarios" / "paper_true_model.yaml", 5000, 0)
     time, columns = run_ecos_engine(ecos, ecos_host, case)
     assert len(time) == 5001
-    assert_matches(case, time, columns)
+    assert assert_matches(case, time, columns) == 0.0
 
 
 LIBCOSIM_RUN = textwrap.dedent("""
@@ -228,7 +227,7 @@ def test_libcosim_matches_ginscal_run_to_1e9(paper, tmp_path):
     assert step_ns * 1e-9 == s.step  # libcosim's integer nanoseconds represent the step exactly
     out = tmp_path / "libcosim.json"
     done = subprocess.run([sys.executable, "-c", LIBCOSIM_RUN, str(paper.ssp), str(step_ns), str(s.n_steps), str(out)],
-                          capture_output=True, text=True, timeout=300, env={**os.environ, "PYTHONPATH": ""})
+                          capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr[-3000:]
     result = {k: np.array(v) for k, v in json.loads(out.read_text()).items()}
     time = result.pop("time")

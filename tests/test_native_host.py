@@ -219,3 +219,25 @@ def test_fmpy_runs_an_fmu_with_the_loader(loader_fmus):
     outputs = [v.name for v in md.modelVariables if v.causality == "output"]
     fmpy_rows = np.column_stack([result["time"]] + [result[o] for o in outputs])
     np.testing.assert_array_equal(fmpy_rows, direct_rows("GinsPlatform", GINS_PARAMETERS, outputs))
+
+
+def test_install_refuses_an_fmu_not_built_by_pythonfmu(loader_fmus, tmp_path):
+    other = tmp_path / "Other.fmu"
+    with zipfile.ZipFile(loader_fmus["TrueModel"][2]) as src, zipfile.ZipFile(other, "w") as dst:
+        for name in src.namelist():
+            if name != "resources/slavemodule.txt":
+                dst.writestr(name, src.read(name))
+    with pytest.raises(native.NativeLoaderError, match="not a Linux pythonfmu FMU"):
+        native.install_loader(other)
+
+
+def test_missing_standard_library_fails_cleanly(c_host, loader_fmus, tmp_path):
+    """A venv whose home has no standard library: caught before Python would abort."""
+    venv = tmp_path / "venv"
+    (venv / "bin").mkdir(parents=True)
+    (venv / "bin" / "python").write_text("")
+    (venv / "pyvenv.cfg").write_text(f"home = {tmp_path / 'nowhere' / 'bin'}\n")
+    status, _, err, _ = host_run(c_host, loader_fmus["TrueModel"], "TrueModel.so", {},
+                                 {**BARE_ENV, "GINSCAL_PYTHON": str(venv / "bin" / "python")})
+    assert status == 2, err
+    assert "standard library not found" in err and str(tmp_path / "nowhere" / "lib") in err

@@ -19,10 +19,10 @@ import time
 from collections import defaultdict
 from dataclasses import dataclass
 from pathlib import Path
+from urllib.parse import quote
 
 import numpy as np
 import pytest
-import rerun as rr
 from rerun.chunk import RrdReader
 
 from ginscal.components import MODELS
@@ -32,21 +32,7 @@ from ginscal.orchestrator import rerun_views as views
 from ginscal.orchestrator.rerun_mc import McRecorder
 from ginscal.orchestrator.rerun_sink import (RerunOptionError, RerunOptions, RerunSink,
                                              add_rerun_arguments, sinks_from_args)
-
-try:
-    from ginscal.orchestrator.sinks import RunInfo
-except ImportError:  # stand-in with the fields the master's RunInfo has
-    @dataclass(frozen=True)
-    class RunInfo:
-        scenario_name: str
-        run_index: int
-        t0: float
-        step: float
-        n_steps: int
-        instances: dict
-        parameters: dict
-        columns: tuple
-        units: tuple
+from ginscal.orchestrator.sinks import RunInfo
 
 HAS_FILTER = "CalibrationFilter" in MODELS
 RERUN_CLI = str(Path(sys.executable).with_name("rerun"))
@@ -190,7 +176,10 @@ class Viewer:
             if m:
                 self.url = f"rerun+http://127.0.0.1:{m.group(1)}/proxy"
             elif time.monotonic() > deadline:
-                raise RuntimeError("Rerun viewer did not listen within {timeout} s")
+                raise RuntimeError(f"Rerun viewer did not listen within {timeout} s")
+        import threading  # keep draining its log, or the viewer blocks on a full pipe
+        threading.Thread(target=lambda: self.log.extend(iter(self.proc.stdout.readline, "")),
+                         daemon=True).start()
 
     def stop(self, sig=None) -> None:
         import signal
@@ -221,6 +210,12 @@ def check_run_recorded(run: DirectRun, rrd: dict, tilt_exaggeration: float = vie
         assert np.array_equal(np.array([row[0] for row in pos]), np.degrees(run.values[:, list(p.position)]))
         t, labels = series(rrd, f"/platform3d/{p.instance}/label", "Points3D:labels")
         assert len(labels) == run.info.n_steps + 1
+        t, tracks = series(rrd, f"/map/{p.instance}/track", "GeoLineStrings:line_strings")
+        assert t[-1] == run.time[-1] and np.all(np.diff(t) <= 50 * run.info.step)
+        for tt, (strip,) in zip(t, tracks):  # the track so far ends where the platform is
+            row = int(np.searchsorted(run.time, tt))
+            assert strip[-1] == list(np.degrees(run.values[row, list(p.position)]))
+            assert strip[0] == list(np.degrees(run.values[0, list(p.position)])) and len(strip) <= 2001
 
 
 def test_saved_run_has_every_entity_and_the_exact_values(saved):
@@ -283,6 +278,15 @@ def test_exaggerate_tilt_scales_tilt_and_keeps_twist():
     assert np.allclose(twist7, twist, atol=1e-12)
 
 
+def test_long_tracks_are_thinned_keeping_both_ends():
+    from ginscal.orchestrator.rerun_sink import MAX_TRACK_POINTS, _thin
+    track = np.column_stack([np.arange(86401.0), -np.arange(86401.0)])  # one day at 1 s
+    thin = _thin(track)
+    assert len(thin) <= MAX_TRACK_POINTS + 1
+    assert np.array_equal(thin[0], track[0]) and np.array_equal(thin[-1], track[-1])
+    assert np.array_equal(_thin(track[:MAX_TRACK_POINTS]), track[:MAX_TRACK_POINTS])
+
+
 def test_actual_attitude_error_recovers_a_small_rotation():
     """C(q_G) = (I + [ε×]) C(q_T) for q_G = [1, ε/2] ⊗ q_T: ε comes back to second order."""
     from ginscal.components.transform import normalize, quat_product
@@ -299,8 +303,7 @@ def test_event_log_and_blueprint(saved):
     t, texts = series(rrd, "/events", "TextLog:text")
     _, levels = series(rrd, "/events", "TextLog:level")
     lines = [x[0] for x in texts]
-    assert lines[0].startswith("start: scenario rerun_test") and "injection at t0" in lines[1]
-    assert "δV_E = -1500 ft/s" in lines[1]
+    assert lines[0].startswith("injection at t0: gins: δV_N = 0 ft/s, δV_E = -1500 ft/s")
     assert ("synthetic FMU warning at step 150", "WARN", 150.0) in [(x, l[0], tt) for x, l, tt in zip(lines, levels, t)]
     assert lines[-1] == "end: ok" and t[-1] == run.time[-1]
     reader = RrdReader(path)
@@ -317,27 +320,27 @@ def test_event_log_and_blueprint(saved):
         assert any(e == origin or e.startswith(origin + "/") for e in entities), origin
 
 
+def wait_until_recorded(run: DirectRun, path: Path, timeout: float = 30.0) -> None:
+    """Poll a file a viewer is writing until it holds the whole run (bounded), else fail."""
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            with _quiet():
+                return check_run_recorded(run, read_rrd(path))
+        except (AssertionError, OSError, ValueError, RuntimeError):
+            if time.monotonic() > deadline:
+                raise
+        time.sleep(0.3)
+
+
 def test_live_streaming_to_a_headless_viewer_saves_the_full_run(tmp_path):
     out, also = tmp_path / "live.rrd", tmp_path / "also.rrd"
     viewer = Viewer(tmp_path / "home", "--save", str(out))
     try:
         run = drive(300, [RerunSink(RerunOptions(connect=viewer.url, save=also, flush_interval=0.0))])
-        path = "/attitude/tilt"
-        deadline = time.monotonic() + 30.0
-        while True:  # the viewer writes as data arrives: wait (bounded) for the last row
-            try:
-                with _quiet():
-                    rows = series(read_rrd(out), path)[0]
-                if len(rows) == len(run.time):
-                    break
-            except (AssertionError, OSError, ValueError):
-                pass
-            assert time.monotonic() < deadline, f"viewer saved only part of the run to {out}"
-            time.sleep(0.2)
+        wait_until_recorded(run, out)  # what the viewer received and wrote
     finally:
         viewer.stop()
-    with _quiet():
-        check_run_recorded(run, read_rrd(out))
     check_run_recorded(run, read_rrd(also))  # two outputs at once
 
 
@@ -394,24 +397,188 @@ def test_serve_hosts_grpc_and_web_viewer_on_localhost(tmp_path):
     sink = RerunSink(RerunOptions(serve=True, grpc_port=grpc, web_port=web), announce=said.append)
     run = drive(100, [sink], cases=(1,))
     try:
-        assert said and f"rerun+http%3A%2F%2F127.0.0.1%3A{grpc}%2Fproxy" in said[0] and f":{web}/" in said[0]
+        url = f"rerun+http://127.0.0.1:{grpc}/proxy"
+        assert said and f"http://127.0.0.1:{web}/?url={quote(url, safe='')}" in said[0] and url in said[0]
         with urllib.request.urlopen(f"http://127.0.0.1:{web}/", timeout=10) as page:
             assert page.status == 200 and b"rerun" in page.read().lower()
         out = tmp_path / "served.rrd"  # a late client still gets the whole run from the server's buffer
-        client = subprocess.run([RERUN_CLI, "rrd", "download", "--help"], capture_output=True)
-        viewer = Viewer(tmp_path / "home", "--save", str(out), "--connect", f"rerun+http://127.0.0.1:{grpc}/proxy")
+        viewer = Viewer(tmp_path / "home", "--save", str(out), "--connect", url)
         try:
-            deadline = time.monotonic() + 30.0
-            while True:
-                try:
-                    with _quiet():
-                        if len(series(read_rrd(out), "/attitude/tilt")[0]) == len(run.time):
-                            break
-                except (AssertionError, OSError, ValueError):
-                    pass
-                assert time.monotonic() < deadline, "the served run did not reach a late viewer"
-                time.sleep(0.2)
+            wait_until_recorded(run, out)
         finally:
             viewer.stop()
     finally:
         sink.close()
+
+
+@pytest.mark.skipif(not HAS_FILTER, reason="components/filters.py (CalibrationFilter) does not exist yet")
+def test_monte_carlo_recording(tmp_path):
+    from ginscal.components.units import DEG_PER_HOUR
+    rng = np.random.default_rng(11)
+    runs = []
+    for k in range(3):  # three real runs with their own Table 1 draws
+        draw = {n: rng.normal() * getattr(TABLE1_SIGMA, n) for n in SENSOR_ERROR_NAMES}
+        runs.append((draw, drive(150, cases=(1, 3), sensor_errors=draw, seed=k)))
+    errors = [{c: {n: r.column(f"case{c}.est_{n}") - draw[n] for n in SENSOR_ERROR_NAMES} for c in (1, 3)}
+              for draw, r in runs]
+    sigmas = [{c: {n: r.column(f"case{c}.sigma_{n}") for n in SENSOR_ERROR_NAMES} for c in (1, 3)}
+              for _, r in runs]
+    t = runs[0][1].time
+    path = tmp_path / "mc.rrd"
+    rec = McRecorder(RerunOptions(save=path), max_runs=2)
+    assert [rec.add_run(i, t, errors[i], sigmas[i]) for i in range(3)] == [True, True, False]
+    rec.finish()
+    rrd = read_rrd(path)
+    assert "/mc/case1/gyro_bias_x/run-00001" in rrd and "/mc/case3/accel_scale_y/run-00000" in rrd
+    assert "/mc/case1/gyro_bias_x/run-00002" not in rrd  # beyond max_runs: no line of its own
+    tt, e = series(rrd, "/mc/case1/gyro_bias_x/run-00001")
+    assert np.array_equal(tt, t) and np.array_equal(np.array(e)[:, 0], errors[1][1]["gyro_bias_x"] / DEG_PER_HOUR)
+    rms = np.sqrt(sum(x[3]["mass_unbalance_ix"] ** 2 for x in errors) / 3)  # all three runs count
+    _, got = series(rrd, "/mc/case3/mass_unbalance_ix/rms")
+    unit = views.DISPLAY_UNITS["deg/h/g"].factor
+    assert np.allclose(np.array(got)[:, 0], rms / unit, rtol=1e-12, atol=0)
+    _, sig = series(rrd, "/mc/case1/accel_bias_y/mean_sigma")
+    mean = sum(x[1]["accel_bias_y"] for x in sigmas) / 3 / views.DISPLAY_UNITS["ug"].factor
+    assert np.allclose(np.array(sig), np.column_stack([mean, -mean]), rtol=1e-12, atol=0)
+    assert len(RrdReader(path).blueprints()) == 1
+    given = McRecorder(RerunOptions(save=tmp_path / "mc2.rrd"))  # the MC engineer's own RMS and σ
+    given.finish({1: {"gyro_bias_x": np.full(len(t), 2 * DEG_PER_HOUR)}},
+                 {1: {"gyro_bias_x": np.full(len(t), DEG_PER_HOUR)}}, time=t)
+    _, got = series(read_rrd(tmp_path / "mc2.rrd"), "/mc/case1/gyro_bias_x/rms")
+    assert np.allclose(np.array(got)[:, 0], 2.0, rtol=1e-15)
+
+
+def _color_pixels(region: np.ndarray, color, tol: int = 40) -> int:
+    return int((np.abs(region.astype(int) - np.array(color)).max(axis=2) <= tol).sum())
+
+
+def test_screenshot_of_the_default_blueprint(tmp_path):
+    """The default blueprint rendered by a headless viewer (CPU Vulkan, Mesa lavapipe).
+
+    ``rerun rec.rrd --headless --screenshot-to`` shoots at a fixed frame and in
+    Rerun 0.41 often before the file has loaded ("Data source finished without
+    loading a recording"); the headless viewer driven through
+    ``rerun.experimental.ViewerClient`` waits for the load, then shoots.
+    Set GINSCAL_RERUN_SCREENSHOT=docs/rerun_screenshot.png to keep the picture.
+    """
+    from PIL import Image
+    from rerun.experimental import ViewerClient
+    n, shown = 1500, 1300.0  # the cursor near a quarter Schuler period: the tilt is near its peak
+    rrd, png = tmp_path / "shot.rrd", tmp_path / "shot.png"
+    drive(n, [RerunSink(RerunOptions(save=rrd))],
+          events=[(600, "warning", "example FMU warning (synthetic, from the test)")])
+    try:
+        viewer = Viewer(tmp_path / "home", "--headless", "--window-size", "1280x720")
+    except RuntimeError as e:
+        pytest.skip(f"the headless Rerun viewer cannot run here: {e}")
+    try:
+        client = ViewerClient.connect(viewer.url)
+        client.open(str(rrd))
+        deadline = time.monotonic() + 60.0
+        while True:
+            state = client.get_state()
+            ends = [tl.end for r in state.recordings for tl in r.timelines if tl.name == "time"]
+            if not state.loading and ends and max(e or 0 for e in ends) == n * 10**9:
+                break
+            assert time.monotonic() < deadline, f"recording not loaded: {state}"
+            time.sleep(0.2)
+        client.set_time("time", duration=shown, play_state="paused")
+        time.sleep(0.5)
+        client.save_screenshot(str(png))
+        errors = [(v.name, r.summary) for v in client.get_state().views for r in v.reports
+                  if r.severity == "error"]
+        assert not errors, errors
+    except Exception:
+        time.sleep(0.5)
+        if viewer.proc.poll() is not None and "Failed to get render context" in "".join(viewer.log):
+            pytest.skip("the headless Rerun viewer found no GPU or CPU renderer "
+                        "(Failed to get render context): install Debian mesa-vulkan-drivers")
+        raise
+    finally:
+        viewer.stop()
+    image = np.asarray(Image.open(png).convert("RGB"))
+    h, w, _ = image.shape
+    assert (w, h) == (1280, 720)
+    plots = image[int(0.1 * h):int(0.95 * h), int(0.34 * w):]
+    platforms = image[int(0.06 * h):int(0.4 * h), :int(0.33 * w)]
+    bins, counts = np.unique((plots // 32).reshape(-1, 3), axis=0, return_counts=True)
+    assert (counts >= 50).sum() >= 12, "the plot area is nearly uniform"
+    assert _color_pixels(platforms, views.INS_COLORS["GinsPlatform"]) > 300, "no GINS platform box"
+    assert _color_pixels(platforms, views.INS_COLORS["TrueModel"]) > 300, "no true-model platform box"
+    if HAS_FILTER:  # the first tab: case 1 sensor-error estimates against their true values
+        assert _color_pixels(plots, views.CASE_COLORS[1]) > 300, "no case-1 estimate lines"
+        assert _color_pixels(plots, views.TRUE_COLOR) > 300, "no true-value lines"
+    keep = os.environ.get("GINSCAL_RERUN_SCREENSHOT")
+    if keep:
+        Path(keep).write_bytes(png.read_bytes())
+
+
+class TimedSink:
+    """Passes the Sink calls on, adding up the calling thread's CPU time spent in them."""
+
+    def __init__(self, sink):
+        self.sink, self.cpu = sink, 0.0
+
+    def __getattr__(self, name):
+        method = getattr(self.sink, name)
+
+        def timed(*args):
+            start = time.thread_time()
+            try:
+                return method(*args)
+            finally:
+                self.cpu += time.thread_time() - start
+        return timed
+
+
+def test_streaming_to_a_file_costs_little(tmp_path):
+    """A file sink's CPU time on a 5000-step run of the direct models, against the run without it.
+
+    The sink's cost is what its calls take in the master's thread plus what
+    Rerun's own threads take (process CPU time beyond the main thread): both
+    measured in the same run, so that the load of other processes on the
+    machine moves the ratio little. Wall times are printed too.
+    """
+    wall = {}
+    for mode in ("off", "on", "off", "on"):
+        sink = TimedSink(RerunSink(RerunOptions(save=tmp_path / "perf.rrd")))
+        w, cpu, main = time.perf_counter(), time.process_time(), time.thread_time()
+        drive(5000, [sink] if mode == "on" else [])
+        w, cpu, main = time.perf_counter() - w, time.process_time() - cpu, time.thread_time() - main
+        entry = (w, cpu, sink.cpu + (cpu - main))
+        wall[mode] = min(wall.get(mode, entry), entry, key=lambda e: e[1])
+    off, on = wall["off"], wall["on"]
+    share = on[2] / (on[1] - on[2])
+    print(f"\n5000 steps, direct models: without sink {off[0]:.2f} s wall ({off[1]:.2f} s CPU); with the "
+          f"file sink {on[0]:.2f} s wall ({on[1]:.2f} s CPU), of which the sink {on[2]:.3f} s CPU = "
+          f"{100 * share:.1f} % of the run's own CPU time")
+    assert share <= 0.15
+
+
+@pytest.mark.skipif(not Path("/usr/bin/Xvfb").exists(), reason="needs Xvfb (Debian xvfb) for a display")
+def test_spawn_opens_a_viewer_that_gets_the_run(tmp_path, monkeypatch):
+    import psutil
+    from rerun.experimental import ViewerClient
+    xvfb = subprocess.Popen(["/usr/bin/Xvfb", "-displayfd", "1", "-screen", "0", "1280x800x24", "-nolisten", "tcp"],
+                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, start_new_session=True)
+    spawned = []
+    try:
+        monkeypatch.setenv("DISPLAY", f":{xvfb.stdout.readline().strip()}")
+        port = free_port()
+        run = drive(300, [RerunSink(RerunOptions(spawn=True, spawn_port=port))], cases=(1,))
+        spawned = [p for p in psutil.process_iter(["cmdline"]) if f"--port={port}" in (p.info["cmdline"] or [])]
+        assert spawned, "no viewer process was started"
+        client = ViewerClient.connect(f"rerun+http://127.0.0.1:{port}/proxy")
+        deadline = time.monotonic() + 30.0
+        while True:
+            ends = [tl.end for r in client.get_state().recordings for tl in r.timelines if tl.name == "time"]
+            if ends and max(e or 0 for e in ends) == round(run.time[-1] * 1e9):
+                break
+            assert time.monotonic() < deadline, "the spawned viewer did not get the whole run"
+            time.sleep(0.2)
+    finally:
+        for p in spawned:  # the viewer we spawned, by its id
+            p.terminate()
+        psutil.wait_procs(spawned, timeout=10)
+        os.killpg(xvfb.pid, 15)
+        xvfb.wait(10)

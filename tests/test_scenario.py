@@ -5,6 +5,8 @@ seeded draws (:mod:`ginscal.orchestrator.draws`, DESIGN.md §6).
 """
 import copy
 import math
+import zipfile
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -15,11 +17,13 @@ from scipy import stats
 from ginscal.components import MODELS
 from ginscal.components.sensors import SENSOR_ERROR_NAMES, TABLE1_SIGMA
 from ginscal.components.units import DISPLAY_UNITS, FOOT
+from ginscal.components.variables import Model, Variable, output
 from ginscal.orchestrator.draws import SEED_BOUND, RandomSpec, draw_parameters
 from ginscal.orchestrator.quantities import QuantityError, format_quantity, parse_quantity
 from ginscal.orchestrator.scenario import ScenarioError, load_scenario, scenario_from_dict
 
-SCENARIOS = Path(__file__).resolve().parent.parent / "scenarios"
+ROOT = Path(__file__).resolve().parent.parent
+SCENARIOS = ROOT / "scenarios"
 needs_filter = pytest.mark.skipif("CalibrationFilter" not in MODELS, reason="components/filters.py missing")
 
 BASE = {
@@ -34,6 +38,9 @@ BASE = {
     "connections": [
         "gins.latitude -> kf.gins_latitude",
         {"from": "truth", "to": "kf", "variables": {"latitude": "ref_latitude", "v_east": "ref_v_east"}},
+        {"from": "gins", "to": ["kf"], "variables": {v: f"gins_{v}" for v in ("longitude", "v_north", "v_east")}},
+        {"from": "truth", "to": "kf", "variables": {v: f"ref_{v}" for v in (
+            "longitude", "v_north", "q0", "q1", "q2", "q3", "f_x", "f_y", "f_z")}},
     ],
     "random": {"seed": 5, "normal": {"gins.accel_bias_x": "100 ug"}, "seeds": ["gins.seed"]},
 }
@@ -151,8 +158,10 @@ def test_base_scenario_resolves_globals_overrides_and_connections():
         == parse_quantity("36.4 deg", "rad")
     assert "v0_east" not in s.instances["kf"].parameters  # the filter declares no v0_east
     assert s.instances["gins"].parameters["gyro_bias_x"] == parse_quantity("0.01 deg/h", "rad/s")
-    assert [str(c) for c in s.connections] == [
+    assert [str(c) for c in s.connections][:3] == [
         "gins.latitude -> kf.gins_latitude", "truth.latitude -> kf.ref_latitude", "truth.v_east -> kf.ref_v_east"]
+    assert {c.input for c in s.connections} == {v.name for v in MODELS["CalibrationFilter"].of_causality("input")}
+    assert s.warnings == ()
     resolved = s.resolved_parameters(0)
     assert set(resolved["truth"]) == {v.name for v in MODELS["TrueModel"].of_causality("parameter")}
     drawn = s.drawn(0)
@@ -294,3 +303,203 @@ def test_draw_statistics_match_the_configured_sigma():
 def test_negative_run_index_is_refused():
     with pytest.raises(ValueError, match="run index"):
         draw_parameters(SPEC, -1)
+
+
+# --------------------------------------------------------------------------- scenario files are data
+
+@pytest.mark.parametrize("text, where, words", [
+    ("name: x\ntime: !!python/object/apply:os.system ['touch MARKER']\n", "time",
+     "tag '!!python/object/apply:os.system' is not allowed: scenario files are plain data (line 2, column 7)"),
+    ("name: x\ntime: {start: !!python/name:os.getcwd '', stop: 1, step: 1}\n", "time.start",
+     "tag '!!python/name:os.getcwd' is not allowed"),
+    ("name: !frob x\n", "name", "tag '!frob' is not allowed"),
+    ("name: x\ninstances:\n  a: {model: TrueModel}\n  a: {model: GinsPlatform}\n", "instances.a",
+     "key given twice (line 3, column 3 and line 4, column 3)"),
+    ("name: x\nname: y\n", "name", "key given twice"),
+    ("name: x\ntime: {start: 0 s\n", "line 3, column 1", "invalid YAML: expected ',' or '}', but got '<stream end>'"),
+    ("", "(top level)", "the file is empty"),
+    ("---\n", "(top level)", "the scenario is empty"),
+    ("- a\n", "(top level)", "expected a mapping, got list"),
+    ("name: x\ntime: {start: 2024-13-45}\n", "(top level)", "invalid YAML value: month must be in 1..12"),
+    ("name: " + "[" * 50000 + "]" * 50000 + "\n", "(top level)", "nested too deeply"),
+])
+def test_scenario_files_are_plain_data(text, where, words, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    path = tmp_path / "data.yaml"
+    path.write_text(text)
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(path)
+    assert str(info.value).startswith(f"{path}: {where}: ") and words in str(info.value), str(info.value)
+    assert "\n" not in str(info.value)
+    assert not (tmp_path / "MARKER").exists()  # nothing was executed
+
+
+def test_aliases_are_data_too(tmp_path):
+    """Merge keys work (an explicit key overrides a merged one); recursive and exponential aliases end cleanly."""
+    bomb = "".join(f"l{i}: &l{i} [{', '.join([f'*l{i - 1}'] * 9)}]\n" for i in range(1, 10))
+    path = tmp_path / "bomb.yaml"
+    path.write_text(f"l0: &l0 [x]\n{bomb}name: *l9\n")
+    with pytest.raises(ScenarioError, match=r"bomb\.yaml: name: Input should be a valid string \(got \[\[\[\.\.\.\], ") as info:
+        load_scenario(path)  # 9^9 list items behind one alias: the message shows a few
+    assert len(str(info.value)) < 400
+    path.write_text("name: x\ntime: &t [*t]\n")
+    with pytest.raises(ScenarioError, match=r": time: Input should be a valid dictionary"):
+        load_scenario(path)
+    path.write_text("name: merged\ntime: {start: 0 s, stop: 2 s, step: 1 s}\n"
+                    "instances:\n  a: &a {model: TrueModel, parameters: {height0: 5 m}}\n"
+                    "  b: {<<: *a, parameters: {height0: 7 m}}\n")
+    s = load_scenario(path)
+    assert s.instances["a"].parameters == {"height0": 5.0} and s.instances["b"].parameters == {"height0": 7.0}
+
+
+def test_unreadable_files_are_one_line(tmp_path):
+    path = tmp_path / "latin1.yaml"
+    path.write_bytes("name: caf\xe9\n".encode("latin-1"))
+    with pytest.raises(ScenarioError, match=r"latin1\.yaml: \(top level\): not UTF-8 text \(byte 9 is 0xe9\)$"):
+        load_scenario(path)
+    with pytest.raises(ScenarioError, match=r"nowhere\.yaml: \(top level\): cannot read: No such file"):
+        load_scenario(tmp_path / "nowhere.yaml")
+    with pytest.raises(ScenarioError, match=r": \(top level\): cannot read: Is a directory"):
+        load_scenario(tmp_path)
+    big = tmp_path / "big.yaml"
+    with open(big, "wb") as f:
+        f.truncate(9 * 2**20)
+    with pytest.raises(ScenarioError, match=r"big\.yaml: \(top level\): 9437184 bytes is too large"):
+        load_scenario(big)
+
+
+# --------------------------------------------------------------------------- FMU files
+
+@pytest.fixture(scope="module")
+def faulty(tmp_path_factory):
+    import faulty_fmu
+
+    return faulty_fmu.build(tmp_path_factory.getbasetemp() / "faulty_fmu")
+
+
+def fmu_scenario(fmu: str, **parameters) -> dict:
+    return {"name": "f", "time": {"start": 0, "stop": 2, "step": 1},
+            "instances": {"f": {"fmu": fmu, "parameters": parameters}}}
+
+
+def test_fmu_paths_stay_in_the_scenario_folder_or_the_project_fmu_folder(faulty, tmp_path):
+    import shutil
+
+    folder = tmp_path / "scenario"
+    (folder / "models").mkdir(parents=True)
+    shutil.copy(faulty, folder / "models" / "Faulty.fmu")
+    shutil.copy(faulty, tmp_path / "outside.fmu")
+    (folder / "link.fmu").symlink_to(tmp_path / "outside.fmu")
+    ok = scenario_from_dict(fmu_scenario("models/Faulty.fmu"), base_dir=folder)
+    assert ok.instances["f"].interface.fmu == folder / "models" / "Faulty.fmu"
+    assert ok.warnings == (f"<scenario>: instances.f: input u is not connected; it keeps its start value 0.0",)
+    assert scenario_from_dict(fmu_scenario(str(folder / "models" / "Faulty.fmu")), base_dir=folder).instances
+    for given in ("../outside.fmu", str(tmp_path / "outside.fmu"), "link.fmu", "models/../../outside.fmu"):
+        with pytest.raises(ScenarioError) as info:
+            scenario_from_dict(fmu_scenario(given), source="s.yaml", base_dir=folder)
+        assert str(info.value) == (f"s.yaml: instances.f.fmu: {given!r} leaves the scenario's folder ({folder}) "
+                                   f"and the project's FMU folder ({ROOT / 'fmus' / 'build'}): FMUs must be in one "
+                                   f"of them")
+
+
+def test_a_built_in_fmu_from_the_project_folder_keeps_its_required_inputs(built_fmus, tmp_path):
+    data = {"name": "f", "time": {"start": 0, "stop": 2, "step": 1},
+            "instances": {"kf": {"fmu": str(built_fmus["TrueModel"])}}}
+    assert scenario_from_dict(data, base_dir=tmp_path).instances["kf"].interface.identifier == "TrueModel"
+    if "CalibrationFilter" in built_fmus:
+        data["instances"]["kf"] = {"fmu": str(built_fmus["CalibrationFilter"])}
+        with pytest.raises(ScenarioError, match=r"instances\.kf: inputs gins_latitude, gins_longitude, gins_v_north "
+                                                r"\(and 12 more\) of CalibrationFilter must be connected"):
+            scenario_from_dict(data, base_dir=tmp_path)
+
+
+def test_files_that_are_not_usable_fmus(faulty, tmp_path):
+    (tmp_path / "text.fmu").write_text("not a zip\n")
+    with zipfile.ZipFile(tmp_path / "empty.fmu", "w") as z:
+        z.writestr("resources/x.txt", "no model description")
+    with zipfile.ZipFile(faulty) as source, zipfile.ZipFile(tmp_path / "windows.fmu", "w") as z:
+        for item in source.infolist():  # the same FMU without its Linux binary
+            if not item.filename.startswith("binaries/linux64"):
+                z.writestr(item, source.read(item))
+    (tmp_path / "folder.fmu").mkdir()
+    for name, words in [("text.fmu", "is not a usable FMU: File is not a zip file"),
+                        ("empty.fmu", "is not a usable FMU: \"There is no item named 'modelDescription.xml' in the "
+                                      "archive\""),
+                        ("windows.fmu", "is not a usable FMU: has no binary for this platform (linux64); it has: "
+                                        "win64"),
+                        ("folder.fmu", "no FMU file"), ("missing.fmu", "no FMU file")]:
+        with pytest.raises(ScenarioError) as info:
+            scenario_from_dict(fmu_scenario(name), source="s.yaml", base_dir=tmp_path)
+        assert str(info.value).startswith(f"s.yaml: instances.f.fmu: ") and words in str(info.value), str(info.value)
+
+
+# --------------------------------------------------------------------------- model checks
+
+@needs_filter
+@pytest.mark.parametrize("where, value, path, words", [
+    (("instances", "kf", "parameters", "case"), 4, "instances.kf.parameters.case",
+     "the CalibrationFilter model of instance kf refuses case = 4: case must be one of 1, 2, 3, got 4"),
+    (("instances", "gins", "parameters", "seed"), -1, "instances.gins.parameters.seed",
+     "the GinsPlatform model of instance gins refuses seed = -1: expected non-negative integer"),
+    (("parameters", "max_step"), "-1 s", "parameters.max_step",
+     "the GinsPlatform model of instance gins refuses max_step = -1.0: max_step must be > 0 s, got -1.0"),
+])
+def test_a_value_the_model_refuses_names_the_field_that_sets_it(where, value, path, words):
+    """Found by building the model once: the one value it refuses alone is named, even if its message does not."""
+    with pytest.raises(ScenarioError) as info:
+        scenario_from_dict(changed(where, value), source="bad.yaml")
+    assert str(info.value) == f"bad.yaml: {path}: {words}"
+
+
+@dataclass(frozen=True)
+class RangedVariable(Variable):
+    """A declaration with the ``min``/``max`` that components/variables.py does not have (yet)."""
+
+    min: float | None = None
+    max: float | None = None
+
+
+class RangedModel(Model):
+    name = "Ranged"
+    description = "a model whose parameter declares a range"
+    variables = (RangedVariable("latitude0", "parameter", "rad", "site latitude", 0.0, "deg", "Real",
+                                -math.pi / 2, math.pi / 2),
+                 RangedVariable("count", "parameter", "1", "how many", 1, None, "Integer", 1, None),
+                 output("clock", "1", "time"))
+
+    def __init__(self, parameters=None):
+        self.p = self.with_defaults(parameters)
+        self.t = 0.0
+
+    def do_step(self, t, h):
+        self.t = t + h
+
+    def outputs(self):
+        return {"clock": self.t}
+
+
+def test_declared_ranges_are_checked_for_set_and_drawn_values(monkeypatch):
+    monkeypatch.setitem(MODELS, "Ranged", RangedModel)
+    data = {"name": "r", "time": {"start": 0, "stop": 2, "step": 1}, "instances": {"r": {"model": "Ranged"}}}
+    for value in ("90 deg", "-90 deg", "0 rad"):  # the bounds are in range
+        data["parameters"] = {"latitude0": value}
+        assert scenario_from_dict(data).instances["r"].parameters["latitude0"] == parse_quantity(value, "rad")
+    data["parameters"] = {"latitude0": "90.001 deg"}
+    with pytest.raises(ScenarioError) as info:
+        scenario_from_dict(data, source="r.yaml")
+    assert str(info.value) == ("r.yaml: parameters.latitude0: '90.001 deg' is out of range: latitude0 must be in "
+                               "[-90 deg, 90 deg] (Ranged declares it)")
+    data["parameters"] = {"count": 0}
+    with pytest.raises(ScenarioError, match=r"r\.yaml: parameters\.count: 0 is out of range: count must be >= 1 "
+                                            r"\(Ranged declares it\)$"):
+        scenario_from_dict(data, source="r.yaml")
+    from ginscal.orchestrator.master import run_scenario
+
+    data["parameters"] = {}
+    data["random"] = {"seed": 3, "normal": {"r.latitude0": "1000 deg"}}
+    scenario = scenario_from_dict(data)
+    drawn = scenario.drawn(0)["r", "latitude0"]
+    result = run_scenario(scenario, "direct")
+    assert result.status == (f"failed: instance r failed at t = 0 s: parameter latitude0 = {drawn!r} drawn for "
+                             f"run 0 must be in [-90 deg, 90 deg] (Ranged declares it)")
+    assert len(result.time) == 0

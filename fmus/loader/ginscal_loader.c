@@ -74,7 +74,7 @@ static void log_to_host(const fmi2CallbackFunctions *cb, fmi2String name, fmi2St
     else fprintf(stderr, "[%s] %s\n", name ? name : "ginscal loader", message);
 }
 
-/* This library's own path; the folder it is in goes into DIR. */
+/* This library's own file name, as the dynamic loader knows it. */
 static int own_path(char *path, size_t size)
 {
     Dl_info info;
@@ -102,7 +102,8 @@ static void resources_dir(fmi2String uri, const char *self, char *out, size_t si
         return;
     }
     snprintf(out, size, "%s", self);
-    *strrchr(out, '/') = '\0';
+    if (strrchr(out, '/')) *strrchr(out, '/') = '\0';
+    else snprintf(out, size, ".");
     strncat(out, "/../../resources", size - strlen(out) - 1);
 }
 

@@ -160,6 +160,7 @@ static int start_python(const char *resources_dir, char *err, size_t err_size)
     char cfg_path[PATH_MAX + 32], landmark[PATH_MAX + 16], version[16];
     python_api api;
     void *lib;
+    const char *base;
     const char *env_lib = getenv("GINSCAL_LIBPYTHON");
     const char *env_python = getenv("GINSCAL_PYTHON");
     int (*host_initialized)(void);
@@ -170,8 +171,9 @@ static int start_python(const char *resources_dir, char *err, size_t err_size)
     snprintf(cfg_path, sizeof cfg_path, "%s/ginscal_python.json", resources_dir);
     if (ginscal_read_config(cfg_path, &cfg, err, err_size) != 0) return -1;
     if (env_lib && *env_lib) snprintf(cfg.libpython, PATH_MAX, "%s", env_lib);
-    lib = dlopen(cfg.libpython, RTLD_NOW | RTLD_GLOBAL);
-    if (!lib) {
+    if (host_initialized) {
+        lib = RTLD_DEFAULT; /* the host links a libpython it has not started: use that one */
+    } else if (!(lib = dlopen(cfg.libpython, RTLD_NOW | RTLD_GLOBAL))) {
         snprintf(err, err_size, "cannot load libpython %s (%s%s): this host has no Python of "
                  "its own, so the FMU needs the shared library of the Python it was built "
                  "with; set GINSCAL_LIBPYTHON to it (`ginscal host-env` prints the path)",
@@ -189,6 +191,14 @@ static int start_python(const char *resources_dir, char *err, size_t err_size)
     if (env_python && *env_python
         && ginscal_config_from_python(env_python, version, &cfg, err, err_size) != 0)
         return -1;
+    base = strrchr(cfg.stdlib, '/');
+    snprintf(landmark, sizeof landmark, "python%s", version);
+    if (!base || strcmp(base + 1, landmark) != 0) {
+        snprintf(err, err_size, "the libpython is Python %s but the standard library %s is not a "
+                 "python%s one: set GINSCAL_LIBPYTHON and GINSCAL_PYTHON to the same Python version",
+                 version, cfg.stdlib, version);
+        return -1;
+    }
     snprintf(landmark, sizeof landmark, "%s/os.py", cfg.stdlib);
     if (!file_exists(landmark)) {
         snprintf(err, err_size, "Python %s standard library not found: %s does not exist "
