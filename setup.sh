@@ -14,9 +14,10 @@ want_test=0
 
 # --- Debian packages -------------------------------------------------------------
 # gcc: compiles the FMUs' native loader (hosts without Python);
-# libtbb12: the ecos FMI master (tests); mesa-vulkan-drivers: headless Rerun screenshots (tests)
+# libtbb12: the ecos FMI master (tests); mesa-vulkan-drivers: headless Rerun screenshots (tests);
+# xvfb: the test of --rerun-spawn under a virtual display
 debs=(gcc libc6-dev)
-[ $want_test = 1 ] && debs+=(libtbb12 mesa-vulkan-drivers)
+[ $want_test = 1 ] && debs+=(libtbb12 mesa-vulkan-drivers xvfb)
 if command -v dpkg-query >/dev/null 2>&1; then
   missing=()
   for p in "${debs[@]}"; do
@@ -46,18 +47,6 @@ done
 extras=""
 [ $want_test = 1 ] && extras="[test,masters]"
 .venv/bin/python -m pip install -q -e ".${extras}"
-
-# ecospy's wheel may ship its binaries without the execute bit
-if [ $want_test = 1 ]; then
-  .venv/bin/python - <<'PY'
-import importlib.util, os, stat, pathlib
-spec = importlib.util.find_spec("ecospy")
-if spec and spec.origin:
-    for f in pathlib.Path(spec.origin).parent.rglob("*"):
-        if f.is_file() and (f.suffix in ("", ".so") or "bin" in f.parts) and f.name.split(".")[0] in ("ecos", "proxyfmu"):
-            f.chmod(f.stat().st_mode | stat.S_IXUSR | stat.S_IXGRP | stat.S_IXOTH)
-PY
-fi
 
 # --- FMUs ------------------------------------------------------------------------
 .venv/bin/ginscal build-fmus

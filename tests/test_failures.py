@@ -137,6 +137,64 @@ def test_failing_fmu_stops_the_run_and_is_never_called_after_a_fatal_error(
     assert second["status"] == first["status"] and second["values"] == first["values"]
 
 
+@pytest.fixture(scope="session")
+def native(tmp_path_factory) -> Path:
+    """The built C FMU that returns any fmi2Status (and aborts when called against FMI 2.0)."""
+    return faulty_fmu.build_native(tmp_path_factory.getbasetemp() / "faulty_native")
+
+
+def native_scenario(status: str) -> dict:
+    data = faulty_scenario("none")
+    data["instances"]["victim"] = {"fmu": "FaultyNative.fmu", "parameters": {
+        "status": faulty_fmu.NATIVE_STATUS[status], "fail_at": "2 s"}}
+    data["instances"]["bystander"] = {"fmu": "FaultyNative.fmu"}
+    return data
+
+
+@pytest.mark.parametrize("status, state", [("discard", "error"), ("error", "error"), ("fatal", "fatal")])
+def test_fmi2_error_and_fatal_from_a_native_fmu(status, state, native, built_fmus):
+    """fmi2Error itself (pythonfmu cannot return it); the FMU aborts the child if the master breaks FMI 2.0."""
+    first, second = run_child(native_scenario(status), native.parent)
+    assert first["failure"] == ["victim", 2.0, f"fmi2DoStep returned {status}: FaultyNative returns its status "
+                                               f"from the step at t = 2 s"]
+    assert first["rows"] == 3
+    assert first["states"] == {"truth": "terminated", "victim": state, "bystander": "terminated"}
+    assert second == first  # after fmi2Reset (error) or in a new instance (fatal)
+
+
+def test_fmi2_warning_from_a_native_fmu_is_an_event(native, built_fmus):
+    first, _ = run_child(native_scenario("warning"), native.parent)
+    assert first["ok"] and first["rows"] == 6
+    assert [e for e in first["events"] if e[1] == "warning"] == [
+        event for t in (2.0, 3.0, 4.0) for event in ([t + 1.0, "warning", f"victim: FaultyNative warns at t = {t:g} s"],
+                                                     [t + 1.0, "warning", "victim: fmi2DoStep returned warning"])]
+
+
+def test_the_native_fmu_catches_a_host_that_calls_it_after_fmi2_fatal(native):
+    """The check the tests above rely on is real: calling the instance after fmi2Fatal aborts."""
+    script = f"""
+from fmpy import extract, read_model_description
+from fmpy.fmi2 import FMU2Slave
+md = read_model_description({str(native)!r})
+fmu = FMU2Slave(guid=md.guid, unzipDirectory=extract({str(native)!r}), modelIdentifier="FaultyNative",
+                instanceName="misused")
+fmu.instantiate()
+fmu.setupExperiment(startTime=0.0)
+fmu.setInteger([0], [4])
+fmu.enterInitializationMode()
+fmu.exitInitializationMode()
+try:
+    fmu.doStep(0.0, 1.0)
+except Exception as error:
+    print("doStep:", error.status)
+fmu.terminate()
+"""
+    child = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60)
+    assert child.stdout.strip().splitlines()[-1] == "doStep: 4"
+    assert child.returncode == -signal.SIGABRT
+    assert "FaultyNative misused: fmi2Terminate called after the instance returned status 4" in child.stderr
+
+
 def test_nan_output_ends_the_recording_before_it(faulty, built_fmus):
     """A NaN from an FMU is the failure (the bystander's NaN that follows is its consequence)."""
     first, second = run_child(faulty_scenario("nan_output"), faulty.parent)
