@@ -93,20 +93,24 @@ def _meaning(sensor_error: str) -> str:
 def _variables() -> tuple:
     params = (
         parameter("case", "1", "Filter model: 1 Euler-angle linear KF (18 states), 2 quaternion linear KF "
-                  "(19 states), 3 quaternion EKF with second-order terms (19 states)", 3, type="Integer"),
+                  "(19 states), 3 quaternion EKF with second-order terms (19 states)", 3, type="Integer",
+                  min=1, max=3),
         parameter("second_order", "1", "Case 3 only: 1 keeps the second-order terms, 0 drops them "
-                  "(then case 3 computes exactly what case 2 does)", 1, type="Integer"),
+                  "(then case 3 computes exactly what case 2 does)", 1, type="Integer", min=0, max=1),
         parameter("linearization", "1", "Reference of F over a step: 0 the true-model inputs at t (zero-order "
                   "hold), 1 extrapolated to t + h/2 from the inputs at t and at the previous step", 0,
-                  type="Integer"),
+                  type="Integer", min=0, max=1),
         *(parameter(f"prior_{n}", _SENSOR[n].unit, f"Prior 1 sigma of the {_meaning(n)}", getattr(TABLE1_SIGMA, n),
-                    _SENSOR[n].display_unit) for n in SENSOR_ERROR_NAMES),
+                    _SENSOR[n].display_unit, min=0.0) for n in SENSOR_ERROR_NAMES),
         parameter("sigma_velocity", "m/s", "Measurement noise 1 sigma of each velocity difference "
-                  "(uniform quantization: quantum / sqrt(12))", VELOCITY_QUANTUM / math.sqrt(12.0), "ft/s"),
+                  "(uniform quantization: quantum / sqrt(12))", VELOCITY_QUANTUM / math.sqrt(12.0), "ft/s",
+                  min=0.0),
         parameter("sigma_position", "m", "Measurement noise 1 sigma of each position difference "
-                  "(converted to rad with the radii)", 0.01),
-        parameter("q_velocity", "m2/s3", "Process-noise density of each horizontal velocity error", 0.0),
-        parameter("q_attitude", "rad2/s", "Process-noise density of the platform rate about each axis", 0.0),
+                  "(converted to rad with the radii)", 0.01, min=0.0),
+        parameter("q_velocity", "m2/s3", "Process-noise density of each horizontal velocity error", 0.0,
+                  min=0.0),
+        parameter("q_attitude", "rad2/s", "Process-noise density of the platform rate about each axis", 0.0,
+                  min=0.0),
         *SITE_PARAMETERS,
     )
     inputs = []

@@ -24,8 +24,10 @@ PAPER_LONGITUDE = 127.4 * DEG
 PAPER_V0_EAST = -1500.0 * FOOT
 
 SITE_PARAMETERS = (
-    parameter("latitude0", "rad", "Latitude of the test site (geodetic, WGS-84)", PAPER_LATITUDE, "deg"),
-    parameter("longitude0", "rad", "Longitude of the test site", PAPER_LONGITUDE, "deg"),
+    parameter("latitude0", "rad", "Latitude of the test site (geodetic, WGS-84)", PAPER_LATITUDE, "deg",
+              min=-math.pi / 2, max=math.pi / 2),
+    parameter("longitude0", "rad", "Longitude of the test site", PAPER_LONGITUDE, "deg",
+              min=-math.pi, max=2 * math.pi),
     parameter("height0", "m", "Height of the test site above the ellipsoid", 0.0, "ft"),
 )
 INJECTION_PARAMETERS = (
@@ -134,8 +136,8 @@ class GinsPlatformModel(InsModel):
         *SITE_PARAMETERS, *INJECTION_PARAMETERS, *SENSOR_PARAMETERS,
         parameter("velocity_quantum", "m/s",
                   "Velocity output quantum; outputs carry uniform noise of this width (0 disables)",
-                  VELOCITY_QUANTUM, "ft/s"),
-        parameter("seed", "1", "Seed of the velocity quantization noise", 0, type="Integer"),
+                  VELOCITY_QUANTUM, "ft/s", min=0.0),
+        parameter("seed", "1", "Seed of the velocity quantization noise", 0, type="Integer", min=0, max=2**31 - 1),
         *_ins_outputs("accelerometer output (sensor errors included)"),
     )
 

@@ -27,6 +27,9 @@ class Variable:
         is filled in by the model, this is only a placeholder.
     display_unit : the unit people read it in, or None.
     type : "Real" or "Integer".
+    min, max : the allowed range [SI], inclusive (FMI ``min``/``max``), or None
+        where the model accepts any value; the orchestrator refuses scenario
+        and drawn values outside it before the model sees them.
     """
 
     name: str
@@ -36,11 +39,13 @@ class Variable:
     start: float = 0.0
     display_unit: str | None = None
     type: Literal["Real", "Integer"] = "Real"
+    min: float | None = None
+    max: float | None = None
 
 
-def parameter(name, unit, description, start=0.0, display_unit=None, type="Real") -> Variable:
+def parameter(name, unit, description, start=0.0, display_unit=None, type="Real", min=None, max=None) -> Variable:
     """A parameter declaration."""
-    return Variable(name, "parameter", unit, description, start, display_unit, type)
+    return Variable(name, "parameter", unit, description, start, display_unit, type, min, max)
 
 
 def input_(name, unit, description, start=0.0, display_unit=None) -> Variable:

@@ -181,14 +181,19 @@ class ModelSlave(Fmi2Slave):
     # --- model description -----------------------------------------------
 
     def to_xml(self, model_options: dict[str, str] | None = None) -> Element:
-        """pythonfmu's model description plus units, display units and exact start values."""
+        """pythonfmu's model description plus units, display units, ranges and exact start values."""
         root = super().to_xml(model_options or {})
         declared = {v.name: v for v in self.model_class.variables}
         for sv in root.iter("ScalarVariable"):
+            v = declared[sv.get("name")]
+            element = sv.find("Real") if sv.find("Real") is not None else sv.find("Integer")
+            for bound in ("min", "max"):  # FMI 2.0 min/max: inclusive, in the variable's unit (SI)
+                value = getattr(v, bound, None)
+                if value is not None:
+                    element.set(bound, xml_double(value) if v.type == "Real" else str(int(value)))
             real = sv.find("Real")
             if real is None:  # FMI 2.0 Integer variables carry no unit
                 continue
-            v = declared[sv.get("name")]
             real.set("unit", v.unit)
             if v.display_unit not in (None, v.unit):
                 real.set("displayUnit", v.display_unit)

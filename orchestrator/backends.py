@@ -211,7 +211,7 @@ def extracted(path: Path) -> str:
 _LISTENERS: dict[int, "FmuInstance"] = {}
 """componentEnvironment id → instance whose FMU log it receives."""
 _ABANDONED: list[tuple] = []
-"""(slave, callbacks) of every instance that returned fmi2Fatal: never called, never freed."""
+"""(slave, callbacks, logger) of every instance that returned fmi2Fatal: never called, never freed."""
 
 
 def _log_message(environment, instance_name, status, category, message) -> None:

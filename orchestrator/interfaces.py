@@ -90,11 +90,12 @@ class ModelInterface:
         if (low is None or value >= low) and (high is None or value <= high):
             return None
         variable = self.by_name[name]
-        shown = lambda bound: _show_bound(bound, variable)
         if low is not None and high is not None:
-            bounds = f"must be in [{shown(low)}, {shown(high)}]"
+            bounds = f"must be in [{_show_bound(low, variable)}, {_show_bound(high, variable)}]"
+        elif low is not None:
+            bounds = f"must be >= {_show_bound(low, variable)}"
         else:
-            bounds = f"must be >= {shown(low)}" if low is not None else f"must be <= {shown(high)}"
+            bounds = f"must be <= {_show_bound(high, variable)}"
         return f"{bounds} ({self.identifier} declares it)"
 
 

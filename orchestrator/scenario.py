@@ -14,15 +14,12 @@ Format (see ``scenarios/paper_true_model.yaml``)::
         variables: {latitude: gins_latitude}
     random: {seed: 1, normal: {gins.gyro_bias_x: 0.01 deg/h}, seeds: [gins.seed]}
 
-A scenario file is data. It is read as YAML with the safe loader and checked
-node by node before anything is built: only the plain data tags (mappings,
-sequences, strings, numbers, booleans, null, timestamps) are allowed — a
-``!!python/object`` or any other tag is an error, not an object — and a key
-given twice in one mapping is an error (YAML would silently keep the last).
-Then its structure is checked with pydantic (unknown keys refused
+A scenario file is data (:mod:`.yaml_data`): only plain YAML data tags are
+allowed — a ``!!python/object`` or any other tag is an error, not an object —
+and a key given twice in one mapping is an error. Then its structure is checked with pydantic (unknown keys refused
 everywhere), then its meaning: models and FMUs exist, ``fmu:`` paths
 (relative to the scenario's folder) stay inside the scenario's folder or the
-project's FMU folder, values have units of the right dimension
+project's FMU folder (or a folder the caller allows), values have units of the right dimension
 (:mod:`.quantities`) and lie in the ranges the models declare, each
 built-in model accepts its parameters (it is constructed once, as a run
 would), parameters are parameters, connections go from an output to an
@@ -41,10 +38,9 @@ import difflib
 import re
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Iterable, Mapping
 
 import pydantic
-import yaml
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from ..components import MODELS
@@ -52,13 +48,12 @@ from ..components.variables import Variable
 from .interfaces import ModelInterface, builtin_interface, fmu_interface, project_fmu_dir
 from .draws import RandomSpec, draw_parameters
 from .quantities import QuantityError, parse_quantity, same_dimension, shown
+from .yaml_data import MAX_FILE_BYTES, YamlDataError, field_path, read_yaml_file  # noqa: F401 (re-exported)
 
 INSTANCE_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
 CONNECTION = re.compile(r"\s*([A-Za-z_]\w*)\.(\S+)\s*->\s*([A-Za-z_]\w*)\.(\S+)\s*")
 GRID_TOLERANCE = 1e-9
 """(stop − start)/step must be an integer within this relative tolerance."""
-MAX_FILE_BYTES = 8 * 2**20
-"""Largest scenario file read (the paper's is 2.5 kB): a guard against feeding it something else."""
 
 
 def _a(word: str) -> str:
@@ -120,19 +115,30 @@ class _File(_Strict):
     random: _Random | None = None
 
 
-def field_path(*parts) -> str:
-    """``("instances", "gins", "parameters")`` → ``instances.gins.parameters``; ints as ``[i]``."""
-    text = ""
-    for part in parts:
-        text += f"[{part}]" if isinstance(part, int) else (f".{part}" if text else str(part))
-    return text or "(top level)"
+def _keys_of(loc: list, group: bool) -> list[str]:
+    """The keys allowed in the mapping that holds ``loc[-1]`` (a connection group's if ``group``)."""
+    model = (_Group if group else _File if len(loc) == 1 else _Time if loc[0] == "time"
+             else _Random if loc[0] == "random" else _Instance if loc[0] == "instances" and len(loc) == 3 else None)
+    return [] if model is None else [f.alias or name for name, f in model.model_fields.items()]
 
 
 def _pydantic_message(source: str, error: pydantic.ValidationError, *prefix) -> ScenarioError:
-    first = error.errors()[0]
+    """The one line for a pydantic error: its first problem, or a misspelt key in place of the one it misses."""
+    errors = error.errors()
+    missing = {tuple(e["loc"]) for e in errors if e["type"] == "missing"}
+    first, hint = errors[0], None
+    for e in errors:  # a misspelt key says more than the required key it leaves missing
+        loc = tuple(e["loc"])
+        if e["type"] == "extra_forbidden" and loc and isinstance(loc[-1], str):
+            close = difflib.get_close_matches(loc[-1], _keys_of(list(loc), bool(prefix)), 1)
+            if close and (e is errors[0] or loc[:-1] + (close[0],) in missing):
+                first, hint = e, close[0]
+                break
     loc = list(first["loc"])
     message = {"extra_forbidden": "unknown key", "missing": "required field missing"}.get(
         first["type"], first["msg"].removeprefix("Value error, "))
+    if hint:
+        message += f" (did you mean {hint!r}?)"
     if loc and loc[-1] == "[key]":  # a mapping key of the wrong type
         loc.pop()
         message = f"key {shown(loc[-1])} must be a string" if loc else "keys must be strings"
@@ -242,91 +248,27 @@ def time_grid(start: float, stop: float, step: float) -> int:
 
 # --------------------------------------------------------------------------- loading
 
-def load_scenario(path: str | Path) -> Scenario:
-    """Read, validate and resolve a scenario file. Raises :class:`ScenarioError`."""
+def load_scenario(path: str | Path, fmu_dirs: Iterable[str | Path] = ()) -> Scenario:
+    """Read, validate and resolve a scenario file. Raises :class:`ScenarioError`.
+
+    The file is read as plain YAML data (:func:`.yaml_data.read_yaml_file`).
+    ``fmu_dirs``: folders besides the scenario's own and the project's FMU
+    folder that ``fmu:`` paths may point into.
+    """
     path = Path(path)
     try:
-        if path.stat().st_size > MAX_FILE_BYTES:
-            raise ScenarioError(f"{path}: (top level): {path.stat().st_size} bytes is too large "
-                                f"for a scenario file (at most {MAX_FILE_BYTES})")
-        raw = path.read_bytes()
-    except OSError as error:
-        raise ScenarioError(f"{path}: (top level): cannot read: {error.strerror or error}") from None
-    try:
-        text = raw.decode("utf-8")
-    except UnicodeDecodeError as error:
-        raise ScenarioError(f"{path}: (top level): not UTF-8 text (byte {error.start} is "
-                            f"{raw[error.start]:#04x})") from None
-    data = read_yaml(text, str(path))
-    return scenario_from_dict(data, source=str(path), base_dir=path.parent)
+        data = read_yaml_file(path)
+    except YamlDataError as error:
+        raise ScenarioError(f"{path}: {error}") from None
+    return scenario_from_dict(data, source=str(path), base_dir=path.parent, fmu_dirs=fmu_dirs)
 
 
-_DATA_TAGS = frozenset(tag for tag in yaml.SafeLoader.yaml_constructors if tag is not None)
-"""The tags of plain data: what the safe loader builds (no objects)."""
-_MERGE = "tag:yaml.org,2002:merge"
-
-
-def _where(mark) -> str:
-    return f"line {mark.line + 1}, column {mark.column + 1}"
-
-
-def _check_node(node, path: tuple, source: str, seen: set) -> None:
-    """Refuse non-data tags and duplicate keys anywhere under ``node`` (each node once)."""
-    if id(node) in seen:  # an alias: already checked (also stops recursive aliases)
-        return
-    seen.add(id(node))
-    if node.tag not in _DATA_TAGS:
-        tag = node.tag.replace("tag:yaml.org,2002:", "!!")
-        raise ScenarioError(f"{source}: {field_path(*path)}: tag {tag!r} is not allowed: scenario "
-                            f"files are plain data ({_where(node.start_mark)})")
-    if isinstance(node, yaml.MappingNode):
-        keys: dict[str, Any] = {}
-        for key, value in node.value:
-            if key.tag == _MERGE:  # '<<: *anchor' merges are allowed; explicit keys override them
-                _check_node(value, path, source, seen)
-                continue
-            _check_node(key, path, source, seen)
-            name = key.value if isinstance(key, yaml.ScalarNode) else "?"
-            if name in keys and name != "?":
-                raise ScenarioError(f"{source}: {field_path(*path, name)}: key given twice "
-                                    f"({_where(keys[name].start_mark)} and {_where(key.start_mark)})")
-            keys[name] = key
-            _check_node(value, path + (name,), source, seen)
-    elif isinstance(node, yaml.SequenceNode):
-        for i, item in enumerate(node.value):
-            _check_node(item, path + (i,), source, seen)
-
-
-def read_yaml(text: str, source: str = "<scenario>") -> Any:
-    """Parse scenario text as plain YAML data. Raises :class:`ScenarioError`."""
-    loader = yaml.SafeLoader(text)
-    try:
-        node = loader.get_single_node()
-        if node is None:
-            raise ScenarioError(f"{source}: (top level): the file is empty")
-        _check_node(node, (), source, set())
-        return loader.construct_document(node)
-    except ScenarioError:
-        raise
-    except yaml.YAMLError as error:
-        mark = getattr(error, "problem_mark", None)
-        where = _where(mark) if mark else "(top level)"
-        what = getattr(error, "problem", None) or str(error)
-        raise ScenarioError(f"{source}: {where}: invalid YAML: {' '.join(str(what).split())}") from None
-    except RecursionError:
-        raise ScenarioError(f"{source}: (top level): invalid YAML: nested too deeply") from None
-    except (ValueError, TypeError, OverflowError) as error:  # e.g. a timestamp 2024-13-45
-        raise ScenarioError(f"{source}: (top level): invalid YAML value: "
-                            f"{' '.join(str(error).split())}") from None
-    finally:
-        loader.dispose()
-
-
-def scenario_from_dict(data: Any, source: str = "<scenario>", base_dir: str | Path = ".") -> Scenario:
+def scenario_from_dict(data: Any, source: str = "<scenario>", base_dir: str | Path = ".",
+                       fmu_dirs: Iterable[str | Path] = ()) -> Scenario:
     """Validate and resolve a scenario given as parsed YAML. Raises :class:`ScenarioError`.
 
     ``base_dir`` is the scenario's folder: ``fmu:`` paths are relative to it
-    and must stay inside it (or inside the project's FMU folder).
+    and must stay inside it, the project's FMU folder or one of ``fmu_dirs``.
     """
     if data is None:
         raise ScenarioError(f"{source}: (top level): the scenario is empty")
@@ -338,15 +280,16 @@ def scenario_from_dict(data: Any, source: str = "<scenario>", base_dir: str | Pa
         raise _pydantic_message(source, error) from None
     except RecursionError:
         raise ScenarioError(f"{source}: (top level): nested too deeply") from None
-    return _Resolver(source, Path(base_dir)).resolve(raw)
+    return _Resolver(source, Path(base_dir), tuple(Path(d) for d in fmu_dirs)).resolve(raw)
 
 
 class _Resolver:
     """The semantic checks, one :class:`ScenarioError` at the first problem."""
 
-    def __init__(self, source: str, base_dir: Path):
+    def __init__(self, source: str, base_dir: Path, fmu_dirs: tuple[Path, ...] = ()):
         self.source = source
         self.base_dir = base_dir
+        self.fmu_dirs = fmu_dirs
         self.origin: dict[tuple[str, str], tuple] = {}
         """(instance, parameter) → field path of the value the scenario sets."""
         self.warnings: list[str] = []
@@ -408,14 +351,16 @@ class _Resolver:
         """The FMU file ``given`` names (relative to the scenario's folder), if it may be used.
 
         The resolved path (symbolic links followed) must lie inside the
-        scenario's folder or the project's FMU folder: a scenario file is data
-        and does not get to load code from anywhere else.
+        scenario's folder, the project's FMU folder or a folder the caller
+        allows: a scenario file is data and does not get to load code from
+        anywhere else.
         """
         fmu = (self.base_dir / given).resolve()
-        roots = (self.base_dir.resolve(), project_fmu_dir())
+        roots = (self.base_dir.resolve(), project_fmu_dir(), *(d.resolve() for d in self.fmu_dirs))
         if not any(fmu.is_relative_to(root) for root in roots):
+            more = f" and {', '.join(map(str, roots[2:]))}" if roots[2:] else ""
             raise self.error(path, f"{given!r} leaves the scenario's folder ({roots[0]}) and the "
-                             f"project's FMU folder ({roots[1]}): FMUs must be in one of them")
+                             f"project's FMU folder ({roots[1]}){more}: FMUs must be in one of them")
         if not fmu.is_file():
             raise self.error(path, f"no FMU file {str(fmu)!r}")
         return fmu

@@ -213,11 +213,11 @@ def test_fmu_warnings_are_events_and_the_run_goes_on(faulty, built_fmus):
 
 def test_declared_ranges_of_an_fmu_refuse_scenario_values(faulty):
     data = faulty_scenario("none")
-    data["parameters"] = {"latitude0": "100 deg"}  # the FMU declares [-pi/2, pi/2] rad
+    data["instances"]["victim"]["parameters"]["latitude0"] = "100 deg"  # the FMU declares [-pi/2, pi/2] rad
     with pytest.raises(ScenarioError) as info:
         scenario_from_dict(data, source="s.yaml", base_dir=faulty.parent)
-    assert str(info.value) == ("s.yaml: parameters.latitude0: '100 deg' is out of range: latitude0 must be in "
-                               "[-1.5707963267948966 rad, 1.5707963267948966 rad] (Faulty declares it)")
+    assert str(info.value) == ("s.yaml: instances.victim.parameters.latitude0: '100 deg' is out of range: latitude0 "
+                               "must be in [-1.5707963267948966 rad, 1.5707963267948966 rad] (Faulty declares it)")
     data = faulty_scenario("none")
     data["instances"]["victim"]["parameters"]["mode"] = len(faulty_fmu.MODES)
     with pytest.raises(ScenarioError, match=rf"^s\.yaml: instances\.victim\.parameters\.mode: {len(faulty_fmu.MODES)} "

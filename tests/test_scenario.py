@@ -17,8 +17,9 @@ from scipy import stats
 from ginscal.components import MODELS
 from ginscal.components.sensors import SENSOR_ERROR_NAMES, TABLE1_SIGMA
 from ginscal.components.units import DISPLAY_UNITS, FOOT
-from ginscal.components.variables import Model, Variable, output
+from ginscal.components.variables import Model, Variable, output, parameter
 from ginscal.orchestrator.draws import SEED_BOUND, RandomSpec, draw_parameters
+from ginscal.orchestrator.interfaces import builtin_interface
 from ginscal.orchestrator.quantities import QuantityError, format_quantity, parse_quantity
 from ginscal.orchestrator.scenario import ScenarioError, load_scenario, scenario_from_dict
 
@@ -65,6 +66,10 @@ MALFORMED = [
     ("unknown top-level key", changed(("nme",), "x"), "nme", "unknown key"),
     ("unknown instance key", changed(("instances", "gins", "modle"), "x"), "instances.gins.modle", "unknown key"),
     ("unknown time key", changed(("time", "end"), "5 s"), "time.end", "unknown key"),
+    ("misspelt required key", changed(("time",), {"strat": "0 s", "stop": "10 s", "step": "1 s"}), "time.strat",
+     "unknown key (did you mean 'start'?)"),
+    ("misspelt group key", changed(("connections", 1), {"form": "truth", "to": "kf", "variables": {"q0": "ref_q0"}}),
+     "connections[1].form", "unknown key (did you mean 'from'?)"),
     ("missing field", changed(("time",), ...), "time", "required"),
     ("missing time step", changed(("time", "step"), ...), "time.step", "required"),
     ("missing group variables", changed(("connections", 1, "variables"), ...), "connections[1].variables",
@@ -400,6 +405,9 @@ def test_fmu_paths_stay_in_the_scenario_folder_or_the_project_fmu_folder(faulty,
         assert str(info.value) == (f"s.yaml: instances.f.fmu: {given!r} leaves the scenario's folder ({folder}) "
                                    f"and the project's FMU folder ({ROOT / 'fmus' / 'build'}): FMUs must be in one "
                                    f"of them")
+    # a caller (not the file) may allow another folder
+    allowed = scenario_from_dict(fmu_scenario("../outside.fmu"), base_dir=folder, fmu_dirs=[tmp_path])
+    assert allowed.instances["f"].interface.fmu == tmp_path / "outside.fmu"
 
 
 def test_a_built_in_fmu_from_the_project_folder_keeps_its_required_inputs(built_fmus, tmp_path):
@@ -437,18 +445,57 @@ def test_files_that_are_not_usable_fmus(faulty, tmp_path):
 
 @needs_filter
 @pytest.mark.parametrize("where, value, path, words", [
-    (("instances", "kf", "parameters", "case"), 4, "instances.kf.parameters.case",
-     "the CalibrationFilter model of instance kf refuses case = 4: case must be one of 1, 2, 3, got 4"),
-    (("instances", "gins", "parameters", "seed"), -1, "instances.gins.parameters.seed",
-     "the GinsPlatform model of instance gins refuses seed = -1: expected non-negative integer"),
+    (("instances", "kf", "parameters", "sigma_velocity"), "0 ft/s", "instances.kf.parameters.sigma_velocity",
+     "the CalibrationFilter model of instance kf refuses sigma_velocity = 0.0: sigma_velocity must be > 0 m/s, "
+     "got 0.0"),
     (("parameters", "max_step"), "-1 s", "parameters.max_step",
      "the GinsPlatform model of instance gins refuses max_step = -1.0: max_step must be > 0 s, got -1.0"),
 ])
 def test_a_value_the_model_refuses_names_the_field_that_sets_it(where, value, path, words):
-    """Found by building the model once: the one value it refuses alone is named, even if its message does not."""
+    """Found by building the model once, as a run does (a global value is named where it is set)."""
     with pytest.raises(ScenarioError) as info:
         scenario_from_dict(changed(where, value), source="bad.yaml")
     assert str(info.value) == f"bad.yaml: {path}: {words}"
+
+
+class PickyModel(Model):
+    """Refuses a negative ``count`` with a message that does not name it (as numpy's seeding does)."""
+
+    name = "Picky"
+    description = "a model with terse refusals"
+    variables = (parameter("count", "1", "how many", 1, type="Integer"), parameter("size", "m", "how big", 1.0),
+                 output("clock", "1", "time"))
+
+    def __init__(self, parameters=None):
+        p = self.with_defaults(parameters)
+        if p["count"] < 0:
+            raise ValueError("expected non-negative integer")
+        if p["count"] * p["size"] > 10:
+            raise ValueError("too much")
+
+
+def test_the_one_value_a_model_refuses_alone_is_named_even_if_its_message_does_not(monkeypatch):
+    monkeypatch.setitem(MODELS, "Picky", PickyModel)
+    data = {"name": "p", "time": {"start": 0, "stop": 1, "step": 1},
+            "instances": {"p": {"model": "Picky", "parameters": {"size": "2 m", "count": -1}}}}
+    with pytest.raises(ScenarioError) as info:
+        scenario_from_dict(data, source="p.yaml")
+    assert str(info.value) == ("p.yaml: instances.p.parameters.count: the Picky model of instance p refuses "
+                               "count = -1: expected non-negative integer")
+    data["instances"]["p"]["parameters"] = {"size": "4 m", "count": 3}  # refused together, each alone accepted
+    with pytest.raises(ScenarioError) as info:
+        scenario_from_dict(data, source="p.yaml")
+    assert str(info.value) == "p.yaml: instances.p: the Picky model refuses its parameters: too much"
+
+
+@pytest.mark.skipif(builtin_interface("GinsPlatform").ranges.get("latitude0") is None,
+                    reason="GinsPlatform.latitude0 declares no min/max yet (components patch pending)")
+@pytest.mark.parametrize("latitude", ["90.5 deg", "-91 deg", "1e3 deg", "3.2 rad"])
+def test_latitude_beyond_90_deg_is_refused_by_the_declared_range(latitude):
+    with pytest.raises(ScenarioError) as info:
+        scenario_from_dict(changed(("parameters", "latitude0"), latitude), source="bad.yaml")
+    assert str(info.value).startswith(f"bad.yaml: parameters.latitude0: {latitude!r} is out of range: latitude0 "
+                                      f"must be in [-90 deg, 90 deg] (")
 
 
 @dataclass(frozen=True)

@@ -239,13 +239,13 @@ REFUSED = [  # (instance, parameter, value): a value the model's constructor ref
 
 
 def declared_ranges():
-    """(instance, parameter, low, high) [SI] for every built-in parameter that declares a range."""
+    """(instance, parameter, low, high, type) [SI] for every built-in parameter that declares a range."""
     out = []
     for instance, model in MODEL_OF.items():
         for v in MODELS[model].variables:
             low, high = getattr(v, "min", None), getattr(v, "max", None)
             if v.causality == "parameter" and (low is not None or high is not None):
-                out.append((instance, v.name, low, high))
+                out.append((instance, v.name, low, high, v.type))
     return out
 
 
@@ -270,11 +270,16 @@ def m_bad_value(draw, data):
         else:  # set globally: the field that sets it is named
             path = ("parameters", name)
             data["parameters"][name] = value
-        return data, [field_path(*path)], "refuses"
+        return data, [field_path(*path)], ("refuses", "is out of range")  # by the model, or its declared range
     if kind == "range":
-        instance, name, low, high = draw(st.sampled_from(declared_ranges()))
-        bound = low if high is None or (low is not None and draw(st.booleans())) else high
-        value = bound - (abs(bound) + 1.0) * 0.01 if bound is low else bound + (abs(bound) + 1.0) * 0.01
+        instance, name, low, high, kind = draw(st.sampled_from(declared_ranges()))
+        below = high is None or (low is not None and draw(st.booleans()))
+        bound = low if below else high
+        if kind == "Integer":
+            value = int(bound) - 1 if below else int(bound) + 1
+        else:
+            step = (abs(bound) + 1.0) * draw(st.sampled_from([1e-6, 0.01, 10.0]))
+            value = bound - step if below else bound + step
         path = ("instances", instance, "parameters", name)
         data["instances"][instance].setdefault("parameters", {})[name] = value
         return data, [field_path(*path)], "out of range"
@@ -416,7 +421,7 @@ def check_refused(message: str, locations: list[str], words: str):
     where = match["where"]
     assert any(where == loc or (loc.endswith("*") and where.startswith(loc[:-1])) for loc in locations), \
         f"{message!r} names {where!r}, expected one of {locations}"
-    assert words in match["what"], message
+    assert any(w in match["what"] for w in ((words,) if isinstance(words, str) else words)), message
     assert "Traceback" not in message and len(message) < 600, message
 
 
