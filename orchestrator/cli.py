@@ -244,6 +244,8 @@ def cmd_run(args) -> int:
           f"({args.backend} backend; {time.perf_counter() - started:.2f} s with setup and files)")
     if not result.ok:
         return _fail(str(result.failure), 128 + signals[0] if signals else 1)
+    for sink in sinks:  # --rerun-serve: keep the servers up for late viewers until Ctrl-C
+        getattr(sink, "serve_forever", lambda: None)()
     return 0
 
 
