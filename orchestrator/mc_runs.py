@@ -263,11 +263,18 @@ def scenario_hash(scenario: Scenario) -> str:
 
 
 def model_sources(scenario: Scenario) -> dict[str, str]:
-    """Built-in model identifier → content hash of its sources (what its FMU is built from)."""
-    from ..fmus.build import source_hash
+    """``{"components": hash}``: content hash of the model code the built-in models run.
 
-    models = sorted({spec.model for spec in scenario.instances.values() if spec.interface.fmu is None})
-    return {model: source_hash(model) for model in models}
+    :func:`ginscal.fmus.build.bundle_hash` (components, the generic slave,
+    versions), the same for both backends; empty when the scenario has only
+    FMU-file instances (their GUIDs are in :func:`scenario_identity`). Not the
+    FMUs' ``source_hash``, which also covers the build environment (the
+    Python executable's path) and so differs between ``python`` and ``python3``.
+    """
+    from ..fmus.build import bundle_hash
+
+    return {"components": bundle_hash()} if any(s.interface.fmu is None for s in scenario.instances.values()) \
+        else {}
 
 
 def read_batch(out_dir: Path) -> dict | None:

@@ -57,6 +57,17 @@ from .sinks import _clock
 DEFAULT_RECORD_EVERY = 10.0
 """Record interval of the run files [s]."""
 DEFAULT_RETRIES = 2
+WORKER_CONFIG = {
+    "distributed.scheduler.worker-saturation": 1.0,
+    "distributed.worker.profile.enabled": False,
+    "distributed.admin.tick.interval": "1s",
+}
+"""Dask settings of a local cluster. One queued run per one-thread worker (see
+:func:`_configure_scheduler`). No statistical profiler and a 1 s event-loop
+tick in the workers: the profiler samples every thread's stack every 10 ms,
+and with the loop's 20 ms tick it makes the run thread, which holds the GIL
+almost all the time, hand the GIL over so often that a run took 25-50 % more
+CPU time in a worker than in a main thread (measured, 1000-s paper runs)."""
 
 
 def _now() -> str:
@@ -152,8 +163,7 @@ def run_on_dask(job: BatchJob, todo: list[int], workers: int | None, scheduler: 
     from distributed import Client, LocalCluster, as_completed
     from distributed.scheduler import KilledWorker
 
-    with dask.config.set({"distributed.scheduler.allowed-failures": retries,
-                          "distributed.scheduler.worker-saturation": 1.0}):
+    with dask.config.set({**WORKER_CONFIG, "distributed.scheduler.allowed-failures": retries}):
         cluster = None if scheduler else LocalCluster(
             n_workers=workers, processes=True, threads_per_worker=1, dashboard_address="127.0.0.1:0",
             env=THREAD_ENVIRONMENT, silence_logs=logging.CRITICAL)
