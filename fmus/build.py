@@ -77,7 +77,18 @@ def bundle_hash() -> str:
 def source_hash(name: str) -> str:
     """Content hash of everything the FMU ``name`` is built from (this build step included)."""
     return _digest(_bundled_files(name), bundle_hash(), (HERE / "build.py").read_text(encoding="utf-8"),
-                   native.loader_digest(), json.dumps(native.python_environment(), sort_keys=True))
+                   native.loader_digest(), json.dumps(_environment_identity(), sort_keys=True))
+
+
+def _environment_identity() -> dict:
+    """The recorded Python environment without the executable's name.
+
+    ``.venv/bin/python`` and ``.venv/bin/python3`` are one environment; hashing
+    ``sys.executable`` would make FMUs built by one entry point stale for the other.
+    """
+    env = native.python_environment()
+    env.pop("python", None)
+    return env
 
 
 def _package_init() -> str:

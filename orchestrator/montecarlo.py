@@ -304,14 +304,15 @@ def _drawn(scenario: Scenario, run_index: int) -> dict:
 # --------------------------------------------------------------------------- the command
 
 def _defaults(args, scenario: Scenario, out_dir: Path) -> tuple[int | None, float]:
-    """--runs and --record-every: the command line, else the scenario's monte_carlo section, else the batch."""
+    """--runs and --record-every: the command line, else the resumed batch, else the scenario's monte_carlo section."""
     section = getattr(scenario, "monte_carlo", None)
     batch = read_batch(out_dir) if args.resume else None
     def first(*values):
         return next((v for v in values if v is not None), None)
 
-    runs = first(args.runs, getattr(section, "runs", None), (batch or {}).get("runs"))
-    every = first(args.record_every, getattr(section, "record_every", None), (batch or {}).get("record_every_s"),
+    # a resumed batch keeps its own size and interval unless the command line says otherwise
+    runs = first(args.runs, (batch or {}).get("runs"), getattr(section, "runs", None))
+    every = first(args.record_every, (batch or {}).get("record_every_s"), getattr(section, "record_every", None),
                   DEFAULT_RECORD_EVERY)
     return runs, float(every)
 

@@ -105,6 +105,11 @@ class _Random(_Strict):
     seeds: list[str] = []
 
 
+class _MonteCarlo(_Strict):
+    runs: int = Field(ge=1)
+    record_every: Any = None
+
+
 class _File(_Strict):
     name: str = Field(pattern=r"^[A-Za-z0-9_-]+$")
     description: str | None = None
@@ -113,12 +118,14 @@ class _File(_Strict):
     instances: dict[str, _Instance] = Field(min_length=1)
     connections: list[Any] = []
     random: _Random | None = None
+    monte_carlo: _MonteCarlo | None = None
 
 
 def _keys_of(loc: list, group: bool) -> list[str]:
     """The keys allowed in the mapping that holds ``loc[-1]`` (a connection group's if ``group``)."""
     model = (_Group if group else _File if len(loc) == 1 else _Time if loc[0] == "time"
-             else _Random if loc[0] == "random" else _Instance if loc[0] == "instances" and len(loc) == 3 else None)
+             else _Random if loc[0] == "random" else _MonteCarlo if loc[0] == "monte_carlo"
+             else _Instance if loc[0] == "instances" and len(loc) == 3 else None)
     return [] if model is None else [f.alias or name for name, f in model.model_fields.items()]
 
 
@@ -180,6 +187,14 @@ class InstanceSpec:
 
 
 @dataclass(frozen=True)
+class MonteCarloSpec:
+    """The ``monte_carlo`` section: number of runs, record interval [s] (None: the default)."""
+
+    runs: int
+    record_every: float | None = None
+
+
+@dataclass(frozen=True)
 class Scenario:
     """A validated scenario, every value in SI.
 
@@ -191,6 +206,7 @@ class Scenario:
     instances : name → :class:`InstanceSpec`, file order.
     connections : every connection, one per connected input.
     random : the seeded draws, or None.
+    monte_carlo : the batch defaults of ``ginscal mc``, or None.
     warnings : one line each (``FILE: FIELD.PATH: ...``): what is allowed but
         probably unintended (an FMU input left unconnected).
     """
@@ -206,6 +222,7 @@ class Scenario:
     connections: tuple[Connection, ...]
     random: RandomSpec | None = None
     warnings: tuple[str, ...] = ()
+    monte_carlo: MonteCarloSpec | None = None
 
     def with_time(self, start: float | None = None, stop: float | None = None,
                   step: float | None = None) -> "Scenario":
@@ -327,7 +344,19 @@ class _Resolver:
         random = self.random(raw.random) if raw.random is not None else None
         self.check_inputs(instances, connections)
         return Scenario(raw.name, raw.description or "", self.source, start, stop, step, n_steps,
-                        instances, connections, random, tuple(self.warnings))
+                        instances, connections, random, tuple(self.warnings), self.monte_carlo(raw.monte_carlo))
+
+    def monte_carlo(self, raw: _MonteCarlo | None) -> MonteCarloSpec | None:
+        """The ``monte_carlo`` section with its record interval in s."""
+        if raw is None:
+            return None
+        every = None
+        if raw.record_every is not None:
+            every = self.value(raw.record_every, Variable("record_every", "parameter", "s", ""),
+                               ("monte_carlo", "record_every"))
+            if not every > 0.0:
+                raise self.error(("monte_carlo", "record_every"), f"must be > 0 s, got {every:g} s")
+        return MonteCarloSpec(raw.runs, every)
 
     def interface(self, name: str, spec: _Instance) -> ModelInterface:
         path = ("instances", name)

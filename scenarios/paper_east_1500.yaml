@@ -78,3 +78,8 @@ random:
     gins.accel_scale_x: 300 ppm
     gins.accel_scale_y: 300 ppm
   seeds: [gins.seed]
+
+# `ginscal mc` defaults: the paper's Monte Carlo (--runs / --record-every override them).
+monte_carlo:
+  runs: 100
+  record_every: 10 s

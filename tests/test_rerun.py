@@ -531,6 +531,9 @@ class TimedSink:
         return timed
 
 
+@pytest.mark.skipif(not os.environ.get("GINSCAL_BENCH"),
+                    reason="a timing measurement, not a behaviour: run it with GINSCAL_BENCH=1 "
+                           "(figure in docs/performance.md)")
 def test_streaming_to_a_file_costs_little(tmp_path):
     """A file sink's CPU time on a 5000-step run of the direct models, against the run without it.
 

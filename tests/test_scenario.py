@@ -550,3 +550,21 @@ def test_declared_ranges_are_checked_for_set_and_drawn_values(monkeypatch):
     assert result.status == (f"failed: instance r failed at t = 0 s: parameter latitude0 = {drawn!r} drawn for "
                              f"run 0 must be in [-90 deg, 90 deg] (Ranged declares it)")
     assert len(result.time) == 0
+
+
+def test_monte_carlo_section(tmp_path):
+    paper = Path(__file__).resolve().parent.parent / "scenarios" / "paper_east_1500.yaml"
+    s = load_scenario(paper)
+    assert (s.monte_carlo.runs, s.monte_carlo.record_every) == (100, 10.0)
+    text = paper.read_text()
+    for bad, field in (("runs: 0", "monte_carlo.runs"), ("runs: -3", "monte_carlo.runs"),
+                       ("record_every: 10 ft", "monte_carlo.record_every"),
+                       ("record_every: 0 s", "monte_carlo.record_every"),
+                       ("repeats: 4", "monte_carlo")):
+        f = tmp_path / "bad.yaml"
+        key = bad.split(":")[0]
+        f.write_text(text.replace("  runs: 100", f"  {bad}" if key == "runs" else f"  runs: 100\n  {bad}")
+                     if key != "record_every" else text.replace("  record_every: 10 s", f"  {bad}"))
+        with pytest.raises(ScenarioError) as error:
+            load_scenario(f)
+        assert field in str(error.value) and "\n" not in str(error.value)
