@@ -49,10 +49,8 @@ import argparse
 import contextlib
 import importlib
 import os
-import shutil
 import signal
 import sys
-import tempfile
 import time
 import warnings
 from pathlib import Path
@@ -145,33 +143,6 @@ def _output_problem(out_dir: Path) -> str | None:
     return None
 
 
-def write_run_files(result, out_dir: Path) -> dict[str, Path]:
-    """Write a run's files into ``out_dir`` so that no reader ever sees a half-written set.
-
-    :func:`~ginscal.orchestrator.results.write_results` writes them into a
-    hidden staging folder in ``out_dir``; ``summary.json`` is removed, result
-    files of an earlier run that this one does not write are removed, the
-    new files are moved in (``os.replace``: each appears whole), and
-    ``summary.json`` comes last. Returns name → path.
-    """
-    from .results import ESTIMATES_CSV, ESTIMATES_MD, RESOLVED, SIGNALS, SUMMARY, write_results
-
-    out_dir.mkdir(parents=True, exist_ok=True)
-    stage = Path(tempfile.mkdtemp(prefix=".ginscal-partial-", dir=out_dir))
-    try:
-        staged = write_results(result, stage)
-        (out_dir / SUMMARY).unlink(missing_ok=True)
-        for name in (SIGNALS, RESOLVED, ESTIMATES_CSV, ESTIMATES_MD):
-            if name not in staged:
-                (out_dir / name).unlink(missing_ok=True)
-        for name in sorted(staged, key=lambda n: n == SUMMARY):
-            os.replace(staged[name], out_dir / name)
-    finally:
-        shutil.rmtree(stage, ignore_errors=True)
-    result.out_dir = out_dir
-    return {name: out_dir / name for name in staged}
-
-
 @contextlib.contextmanager
 def _stop_on_signals(master):
     """SIGINT/SIGTERM ask ``master`` to stop at its next communication point; a second one ends at once.
@@ -197,7 +168,7 @@ def _stop_on_signals(master):
 def cmd_run(args) -> int:
     from .backends import FmuNotAvailable, InstanceFailure
     from .master import Master
-    from .results import estimates, estimates_markdown
+    from .results import estimates, estimates_markdown, write_results
     from .scenario import ScenarioError, load_scenario
     from .sinks import ProgressSink
 
@@ -232,7 +203,7 @@ def cmd_run(args) -> int:
     except InstanceFailure as error:
         return _fail(f"instance {error.instance} failed at instantiation: {error.message}", 1)
     try:
-        paths = write_run_files(result, out_dir)
+        paths = write_results(result, out_dir)
     except OSError as error:
         return _fail(f"cannot write results to {out_dir}: {error.strerror or error}", 1)
     table = estimates(result)

@@ -18,6 +18,9 @@ from __future__ import annotations
 import csv
 import json
 import math
+import os
+import shutil
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -230,18 +233,40 @@ def summary(result: RunResult) -> dict:
     }
 
 
-def write_results(result: RunResult, out_dir: str | Path) -> dict[str, Path]:
-    """Write the run's files into ``out_dir`` (created); returns name → path."""
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+def _write_files(result: RunResult, folder: Path) -> dict[str, Path]:
+    """Write the run's files into ``folder``; returns name → path."""
     s = result.scenario
-    write_signals(out_dir / SIGNALS, result.time, result.values, result.columns, result.units,
+    write_signals(folder / SIGNALS, result.time, result.values, result.columns, result.units,
                   {"scenario": s.name, "backend": result.backend, "run_index": result.run_index,
                    "status": result.status})
-    (out_dir / RESOLVED).write_text(resolved_yaml(result), encoding="utf-8")
-    (out_dir / SUMMARY).write_text(json.dumps(summary(result), indent=2, ensure_ascii=False) + "\n",
-                                   encoding="utf-8")
-    paths = {SIGNALS: out_dir / SIGNALS, RESOLVED: out_dir / RESOLVED, SUMMARY: out_dir / SUMMARY}
-    paths.update({p.name: p for p in write_estimates(out_dir, estimates(result))})
-    result.out_dir = out_dir
+    (folder / RESOLVED).write_text(resolved_yaml(result), encoding="utf-8")
+    (folder / SUMMARY).write_text(json.dumps(summary(result), indent=2, ensure_ascii=False) + "\n",
+                                  encoding="utf-8")
+    paths = {SIGNALS: folder / SIGNALS, RESOLVED: folder / RESOLVED, SUMMARY: folder / SUMMARY}
+    paths.update({p.name: p for p in write_estimates(folder, estimates(result))})
     return paths
+
+
+def write_results(result: RunResult, out_dir: str | Path) -> dict[str, Path]:
+    """Write the run's files into ``out_dir`` so that no reader ever sees a half-written set.
+
+    The files are written into a hidden staging folder in ``out_dir``;
+    ``summary.json`` is removed, result files of an earlier run that this one
+    does not write are removed, the new files are moved in (``os.replace``:
+    each appears whole), and ``summary.json`` comes last. Returns name → path.
+    """
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    stage = Path(tempfile.mkdtemp(prefix=".ginscal-partial-", dir=out_dir))
+    try:
+        staged = _write_files(result, stage)
+        (out_dir / SUMMARY).unlink(missing_ok=True)
+        for name in (SIGNALS, RESOLVED, ESTIMATES_CSV, ESTIMATES_MD):
+            if name not in staged:
+                (out_dir / name).unlink(missing_ok=True)
+        for name in sorted(staged, key=lambda n: n == SUMMARY):
+            os.replace(staged[name], out_dir / name)
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)
+    result.out_dir = out_dir
+    return {name: out_dir / name for name in staged}

@@ -22,7 +22,7 @@ import yaml
 import faulty_fmu
 from ginscal.components import MODELS
 from ginscal.orchestrator import results
-from ginscal.orchestrator.cli import write_run_files
+from ginscal.orchestrator.results import write_results as write_run_files
 from ginscal.orchestrator.master import run_scenario
 from ginscal.orchestrator.results import SIGNALS, SUMMARY, read_signals
 from ginscal.orchestrator.scenario import ScenarioError, load_scenario, scenario_from_dict
