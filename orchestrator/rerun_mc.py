@@ -30,8 +30,8 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from ginscal.orchestrator import rerun_views as views
-from ginscal.orchestrator.rerun_sink import (RerunOptions, _stderr, close_recording, open_recording,
-                                             scalar_column, serve_forever, time_column)
+from ginscal.orchestrator.rerun_sink import (RerunOptions, _stderr, close_recording, log_row, open_recording,
+                                             scalar_column, send_columns, serve_forever, time_column)
 
 Curves = Mapping[object, Mapping[str, np.ndarray]]
 """case -> parameter -> (n,) values [SI]."""
@@ -96,9 +96,9 @@ class McRecorder:
             for case, per in curves.items():
                 for p in per:
                     base = f"/mc/{case_part(case)}/{p}"
-                    self.rec.log(f"{base}/rms", rr.SeriesLines(colors=[RMS_COLOR], widths=[2.5],
-                                                               names=["RMS"]), static=True)
-                    self.rec.log(f"{base}/mean_sigma", rr.SeriesLines(
+                    log_row(self.rec, f"{base}/rms", rr.SeriesLines(colors=[RMS_COLOR], widths=[2.5],
+                                                                    names=["RMS"]), static=True)
+                    log_row(self.rec, f"{base}/mean_sigma", rr.SeriesLines(
                         colors=[SIGMA_COLOR] * 2, widths=[2.0] * 2,
                         names=["+ mean σ", "− mean σ"]), static=True)
 
@@ -128,10 +128,9 @@ class McRecorder:
         for case, per in errors.items():
             for p, e in per.items():
                 path = f"/mc/{case_part(case)}/{p}/run-{int(run_index):05d}"
-                self.rec.log(path, rr.SeriesLines(colors=[RUN_COLOR], widths=[0.8], names=[f"run {run_index}"]),
-                             static=True)
-                self.rec.send_columns(path, indexes=index,
-                                      columns=[scalar_column(views.to_display(e, parameter_unit(p)))])
+                log_row(self.rec, path, rr.SeriesLines(colors=[RUN_COLOR], widths=[0.8],
+                                                        names=[f"run {run_index}"]), static=True)
+                send_columns(self.rec, path, index, [scalar_column(views.to_display(e, parameter_unit(p)))])
         return True
 
     def finish(self, rms: Curves | None = None, mean_sigma: Curves | None = None,
@@ -148,13 +147,13 @@ class McRecorder:
         index = [time_column(time)]
         for case, per in rms.items():
             for p, r in per.items():
-                self.rec.send_columns(f"/mc/{case_part(case)}/{p}/rms", indexes=index,
-                                      columns=[scalar_column(views.to_display(r, parameter_unit(p)))])
+                send_columns(self.rec, f"/mc/{case_part(case)}/{p}/rms", index,
+                             [scalar_column(views.to_display(r, parameter_unit(p)))])
         for case, per in mean_sigma.items():
             for p, s in per.items():
                 s = views.to_display(s, parameter_unit(p))
-                self.rec.send_columns(f"/mc/{case_part(case)}/{p}/mean_sigma", indexes=index,
-                                      columns=[scalar_column(np.column_stack([s, -s]))])
+                send_columns(self.rec, f"/mc/{case_part(case)}/{p}/mean_sigma", index,
+                             [scalar_column(np.column_stack([s, -s]))])
         close_recording(self.rec, keep_serving=self.options.serve)
 
     def serve_forever(self) -> None:

@@ -9,6 +9,8 @@ MAX_DUTY of the time between sends, so a live viewer fills in every second at
 little cost), ``event`` logs a ``TextLog`` line,
 ``finish(status)`` flushes and closes. Any combination of outputs works at
 once (Rerun's ``set_sinks`` with ``FileSink``/``GrpcSink``/``GrpcServerSink``).
+All data goes through :func:`send_columns` and :func:`log_row`, which hand
+Rerun arrays in Arrow's memory rather than over numpy's (see :class:`_PoolCopy`).
 
 For the CLI: :func:`add_rerun_arguments` and :func:`sinks_from_args`.
 Nothing here needs a display except ``spawn``, which fails at once without one.
@@ -39,8 +41,9 @@ APPLICATION_ID = "ginscal"
 TIMELINE = views.TIMELINE
 MAX_DUTY = 0.05
 """At most this fraction of wall time goes into sends between two of them (the rest waits)."""
-MAX_TRACK_POINTS = 2000
-"""The map track is thinned to at most this many points."""
+MAX_TRACK_POINTS = 500
+"""The map track is thinned to at most this many points (≥ 100 per Schuler period up to 7 h;
+the whole-track-so-far rows are most of a recording's bytes otherwise)."""
 TRACK_EVERY = 50
 """The map track (the whole track so far) is logged every this many rows, and at each send's last."""
 _LEVELS = {"info": rr.TextLogLevel.INFO, "warning": rr.TextLogLevel.WARN, "error": rr.TextLogLevel.ERROR}
@@ -73,10 +76,59 @@ def scalar_column(values: np.ndarray) -> rr.ComponentColumn:
                               offsets=np.arange(0, v.size + 1, k, dtype=np.int32))
 
 
-def time_column(seconds: np.ndarray) -> rr.TimeColumn:
-    """The ``time`` timeline as durations, rounded to the nearest ns (not truncated)."""
+class _PoolCopy:
+    """A time or component column whose arrow array is copied into Arrow's memory pool.
+
+    A zero-copy array over numpy memory holds a Python reference; Rerun's
+    writer thread releases it after encoding, which needs the GIL, so every
+    release stalls the simulation thread (measured: about half the sink's
+    cost, docs/performance.md). A copy owned by Arrow releases without Python.
+    The copy is made once, so one time column can index many entities.
+    """
+
+    def __init__(self, column):
+        self.column, self._array = column, None
+
+    def __getattr__(self, name):  # timeline_name, component_descriptor, ...
+        return getattr(self.column, name)
+
+    def as_arrow_array(self) -> pa.Array | None:
+        if self._array is None:
+            array = self.column.as_arrow_array()
+            self._array = None if array is None else pa.concat_arrays([array])
+        return self._array
+
+
+def _pooled(column):
+    return column if isinstance(column, _PoolCopy) else _PoolCopy(column)
+
+
+def send_columns(rec: rr.RecordingStream, path: str, indexes, columns) -> None:
+    """``rec.send_columns(path, indexes, columns)`` with every array in Arrow-owned memory.
+
+    Use this rather than ``rec.send_columns`` for data built from numpy
+    arrays (see :class:`_PoolCopy`); the data sent is the same.
+    """
+    rec.send_columns(path, indexes=[_pooled(i) for i in indexes], columns=[_pooled(c) for c in columns])
+
+
+def log_row(rec: rr.RecordingStream, path: str, archetype, static: bool = False) -> None:
+    """``rec.log(path, archetype, static=static)`` with every array in Arrow-owned memory.
+
+    Rerun builds most arrays from numpy, so a plain ``rec.log`` has the cost
+    that :class:`_PoolCopy` removes; the data logged is the same.
+    """
+    rec.log(path, [_PoolCopy(b) for b in archetype.as_component_batches()], static=static)
+
+
+def time_column(seconds: np.ndarray) -> _PoolCopy:
+    """The ``time`` timeline as durations, rounded to the nearest ns (not truncated).
+
+    Already in Arrow's memory (:class:`_PoolCopy`), copied once however many
+    entities it indexes.
+    """
     ns = np.round(np.asarray(seconds, dtype=np.float64) * 1e9).astype(np.int64)
-    return rr.TimeColumn(TIMELINE, duration=ns.astype("timedelta64[ns]"))
+    return _PoolCopy(rr.TimeColumn(TIMELINE, duration=ns.astype("timedelta64[ns]")))
 
 
 class RerunOptionError(ValueError):
@@ -261,7 +313,7 @@ class RerunSink:
         if self.rec is None:
             return
         self.rec.set_time(TIMELINE, duration=np.timedelta64(int(round(float(time) * 1e9)), "ns"))
-        self.rec.log("/events", rr.TextLog(message, level=_LEVELS.get(level, rr.TextLogLevel.INFO)))
+        log_row(self.rec, "/events", rr.TextLog(message, level=_LEVELS.get(level, rr.TextLogLevel.INFO)))
 
     def finish(self, status: str) -> None:
         """Send what is left, log the end and close (unless serving; see :meth:`serve_forever`)."""
@@ -289,32 +341,32 @@ class RerunSink:
 
     def _log_static(self, info: RunInfo) -> None:
         rec, plan = self.rec, self.plan
-        rec.log("/scenario", rr.TextDocument(views.scenario_markdown(info), media_type="text/markdown"),
-                static=True)
-        rec.log("/platform3d", rr.ViewCoordinates.FRD, static=True)  # x north, y east, z down (NED)
+        log_row(rec, "/scenario", rr.TextDocument(views.scenario_markdown(info), media_type="text/markdown"),
+                    static=True)
+        log_row(rec, "/platform3d", rr.ViewCoordinates.FRD, static=True)  # x north, y east, z down (NED)
         for p in plan.platforms:
             base = f"/platform3d/{views.part(p.instance)}"
-            rec.log(base, rr.Transform3D(translation=p.offset), static=True)
-            rec.log(f"{base}/gravity", rr.Arrows3D(vectors=[[0.0, 0.0, 1.8]], colors=[(120, 220, 255)],
-                                                   labels=["g"], radii=0.04), static=True)
-            rec.log(f"{base}/body", rr.Boxes3D(half_sizes=[[1.0, 1.0, 0.12]], colors=[p.color],
-                                               fill_mode="solid"), static=True)
-            rec.log(f"{base}/body", rr.TransformAxes3D(1.5), static=True)
-            rec.log(f"{base}/label", rr.Points3D.from_fields(positions=[[0.0, 0.0, -0.9]], radii=0.02,
-                                                             colors=[p.color], show_labels=True), static=True)
+            log_row(rec, base, rr.Transform3D(translation=p.offset), static=True)
+            log_row(rec, f"{base}/gravity", rr.Arrows3D(vectors=[[0.0, 0.0, 1.8]], colors=[(120, 220, 255)],
+                                                       labels=["g"], radii=0.04), static=True)
+            log_row(rec, f"{base}/body", rr.Boxes3D(half_sizes=[[1.0, 1.0, 0.12]], colors=[p.color],
+                                                   fill_mode="solid"), static=True)
+            log_row(rec, f"{base}/body", rr.TransformAxes3D(1.5), static=True)
+            log_row(rec, f"{base}/label", rr.Points3D.from_fields(positions=[[0.0, 0.0, -0.9]], radii=0.02,
+                                                                 colors=[p.color], show_labels=True), static=True)
             if p.position:
                 name = views.part(p.instance)
-                rec.log(f"/map/{name}/position", rr.GeoPoints.from_fields(
+                log_row(rec, f"/map/{name}/position", rr.GeoPoints.from_fields(
                     radii=rr.Radius.ui_points(6.0), colors=[p.color]), static=True)
-                rec.log(f"/map/{name}/track", rr.GeoLineStrings.from_fields(
+                log_row(rec, f"/map/{name}/track", rr.GeoLineStrings.from_fields(
                     radii=rr.Radius.ui_points(2.0), colors=[p.color]), static=True)
         if plan.site is not None:
-            rec.log("/map/site", rr.GeoPoints(lat_lon=[plan.site], radii=rr.Radius.ui_points(8.0),
-                                              colors=[(255, 255, 255)]), static=True)
+            log_row(rec, "/map/site", rr.GeoPoints(lat_lon=[plan.site], radii=rr.Radius.ui_points(8.0),
+                                                  colors=[(255, 255, 255)]), static=True)
         for s in plan.series:
-            rec.log(s.path, s.style(), static=True)
+            log_row(rec, s.path, s.style(), static=True)
         for f in plan.filters:
-            rec.log(f"/filters/{views.part(f.instance)}/legend", rr.TextDocument(
+            log_row(rec, f"/filters/{views.part(f.instance)}/legend", rr.TextDocument(
                 views.legend_markdown(f), media_type="text/markdown"), static=True)
 
     def _send(self) -> None:
@@ -341,26 +393,24 @@ class RerunSink:
         rec, plan = self.rec, self.plan
         index = [time_column(t)]
         for s in plan.series:
-            rec.send_columns(s.path, indexes=index, columns=[scalar_column(s.compute(v))])
+            send_columns(rec, s.path, index, [scalar_column(s.compute(v))])
         for p in plan.platforms:
             name = views.part(p.instance)
             if p.quaternion:
                 q = views.exaggerate_tilt(v[:, list(p.quaternion)], plan.tilt_exaggeration)
-                rec.send_columns(f"/platform3d/{name}/body", indexes=index,
-                                 columns=rr.Transform3D.columns(quaternion=views.xyzw(q)))
+                send_columns(rec, f"/platform3d/{name}/body", index,
+                             rr.Transform3D.columns(quaternion=views.xyzw(q)))
             if p.tilt is not None:
-                rec.send_columns(f"/platform3d/{name}/label", indexes=index, columns=rr.Points3D.columns(
+                send_columns(rec, f"/platform3d/{name}/label", index, rr.Points3D.columns(
                     labels=[f"{p.instance}: tilt {a:.3f}°" for a in np.degrees(v[:, p.tilt])]))
             if p.position:
                 lat_lon = np.degrees(v[:, list(p.position)])
-                rec.send_columns(f"/map/{name}/position", indexes=index,
-                                 columns=rr.GeoPoints.columns(positions=lat_lon))
+                send_columns(rec, f"/map/{name}/position", index, rr.GeoPoints.columns(positions=lat_lon))
                 first = len(self._tracks[p.instance])  # the run's row index of this send's first row
                 track = self._tracks[p.instance] = np.concatenate([self._tracks[p.instance], lat_lon])
                 ends = _track_rows(first, len(track))
-                rec.send_columns(f"/map/{name}/track", indexes=[time_column(t[ends - first])],
-                                 columns=rr.GeoLineStrings.columns(
-                                     line_strings=[_thin(track[:e + 1]) for e in ends]))
+                send_columns(rec, f"/map/{name}/track", [time_column(t[ends - first])], rr.GeoLineStrings.columns(
+                    line_strings=[_thin(track[:e + 1]) for e in ends]))
 
 
 def _track_rows(first: int, stop: int) -> np.ndarray:

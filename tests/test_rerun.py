@@ -23,6 +23,7 @@ from urllib.parse import quote
 
 import numpy as np
 import pytest
+import rerun as rr
 from rerun.chunk import RrdReader
 
 from ginscal.components import MODELS
@@ -513,49 +514,26 @@ def test_screenshot_of_the_default_blueprint(tmp_path):
         Path(keep).write_bytes(png.read_bytes())
 
 
-class TimedSink:
-    """Passes the Sink calls on, adding up the calling thread's CPU time spent in them."""
-
-    def __init__(self, sink):
-        self.sink, self.cpu = sink, 0.0
-
-    def __getattr__(self, name):
-        method = getattr(self.sink, name)
-
-        def timed(*args):
-            start = time.thread_time()
-            try:
-                return method(*args)
-            finally:
-                self.cpu += time.thread_time() - start
-        return timed
-
-
-@pytest.mark.skipif(not os.environ.get("GINSCAL_BENCH"),
-                    reason="a timing measurement, not a behaviour: run it with GINSCAL_BENCH=1 "
-                           "(figure in docs/performance.md)")
-def test_streaming_to_a_file_costs_little(tmp_path):
-    """A file sink's CPU time on a 5000-step run of the direct models, against the run without it.
-
-    The sink's cost is what its calls take in the master's thread plus what
-    Rerun's own threads take (process CPU time beyond the main thread): both
-    measured in the same run, so that the load of other processes on the
-    machine moves the ratio little. Wall times are printed too.
-    """
-    wall = {}
-    for mode in ("off", "on", "off", "on"):
-        sink = TimedSink(RerunSink(RerunOptions(save=tmp_path / "perf.rrd")))
-        w, cpu, main = time.perf_counter(), time.process_time(), time.thread_time()
-        drive(5000, [sink] if mode == "on" else [])
-        w, cpu, main = time.perf_counter() - w, time.process_time() - cpu, time.thread_time() - main
-        entry = (w, cpu, sink.cpu + (cpu - main))
-        wall[mode] = min(wall.get(mode, entry), entry, key=lambda e: e[1])
-    off, on = wall["off"], wall["on"]
-    share = on[2] / (on[1] - on[2])
-    print(f"\n5000 steps, direct models: without sink {off[0]:.2f} s wall ({off[1]:.2f} s CPU); with the "
-          f"file sink {on[0]:.2f} s wall ({on[1]:.2f} s CPU), of which the sink {on[2]:.3f} s CPU = "
-          f"{100 * share:.1f} % of the run's own CPU time")
-    assert share <= 0.15
+def test_sent_columns_do_not_hold_numpy_memory_and_carry_the_same_data(tmp_path):
+    """send_columns copies into Arrow's pool: the numpy source can change after the call (so
+    Rerun's writer thread never releases Python memory), and the file holds the values sent."""
+    from ginscal.orchestrator.rerun_sink import _PoolCopy, scalar_column, send_columns, time_column
+    values = np.random.default_rng(3).normal(size=(50, 3))
+    column = scalar_column(values)
+    copied = _PoolCopy(column).as_arrow_array()
+    source = column.as_arrow_array()
+    assert copied.equals(source)
+    assert copied.values.buffers()[1].address != source.values.buffers()[1].address
+    rec = rr.RecordingStream("ginscal-test", recording_id="pool-copy")
+    rec.set_sinks(rr.FileSink(str(tmp_path / "c.rrd")))
+    t = np.arange(50.0)
+    send_columns(rec, "/x", [time_column(t)], [column])
+    values[:] = np.nan  # the sent data must not change with it
+    rec.flush()
+    rec.disconnect()
+    times, got = series(read_rrd(tmp_path / "c.rrd"), "/x")
+    assert np.array_equal(times, t)
+    assert np.array_equal(np.array(got), np.random.default_rng(3).normal(size=(50, 3)))
 
 
 @pytest.mark.skipif(not Path("/usr/bin/Xvfb").exists(), reason="needs Xvfb (Debian xvfb) for a display")
