@@ -42,8 +42,8 @@ TIMELINE = views.TIMELINE
 MAX_DUTY = 0.05
 """At most this fraction of wall time goes into sends between two of them (the rest waits)."""
 MAX_TRACK_POINTS = 500
-"""The map track is thinned to at most this many points (≥ 100 per Schuler period up to 7 h;
-the whole-track-so-far rows are most of a recording's bytes otherwise)."""
+"""The map track is thinned to at most this many points (≥ 100 per Schuler period for runs up
+to 7 h); each logged row holds the whole track so far."""
 TRACK_EVERY = 50
 """The map track (the whole track so far) is logged every this many rows, and at each send's last."""
 _LEVELS = {"info": rr.TextLogLevel.INFO, "warning": rr.TextLogLevel.WARN, "error": rr.TextLogLevel.ERROR}
@@ -81,8 +81,9 @@ class _PoolCopy:
 
     A zero-copy array over numpy memory holds a Python reference; Rerun's
     writer thread releases it after encoding, which needs the GIL, so every
-    release stalls the simulation thread (measured: about half the sink's
-    cost, docs/performance.md). A copy owned by Arrow releases without Python.
+    release stalls the simulation thread (measured with the direct backend:
+    +32 % wall time without the copy, +4 % with it; docs/performance.md). A
+    copy owned by Arrow releases without Python.
     The copy is made once, so one time column can index many entities.
     """
 
@@ -342,7 +343,7 @@ class RerunSink:
     def _log_static(self, info: RunInfo) -> None:
         rec, plan = self.rec, self.plan
         log_row(rec, "/scenario", rr.TextDocument(views.scenario_markdown(info), media_type="text/markdown"),
-                    static=True)
+                static=True)
         log_row(rec, "/platform3d", rr.ViewCoordinates.FRD, static=True)  # x north, y east, z down (NED)
         for p in plan.platforms:
             base = f"/platform3d/{views.part(p.instance)}"
