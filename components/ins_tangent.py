@@ -24,8 +24,9 @@ import math
 
 import numpy as np
 
-from . import earth
+from . import earth, ins
 from .ins import Site
+from .sensors import SensorErrors
 
 N_STATE = 8
 """Size of the INS state."""
@@ -59,7 +60,7 @@ def derivative_jacobians(x: np.ndarray, site: Site, theta: np.ndarray) -> tuple[
     f : (8,) [rad/s, rad/s, m/s², m/s², 1/s]; A : (8, 8); B : (8, 11).
     """
     lat, _, vn, ve, q0, q1, q2, q3 = x.tolist()
-    wdx, wdy, wdz, mix, msx, miy, msy, bx, by, kx, ky = theta.tolist()
+    wdx, wdy, wdz, mix, msx, miy, msy, _, _, kx, ky = theta.tolist()
     g, h0 = site.gravity, site.height
     nx, ny, nz = site.earth_rate
     rate = earth.RATE
@@ -80,9 +81,8 @@ def derivative_jacobians(x: np.ndarray, site: Site, theta: np.ndarray) -> tuple[
     dcor_dlat = 2.0 * rate * c + ve / (c * c * rn) - ve * t * drn / (rn * rn)
     dcor_dve = t / rn
 
-    wx = rate * c + ve / rn + wdx + mix * fx + msx * fy
-    wy = -vn / rm + wdy + miy * fy + msy * fx
-    wz = -rate * s - ve * t / rn + wdz
+    cx, cy, cz = ins.torquing_command(lat, vn, ve, h0)
+    wx, wy, wz = cx + wdx + mix * fx + msx * fy, cy + wdy + miy * fy + msy * fx, cz + wdz
     # ∂ω/∂(L, V_N, V_E) and ∂ω/∂q
     dw_dlat = (-rate * s - ve * drn / (rn * rn), vn * drm / (rm * rm),
                -rate * c - ve / (c * c * rn) + ve * t * drn / (rn * rn))
@@ -95,15 +95,10 @@ def derivative_jacobians(x: np.ndarray, site: Site, theta: np.ndarray) -> tuple[
     ax, ay, az = 0.5 * (wx - nx), 0.5 * (wy - ny), 0.5 * (wz - nz)
     bx_, by_, bz_ = 0.5 * (wx + nx), 0.5 * (wy + ny), 0.5 * (wz + nz)
     omega4 = np.array([(0.0, -ax, -ay, -az), (ax, 0.0, bz_, -by_), (ay, -bz_, 0.0, bx_), (az, by_, -bx_, 0.0)])
-    q = np.array([q0, q1, q2, q3])
     half_u = 0.5 * np.array([[-q1, -q2, -q3], [q0, -q3, q2], [q3, q0, -q1], [-q2, q1, q0]])
 
-    f = np.empty(N_STATE)
-    f[0] = vn / rm
-    f[1] = ve / (rn * c)
-    f[2] = (1.0 + kx) * fx + bx - cor * ve
-    f[3] = (1.0 + ky) * fy + by + cor * vn
-    f[4:] = omega4 @ q
+    # f itself from the integrator's own derivative, so that the step is the integrator's bit for bit
+    f = ins.ins_derivative(x, site, SensorErrors.from_array(theta))
 
     a = np.zeros((N_STATE, N_STATE))
     a[0, 0] = -vn * drm / (rm * rm)
