@@ -1,7 +1,8 @@
 """The GINS platform and the true model as co-simulation models (DESIGN.md §3).
 
-Both run :mod:`ginscal.components.ins`; the GINS with its 11 sensor errors and
-quantized velocity output, the true model error-free. Defaults are the
+Both run :mod:`ginscal.components.ins`; the GINS with its 11 sensor errors,
+optional sensor white noise and quantized velocity and position outputs, the
+true model error-free. Defaults are the
 paper's test: 36.4° N, 127.4° E, h = 0, −1500 ft/s injected on the east
 channel.
 """
@@ -13,8 +14,8 @@ from typing import Any, Mapping
 import numpy as np
 
 from . import ins
-from .sensors import (SENSOR_ERROR_NAMES, VELOCITY_QUANTUM, SensorErrors, VelocityQuantizer,
-                      accelerometer_output)
+from .sensors import (POSITION_QUANTUM, SENSOR_ERROR_NAMES, VELOCITY_QUANTUM, OutputQuantizer, SensorErrors,
+                      accelerometer_output, noise_generator, with_white_noise)
 from .transform import azimuth_angle, tilt_angle
 from .units import DEG, FOOT
 from .variables import Model, output, parameter
@@ -92,15 +93,20 @@ class InsModel(Model):
     def _sensor_errors(self, p: Mapping[str, Any]) -> SensorErrors:
         return SensorErrors()
 
-    def _next_noise(self) -> tuple[float, float]:
-        return (0.0, 0.0)
+    def _next_noise(self) -> tuple[float, float, float, float]:
+        """Output noise of the next sample on (v_north, v_east, latitude, longitude)."""
+        return (0.0, 0.0, 0.0, 0.0)
+
+    def _step_errors(self, h: float) -> SensorErrors:
+        """The sensor errors for the next RK4 step of h."""
+        return self.errors
 
     def do_step(self, t: float, h: float) -> None:
         """Advance the INS state from t to t + h (RK4, sub-stepped to ``max_step``)."""
         n = max(1, math.ceil(h / self.max_step - 1e-9))
         x = self.x
         for _ in range(n):
-            x = ins.rk4_step(x, h / n, self.site, self.errors)
+            x = ins.rk4_step(x, h / n, self.site, self._step_errors(h / n))
         self.x = x
         self.noise = self._next_noise()
 
@@ -111,7 +117,7 @@ class InsModel(Model):
         x = self.x
         fx, fy, fz = self._sensed_force()
         return {
-            "latitude": float(x[0]), "longitude": float(x[1]),
+            "latitude": float(x[0]) + self.noise[2], "longitude": float(x[1]) + self.noise[3],
             "v_north": float(x[2]) + self.noise[0], "v_east": float(x[3]) + self.noise[1],
             "q0": float(x[4]), "q1": float(x[5]), "q2": float(x[6]), "q3": float(x[7]),
             "f_x": fx, "f_y": fy, "f_z": fz,
@@ -126,33 +132,74 @@ class InsModel(Model):
         self.noise = tuple(state["noise"])
 
 
+NOISE_PARAMETERS = (
+    parameter("velocity_quantum", "m/s",
+              "Velocity output quantum; v_north and v_east carry uniform noise of this width (0 disables)",
+              VELOCITY_QUANTUM, "ft/s", min=0.0),
+    parameter("position_quantum", "rad",
+              "Position output quantum; latitude and longitude carry uniform noise of this width (0 disables)",
+              POSITION_QUANTUM, "arcsec", min=0.0),
+    parameter("gyro_random_walk", "rad/s0.5",
+              "Gyro white noise (angle random walk) on each of the x, y, z gyro rates (0 disables)",
+              0.0, "deg/√h", min=0.0),
+    parameter("accel_random_walk", "m/s1.5",
+              "Accelerometer white noise (velocity random walk) on the x and y accelerometers (0 disables)",
+              0.0, "µg/√Hz", min=0.0),
+)
+"""The GINS's noise: output quantization and sensor white noise (docs/design.md §3)."""
+
+
 class GinsPlatformModel(InsModel):
-    """The gimballed INS under test: sensor errors and quantized velocity output."""
+    """The gimballed INS under test: sensor errors, sensor white noise, quantized outputs.
+
+    All its noise comes from one generator ``PCG64(seed)``, drawn in this
+    order: at construction the output noise of t = 0; then in each
+    communication step, for each RK4 sub-step of h, the gyro noise (x, y, z;
+    only if ``gyro_random_walk`` > 0) and the accelerometer noise (x, y; only
+    if ``accel_random_walk`` > 0), each a standard normal
+    (:func:`~ginscal.components.sensors.with_white_noise`), and after the
+    step the output noise of t + h: v_north, v_east (only if
+    ``velocity_quantum`` > 0), then latitude, longitude (only if
+    ``position_quantum`` > 0), each uniform over its quantum. A noise that is
+    zero draws nothing: with ``position_quantum`` = 0 and both random walks
+    0 the velocity draws are those of a GINS with velocity quantization only.
+    """
 
     name = "GinsPlatform"
     description = ("Gimballed local-level INS at rest with an injected velocity error, "
-                   "11 sensor error coefficients and quantized velocity output (ginscal)")
+                   "11 sensor error coefficients, optional sensor white noise and quantized "
+                   "velocity and position outputs (ginscal)")
     variables = (
-        *SITE_PARAMETERS, *INJECTION_PARAMETERS, *SENSOR_PARAMETERS,
-        parameter("velocity_quantum", "m/s",
-                  "Velocity output quantum; outputs carry uniform noise of this width (0 disables)",
-                  VELOCITY_QUANTUM, "ft/s", min=0.0),
-        parameter("seed", "1", "Seed of the velocity quantization noise", 0, type="Integer", min=0, max=2**31 - 1),
+        *SITE_PARAMETERS, *INJECTION_PARAMETERS, *SENSOR_PARAMETERS, *NOISE_PARAMETERS,
+        parameter("seed", "1", "Seed of the output quantization and sensor white noise", 0,
+                  type="Integer", min=0, max=2**31 - 1),
         *_ins_outputs("accelerometer output (sensor errors included)"),
     )
 
     def __init__(self, parameters: Mapping[str, Any] | None = None):
         p = self.with_defaults(parameters)
-        if not p["velocity_quantum"] >= 0.0:
-            raise ValueError(f"velocity_quantum must be >= 0 m/s, got {p['velocity_quantum']}")
-        self.quantizer = VelocityQuantizer(p["velocity_quantum"], p["seed"])
+        for v in NOISE_PARAMETERS:
+            if not p[v.name] >= 0.0:
+                raise ValueError(f"{v.name} must be >= 0 {v.unit}, got {p[v.name]}")
+        self.rng = noise_generator(p["seed"])
+        self.gyro_random_walk = float(p["gyro_random_walk"])
+        self.accel_random_walk = float(p["accel_random_walk"])
+        qv, qp = p["velocity_quantum"], p["position_quantum"]
+        self.quantizer = OutputQuantizer((qv, qv, qp, qp), self.rng)
         super().__init__(p)
 
     def _sensor_errors(self, p):
         return SensorErrors(**{name: float(p[name]) for name in SENSOR_ERROR_NAMES})
 
     def _next_noise(self):
-        return self.quantizer.sample()
+        return tuple(float(u) for u in self.quantizer.sample())
+
+    def _step_errors(self, h):
+        if self.gyro_random_walk == 0.0 and self.accel_random_walk == 0.0:
+            return self.errors
+        gyro = self.rng.standard_normal(3) if self.gyro_random_walk > 0.0 else np.zeros(3)
+        accel = self.rng.standard_normal(2) if self.accel_random_walk > 0.0 else np.zeros(2)
+        return with_white_noise(self.errors, gyro, accel, self.gyro_random_walk, self.accel_random_walk, h)
 
     def _sensed_force(self):
         fx, fy, fz = super()._sensed_force()
@@ -160,11 +207,11 @@ class GinsPlatformModel(InsModel):
         return ax, ay, fz
 
     def get_state(self) -> dict:
-        return {**super().get_state(), "rng": self.quantizer.get_state()}
+        return {**super().get_state(), "rng": self.rng.bit_generator.state}
 
     def set_state(self, state: dict) -> None:
         super().set_state(state)
-        self.quantizer.set_state(state["rng"])
+        self.rng.bit_generator.state = state["rng"]
 
 
 class TrueModelModel(InsModel):

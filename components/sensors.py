@@ -1,12 +1,14 @@
-"""Sensor error model of the gimballed platform, and velocity quantization.
+"""Sensor error model of the gimballed platform, sensor white noise and output quantization.
 
 DESIGN.md §3, Table 1 of the paper. All values SI: gyro biases in rad/s,
 mass-unbalance coefficients in rad/s per m/s² of specific force,
-accelerometer biases in m/s², scale factors dimensionless.
+accelerometer biases in m/s², scale factors dimensionless, random walks
+in rad/√s and m/s/√s, quanta in the unit of their output.
 """
 from __future__ import annotations
 
-from dataclasses import astuple, dataclass, fields
+import math
+from dataclasses import astuple, dataclass, fields, replace
 
 import numpy as np
 
@@ -63,6 +65,9 @@ TABLE1_SIGMA = SensorErrors(
 VELOCITY_QUANTUM = 0.15 * FOOT
 """Velocity output quantum of the GINS: 0.15 ft/s [m/s] (DESIGN.md §3)."""
 
+POSITION_QUANTUM = 2.0 * math.pi / 2**32
+"""Position output quantum of the GINS: a 32-bit binary angle, 2π/2³² [rad] (docs/design.md §3)."""
+
 
 def gyro_drift(e: SensorErrors, fx: float, fy: float) -> tuple[float, float, float]:
     """Gyro drift δω in platform axes [rad/s] (DESIGN.md §3).
@@ -83,29 +88,62 @@ def accelerometer_output(e: SensorErrors, fx: float, fy: float) -> tuple[float, 
             fy + e.accel_bias_y + e.accel_scale_y * fy)
 
 
-class VelocityQuantizer:
-    """Seeded quantization noise of the velocity outputs (DESIGN.md §3).
+def with_white_noise(e: SensorErrors, gyro_noise: np.ndarray, accel_noise: np.ndarray,
+                     gyro_random_walk: float, accel_random_walk: float, h: float) -> SensorErrors:
+    """The sensor errors over one integration step of h with white noise (docs/design.md §3).
 
-    Each output sample adds u ~ U[-quantum/2, quantum/2], independent per axis
-    and per sample, drawn from ``numpy.random.Generator(PCG64(seed))`` in
-    sample order (north then east). ``quantum = 0`` disables it.
+    A white rate held constant over the step is added to the biases:
+
+        w_d,i ← w_d,i + N_g n_i / √h   (i = x, y, z),
+        B_j   ← B_j   + N_a ν_j / √h   (j = x, y),
+
+    with n, ν independent standard normal draws, so that the angle and
+    velocity increments the noise adds over the step have σ = N √h (angle
+    and velocity random walk of N_g [rad/√s] and N_a [m/s/√s]).
+
+    Parameters
+    ----------
+    e : the random-constant errors.
+    gyro_noise : (3,) standard normal draws n for the x, y, z gyros.
+    accel_noise : (2,) standard normal draws ν for the x, y accelerometers.
+    gyro_random_walk, accel_random_walk : N_g [rad/√s], N_a [m/s/√s].
+    h : step [s], > 0.
+    """
+    g = gyro_random_walk / np.sqrt(h) * np.asarray(gyro_noise, dtype=float)
+    a = accel_random_walk / np.sqrt(h) * np.asarray(accel_noise, dtype=float)
+    return replace(e, gyro_bias_x=e.gyro_bias_x + float(g[0]), gyro_bias_y=e.gyro_bias_y + float(g[1]),
+                   gyro_bias_z=e.gyro_bias_z + float(g[2]),
+                   accel_bias_x=e.accel_bias_x + float(a[0]), accel_bias_y=e.accel_bias_y + float(a[1]))
+
+
+def noise_generator(seed: int) -> np.random.Generator:
+    """The one generator of a GINS's noise: ``Generator(PCG64(seed))``."""
+    return np.random.Generator(np.random.PCG64(int(seed)))
+
+
+class OutputQuantizer:
+    """Seeded uniform quantization noise of a set of outputs (docs/design.md §3).
+
+    Each output sample adds u_i ~ U[-q_i/2, q_i/2] to output i, independent
+    per output and per sample, drawn from ``rng`` in output order. An output
+    with q_i = 0 draws nothing, so the others' draws are those they would
+    have without it (one ``uniform`` per sample over the outputs with q_i > 0).
+
+    Parameters
+    ----------
+    quanta : (k,) quantum of each output [its unit], >= 0.
+    rng : the generator (shared with the other noise of the same GINS).
     """
 
-    def __init__(self, quantum: float, seed: int):
-        self.quantum = float(quantum)
-        self._rng = np.random.Generator(np.random.PCG64(int(seed)))
+    def __init__(self, quanta, rng: np.random.Generator):
+        self.quanta = np.array(quanta, dtype=float)
+        self._active = self.quanta > 0.0
+        self._half = 0.5 * self.quanta[self._active]
+        self._rng = rng
 
-    def sample(self) -> tuple[float, float]:
-        """The noise (u_N, u_E) [m/s] of the next output sample."""
-        if self.quantum == 0.0:
-            return (0.0, 0.0)
-        u = self._rng.uniform(-0.5 * self.quantum, 0.5 * self.quantum, 2)
-        return (float(u[0]), float(u[1]))
-
-    def get_state(self) -> dict:
-        """The generator state (JSON-serialisable)."""
-        return self._rng.bit_generator.state
-
-    def set_state(self, state: dict) -> None:
-        """Restore a state from :meth:`get_state`."""
-        self._rng.bit_generator.state = state
+    def sample(self) -> np.ndarray:
+        """The noise u (k,) of the next output sample."""
+        u = np.zeros(len(self.quanta))
+        if self._half.size:
+            u[self._active] = self._rng.uniform(-self._half, self._half)
+        return u

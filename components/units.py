@@ -11,6 +11,7 @@ Each SI unit is described by its exponents of the FMI base units
 from __future__ import annotations
 
 import math
+from fractions import Fraction
 from typing import NamedTuple
 
 FOOT = 0.3048
@@ -21,14 +22,22 @@ DEG = math.pi / 180.0
 """1 deg in rad."""
 DEG_PER_HOUR = DEG / 3600.0
 """1 deg/h in rad/s."""
+DEG_PER_ROOT_HOUR = DEG / 60.0
+"""1 deg/√h in rad/√s (√(3600 s) = 60 √s): angle random walk."""
 
 
 class SIUnit(NamedTuple):
-    """An SI unit as exponents of the FMI 2.0 base units."""
+    """An SI unit as exponents of the FMI 2.0 base units.
 
-    m: int = 0
-    s: int = 0
-    rad: int = 0
+    An exponent is an integer or, for the random-walk units (rad/√s,
+    m/s/√s), a half-integer :class:`~fractions.Fraction`; FMI 2.0 and SSP 1.0
+    base-unit exponents are integers, so such a unit is declared by name
+    only (:func:`base_unit_exponents`).
+    """
+
+    m: int | Fraction = 0
+    s: int | Fraction = 0
+    rad: int | Fraction = 0
 
 
 SI_UNITS: dict[str, SIUnit] = {
@@ -45,6 +54,9 @@ SI_UNITS: dict[str, SIUnit] = {
     "m2/s3": SIUnit(m=2, s=-3),
     "rad2/s": SIUnit(s=-1, rad=2),
     "1/s": SIUnit(s=-1),
+    # white-noise amplitudes (random walks): angle rad/√s, velocity m/s/√s
+    "rad/s0.5": SIUnit(s=Fraction(-1, 2), rad=1),
+    "m/s1.5": SIUnit(m=1, s=Fraction(-3, 2)),
 }
 """The SI units used by the models, by name."""
 
@@ -78,6 +90,17 @@ DISPLAY_UNITS: dict[str, DisplayUnit] = {
     "deg/s": DisplayUnit("rad/s", DEG),
     "deg/h": DisplayUnit("rad/s", DEG_PER_HOUR),
     "deg/h/g": DisplayUnit("rad.s/m", DEG_PER_HOUR / STANDARD_GRAVITY),
+    # angle random walk (gyro white noise)
+    "rad/sqrt(s)": DisplayUnit("rad/s0.5", 1.0),
+    "rad/√s": DisplayUnit("rad/s0.5", 1.0),
+    "deg/sqrt(h)": DisplayUnit("rad/s0.5", DEG_PER_ROOT_HOUR),
+    "deg/√h": DisplayUnit("rad/s0.5", DEG_PER_ROOT_HOUR),
+    # velocity random walk (accelerometer white noise): (m/s²)/√Hz = m/s/√s
+    "m/s/sqrt(s)": DisplayUnit("m/s1.5", 1.0),
+    "m/s/√s": DisplayUnit("m/s1.5", 1.0),
+    "m/s/sqrt(h)": DisplayUnit("m/s1.5", 1.0 / 60.0),
+    "ug/sqrt(Hz)": DisplayUnit("m/s1.5", 1e-6 * STANDARD_GRAVITY),
+    "µg/√Hz": DisplayUnit("m/s1.5", 1e-6 * STANDARD_GRAVITY),
 }
 """Every unit accepted in scenario files and used as an FMU display unit."""
 
@@ -96,6 +119,20 @@ def to_si(value: float, unit: str) -> tuple[float, str]:
     """
     display = DISPLAY_UNITS[unit]
     return value * display.factor, display.si
+
+
+def base_unit_exponents(si: str) -> dict[str, str] | None:
+    """The non-zero FMI/SSP ``BaseUnit`` exponents of an SI unit, or None.
+
+    None when the unit is unknown or a power is not an integer (rad/√s): the
+    FMI 2.0 and SSP 1.0 schemas type the exponents ``xs:int``, so such a
+    unit has no ``BaseUnit`` (FMI 2.0 makes it optional) and is known by its
+    name only.
+    """
+    unit = SI_UNITS.get(si)
+    if unit is None or any(Fraction(e).denominator != 1 for e in unit):
+        return None
+    return {base: str(int(e)) for base, e in unit._asdict().items() if e}
 
 
 def display_units_of(si: str) -> list[str]:

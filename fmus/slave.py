@@ -102,8 +102,9 @@ def unit_definitions(units, names) -> Element:
     root = Element("UnitDefinitions")
     for name in names:
         unit = SubElement(root, "Unit", name=name)
-        exponents = {base: str(e) for base, e in units.SI_UNITS[name]._asdict().items() if e}
-        SubElement(unit, "BaseUnit", exponents)
+        exponents = units.base_unit_exponents(name)
+        if exponents is not None:  # none for a non-integer power (rad/√s): FMI 2.0 exponents are xs:int
+            SubElement(unit, "BaseUnit", exponents)
         for display in units.display_units_of(name):
             factor = 1.0 / units.DISPLAY_UNITS[display].factor
             SubElement(unit, "DisplayUnit", name=display, factor=xml_double(factor), offset="0")

@@ -36,7 +36,7 @@ from pathlib import Path
 from lxml import etree
 
 from .. import __version__
-from ..components.units import SI_UNITS
+from ..components.units import base_unit_exponents
 from .scenario import Scenario
 
 SSD = "http://ssp-standard.org/SSP1/SystemStructureDescription"
@@ -107,7 +107,7 @@ def _archive_names(files: dict[str, Path]) -> dict[Path, str]:
 
 def _real_or_integer(parent, ns: str, type_: str, unit: str | None, value=None):
     attrs = {} if value is None else {"value": repr(float(value)) if type_ == "Real" else str(int(value))}
-    if type_ == "Real" and unit in SI_UNITS:
+    if type_ == "Real" and base_unit_exponents(unit) is not None:  # SSP needs a BaseUnit
         attrs["unit"] = unit
     return etree.SubElement(parent, _q(ns, type_), attrs)
 
@@ -127,8 +127,7 @@ def _units(root, units: set[str]) -> None:
     element = etree.SubElement(root, _q(SSD, "Units"))
     for name in sorted(units):
         unit = etree.SubElement(element, _q(SSC, "Unit"), {"name": name})
-        exponents = {k: str(e) for k, e in SI_UNITS[name]._asdict().items() if e}
-        etree.SubElement(unit, _q(SSC, "BaseUnit"), exponents)
+        etree.SubElement(unit, _q(SSC, "BaseUnit"), base_unit_exponents(name))
 
 
 def system_structure(scenario: Scenario, sources: dict[str, str],
@@ -159,7 +158,7 @@ def system_structure(scenario: Scenario, sources: dict[str, str],
             if v.description:
                 connector.set("description", v.description)
             _real_or_integer(connector, SSC, v.type, v.unit)
-            if v.type == "Real" and v.unit in SI_UNITS:
+            if v.type == "Real" and base_unit_exponents(v.unit) is not None:
                 used_units.add(v.unit)
         _parameter_binding(component, spec, parameters[name], set_name)
     if scenario.connections:

@@ -27,6 +27,10 @@ instances:
     model: GinsPlatform
     parameters:
       velocity_quantum: 0.15 ft/s
+      # Defaults, the paper's: position_quantum 2 pi / 2^32 rad (a 32-bit binary
+      # angle, ~9 mm north-south) on latitude and longitude; no sensor white
+      # noise (gyro_random_walk, accel_random_walk = 0; e.g. 0.001 deg/sqrt(h),
+      # 10 ug/sqrt(Hz) to add some).
   truth:
     model: TrueModel
   case1:

@@ -114,7 +114,7 @@ def test_error_free_gins_leaves_every_estimate_zero():
     z is then exactly 0 at every step, so are the innovations and every estimate.
     """
     filters = [CalibrationFilterModel({"case": c, "linearization": m}) for c in (1, 2, 3) for m in (0, 1)]
-    history, measurements = drive({"velocity_quantum": 0.0}, filters, 600)
+    history, measurements = drive({"velocity_quantum": 0.0, "position_quantum": 0.0}, filters, 600)
     assert not np.any(measurements)
     for outputs in history:
         for out in outputs:
@@ -134,7 +134,7 @@ def test_single_accelerometer_bias_is_recovered():
     """
     bias = TABLE1_SIGMA.accel_bias_y
     filters = [CalibrationFilterModel({"case": 2}), CalibrationFilterModel({"case": 3, "linearization": 1})]
-    history, _ = drive({"velocity_quantum": 0.0, "accel_bias_y": bias}, filters, 5000)
+    history, _ = drive({"velocity_quantum": 0.0, "position_quantum": 0.0, "accel_bias_y": bias}, filters, 5000)
     case2, case3 = history[0][-1], history[1][-1]
     others = [n for n in SENSOR_ERROR_NAMES if n != "accel_bias_y"]
     for out in (case2, case3):

@@ -22,19 +22,19 @@ from fmpy.validation import validate_fmu
 import ginscal
 from ginscal.components import MODELS
 from ginscal.components.sensors import SENSOR_ERROR_NAMES, TABLE1_SIGMA
-from ginscal.components.units import DISPLAY_UNITS, FOOT, SI_UNITS
+from ginscal.components.units import DISPLAY_UNITS, FOOT, SI_UNITS, base_unit_exponents
 from ginscal.fmus import build
 
 H = 1.0  # communication step [s] (DESIGN.md §5)
 GINS_ERRORS = {name: (-1.0) ** i * getattr(TABLE1_SIGMA, name) for i, name in enumerate(SENSOR_ERROR_NAMES)}
 """1σ of Table 1 with alternating signs: every sensor error coefficient non-zero."""
 PARAMETERS = {
-    "GinsPlatform": ({**GINS_ERRORS, "seed": 7},
+    "GinsPlatform": ({**GINS_ERRORS, "seed": 7, "gyro_random_walk": 1e-6, "accel_random_walk": 1e-4},
                      {**{k: -v for k, v in GINS_ERRORS.items()}, "seed": 8, "v0_north": 50 * FOOT}),
     "TrueModel": ({"v0_north": 30 * FOOT}, {"v0_east": -1000 * FOOT}),
     "CalibrationFilter": ({"case": 3}, {"case": 1}),
 }
-"""Two different parameter sets per model (quantization on by default for the GINS)."""
+"""Two different parameter sets per model (quantization on by default for the GINS; the first with sensor white noise)."""
 SOURCES = {"gins": ("GinsPlatform", PARAMETERS["GinsPlatform"][0]), "ref": ("TrueModel", {})}
 """Input prefix → the model (and parameters) whose direct run feeds inputs ``<prefix>_<output>``."""
 
@@ -236,7 +236,10 @@ def test_units_and_display_units_declared(name, unzipped):
     assert set(units) == {v.unit for v in MODELS[name].variables if v.type == "Real"}
     for u in units.values():
         base = u.baseUnit
-        assert (base.m, base.s, base.rad, base.kg, base.A, base.K, base.mol, base.cd) == (*SI_UNITS[u.name], 0, 0, 0, 0, 0)
+        if base_unit_exponents(u.name) is None:  # a half-integer power (rad/√s): FMI 2.0 exponents are integers
+            assert base is None
+        else:
+            assert (base.m, base.s, base.rad, base.kg, base.A, base.K, base.mol, base.cd) == (*SI_UNITS[u.name], 0, 0, 0, 0, 0)
         for d in u.displayUnits:
             # FMI: display = factor * SI; the table: SI = factor_table * display (two roundings)
             assert DISPLAY_UNITS[d.name].si == u.name and d.offset == 0.0

@@ -105,8 +105,8 @@ def test_rk4_is_converged_at_one_second():
 
 
 def test_gins_model_substeps_long_communication_steps():
-    a = GinsPlatformModel({"velocity_quantum": 0.0, "max_step": 1.0})
-    b = GinsPlatformModel({"velocity_quantum": 0.0, "max_step": 1.0})
+    a = GinsPlatformModel({"velocity_quantum": 0.0, "position_quantum": 0.0, "max_step": 1.0})
+    b = GinsPlatformModel({"velocity_quantum": 0.0, "position_quantum": 0.0, "max_step": 1.0})
     for k in range(10):
         a.do_step(k * 1.0, 1.0)
     b.do_step(0.0, 10.0)

@@ -193,6 +193,7 @@ WRONG = {
     "quantity": [True, None, [1], {"a": 1}, "abc", "", "1 2 3"],
     "integer": [1.5, "2", True, [1], None, "3 1"],
     "to": [5, {"a": 1}, [5], [], None],
+    "seeds": [5, {"a": 1}, [5], None],  # unlike a connection's "to", an empty seed list is valid
     "variables": [[1], {}, {"latitude": 5}, "x", None],
 }
 
@@ -209,7 +210,7 @@ def m_wrong_type(draw, data):
                  (("connections", g[1], "to"), "to"), (("connections", g[0], "variables"), "variables"),
                  (("connections", g[1], "variables", "q0"), "str"), (("random",), "optional dict"),
                  (("random", "seed"), "integer"), (("random", "normal"), "dict"),
-                 (("random", "normal", "gins.accel_bias_y"), "quantity"), (("random", "seeds"), "to"),
+                 (("random", "normal", "gins.accel_bias_y"), "quantity"), (("random", "seeds"), "seeds"),
                  (("random", "seeds", 0), "str")]
     path, kind = draw(st.sampled_from(catalogue))
     put(data, path, copy.deepcopy(draw(st.sampled_from(WRONG[kind]))))
@@ -282,7 +283,7 @@ def m_bad_value(draw, data):
             value = bound - step if below else bound + step
         path = ("instances", instance, "parameters", name)
         data["instances"][instance].setdefault("parameters", {})[name] = value
-        return data, [field_path(*path)], "out of range"
+        return data, [field_path(*path)], ("out of range", "32-bit")  # seed's max + 1 is beyond an FMI Integer
     if kind == "time":
         key, value = draw(st.sampled_from([("step", "0 s"), ("step", "-1 s"), ("stop", "0 s"), ("stop", "-5 s"),
                                            ("stop", "2.5 s"), ("start", "3 s"), ("step", "2 s")]))

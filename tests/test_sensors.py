@@ -1,9 +1,10 @@
-"""Sensor error model and velocity quantization (components/sensors.py)."""
+"""Sensor error model, sensor white noise and output quantization (components/sensors.py)."""
 import numpy as np
 import pytest
 
-from ginscal.components import sensors
-from ginscal.components.units import DEG_PER_HOUR, FOOT, STANDARD_GRAVITY
+from ginscal.components import earth, sensors
+from ginscal.components.platform_models import GinsPlatformModel
+from ginscal.components.units import DEG, DEG_PER_HOUR, FOOT, STANDARD_GRAVITY
 
 
 def test_table1_in_si():
@@ -29,24 +30,76 @@ def test_gyro_drift_and_accelerometer_terms():
         (fx + 0.5 + 0.1 * fx, fy - 0.5 + 0.2 * fy), rel=1e-15)
 
 
-def test_quantization_noise_is_uniform_over_one_quantum():
-    q = sensors.VelocityQuantizer(sensors.VELOCITY_QUANTUM, seed=11)
+def _uniform_within(u, quantum, n_sigma=5.0):
+    """u (n,) is U[-q/2, q/2]: inside the bounds, mean 0 and variance q²/12 within n_sigma standard errors."""
+    n = len(u)
+    assert np.all(np.abs(u) <= 0.5 * quantum)
+    # mean: σ/√n with σ = q/√12; variance: standard error of a variance estimate of a uniform ≈ σ²·sqrt(0.8/n)
+    assert abs(u.mean()) < n_sigma * quantum / np.sqrt(12 * n)
+    assert abs(u.var() / (quantum ** 2 / 12) - 1) < n_sigma * np.sqrt(0.8 / n)
+    # uniform, not just the right variance: a quarter of the samples in each quarter of the interval
+    counts = np.histogram(u, bins=4, range=(-0.5 * quantum, 0.5 * quantum))[0]
+    assert np.all(np.abs(counts / n - 0.25) < n_sigma * np.sqrt(0.25 * 0.75 / n))
+
+
+def test_quantization_noise_is_uniform_over_one_quantum_and_independent_per_output():
+    qv, qp = sensors.VELOCITY_QUANTUM, 1e-6
+    q = sensors.OutputQuantizer((qv, qv, qp, qp), sensors.noise_generator(11))
     u = np.array([q.sample() for _ in range(20000)])
-    half = 0.075 * FOOT
-    assert np.all(np.abs(u) <= half)
-    # uniform: σ = quantum/√12; standard error of a variance estimate ≈ σ²·sqrt(0.8/n)
-    var = u.var(axis=0)
-    expected = sensors.VELOCITY_QUANTUM ** 2 / 12
-    assert np.all(np.abs(var / expected - 1) < 5 * np.sqrt(0.8 / len(u)))
-    assert abs(np.corrcoef(u[:, 0], u[:, 1])[0, 1]) < 5 / np.sqrt(len(u))
+    assert u.shape == (20000, 4)
+    assert np.all(np.abs(u[:, :2]) <= 0.075 * FOOT)
+    for i, quantum in enumerate((qv, qv, qp, qp)):
+        _uniform_within(u[:, i], quantum)
+    # independent outputs: latitude and longitude noise uncorrelated with each other and with the velocity noise
+    corr = np.corrcoef(u.T)
+    assert np.all(np.abs(corr[np.triu_indices(4, 1)]) < 5 / np.sqrt(len(u)))
+    # and with the next sample's (independent per sample)
+    assert np.all(np.abs([np.corrcoef(u[:-1, i], u[1:, i])[0, 1] for i in range(4)]) < 5 / np.sqrt(len(u)))
 
 
-def test_quantization_is_seeded_and_restorable():
-    a, b = sensors.VelocityQuantizer(0.1, 5), sensors.VelocityQuantizer(0.1, 5)
-    assert [a.sample() for _ in range(3)] == [b.sample() for _ in range(3)]
-    state = a.get_state()
-    first = [a.sample() for _ in range(3)]
-    a.set_state(state)
-    assert [a.sample() for _ in range(3)] == first
-    assert sensors.VelocityQuantizer(0.0, 5).sample() == (0.0, 0.0)
-    assert sensors.VelocityQuantizer(0.1, 6).sample() != b.sample()
+def test_default_position_quantum_is_a_32_bit_binary_angle():
+    assert sensors.POSITION_QUANTUM == 2 * np.pi / 2**32
+    assert GinsPlatformModel.default_parameters()["position_quantum"] == 2 * np.pi / 2**32
+    # ≈ 9 mm north-south on the WGS-84 ellipsoid at the paper's site
+    north = sensors.POSITION_QUANTUM * earth.meridian_radius(36.4 * DEG)
+    assert 9e-3 < north < 9.5e-3
+
+
+def test_a_zero_quantum_draws_nothing_and_keeps_the_velocity_sequence():
+    qv = sensors.VELOCITY_QUANTUM
+    old = sensors.noise_generator(5)  # the former velocity quantizer: one uniform(-q/2, q/2, 2) per sample
+    q = sensors.OutputQuantizer((qv, qv, 0.0, 0.0), sensors.noise_generator(5))
+    for _ in range(1000):
+        u = q.sample()
+        assert np.array_equal(u[:2], old.uniform(-0.5 * qv, 0.5 * qv, 2))
+        assert np.all(u[2:] == 0.0)
+    rng = sensors.noise_generator(5)
+    before = rng.bit_generator.state
+    assert np.all(sensors.OutputQuantizer((0.0, 0.0), rng).sample() == 0.0)
+    assert rng.bit_generator.state == before
+
+
+def test_quantization_is_seeded():
+    a = sensors.OutputQuantizer((0.1, 0.1, 1e-9), sensors.noise_generator(5))
+    b = sensors.OutputQuantizer((0.1, 0.1, 1e-9), sensors.noise_generator(5))
+    assert all(np.array_equal(a.sample(), b.sample()) for _ in range(3))
+    c = sensors.OutputQuantizer((0.1, 0.1, 1e-9), sensors.noise_generator(6))
+    assert not np.array_equal(c.sample(), b.sample())
+
+
+def test_white_noise_is_a_held_rate_added_to_the_biases():
+    e = sensors.SensorErrors(gyro_bias_x=1.0, gyro_bias_y=2.0, gyro_bias_z=3.0, mass_unbalance_ix=7.0,
+                             accel_bias_x=0.5, accel_bias_y=-0.5, accel_scale_x=0.1)
+    h, ng, na = 0.25, 1e-3, 2e-2
+    n, nu = np.array([0.3, -1.2, 2.0]), np.array([-0.7, 0.9])
+    noisy = sensors.with_white_noise(e, n, nu, ng, na, h)
+    # the increments over the step, rate × h, are N √h n: σ = N √h for standard normal n
+    assert (np.array([noisy.gyro_bias_x, noisy.gyro_bias_y, noisy.gyro_bias_z]) - [1.0, 2.0, 3.0]) * h \
+        == pytest.approx(ng * np.sqrt(h) * n, rel=1e-14)
+    assert (np.array([noisy.accel_bias_x, noisy.accel_bias_y]) - [0.5, -0.5]) * h \
+        == pytest.approx(na * np.sqrt(h) * nu, rel=1e-14)
+    # everything else untouched
+    same = ("mass_unbalance_ix", "mass_unbalance_sx", "mass_unbalance_iy", "mass_unbalance_sy",
+            "accel_scale_x", "accel_scale_y")
+    assert all(getattr(noisy, k) == getattr(e, k) for k in same)
+    assert sensors.with_white_noise(e, n, nu, 0.0, 0.0, h) == e

@@ -8,6 +8,7 @@ import pytest
 from fmpy.ssp.ssd import read_ssd as fmpy_read_ssd
 from lxml import etree
 
+from ginscal.components.units import base_unit_exponents
 from ginscal.fmus import native
 from ginscal.orchestrator import ssp
 from ginscal.orchestrator.cli import main as cli_main
@@ -61,7 +62,9 @@ def test_every_connector_is_declared(scenario, archives):
         connectors = found[name].find(f"{{{ssp.SSD}}}Connectors")
         declared = [(c.get("name"), c.get("kind"), etree.QName(c[0]).localname, c[0].get("unit"))
                     for c in connectors]
-        assert declared == [(v.name, v.causality, v.type, v.unit if v.type == "Real" else None)
+        # SSP 1.0 units need integer base-unit exponents: a rad/√s connector carries no unit
+        assert declared == [(v.name, v.causality, v.type,
+                             v.unit if v.type == "Real" and base_unit_exponents(v.unit) is not None else None)
                             for v in spec.interface.variables]
 
 
