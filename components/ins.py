@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Mapping, NamedTuple
 
 import numpy as np
 
@@ -151,3 +152,85 @@ def integrate(x0: np.ndarray, h: float, steps: int, site: Site, errors: SensorEr
             x = rk4_step(x, h / substeps, site, errors)
         out[k + 1] = x
     return out
+
+
+INJECTION_SLOTS = 4
+"""Number of velocity-error injection slots of GinsPlatform and TrueModel (docs/design.md §3)."""
+INJECTION_SLOT_NAMES = tuple((f"injection{k}_time", f"injection{k}_v_north", f"injection{k}_v_east")
+                             for k in range(1, INJECTION_SLOTS + 1))
+"""Parameter names (time [s], north and east increment [m/s]) of slot k = 1 … 4, in slot order."""
+INJECTION_TOLERANCE = 1e-9
+"""An injection at time τ is due at the first communication point t with t ≥ τ − this [s]."""
+
+
+class Injection(NamedTuple):
+    """One velocity-error injection: at ``time`` [s] after the start, V_N += ``v_north``, V_E += ``v_east`` [m/s]."""
+
+    time: float
+    v_north: float
+    v_east: float
+
+
+def injection_schedule(parameters: Mapping[str, float]) -> tuple[Injection, ...]:
+    """The injection schedule of a GinsPlatform or TrueModel parameter set (docs/design.md §3).
+
+    Reads the slots :data:`INJECTION_SLOT_NAMES` (a slot absent from
+    ``parameters`` is its default, 0); ``v0_north``/``v0_east`` are not part
+    of it (they are the initial state, :func:`initial_state`).
+
+    Returns
+    -------
+    The non-zero slots as :class:`Injection`, sorted by time (slots of equal
+    time in slot order).
+
+    Raises
+    ------
+    ValueError
+        naming the first slot whose time is negative or not finite, or whose
+        increment is not finite.
+    """
+    schedule = []
+    for names in INJECTION_SLOT_NAMES:
+        time, v_north, v_east = (float(parameters.get(name, 0.0)) for name in names)
+        if not (math.isfinite(time) and time >= 0.0):
+            raise ValueError(f"{names[0]} must be a finite time >= 0 s, got {time}")
+        for name, value in zip(names[1:], (v_north, v_east)):
+            if not math.isfinite(value):
+                raise ValueError(f"{name} must be a finite velocity in m/s, got {value}")
+        if v_north != 0.0 or v_east != 0.0:
+            schedule.append(Injection(time, v_north, v_east))
+    return tuple(sorted(schedule, key=lambda injection: injection.time))
+
+
+def due_injections(schedule: tuple[Injection, ...], t_previous: float | None,
+                   t_now: float) -> tuple[Injection, ...]:
+    """The injections applied at the communication point ``t_now`` (docs/design.md §3).
+
+    An injection at time τ applies at the first point at or after it:
+    t_previous < τ − :data:`INJECTION_TOLERANCE` ≤ t_now, with
+    ``t_previous`` the previous communication point, or None at the first
+    point of the run (then every injection with τ − tolerance ≤ t_now, i.e.
+    those at τ = 0 for t_now = 0). Times are measured from the start of the
+    run [s].
+    """
+    return tuple(i for i in schedule
+                 if (t_previous is None or t_previous < i.time - INJECTION_TOLERANCE)
+                 and i.time - INJECTION_TOLERANCE <= t_now)
+
+
+def apply_injections(x: np.ndarray, schedule: tuple[Injection, ...], t_previous: float | None,
+                     t_now: float) -> np.ndarray:
+    """The INS state (8,) at ``t_now`` after the injections due there (docs/design.md §3).
+
+    V_N += Δ_N, V_E += Δ_E for each of :func:`due_injections`, in schedule
+    order; the rest of x is unchanged. Returns ``x`` itself if none is due,
+    else a new array.
+    """
+    due = due_injections(schedule, t_previous, t_now)
+    if not due:
+        return x
+    y = np.array(x, dtype=float)
+    for injection in due:
+        y[2] += injection.v_north
+        y[3] += injection.v_east
+    return y

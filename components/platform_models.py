@@ -2,7 +2,9 @@
 
 Both run :mod:`ginscal.components.ins`; the GINS with its 11 sensor errors,
 optional sensor white noise and quantized velocity and position outputs, the
-true model error-free. Defaults are the
+true model error-free. Both take the same velocity-error injections: the
+initial ``v0_north``/``v0_east`` and a schedule of up to four more
+(:data:`INJECTION_PARAMETERS`). Defaults are the
 paper's test: 36.4° N, 127.4° E, h = 0, −1500 ft/s injected on the east
 channel.
 """
@@ -34,8 +36,18 @@ SITE_PARAMETERS = (
 INJECTION_PARAMETERS = (
     parameter("v0_north", "m/s", "Velocity error injected into the north channel at t = 0", 0.0, "ft/s"),
     parameter("v0_east", "m/s", "Velocity error injected into the east channel at t = 0", PAPER_V0_EAST, "ft/s"),
+    *(declaration
+      for k, (time, north, east) in enumerate(ins.INJECTION_SLOT_NAMES, start=1)
+      for declaration in (
+          parameter(time, "s", f"Time of velocity-error injection {k} after the start of the run; "
+                    "applied at the first communication point at or after it", 0.0, min=0.0),
+          parameter(north, "m/s", f"North velocity error added at injection {k} (0: slot unused)", 0.0, "ft/s"),
+          parameter(east, "m/s", f"East velocity error added at injection {k} (0: slot unused)", 0.0, "ft/s"))),
     parameter("max_step", "s", "Largest RK4 step; a longer communication step is sub-stepped", 1.0),
 )
+"""The velocity-error injections (v0 and the slots of :data:`~ginscal.components.ins.INJECTION_SLOT_NAMES`)
+and the integration step, the same on GinsPlatform and TrueModel so that one scenario value sets both
+(docs/design.md §3)."""
 
 _SENSOR_DOC = {
     "gyro_bias_x": ("rad/s", "deg/h", "Bias of the x (north) gyro"),
@@ -76,7 +88,18 @@ def _ins_outputs(accel_doc: str) -> tuple:
 
 
 class InsModel(Model):
-    """Shared run of GinsPlatform and TrueModel; subclasses choose the errors."""
+    """Shared run of GinsPlatform and TrueModel; subclasses choose the errors.
+
+    Velocity-error injections (docs/design.md §3): ``v0_north``/``v0_east``
+    are the initial velocity; each non-zero slot k adds
+    (``injection{k}_v_north``, ``injection{k}_v_east``) to the computed
+    velocity, V_N += Δ_N, V_E += Δ_E, at the first communication point t
+    with t − t_start ≥ ``injection{k}_time`` − 1e-9 s (t_start the time of
+    the first :meth:`do_step`), before the outputs at that point: the
+    outputs there are post-injection. A slot at time 0 is added to the
+    initial state (so v0_east = Δ and a slot (0, 0, Δ) give the same run
+    bit for bit). The rule is :func:`~ginscal.components.ins.apply_injections`.
+    """
 
     def __init__(self, parameters: Mapping[str, Any] | None = None):
         p = self.with_defaults(parameters)
@@ -86,8 +109,11 @@ class InsModel(Model):
         self.max_step = float(p["max_step"])
         if not self.max_step > 0.0:
             raise ValueError(f"max_step must be > 0 s, got {self.max_step}")
+        self.schedule = ins.injection_schedule(p)
+        self.t_start = None  # time of the first communication point, known at the first do_step
         self.inputs = {}
-        self.x = ins.initial_state(self.site, p["v0_north"], p["v0_east"])
+        x0 = ins.initial_state(self.site, p["v0_north"], p["v0_east"])
+        self.x = ins.apply_injections(x0, self.schedule, None, 0.0)
         self.noise = self._next_noise()
 
     def _sensor_errors(self, p: Mapping[str, Any]) -> SensorErrors:
@@ -102,12 +128,14 @@ class InsModel(Model):
         return self.errors
 
     def do_step(self, t: float, h: float) -> None:
-        """Advance the INS state from t to t + h (RK4, sub-stepped to ``max_step``)."""
+        """Advance the INS state from t to t + h (RK4, sub-stepped to ``max_step``), then inject what is due at t + h."""
+        if self.t_start is None:
+            self.t_start = float(t)
         n = max(1, math.ceil(h / self.max_step - 1e-9))
         x = self.x
         for _ in range(n):
             x = ins.rk4_step(x, h / n, self.site, self._step_errors(h / n))
-        self.x = x
+        self.x = ins.apply_injections(x, self.schedule, t - self.t_start, t + h - self.t_start)
         self.noise = self._next_noise()
 
     def _sensed_force(self) -> tuple[float, float, float]:
@@ -125,11 +153,12 @@ class InsModel(Model):
         }
 
     def get_state(self) -> dict:
-        return {"x": [float(v) for v in self.x], "noise": list(self.noise)}
+        return {"x": [float(v) for v in self.x], "noise": list(self.noise), "t_start": self.t_start}
 
     def set_state(self, state: dict) -> None:
         self.x = np.array(state["x"], dtype=float)
         self.noise = tuple(state["noise"])
+        self.t_start = state["t_start"]
 
 
 NOISE_PARAMETERS = (

@@ -4,7 +4,7 @@ import math
 import numpy as np
 import pytest
 
-from ginscal.components import earth, ins
+from ginscal.components import earth, ins, transform
 from ginscal.components.platform_models import GinsPlatformModel, TrueModelModel
 from ginscal.components.sensors import SENSOR_ERROR_NAMES, SensorErrors
 from ginscal.components.units import DEG, DEG_PER_HOUR, FOOT, STANDARD_GRAVITY
@@ -131,3 +131,31 @@ def test_invalid_parameters_are_refused():
         GinsPlatformModel({"velocity_quantum": -1.0})
     with pytest.raises(ValueError, match="max_step"):
         TrueModelModel({"max_step": 0.0})
+
+
+def _tilts_about_north_and_east(out):
+    """Rotation of the platform z axis about true north and about true east [rad], from q, each (n,)."""
+    q = np.stack([out[f"q{i}"] for i in range(4)], axis=1)
+    c = np.array([transform.dcm_from_quat(qi) for qi in q])   # third column: platform z in n
+    return np.arctan2(-c[:, 1, 2], c[:, 2, 2]), np.arctan2(c[:, 0, 2], c[:, 2, 2])
+
+
+def test_a_north_injection_after_the_east_one_adds_a_schuler_tilt_about_east(paper_truth):
+    """East −1500 ft/s at t = 0, then north +Δ at T: the east-axis tilt gains −Δ/√(gR) sin ω_s(t − T).
+
+    The north velocity error torques the platform about east (ω_cmd,y = −V_N/R_M), DESIGN.md §8;
+    it adds to the east injection's response (subtracted here: the same run without the
+    second injection). Until T the two runs are the same bit for bit.
+    """
+    big_t, delta = 2500, 500 * FOOT
+    both = _run(TrueModelModel({"injection1_time": float(big_t), "injection1_v_north": delta}))
+    for key in paper_truth:
+        assert np.array_equal(both[key][:big_t], paper_truth[key][:big_t]), key
+    assert both["v_north"][big_t] == paper_truth["v_north"][big_t] + delta
+    t = np.arange(STEPS + 1.0)
+    about_east = _tilts_about_north_and_east(both)[1] - _tilts_about_north_and_east(paper_truth)[1]
+    amplitude = delta / math.sqrt(SITE.gravity * RADIUS)
+    expected = np.where(t >= big_t, -amplitude * np.sin(OMEGA_S * (t - big_t)), 0.0)
+    # the peak, a quarter period after T (Foucault turns the plane by Ω sin L · T_s/4 ≈ 0.05 rad by then)
+    assert -about_east.min() == pytest.approx(amplitude, rel=5e-3)
+    assert np.abs(about_east - expected).max() < 0.02 * amplitude

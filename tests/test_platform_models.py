@@ -1,5 +1,6 @@
 """The GINS's noise (components/platform_models.py, docs/design.md §3): output quantization
-of velocity and position, gyro and accelerometer white noise, one seeded generator."""
+of velocity and position, gyro and accelerometer white noise, one seeded generator; and the
+velocity-error injection schedule of GinsPlatform and TrueModel (components/ins.py)."""
 import json
 import math
 
@@ -9,7 +10,7 @@ import pytest
 from ginscal.components import earth, ins
 from ginscal.components.platform_models import GinsPlatformModel, TrueModelModel
 from ginscal.components.sensors import SENSOR_ERROR_NAMES, TABLE1_SIGMA, VELOCITY_QUANTUM, SensorErrors
-from ginscal.components.units import DEG, DEG_PER_ROOT_HOUR, STANDARD_GRAVITY
+from ginscal.components.units import DEG, DEG_PER_ROOT_HOUR, FOOT, STANDARD_GRAVITY
 from ginscal.orchestrator.quantities import parse_quantity
 
 ERRORS = {name: (-1.0) ** i * getattr(TABLE1_SIGMA, name) for i, name in enumerate(SENSOR_ERROR_NAMES)}
@@ -147,3 +148,161 @@ def test_a_random_walk_unit_is_not_a_rate():
         parse_quantity("0.01 deg/h", "rad/s0.5")
     with pytest.raises(QuantityError, match="converts to"):
         parse_quantity("25 ug", "m/s1.5")
+
+
+# --- velocity-error injections (docs/design.md §3) ----------------------------
+
+def _slot(k, time, v_north=0.0, v_east=0.0):
+    """Parameters of injection slot k."""
+    return {f"injection{k}_time": time, f"injection{k}_v_north": v_north, f"injection{k}_v_east": v_east}
+
+
+@pytest.mark.parametrize("model", [GinsPlatformModel, TrueModelModel])
+def test_both_models_declare_the_same_injection_slots_with_time_at_least_zero(model):
+    declared = {v.name: v for v in model.variables}
+    for k, names in enumerate(ins.INJECTION_SLOT_NAMES, start=1):
+        assert names == (f"injection{k}_time", f"injection{k}_v_north", f"injection{k}_v_east")
+        time, north, east = (declared[n] for n in names)
+        assert (time.unit, time.min, time.start) == ("s", 0.0, 0.0)
+        assert (north.unit, north.display_unit, north.start) == ("m/s", "ft/s", 0.0)
+        assert (east.unit, east.display_unit, east.start) == ("m/s", "ft/s", 0.0)
+    assert set(GinsPlatformModel.variables) >= set(TrueModelModel.of_causality("parameter"))
+
+
+def test_the_schedule_is_sorted_by_time_and_drops_zero_increments():
+    params = {**_slot(1, 2500.0, v_north=3.0), **_slot(2, 0.0, v_east=-4.0), **_slot(3, 100.0),
+              **_slot(4, 2500.0, v_east=5.0)}
+    assert ins.injection_schedule(params) == (ins.Injection(0.0, 0.0, -4.0), ins.Injection(2500.0, 3.0, 0.0),
+                                              ins.Injection(2500.0, 0.0, 5.0))
+    assert ins.injection_schedule({}) == ()   # absent slots are their default, unused
+    assert ins.injection_schedule(GinsPlatformModel.default_parameters()) == ()
+
+
+def test_an_injection_is_due_at_the_first_point_at_or_after_its_time():
+    schedule = (ins.Injection(0.0, 1.0, 0.0), ins.Injection(10.4, 2.0, 0.0), ins.Injection(12.0, 3.0, 0.0))
+    assert ins.due_injections(schedule, None, 0.0) == schedule[:1]
+    assert ins.due_injections(schedule, 0.0, 1.0) == ()
+    assert ins.due_injections(schedule, 10.0, 11.0) == schedule[1:2]
+    assert ins.due_injections(schedule, 11.0, 12.0 - 0.5e-9) == schedule[2:]   # within the 1e-9 s tolerance
+    assert ins.due_injections(schedule, 11.0, 12.0 - 2e-9) == ()
+    assert ins.due_injections(schedule, 0.0, 20.0) == schedule[1:]   # one long step: both, in order
+    x = ins.initial_state(ins.Site.at(0.5, 1.0), 0.25, -0.5)
+    y = ins.apply_injections(x, schedule, 0.0, 20.0)
+    assert list(y) == [*x[:2], 0.25 + 2.0 + 3.0, -0.5, *x[4:]]
+    assert ins.apply_injections(x, schedule, 0.0, 1.0) is x
+
+
+@pytest.mark.parametrize("model, k", [(GinsPlatformModel, 1), (TrueModelModel, 4)])
+def test_a_slot_at_time_zero_is_v0_bit_for_bit(model, k):
+    v0 = -1500 * FOOT
+    params = ERRORS if model is GinsPlatformModel else {}  # the GINS with its errors and quantization
+    plain = _outputs(model({**params, "v0_east": v0}), 5000)
+    slotted = _outputs(model({**params, "v0_east": 0.0, **_slot(k, 0.0, v_east=v0)}), 5000)
+    for key in plain:
+        assert np.array_equal(plain[key], slotted[key]), key
+
+
+@pytest.mark.parametrize("h, time, at", [(1.0, 10.4, 11), (1.0, 11.0 - 0.5e-9, 11), (1.0, 11.0 + 2e-9, 12),
+                                         (5.0, 7.0, 2)])
+def test_an_injection_between_points_applies_at_the_next_point(h, time, at):
+    delta = 20 * FOOT
+    plain = _outputs(TrueModelModel(), 30, h)
+    injected = _outputs(TrueModelModel(_slot(2, time, v_north=delta)), 30, h)
+    for key in plain:
+        assert np.array_equal(plain[key][:at], injected[key][:at]), key
+    assert injected["v_north"][at] == plain["v_north"][at] + delta   # the outputs at that point are post-injection
+    assert injected["v_north"][at + 1] - plain["v_north"][at + 1] == pytest.approx(delta, rel=1e-3)
+    on_the_point = _outputs(TrueModelModel(_slot(2, at * h, v_north=delta)), 30, h)
+    assert all(np.array_equal(on_the_point[key], injected[key]) for key in plain)
+
+
+def test_the_times_count_from_the_start_of_the_run():
+    a, b = TrueModelModel(_slot(1, 3.0, v_east=1.0)), TrueModelModel(_slot(1, 3.0, v_east=1.0))
+    for k in range(6):
+        a.do_step(float(k), 1.0)
+        b.do_step(100.0 + k, 1.0)
+        assert a.outputs() == b.outputs()
+
+
+def test_the_same_injection_into_gins_and_truth_leaves_gins_minus_truth_continuous():
+    big_t, params = 40, {**ERRORS, "velocity_quantum": 0.0, "position_quantum": 0.0, "v0_east": 0.0}
+    slot = _slot(3, float(big_t), v_north=1000 * FOOT, v_east=-700 * FOOT)
+
+    def gins_minus_truth(extra):
+        gins = _outputs(GinsPlatformModel({**params, **extra}), 60)
+        truth = _outputs(TrueModelModel({"v0_east": 0.0, **extra}), 60)
+        return {key: gins[key] - truth[key] for key in ("v_north", "v_east")}
+
+    plain_error, error = gins_minus_truth({}), gins_minus_truth(slot)
+    for key in error:   # at T only the round-off of adding the same Δ to both
+        assert np.array_equal(error[key][:big_t], plain_error[key][:big_t])
+        assert abs(error[key][big_t] - plain_error[key][big_t]) < 1e-12
+
+
+@pytest.mark.parametrize("name, value", [("injection2_time", -1.0), ("injection3_time", math.nan),
+                                         ("injection4_time", math.inf), ("injection1_v_east", math.inf)])
+@pytest.mark.parametrize("model", [GinsPlatformModel, TrueModelModel])
+def test_invalid_injections_are_refused_naming_the_variable(model, name, value):
+    with pytest.raises(ValueError, match=f"^{name} must be a finite"):
+        model({name: value})
+
+
+def test_model_state_restores_across_an_injection():
+    params = {**ERRORS, "seed": 5, **_slot(1, 30.0, v_north=200 * FOOT), **_slot(2, 35.5, v_east=-100 * FOOT)}
+    m = GinsPlatformModel(params)
+    for k in range(20):
+        m.do_step(float(k), 1.0)
+    state = json.loads(json.dumps(m.get_state()))
+    ahead = [m.do_step(20.0 + k, 1.0) or m.outputs() for k in range(30)]
+    fresh = GinsPlatformModel(params)   # as the FMU restores: rebuilt from the parameters, then the state
+    fresh.set_state(state)
+    assert [fresh.do_step(20.0 + k, 1.0) or fresh.outputs() for k in range(30)] == ahead
+
+
+def test_fmu_runs_the_schedule_and_restores_its_state_across_an_injection(built_fmus, tmp_path):
+    from fmpy import extract, read_model_description
+    from fmpy.fmi2 import FMU2Slave
+
+    params = {**ERRORS, "seed": 6, **_slot(1, 0.0, v_north=10 * FOOT), **_slot(3, 25.0, v_north=300 * FOOT),
+              **_slot(4, 12.3, v_east=-40 * FOOT)}
+    folder = extract(str(built_fmus["GinsPlatform"]), str(tmp_path / "gins"))
+    md = read_model_description(folder)
+    ref = {v.name: v.valueReference for v in md.modelVariables}
+    outputs = [v.valueReference for v in md.modelVariables if v.causality == "output"]
+
+    def instance(name, values):
+        fmu = FMU2Slave(guid=md.guid, unzipDirectory=folder, modelIdentifier="GinsPlatform", instanceName=name)
+        fmu.instantiate()
+        fmu.setupExperiment(startTime=0.0)
+        for key, value in values.items():
+            (fmu.setInteger if key == "seed" else fmu.setReal)([ref[key]], [value])
+        fmu.enterInitializationMode()
+        fmu.exitInitializationMode()
+        return fmu
+
+    direct = GinsPlatformModel(params)
+    expected = [[direct.outputs()[v.name] for v in GinsPlatformModel.of_causality("output")]]
+    for k in range(40):
+        direct.do_step(float(k), 1.0)
+        expected.append([direct.outputs()[v.name] for v in GinsPlatformModel.of_causality("output")])
+    a = instance("a", params)
+    rows = [a.getReal(outputs)]
+    for k in range(20):
+        a.doStep(float(k), 1.0)
+        rows.append(a.getReal(outputs))
+    state = a.getFMUstate()
+    for k in range(20, 40):
+        a.doStep(float(k), 1.0)
+        rows.append(a.getReal(outputs))
+    assert rows == expected
+    a.setFMUstate(state)
+    again = [a.doStep(float(k), 1.0) or a.getReal(outputs) for k in range(20, 40)]
+    b = instance("b", {})   # default parameters: the serialized state carries the schedule
+    restored = b.deSerializeFMUstate(a.serializeFMUstate(state))
+    b.setFMUstate(restored)
+    resumed = [b.doStep(float(k), 1.0) or b.getReal(outputs) for k in range(20, 40)]
+    for fmu, s in ((a, state), (b, restored)):
+        fmu.freeFMUstate(s)
+        fmu.terminate()
+        fmu.freeInstance()
+    assert again == expected[21:] and resumed == expected[21:]
