@@ -10,15 +10,18 @@ and the prior θ ~ N(0, P_θ), P_θ = diag(σ_prior²):
 
 Gauss–Newton with the exact sensitivities S_k = ∂h_k/∂θ of the current
 iterate (:func:`~ginscal.components.observability.sensitivities`); a step that
-does not decrease the cost is retried with Levenberg–Marquardt damping. The
+does not decrease the cost is retried with Levenberg–Marquardt damping
+(λ diag(AᵀA) added to the normal matrix, λ = 1e-3 after the first failure,
+×10 per further failure, ÷10 per success, dropped below 1e-6). The
 step is solved in prior-normalized coordinates u = θ/σ_prior by QR of the
 stacked whitened system
 
     [R^{-1/2} S_k D ; I] δu ≈ [R^{-1/2} (z_k − h_k) ; −u]      (D = diag σ_prior),
 
-(the triangular factor of the augmented matrix [A | b]), which never forms the normal matrix (its condition number, ~1e7 on the
-paper's test, is squared by forming it); the covariance (Σ S_kᵀR⁻¹S_k + P_θ⁻¹)⁻¹
-= D (RᵀR)⁻¹ D follows from the triangular factor. Iteration stops when every
+by the triangular factor T of the augmented matrix [A | b] (its last column is
+Qᵀb). The normal matrix, whose condition number squares that of A (docs/design.md
+§4b), is never formed; the covariance (Σ S_kᵀR⁻¹S_k + P_θ⁻¹)⁻¹ = D (TᵀT)⁻¹ D
+follows from T. Iteration stops when every
 |δθ_i| < 1e-3 σ_i (σ the posterior σ at the iterate).
 """
 from __future__ import annotations
@@ -206,8 +209,9 @@ class BatchCalibration:
                 break
             if iterations == self.max_iterations:
                 break
-            if damping > 0.0:                     # LM: rows √λ I appended, zero right-hand side
-                tri2 = np.linalg.qr(np.column_stack([np.vstack([tri, math.sqrt(damping) * np.eye(n)]),
+            if damping > 0.0:     # Marquardt: rows √λ diag(‖A e_i‖) appended, zero right-hand side
+                marquardt = math.sqrt(damping) * np.diag(np.linalg.norm(tri, axis=0))
+                tri2 = np.linalg.qr(np.column_stack([np.vstack([tri, marquardt]),
                                                      np.concatenate([rhs, np.zeros(n)])]), mode="r")
                 du = solve_triangular(tri2[:n, :n], tri2[:n, n])
             iterations += 1
@@ -218,7 +222,7 @@ class BatchCalibration:
                 history.append(cost)
                 damping = 0.0 if damping <= 1e-6 else damping / 10.0
             else:
-                damping = 1.0 if damping == 0.0 else 10.0 * damping
+                damping = 1e-3 if damping == 0.0 else 10.0 * damping
         cov = self.prior[:, None] * (tri_inv @ tri_inv.T) * self.prior[None, :]
         return BatchResult(theta, cov, np.sqrt(np.diag(cov)), iterations, cost, converged, tuple(history))
 

@@ -16,8 +16,8 @@ Table 1 prior P_θ). The weakest parameter combinations are the eigenvectors of
 D J D, D = diag(prior σ), with the smallest eigenvalues.
 
 Numerics: forming J squares the condition number of the whitened
-sensitivities (cond(D J D) ≈ 3.6e7 on the paper's test, far more on short
-tests), so the bounds are computed from the whitened stack itself — its SVD
+sensitivities (docs/design.md §4b gives cond(D J D) of the paper's test; short
+tests are far worse), so the bounds are computed from the whitened stack itself — its SVD
 (:func:`crb_from_sensitivities`) and a square-root information factor
 accumulated by QR (:func:`information_factor`); :func:`crb` of a given J is
 kept for the information matrix as such.

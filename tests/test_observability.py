@@ -12,8 +12,9 @@ SITE = ins.Site.at(PAPER_LATITUDE, PAPER_LONGITUDE, 0.0)
 X0 = ins.initial_state(SITE, 0.0, PAPER_V0_EAST)
 PRIOR = TABLE1_SIGMA.as_array()
 STEPS = 1000
-"""Long enough for the f_x-driven columns (m_ix, m_sy, K_x) to rise above the trajectory's round-off:
-f_x ≈ 0 during the first minutes, so after 200 s their effect is ~1e-14 rad."""
+"""Long enough for the f_x-driven columns (m_ix, m_sy, K_x) to rise far above the trajectory's
+round-off: f_x ≈ 0 during the first minutes (the tilt starts about the north axis), so a few
+hundred seconds in, a difference quotient of their effect is round-off limited."""
 
 
 @pytest.fixture(scope="module")
