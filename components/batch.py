@@ -197,12 +197,12 @@ class BatchCalibration:
         damping, iterations, converged = 0.0, 0, False
         while True:
             u = theta / self.prior
-            # R factor of [A | b]: its last column is Qᵀb, so Q itself is never formed
+            # T of [A | b]: its last column is Qᵀb, so Q itself is never formed
             tri = np.linalg.qr(np.column_stack([np.vstack([a, np.eye(n)]), np.concatenate([r, -u])]),
                                mode="r")
             tri, rhs = tri[:n, :n], tri[:n, n]
             tri_inv = solve_triangular(tri, np.eye(n))
-            sigma_u = np.sqrt(np.einsum("ij,ij->i", tri_inv, tri_inv))     # √diag (RᵀR)⁻¹
+            sigma_u = np.sqrt(np.einsum("ij,ij->i", tri_inv, tri_inv))     # √diag (TᵀT)⁻¹
             du = solve_triangular(tri, rhs)                                 # the Gauss–Newton step
             if np.all(np.abs(du) < self.tolerance * sigma_u):
                 converged = True
