@@ -35,8 +35,8 @@ from scipy.linalg import solve_triangular
 
 from . import ins
 from .ins import Site
-from .observability import N_MEAS, POSITION_QUANTUM, measurement_noise, sensitivities, whitened_sensitivities
-from .sensors import SENSOR_ERROR_NAMES, TABLE1_SIGMA, VELOCITY_QUANTUM, SensorErrors
+from .observability import N_MEAS, measurement_noise, sensitivities, whitened_sensitivities
+from .sensors import POSITION_QUANTUM, SENSOR_ERROR_NAMES, TABLE1_SIGMA, VELOCITY_QUANTUM, SensorErrors
 
 MEASUREMENT_NAMES = ("latitude", "longitude", "v_north", "v_east")
 """The recorded INS outputs a measurement is made of, in row order."""

@@ -36,15 +36,11 @@ from scipy.linalg import solve_triangular
 from . import ins_tangent
 from .ins import Site
 from .platform_models import SENSOR_PARAMETERS
-from .sensors import SENSOR_ERROR_NAMES, TABLE1_SIGMA, VELOCITY_QUANTUM
+from .sensors import POSITION_QUANTUM, SENSOR_ERROR_NAMES, TABLE1_SIGMA, VELOCITY_QUANTUM
 from .units import DISPLAY_UNITS
 
 N_MEAS = 4
 """Measured rows of the INS state: latitude, longitude, v_north, v_east (H = [I_4 0])."""
-
-POSITION_QUANTUM = 2.0 * math.pi / 2.0**32
-"""Default position output quantum of the GINS: one count of a 32-bit binary angle [rad]
-(docs/design.md §3)."""
 
 
 EPS = float(np.finfo(float).eps)
