@@ -1,8 +1,11 @@
-"""Error-state dynamics of the calibration filter (DESIGN.md §4).
+"""Error-state dynamics of the calibration filter (docs/design.md §4).
 
-δ means GINS minus true model. The dynamics are linearized about the
-true-model trajectory (L, V_N, V_E, q, f^p of the true model, held for one
-communication step) at the fixed site of :class:`~ginscal.components.ins.Site`.
+δ means GINS minus true model. Cases 1 and 2: the dynamics linearized about
+the true-model trajectory (L, V_N, V_E, q, f^p of the true model, held for
+one communication step) at the fixed site of
+:class:`~ginscal.components.ins.Site` (:func:`system_matrix`). Case 3: the
+exact one-step map of the INS equations and its exact Jacobian
+(:func:`exact_error_step`, by :mod:`ginscal.components.ins_tangent`).
 
 State layouts (SI: δL, δl in rad, δV in m/s, sensor errors as in
 :mod:`ginscal.components.sensors`, in the order of ``SENSOR_ERROR_NAMES``):
@@ -24,18 +27,19 @@ their latitude derivatives are kept (DESIGN.md §4).
 from __future__ import annotations
 
 import math
-import operator
 from typing import NamedTuple
 
 import numpy as np
 
 from . import earth
-from .ins import Site, torquing_command
-from .sensors import SENSOR_ERROR_NAMES
+from .ins import Site, rk4_step, torquing_command
+from .ins_tangent import step_tangent
+from .sensors import SENSOR_ERROR_NAMES, SensorErrors
 from .transform import dcm_from_quat, quat_rate_matrix
 
 N_SENSOR = len(SENSOR_ERROR_NAMES)
 """Number of sensor error states (11)."""
+_NO_ERRORS = SensorErrors()
 
 NAV_NAMES_EULER = ("d_latitude", "d_longitude", "d_v_north", "d_v_east", "d_phi", "d_theta", "d_psi")
 """Navigation error states of case 1."""
@@ -161,16 +165,6 @@ def rate_error_rows(m, ref: Reference, att) -> list[tuple]:
             for (m0, m1, m2), row_att in zip(m, att)]
 
 
-_EYE3 = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
-_ZERO_ATT = ((0.0,) * 4,) * 3
-
-
-def rate_error(x: np.ndarray, ref: Reference) -> list[float]:
-    """First-order platform rate error δω [rad/s] of the case-2/3 state x (19,), by :func:`rate_error_rows`."""
-    xs = x.tolist()
-    return [sum(map(operator.mul, row, xs)) for row in rate_error_rows(_EYE3, ref, _ZERO_ATT)]
-
-
 def navigation_rows(ref: Reference, att_vn, att_ve) -> list[tuple]:
     """The position and velocity rows of F (DESIGN.md §4, with the radius-derivative terms)::
 
@@ -232,8 +226,7 @@ def tilt_coupling(q, g: float) -> tuple:
 
     −g δC31 = 2g (q2 δq0 − q3 δq1 + q0 δq2 − q1 δq3),
     −g δC32 = −2g (q1 δq0 + q0 δq1 + q3 δq2 + q2 δq3).
-    Evaluated at q_T it gives the case-2 velocity rows; at δq, the Jacobian of
-    the second-order terms −g ΔC31, −g ΔC32.
+    Evaluated at q_T it gives the case-1/2 velocity rows.
     """
     q0, q1, q2, q3 = q
     k = 2.0 * g
@@ -261,68 +254,96 @@ def system_matrix(F: np.ndarray, ref: Reference, case: int) -> np.ndarray:
     return system_matrix_euler(F, ref) if case == 1 else system_matrix_quaternion(F, ref)
 
 
-def second_order_terms(x: np.ndarray, ref: Reference, dw=None) -> np.ndarray:
-    """Case-3 second-order terms s(x), shape (19,) (DESIGN.md §4, paper eq. 8, 12).
+def process_noise_density(ref: Reference, case: int, accel_random_walk: float,
+                          gyro_random_walk: float) -> np.ndarray:
+    """Continuous process-noise density of the navigation states, shape (n_nav, n_nav) (docs/design.md §4).
 
-    Velocity rows, Δv = (2δω_ie + δω_en) × δV + ΔC f with the sign of §3
-    (only the vertical rate error δc = ∂c/∂L δL + ∂c/∂V_E δV_E multiplies the
-    horizontal δV; the vertical channel is not mechanized)::
-
-        s_VN = −δc δV_E − g ΔC31,   ΔC31 = 2(δq1 δq3 − δq0 δq2)
-        s_VE =  δc δV_N − g ΔC32,   ΔC32 = 2(δq2 δq3 + δq0 δq1)
-
-    attitude rows: ½ δq ⊗ [0, δω] = ½ U(δq) δω, δω of :func:`rate_error`
-    (first order; pass it as ``dw`` if already computed).
-
-    Other second-order products of the exact difference are not modelled
-    (DESIGN.md keeps only these): δL δV and δL² in the position, Coriolis and
-    torquing terms, and the sensor-error products K δf, m δf (the
-    accelerometer and gyro see the GINS specific force, the model the true one).
-    """
-    dlat, _, dvn, dve, dq0, dq1, dq2, dq3 = x[:8].tolist()
-    w = rate_error(x, ref) if dw is None else dw
-    dc = ref.dc_dlat * dlat + ref.dc_dve * dve
-    g2 = 2.0 * ref.g
-    return np.array([0.0, 0.0,
-                     -dc * dve - g2 * (dq1 * dq3 - dq0 * dq2),
-                     dc * dvn - g2 * (dq2 * dq3 + dq0 * dq1),
-                     *(a * w[0] + b * w[1] + c * w[2] for a, b, c in _half_u((dq0, dq1, dq2, dq3))),
-                     *(0.0,) * (x.shape[0] - 8)])
-
-
-def add_second_order_jacobian(A: np.ndarray, x: np.ndarray, ref: Reference, dw=None) -> np.ndarray:
-    """A += ∂s/∂x at x, s of :func:`second_order_terms`; returns A (19, 19).
-
-    Velocity rows: ∂(−δc δV_E)/∂(δL, δV_E) = (−∂c/∂L δV_E, −δc − ∂c/∂V_E δV_E),
-    ∂(δc δV_N)/∂(δL, δV_N, δV_E) = (∂c/∂L δV_N, δc, ∂c/∂V_E δV_N), the ΔC terms by
-    :func:`tilt_coupling` at δq. Attitude rows: the [0, δω] kinematics in δq and
-    ½ U(δq) ∂δω/∂x in the other states (``dw``: δω if already computed).
-    """
-    dlat, _, dvn, dve, *dq = x[:8].tolist()
-    w = rate_error(x, ref) if dw is None else dw
-    dc = ref.dc_dlat * dlat + ref.dc_dve * dve
-    row_n, row_e = tilt_coupling(dq, ref.g)
-    zero = (0.0,) * (A.shape[1] - 8)
-    A[2:8] += np.array([(-ref.dc_dlat * dve, 0.0, 0.0, -dc - ref.dc_dve * dve, *row_n, *zero),
-                        (ref.dc_dlat * dvn, 0.0, dc, ref.dc_dve * dvn, *row_e, *zero),
-                        *rate_error_rows(_half_u(dq), ref, quaternion_kinematics_matrix(w, (0.0, 0.0, 0.0)))])
-    return A
-
-
-def process_noise_density(ref: Reference, case: int, q_velocity: float, q_attitude: float) -> np.ndarray:
-    """Continuous process-noise density of the navigation states, shape (n_nav, n_nav).
-
-    White accelerations of density ``q_velocity`` [m²/s³] on each horizontal
-    velocity error; a white platform rate of density ``q_attitude`` [rad²/s]
-    per platform axis, mapped to ε by C(q_T) (case 1: q_attitude I₃, C
-    orthogonal) or to δq by ½ U(q_T) (cases 2, 3: ¼ q_attitude U Uᵀ).
+    The GINS's sensor white noise: N_a² [m²/s³] on each horizontal velocity
+    error (accelerometer white noise of ``accel_random_walk`` N_a [m/s/√s]);
+    a white platform rate of density N_g² [rad²/s] per platform axis
+    (``gyro_random_walk`` N_g [rad/√s]), mapped to ε by C(q_T) (case 1:
+    N_g² I₃, C orthogonal) or to δq by ½ U(q_T) (cases 2, 3: ¼ N_g² U Uᵀ).
     """
     n = len(nav_names(case))
     qc = np.zeros((n, n))
-    qc[2, 2] = qc[3, 3] = q_velocity
+    qc[2, 2] = qc[3, 3] = accel_random_walk ** 2
     if case == 1:
-        qc[4:7, 4:7] = q_attitude * np.eye(3)
+        qc[4:7, 4:7] = gyro_random_walk ** 2 * np.eye(3)
     else:
         u = quat_rate_matrix(ref.q)
-        qc[4:8, 4:8] = 0.25 * q_attitude * (u @ u.T)
+        qc[4:8, 4:8] = 0.25 * gyro_random_walk ** 2 * (u @ u.T)
     return qc
+
+
+def substep_count(h: float, max_step: float) -> int:
+    """Number of equal RK4 sub-steps of a communication step h [s] with none longer than ``max_step`` [s].
+
+    max(1, ⌈h/max_step − 1e-9⌉), the rule of
+    :class:`~ginscal.components.platform_models.InsModel` (the 1e-9 keeps
+    h = k·max_step at k sub-steps despite round-off).
+    """
+    return max(1, math.ceil(h / max_step - 1e-9))
+
+
+def exact_error_step(x_true: np.ndarray, dx: np.ndarray, theta: np.ndarray, h: float, substeps: int,
+                     site: Site) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Case-3 prediction: the exact one-step map of the error and its Jacobian (docs/design.md §4).
+
+    With Ψ the GINS's own integrator over one communication step
+    (:func:`ginscal.components.ins_tangent.step_tangent`: ``substeps`` RK4
+    steps, q renormalized after each)::
+
+        δx⁻(t+h) = Ψ(x_T + δx, θ) − Ψ(x_T, 0),   Φ_top = [∂Ψ/∂x, ∂Ψ/∂θ] at (x_T + δx, θ)
+
+    Every product of errors and every in-step variation of the coefficients
+    is kept. The attitude part δq = q_G − q_T is the difference of two unit
+    quaternions: the renormalization inside Ψ keeps it so, and Φ_top
+    includes the renormalization's Jacobian.
+
+    Precision: the difference of two states of size L ≈ 0.64 rad, V ≈ 460 m/s
+    loses the digits below their resolution (≈ 1e-16 rad, 6e-14 m/s), as the
+    measurement GINS − true itself does.
+
+    Parameters
+    ----------
+    x_true : (8,) true-model state x_T at t [L, l, V_N, V_E, q0..q3].
+    dx : (8,) navigation error estimate δx̂ at t (same layout, GINS minus true).
+    theta : (11,) sensor error estimate θ̂ (SI, order of ``SENSOR_ERROR_NAMES``).
+    h : communication step [s]; substeps : RK4 sub-steps (:func:`substep_count`).
+
+    Returns
+    -------
+    dx_next : (8,) δx⁻(t + h).
+    phi_top : (8, 19) the navigation rows of Φ = [[∂Ψ/∂x, ∂Ψ/∂θ], [0, I]].
+    gamma : (8, 11) ∂Ψ/∂θ (a view of ``phi_top``), for the process noise.
+    """
+    y, phi, gamma = step_tangent(x_true + dx, h, substeps, site, theta)
+    x = x_true
+    for _ in range(substeps):
+        x = rk4_step(x, h / substeps, site, _NO_ERRORS)  # the true model's step
+    phi_top = np.hstack([phi, gamma])
+    return y - x, phi_top, phi_top[:, 8:]
+
+
+_RANDOM_WALK_COLUMNS = (SENSOR_ERROR_NAMES.index("accel_bias_x"), SENSOR_ERROR_NAMES.index("accel_bias_y"),
+                        SENSOR_ERROR_NAMES.index("gyro_bias_x"), SENSOR_ERROR_NAMES.index("gyro_bias_y"),
+                        SENSOR_ERROR_NAMES.index("gyro_bias_z"))
+
+
+def exact_process_noise(gamma: np.ndarray, h: float, accel_random_walk: float,
+                        gyro_random_walk: float) -> np.ndarray:
+    """Case-3 Q_d (8, 8) of the GINS's sensor white noise over one communication step (docs/design.md §3, §4).
+
+    The GINS adds its white noise as a rate held over the step, N n/√h on the
+    accelerometer biases B_x, B_y (N = N_a) and on the gyro biases w_dx, w_dy,
+    w_dz (N = N_g), n standard normal. Through the exact step Jacobian Γ =
+    ∂Ψ/∂θ that is Q_d = Γ_b diag(N²/h) Γ_bᵀ (Γ_b the five bias columns): exact
+    to first order for a draw held over the whole step, and within O(h²/m) of
+    the independent draws of m sub-steps. Consistent with Φ by construction
+    (the same Jacobian), unlike van Loan's formula with a held F.
+    """
+    gb = gamma[:, _RANDOM_WALK_COLUMNS]
+    d = np.array([accel_random_walk, accel_random_walk, gyro_random_walk, gyro_random_walk,
+                  gyro_random_walk]) ** 2 / h
+    q = (gb * d) @ gb.T
+    return 0.5 * (q + q.T)

@@ -1,43 +1,47 @@
-"""The calibration Kalman filter as a co-simulation model (DESIGN.md §4, §5).
+"""The calibration Kalman filter as a co-simulation model (docs/design.md §4, §5).
 
 One instance runs one filter case:
 
-- case 1: Euler small-angle attitude error, linear KF, 18 states;
-- case 2: additive quaternion error δq, linear KF, 19 states;
-- case 3: δq with the second-order terms of
-  :func:`~ginscal.components.error_model.second_order_terms` (the paper's EKF).
-  With ``second_order = 0`` it runs exactly the case-2 computation.
+- case 1: Euler small-angle attitude error, linear KF about the true-model
+  trajectory, 18 states;
+- case 2: additive quaternion error δq, linear KF about the true-model
+  trajectory, 19 states;
+- case 3: δq, the extended KF of docs/design.md §4, 19 states: the predicted
+  GINS − true error is the exact one-step map of the INS equations (the
+  GINS's own RK4, sub-stepped to ``max_step``) from the true state plus the
+  estimated error with the estimated sensor errors, minus the same map from
+  the true state with none; P is propagated with the exact Jacobian of that
+  map at the estimate (:func:`~ginscal.components.error_model.exact_error_step`).
 
-Timing (Jacobi coupling, DESIGN.md §5): the inputs at t are the GINS and
+Timing (Jacobi coupling, docs/design.md §5): the inputs at t are the GINS and
 true-model outputs at t. ``do_step(t, h)`` updates with z(t) = GINS − true
-(latitude, longitude, north and east velocity), then propagates to t + h with
-F built from the true-model inputs at t (``linearization = 0``, the default)
-or from those inputs extrapolated to t + h/2 with the inputs of the previous
-step (``linearization = 1``, :func:`midpoint_inputs`; the first step holds
-t); the outputs are the prediction for t + h. Before the first step the
-outputs are the prior (estimates 0, σ the prior σ, navigation σ 0,
-innovations and NIS 0). The health of x̂ and P is checked at every step
-(:func:`~ginscal.components.kalman.check_covariance`).
+(latitude, longitude, north and east velocity), then propagates to t + h from
+the true-model inputs at t; the outputs are the prediction for t + h. Before
+the first step the outputs are the prior (estimates 0, σ the prior σ,
+navigation σ 0, innovations and NIS 0). The health of x̂ and P is checked at
+every step (:func:`~ginscal.components.kalman.check_covariance`).
 
-Propagation: linear cases x⁺ = Φ x̂, P⁺ = Φ P Φᵀ + Q_d with Φ = expm(F h).
-Case 3 integrates ẋ = F x + s(x) linearized at the estimate x̂ (exponential
-Euler): with A = F + ∂s/∂x(x̂), x⁺ = x̂ + Γ_A (F x̂ + s(x̂)), Γ_A = ∫₀ʰ e^{Aτ} dτ,
-and P⁺ = Φ_A P Φ_Aᵀ + Q_d, Φ_A = expm(A h).
+Propagation, cases 1 and 2: x⁺ = Φ x̂, P⁺ = Φ P Φᵀ + Q_d with Φ = expm(F h),
+F at the true-model inputs at t (held over the step), Q_d by van Loan's
+formula with that F. Case 3: x⁺ = Ψ(x_T + δx̂, θ̂) − Ψ(x_T, 0),
+P⁺ = Φ P Φᵀ + Q_d, Φ = ∂Ψ/∂(x, θ) at (x_T + δx̂, θ̂), Q_d = Γ_b diag(N²/h) Γ_bᵀ
+through the same exact Jacobian (:func:`~ginscal.components.error_model.exact_process_noise`).
 
-Model error: with σ_position = 1 cm the filter's σ of the sensor errors
-shrinks to 1e-5 … 4e-4 of the prior in 5000 s, below what the neglected
-terms allow — the hold of F at t (an O(h) time shift of the coefficients)
-and the second-order products case 3 does not keep (K δf, m δf, as large as
-the kept ones) — so on the paper's test the estimation errors are 5 … 80 σ
-(3e-5 … 2e-2 of the prior σ). ``linearization = 1`` removes most of the
-first.
+Noise (docs/design.md §4): every noise the filter assumes exists in the
+simulated GINS, from the parameters of the same names as the GinsPlatform's,
+so that one scenario value sets both: R = diag(q_p², q_p², q_v², q_v²)/12
+(uniform quantization of ``position_quantum`` q_p [rad] on latitude and
+longitude, ``velocity_quantum`` q_v [m/s] on the velocities), Q from
+``accel_random_walk`` and ``gyro_random_walk`` (zero by default, as in
+Table 1). With one quantum 0 its measurements are exact: a component whose
+innovation variance is then exactly zero (at t = 0, before any navigation
+error has variance) carries no information and is left out of that update.
+Both quanta 0 is refused (R = 0 and S = 0 at t = 0).
 
-Process noise: the simulated GINS has no noise in its dynamics (random-constant
-sensor errors, deterministic navigation), so the densities ``q_velocity`` and
-``q_attitude`` default to 0; the only mismatch between filter and simulation
-is the linearization (the neglected products of errors, and the hold of F
-over a step), and a non-zero Q would be tuning. They are available for
-experiments.
+Parameters are checked against their declared ranges by one function
+(:func:`check_declared`), so the constructor refuses exactly what the
+declaration excludes; the only further rules are ``max_step`` > 0 and not
+both quanta 0.
 """
 from __future__ import annotations
 
@@ -47,20 +51,38 @@ from typing import Any, Mapping
 import numpy as np
 
 from . import earth
-from .error_model import (N_SENSOR, NAV_NAMES_EULER, NAV_NAMES_QUATERNION, add_second_order_jacobian,
-                          nav_names, process_noise_density, rate_error, reference_point, second_order_terms,
-                          state_names, system_matrix, vector_groups)
+from .error_model import (N_SENSOR, NAV_NAMES_EULER, NAV_NAMES_QUATERNION, exact_error_step, exact_process_noise,
+                          nav_names, process_noise_density, reference_point, state_names, substep_count,
+                          system_matrix, vector_groups)
 from .ins import Site
-from .kalman import (FilterHealthError, check_covariance, check_finite, integrated_transition_apply,
-                     joseph_update, propagate_covariance, series_terms, state_groups, symmetrize, transition_top,
-                     van_loan_process_noise)
-from .platform_models import PAPER_LATITUDE, PAPER_LONGITUDE, PAPER_V0_EAST, SENSOR_PARAMETERS, SITE_PARAMETERS
+from .kalman import (FilterHealthError, check_covariance, check_finite, joseph_update, propagate_covariance,
+                     series_terms, state_groups, symmetrize, transition_top, van_loan_process_noise)
+from .platform_models import (INJECTION_PARAMETERS, PAPER_LATITUDE, PAPER_LONGITUDE, PAPER_V0_EAST,
+                              SENSOR_PARAMETERS, SITE_PARAMETERS)
 from .sensors import SENSOR_ERROR_NAMES, TABLE1_SIGMA, VELOCITY_QUANTUM
-from .variables import Model, input_, output, parameter
+from .units import DISPLAY_UNITS, SI_UNITS
+from .variables import Model, Variable, input_, output, parameter
 
-__all__ = ["CalibrationFilterModel", "FilterHealthError"]
+__all__ = ["CalibrationFilterModel", "FilterHealthError", "check_declared"]
+
+POSITION_QUANTUM = math.tau / 2 ** 32
+"""Default position output quantum: the resolution of a 32-bit binary angle [rad] (docs/design.md §3)."""
 
 _SENSOR = {v.name: v for v in SENSOR_PARAMETERS}
+_MAX_STEP = {v.name: v for v in INJECTION_PARAMETERS}["max_step"]
+
+
+def _unit(si: str, display: str) -> tuple[str, str | None]:
+    """(SI unit, display unit) of a random-walk parameter, as far as :mod:`~ginscal.components.units` knows them.
+
+    Until units.py declares rad/√s and m/s/√s (``rad/s0.5``, ``m/s1.5``) the
+    parameter is declared dimensionless, its value still in SI.
+    """
+    return (si, display if display in DISPLAY_UNITS else None) if si in SI_UNITS else ("1", None)
+
+
+_GYRO_RW_UNIT = _unit("rad/s0.5", "deg/sqrt(h)")
+_ACCEL_RW_UNIT = _unit("m/s1.5", "ug/sqrt(Hz)")
 
 _EULER_ONLY = " (case 1 only; 0 in cases 2 and 3)"
 _QUATERNION_ONLY = " (cases 2 and 3 only; 0 in case 1)"
@@ -93,24 +115,24 @@ def _meaning(sensor_error: str) -> str:
 def _variables() -> tuple:
     params = (
         parameter("case", "1", "Filter model: 1 Euler-angle linear KF (18 states), 2 quaternion linear KF "
-                  "(19 states), 3 quaternion EKF with second-order terms (19 states)", 3, type="Integer",
+                  "(19 states), 3 quaternion EKF with the exact nonlinear INS step (19 states)", 3, type="Integer",
                   min=1, max=3),
-        parameter("second_order", "1", "Case 3 only: 1 keeps the second-order terms, 0 drops them "
-                  "(then case 3 computes exactly what case 2 does)", 1, type="Integer", min=0, max=1),
-        parameter("linearization", "1", "Reference of F over a step: 0 the true-model inputs at t (zero-order "
-                  "hold), 1 extrapolated to t + h/2 from the inputs at t and at the previous step", 0,
-                  type="Integer", min=0, max=1),
         *(parameter(f"prior_{n}", _SENSOR[n].unit, f"Prior 1 sigma of the {_meaning(n)}", getattr(TABLE1_SIGMA, n),
                     _SENSOR[n].display_unit, min=0.0) for n in SENSOR_ERROR_NAMES),
-        parameter("sigma_velocity", "m/s", "Measurement noise 1 sigma of each velocity difference "
-                  "(uniform quantization: quantum / sqrt(12))", VELOCITY_QUANTUM / math.sqrt(12.0), "ft/s",
-                  min=0.0),
-        parameter("sigma_position", "m", "Measurement noise 1 sigma of each position difference "
-                  "(converted to rad with the radii)", 0.01, min=0.0),
-        parameter("q_velocity", "m2/s3", "Process-noise density of each horizontal velocity error", 0.0,
-                  min=0.0),
-        parameter("q_attitude", "rad2/s", "Process-noise density of the platform rate about each axis", 0.0,
-                  min=0.0),
+        parameter("velocity_quantum", "m/s", "Velocity output quantum of the GINS: R = quantum^2/12 on each "
+                  "velocity difference (same name as the GinsPlatform's)", VELOCITY_QUANTUM, "ft/s", min=0.0),
+        parameter("position_quantum", "rad", "Latitude and longitude output quantum of the GINS: R = "
+                  "quantum^2/12 on each position difference (same name as the GinsPlatform's)", POSITION_QUANTUM,
+                  "arcsec", min=0.0),
+        parameter("gyro_random_walk", _GYRO_RW_UNIT[0], "Gyro white noise (angle random walk) [rad/sqrt(s)] of "
+                  "the GINS: process noise on the attitude error (same name as the GinsPlatform's)", 0.0,
+                  _GYRO_RW_UNIT[1], min=0.0),
+        parameter("accel_random_walk", _ACCEL_RW_UNIT[0], "Accelerometer white noise (velocity random walk) "
+                  "[m/s/sqrt(s)] of the GINS: process noise on the velocity errors (same name as the "
+                  "GinsPlatform's)", 0.0, _ACCEL_RW_UNIT[1], min=0.0),
+        parameter("max_step", _MAX_STEP.unit, "Largest RK4 step of the case-3 prediction (same name and rule "
+                  "as the GinsPlatform's: a longer communication step is sub-stepped)", _MAX_STEP.start,
+                  _MAX_STEP.display_unit),
         *SITE_PARAMETERS,
     )
     inputs = []
@@ -140,21 +162,49 @@ def _variables() -> tuple:
     return (*params, *inputs, *outputs)
 
 
-def _choice(value: Any, name: str, allowed: tuple[int, ...]) -> int:
-    if value != int(value) or int(value) not in allowed:
-        raise ValueError(f"{name} must be one of {', '.join(map(str, allowed))}, got {value!r}")
-    return int(value)
+def check_declared(variables: tuple[Variable, ...], values: Mapping[str, Any]) -> dict[str, Any]:
+    """The parameter values, checked against their declarations: finite, integral where Integer, in [min, max].
 
+    The one place where a model's constructor reads its ranges, so that it
+    refuses exactly the values the declaration excludes.
 
-def _nonnegative(value: Any, name: str, unit: str, strict: bool = False) -> float:
-    value = float(value)
-    if not (math.isfinite(value) and (value > 0.0 if strict else value >= 0.0)):
-        raise ValueError(f"{name} must be {'>' if strict else '>='} 0 {unit}, got {value!r}")
-    return value
+    Returns
+    -------
+    name → value as float (Real) or int (Integer), for every declared parameter.
+
+    Raises
+    ------
+    ValueError
+        Naming the parameter, its range and the value.
+    """
+    out = {}
+    for v in variables:
+        if v.causality != "parameter":
+            continue
+        raw = values[v.name]
+        value = float(raw)
+        unit = "" if v.unit == "1" else f" {v.unit}"
+        if v.type == "Integer":
+            if not (math.isfinite(value) and value == int(value)) or (v.min is not None and value < v.min) \
+                    or (v.max is not None and value > v.max):
+                allowed = (", ".join(str(i) for i in range(int(v.min), int(v.max) + 1))
+                           if v.min is not None and v.max is not None and v.max - v.min < 10 else None)
+                rule = f"one of {allowed}" if allowed else f"an integer in [{v.min}, {v.max}]"
+                raise ValueError(f"{v.name} must be {rule}, got {raw!r}")
+            out[v.name] = int(value)
+            continue
+        low = f" >= {v.min:g}{unit}" if v.min is not None else ""
+        high = f" <= {v.max:g}{unit}" if v.max is not None else ""
+        if not math.isfinite(value) or (v.min is not None and value < v.min) \
+                or (v.max is not None and value > v.max):
+            rule = " and".join(filter(None, (low, high))) or " finite"
+            raise ValueError(f"{v.name} must be{rule}, got {raw!r}")
+        out[v.name] = value
+    return out
 
 
 class CalibrationFilterModel(Model):
-    """The calibration Kalman filter of DESIGN.md §4, one case per instance."""
+    """The calibration Kalman filter of docs/design.md §4, one case per instance."""
 
     name = "CalibrationFilter"
     description = ("Calibration Kalman filter of a gimballed INS: estimates navigation errors and the 11 "
@@ -162,17 +212,20 @@ class CalibrationFilterModel(Model):
     variables = _variables()
 
     def __init__(self, parameters: Mapping[str, Any] | None = None):
-        p = self.with_defaults(parameters)
-        self.parameters = p
-        self.case = _choice(p["case"], "case", (1, 2, 3))
-        self.second_order = _choice(p["second_order"], "second_order", (0, 1)) == 1 and self.case == 3
-        self.midpoint = _choice(p["linearization"], "linearization", (0, 1)) == 1
+        self.parameters = self.with_defaults(parameters)
+        p = check_declared(self.variables, self.parameters)
+        self.case = p["case"]
+        self.max_step = p["max_step"]
+        if not self.max_step > 0.0:
+            raise ValueError(f"max_step must be > 0 s, got {self.max_step}")
+        qv, qp = p["velocity_quantum"], p["position_quantum"]
+        if qv == 0.0 and qp == 0.0:
+            raise ValueError("velocity_quantum and position_quantum are both 0: the measurement noise R = 0 "
+                             "is not a filter configuration (at least one quantum must be > 0)")
+        self.accel_random_walk = p["accel_random_walk"]
+        self.gyro_random_walk = p["gyro_random_walk"]
         self.site = Site.at(p["latitude0"], p["longitude0"], p["height0"])
-        prior = [_nonnegative(p[f"prior_{n}"], f"prior_{n}", _SENSOR[n].unit) for n in SENSOR_ERROR_NAMES]
-        self.sigma_velocity = _nonnegative(p["sigma_velocity"], "sigma_velocity", "m/s", strict=True)
-        self.sigma_position = _nonnegative(p["sigma_position"], "sigma_position", "m", strict=True)
-        self.q_velocity = _nonnegative(p["q_velocity"], "q_velocity", "m2/s3")
-        self.q_attitude = _nonnegative(p["q_attitude"], "q_attitude", "rad2/s")
+        prior = [p[f"prior_{n}"] for n in SENSOR_ERROR_NAMES]
 
         self.state_names = state_names(self.case)
         self.n_nav = len(nav_names(self.case))
@@ -183,10 +236,12 @@ class CalibrationFilterModel(Model):
         self.P = np.asfortranarray(np.diag(np.concatenate([np.zeros(self.n_nav), np.square(prior)])))
         self.innovation = np.zeros(4)
         self.nis = 0.0
-        self.previous: list[float] | None = None  # reference inputs and step of the last do_step
         self.inputs = {v.name: float(v.start) for v in self.of_causality("input")}
         self._F = np.zeros((size, size))
-        self._r = np.diag([0.0, 0.0, self.sigma_velocity ** 2, self.sigma_velocity ** 2])
+        self._r_diag = np.array([qp * qp, qp * qp, qv * qv, qv * qv]) / 12.0
+        self._r = np.diag(self._r_diag)
+        self._exact = not self._r_diag.all()  # some measurement is exact: see _update
+        self._noise = self.accel_random_walk > 0.0 or self.gyro_random_walk > 0.0
         self._groups = state_groups(vector_groups(self.case))
         self._terms: dict[float, int] = {}
         self._keys = ([f"est_{n}" for n in self.state_names] + [f"sigma_{n}" for n in self.state_names]
@@ -196,7 +251,7 @@ class CalibrationFilterModel(Model):
     # --- co-simulation ---------------------------------------------------
 
     def do_step(self, t: float, h: float) -> None:
-        """Update with the measurement at t, then propagate to t + h (DESIGN.md §5).
+        """Update with the measurement at t, then propagate to t + h (docs/design.md §5).
 
         Raises
         ------
@@ -204,61 +259,84 @@ class CalibrationFilterModel(Model):
             A non-finite quantity or a covariance that is not symmetric positive
             semi-definite; the message names the case, the time [s] and the quantity.
         ValueError
-            A negative step or one too long for the discretization.
+            A negative step, or (cases 1, 2) one too long for the discretization.
         """
         if not h >= 0.0:
             raise ValueError(f"communication step must be >= 0 s, got {h!r}")
-        u = self.inputs
-        now = [u["ref_latitude"], u["ref_v_north"], u["ref_v_east"], u["ref_q0"], u["ref_q1"],
-               u["ref_q2"], u["ref_q3"], u["ref_f_x"], u["ref_f_y"]]
         try:
-            ref = reference_point(self.site, now[0], now[1], now[2], now[3:7], now[7], now[8])
-            self._update(ref)
-            if self.midpoint and self.previous is not None and self.previous[-1] > 0.0:
-                ref = reference_point(self.site, *midpoint_inputs(now, self.previous, h))
-            self._propagate(ref, h)
+            self._update()
+            if self.case == 3:
+                self._propagate_exact(h)
+            else:
+                self._propagate_linear(h)
         except FilterHealthError as e:
             raise FilterHealthError(f"CalibrationFilter case {self.case} at t = {t:.9g} s: {e}") from None
-        self.previous = now + [h]
 
-    def _update(self, ref) -> None:
-        """Joseph update with z(t) = GINS − true (latitude, longitude, V_N, V_E)."""
+    def _update(self) -> None:
+        """Joseph update with z(t) = GINS − true (latitude, longitude, V_N, V_E).
+
+        A component with zero measurement noise whose predicted variance is
+        also exactly zero (an exact measurement of an exactly known error, at
+        t = 0) carries no information and is left out.
+        """
         u = self.inputs
-        z = [u["gins_latitude"] - u["ref_latitude"],
-             math.remainder(u["gins_longitude"] - u["ref_longitude"], math.tau),
-             u["gins_v_north"] - u["ref_v_north"],
-             u["gins_v_east"] - u["ref_v_east"]]
-        if not math.isfinite(math.fsum(z)):
-            check_finite(np.array(z), "measurement z = GINS − true model")
-        sp = self.sigma_position
-        r = self._r
-        r[0, 0] = (sp / ref.rm) ** 2
-        r[1, 1] = (sp / (ref.rn * ref.cos_lat)) ** 2
-        self.x, self.P, self.innovation, self.nis = joseph_update(self.x, self.P, np.array(z), r)
+        z = np.array([u["gins_latitude"] - u["ref_latitude"],
+                      math.remainder(u["gins_longitude"] - u["ref_longitude"], math.tau),
+                      u["gins_v_north"] - u["ref_v_north"],
+                      u["gins_v_east"] - u["ref_v_east"]])
+        if not math.isfinite(z.sum()):
+            check_finite(z, "measurement z = GINS − true model")
+        rows = None
+        if self._exact:
+            rows = np.flatnonzero(self._r_diag + self.P.diagonal()[:4] > 0.0)
+            if rows.size == 4:
+                rows = None
+            elif rows.size == 0:
+                self.innovation, self.nis = z - self.x[:4], 0.0
+                return
+        if rows is None:
+            self.x, self.P, self.innovation, self.nis = joseph_update(self.x, self.P, z, self._r)
+        else:
+            innovation = z - self.x[:4]
+            self.x, self.P, _, self.nis = joseph_update(self.x, self.P, z[rows], self._r[np.ix_(rows, rows)], rows)
+            self.innovation = innovation
 
-    def _propagate(self, ref, h: float) -> None:
-        """x̂, P from t to t + h with F (and, case 3, the second-order terms) at ``ref``."""
+    def _propagate_linear(self, h: float) -> None:
+        """Cases 1, 2: x̂, P from t to t + h with F at the true-model inputs at t."""
+        u = self.inputs
+        ref = reference_point(self.site, u["ref_latitude"], u["ref_v_north"], u["ref_v_east"],
+                              (u["ref_q0"], u["ref_q1"], u["ref_q2"], u["ref_q3"]), u["ref_f_x"], u["ref_f_y"])
         n, x = self.n_nav, self.x
         f = system_matrix(self._F, ref, self.case)
         terms = self._series_terms(h)
-        if self.second_order:
-            dw = rate_error(x, ref)
-            a = add_second_order_jacobian(f.copy(), x, ref, dw)
-            phi_top = transition_top(a[:n], h, terms)
-            rate = f[:n] @ x + second_order_terms(x, ref, dw)[:n]
-            x[:n] += integrated_transition_apply(a[:n, :n], rate, h, terms)
-        else:
-            a = f
-            phi_top = transition_top(f[:n], h, terms)
-            x[:n] = phi_top @ x
+        phi_top = transition_top(f[:n], h, terms)
+        x[:n] = phi_top @ x
         check_finite(x, "state estimate")
         p = self.P
         propagate_covariance(p, phi_top)
-        if self.q_velocity > 0.0 or self.q_attitude > 0.0:
-            qc = process_noise_density(ref, self.case, self.q_velocity, self.q_attitude)
-            p[:n, :n] += van_loan_process_noise(a[:n, :n], qc, h, terms)
-        check_covariance(p, "P", self.state_names, self._groups)
-        symmetrize(p)
+        if self._noise:
+            qc = process_noise_density(ref, self.case, self.accel_random_walk, self.gyro_random_walk)
+            p[:n, :n] += van_loan_process_noise(f[:n, :n], qc, h, terms)
+        self._check_and_symmetrize()
+
+    def _propagate_exact(self, h: float) -> None:
+        """Case 3: the exact nonlinear step and its exact Jacobian (docs/design.md §4)."""
+        u = self.inputs
+        x_true = np.array([u["ref_latitude"], u["ref_longitude"], u["ref_v_north"], u["ref_v_east"],
+                           u["ref_q0"], u["ref_q1"], u["ref_q2"], u["ref_q3"]])
+        n, x = self.n_nav, self.x
+        dx, phi_top, gamma = exact_error_step(x_true, x[:n], x[n:], h, substep_count(h, self.max_step), self.site)
+        x[:n] = dx
+        check_finite(x, "state estimate")
+        p = self.P
+        propagate_covariance(p, phi_top)
+        if self._noise and h > 0.0:
+            p[:n, :n] += exact_process_noise(gamma, h, self.accel_random_walk, self.gyro_random_walk)
+        self._check_and_symmetrize()
+
+    def _check_and_symmetrize(self) -> None:
+        check_covariance(self.P, "P", self.state_names, self._groups)
+        symmetrize(self.P)
 
     def _series_terms(self, h: float) -> int:
         terms = self._terms.get(h)
@@ -274,9 +352,9 @@ class CalibrationFilterModel(Model):
         return out
 
     def get_state(self) -> dict:
-        """x̂, P, the last innovation and NIS, the previous reference and the latest inputs (JSON-able)."""
+        """x̂, P, the last innovation and NIS and the latest inputs (JSON-able)."""
         return {"x": self.x.tolist(), "P": self.P.tolist(), "innovation": self.innovation.tolist(),
-                "nis": self.nis, "previous": self.previous, "inputs": dict(self.inputs)}
+                "nis": self.nis, "inputs": dict(self.inputs)}
 
     def set_state(self, state: dict) -> None:
         """Restore a :meth:`get_state` snapshot (of an instance with the same case)."""
@@ -288,20 +366,4 @@ class CalibrationFilterModel(Model):
         self.x, self.P = x, p
         self.innovation = np.array(state["innovation"], dtype=float)
         self.nis = float(state["nis"])
-        self.previous = None if state["previous"] is None else [float(v) for v in state["previous"]]
         self.inputs = {k: float(v) for k, v in state["inputs"].items()}
-
-
-def midpoint_inputs(now: list[float], previous: list[float], h: float) -> list:
-    """Reference inputs extrapolated to the middle of the step t → t + h.
-
-    Linear extrapolation from the inputs at t (``now``: L, V_N, V_E, q0..q3,
-    f_x, f_y) and at the previous communication point (``previous``: the same
-    and the step that followed them): x(t + h/2) ≈ x(t) + (h/2) (x(t) − x(t − h'))/h'.
-    Holding F at the midpoint makes Φ second-order accurate in h (the
-    zero-order hold at t is first order). Returns the arguments of
-    :func:`~ginscal.components.error_model.reference_point` after the site.
-    """
-    k = 0.5 * h / previous[-1]
-    m = [a + k * (a - b) for a, b in zip(now, previous)]
-    return [m[0], m[1], m[2], m[3:7], m[7], m[8]]

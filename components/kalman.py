@@ -38,9 +38,9 @@ PSD_TOLERANCE = 1e-3
 """Most negative eigenvalue allowed for the scaled covariance D⁻¹ P D⁻¹ (see :func:`check_covariance`).
 
 P is singular by construction, so round-off makes some of its eigenvalues
-slightly negative: on the paper's test (5000 s, cases 1–3, both
-linearizations, four Table 1 draws and each sensor error alone) the smallest
-is −3e-7. A filter gone wrong gives O(0.1 … 1).
+slightly negative: on the paper's test (5000 s, cases 1–3, four Table 1
+draws and each sensor error alone, measured before case 3 became the exact
+EKF) the smallest is −3e-7. A filter gone wrong gives O(0.1 … 1).
 """
 SYMMETRY_TOLERANCE = 1e-8
 """Largest asymmetry of the scaled covariance D⁻¹ P D⁻¹ before symmetrization."""
@@ -120,14 +120,6 @@ def transition_top(f_top: np.ndarray, h: float, terms: int) -> np.ndarray:
     return y
 
 
-def integrated_transition_apply(a11: np.ndarray, b: np.ndarray, h: float, terms: int) -> np.ndarray:
-    """Γ b = ∫₀ʰ e^{A11 τ} dτ b = h Σ_{k=0..terms} (A11 h)^k b/(k+1)!, shape (n,) (Horner)."""
-    y = b
-    for k in range(terms + 1, 1, -1):
-        y = dgemv(h / k, a11, y, 1.0, b)
-    return y * h
-
-
 def van_loan_process_noise(a11: np.ndarray, qc: np.ndarray, h: float, terms: int) -> np.ndarray:
     """Q_d = ∫₀ʰ e^{A11 τ} Qc e^{A11ᵀ τ} dτ by Van Loan's method, shape (n, n).
 
@@ -160,8 +152,8 @@ def propagate_covariance(p: np.ndarray, phi_top: np.ndarray) -> None:
     p[:n, :n] = t @ phi_top.T
 
 
-def joseph_update(x: np.ndarray, p: np.ndarray, z: np.ndarray, r: np.ndarray):
-    """Measurement update for z = H x + v, H = [I_m 0], R diagonal, Joseph form.
+def joseph_update(x: np.ndarray, p: np.ndarray, z: np.ndarray, r: np.ndarray, rows=None):
+    """Measurement update for z = H x + v, H = [I_m 0] (or rows ``rows`` of I), R diagonal, Joseph form.
 
     P⁺ = (I − K H) P (I − K H)ᵀ + K R Kᵀ, K = P Hᵀ S⁻¹, S = H P Hᵀ + R (Cholesky).
     (I − K H) is formed first: with R ≪ H P Hᵀ the entries 1 − K_ii are small,
@@ -172,10 +164,11 @@ def joseph_update(x: np.ndarray, p: np.ndarray, z: np.ndarray, r: np.ndarray):
     ----------
     x : (N,) prior state; p : (N, N) prior covariance; z : (m,) measurement;
     r : (m, m) diagonal measurement noise covariance R.
+    rows : None (H = [I_m 0]) or the (m,) state indices measured, H = I[rows].
 
     Returns
     -------
-    x⁺ (N,), P⁺ (N, N), innovation ν = z − x[:m] (m,), NIS νᵀ S⁻¹ ν.
+    x⁺ (N,), P⁺ (N, N), innovation ν = z − H x (m,), NIS νᵀ S⁻¹ ν.
 
     Raises
     ------
@@ -183,13 +176,21 @@ def joseph_update(x: np.ndarray, p: np.ndarray, z: np.ndarray, r: np.ndarray):
         If S is not positive definite.
     """
     m, size = z.shape[0], x.shape[0]
-    nu = z - x[:m]
-    chol, kt, info = dposv(p[:m, :m] + r, p[:m], lower=1)
+    if rows is None:
+        nu = z - x[:m]
+        chol, kt, info = dposv(p[:m, :m] + r, p[:m], lower=1)
+    else:
+        rows = np.asarray(rows)
+        nu = z - x[rows]
+        chol, kt, info = dposv(p[np.ix_(rows, rows)] + r, p[rows], lower=1)
     if info != 0:
         raise FilterHealthError(f"innovation covariance S is not positive definite (LAPACK dposv info {info})")
     k = kt.T
     i_kh = _eye(size).copy()
-    i_kh[:, :m] -= k
+    if rows is None:
+        i_kh[:, :m] -= k
+    else:
+        i_kh[:, rows] -= k
     p_new = dgemm(1.0, i_kh @ p, i_kh, 1.0, k @ (r @ kt), trans_b=True)
     return x + k @ nu, p_new, nu, float(nu @ dpotrs(chol, nu, lower=1)[0])
 
