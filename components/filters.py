@@ -33,15 +33,17 @@ so that one scenario value sets both: R = diag(q_p², q_p², q_v², q_v²)/12
 (uniform quantization of ``position_quantum`` q_p [rad] on latitude and
 longitude, ``velocity_quantum`` q_v [m/s] on the velocities), Q from
 ``accel_random_walk`` and ``gyro_random_walk`` (zero by default, as in
-Table 1). With one quantum 0 its measurements are exact: a component whose
-innovation variance is then exactly zero (at t = 0, before any navigation
-error has variance) carries no information and is left out of that update.
-Both quanta 0 is refused (R = 0 and S = 0 at t = 0).
+Table 1). Both quanta must be > 0 (declared with the smallest positive
+double as minimum, FMI ``min`` being inclusive), unlike the GINS's where 0
+disables the noise: R must be positive definite. A zero quantum is not
+handled as an exact measurement: S = R is singular at t = 0 (navigation P =
+0), and after the first updates the Joseph-form P of the errors the exact
+measurements determine goes negative by round-off (measured: −2e-36 on δL
+within 4 s with velocity_quantum = 0, in every case).
 
 Parameters are checked against their declared ranges by one function
 (:func:`check_declared`), so the constructor refuses exactly what the
-declaration excludes; the only further rules are ``max_step`` > 0 and not
-both quanta 0.
+declaration excludes; the only further rule is ``max_step`` > 0.
 """
 from __future__ import annotations
 
@@ -69,6 +71,8 @@ POSITION_QUANTUM = math.tau / 2 ** 32
 """Default position output quantum: the resolution of a 32-bit binary angle [rad] (docs/design.md §3)."""
 
 _SENSOR = {v.name: v for v in SENSOR_PARAMETERS}
+_POSITIVE = math.ulp(0.0)
+"""The smallest positive double: the declared minimum of a parameter that must be > 0."""
 _MAX_STEP = {v.name: v for v in INJECTION_PARAMETERS}["max_step"]
 
 
@@ -120,10 +124,10 @@ def _variables() -> tuple:
         *(parameter(f"prior_{n}", _SENSOR[n].unit, f"Prior 1 sigma of the {_meaning(n)}", getattr(TABLE1_SIGMA, n),
                     _SENSOR[n].display_unit, min=0.0) for n in SENSOR_ERROR_NAMES),
         parameter("velocity_quantum", "m/s", "Velocity output quantum of the GINS: R = quantum^2/12 on each "
-                  "velocity difference (same name as the GinsPlatform's)", VELOCITY_QUANTUM, "ft/s", min=0.0),
+                  "velocity difference (same name as the GinsPlatform's; > 0)", VELOCITY_QUANTUM, "ft/s", min=_POSITIVE),
         parameter("position_quantum", "rad", "Latitude and longitude output quantum of the GINS: R = "
-                  "quantum^2/12 on each position difference (same name as the GinsPlatform's)", POSITION_QUANTUM,
-                  "arcsec", min=0.0),
+                  "quantum^2/12 on each position difference (same name as the GinsPlatform's; > 0)", POSITION_QUANTUM,
+                  "arcsec", min=_POSITIVE),
         parameter("gyro_random_walk", _GYRO_RW_UNIT[0], "Gyro white noise (angle random walk) [rad/sqrt(s)] of "
                   "the GINS: process noise on the attitude error (same name as the GinsPlatform's)", 0.0,
                   _GYRO_RW_UNIT[1], min=0.0),
@@ -193,7 +197,7 @@ def check_declared(variables: tuple[Variable, ...], values: Mapping[str, Any]) -
                 raise ValueError(f"{v.name} must be {rule}, got {raw!r}")
             out[v.name] = int(value)
             continue
-        low = f" >= {v.min:g}{unit}" if v.min is not None else ""
+        low = "" if v.min is None else f" > 0{unit}" if v.min == _POSITIVE else f" >= {v.min:g}{unit}"
         high = f" <= {v.max:g}{unit}" if v.max is not None else ""
         if not math.isfinite(value) or (v.min is not None and value < v.min) \
                 or (v.max is not None and value > v.max):
@@ -219,9 +223,6 @@ class CalibrationFilterModel(Model):
         if not self.max_step > 0.0:
             raise ValueError(f"max_step must be > 0 s, got {self.max_step}")
         qv, qp = p["velocity_quantum"], p["position_quantum"]
-        if qv == 0.0 and qp == 0.0:
-            raise ValueError("velocity_quantum and position_quantum are both 0: the measurement noise R = 0 "
-                             "is not a filter configuration (at least one quantum must be > 0)")
         self.accel_random_walk = p["accel_random_walk"]
         self.gyro_random_walk = p["gyro_random_walk"]
         self.site = Site.at(p["latitude0"], p["longitude0"], p["height0"])
@@ -240,7 +241,6 @@ class CalibrationFilterModel(Model):
         self._F = np.zeros((size, size))
         self._r_diag = np.array([qp * qp, qp * qp, qv * qv, qv * qv]) / 12.0
         self._r = np.diag(self._r_diag)
-        self._exact = not self._r_diag.all()  # some measurement is exact: see _update
         self._noise = self.accel_random_walk > 0.0 or self.gyro_random_walk > 0.0
         self._groups = state_groups(vector_groups(self.case))
         self._terms: dict[float, int] = {}
@@ -273,12 +273,7 @@ class CalibrationFilterModel(Model):
             raise FilterHealthError(f"CalibrationFilter case {self.case} at t = {t:.9g} s: {e}") from None
 
     def _update(self) -> None:
-        """Joseph update with z(t) = GINS − true (latitude, longitude, V_N, V_E).
-
-        A component with zero measurement noise whose predicted variance is
-        also exactly zero (an exact measurement of an exactly known error, at
-        t = 0) carries no information and is left out.
-        """
+        """Joseph update with z(t) = GINS − true (latitude, longitude, V_N, V_E)."""
         u = self.inputs
         z = np.array([u["gins_latitude"] - u["ref_latitude"],
                       math.remainder(u["gins_longitude"] - u["ref_longitude"], math.tau),
@@ -286,20 +281,7 @@ class CalibrationFilterModel(Model):
                       u["gins_v_east"] - u["ref_v_east"]])
         if not math.isfinite(z.sum()):
             check_finite(z, "measurement z = GINS − true model")
-        rows = None
-        if self._exact:
-            rows = np.flatnonzero(self._r_diag + self.P.diagonal()[:4] > 0.0)
-            if rows.size == 4:
-                rows = None
-            elif rows.size == 0:
-                self.innovation, self.nis = z - self.x[:4], 0.0
-                return
-        if rows is None:
-            self.x, self.P, self.innovation, self.nis = joseph_update(self.x, self.P, z, self._r)
-        else:
-            innovation = z - self.x[:4]
-            self.x, self.P, _, self.nis = joseph_update(self.x, self.P, z[rows], self._r[np.ix_(rows, rows)], rows)
-            self.innovation = innovation
+        self.x, self.P, self.innovation, self.nis = joseph_update(self.x, self.P, z, self._r)
 
     def _propagate_linear(self, h: float) -> None:
         """Cases 1, 2: x̂, P from t to t + h with F at the true-model inputs at t."""
@@ -325,7 +307,14 @@ class CalibrationFilterModel(Model):
         x_true = np.array([u["ref_latitude"], u["ref_longitude"], u["ref_v_north"], u["ref_v_east"],
                            u["ref_q0"], u["ref_q1"], u["ref_q2"], u["ref_q3"]])
         n, x = self.n_nav, self.x
-        dx, phi_top, gamma = exact_error_step(x_true, x[:n], x[n:], h, substep_count(h, self.max_step), self.site)
+        try:
+            with np.errstate(over="ignore", invalid="ignore"):  # checked below
+                dx, phi_top, gamma = exact_error_step(x_true, x[:n], x[n:], h, substep_count(h, self.max_step),
+                                                      self.site)
+        except (ValueError, OverflowError, ZeroDivisionError) as e:  # math.* on an absurd estimate
+            raise FilterHealthError(f"the INS step from the estimate failed ({e}): estimate "
+                                    f"{np.array2string(x, precision=3, max_line_width=10**6)}") from None
+        check_finite(phi_top, "transition matrix Φ")
         x[:n] = dx
         check_finite(x, "state estimate")
         p = self.P

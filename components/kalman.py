@@ -152,8 +152,8 @@ def propagate_covariance(p: np.ndarray, phi_top: np.ndarray) -> None:
     p[:n, :n] = t @ phi_top.T
 
 
-def joseph_update(x: np.ndarray, p: np.ndarray, z: np.ndarray, r: np.ndarray, rows=None):
-    """Measurement update for z = H x + v, H = [I_m 0] (or rows ``rows`` of I), R diagonal, Joseph form.
+def joseph_update(x: np.ndarray, p: np.ndarray, z: np.ndarray, r: np.ndarray):
+    """Measurement update for z = H x + v, H = [I_m 0], R diagonal, Joseph form.
 
     P⁺ = (I − K H) P (I − K H)ᵀ + K R Kᵀ, K = P Hᵀ S⁻¹, S = H P Hᵀ + R (Cholesky).
     (I − K H) is formed first: with R ≪ H P Hᵀ the entries 1 − K_ii are small,
@@ -164,11 +164,10 @@ def joseph_update(x: np.ndarray, p: np.ndarray, z: np.ndarray, r: np.ndarray, ro
     ----------
     x : (N,) prior state; p : (N, N) prior covariance; z : (m,) measurement;
     r : (m, m) diagonal measurement noise covariance R.
-    rows : None (H = [I_m 0]) or the (m,) state indices measured, H = I[rows].
 
     Returns
     -------
-    x⁺ (N,), P⁺ (N, N), innovation ν = z − H x (m,), NIS νᵀ S⁻¹ ν.
+    x⁺ (N,), P⁺ (N, N), innovation ν = z − x[:m] (m,), NIS νᵀ S⁻¹ ν.
 
     Raises
     ------
@@ -176,21 +175,13 @@ def joseph_update(x: np.ndarray, p: np.ndarray, z: np.ndarray, r: np.ndarray, ro
         If S is not positive definite.
     """
     m, size = z.shape[0], x.shape[0]
-    if rows is None:
-        nu = z - x[:m]
-        chol, kt, info = dposv(p[:m, :m] + r, p[:m], lower=1)
-    else:
-        rows = np.asarray(rows)
-        nu = z - x[rows]
-        chol, kt, info = dposv(p[np.ix_(rows, rows)] + r, p[rows], lower=1)
+    nu = z - x[:m]
+    chol, kt, info = dposv(p[:m, :m] + r, p[:m], lower=1)
     if info != 0:
         raise FilterHealthError(f"innovation covariance S is not positive definite (LAPACK dposv info {info})")
     k = kt.T
     i_kh = _eye(size).copy()
-    if rows is None:
-        i_kh[:, :m] -= k
-    else:
-        i_kh[:, rows] -= k
+    i_kh[:, :m] -= k
     p_new = dgemm(1.0, i_kh @ p, i_kh, 1.0, k @ (r @ kt), trans_b=True)
     return x + k @ nu, p_new, nu, float(nu @ dpotrs(chol, nu, lower=1)[0])
 

@@ -160,105 +160,105 @@ def test_builders_overwrite_every_entry_they_own(trajectory):
         np.testing.assert_array_equal(reused, fresh)
 
 
-# --- case 3: second-order terms ---------------------------------------------
+# --- case 3: the exact step ----------------------------------------------------
 
-def typical_error(rng, subspace=False):
-    """An error state of the size the paper's test produces (δV ~ 1 m/s, δq ~ 1e-3)."""
-    dx = np.concatenate([[3e-5, -2e-5, 0.8, -1.3], [-4e-7, 3e-4, -5e-4, 1e-3], 10.0 * SIGMA * rng.normal(size=11)])
-    if subspace:  # δL = 0 and no g-sensitive coefficients (m, K)
-        dx[0] = 0.0
-        dx[8 + 3:8 + 7] = 0.0
-        dx[8 + 9:] = 0.0
-    return dx
+def natural_scale(xt):
+    """Scale of each navigation error component in which the map's entries are comparable (8,).
 
-
-def test_second_order_terms_complete_the_model_where_design_keeps_every_product(trajectory):
-    """With δL = 0 and m = K = 0 the exact difference is F δx + s(δx) to round-off.
-
-    There the §3 rates are polynomials of degree 2 in the errors and every
-    product is one DESIGN.md keeps: −g ΔC, the Coriolis δc δV and ½ δq ⊗ [0, δω].
+    Position × R [m], velocity [m/s], quaternion × 2g/ω_s [m/s]: a tilt δq gives
+    the velocity error 2g δq/ω_s over a Schuler period.
     """
-    rng = np.random.default_rng(3)
-    for t in TIMES:
-        xt = trajectory[t]
-        ref = reference(xt)
-        f = em.system_matrix(np.zeros((19, 19)), ref, 2)
-        dx = typical_error(rng, subspace=True)
-        exact = exact_error_rate(xt, dx, 2)
-        linear = f @ dx
-        s = em.second_order_terms(dx, ref)
-        floor = 16.0 * EPS * row_scales(2, xt)
-        assert np.all(np.abs(exact - linear - s) <= floor), (exact - linear - s)
-        assert np.all(np.abs(s[2:8]) > 100.0 * floor[2:8])  # not vacuous: s matters there
-        assert not s[:2].any() and not s[8:].any()
+    r, g, ws = earth.A, SITE.gravity, earth.schuler_frequency(PAPER_LATITUDE)
+    return np.array([r, r * math.cos(xt[0]), 1.0, 1.0] + [2.0 * g / ws] * 4)
 
 
-def test_neglected_products_are_the_sensor_errors_times_the_specific_force_error(trajectory):
-    """With δL = 0 but all sensor errors, what case 3 leaves out is K δf and m δf (documented)."""
-    rng = np.random.default_rng(4)
-    xt = trajectory[TIMES[2]]
-    ref = reference(xt)
-    dx = typical_error(rng)
-    dx[0] = 0.0
-    residual = exact_error_rate(xt, dx, 2) - em.system_matrix(np.zeros((19, 19)), ref, 2) @ dx \
-        - em.second_order_terms(dx, ref)
-    xg, e = gins_state(xt, dx, 2)
-    df = np.subtract(ins.specific_force_platform(xg[4:], SITE.gravity)[:2], (ref.fx, ref.fy))
-    np.testing.assert_allclose(residual[2:4], [e.accel_scale_x * df[0], e.accel_scale_y * df[1]], rtol=1e-6)
-    gyro = (e.mass_unbalance_ix * df[0] + e.mass_unbalance_sx * df[1],
-            e.mass_unbalance_iy * df[1] + e.mass_unbalance_sy * df[0], 0.0)
-    np.testing.assert_allclose(residual[4:8], 0.5 * tf.quat_rate_matrix(xg[4:]) @ gyro, rtol=1e-6, atol=1e-22)
+def typical_estimate(rng):
+    """A case-3 estimate of the size the paper's test produces: δV ~ 1 m/s, δq ~ 1e-4, θ ~ 3σ."""
+    dq = 1e-4 * rng.normal(size=4)
+    return np.concatenate([[2e-6 * rng.normal(), 2e-6 * rng.normal(), rng.normal(), rng.normal()], dq]), \
+        3.0 * SIGMA * rng.normal(size=11)
 
 
-def test_second_order_terms_are_quadratic():
-    ref = reference(ins.initial_state(SITE, 0.0, PAPER_V0_EAST))
-    dx = typical_error(np.random.default_rng(5))
-    s = em.second_order_terms(dx, ref)
-    np.testing.assert_allclose(em.second_order_terms(3.0 * dx, ref), 9.0 * s, rtol=1e-13)
-    assert not em.second_order_terms(np.zeros(19), ref).any()
-    assert not em.add_second_order_jacobian(np.zeros((19, 19)), np.zeros(19), ref).any()
+@pytest.mark.parametrize("t", TIMES[:4])
+@pytest.mark.parametrize("substeps", [1, 3])
+def test_exact_step_jacobian_equals_central_differences_of_the_map(trajectory, t, substeps):
+    """Φ_top = ∂(Ψ(x_T + δx, θ) − Ψ(x_T, 0))/∂(δx, θ) at an estimate, per column, in the natural scaling.
 
-
-@pytest.mark.parametrize("t", TIMES[:3])
-def test_second_order_jacobian_equals_finite_differences_of_the_terms(trajectory, t):
-    """∂s/∂x at an estimate x̂; s is quadratic, so central differences are exact but for round-off."""
-    ref = reference(trajectory[t])
-    xhat = typical_error(np.random.default_rng(6))
-    jac = em.add_second_order_jacobian(np.zeros((19, 19)), xhat, ref)
-    steps = np.abs(xhat) + 1e-12
-    fd = fd_jacobian(lambda x: em.second_order_terms(x, ref), xhat, steps)
-    scale = np.abs(em.second_order_terms(xhat, ref))[:, None] / steps[None, :]
-    np.testing.assert_array_less(np.abs(jac - fd), 1e-9 * np.abs(jac) + 1e3 * EPS * scale + 1e-300)
-    assert np.count_nonzero(jac) > 40
-
-
-@pytest.mark.parametrize("t", TIMES[:3])
-def test_case3_matrix_is_the_jacobian_of_the_nonlinear_model_at_the_estimate(trajectory, t):
-    """F + ∂s/∂x(x̂) equals the Jacobian of the exact difference at x̂ in the kept-product subspace.
-
-    Columns δl, δV, δq and the gyro and accelerometer biases (the exact rates
-    are polynomials of degree 2 there, so the FD is exact but for round-off);
-    x̂ with δL = 0 and m = K = 0.
+    Fourth-order central differences (Richardson, truncation O(s⁴)) with steps
+    of the estimate's own size (1e-6 rad, 1 m/s, 1e-4, 10 σ). Each column must
+    agree within 1e-7 of its scaled norm plus what the differences themselves
+    cannot resolve: the map's outputs are states of size |L| ≈ 0.64 rad,
+    |l| ≈ 2.2 rad, |V| ≈ 460 m/s, |q| = 1 minus states of the same size, so
+    each carries ~4ε of them (R·4ε|L| ≈ 1e-9 m scaled), and the difference
+    quotient divides that by the step (18/12 s for the Richardson weights).
+    The floor matters only for the columns whose effect over one step is
+    tiny (m and K while the platform is level, δq along q).
     """
     xt = trajectory[t]
-    ref = reference(xt)
-    xhat = typical_error(np.random.default_rng(7), subspace=True)
-    a = em.add_second_order_jacobian(em.system_matrix(np.zeros((19, 19)), ref, 2), xhat, ref)
-    steps = fd_steps(2)
-    fd = fd_jacobian(lambda dx: exact_error_rate(xt, dx, 2), xhat, steps)
-    columns = [1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 15, 16]
-    tol = 1e-8 * np.abs(a) + 16.0 * EPS * row_scales(2, xt)[:, None] / steps[None, :]
-    assert np.all(np.abs(fd - a)[:, columns] <= tol[:, columns])
-    # and the second-order part is visible at this estimate: F alone misses the tolerance
-    f = em.system_matrix(np.zeros((19, 19)), ref, 2)
-    assert np.any(np.abs(fd - f)[:, columns] > 1e3 * tol[:, columns])
+    dx, theta = typical_estimate(np.random.default_rng(t + substeps))
+    d = natural_scale(xt)
+    y0, phi_top, gamma = em.exact_error_step(xt, dx, theta, 1.0, substeps, SITE)
+    assert phi_top.shape == (8, 19) and gamma.shape == (8, 11)
+    np.testing.assert_array_equal(gamma, phi_top[:, 8:])
+    z = np.concatenate([dx, theta])
+    steps = np.concatenate([[1e-6, 1e-6, 1.0, 1.0], [1e-4] * 4, 10.0 * SIGMA])
+    resolution = np.linalg.norm(4.0 * EPS * d * np.abs(np.concatenate([xt[:4], [1.0] * 4])))
+
+    def f(v):
+        return em.exact_error_step(xt, v[:8], v[8:], 1.0, substeps, SITE)[0]
+
+    for j in range(19):
+        e = np.zeros(19)
+        e[j] = steps[j]
+        fd = (8.0 * (f(z + e) - f(z - e)) - (f(z + 2.0 * e) - f(z - 2.0 * e))) / (12.0 * steps[j])
+        col = phi_top[:, j]
+        norm = np.linalg.norm(d * col)
+        assert norm > 0.0, j
+        assert np.linalg.norm(d * (fd - col)) <= 1e-7 * norm + 1.5 * resolution / steps[j], (j, fd, col)
+
+
+def test_exact_step_from_the_truth_with_no_errors_is_zero(trajectory):
+    """Ψ(x_T, 0) − Ψ(x_T, 0) = 0 to the resolution of the states.
+
+    Not bit for bit: the tangent-linear step forms tan L as sin L / cos L,
+    :func:`ginscal.components.ins.rk4_step` calls tan (measured: 1.7e-18 m/s
+    in V_N at t = 0, 3e-5 of the resolution of V).
+    """
+    for t in TIMES:
+        xt = trajectory[t]
+        dx, _, _ = em.exact_error_step(xt, np.zeros(8), np.zeros(11), 1.0, 2, SITE)
+        assert np.all(np.abs(dx) <= 4.0 * EPS * np.abs(np.concatenate([xt[:4], [1.0] * 4])))
+
+
+@pytest.mark.parametrize("h, max_step, count", [(1.0, 1.0, 1), (1.0, 0.25, 4), (1.0, 0.3, 4), (0.9, 1.0, 1),
+                                                (3.0, 1.0, 3), (0.0, 1.0, 1), (1.0 - 1e-12, 1e-1, 10)])
+def test_substep_count(h, max_step, count):
+    assert em.substep_count(h, max_step) == count
+
+
+def test_exact_process_noise_is_the_bias_columns_of_the_step_jacobian(trajectory):
+    """Q_d = Γ_b diag(N²/h) Γ_bᵀ; velocity variance N_a² h to first order, symmetric, zero without noise."""
+    xt = trajectory[TIMES[2]]
+    _, _, gamma = em.exact_error_step(xt, np.zeros(8), np.zeros(11), 1.0, 1, SITE)
+    na, ng = 1e-4, 1e-6
+    q = em.exact_process_noise(gamma, 1.0, na, ng)
+    np.testing.assert_array_equal(q, q.T)
+    qa = em.exact_process_noise(gamma, 1.0, na, 0.0)
+    np.testing.assert_allclose(np.diag(qa)[2:4], na ** 2, rtol=1e-5)  # ∂V/∂B = h (+ Coriolis, Schuler: ~1e-6)
+    np.testing.assert_allclose(q, qa + em.exact_process_noise(gamma, 1.0, 0.0, ng), rtol=1e-14, atol=1e-30)
+    assert not em.exact_process_noise(gamma, 1.0, 0.0, 0.0).any()
+    qg = em.exact_process_noise(gamma, 1.0, 0.0, ng)
+    u = tf.quat_rate_matrix(xt[4:])
+    # the continuous ¼ N_g² U Uᵀ, to the rotation of δq over the step (≤ 2e-3 rad, kalman.RATE_BOUND h)
+    np.testing.assert_allclose(qg[4:, 4:], 0.25 * ng ** 2 * u @ u.T, rtol=0.0, atol=2e-3 * 0.25 * ng ** 2)
 
 
 def test_process_noise_density_maps_the_platform_rate_noise():
     ref = reference(ins.initial_state(SITE, 0.0, PAPER_V0_EAST))
-    q1 = em.process_noise_density(ref, 1, 2e-6, 3e-12)
-    np.testing.assert_array_equal(np.diag(q1), [0, 0, 2e-6, 2e-6, 3e-12, 3e-12, 3e-12])
-    q2 = em.process_noise_density(ref._replace(q=(0.6, 0.0, 0.8, 0.0)), 2, 2e-6, 4e-12)
+    """N_a² on δV, N_g² on ε (case 1) and ¼ N_g² U Uᵀ on δq (cases 2, 3) (docs/design.md §4)."""
+    q1 = em.process_noise_density(ref, 1, math.sqrt(2e-6), math.sqrt(3e-12))
+    np.testing.assert_allclose(np.diag(q1), [0, 0, 2e-6, 2e-6, 3e-12, 3e-12, 3e-12], rtol=1e-15)
+    q2 = em.process_noise_density(ref._replace(q=(0.6, 0.0, 0.8, 0.0)), 2, math.sqrt(2e-6), 2e-6)
     u = tf.quat_rate_matrix(np.array([0.6, 0.0, 0.8, 0.0]))
     np.testing.assert_allclose(q2[4:, 4:], 1e-12 * u @ u.T, rtol=1e-15, atol=1e-27)
     np.testing.assert_allclose(q2[4:, 4:] @ [0.6, 0.0, 0.8, 0.0], 0.0, atol=1e-28)  # no noise along q_T

@@ -288,7 +288,7 @@ def check_failed_files(out: Path, instance: str, words: list[str]) -> dict:
 @pytest.mark.filterwarnings("ignore::RuntimeWarning")  # numpy's overflow warnings on the way to the failure
 @pytest.mark.parametrize("backend", ["direct", "fmu"])
 def test_filter_divergence_fails_the_run_naming_case_time_and_quantity(backend, built_fmus, tmp_path):
-    """Sensor errors 1e6 x Table 1: the case-3 filter's covariance goes bad; the run says so.
+    """Sensor errors 1e6 x Table 1: the case-3 filter's estimate goes bad; the run says so.
 
     (At 1e4 x Table 1 the filters stay finite and positive semi-definite over
     5000 s, only grossly inconsistent: NIS ~ 1e6 ... 1e13 against a chi-square(4)
@@ -296,7 +296,7 @@ def test_filter_divergence_fails_the_run_naming_case_time_and_quantity(backend, 
     """
     scenario = scenario_from_dict(absurd_paper(1e6, 700.0), source="absurd")
     run_scenario(scenario, backend, out_dir=tmp_path)
-    summary = check_failed_files(tmp_path, "case3", ["CalibrationFilter case 3 at t = ", "covariance P"])
+    summary = check_failed_files(tmp_path, "case3", ["CalibrationFilter case 3 at t = "])
     t = summary["failure"]["time_s"]
     assert f"CalibrationFilter case 3 at t = {t:g} s" in summary["failure"]["message"]
     assert summary["rows"] == int(t) + 1  # rows up to the start of the failing step
@@ -305,8 +305,15 @@ def test_filter_divergence_fails_the_run_naming_case_time_and_quantity(backend, 
 @needs_filter
 @pytest.mark.filterwarnings("ignore::RuntimeWarning")
 def test_ins_overflow_is_caught_as_a_non_finite_output(built_fmus, tmp_path):
-    """Sensor errors 1e8 x Table 1: the GINS itself overflows; the first non-finite output is the failure."""
-    scenario = scenario_from_dict(absurd_paper(1e8, 300.0), source="absurd")
+    """Sensor errors 1e8 x Table 1: the GINS itself overflows; the first non-finite output is the failure.
+
+    Without the case-3 filter, whose nonlinear step from such estimates fails first (at t = 1 s).
+    """
+    data = absurd_paper(1e8, 300.0)
+    del data["instances"]["case3"]
+    for c in data["connections"]:
+        c["to"] = [t for t in c["to"] if t != "case3"]
+    scenario = scenario_from_dict(data, source="absurd")
     result = run_scenario(scenario, "direct", out_dir=tmp_path)
     assert not result.ok
     summary = check_failed_files(tmp_path, "gins", ["is not finite", "after the step from"])

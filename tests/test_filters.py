@@ -11,9 +11,9 @@ import pytest
 from scipy.stats import chi2
 
 from ginscal.components import MODELS, error_model as em
-from ginscal.components.filters import CalibrationFilterModel, midpoint_inputs
+from ginscal.components.filters import POSITION_QUANTUM, CalibrationFilterModel
 from ginscal.components.kalman import FilterHealthError
-from ginscal.components.platform_models import GinsPlatformModel, TrueModelModel
+from ginscal.components.platform_models import PAPER_V0_EAST, GinsPlatformModel, TrueModelModel
 from ginscal.components.sensors import SENSOR_ERROR_NAMES, TABLE1_SIGMA, VELOCITY_QUANTUM
 from ginscal.components.units import DISPLAY_UNITS, SI_UNITS
 
@@ -73,8 +73,22 @@ def test_declared_variables():
         assert variables[f"ref_{n}"].causality == "input"
     assert variables["ref_q0"].start == 1.0 and variables["nis"].causality == "output"
     assert variables["case"].type == "Integer" and variables["case"].start == 3
-    assert variables["second_order"].start == 1 and variables["linearization"].start == 0
-    assert variables["sigma_velocity"].start == pytest.approx(0.15 * 0.3048 / math.sqrt(12.0), rel=1e-15)
+    assert variables["velocity_quantum"].start == VELOCITY_QUANTUM
+    assert variables["position_quantum"].start == 2.0 * math.pi / 2 ** 32 == POSITION_QUANTUM
+    assert variables["gyro_random_walk"].start == variables["accel_random_walk"].start == 0.0
+    for name in ("gyro_random_walk", "accel_random_walk"):
+        assert variables[name].min == 0.0, name
+    for name in ("velocity_quantum", "position_quantum"):  # R must be positive definite
+        assert variables[name].min == math.ulp(0.0), name
+    assert not {"sigma_velocity", "sigma_position", "q_velocity", "q_attitude", "second_order",
+                "linearization"} & set(variables)
+    # one scenario value sets GINS and filter: the same names declare the same unit and default
+    gins = {v.name: v for v in GinsPlatformModel.variables if v.causality == "parameter"}
+    shared = [n for n in ("velocity_quantum", "position_quantum", "gyro_random_walk", "accel_random_walk",
+                          "max_step") if n in gins]
+    assert "velocity_quantum" in shared and "max_step" in shared
+    for n in shared:
+        assert (variables[n].unit, variables[n].start) == (gins[n].unit, gins[n].start), n
     for v in variables.values():
         assert v.unit in SI_UNITS and v.description
         assert v.display_unit is None or DISPLAY_UNITS[v.display_unit].si == v.unit, v.name
@@ -93,17 +107,48 @@ def test_initial_outputs_are_the_prior():
 
 @pytest.mark.parametrize("parameters, message", [
     ({"case": 4}, "case must be one of 1, 2, 3"),
-    ({"second_order": 2}, "second_order must be one of 0, 1"),
-    ({"linearization": 0.5}, "linearization must be one of 0, 1"),
-    ({"sigma_velocity": 0.0}, "sigma_velocity must be > 0 m/s"),
+    ({"case": 2.5}, "case must be one of 1, 2, 3"),
+    ({"velocity_quantum": -1e-9}, "velocity_quantum must be > 0 m/s"),
     ({"prior_gyro_bias_x": -1.0}, "prior_gyro_bias_x must be >= 0 rad/s"),
-    ({"q_attitude": float("nan")}, "q_attitude must be >= 0 rad2/s"),
+    ({"accel_random_walk": float("nan")}, "accel_random_walk must be >= 0"),
+    ({"max_step": 0.0}, "max_step must be > 0 s"),
+    ({"velocity_quantum": 0.0}, "velocity_quantum must be > 0 m/s, got 0.0"),
+    ({"position_quantum": 0.0}, "position_quantum must be > 0 rad, got 0.0"),
 ])
 def test_invalid_parameters(parameters, message):
     with pytest.raises(ValueError, match=message):
         CalibrationFilterModel(parameters)
     with pytest.raises(KeyError, match="no parameter"):
-        CalibrationFilterModel({"sigma": 1.0})
+        CalibrationFilterModel({"sigma_position": 1.0})
+
+
+def test_the_constructor_refuses_exactly_what_the_declaration_excludes():
+    """Every declared bound is accepted and the nearest value beyond it refused (one check reads both)."""
+    checked = 0
+    for v in CalibrationFilterModel.of_causality("parameter"):
+        for bound, outside in ((v.min, -1), (v.max, +1)):
+            if bound is None:
+                continue
+            CalibrationFilterModel({v.name: bound})
+            beyond = bound + outside if v.type == "Integer" else bound + outside * (abs(bound) * 1e-12 + 1e-300)
+            with pytest.raises(ValueError, match=rf"^{v.name} must be"):
+                CalibrationFilterModel({v.name: beyond})
+            checked += 1
+    assert checked >= 4 + 11 + 4
+
+
+@pytest.mark.parametrize("case", [1, 2, 3])
+def test_measurement_noise_is_the_quantization_variance(case):
+    """R = diag(q_p², q_p², q_v², q_v²)/12: at t = 0 (navigation P = 0) S = R, so NIS = Σ 12 z²/q²."""
+    qv, qp = 0.3 * 0.3048, 3e-9
+    z = np.array([2e-9, -1e-9, 0.02, -0.05])
+    f = CalibrationFilterModel({"case": case, "velocity_quantum": qv, "position_quantum": qp})
+    truth = TrueModelModel().outputs()
+    f.set_inputs({**{f"ref_{n}": truth[n] for n in REFERENCE},
+                  **{f"gins_{n}": truth[n] + dz for n, dz in zip(MEASURED, z)}})
+    f.do_step(0.0, 1.0)
+    expected = 12.0 * float(np.sum(z ** 2 / np.array([qp, qp, qv, qv]) ** 2))
+    assert f.outputs()["nis"] == pytest.approx(expected, rel=1e-6)
 
 
 # --- behaviour -----------------------------------------------------------
@@ -111,46 +156,70 @@ def test_invalid_parameters(parameters, message):
 def test_error_free_gins_leaves_every_estimate_zero():
     """No sensor errors, no quantization: GINS and true model are the same computation.
 
-    z is then exactly 0 at every step, so are the innovations and every estimate.
+    z is then exactly 0 at every step. Cases 1 and 2 are linear in it, so
+    their innovations and estimates are exactly 0. Case 3's prediction
+    Ψ(x_T, 0) − Ψ(x_T, 0) differs from 0 by the resolution of the states
+    (the tangent-linear step forms tan L as sin L/cos L, the INS step calls
+    tan): its estimates stay below 1e-12 of their prior σ.
     """
-    filters = [CalibrationFilterModel({"case": c, "linearization": m}) for c in (1, 2, 3) for m in (0, 1)]
+    filters = [CalibrationFilterModel({"case": c}) for c in (1, 2, 3)]
     history, measurements = drive({"velocity_quantum": 0.0}, filters, 600)
     assert not np.any(measurements)
-    for outputs in history:
+    for case, outputs in zip((1, 2, 3), history):
         for out in outputs:
-            assert all(out[k] == 0.0 for k in out if k.startswith(("est_", "innovation_")) or k == "nis")
+            if case < 3:
+                assert all(out[k] == 0.0 for k in out if k.startswith(("est_", "innovation_")) or k == "nis")
+            else:
+                assert all(abs(out[f"est_{n}"]) <= 1e-12 * getattr(TABLE1_SIGMA, n) for n in SENSOR_ERROR_NAMES)
+                assert abs(out["innovation_v_east"]) <= 4.0 * np.finfo(float).eps * abs(PAPER_V0_EAST)
         assert outputs[-1]["sigma_accel_bias_y"] < 0.1 * TABLE1_SIGMA.accel_bias_y  # it did learn
 
 
 def test_single_accelerometer_bias_is_recovered():
-    """accel_bias_y = 100 µg alone, quantization off, 5000 s.
+    """accel_bias_y = 100 µg alone, velocity quantization, 5000 s.
 
-    Case 2 recovers it to far better than 5 %, and the other ten estimates stay
-    near 0 (within 1 % of their prior σ) — but not within their own 3σ: σ has
-    shrunk to ~1e-5 of the prior, below the model error of case 2 (the
-    neglected second-order terms and the zero-order hold of F, ~1e-3 of the
-    error signal). Case 3 with the midpoint linearization keeps all of them
-    within 3σ.
+    Cases 2 and 3 recover it to far better than 5 %, and the other ten
+    estimates stay near 0 (within 1 % of their prior σ).
     """
     bias = TABLE1_SIGMA.accel_bias_y
-    filters = [CalibrationFilterModel({"case": 2}), CalibrationFilterModel({"case": 3, "linearization": 1})]
-    history, _ = drive({"velocity_quantum": 0.0, "accel_bias_y": bias}, filters, 5000)
-    case2, case3 = history[0][-1], history[1][-1]
+    filters = [CalibrationFilterModel({"case": 2}), CalibrationFilterModel({"case": 3})]
+    history, _ = drive({"accel_bias_y": bias, "seed": 7}, filters, 5000)
     others = [n for n in SENSOR_ERROR_NAMES if n != "accel_bias_y"]
-    for out in (case2, case3):
+    for out in (history[0][-1], history[1][-1]):
         assert abs(out["est_accel_bias_y"] / bias - 1.0) < 0.05
         assert all(abs(out[f"est_{n}"]) < 0.01 * getattr(TABLE1_SIGMA, n) for n in others)
-    assert max(abs(case3[f"est_{n}"]) / case3[f"sigma_{n}"] for n in others) < 3.0
-    assert abs(case3["est_accel_bias_y"] - bias) < 3.0 * case3["sigma_accel_bias_y"]
 
 
-def test_case3_without_second_order_terms_is_case2_bit_for_bit():
-    filters = [CalibrationFilterModel({"case": 2}), CalibrationFilterModel({"case": 3, "second_order": 0}),
-               CalibrationFilterModel({"case": 3})]
-    history, _ = drive({**drawn_errors(), "seed": 5}, filters, 300)
-    for case2, case3_off, case3 in zip(*history):
-        assert hex_outputs(case2) == hex_outputs(case3_off)
-    assert history[2][-1]["est_accel_bias_y"] != history[0][-1]["est_accel_bias_y"]  # the terms do act
+def test_case3_prediction_from_an_exact_start_is_the_gins_minus_true_difference():
+    """True sensor errors, δx̂ = GINS − true exactly, no quantization: the case-3 prediction is
+    GINS − true after the step, to the resolution of the states (docs/design.md §4).
+
+    The update sees a zero innovation, so it leaves x̂ as it is; the state is
+    reset to the exact values before every step.
+    """
+    errors = drawn_errors(8)
+    gins_parameters = {**errors, "velocity_quantum": 0.0}
+    if "position_quantum" in GinsPlatformModel.default_parameters():
+        gins_parameters["position_quantum"] = 0.0
+    gins, truth = GinsPlatformModel(gins_parameters), TrueModelModel()
+    theta = np.array([errors[n] for n in SENSOR_ERROR_NAMES])
+    for max_step in (1.0, 0.4):
+        f = CalibrationFilterModel({"case": 3, "max_step": max_step})
+        gins.max_step = truth.max_step = max_step
+        worst = 0.0
+        for k in range(400):
+            g, r = gins.outputs(), truth.outputs()
+            f.set_inputs({**{f"gins_{n}": g[n] for n in MEASURED}, **{f"ref_{n}": r[n] for n in REFERENCE}})
+            f.x[:8] = gins.x - truth.x
+            f.x[8:] = theta
+            f.do_step(float(k), 1.0)
+            gins.do_step(float(k), 1.0)
+            truth.do_step(float(k), 1.0)
+            resolution = 4.0 * np.finfo(float).eps * np.abs(np.concatenate([truth.x[:4], [1.0] * 4]))
+            miss = np.abs(f.x[:8] - (gins.x - truth.x)) / resolution
+            worst = max(worst, float(miss.max()))
+        assert worst <= 1.0, worst
+        assert np.abs(gins.x - truth.x)[2:4].max() > 1e-3  # not vacuous: the errors are there
 
 
 @pytest.mark.parametrize("case", [1, 2, 3])
@@ -180,8 +249,9 @@ def test_innovation_is_the_measurement_minus_the_previous_prediction():
         assert any(abs(outputs[-1][f"innovation_{m}"]) > 0.0 for m in MEASURED)
 
 
-@pytest.mark.parametrize("parameters", [{"case": 1}, {"case": 2}, {"case": 3}, {"case": 3, "linearization": 1},
-                                        {"case": 2, "q_velocity": 1e-8, "q_attitude": 1e-16}])
+@pytest.mark.parametrize("parameters", [{"case": 1}, {"case": 2}, {"case": 3},
+                                        {"case": 2, "accel_random_walk": 1e-4, "gyro_random_walk": 1e-8},
+                                        {"case": 3, "accel_random_walk": 1e-4, "gyro_random_walk": 1e-8}])
 def test_restored_state_continues_bit_identically(parameters):
     errors = {**drawn_errors(3), "seed": 4}
     first = CalibrationFilterModel(parameters)
@@ -239,33 +309,26 @@ def test_absurd_sensor_errors_are_reported_not_silent(case):
     assert np.mean([out["nis"] for out in outputs[1:]]) > 1e3 * chi2.ppf(0.999, 4)
 
 
-def test_process_noise_enters_the_velocity_variance():
-    """From P_nav = 0 one step of white acceleration noise q gives σ_V² = q h (+ O(h²) couplings)."""
-    q, h = 1e-6, 1.0
-    out = CalibrationFilterModel({"case": 2, "q_velocity": q, "prior_accel_bias_x": 0.0,
+@pytest.mark.parametrize("case", [1, 2, 3])
+def test_process_noise_enters_the_velocity_variance(case):
+    """From P_nav = 0 one step of accelerometer white noise N_a gives σ_V² = N_a² h (+ O(h²) couplings)."""
+    na, h = 1e-3, 1.0
+    out = CalibrationFilterModel({"case": case, "accel_random_walk": na, "prior_accel_bias_x": 0.0,
                                   "prior_accel_bias_y": 0.0, "prior_accel_scale_x": 0.0,
                                   "prior_accel_scale_y": 0.0})
     out.do_step(0.0, h)
-    assert out.outputs()["sigma_d_v_north"] ** 2 == pytest.approx(q * h, rel=1e-6)
+    assert out.outputs()["sigma_d_v_north"] ** 2 == pytest.approx(na ** 2 * h, rel=1e-5)
     assert out.outputs()["sigma_d_latitude"] > 0.0
 
 
-def test_midpoint_linearization():
-    now = [0.6, 10.0, -400.0, 1.0, 0.01, 0.02, 0.0, 0.3, -0.4]
-    previous = [0.6 - 1e-5, 12.0, -401.0, 1.0, 0.008, 0.021, 0.001, 0.2, -0.3, 2.0]
-    lat, vn, ve, q, fx, fy = midpoint_inputs(now, previous, 1.0)  # h/2 = a quarter of the previous step
-    assert (lat, vn, ve, fx, fy) == pytest.approx((0.6 + 2.5e-6, 9.5, -399.75, 0.325, -0.425), rel=1e-12)
-    assert q == pytest.approx([1.0, 0.0105, 0.01975, -0.00025], rel=1e-12)
-    # the first step has no previous inputs and holds t; later steps differ
-    a, b = CalibrationFilterModel({"case": 2}), CalibrationFilterModel({"case": 2, "linearization": 1})
-    history, _ = drive(drawn_errors(), [a, b], 3)
-    assert hex_outputs(history[0][1]) == hex_outputs(history[1][1])
-    assert history[0][3]["sigma_d_v_north"] != history[1][3]["sigma_d_v_north"]
-
-
 def test_step_validation():
-    f = CalibrationFilterModel()
+    for case in (1, 2):
+        f = CalibrationFilterModel({"case": case})
+        with pytest.raises(ValueError, match="communication step must be >= 0 s"):
+            f.do_step(0.0, -1.0)
+        with pytest.raises(ValueError, match="too long"):
+            f.do_step(0.0, 1e4)
+    f = CalibrationFilterModel({"case": 3})  # sub-stepped to max_step: any step
     with pytest.raises(ValueError, match="communication step must be >= 0 s"):
         f.do_step(0.0, -1.0)
-    with pytest.raises(ValueError, match="too long"):
-        f.do_step(0.0, 1e4)
+    f.do_step(0.0, 30.0)

@@ -27,10 +27,9 @@ def natural_scales(case):
 
 @pytest.fixture(scope="module")
 def system_matrices():
-    """(case, t, F) along the paper's test, cases 1, 2 and case 3's F + ∂s/∂x at a typical estimate."""
+    """(case, t, F) along the paper's test, cases 1 and 2."""
     x0 = ins.initial_state(SITE, 0.0, PAPER_V0_EAST)
     traj = ins.integrate(x0, 1.0, 5100, SITE, SensorErrors())
-    xhat = np.concatenate([[3e-5, -2e-5, 0.8, -1.3], [-4e-7, 3e-4, -5e-4, 1e-3], 3.0 * SIGMA])
     out = []
     for t in range(0, 5100, 300):
         xt = traj[t]
@@ -39,8 +38,6 @@ def system_matrices():
         for case in (1, 2):
             n = len(em.state_names(case))
             out.append((case, t, em.system_matrix(np.zeros((n, n)), ref, case)))
-        a = em.add_second_order_jacobian(em.system_matrix(np.zeros((19, 19)), ref, 2), xhat, ref)
-        out.append((3, t, a))
     return out
 
 
@@ -92,26 +89,18 @@ def test_series_terms():
         km.series_terms(1000.0)
 
 
-def test_expm_series_and_integrated_transition_against_scipy(system_matrices):
+def test_expm_series_against_scipy(system_matrices):
     f = matrix(system_matrices, 2, 600)
     a11 = f[:8, :8]
     np.testing.assert_allclose(km.expm_series(a11 * 1.0, 8), scipy.linalg.expm(a11), rtol=1e-13, atol=1e-16)
-    b = np.array([1e-9, 2e-9, 1e-3, -2e-3, 1e-7, -1e-7, 2e-7, 3e-8])
-    augmented = np.zeros((9, 9))
-    augmented[:8, :8] = a11
-    augmented[:8, 8] = b
-    for h in (1.0, 30.0):
-        expected = scipy.linalg.expm(augmented * h)[:8, 8]  # Γ b
-        got = km.integrated_transition_apply(a11, b, h, km.series_terms(h))
-        np.testing.assert_allclose(got, expected, rtol=1e-12, atol=1e-12 * np.abs(expected).max())
 
 
 def test_van_loan_process_noise_equals_the_integral(system_matrices):
     """Q_d = ∫₀ʰ e^{Aτ} Qc e^{Aᵀτ} dτ: Van Loan by series against Simpson quadrature with scipy expm."""
-    f = matrix(system_matrices, 3, 600)
+    f = matrix(system_matrices, 2, 600)
     a11 = f[:8, :8]
     ref = em.reference_point(SITE, SITE.latitude, 10.0, -400.0, (0.99, 0.05, 0.1, 0.05), 0.9, -1.0)
-    qc = em.process_noise_density(ref, 2, 1e-6, 1e-14)
+    qc = em.process_noise_density(ref, 2, 1e-3, 1e-7)
     for h in (1.0, 20.0):
         tau = np.linspace(0.0, h, 41)  # Simpson: error ~ (ω h / 40)⁴ / 180 relative, ω ~ 2e-3 rad/s
         values = [scipy.linalg.expm(a11 * s) @ qc @ scipy.linalg.expm(a11 * s).T for s in tau]

@@ -445,9 +445,8 @@ def test_files_that_are_not_usable_fmus(faulty, tmp_path):
 
 @needs_filter
 @pytest.mark.parametrize("where, value, path, words", [
-    (("instances", "kf", "parameters", "sigma_velocity"), "0 ft/s", "instances.kf.parameters.sigma_velocity",
-     "the CalibrationFilter model of instance kf refuses sigma_velocity = 0.0: sigma_velocity must be > 0 m/s, "
-     "got 0.0"),
+    (("instances", "kf", "parameters", "max_step"), "0 s", "instances.kf.parameters.max_step",
+     "the CalibrationFilter model of instance kf refuses max_step = 0.0: max_step must be > 0 s, got 0.0"),
     (("parameters", "max_step"), "-1 s", "parameters.max_step",
      "the GinsPlatform model of instance gins refuses max_step = -1.0: max_step must be > 0 s, got -1.0"),
 ])

@@ -233,8 +233,9 @@ def m_bad_unit(draw, data):
 REFUSED = [  # (instance, parameter, value): a value the model's constructor refuses
     ("gins", "velocity_quantum", "-0.1 ft/s"), ("gins", "max_step", "0 s"), ("truth", "max_step", "-1 s"),
     ("gins", "seed", -5), ("case1", "case", 0), ("case2", "case", 4), ("case3", "case", -1),
-    ("case3", "second_order", 2), ("case1", "sigma_velocity", "0 ft/s"), ("case2", "sigma_position", "-1 ft"),
-    ("case3", "prior_gyro_bias_x", "-0.01 deg/h"), ("case1", "q_velocity", -1.0), ("case2", "q_attitude", -1e-9),
+    ("case1", "velocity_quantum", "0 ft/s"), ("case2", "position_quantum", "-1 arcsec"),
+    ("case3", "prior_gyro_bias_x", "-0.01 deg/h"), ("case1", "accel_random_walk", -1.0),
+    ("case2", "gyro_random_walk", -1e-9), ("case3", "max_step", "0 s"),
 ]
 
 
