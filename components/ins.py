@@ -137,6 +137,16 @@ def initial_state(site: Site, v_north: float, v_east: float) -> np.ndarray:
     return np.array([site.latitude, site.longitude, v_north, v_east, 1.0, 0.0, 0.0, 0.0])
 
 
+def substep_count(h: float, max_step: float) -> int:
+    """Number of equal RK4 sub-steps of a communication step h [s] with none longer than ``max_step`` [s].
+
+    max(1, ⌈h/max_step − 1e-9⌉), the rule of
+    :class:`~ginscal.components.platform_models.InsModel` and of the case-3 filter (the 1e-9 keeps
+    h = k·max_step at k sub-steps despite round-off).
+    """
+    return max(1, math.ceil(h / max_step - 1e-9))
+
+
 def integrate(x0: np.ndarray, h: float, steps: int, site: Site, errors: SensorErrors,
               substeps: int = 1) -> np.ndarray:
     """The trajectory of ``steps`` RK4 steps of size h (``substeps`` each).

@@ -38,9 +38,9 @@ PSD_TOLERANCE = 1e-3
 """Most negative eigenvalue allowed for the scaled covariance D⁻¹ P D⁻¹ (see :func:`check_covariance`).
 
 P is singular by construction, so round-off makes some of its eigenvalues
-slightly negative: on the paper's test (5000 s, cases 1–3, both
-linearizations, four Table 1 draws and each sensor error alone) the smallest
-is −3e-7. A filter gone wrong gives O(0.1 … 1).
+slightly negative: on the paper's test (5000 s, cases 1–3, four Table 1
+draws and each sensor error alone, measured before case 3 became the exact
+EKF) the smallest is −3e-7. A filter gone wrong gives O(0.1 … 1).
 """
 SYMMETRY_TOLERANCE = 1e-8
 """Largest asymmetry of the scaled covariance D⁻¹ P D⁻¹ before symmetrization."""
@@ -118,14 +118,6 @@ def transition_top(f_top: np.ndarray, h: float, terms: int) -> np.ndarray:
         y = y1.copy()
     y[:, :n] += _eye(n)
     return y
-
-
-def integrated_transition_apply(a11: np.ndarray, b: np.ndarray, h: float, terms: int) -> np.ndarray:
-    """Γ b = ∫₀ʰ e^{A11 τ} dτ b = h Σ_{k=0..terms} (A11 h)^k b/(k+1)!, shape (n,) (Horner)."""
-    y = b
-    for k in range(terms + 1, 1, -1):
-        y = dgemv(h / k, a11, y, 1.0, b)
-    return y * h
 
 
 def van_loan_process_noise(a11: np.ndarray, qc: np.ndarray, h: float, terms: int) -> np.ndarray:

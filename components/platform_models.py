@@ -131,7 +131,7 @@ class InsModel(Model):
         """Advance the INS state from t to t + h (RK4, sub-stepped to ``max_step``), then inject what is due at t + h."""
         if self.t_start is None:
             self.t_start = float(t)
-        n = max(1, math.ceil(h / self.max_step - 1e-9))
+        n = ins.substep_count(h, self.max_step)
         x = self.x
         for _ in range(n):
             x = ins.rk4_step(x, h / n, self.site, self._step_errors(h / n))
