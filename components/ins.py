@@ -44,6 +44,16 @@ class Site:
         return cls(latitude, longitude, height, earth.normal_gravity(latitude, height),
                    earth.earth_rate_ned(latitude))
 
+    def as_array(self) -> np.ndarray:
+        """[L0, l0, h0, g, ω_x, ω_y, ω_z], shape (7,): the site as the compiled step takes it."""
+        return np.array([self.latitude, self.longitude, self.height, self.gravity, *self.earth_rate])
+
+    @classmethod
+    def from_array(cls, values: np.ndarray) -> "Site":
+        """Inverse of :meth:`as_array`."""
+        v = [float(a) for a in values]
+        return cls(v[0], v[1], v[2], v[3], (v[4], v[5], v[6]))
+
 
 def torquing_command(lat: float, v_north: float, v_east: float, height: float) -> tuple[float, float, float]:
     """Platform torquing command ω_cmd in platform axes [rad/s] (DESIGN.md §3).
@@ -129,6 +139,54 @@ def rk4_step(x: np.ndarray, h: float, site: Site, errors: SensorErrors) -> np.nd
     y = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
     y[4:] /= math.sqrt(float(y[4:] @ y[4:]))
     return y
+
+
+def step(x: np.ndarray, h: float, n_sub: int, site_values: np.ndarray, error_values: np.ndarray,
+         out: np.ndarray | None = None) -> np.ndarray:
+    """``n_sub`` :func:`rk4_step` steps of size h / n_sub, compiled where available.
+
+    Runs :func:`ginscal.components.kernels.ins_rk4` when numba is available,
+    else :func:`reference_step` (see :func:`stepper`; a model can keep
+    ``stepper()`` to skip this look-up every step).
+
+    Parameters
+    ----------
+    x : (8,) float64 state at t (C-contiguous, writable: other layouts compile anew).
+    h : communication step [s].
+    n_sub : number of sub-steps (≥ 1).
+    site_values : (7,) :meth:`Site.as_array`.
+    error_values : (11,) :meth:`SensorErrors.as_array`.
+    out : (8,) float64 for the result (may be ``x``), or None for a new array.
+
+    Returns
+    -------
+    (8,) state at t + h (``out``).
+    """
+    return stepper()(x, float(h), int(n_sub), site_values, error_values, np.empty(8) if out is None else out)
+
+
+def stepper():
+    """The INS step function ``f(x, h, n_sub, site_values, error_values, out) -> out`` of :func:`step`.
+
+    The compiled kernel when numba is available, else :func:`reference_step`.
+    """
+    from . import compiled
+    if compiled.AVAILABLE:
+        from .kernels import ins_rk4  # imported here: the kernel is compiled from this module
+        return ins_rk4
+    return reference_step
+
+
+def reference_step(x: np.ndarray, h: float, n_sub: int, site_values: np.ndarray,
+                   error_values: np.ndarray, out: np.ndarray) -> np.ndarray:
+    """:func:`step` through :func:`rk4_step` in numpy (the fallback); warns once per process."""
+    from . import compiled
+    compiled.warn_fallback()
+    site, errors = Site.from_array(site_values), SensorErrors.from_array(error_values)
+    for _ in range(n_sub):
+        x = rk4_step(x, h / n_sub, site, errors)
+    out[:] = x
+    return out
 
 
 def initial_state(site: Site, v_north: float, v_east: float) -> np.ndarray:

@@ -1,0 +1,165 @@
+"""Optional numba compilation of the per-step kernels, cached by source content.
+
+The kernels (:mod:`.kernels`) are the readable reference functions of this
+package compiled by numba; where numba cannot be imported, or
+``GINSCAL_NO_NUMBA=1`` is set, every caller runs the numpy reference instead
+(same equations, slower) and says so once: :func:`fallback_notice` is the
+message an FMU instance writes to its FMI log, :func:`warn_fallback` the
+``warnings.warn`` of the first fallback step of a process.
+
+Compiled code is cached on disk, keyed by the content of this package's
+sources, not by the folder they sit in: an FMU unpacked into a fresh
+temporary folder per process finds the code compiled by ``ginscal
+build-fmus`` (numba's own locators key the cache by the source file's path,
+so every FMU worker would recompile, ≈ 5 s each). The cache folder is
+``$GINSCAL_NUMBA_CACHE``, else ``$XDG_CACHE_HOME/ginscal/numba``, else
+``~/.cache/ginscal/numba``, with one subfolder per (package name, numba
+version, source digest).
+"""
+from __future__ import annotations
+
+import functools
+import hashlib
+import os
+import warnings
+from pathlib import Path
+
+DISABLE_VARIABLE = "GINSCAL_NO_NUMBA"
+"""Environment variable: set to anything but ``""`` or ``"0"`` to force the numpy reference."""
+CACHE_VARIABLE = "GINSCAL_NUMBA_CACHE"
+"""Environment variable: the folder of the compiled-code cache."""
+PACKAGE_DIR = Path(__file__).resolve().parent
+"""The folder of this package: the sources whose functions this module's locator caches."""
+
+
+class FallbackWarning(RuntimeWarning):
+    """The compiled kernels are unavailable; the numpy reference runs instead."""
+
+
+def _import_numba():
+    """(numba module, None) or (None, why it is not used)."""
+    flag = os.environ.get(DISABLE_VARIABLE, "")
+    if flag not in ("", "0"):
+        return None, f"{DISABLE_VARIABLE}={flag} is set"
+    try:
+        import numba
+    except Exception as e:  # ImportError, or an llvmlite that does not load
+        return None, f"numba cannot be imported ({type(e).__name__}: {e})"
+    return numba, None
+
+
+numba, UNAVAILABLE_REASON = _import_numba()
+AVAILABLE = numba is not None
+"""True when the kernels run compiled."""
+
+
+def cache_root() -> Path:
+    """The compiled-code cache folder (see the module docstring)."""
+    if os.environ.get(CACHE_VARIABLE):
+        return Path(os.environ[CACHE_VARIABLE])
+    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+    return Path(base) / "ginscal" / "numba"
+
+
+@functools.lru_cache(maxsize=None)
+def source_digest(directory: Path = PACKAGE_DIR) -> str:
+    """SHA-256 of every ``*.py`` file of ``directory`` (names and contents, sorted by name).
+
+    A kernel compiles functions of several modules of the package (and
+    freezes their module constants), so the whole package is its source.
+    """
+    h = hashlib.sha256()
+    for f in sorted(Path(directory).glob("*.py")):
+        h.update(f.name.encode() + b"\0" + f.read_bytes() + b"\0")
+    return h.hexdigest()
+
+
+def cache_dir(package: str) -> Path:
+    """The cache subfolder of the package named ``package`` (e.g. ``ginscal.components``).
+
+    The package name is part of the key because numba's cached data refers
+    to the package's classes by module name: ``ginscal.components`` (the
+    direct backend) and ``ginscal_fmu.components`` (inside an FMU) keep
+    separate entries for the same sources.
+    """
+    version = numba.__version__ if AVAILABLE else "none"
+    return cache_root() / f"{package}-numba{version}-{source_digest()[:16]}"
+
+
+if AVAILABLE:
+    from numba.core import caching as _caching
+
+    class ContentCacheLocator(_caching._CacheLocator):
+        """numba cache locator for the functions of this package, keyed by source content."""
+
+        def __init__(self, py_func, py_file):
+            self._lineno = py_func.__code__.co_firstlineno
+            self._path = cache_dir(py_func.__module__.rpartition(".")[0])
+
+        def get_cache_path(self) -> str:
+            return str(self._path)
+
+        def get_source_stamp(self) -> str:
+            return source_digest()
+
+        def get_disambiguator(self) -> str:
+            return str(self._lineno)
+
+        @classmethod
+        def from_function(cls, py_func, py_file):
+            """A locator for functions defined in this package's folder; None for any other."""
+            if Path(py_file).resolve().parent != PACKAGE_DIR:
+                return None
+            self = cls(py_func, py_file)
+            try:
+                self.ensure_cache_path()
+            except OSError:  # not writable: numba's own locators are tried next
+                return None
+            return self
+
+    _impl = getattr(_caching, "CacheImpl", None) or getattr(_caching, "_CacheImpl")
+    _impl._locator_classes.insert(0, ContentCacheLocator)
+
+
+def jit(func):
+    """``numba.njit(cache=True)`` of ``func``; ``func`` itself where numba is unavailable.
+
+    No ``fastmath``: the kernels must reproduce the reference's IEEE
+    arithmetic (they are compared with it to 1e-12, and in practice agree bit
+    for bit).
+    """
+    if not AVAILABLE:
+        return func
+    return numba.njit(cache=True)(func)
+
+
+def jitable(func):
+    """Make ``func`` callable from compiled code (``numba.extending.register_jitable``).
+
+    ``func`` is returned unchanged, and stays a plain Python function for
+    every Python caller; compiled callers get it compiled.
+    """
+    if AVAILABLE:
+        from numba.extending import register_jitable
+        register_jitable(func)
+    return func
+
+
+def fallback_notice() -> str | None:
+    """The message that the numpy reference runs instead of the kernels; None when they are available."""
+    if AVAILABLE:
+        return None
+    return (f"compiled kernels unavailable ({UNAVAILABLE_REASON}): running the numpy reference "
+            f"(same equations, results within 1e-12 relative, several times slower)")
+
+
+_warned = False
+
+
+def warn_fallback() -> None:
+    """``warnings.warn`` the :func:`fallback_notice`, the first time only in this process."""
+    global _warned
+    notice = fallback_notice()
+    if notice and not _warned:
+        _warned = True
+        warnings.warn(notice, FallbackWarning, stacklevel=3)

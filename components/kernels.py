@@ -1,0 +1,89 @@
+"""Compiled per-step kernels: the reference functions of this package, compiled by numba.
+
+Each kernel is one compiled call per communication step that writes into a
+preallocated output. It is built from the same reference functions the rest
+of the package runs (made callable from compiled code by
+:func:`.compiled.jitable`), so there is one copy of every equation; the
+tests compare each kernel with its reference (``tests/test_kernels.py``).
+Without numba (:data:`.compiled.AVAILABLE` false) the kernels are the plain
+Python functions below, and the callers run the numpy reference instead.
+
+Compiled code is cached by source content (:mod:`.compiled`); :func:`warm`
+compiles every kernel for the argument types the models pass, so that no
+compilation happens in a run (``ginscal build-fmus`` calls it).
+"""
+from __future__ import annotations
+
+from collections import namedtuple
+from dataclasses import fields
+
+import numpy as np
+
+from . import compiled, earth, ins, sensors
+
+for _f in (earth.meridian_radius, earth.prime_vertical_radius,
+           sensors.gyro_drift, sensors.accelerometer_output,
+           ins.torquing_command, ins.specific_force_platform, ins.navigation_rates,
+           ins.ins_derivative, ins.rk4_step):
+    compiled.jitable(_f)
+
+SiteTuple = namedtuple("SiteTuple", [f.name for f in fields(ins.Site)])
+""":class:`~.ins.Site` as compiled code reads it (same attribute names)."""
+ErrorsTuple = namedtuple("ErrorsTuple", sensors.SENSOR_ERROR_NAMES)
+""":class:`~.sensors.SensorErrors` as compiled code reads it (same attribute names)."""
+
+
+@compiled.jit
+def site_tuple(values):
+    """The :class:`SiteTuple` of ``values`` (7,) = :meth:`.ins.Site.as_array`."""
+    return SiteTuple(values[0], values[1], values[2], values[3], (values[4], values[5], values[6]))
+
+
+@compiled.jit
+def errors_tuple(values):
+    """The :class:`ErrorsTuple` of ``values`` (11,) = :meth:`.sensors.SensorErrors.as_array`."""
+    return ErrorsTuple(values[0], values[1], values[2], values[3], values[4], values[5],
+                       values[6], values[7], values[8], values[9], values[10])
+
+
+@compiled.jit
+def ins_rk4(x, h, n_sub, site_values, error_values, out):
+    """``n_sub`` steps of :func:`.ins.rk4_step` of size h / n_sub (docs/design.md §3).
+
+    Parameters
+    ----------
+    x : (8,) float64 INS state at t.
+    h : communication step [s] (float).
+    n_sub : number of RK4 sub-steps (int ≥ 1).
+    site_values : (7,) float64, :meth:`.ins.Site.as_array`.
+    error_values : (11,) float64, :meth:`.sensors.SensorErrors.as_array`.
+    out : (8,) float64, written with the state at t + h (may be ``x`` itself).
+
+    Returns
+    -------
+    ``out``.
+    """
+    site = site_tuple(site_values)
+    errors = errors_tuple(error_values)
+    y = x
+    for _ in range(n_sub):
+        y = ins.rk4_step(y, h / n_sub, site, errors)
+    out[:] = y
+    return out
+
+
+def warm() -> dict[str, int]:
+    """Compile (or load from the cache) every kernel for the types the models pass.
+
+    Returns
+    -------
+    kernel name → number of compiled signatures loaded from the cache
+    (numba's dispatcher ``stats.cache_hits``; 0 when it was compiled now or
+    numba is unavailable).
+    """
+    site = ins.Site.at(0.6, 2.2, 0.0)
+    x = ins.initial_state(site, 0.0, -450.0)
+    ins_rk4(x, 1.0, 1, site.as_array(), sensors.SensorErrors().as_array(), np.empty(8))
+    if not compiled.AVAILABLE:
+        return {"ins_rk4": 0}
+    return {"ins_rk4": sum(ins_rk4.stats.cache_hits.values())}
