@@ -145,21 +145,27 @@ def jitable(func):
     return func
 
 
-def fallback_notice() -> str | None:
-    """The message that the numpy reference runs instead of the kernels; None when they are available."""
+_warned = False
+
+
+def fallback_notice(logged: bool = False) -> str | None:
+    """The message that the numpy reference runs instead of the kernels; None when they are available.
+
+    ``logged=True``: the caller writes it to a log of its own (an FMU
+    instance, to its FMI log), so :func:`warn_fallback` stays silent in
+    this process.
+    """
+    global _warned
     if AVAILABLE:
         return None
+    _warned = _warned or logged
     return (f"compiled kernels unavailable ({UNAVAILABLE_REASON}): running the numpy reference "
             f"(same equations, results within 1e-12 relative, several times slower)")
-
-
-_warned = False
 
 
 def warn_fallback() -> None:
     """``warnings.warn`` the :func:`fallback_notice`, the first time only in this process."""
     global _warned
-    notice = fallback_notice()
-    if notice and not _warned:
+    if not AVAILABLE and not _warned:
         _warned = True
-        warnings.warn(notice, FallbackWarning, stacklevel=3)
+        warnings.warn(fallback_notice(), FallbackWarning, stacklevel=3)

@@ -7,8 +7,11 @@ parameters, inputs and outputs.
 """
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import Any, ClassVar, Literal, Mapping
+
+import numpy as np
 
 Causality = Literal["parameter", "input", "output"]
 
@@ -66,6 +69,13 @@ class Model:
     start time; each :meth:`do_step` consumes the inputs set by
     :meth:`set_inputs` (values at t) and advances to t + h, after which
     :meth:`outputs` gives the values at t + h.
+
+    Two interfaces give the same values: by name (:meth:`set_inputs`,
+    :meth:`outputs`) and by position (:meth:`set_input_array`,
+    :meth:`output_array`, in :meth:`input_names` / :meth:`output_names`
+    order), which the FMU slave uses every step. The array defaults here
+    go through the named ones; a model whose step writes into arrays
+    overrides them to skip the dictionaries.
     """
 
     name: ClassVar[str]
@@ -93,6 +103,29 @@ class Model:
             values[key] = value
         return values
 
+    @classmethod
+    def input_names(cls) -> tuple[str, ...]:
+        """The input names in declaration order: the order of :meth:`set_input_array`."""
+        return _names_of(cls, "input")
+
+    @classmethod
+    def output_names(cls) -> tuple[str, ...]:
+        """The output names in declaration order: the order of :meth:`output_array`."""
+        return _names_of(cls, "output")
+
+    def set_input_array(self, values: np.ndarray) -> None:
+        """Set every input, ``values`` (n_inputs,) in :meth:`input_names` order (values at t)."""
+        self.set_inputs(dict(zip(self.input_names(), np.asarray(values, dtype=float).tolist())))
+
+    def output_array(self) -> np.ndarray:
+        """Every output, shape (n_outputs,) in :meth:`output_names` order.
+
+        The caller only reads it before the next :meth:`do_step`: an
+        override may return a buffer of its own that the next step overwrites.
+        """
+        values = self.outputs()
+        return np.array([values[name] for name in self.output_names()], dtype=float)
+
     def set_inputs(self, inputs: Mapping[str, float]) -> None:
         """Set input values (at the current communication point)."""
         for key, value in inputs.items():
@@ -110,3 +143,8 @@ class Model:
 
     def set_state(self, state: dict) -> None:  # pragma: no cover - abstract
         raise NotImplementedError
+
+
+@functools.lru_cache(maxsize=None)
+def _names_of(model_class: type, causality: Causality) -> tuple[str, ...]:
+    return tuple(v.name for v in model_class.of_causality(causality))

@@ -5,7 +5,10 @@ An FMU's ``resources/`` holds the slave script, the package ``ginscal_fmu``
 ``ginscal_fmu/slave.py`` and a generated ``__init__`` with the version), the
 copy of pythonfmu the builder adds, and ``ginscal_build.json``, the record of
 the sources' content hash that :func:`is_stale` compares. Building needs no
-network. Command line: ``ginscal build-fmus [-o DIR] [NAMES...]`` (:func:`main`).
+network. After a build, :func:`warm_kernels` compiles the numba kernels into
+the content-keyed cache (``ginscal.components.compiled``), for the direct
+backend and for the FMUs' bundled copy, so that no run compiles. Command
+line: ``ginscal build-fmus [-o DIR] [NAMES...]`` (:func:`main`).
 """
 from __future__ import annotations
 
@@ -14,6 +17,7 @@ import hashlib
 import json
 import os
 import shutil
+import subprocess
 import sys
 import tempfile
 import time
@@ -178,14 +182,46 @@ def build_fmu(name: str, dest: Path | None = None) -> Path:
     return target
 
 
+_WARM_BUNDLE = ("import json, sys; sys.modules['ginscal'] = None; sys.path.insert(0, sys.argv[1]); "
+                f"from {PACKAGE}.components import kernels; print(json.dumps(kernels.warm()))")
+
+
+def warm_kernels(fmu: Path) -> dict[str, dict[str, int]]:
+    """Compile the numba kernels into the cache, or check that they are there.
+
+    Twice: for ``ginscal.components`` (the direct backend) in this process,
+    and for the copy bundled in ``fmu`` (``ginscal_fmu.components``, cached
+    apart: see ``ginscal.components.compiled.cache_dir``) in a child process
+    with that copy alone on its path, as an FMU host runs it.
+
+    Returns
+    -------
+    {"direct": ..., "fmu": ...}, each kernel name → signatures found in the
+    cache (0: compiled now, or numba unavailable).
+    """
+    from ..components import kernels
+
+    direct = kernels.warm()
+    with tempfile.TemporaryDirectory(prefix="ginscal_warm_") as tmp, zipfile.ZipFile(fmu) as z:
+        z.extractall(tmp, [m for m in z.namelist() if m.startswith(f"resources/{PACKAGE}/")])
+        done = subprocess.run([sys.executable, "-c", _WARM_BUNDLE, str(Path(tmp) / "resources")],
+                              capture_output=True, text=True, timeout=600)
+    if done.returncode != 0:
+        raise RuntimeError(f"compiling the kernels of {fmu.name} failed:\n{done.stderr[-3000:]}")
+    return {"direct": direct, "fmu": json.loads(done.stdout.splitlines()[-1])}
+
+
 def build_fmus(dest: Path | None = None, names=None) -> dict[str, Path]:
-    """Build the FMUs ``names`` (default: all available, see :func:`select_models`).
+    """Build the FMUs ``names`` (default: all available, see :func:`select_models`), then :func:`warm_kernels`.
 
     Returns
     -------
     model identifier → path of the built ``.fmu``.
     """
-    return {name: build_fmu(name, dest) for name in select_models(names)}
+    built = {name: build_fmu(name, dest) for name in select_models(names)}
+    if built:
+        warm_kernels(next(iter(built.values())))
+    return built
 
 
 def fmu_path(name: str, build_dir: Path | None = None) -> Path:
@@ -217,8 +253,12 @@ def is_stale(name: str, build_dir: Path | None = None) -> bool:
 def ensure_built(names=None, build_dir: Path | None = None) -> dict[str, Path]:
     """Build the FMUs ``names`` that are stale (see :func:`select_models`) → every path."""
     selected = select_models(names)
-    return {name: build_fmu(name, build_dir) if is_stale(name, build_dir) else fmu_path(name, build_dir)
-            for name in selected}
+    stale = [name for name in selected if is_stale(name, build_dir)]
+    paths = {name: build_fmu(name, build_dir) if name in stale else fmu_path(name, build_dir)
+             for name in selected}
+    if stale:
+        warm_kernels(paths[stale[0]])
+    return paths
 
 
 def main(argv=None) -> int:
@@ -244,7 +284,17 @@ def main(argv=None) -> int:
         start = time.perf_counter()
         path = build_fmu(name, args.output)
         print(f"built {path} ({path.stat().st_size / 1024:.0f} KiB, {time.perf_counter() - start:.2f} s)")
+    if selected:
+        start = time.perf_counter()
+        warm_kernels(path)
+        print(f"compiled kernels cached in {_kernel_cache()} ({time.perf_counter() - start:.2f} s)")
     return 0
+
+
+def _kernel_cache() -> str:
+    from ..components import compiled
+
+    return str(compiled.cache_root()) if compiled.AVAILABLE else f"no cache: {compiled.UNAVAILABLE_REASON}"
 
 
 if __name__ == "__main__":  # pragma: no cover

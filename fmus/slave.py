@@ -25,12 +25,15 @@ outputs at their t + h values.
 from __future__ import annotations
 
 import copy
+import functools
 import importlib
 import json
 import sys
 from pathlib import Path
 from typing import Any, Callable, ClassVar
 from xml.etree.ElementTree import Element, SubElement
+
+import numpy as np
 
 from pythonfmu import DefaultExperiment, Fmi2Causality, Fmi2Initial, Fmi2Slave, Fmi2Variability, Integer, Real
 from pythonfmu.enums import Fmi2Status
@@ -44,6 +47,8 @@ BUILD_INFO = "ginscal_build.json"
 """Name of the build record in an FMU's ``resources/`` (written by the build)."""
 
 _KEPT_NAMESPACES: list[dict] = []
+_FALLBACK_LOGGED: set[tuple[str, str]] = set()
+"""(model identifier, instance name) of the instances that logged the fallback notice in this process."""
 
 
 def keep_alive(namespace: dict) -> None:
@@ -59,7 +64,7 @@ def keep_alive(namespace: dict) -> None:
     _KEPT_NAMESPACES.append(namespace)
 
 
-def scalar_variable(v) -> Real | Integer:
+def scalar_variable(v, getter=None, setter=None) -> Real | Integer:
     """The pythonfmu declaration of a component :class:`Variable` ``v``.
 
     Parameters are ``fixed`` (the model is built from them when
@@ -78,7 +83,7 @@ def scalar_variable(v) -> Real | Integer:
     else:
         raise ValueError(f"variable {v.name!r}: unknown causality {v.causality!r}")
     return kind(v.name, causality=causality, variability=variability, initial=initial,
-                description=v.description)
+                description=v.description, getter=getter, setter=setter)
 
 
 def xml_double(value: float) -> str:
@@ -110,13 +115,28 @@ def unit_definitions(units, names) -> Element:
     return root
 
 
+def contiguous(refs: tuple[int, ...]) -> slice | None:
+    """``slice(refs[0], refs[-1] + 1)`` if ``refs`` are consecutive and ascending, else None."""
+    if refs and list(refs) == list(range(refs[0], refs[0] + len(refs))):
+        return slice(refs[0], refs[0] + len(refs))
+    return None
+
+
 class ModelSlave(Fmi2Slave):
     """An FMI 2.0 co-simulation slave running one instance of ``model_class``.
 
     Subclasses set only :attr:`model_class`; the subclass name is the model
     identifier and must equal ``model_class.name``. Every
-    ``model_class.variables`` entry becomes an attribute and an FMU variable
-    (value references in declaration order).
+    ``model_class.variables`` entry becomes an FMU variable (value
+    references in declaration order).
+
+    Values live in two lists indexed by value reference (``None`` where the
+    variable is of the other type): ``fmi2GetReal``/``fmi2SetReal`` and the
+    Integer pair read and write them directly (:meth:`get_real`,
+    :meth:`set_real`, ...) instead of pythonfmu's per-variable getter and
+    setter calls, and a step moves the inputs and outputs between them and
+    the model as arrays (:meth:`Model.set_input_array`,
+    :meth:`Model.output_array`): no dictionary per step.
     """
 
     model_class: ClassVar[type]
@@ -131,14 +151,22 @@ class ModelSlave(Fmi2Slave):
         self.author = AUTHOR
         self.version = __version__
         self.default_experiment = DEFAULT_EXPERIMENT
-        for v in m.variables:
-            if hasattr(self, v.name):
-                raise TypeError(f"{m.name}: variable {v.name!r} clashes with an attribute of the FMU slave")
-            setattr(self, v.name, float(v.start) if v.type == "Real" else int(v.start))
-            self.register_variable(scalar_variable(v))
-        self._parameter_names = tuple(v.name for v in m.of_causality("parameter"))
-        self._input_names = tuple(v.name for v in m.of_causality("input"))
-        self._output_names = tuple(v.name for v in m.of_causality("output"))
+        self._reals: list = [float(v.start) if v.type == "Real" else None for v in m.variables]
+        self._integers: list = [int(v.start) if v.type == "Integer" else None for v in m.variables]
+        for vr, v in enumerate(m.variables):
+            store = self._reals if v.type == "Real" else self._integers
+            self.register_variable(scalar_variable(v, getter=functools.partial(store.__getitem__, vr),
+                                                   setter=functools.partial(store.__setitem__, vr)))
+        self._real_refs = frozenset(vr for vr, v in enumerate(m.variables) if v.type == "Real")
+        self._integer_refs = frozenset(vr for vr, v in enumerate(m.variables) if v.type == "Integer")
+        refs = {v.name: vr for vr, v in enumerate(m.variables)}
+        self._parameter_refs = tuple((v.name, refs[v.name], v.type) for v in m.of_causality("parameter"))
+        self._input_refs = tuple(refs[n] for n in m.input_names())
+        self._output_refs = tuple(refs[n] for n in m.output_names())
+        self._input_slice, self._output_slice = contiguous(self._input_refs), contiguous(self._output_refs)
+        if any(v.type != "Real" for v in (*m.of_causality("input"), *m.of_causality("output"))):
+            raise TypeError(f"{m.name}: inputs and outputs must be Real")
+        self._log_fallback()
         self._guarded("instantiation", self._check_bundle)
         self._guarded("instantiation", self._build)
 
@@ -151,6 +179,42 @@ class ModelSlave(Fmi2Slave):
     def do_step(self, current_time: float, step_size: float) -> bool:
         """Advance from ``current_time`` to ``current_time + step_size`` [s]."""
         return self._guarded("doStep", self._step, current_time, step_size)
+
+    def get_real(self, vrs) -> list[float]:
+        """fmi2GetReal: the Real values of the value references ``vrs``, in order."""
+        reals = self._reals
+        values = [reals[vr] for vr in vrs]
+        if None in values:
+            raise TypeError(f"{self.model_class.name}: fmi2GetReal of a non-Real variable "
+                            f"(value references {[vr for vr in vrs if vr not in self._real_refs]})")
+        return values
+
+    def set_real(self, vrs, values) -> None:
+        """fmi2SetReal: set the Real variables ``vrs`` to ``values``."""
+        if not self._real_refs.issuperset(vrs):
+            raise TypeError(f"{self.model_class.name}: fmi2SetReal of a non-Real variable "
+                            f"(value references {[vr for vr in vrs if vr not in self._real_refs]})")
+        reals = self._reals
+        for vr, value in zip(vrs, values):
+            reals[vr] = value
+
+    def get_integer(self, vrs) -> list[int]:
+        """fmi2GetInteger: the Integer values of the value references ``vrs``, in order."""
+        integers = self._integers
+        values = [integers[vr] for vr in vrs]
+        if None in values:
+            raise TypeError(f"{self.model_class.name}: fmi2GetInteger of a non-Integer variable "
+                            f"(value references {[vr for vr in vrs if vr not in self._integer_refs]})")
+        return values
+
+    def set_integer(self, vrs, values) -> None:
+        """fmi2SetInteger: set the Integer variables ``vrs`` to ``values``."""
+        if not self._integer_refs.issuperset(vrs):
+            raise TypeError(f"{self.model_class.name}: fmi2SetInteger of a non-Integer variable "
+                            f"(value references {[vr for vr in vrs if vr not in self._integer_refs]})")
+        integers = self._integers
+        for vr, value in zip(vrs, values):
+            integers[vr] = int(value)
 
     def _get_fmu_state(self) -> dict[str, Any]:
         """Every registered variable (parameters included) and the model's internal state.
@@ -198,7 +262,7 @@ class ModelSlave(Fmi2Slave):
             if v.display_unit not in (None, v.unit):
                 real.set("displayUnit", v.display_unit)
             if real.get("start") is not None:  # pythonfmu writes 16 digits; a double needs up to 17
-                real.set("start", xml_double(getattr(self, v.name)))
+                real.set("start", xml_double(self._reals[int(sv.get("valueReference"))]))
         names = sorted({v.unit for v in declared.values() if v.type == "Real"})
         position = list(root).index(root.find("CoSimulation")) + 1  # FMI 2.0 element order
         root.insert(position, unit_definitions(self._units_module(), names))
@@ -207,7 +271,8 @@ class ModelSlave(Fmi2Slave):
     # --- internals -------------------------------------------------------
 
     def _parameters(self) -> dict[str, Any]:
-        return {name: getattr(self, name) for name in self._parameter_names}
+        return {name: (self._reals if kind == "Real" else self._integers)[vr]
+                for name, vr, kind in self._parameter_refs}
 
     def _build(self) -> None:
         try:
@@ -217,16 +282,39 @@ class ModelSlave(Fmi2Slave):
         self._copy_outputs()
 
     def _step(self, t: float, h: float) -> bool:
-        if self._input_names:
-            self._model.set_inputs({name: getattr(self, name) for name in self._input_names})
+        if self._input_refs:
+            reals = self._reals
+            inputs = (reals[self._input_slice] if self._input_slice is not None
+                      else [reals[vr] for vr in self._input_refs])
+            self._model.set_input_array(np.array(inputs))
         self._model.do_step(t, h)
         self._copy_outputs()
         return True
 
     def _copy_outputs(self) -> None:
-        outputs = self._model.outputs()
-        for name in self._output_names:
-            setattr(self, name, outputs[name])
+        values = self._model.output_array().tolist()
+        if self._output_slice is not None:
+            self._reals[self._output_slice] = values
+        else:
+            for vr, value in zip(self._output_refs, values):
+                self._reals[vr] = value
+
+    def _log_fallback(self) -> None:
+        """Say once in this instance's FMI log when the compiled kernels are unavailable.
+
+        Once per instance name and process (fmi2Reset makes a new slave
+        object, which does not repeat it). Status OK: an information, not a
+        warning, since the results are the same within the kernels'
+        tolerance and a host turns warnings into events of the run.
+        """
+        key = (self.model_class.name, self.instance_name)
+        if key in _FALLBACK_LOGGED:
+            return
+        package = self.model_class.__module__.rpartition(".")[0]
+        notice = importlib.import_module(".compiled", package).fallback_notice(logged=True)
+        if notice:
+            self.log(f"{self.model_class.name}: {notice}", Fmi2Status.ok)
+        _FALLBACK_LOGGED.add(key)
 
     def _units_module(self):
         """The ``units`` module of the components package ``model_class`` comes from."""

@@ -148,3 +148,51 @@ def test_a_fresh_process_unpacked_elsewhere_loads_the_compiled_kernels_from_the_
     assert second["hits"] and all(n >= 1 for n in second["hits"].values()), second
     assert second["before"] and second["after"] == second["before"]  # read, nothing written
     assert math.isfinite(second["first_call_s"])
+
+
+NO_NUMBA_FMU = r'''
+import json, sys
+sys.modules["ginscal"] = None  # the FMU runs its bundled copy only
+from fmpy import read_model_description
+from fmpy.fmi2 import FMU2Slave
+folder = sys.argv[1]
+md = read_model_description(folder)
+outputs = [v.valueReference for v in md.modelVariables if v.causality == "output"]
+rows = []
+for name in ("first", "second"):
+    fmu = FMU2Slave(guid=md.guid, unzipDirectory=folder, modelIdentifier=md.coSimulation.modelIdentifier,
+                    instanceName=name)
+    fmu.instantiate(loggingOn=True)
+    fmu.setupExperiment(startTime=0.0)
+    fmu.enterInitializationMode()
+    fmu.exitInitializationMode()
+    for k in range(50):
+        fmu.doStep(k * 1.0, 1.0)
+    rows.append(fmu.getReal(outputs))
+    fmu.reset()  # runs the slave's __init__ again: no second notice
+    fmu.terminate()
+    fmu.freeInstance()
+print(json.dumps({"outputs": rows, "numba_loaded": "numba" in sys.modules}))
+'''
+
+
+def test_an_fmu_without_numba_runs_the_reference_and_logs_it_once_per_instance(built_fmus, tmp_path, monkeypatch):
+    from fmpy import extract
+
+    from ginscal.components import MODELS
+
+    folder = extract(str(built_fmus["GinsPlatform"]), str(tmp_path / "fmu"))
+    monkeypatch.setenv(compiled.DISABLE_VARIABLE, "1")
+    done = subprocess.run([sys.executable, "-c", NO_NUMBA_FMU, folder], capture_output=True, text=True,
+                          timeout=120)
+    assert done.returncode == 0, done.stderr
+    *log, last = done.stdout.strip().splitlines()
+    child = json.loads(last)
+    notices = [line for line in log if "compiled kernels unavailable" in line]
+    assert len(notices) == 2 and all(line.startswith("[OK] GinsPlatform: ") for line in notices), log
+    assert "FallbackWarning" not in done.stderr and not child["numba_loaded"]
+    model = MODELS["GinsPlatform"]()
+    for k in range(50):
+        model.do_step(k * 1.0, 1.0)
+    for row in child["outputs"]:
+        np.testing.assert_allclose(row, model.output_array(), rtol=1e-12, atol=0.0)
