@@ -168,13 +168,20 @@ def step(x: np.ndarray, h: float, n_sub: int, site_values: np.ndarray, error_val
 def stepper():
     """The INS step function ``f(x, h, n_sub, site_values, error_values, out) -> out`` of :func:`step`.
 
-    The compiled kernel when numba is available, else :func:`reference_step`.
+    The compiled kernel when numba is available, else :func:`reference_step`
+    (decided at the first call in a process).
     """
-    from . import compiled
-    if compiled.AVAILABLE:
-        from .kernels import ins_rk4  # imported here: the kernel is compiled from this module
-        return ins_rk4
-    return reference_step
+    if not _STEPPER:
+        from . import compiled
+        if compiled.AVAILABLE:
+            from .kernels import ins_rk4  # imported here: the kernel is compiled from this module
+            _STEPPER.append(ins_rk4)
+        else:
+            _STEPPER.append(reference_step)
+    return _STEPPER[0]
+
+
+_STEPPER: list = []
 
 
 def reference_step(x: np.ndarray, h: float, n_sub: int, site_values: np.ndarray,
