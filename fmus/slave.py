@@ -182,39 +182,35 @@ class ModelSlave(Fmi2Slave):
 
     def get_real(self, vrs) -> list[float]:
         """fmi2GetReal: the Real values of the value references ``vrs``, in order."""
-        reals = self._reals
-        values = [reals[vr] for vr in vrs]
-        if None in values:
-            raise TypeError(f"{self.model_class.name}: fmi2GetReal of a non-Real variable "
-                            f"(value references {[vr for vr in vrs if vr not in self._real_refs]})")
-        return values
+        return self._get(self._reals, vrs, "Real")
 
     def set_real(self, vrs, values) -> None:
         """fmi2SetReal: set the Real variables ``vrs`` to ``values``."""
-        if not self._real_refs.issuperset(vrs):
-            raise TypeError(f"{self.model_class.name}: fmi2SetReal of a non-Real variable "
-                            f"(value references {[vr for vr in vrs if vr not in self._real_refs]})")
-        reals = self._reals
-        for vr, value in zip(vrs, values):
-            reals[vr] = value
+        self._set(self._reals, self._real_refs, vrs, values, "Real")
 
     def get_integer(self, vrs) -> list[int]:
         """fmi2GetInteger: the Integer values of the value references ``vrs``, in order."""
-        integers = self._integers
-        values = [integers[vr] for vr in vrs]
-        if None in values:
-            raise TypeError(f"{self.model_class.name}: fmi2GetInteger of a non-Integer variable "
-                            f"(value references {[vr for vr in vrs if vr not in self._integer_refs]})")
-        return values
+        return self._get(self._integers, vrs, "Integer")
 
     def set_integer(self, vrs, values) -> None:
         """fmi2SetInteger: set the Integer variables ``vrs`` to ``values``."""
-        if not self._integer_refs.issuperset(vrs):
-            raise TypeError(f"{self.model_class.name}: fmi2SetInteger of a non-Integer variable "
-                            f"(value references {[vr for vr in vrs if vr not in self._integer_refs]})")
-        integers = self._integers
+        self._set(self._integers, self._integer_refs, vrs, map(int, values), "Integer")
+
+    def _get(self, store: list, vrs, kind: str) -> list:
+        values = [store[vr] for vr in vrs]
+        if None in values:  # a variable of the other type
+            raise TypeError(self._type_error("fmi2Get", kind, store, vrs))
+        return values
+
+    def _set(self, store: list, refs: frozenset, vrs, values, kind: str) -> None:
+        if not refs.issuperset(vrs):
+            raise TypeError(self._type_error("fmi2Set", kind, store, vrs))
         for vr, value in zip(vrs, values):
-            integers[vr] = int(value)
+            store[vr] = value
+
+    def _type_error(self, call: str, kind: str, store: list, vrs) -> str:
+        wrong = [vr for vr in vrs if vr >= len(store) or store[vr] is None]
+        return f"{self.model_class.name}: {call}{kind} of variables that are not {kind} (value references {wrong})"
 
     def _get_fmu_state(self) -> dict[str, Any]:
         """Every registered variable (parameters included) and the model's internal state.
