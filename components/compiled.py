@@ -86,10 +86,11 @@ def cache_dir(package: str) -> Path:
     return cache_root() / f"{package}-numba{version}-{source_digest()[:16]}"
 
 
-if AVAILABLE:
-    from numba.core import caching as _caching
+def _content_locator():
+    """numba's cache locator class for this package's functions, keyed by source content."""
+    from numba.core import caching
 
-    class ContentCacheLocator(_caching._CacheLocator):
+    class ContentCacheLocator(caching._CacheLocator):
         """numba cache locator for the functions of this package, keyed by source content."""
 
         def __init__(self, py_func, py_file):
@@ -117,8 +118,20 @@ if AVAILABLE:
                 return None
             return self
 
-    _impl = getattr(_caching, "CacheImpl", None) or getattr(_caching, "_CacheImpl")
-    _impl._locator_classes.insert(0, ContentCacheLocator)
+    return ContentCacheLocator
+
+
+CACHE_PROBLEM = None
+"""Why compiled code is not cached by content (numba's own locators apply then), or None."""
+if AVAILABLE:
+    try:  # private numba API (numba.core.caching): checked against numba 0.68
+        from numba.core import caching as _caching
+        _impl = getattr(_caching, "CacheImpl", None) or getattr(_caching, "_CacheImpl")
+        _impl._locator_classes.insert(0, _content_locator())
+    except (ImportError, AttributeError) as e:
+        CACHE_PROBLEM = f"numba {numba.__version__} has no cache locator API as expected ({e})"
+        warnings.warn(f"compiled kernels are cached by folder, not by content: {CACHE_PROBLEM}",
+                      RuntimeWarning, stacklevel=2)
 
 
 def jit(func):
