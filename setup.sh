@@ -49,5 +49,7 @@ extras=""
 .venv/bin/python -m pip install -q -e ".${extras}"
 
 # --- FMUs ------------------------------------------------------------------------
+# builds the FMUs, then compiles the numba kernels into ~/.cache/ginscal/numba (or
+# $GINSCAL_NUMBA_CACHE), so that no run and no freshly unpacked FMU compiles
 .venv/bin/ginscal build-fmus
 echo "setup: done (.venv ready, FMUs in fmus/build/)"
