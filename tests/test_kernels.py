@@ -196,3 +196,17 @@ def test_an_fmu_without_numba_runs_the_reference_and_logs_it_once_per_instance(b
         model.do_step(k * 1.0, 1.0)
     for row in child["outputs"]:
         np.testing.assert_allclose(row, model.output_array(), rtol=1e-12, atol=0.0)
+
+
+def test_build_warms_the_cache_of_the_direct_backend_and_of_the_bundled_copy(built_fmus):
+    """After ``warm_kernels``, fresh processes of either package load every kernel from the cache."""
+    from ginscal.fmus import build
+
+    build.warm_kernels(built_fmus["GinsPlatform"])  # compiles whatever is missing
+    fmu = build.warm_kernels(built_fmus["GinsPlatform"])["fmu"]  # the bundled copy, in a child process
+    done = subprocess.run([sys.executable, "-c", "import json; from ginscal.components import kernels; "
+                           "print(json.dumps(kernels.warm()))"], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    direct = json.loads(done.stdout)
+    assert fmu.keys() == direct.keys() == {"ins_rk4"}
+    assert all(n >= 1 for n in (*fmu.values(), *direct.values())), (fmu, direct)
