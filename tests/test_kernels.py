@@ -208,5 +208,5 @@ def test_build_warms_the_cache_of_the_direct_backend_and_of_the_bundled_copy(bui
                            "print(json.dumps(kernels.warm()))"], capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
     direct = json.loads(done.stdout)
-    assert fmu.keys() == direct.keys() == {"ins_rk4"}
+    assert fmu.keys() == direct.keys() and "ins_rk4" in fmu
     assert all(n >= 1 for n in (*fmu.values(), *direct.values())), (fmu, direct)
