@@ -58,11 +58,11 @@ from .error_model import (N_SENSOR, NAV_NAMES_EULER, NAV_NAMES_QUATERNION, exact
                           nav_names, process_noise_density, reference_point, state_names,
                           system_matrix, vector_groups)
 from .ins import Site
-from .kalman import (FilterHealthError, check_covariance, check_finite, joseph_update, propagate_covariance,
+from .kalman import (FilterHealthError, check_covariance, check_finite, correlations, joseph_update, propagate_covariance,
                      series_terms, state_groups, symmetrize, transition_top, van_loan_process_noise)
 from .platform_models import (INJECTION_PARAMETERS, NOISE_PARAMETERS, PAPER_LATITUDE, PAPER_LONGITUDE,
                               PAPER_V0_EAST, SENSOR_PARAMETERS, SITE_PARAMETERS)
-from .sensors import SENSOR_ERROR_NAMES, TABLE1_SIGMA
+from .sensors import CORRELATION_NAMES, CORRELATION_PAIRS, SENSOR_ERROR_NAMES, TABLE1_SIGMA
 from .variables import Model, Variable, input_, output, parameter
 
 __all__ = ["CalibrationFilterModel", "FilterHealthError", "check_declared"]
@@ -156,6 +156,9 @@ def _variables() -> tuple:
     outputs += [output(f"innovation_{name}", unit, f"Innovation of the {meaning} difference at the last update",
                        "arcsec" if unit == "rad" else display) for name, unit, display, meaning in _MEASUREMENTS]
     outputs.append(output("nis", "1", "Normalized innovation squared of the last update (chi-square, 4 dof)"))
+    outputs += [output(name, "1", f"Filter correlation of the {SENSOR_ERROR_NAMES[i].replace('_', ' ')} and "
+                       f"{SENSOR_ERROR_NAMES[j].replace('_', ' ')} estimates")
+                for name, (i, j) in zip(CORRELATION_NAMES, CORRELATION_PAIRS)]
     return (*params, *inputs, *outputs)
 
 
@@ -238,7 +241,8 @@ class CalibrationFilterModel(Model):
         self._groups = state_groups(vector_groups(self.case))
         self._terms: dict[float, int] = {}
         self._keys = ([f"est_{n}" for n in self.state_names] + [f"sigma_{n}" for n in self.state_names]
-                      + [f"innovation_{m[0]}" for m in _MEASUREMENTS] + ["nis"])
+                      + [f"innovation_{m[0]}" for m in _MEASUREMENTS] + ["nis"] + list(CORRELATION_NAMES))
+        self._pairs = [(self.n_nav + i, self.n_nav + j) for i, j in CORRELATION_PAIRS]
         self._zeros = {v.name: 0.0 for v in self.of_causality("output")}
 
     # --- co-simulation ---------------------------------------------------
@@ -327,10 +331,10 @@ class CalibrationFilterModel(Model):
         return terms
 
     def outputs(self) -> dict[str, float]:
-        """Estimates and σ of every state (0 for states the case lacks), innovations, NIS."""
+        """Estimates and σ of every state (0 for states the case lacks), innovations, NIS, sensor-error correlations."""
         out = dict(self._zeros)
         out.update(zip(self._keys, self.x.tolist() + np.sqrt(self.P.diagonal()).tolist()
-                       + self.innovation.tolist() + [self.nis]))
+                       + self.innovation.tolist() + [self.nis] + correlations(self.P, self._pairs)))
         return out
 
     def get_state(self) -> dict:

@@ -276,3 +276,12 @@ def symmetrize(p: np.ndarray) -> None:
     """P ← ½ (P + Pᵀ) in place."""
     p += p.T
     p *= 0.5
+
+
+def correlations(p: np.ndarray, pairs) -> list[float]:
+    """Correlation coefficients P_ij / √(P_ii P_jj) of the index ``pairs`` of a covariance P (n, n).
+
+    A pair with a zero variance has correlation 0.
+    """
+    d = np.sqrt(np.diagonal(p))
+    return [float(p[i, j] / (d[i] * d[j])) if d[i] > 0.0 and d[j] > 0.0 else 0.0 for i, j in pairs]

@@ -47,6 +47,16 @@ class SensorErrors:
 SENSOR_ERROR_NAMES: tuple[str, ...] = tuple(f.name for f in fields(SensorErrors))
 """The 11 coefficient names, in state order."""
 
+CORRELATION_PAIRS: tuple[tuple[int, int], ...] = tuple(
+    (i, j) for i in range(len(SENSOR_ERROR_NAMES)) for j in range(i + 1, len(SENSOR_ERROR_NAMES)))
+"""Index pairs (i < j) of the 55 correlations between the 11 sensor errors, row by row."""
+
+CORRELATION_NAMES: tuple[str, ...] = tuple(
+    f"corr_{SENSOR_ERROR_NAMES[i]}__{SENSOR_ERROR_NAMES[j]}" for i, j in CORRELATION_PAIRS)
+"""Output names of those correlations, ``corr_<a>__<b>``: with ``sigma_<a>`` they give an estimator's
+full 11 × 11 covariance, which the 11-dimensional NEES needs (docs/design.md §6)."""
+
+
 TABLE1_SIGMA = SensorErrors(
     gyro_bias_x=0.01 * DEG_PER_HOUR,
     gyro_bias_y=0.01 * DEG_PER_HOUR,

@@ -327,3 +327,20 @@ def test_step_validation():
     with pytest.raises(ValueError, match="communication step must be >= 0 s"):
         f.do_step(0.0, -1.0)
     f.do_step(0.0, 30.0)
+
+
+@pytest.mark.parametrize("case", [1, 3])
+def test_sigma_and_correlation_outputs_give_the_sensor_covariance(case):
+    """σ_a, σ_b and corr_a__b rebuild the filter's 11 × 11 sensor-error covariance (for the full NEES)."""
+    from ginscal.components.sensors import CORRELATION_NAMES, CORRELATION_PAIRS
+
+    f = CalibrationFilterModel({"case": case})
+    history, _ = drive({"accel_bias_y": TABLE1_SIGMA.accel_bias_y, "seed": 3}, [f], 300)
+    out = history[0][-1]
+    sigma = np.array([out[f"sigma_{n}"] for n in SENSOR_ERROR_NAMES])
+    corr = np.eye(len(SENSOR_ERROR_NAMES))
+    for name, (i, j) in zip(CORRELATION_NAMES, CORRELATION_PAIRS):
+        corr[i, j] = corr[j, i] = out[name]
+    n = f.n_nav
+    np.testing.assert_allclose(sigma[:, None] * corr * sigma[None, :], f.P[n:, n:], rtol=1e-12, atol=0.0)
+    assert any(abs(out[name]) > 0.5 for name in CORRELATION_NAMES)  # the test learned correlated errors
