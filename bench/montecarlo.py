@@ -7,7 +7,7 @@
 
 Runs the batch of ``scenarios/paper_east_1500.yaml`` (GINS, true model and the
 three filter cases side by side; by default 100 runs × 5000 s at 1 s)
-through :func:`ginscal.orchestrator.montecarlo.run_batch` — exactly what
+through :func:`ginscal.orchestrator.montecarlo.batch.run_batch` — exactly what
 ``ginscal mc`` does: LocalCluster start-up, tasks, run files, summary — once
 per backend and worker count, in one invocation, and prints the wall times,
 the ratios FMU/direct and 1 worker/2 workers against the targets, and
@@ -47,7 +47,7 @@ def load_average() -> str:
 def batch(scenario, backend: str, workers: int, runs: int, out: Path) -> dict:
     """One whole batch into ``out``: wall times [s] of everything, of the run loop, and of the
     runs inside their workers (summed); the rest is start-up, scheduling, files and summary."""
-    from ginscal.orchestrator.montecarlo import BatchProgress, run_batch
+    from ginscal.orchestrator.montecarlo.batch import BatchProgress, run_batch
 
     started = time.perf_counter()
     with open(os.devnull, "w") as quiet:
@@ -77,7 +77,7 @@ class Timer:
 
 def breakdown(scenario, backend: str) -> tuple[dict, float, float]:
     """µs per step of each instance's phases for one run; also the run's wall and thread CPU time [s]."""
-    from ginscal.orchestrator.master import Master
+    from ginscal.orchestrator.cosim.master import Master
 
     with Master(scenario, backend) as master:
         master.run(0)  # warm-up: imports, first-call costs
@@ -135,7 +135,7 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
 
     from ginscal.fmus.build import ensure_built
-    from ginscal.orchestrator.scenario import load_scenario
+    from ginscal.orchestrator.scenario.resolve import load_scenario
 
     ensure_built()
     scenario = load_scenario(PAPER)

@@ -15,8 +15,8 @@
 
 Typical use::
 
-    from ginscal.orchestrator.scenario import load_scenario
-    from ginscal.orchestrator.master import run_scenario
+    from ginscal.orchestrator.scenario.resolve import load_scenario
+    from ginscal.orchestrator.cosim.master import run_scenario
 
     result = run_scenario(load_scenario("scenarios/paper_true_model.yaml"), backend="fmu",
                           out_dir="out/paper_true_model")

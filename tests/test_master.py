@@ -19,10 +19,10 @@ import yaml
 from ginscal.components import MODELS
 from ginscal.components.sensors import SENSOR_ERROR_NAMES
 from ginscal.components.variables import Model, input_, output, parameter
-from ginscal.orchestrator.master import Master, run_scenario
-from ginscal.orchestrator.quantities import from_si
-from ginscal.orchestrator.results import RESOLVED, SIGNALS, SUMMARY, estimates, read_signals
-from ginscal.orchestrator.scenario import load_scenario, scenario_from_dict
+from ginscal.orchestrator.cosim.master import Master, run_scenario
+from ginscal.orchestrator.scenario.quantities import from_si
+from ginscal.orchestrator.results.files import RESOLVED, SIGNALS, SUMMARY, estimates, read_signals
+from ginscal.orchestrator.scenario.resolve import load_scenario, scenario_from_dict
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIOS = ROOT / "scenarios"
@@ -197,8 +197,8 @@ def test_fmu_warning_reaches_the_sinks(probe_fmu):
 
 FAILURE_SCRIPT = '''
 import json, sys
-from ginscal.orchestrator.master import Master
-from ginscal.orchestrator.scenario import scenario_from_dict
+from ginscal.orchestrator.cosim.master import Master
+from ginscal.orchestrator.scenario.resolve import scenario_from_dict
 {setup}
 scenario = scenario_from_dict(json.loads(sys.argv[1]), base_dir=sys.argv[3])
 out = []

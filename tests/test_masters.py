@@ -29,10 +29,10 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from ginscal.orchestrator import ssp
+from ginscal.orchestrator.export import ssp
 from ginscal.orchestrator.cli import main as cli_main
-from ginscal.orchestrator.results import read_signals
-from ginscal.orchestrator.scenario import load_scenario
+from ginscal.orchestrator.results.files import read_signals
+from ginscal.orchestrator.scenario.resolve import load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 BARE_ENV = {"PATH": "/usr/bin:/bin"}

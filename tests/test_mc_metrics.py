@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from ginscal.orchestrator import mc_metrics
+from ginscal.orchestrator.montecarlo import metrics as mc_metrics
 
 
 def test_nees_interval_covers_a_consistent_filter_95_percent_of_the_time():

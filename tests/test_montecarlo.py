@@ -21,13 +21,13 @@ from scipy.stats import chi2
 
 from ginscal.components.units import DISPLAY_UNITS
 from ginscal.orchestrator import cli
-from ginscal.orchestrator.draws import draw_parameters
-from ginscal.orchestrator.mc_runs import (BatchError, decimation, remove_temporary_files, run_name, scan_runs,
+from ginscal.orchestrator.scenario.draws import draw_parameters
+from ginscal.orchestrator.montecarlo.runs import (BatchError, decimation, remove_temporary_files, run_name, scan_runs,
                                           write_atomically)
-from ginscal.orchestrator.mc_summary import SUMMARY_CSV, SUMMARY_MD
-from ginscal.orchestrator.mc_worker import DIAGNOSTIC_KILL
-from ginscal.orchestrator.montecarlo import run_batch
-from ginscal.orchestrator.scenario import load_scenario
+from ginscal.orchestrator.montecarlo.summary import SUMMARY_CSV, SUMMARY_MD
+from ginscal.orchestrator.montecarlo.worker import DIAGNOSTIC_KILL
+from ginscal.orchestrator.montecarlo.batch import run_batch
+from ginscal.orchestrator.scenario.resolve import load_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 PAPER = ROOT / "scenarios" / "paper_east_1500.yaml"

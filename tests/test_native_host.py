@@ -25,7 +25,7 @@ from ginscal.components import MODELS
 from ginscal.components.sensors import SENSOR_ERROR_NAMES, TABLE1_SIGMA
 from ginscal.components.units import FOOT
 from ginscal.fmus import native
-from ginscal.orchestrator import hostenv
+from ginscal.orchestrator.export import hostenv
 
 pytestmark = pytest.mark.skipif(sys.platform != "linux", reason="the loader is built for linux64")
 

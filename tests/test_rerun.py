@@ -29,11 +29,11 @@ from rerun.chunk import RrdReader
 from ginscal.components import MODELS
 from ginscal.components.sensors import SENSOR_ERROR_NAMES, TABLE1_SIGMA
 from ginscal.components.transform import tilt_angle
-from ginscal.orchestrator import rerun_views as views
-from ginscal.orchestrator.rerun_mc import McRecorder
-from ginscal.orchestrator.rerun_sink import (RerunOptionError, RerunOptions, RerunSink,
+from ginscal.orchestrator.viz import views as views
+from ginscal.orchestrator.viz.mc import McRecorder
+from ginscal.orchestrator.viz.sink import (RerunOptionError, RerunOptions, RerunSink,
                                              add_rerun_arguments, sinks_from_args)
-from ginscal.orchestrator.sinks import RunInfo
+from ginscal.orchestrator.cosim.sinks import RunInfo
 
 HAS_FILTER = "CalibrationFilter" in MODELS
 RERUN_CLI = str(Path(sys.executable).with_name("rerun"))
@@ -280,7 +280,7 @@ def test_exaggerate_tilt_scales_tilt_and_keeps_twist():
 
 
 def test_long_tracks_are_thinned_keeping_both_ends():
-    from ginscal.orchestrator.rerun_sink import MAX_TRACK_POINTS, _thin
+    from ginscal.orchestrator.viz.sink import MAX_TRACK_POINTS, _thin
     track = np.column_stack([np.arange(86401.0), -np.arange(86401.0)])  # one day at 1 s
     thin = _thin(track)
     assert len(thin) <= MAX_TRACK_POINTS + 1
@@ -517,7 +517,7 @@ def test_screenshot_of_the_default_blueprint(tmp_path):
 def test_sent_columns_do_not_hold_numpy_memory_and_carry_the_same_data(tmp_path):
     """send_columns copies into Arrow's pool: the numpy source can change after the call (so
     Rerun's writer thread never releases Python memory), and the file holds the values sent."""
-    from ginscal.orchestrator.rerun_sink import _PoolCopy, scalar_column, send_columns, time_column
+    from ginscal.orchestrator.viz.sink import _PoolCopy, scalar_column, send_columns, time_column
     values = np.random.default_rng(3).normal(size=(50, 3))
     column = scalar_column(values)
     copied = _PoolCopy(column).as_arrow_array()

@@ -33,9 +33,9 @@ from hypothesis import strategies as st
 
 from ginscal.components import MODELS
 from ginscal.components.units import DISPLAY_UNITS
-from ginscal.orchestrator.master import run_scenario
-from ginscal.orchestrator.quantities import format_quantity, parse_quantity
-from ginscal.orchestrator.scenario import ScenarioError, field_path, load_scenario, scenario_from_dict
+from ginscal.orchestrator.cosim.master import run_scenario
+from ginscal.orchestrator.scenario.quantities import format_quantity, parse_quantity
+from ginscal.orchestrator.scenario.resolve import ScenarioError, field_path, load_scenario, scenario_from_dict
 
 pytestmark = pytest.mark.skipif("CalibrationFilter" not in MODELS, reason="components/filters.py missing")
 

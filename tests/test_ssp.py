@@ -9,9 +9,9 @@ from fmpy.ssp.ssd import read_ssd as fmpy_read_ssd
 from lxml import etree
 
 from ginscal.fmus import native
-from ginscal.orchestrator import ssp
+from ginscal.orchestrator.export import ssp
 from ginscal.orchestrator.cli import main as cli_main
-from ginscal.orchestrator.scenario import load_scenario
+from ginscal.orchestrator.scenario.resolve import load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / "scenarios" / "paper_east_1500.yaml"

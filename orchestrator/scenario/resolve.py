@@ -43,12 +43,12 @@ from typing import Any, Iterable, Mapping
 import pydantic
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-from ..components import MODELS
-from ..components.variables import Variable
-from .interfaces import ModelInterface, builtin_interface, fmu_interface, project_fmu_dir
-from .draws import RandomSpec, draw_parameters
-from .quantities import QuantityError, parse_quantity, same_dimension, shown
-from .yaml_data import MAX_FILE_BYTES, YamlDataError, field_path, read_yaml_file  # noqa: F401 (re-exported)
+from ...components import MODELS
+from ...components.variables import Variable
+from ..scenario.interfaces import ModelInterface, builtin_interface, fmu_interface, project_fmu_dir
+from ..scenario.draws import RandomSpec, draw_parameters
+from ..scenario.quantities import QuantityError, parse_quantity, same_dimension, shown
+from ..scenario.yaml_data import MAX_FILE_BYTES, YamlDataError, field_path, read_yaml_file  # noqa: F401 (re-exported)
 
 INSTANCE_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
 CONNECTION = re.compile(r"\s*([A-Za-z_]\w*)\.(\S+)\s*->\s*([A-Za-z_]\w*)\.(\S+)\s*")

@@ -32,8 +32,8 @@ from functools import cached_property
 from pathlib import Path
 from typing import Mapping
 
-from ..components import MODELS
-from ..components.variables import Variable
+from ...components import MODELS
+from ...components.variables import Variable
 
 
 class FmuNotAvailable(RuntimeError):
@@ -101,7 +101,7 @@ class ModelInterface:
 
 def _show_bound(bound: float, variable: Variable) -> str:
     """A bound [SI] as the user reads it: in the display unit when the unit table knows it."""
-    from .quantities import DISPLAY_UNITS, format_quantity
+    from ..scenario.quantities import DISPLAY_UNITS, format_quantity
 
     if variable.type == "Integer":
         return str(int(bound))
@@ -198,7 +198,7 @@ def fmu_interface(path: str | os.PathLike) -> ModelInterface:
 
 def project_fmu_dir() -> Path:
     """The project's FMU folder (where ``ginscal build-fmus`` writes), resolved."""
-    from ..fmus.build import DEFAULT_BUILD_DIR
+    from ...fmus.build import DEFAULT_BUILD_DIR
 
     return Path(DEFAULT_BUILD_DIR).resolve()
 
@@ -213,7 +213,7 @@ def builtin_fmu(identifier: str) -> ModelInterface:
         ones (:func:`ginscal.fmus.build.is_stale`), or declares other
         variables than the model: run ``ginscal build-fmus``.
     """
-    from ..fmus.build import DEFAULT_BUILD_DIR, is_stale
+    from ...fmus.build import DEFAULT_BUILD_DIR, is_stale
 
     path = Path(DEFAULT_BUILD_DIR) / f"{identifier}.fmu"
     hint = "run `ginscal build-fmus`"

@@ -36,9 +36,9 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
-from .backends import BACKENDS, Instance, InstanceFailure
-from .scenario import Scenario
-from .sinks import RunInfo, Sink
+from ..cosim.backends import BACKENDS, Instance, InstanceFailure
+from ..scenario.resolve import Scenario
+from ..cosim.sinks import RunInfo, Sink
 
 DEFAULT_BLOCK_STEPS = 100
 """Steps between two :meth:`Sink.block` calls."""
@@ -356,12 +356,12 @@ def run_scenario(scenario: Scenario, backend: str = "fmu", run_index: int = 0,
                  block_steps: int = DEFAULT_BLOCK_STEPS) -> RunResult:
     """Run one scenario once; with ``out_dir``, write the result files there.
 
-    See :func:`ginscal.orchestrator.results.write_results` for the files.
+    See :func:`ginscal.orchestrator.results.files.write_results` for the files.
     """
     with Master(scenario, backend) as master:
         result = master.run(run_index, sinks, block_steps)
     if out_dir is not None:
-        from .results import write_results
+        from ..results.files import write_results
 
         write_results(result, out_dir)
     return result

@@ -2,10 +2,10 @@
 
 For every estimating instance (filter case) and every parameter it
 estimates — an output pair ``est_NAME`` / ``sigma_NAME`` fed by an instance
-with a parameter ``NAME``, paired by :func:`ginscal.orchestrator.results.estimates`
+with a parameter ``NAME``, paired by :func:`ginscal.orchestrator.results.files.estimates`
 — the estimation error x̂ − x of each run over the recorded times, with x the
 run's drawn (true) value read from the run file. From the final errors of
-the R finished runs, :func:`~ginscal.orchestrator.mc_metrics.summarize_errors`
+the R finished runs, :func:`~ginscal.orchestrator.montecarlo.metrics.summarize_errors`
 gives the Monte Carlo mean and RMS, the mean filter σ, RMS / prior σ,
 σ / prior σ (prior σ: the instance's parameter ``prior_NAME``) and the
 average NEES with its two-sided 95 % χ²(R)/R interval. Values are in the
@@ -33,13 +33,13 @@ from pathlib import Path
 
 import numpy as np
 
-from ..components.units import DISPLAY_UNITS
-from .master import RunResult
-from .mc_figures import plot_grid, plot_parameter
-from .mc_metrics import ErrorSummary, rms, summarize_errors
-from .mc_runs import RUNS_DIR, BatchError, RunFile, read_run, scan_runs
-from .results import estimates
-from .scenario import Scenario
+from ...components.units import DISPLAY_UNITS
+from ..cosim.master import RunResult
+from ..montecarlo.figures import plot_grid, plot_parameter
+from ..montecarlo.metrics import ErrorSummary, rms, summarize_errors
+from ..montecarlo.runs import RUNS_DIR, BatchError, RunFile, read_run, scan_runs
+from ..results.files import estimates
+from ..scenario.resolve import Scenario
 
 SUMMARY_CSV = "summary.csv"
 SUMMARY_MD = "summary.md"
@@ -265,7 +265,7 @@ def write_figures(out_dir: Path, curves: BatchCurves) -> list[Path]:
 
 
 def record_curves(recorder, curves: BatchCurves) -> None:
-    """Send every run to a Rerun :class:`~ginscal.orchestrator.rerun_mc.McRecorder`, then finish it."""
+    """Send every run to a Rerun :class:`~ginscal.orchestrator.viz.mc.McRecorder`, then finish it."""
     for i, k in enumerate(curves.runs):
         errors, sigmas = {}, {}
         for (instance, parameter), e in curves.errors.items():

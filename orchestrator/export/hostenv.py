@@ -15,7 +15,7 @@ import os
 import shlex
 import sys
 
-from ..fmus.native import NativeLoaderError, python_environment
+from ...fmus.native import NativeLoaderError, python_environment
 
 
 def host_environment() -> dict[str, str]:

@@ -20,7 +20,7 @@ import reprlib
 from decimal import Decimal
 from numbers import Integral, Real
 
-from ..components.units import DISPLAY_UNITS, SI_UNITS, SIUnit
+from ...components.units import DISPLAY_UNITS, SI_UNITS, SIUnit
 
 INT32_RANGE = (-2**31, 2**31 - 1)
 """Range of an FMI 2.0 Integer (C ``int``)."""

@@ -1,10 +1,10 @@
 """What a run shows in Rerun: entity layout, display units and the default blueprint.
 
 Pure functions and plain data: :func:`plan_run` turns a run's
-:class:`~ginscal.orchestrator.sinks.RunInfo` into a :class:`RunPlan` (which
+:class:`~ginscal.orchestrator.cosim.sinks.RunInfo` into a :class:`RunPlan` (which
 entity gets which recorded columns, in which display unit, with which
 styling), and :func:`run_blueprint` lays the plan out as the default
-blueprint. :mod:`ginscal.orchestrator.rerun_sink` does the logging. Every
+blueprint. :mod:`ginscal.orchestrator.viz.sink` does the logging. Every
 entity path is documented in ``docs/rerun.md``; each view's content is one
 subtree (``origin/**``), since Rerun 0.41 blueprints only support a trailing
 ``/**``.
@@ -31,7 +31,7 @@ from ginscal.components.transform import dcm_from_quat, euler_from_small_dcm, qu
 from ginscal.components.units import DISPLAY_UNITS
 
 if TYPE_CHECKING:  # the master's interface; duck-typed at run time
-    from ginscal.orchestrator.sinks import RunInfo
+    from ginscal.orchestrator.cosim.sinks import RunInfo
 
 TIMELINE = "time"
 """The one timeline: simulation time, as durations in seconds."""

@@ -2,11 +2,11 @@
 
 :func:`run_one` is the task the batch submits (to Dask workers, or called
 in-process for ``--workers 0``). The first task of a worker process builds a
-:class:`~ginscal.orchestrator.master.Master` (instantiating the FMUs there)
+:class:`~ginscal.orchestrator.cosim.master.Master` (instantiating the FMUs there)
 and keeps it in :data:`_MASTERS`; every later task of the same batch resets
 and reuses it (fmi2Reset, ≈ 0.2 ms; a new instantiation would cost ≈ 5 ms
 and, with pythonfmu, add an entry to ``sys.path`` each time). A task returns
-a :class:`~ginscal.orchestrator.mc_runs.RunRecord` with the recorded signals
+a :class:`~ginscal.orchestrator.montecarlo.runs.RunRecord` with the recorded signals
 already decimated, so that little travels back to the client.
 
 Diagnostic hook (for the crash tests only)
@@ -29,9 +29,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .master import Master
-from .mc_runs import RunRecord, decimation
-from .scenario import Scenario
+from ..cosim.master import Master
+from ..montecarlo.runs import RunRecord, decimation
+from ..scenario.resolve import Scenario
 
 DIAGNOSTIC_KILL = "GINSCAL_DIAGNOSTIC_KILL_WORKER"
 """Environment variable of the diagnostic hook (see the module docstring)."""
@@ -48,7 +48,7 @@ class BatchJob:
     ----------
     scenario : the validated scenario.
     backend : "fmu" or "direct".
-    scenario_hash : :func:`~ginscal.orchestrator.mc_runs.scenario_hash` of it (the cache key).
+    scenario_hash : :func:`~ginscal.orchestrator.montecarlo.runs.scenario_hash` of it (the cache key).
     record_every : record interval [s] of the run files.
     """
 

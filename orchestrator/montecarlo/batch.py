@@ -47,12 +47,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterator, TextIO
 
-from .mc_runs import (BATCH_FILE, RUNS_DIR, BatchError, RunRecord, check_resumable, decimation, model_sources,
+from ..montecarlo.runs import (BATCH_FILE, RUNS_DIR, BatchError, RunRecord, check_resumable, decimation, model_sources,
                       read_batch, remove_temporary_files, scan_runs, scenario_hash, write_failure,
                       write_json_atomically, write_run)
-from .mc_worker import THREAD_ENVIRONMENT, BatchJob, WorkerSetupError, run_one
-from .scenario import Scenario
-from .sinks import _clock
+from ..montecarlo.worker import THREAD_ENVIRONMENT, BatchJob, WorkerSetupError, run_one
+from ..scenario.resolve import Scenario
+from ..cosim.sinks import _clock
 
 DEFAULT_RECORD_EVERY = 10.0
 """Record interval of the run files [s]."""
@@ -231,7 +231,7 @@ def run_batch(scenario: Scenario, out_dir: str | Path, runs: int, *, workers: in
     Raises BatchError for an output folder that cannot be used, ValueError
     for a bad argument. See the module docstring for the rest.
     """
-    from .mc_summary import record_curves, write_summary
+    from ..montecarlo.summary import record_curves, write_summary
 
     if runs < 1:
         raise ValueError(f"--runs must be >= 1, got {runs}")
@@ -296,7 +296,7 @@ def run_batch(scenario: Scenario, out_dir: str | Path, runs: int, *, workers: in
 
 
 def _drawn(scenario: Scenario, run_index: int) -> dict:
-    from .mc_worker import drawn_with_units
+    from ..montecarlo.worker import drawn_with_units
 
     return drawn_with_units(scenario, scenario.drawn(run_index))
 
@@ -319,9 +319,9 @@ def _defaults(args, scenario: Scenario, out_dir: Path) -> tuple[int | None, floa
 
 def cmd_mc(args) -> int:
     """The ``ginscal mc`` command (see the module docstring)."""
-    from .backends import FmuNotAvailable
-    from .cli import _ensure_fmus, _fail, _warn
-    from .scenario import ScenarioError, load_scenario
+    from ..cosim.backends import FmuNotAvailable
+    from ..cli.main import _ensure_fmus, _fail, _warn
+    from ..scenario.resolve import ScenarioError, load_scenario
 
     try:
         scenario = load_scenario(args.scenario)
@@ -340,7 +340,7 @@ def cmd_mc(args) -> int:
             return _fail("give the number of runs: --runs N")
         recorder = None
         if any(k.startswith("rerun_") for k in vars(args)):
-            from .rerun_sink import sinks_from_args
+            from ..viz.sink import sinks_from_args
 
             recorder = (sinks_from_args(args, "mc") or [None])[0]
         if args.backend == "fmu":
@@ -394,7 +394,7 @@ def configure_cli(parser: argparse.ArgumentParser, rerun: bool | None = None) ->
     parser.add_argument("--no-build", action="store_true",
                         help="refuse missing or out-of-date built-in FMUs instead of building them")
     if rerun if rerun is not None else _wants_rerun(sys.argv[1:]):
-        from .rerun_sink import add_rerun_arguments
+        from ..viz.sink import add_rerun_arguments
 
         add_rerun_arguments(parser)
     parser.set_defaults(handler=cmd_mc)

@@ -6,7 +6,7 @@ Layout of ``OUTDIR``::
     runs/run-00000.parquet        run 0 finished: its recorded signals (decimated)
     runs/run-00001.failed.json    run 1 failed: why, when, after how many attempts
 
-A run file is ``signals.parquet`` of :func:`ginscal.orchestrator.results.write_signals`
+A run file is ``signals.parquet`` of :func:`ginscal.orchestrator.results.files.write_signals`
 (column ``time`` [s], then every recorded output ``instance.variable`` with
 its SI unit), keeping the rows at t0 + j·``record_every`` and the last row.
 Its schema metadata holds ``ginscal.scenario``, ``ginscal.scenario_hash``,
@@ -36,8 +36,8 @@ from typing import Callable
 import numpy as np
 import pyarrow.parquet as pq
 
-from .results import Signals, read_signals, write_signals
-from .scenario import Scenario
+from ..results.files import Signals, read_signals, write_signals
+from ..scenario.resolve import Scenario
 
 RUNS_DIR = "runs"
 BATCH_FILE = "batch.json"
@@ -271,7 +271,7 @@ def model_sources(scenario: Scenario) -> dict[str, str]:
     FMUs' ``source_hash``, which also covers the build environment (the
     Python executable's path) and so differs between ``python`` and ``python3``.
     """
-    from ..fmus.build import bundle_hash
+    from ...fmus.build import bundle_hash
 
     return {"components": bundle_hash()} if any(s.interface.fmu is None for s in scenario.instances.values()) \
         else {}

@@ -28,8 +28,8 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from .master import RunResult
-from .quantities import from_si
+from ..cosim.master import RunResult
+from ..scenario.quantities import from_si
 
 SIGNALS = "signals.parquet"
 RESOLVED = "scenario.resolved.yaml"

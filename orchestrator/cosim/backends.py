@@ -47,8 +47,8 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from ..components import MODELS
-from .interfaces import FmuNotAvailable, ModelInterface, builtin_fmu
+from ...components import MODELS
+from ..scenario.interfaces import FmuNotAvailable, ModelInterface, builtin_fmu
 
 __all__ = ["BACKENDS", "DirectInstance", "FmuInstance", "FmuNotAvailable", "Instance", "InstanceFailure",
            "builtin_fmu"]

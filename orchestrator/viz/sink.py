@@ -1,8 +1,8 @@
 """Rerun streaming of a run: save to .rrd, spawn a viewer, connect to one, or serve.
 
 :class:`RerunSink` implements the master's ``Sink`` protocol
-(:mod:`ginscal.orchestrator.sinks`): ``start(info)`` opens one Rerun
-recording with the default blueprint of :mod:`~ginscal.orchestrator.rerun_views`,
+(:mod:`ginscal.orchestrator.cosim.sinks`): ``start(info)`` opens one Rerun
+recording with the default blueprint of :mod:`~ginscal.orchestrator.viz.views`,
 ``block(time, values)`` forwards rows with ``send_columns`` (coalesced to at
 most one send per ``flush_interval`` of wall time, default 1 s, and at most
 MAX_DUTY of the time between sends, so a live viewer fills in every second at
@@ -32,10 +32,10 @@ import numpy as np
 import pyarrow as pa
 import rerun as rr
 
-from ginscal.orchestrator import rerun_views as views
+from ginscal.orchestrator.viz import views as views
 
 if TYPE_CHECKING:  # the master's interface; duck-typed at run time
-    from ginscal.orchestrator.sinks import RunInfo
+    from ginscal.orchestrator.cosim.sinks import RunInfo
 
 APPLICATION_ID = "ginscal"
 TIMELINE = views.TIMELINE
@@ -492,7 +492,7 @@ def sinks_from_args(args: argparse.Namespace, info_kind: str = "run") -> list:
 
     ``info_kind="run"`` gives ``[RerunSink]`` (a master Sink); ``"mc"`` gives
     ``[McRecorder]`` (one recording for the whole batch, see
-    :mod:`~ginscal.orchestrator.rerun_mc`). Raises RerunOptionError at once
+    :mod:`~ginscal.orchestrator.viz.mc`). Raises RerunOptionError at once
     for an option that cannot work (e.g. ``--rerun-spawn`` without a display).
     """
     options = options_from_args(args)
@@ -501,7 +501,7 @@ def sinks_from_args(args: argparse.Namespace, info_kind: str = "run") -> list:
     if info_kind == "run":
         return [RerunSink(options)]
     if info_kind == "mc":
-        from ginscal.orchestrator.rerun_mc import McRecorder
+        from ginscal.orchestrator.viz.mc import McRecorder
         runs = int(getattr(args, "rerun_runs", 20))
         if runs < 0:
             raise RerunOptionError(f"--rerun-runs must be >= 0, got {runs}")

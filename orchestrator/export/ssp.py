@@ -35,9 +35,9 @@ from pathlib import Path
 
 from lxml import etree
 
-from .. import __version__
-from ..components.units import SI_UNITS
-from .scenario import Scenario
+from ... import __version__
+from ...components.units import SI_UNITS
+from ..scenario.resolve import Scenario
 
 SSD = "http://ssp-standard.org/SSP1/SystemStructureDescription"
 SSC = "http://ssp-standard.org/SSP1/SystemStructureCommon"
@@ -85,7 +85,7 @@ def instance_fmus(scenario: Scenario) -> dict[str, Path]:
     FmuNotAvailable
         A built-in model's FMU is missing or stale (``ginscal build-fmus``).
     """
-    from .interfaces import builtin_fmu
+    from ..scenario.interfaces import builtin_fmu
 
     files = {}
     for name, spec in scenario.instances.items():
@@ -181,7 +181,7 @@ def system_structure(scenario: Scenario, sources: dict[str, str],
 
 def _with_loader(fmu: Path, tmp: Path) -> Path:
     """``fmu``, or a copy of a pythonfmu FMU with the native loader when it has none (warns if it cannot)."""
-    from ..fmus import native
+    from ...fmus import native
 
     try:
         if not native.is_pythonfmu(fmu) or native.has_loader(fmu):
@@ -200,7 +200,7 @@ def export_ssp(scenario: Scenario, out_path: str | Path, run_index: int | None =
 
     Parameters
     ----------
-    scenario : a loaded scenario (:func:`~ginscal.orchestrator.scenario.load_scenario`).
+    scenario : a loaded scenario (:func:`~ginscal.orchestrator.scenario.resolve.load_scenario`).
     out_path : the ``.ssp`` file to write (its folder is created).
     run_index : None for the scenario's own values; k for Monte Carlo run k's draws.
 
@@ -301,9 +301,9 @@ def read_parameter_sets(path: str | Path) -> dict[str, dict[tuple[str, str], flo
 
 def run_cli(args) -> int:
     """``ginscal export-ssp``: build stale built-in FMUs, export, print a summary."""
-    from .interfaces import FmuNotAvailable
-    from .cli import _ensure_fmus, _fail
-    from .scenario import ScenarioError, load_scenario
+    from ..scenario.interfaces import FmuNotAvailable
+    from ..cli.main import _ensure_fmus, _fail
+    from ..scenario.resolve import ScenarioError, load_scenario
 
     try:
         scenario = load_scenario(args.scenario)

@@ -29,8 +29,8 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from ginscal.orchestrator import rerun_views as views
-from ginscal.orchestrator.rerun_sink import (RerunOptions, _stderr, close_recording, log_row, open_recording,
+from ginscal.orchestrator.viz import views as views
+from ginscal.orchestrator.viz.sink import (RerunOptions, _stderr, close_recording, log_row, open_recording,
                                              scalar_column, send_columns, serve_forever, time_column)
 
 Curves = Mapping[object, Mapping[str, np.ndarray]]

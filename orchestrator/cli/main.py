@@ -29,11 +29,11 @@ of the scenario's built-in models that are missing or were built from other
 sources (:func:`ginscal.fmus.build.ensure_built`, a few seconds, into
 ``fmus/build/``), saying so on stderr; with ``--no-build`` it refuses
 instead (exit 2, telling to run ``ginscal build-fmus``). The library API
-(:class:`~ginscal.orchestrator.master.Master`) never builds: it raises
-:class:`~ginscal.orchestrator.backends.FmuNotAvailable`.
+(:class:`~ginscal.orchestrator.cosim.master.Master`) never builds: it raises
+:class:`~ginscal.orchestrator.cosim.backends.FmuNotAvailable`.
 
 Rerun: ``ginscal run`` takes the ``--rerun-*`` options of
-:mod:`ginscal.orchestrator.rerun_sink` (save, spawn, connect, serve). Rerun
+:mod:`ginscal.orchestrator.viz.sink` (save, spawn, connect, serve). Rerun
 takes about a second to import, so those options are added to the parser
 only when the command line names one of them or asks for help.
 
@@ -57,14 +57,14 @@ from pathlib import Path
 
 PASSTHROUGH = {
     "build-fmus": ("ginscal.fmus.build:main", "build the co-simulation FMUs"),
-    "host-env": ("ginscal.orchestrator.hostenv:main",
+    "host-env": ("ginscal.orchestrator.export.hostenv:main",
                  "print the environment a non-Python FMI host needs"),
 }
 """Commands with their own argument parser: name → ("module:main", help)."""
 
 COMMANDS = {
-    "mc": "ginscal.orchestrator.montecarlo:configure_cli",
-    "export-ssp": "ginscal.orchestrator.ssp:configure_cli",
+    "mc": "ginscal.orchestrator.montecarlo.batch:configure_cli",
+    "export-ssp": "ginscal.orchestrator.export.ssp:configure_cli",
 }
 """Commands added by other modules: name → "module:function(subparser)"."""
 
@@ -95,7 +95,7 @@ def _show_warning(message, category, filename, lineno, file=None, line=None) -> 
 
 
 def cmd_validate(args) -> int:
-    from .scenario import ScenarioError, load_scenario
+    from ..scenario.resolve import ScenarioError, load_scenario
 
     try:
         s = load_scenario(args.scenario)
@@ -111,8 +111,8 @@ def cmd_validate(args) -> int:
 
 def _ensure_fmus(scenario, build: bool) -> None:
     """Build the stale built-in FMUs of ``scenario`` (``build``) or refuse them."""
-    from ..fmus.build import build_fmu, is_stale
-    from .backends import builtin_fmu
+    from ...fmus.build import build_fmu, is_stale
+    from ..cosim.backends import builtin_fmu
 
     for model in dict.fromkeys(spec.model for spec in scenario.instances.values()
                                if spec.interface.fmu is None):
@@ -126,7 +126,7 @@ def _rerun_sinks(args) -> list:
     """The Rerun sinks the ``--rerun-*`` options ask for (RerunOptionError if one cannot work)."""
     if not any(k.startswith("rerun_") for k in vars(args)):
         return []
-    from .rerun_sink import sinks_from_args
+    from ..viz.sink import sinks_from_args
 
     return sinks_from_args(args, "run")
 
@@ -166,11 +166,11 @@ def _stop_on_signals(master):
 
 
 def cmd_run(args) -> int:
-    from .backends import FmuNotAvailable, InstanceFailure
-    from .master import Master
-    from .results import estimates, estimates_markdown, write_results
-    from .scenario import ScenarioError, load_scenario
-    from .sinks import ProgressSink
+    from ..cosim.backends import FmuNotAvailable, InstanceFailure
+    from ..cosim.master import Master
+    from ..results.files import estimates, estimates_markdown, write_results
+    from ..scenario.resolve import ScenarioError, load_scenario
+    from ..cosim.sinks import ProgressSink
 
     try:
         scenario = load_scenario(args.scenario)
@@ -239,8 +239,8 @@ def build_parser(rerun: bool = True) -> argparse.ArgumentParser:
     run.add_argument("--no-build", action="store_true",
                      help="refuse missing or out-of-date built-in FMUs instead of building them")
     run.set_defaults(handler=cmd_run)
-    if rerun and _resolve("ginscal.orchestrator.rerun_sink:add_rerun_arguments") is not None:
-        _resolve("ginscal.orchestrator.rerun_sink:add_rerun_arguments")(run)
+    if rerun and _resolve("ginscal.orchestrator.viz.sink:add_rerun_arguments") is not None:
+        _resolve("ginscal.orchestrator.viz.sink:add_rerun_arguments")(run)
 
     validate = sub.add_parser("validate", help="check a scenario file", description="Validate a scenario file.")
     validate.add_argument("scenario", metavar="SCENARIO.yaml")

@@ -1,0 +1,4 @@
+"""The ``ginscal`` command."""
+from .main import main
+
+__all__ = ["main"]
