@@ -47,7 +47,7 @@ def load_average() -> str:
 def batch(scenario, backend: str, workers: int, runs: int, out: Path) -> dict:
     """One whole batch into ``out``: wall times [s] of everything, of the run loop, and of the
     runs inside their workers (summed); the rest is start-up, scheduling, files and summary."""
-    from ginscal.orchestrator.montecarlo.batch import BatchProgress, run_batch
+    from ginscal.orchestrator.montecarlo import BatchProgress, run_batch
 
     started = time.perf_counter()
     with open(os.devnull, "w") as quiet:
@@ -77,7 +77,7 @@ class Timer:
 
 def breakdown(scenario, backend: str) -> tuple[dict, float, float]:
     """µs per step of each instance's phases for one run; also the run's wall and thread CPU time [s]."""
-    from ginscal.orchestrator.cosim.master import Master
+    from ginscal.orchestrator.cosim import Master
 
     with Master(scenario, backend) as master:
         master.run(0)  # warm-up: imports, first-call costs
@@ -135,7 +135,7 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
 
     from ginscal.fmus.build import ensure_built
-    from ginscal.orchestrator.scenario.resolve import load_scenario
+    from ginscal.orchestrator.scenario import load_scenario
 
     ensure_built()
     scenario = load_scenario(PAPER)

@@ -56,8 +56,9 @@ class TimedSink:
 
 def one_run(master, rrd: Path | None, pool_copy: bool = True) -> dict:
     """Wall and CPU times [s] of run 0, with a file sink when ``rrd`` is given."""
-    from ginscal.orchestrator.viz import sink as rerun_sink
-    from ginscal.orchestrator.viz.sink import RerunOptions, RerunSink
+    from ginscal.orchestrator.viz import arrow as rerun_sink
+    from ginscal.orchestrator.viz.options import RerunOptions
+    from ginscal.orchestrator.viz.sink import RerunSink
 
     copy = rerun_sink._PoolCopy.as_arrow_array
     if not pool_copy:
@@ -69,7 +70,8 @@ def one_run(master, rrd: Path | None, pool_copy: bool = True) -> dict:
 
 
 def _timed_run(master, rrd: Path | None) -> dict:
-    from ginscal.orchestrator.viz.sink import RerunOptions, RerunSink
+    from ginscal.orchestrator.viz.options import RerunOptions
+    from ginscal.orchestrator.viz.sink import RerunSink
 
     sinks = [TimedSink(RerunSink(RerunOptions(save=rrd), announce=lambda m: None))] if rrd else []
     wall, cpu, main = time.perf_counter(), time.process_time(), time.thread_time()
@@ -83,7 +85,7 @@ def _timed_run(master, rrd: Path | None) -> dict:
 def measure(scenario, backend: str, repeats: int, folder: Path,
             modes=("off", "on", "numpy")) -> dict[str, list[dict]]:
     """Times of ``repeats`` interleaved runs of each mode, in run order."""
-    from ginscal.orchestrator.cosim.master import Master
+    from ginscal.orchestrator.cosim import Master
 
     rows: dict[str, list[dict]] = {m: [] for m in modes}
     with Master(scenario, backend) as master:
@@ -118,7 +120,7 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=9)
     ap.add_argument("--no-numpy", action="store_true", help="skip the mode without the pool copy")
     args = ap.parse_args(argv)
-    from ginscal.orchestrator.scenario.resolve import load_scenario
+    from ginscal.orchestrator.scenario import load_scenario
 
     scenario = load_scenario(args.scenario)
     modes = ("off", "on") if args.no_numpy else ("off", "on", "numpy")

@@ -5,14 +5,8 @@ both drive the :class:`~ginscal.components.variables.Model` classes listed in
 :data:`MODELS`. Imports inside this package are relative, so that the FMUs can
 bundle it under a name of their own.
 """
+from .filters import CalibrationFilterModel
 from .platform_models import GinsPlatformModel, TrueModelModel
 
-MODELS = {m.name: m for m in (GinsPlatformModel, TrueModelModel)}
+MODELS = {m.name: m for m in (GinsPlatformModel, TrueModelModel, CalibrationFilterModel)}
 """Model identifier → model class, for every model the project ships as an FMU."""
-
-try:  # the calibration filter (DESIGN.md §4)
-    from .filters import CalibrationFilterModel
-except ImportError:  # pragma: no cover - while the filter module is being written
-    CalibrationFilterModel = None
-else:
-    MODELS[CalibrationFilterModel.name] = CalibrationFilterModel

@@ -1,4 +1,4 @@
-"""Build the FMUs: each slave script bundled with a copy of the components (DESIGN.md §5, §7).
+"""Build the FMUs: each slave script bundled with a copy of the components (docs/design.md §5, §7).
 
 An FMU's ``resources/`` holds the slave script, the package ``ginscal_fmu``
 (``components/`` as ``ginscal_fmu/components/``, ``fmus/slave.py`` as
@@ -43,10 +43,6 @@ SLAVE_SCRIPTS = {
 """Model identifier → slave script module in ``fmus/slaves/``."""
 BUILD_OPTIONS = {"canGetAndSetFMUstate": True, "canSerializeFMUstate": True}
 """pythonfmu model options (``--handle-state --serialize-state``)."""
-
-
-class ModelNotAvailableWarning(UserWarning):
-    """A known FMU is skipped because its model class is not in the components yet."""
 
 
 def _bundled_files(name: str) -> dict[str, Path]:
@@ -98,25 +94,12 @@ def _package_init() -> str:
 
 
 def select_models(names=None) -> list[str]:
-    """The model identifiers to build, in :data:`SLAVE_SCRIPTS` order.
-
-    ``names=None`` means every known FMU whose model class exists in
-    ``ginscal.components.MODELS``; the others are skipped with a
-    :class:`ModelNotAvailableWarning`. Explicitly requested names must be
-    known and available, or ValueError.
-    """
+    """The model identifiers to build, in :data:`SLAVE_SCRIPTS` order (``None``: all); ValueError for an unknown name."""
     if names is None:
-        for name in SLAVE_SCRIPTS:
-            if name not in components.MODELS:
-                warnings.warn(f"skipping the {name} FMU: ginscal.components.MODELS has no {name!r} "
-                              f"model yet (its module is missing or failed to import)",
-                              ModelNotAvailableWarning, stacklevel=3)
-        return [n for n in SLAVE_SCRIPTS if n in components.MODELS]
+        return list(SLAVE_SCRIPTS)
     for name in names:
         if name not in SLAVE_SCRIPTS:
             raise ValueError(f"unknown FMU {name!r}; known: {', '.join(SLAVE_SCRIPTS)}")
-        if name not in components.MODELS:
-            raise ValueError(f"cannot build the {name} FMU: ginscal.components.MODELS has no {name!r} model yet")
     return [n for n in SLAVE_SCRIPTS if n in names]
 
 
@@ -179,7 +162,7 @@ def build_fmu(name: str, dest: Path | None = None) -> Path:
 
 
 def build_fmus(dest: Path | None = None, names=None) -> dict[str, Path]:
-    """Build the FMUs ``names`` (default: all available, see :func:`select_models`).
+    """Build the FMUs ``names`` (default: all, see :func:`select_models`).
 
     Returns
     -------
@@ -221,30 +204,34 @@ def ensure_built(names=None, build_dir: Path | None = None) -> dict[str, Path]:
             for name in selected}
 
 
-def main(argv=None) -> int:
-    """``ginscal build-fmus [-o DIR] [NAMES...]``: build, and print each FMU's path, size and build time."""
-    parser = argparse.ArgumentParser(
-        prog="ginscal build-fmus",
-        description="Build the co-simulation FMUs (pythonfmu) from the component models.")
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The arguments of ``ginscal build-fmus``."""
+    parser.description = "Build the co-simulation FMUs (pythonfmu) from the component models."
     parser.add_argument("names", nargs="*", metavar="NAME",
-                        help=f"FMUs to build (default: all available of {', '.join(SLAVE_SCRIPTS)})")
+                        help=f"FMUs to build (default: all of {', '.join(SLAVE_SCRIPTS)})")
     parser.add_argument("-o", "--output", type=Path, default=DEFAULT_BUILD_DIR,
                         help=f"output folder (default: {DEFAULT_BUILD_DIR})")
-    args = parser.parse_args(argv)
-    with warnings.catch_warnings(record=True) as skipped:
-        warnings.simplefilter("always", ModelNotAvailableWarning)
-        try:
-            selected = select_models(args.names or None)
-        except ValueError as e:
-            print(f"ginscal build-fmus: error: {e}", file=sys.stderr)
-            return 1
-    for w in skipped:
-        print(str(w.message), file=sys.stderr)
+
+
+def run(args) -> int:
+    """Build, and print each FMU's path, size and build time."""
+    try:
+        selected = select_models(args.names or None)
+    except ValueError as e:
+        print(f"ginscal build-fmus: error: {e}", file=sys.stderr)
+        return 1
     for name in selected:
         start = time.perf_counter()
         path = build_fmu(name, args.output)
         print(f"built {path} ({path.stat().st_size / 1024:.0f} KiB, {time.perf_counter() - start:.2f} s)")
     return 0
+
+
+def main(argv=None) -> int:
+    """``ginscal build-fmus [-o DIR] [NAMES...]`` (also ``python -m ginscal.fmus.build``)."""
+    parser = argparse.ArgumentParser(prog="ginscal build-fmus")
+    add_arguments(parser)
+    return run(parser.parse_args(argv))
 
 
 if __name__ == "__main__":  # pragma: no cover

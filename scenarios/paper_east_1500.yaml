@@ -1,4 +1,4 @@
-# The paper's test (DESIGN.md §1): a gimballed INS at rest at 36.4 N 127.4 E,
+# The paper's test (docs/design.md §1): a gimballed INS at rest at 36.4 N 127.4 E,
 # aligned, gets a -1500 ft/s error written into its east velocity at t = 0.
 # Its 11 sensor errors are random constants drawn from Table 1 of the paper
 # (1 sigma below) with the quantization-noise seed, one draw per run index

@@ -1,6 +1,6 @@
 # The paper's test without the calibration filter: the GINS and its
 # error-free true model side by side after a -1500 ft/s east velocity error
-# is injected at t = 0 (DESIGN.md §1). Sensor errors are zero here; set any
+# is injected at t = 0 (docs/design.md §1). Sensor errors are zero here; set any
 # of them on `gins` to watch its effect on GINS - true.
 name: paper_true_model
 description: GINS and true model, 36.4 N 127.4 E, -1500 ft/s east injected, 5000 s at 1 s

@@ -9,7 +9,7 @@ import pytest
 import yaml
 
 from ginscal.components import MODELS
-from ginscal.orchestrator.results.files import RESOLVED, SIGNALS, SUMMARY, read_signals
+from ginscal.orchestrator.results import RESOLVED, SIGNALS, SUMMARY, read_signals
 
 ROOT = Path(__file__).resolve().parent.parent
 TRUE_MODEL = ROOT / "scenarios" / "paper_true_model.yaml"

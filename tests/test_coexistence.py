@@ -2,8 +2,8 @@
 
 The other FMU bundles a package named ``components`` and a module named
 ``slave`` (the names of our source folders and of our slave base); ours
-bundle ``ginscal_fmu``, so nothing clashes (PITFALLS: modules are shared per
-process). Runs in a child process so that a crash fails the test.
+bundle ``ginscal_fmu``, so nothing clashes (Python modules are shared per
+process: docs/hosts.md). Runs in a child process so that a crash fails the test.
 """
 import json
 import subprocess
@@ -18,7 +18,7 @@ from components import gain
 from slave import offset
 
 _KEEP = __import__("slave").KEEP
-_KEEP.append(globals())   # pythonfmu 0.7.0 reference-count bug (PITFALLS)
+_KEEP.append(globals())   # pythonfmu 0.7.0 releases the script's namespace at each instantiation (docs/hosts.md)
 
 
 class Other(Fmi2Slave):

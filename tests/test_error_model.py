@@ -1,4 +1,4 @@
-"""Error-state model of the calibration filter against the nonlinear INS (DESIGN.md §3, §4).
+"""Error-state model of the calibration filter against the nonlinear INS (docs/design.md §3, §4).
 
 The analytic F is compared with central-difference Jacobians of the exact
 difference "GINS rate − true rate" of :func:`ginscal.components.ins.ins_derivative`
@@ -113,7 +113,7 @@ def test_system_matrix_equals_jacobian_of_nonlinear_model(trajectory, case, t):
     names = em.state_names(case)
     assert bad.size == 0, "; ".join(
         f"∂{names[i]}˙/∂{names[j]}: F {f[i, j]:.12g} vs FD {jac[i, j]:.12g}" for i, j in bad[:8])
-    # where round-off allows it (floor below 1e-8 |F|), the agreement is relative: 1e-8 (DESIGN.md §4)
+    # where round-off allows it (floor below 1e-8 |F|), the agreement is relative: 1e-8 (docs/design.md §4)
     floor = tol - 1e-8 * np.abs(f)
     measurable = floor < 1e-8 * np.abs(f)
     assert measurable.sum() >= 15
@@ -122,7 +122,7 @@ def test_system_matrix_equals_jacobian_of_nonlinear_model(trajectory, case, t):
 
 @pytest.mark.parametrize("t", TIMES[1:4])
 def test_radius_derivative_terms_matter(trajectory, t):
-    """Without R_M', R_N' the δL column misses the Jacobian (DESIGN.md §4).
+    """Without R_M', R_N' the δL column misses the Jacobian (docs/design.md §4).
 
     −V_N R_M'/R_M² is all of ∂L̇/∂L, and the R_N' term is ~0.4 % of ∂l̇/∂L.
     """
@@ -176,7 +176,7 @@ def test_second_order_terms_complete_the_model_where_design_keeps_every_product(
     """With δL = 0 and m = K = 0 the exact difference is F δx + s(δx) to round-off.
 
     There the §3 rates are polynomials of degree 2 in the errors and every
-    product is one DESIGN.md keeps: −g ΔC, the Coriolis δc δV and ½ δq ⊗ [0, δω].
+    product is one docs/design.md keeps: −g ΔC, the Coriolis δc δV and ½ δq ⊗ [0, δω].
     """
     rng = np.random.default_rng(3)
     for t in TIMES:

@@ -21,11 +21,11 @@ import yaml
 
 import faulty_fmu
 from ginscal.components import MODELS
-from ginscal.orchestrator.results import files as results
-from ginscal.orchestrator.results.files import write_results as write_run_files
-from ginscal.orchestrator.cosim.master import run_scenario
-from ginscal.orchestrator.results.files import SIGNALS, SUMMARY, read_signals
-from ginscal.orchestrator.scenario.resolve import ScenarioError, load_scenario, scenario_from_dict
+from ginscal.orchestrator.results import files as result_files
+from ginscal.orchestrator.results import write_results as write_run_files
+from ginscal.orchestrator.cosim import run_scenario
+from ginscal.orchestrator.results import SIGNALS, SUMMARY, read_signals
+from ginscal.orchestrator.scenario import ScenarioError, load_scenario, scenario_from_dict
 
 ROOT = Path(__file__).resolve().parent.parent
 PAPER = ROOT / "scenarios" / "paper_east_1500.yaml"
@@ -56,8 +56,8 @@ def faulty_scenario(mode: str, fail_at: float = 2.0, stop: float = 5.0) -> dict:
 CHILD = '''
 import json, sys
 from pathlib import Path
-from ginscal.orchestrator.cosim.master import Master
-from ginscal.orchestrator.scenario.resolve import scenario_from_dict
+from ginscal.orchestrator.cosim import Master
+from ginscal.orchestrator.scenario import scenario_from_dict
 
 class Events:
     def __init__(self): self.events = []
@@ -357,7 +357,7 @@ def test_result_files_are_replaced_as_a_set(tmp_path, monkeypatch):
     assert (out / "estimates.md").is_file()
     first = (out / SUMMARY).read_text()
     # a write that fails half-way leaves the previous set as it was, and no staging folder
-    monkeypatch.setattr(results, "write_signals", lambda *a, **k: (_ for _ in ()).throw(OSError(28, "No space")))
+    monkeypatch.setattr(result_files, "write_signals", lambda *a, **k: (_ for _ in ()).throw(OSError(28, "No space")))
     with pytest.raises(OSError):
         write_run_files(run_scenario(short_true_model(3.0), "direct"), out)
     assert (out / SUMMARY).read_text() == first
@@ -386,8 +386,8 @@ def test_unwritable_output_folder_is_refused_before_the_run(tmp_path):
 
 def test_internal_errors_are_one_line_unless_asked(tmp_path):
     """A bug (here: a sink that raises) is one line with exit 3; GINSCAL_TRACEBACK=1 shows the traceback."""
-    script = ("import sys; from ginscal.orchestrator import cli; from ginscal.orchestrator.cosim import sinks\n"
-              "sinks.ProgressSink.start = lambda self, info: 1 / 0\n"
+    script = ("import sys; from ginscal.orchestrator import cli; from ginscal.orchestrator.cosim import progress\n"
+              "progress.ProgressSink.start = lambda self, info: 1 / 0\n"
               "sys.exit(cli.main(sys.argv[1:]))\n")
     args = [sys.executable, "-c", script, "run", str(ROOT / "scenarios" / "paper_true_model.yaml"),
             "-o", str(tmp_path / "out"), "--backend", "direct"]

@@ -1,4 +1,4 @@
-"""The calibration filter model driven by the GINS and the true model in Jacobi order (DESIGN.md §4, §5).
+"""The calibration filter model driven by the GINS and the true model in Jacobi order (docs/design.md §4, §5).
 
 Direct path, no FMUs: at each communication point t the filters get the
 GinsPlatform and TrueModel outputs at t, then every model steps t → t + h.

@@ -25,7 +25,7 @@ from ginscal.components.sensors import SENSOR_ERROR_NAMES, TABLE1_SIGMA
 from ginscal.components.units import DISPLAY_UNITS, FOOT, SI_UNITS
 from ginscal.fmus import build
 
-H = 1.0  # communication step [s] (DESIGN.md §5)
+H = 1.0  # communication step [s] (docs/design.md §5)
 GINS_ERRORS = {name: (-1.0) ** i * getattr(TABLE1_SIGMA, name) for i, name in enumerate(SENSOR_ERROR_NAMES)}
 """1σ of Table 1 with alternating signs: every sensor error coefficient non-zero."""
 PARAMETERS = {
@@ -59,7 +59,7 @@ def start_inputs(name, k):
 
 
 def inputs_at(name, k):
-    """Inputs at communication point k as the Jacobi master sets them (DESIGN.md §5).
+    """Inputs at communication point k as the Jacobi master sets them (docs/design.md §5).
 
     ``gins_x`` / ``ref_x`` are the output x at t = k h of the direct GINS /
     true-model run of :data:`SOURCES`; any other input keeps its start value.

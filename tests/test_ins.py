@@ -1,4 +1,4 @@
-"""The INS run against the textbook closed forms of DESIGN.md §8."""
+"""The INS run against the textbook closed forms of docs/design.md §8."""
 import math
 
 import numpy as np

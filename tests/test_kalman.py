@@ -1,4 +1,4 @@
-"""Kalman numerics: series discretization against scipy, Joseph update, health checks (DESIGN.md §4)."""
+"""Kalman numerics: series discretization against scipy, Joseph update, health checks (docs/design.md §4)."""
 import math
 
 import numpy as np

@@ -1,7 +1,7 @@
 """The Jacobi master: FMU backend against direct backend, coupling timing, sinks, failures, files.
 
 The FMU path is checked bit for bit against the direct path (the FMU layer
-adds no arithmetic). The coupling semantics (DESIGN.md §5) are checked with
+adds no arithmetic). The coupling semantics (docs/design.md §5) are checked with
 a probe model that outputs its clock and the input value it saw during its
 last step, as a built-in model (direct backend) and as a small FMU
 (``fmu:`` instance, FMU backend). Runs that end in fmi2Fatal run in a child
@@ -19,10 +19,11 @@ import yaml
 from ginscal.components import MODELS
 from ginscal.components.sensors import SENSOR_ERROR_NAMES
 from ginscal.components.variables import Model, input_, output, parameter
-from ginscal.orchestrator.cosim.master import Master, run_scenario
+from ginscal.orchestrator.cosim import Master, run_scenario
 from ginscal.orchestrator.scenario.quantities import from_si
-from ginscal.orchestrator.results.files import RESOLVED, SIGNALS, SUMMARY, estimates, read_signals
-from ginscal.orchestrator.scenario.resolve import load_scenario, scenario_from_dict
+from ginscal.orchestrator.results import RESOLVED, SIGNALS, SUMMARY, read_signals
+from ginscal.orchestrator.results.estimates import estimates
+from ginscal.orchestrator.scenario import load_scenario, scenario_from_dict
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIOS = ROOT / "scenarios"
@@ -80,7 +81,7 @@ import sys, types
 from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Real
 from pythonfmu.enums import Fmi2Status
 
-# pythonfmu 0.7.0 releases this namespace once per instantiation (PITFALLS.md): keep one
+# pythonfmu 0.7.0 releases this namespace once per instantiation (docs/hosts.md): keep one
 # reference per execution in a module that outlives the script's re-executions.
 _refs = sys.modules.setdefault("_jacobi_probe_refs", types.ModuleType("_jacobi_probe_refs"))
 _refs.__dict__.setdefault("namespaces", []).append(globals())
@@ -119,10 +120,9 @@ class JacobiProbe(Fmi2Slave):
 
 
 class ProbeModel(Model):
-    """The same probe as a built-in model (direct backend); its input may stay unconnected."""
+    """The same probe as a built-in model (direct backend); like every built-in model's, its input must be fed."""
 
     name = "JacobiProbe"
-    optional_inputs = ("u",)
     description = "clock and last seen input"
     variables = (parameter("clock0", "1", "clock at the start", 0.0),
                  parameter("fail_at", "1", "fail in the step from this time on", -1.0),
@@ -168,7 +168,7 @@ def probe_scenario(kind, order=("a", "b"), fail_at=None, warn_at=None, stop=20.0
     if warn_at is not None:
         instances["a"]["parameters"] = {"warn_at": warn_at}
     return {"name": "probe", "time": {"start": f"{start} s", "stop": f"{stop} s", "step": "0.5 s"},
-            "instances": instances, "connections": ["a.clock -> b.u"]}
+            "instances": instances, "connections": ["a.clock -> b.u", "b.clock -> a.u"]}
 
 
 @pytest.mark.parametrize("backend", ["fmu", "direct"])
@@ -183,7 +183,7 @@ def test_input_during_a_step_is_the_source_output_at_its_start(backend, order, p
     assert np.array_equal(result.column("b.clock"), t)
     # during t_k -> t_k+1, b saw a's output at t_k, whichever instance comes first (Jacobi)
     assert np.array_equal(result.column("b.seen")[1:], t[:-1])
-    assert np.all(result.column("a.seen")[1:] == 7.5)  # unconnected: its start value
+    assert np.array_equal(result.column("a.seen")[1:], t[:-1])
 
 
 def test_fmu_warning_reaches_the_sinks(probe_fmu):
@@ -197,8 +197,8 @@ def test_fmu_warning_reaches_the_sinks(probe_fmu):
 
 FAILURE_SCRIPT = '''
 import json, sys
-from ginscal.orchestrator.cosim.master import Master
-from ginscal.orchestrator.scenario.resolve import scenario_from_dict
+from ginscal.orchestrator.cosim import Master
+from ginscal.orchestrator.scenario import scenario_from_dict
 {setup}
 scenario = scenario_from_dict(json.loads(sys.argv[1]), base_dir=sys.argv[3])
 out = []

@@ -8,7 +8,7 @@
   Python process.
 
 All of them, like ``ginscal run``, step every FMU t → t+h from inputs taken at
-t (Jacobi, DESIGN.md §5), so they make the same FMU calls with the same
+t (Jacobi, docs/design.md §5), so they make the same FMU calls with the same
 arguments: the values must agree to 1e-9 relative (they are in fact equal).
 Each test runs the paper scenario, Monte Carlo run 0, shortened to 20 steps
 (the ecos CLI divides by zero below 10 steps); one runs GINS and true model
@@ -31,8 +31,8 @@ import pytest
 
 from ginscal.orchestrator.export import ssp
 from ginscal.orchestrator.cli import main as cli_main
-from ginscal.orchestrator.results.files import read_signals
-from ginscal.orchestrator.scenario.resolve import load_scenario
+from ginscal.orchestrator.results import read_signals
+from ginscal.orchestrator.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 BARE_ENV = {"PATH": "/usr/bin:/bin"}

@@ -6,6 +6,7 @@ batch — other batch sizes, worker counts, the FMU backend, crashed workers,
 a batch killed and resumed — must give byte-identical run files and summary.
 """
 import json
+import os
 import shutil
 import signal
 import subprocess
@@ -17,17 +18,18 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 import yaml
+from distributed import WorkerPlugin
 from scipy.stats import chi2
 
 from ginscal.components.units import DISPLAY_UNITS
 from ginscal.orchestrator import cli
 from ginscal.orchestrator.scenario.draws import draw_parameters
-from ginscal.orchestrator.montecarlo.runs import (BatchError, decimation, remove_temporary_files, run_name, scan_runs,
+from ginscal.orchestrator.montecarlo.identity import BatchError
+from ginscal.orchestrator.montecarlo.runs import (decimation, remove_temporary_files, run_name, scan_runs,
                                           write_atomically)
 from ginscal.orchestrator.montecarlo.summary import SUMMARY_CSV, SUMMARY_MD
-from ginscal.orchestrator.montecarlo.worker import DIAGNOSTIC_KILL
-from ginscal.orchestrator.montecarlo.batch import run_batch
-from ginscal.orchestrator.scenario.resolve import load_scenario
+from ginscal.orchestrator.montecarlo import run_batch
+from ginscal.orchestrator.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 PAPER = ROOT / "scenarios" / "paper_east_1500.yaml"
@@ -221,30 +223,86 @@ def test_fmu_batch_on_a_local_cluster(built_fmus, reference, mc_scenario, tmp_pa
                 assert float(row[name]) == pytest.approx(value, rel=1e-12, abs=0), (case, parameter, name)
 
 
-def batch_with_crashes(mc_scenario, tmp_path, monkeypatch, run_and_times: str, runs: int, retries: int,
-                       signal_name: str = "KILL"):
-    """A 2-worker batch with the diagnostic hook set to ``RUN:TIMES``; (result, folder, kill markers)."""
+class KillHalfWay:
+    """A master sink that sends this process ``signum`` once the run is half done."""
+
+    def __init__(self, signum: int):
+        self.signum = signum
+
+    def start(self, info) -> None:
+        self.middle = info.t0 + 0.5 * info.step * info.n_steps
+
+    def block(self, time, values) -> None:
+        if time[-1] >= self.middle:
+            os.kill(os.getpid(), self.signum)
+
+    def event(self, time, level, message) -> None:
+        pass
+
+    def finish(self, status) -> None:
+        pass
+
+
+class KillRun(WorkerPlugin):
+    """A Dask worker plugin: the worker kills itself half-way through run ``run`` on its first ``times`` attempts.
+
+    Attempts are counted with marker files in ``folder``, so they count across
+    worker processes (Dask runs the plugin in every worker, restarted ones too).
+    """
+
+    def __init__(self, run: int, times: int, folder: Path, signum: int):
+        self.run, self.times, self.folder, self.signum = run, times, folder, signum
+
+    def setup(self, worker) -> None:
+        from ginscal.orchestrator.cosim.master import Master
+
+        plugin, original = self, Master.run
+
+        def run(master, run_index=0, sinks=(), *args, **kwargs):
+            return original(master, run_index, [*sinks, *plugin.sinks(run_index)], *args, **kwargs)
+
+        Master.run = run
+
+    def sinks(self, run_index: int) -> list:
+        if run_index != self.run:
+            return []
+        for attempt in range(self.times):
+            try:
+                os.close(os.open(self.folder / f"kill-run-{run_index}-{attempt}", os.O_CREAT | os.O_EXCL))
+            except FileExistsError:
+                continue
+            return [KillHalfWay(self.signum)]
+        return []
+
+
+def batch_with_crashes(mc_scenario, tmp_path, run: int, times: int, runs: int, retries: int,
+                       signum: int = signal.SIGKILL):
+    """A batch on a 2-worker cluster whose workers kill themselves in run ``run``; (result, folder, kill markers)."""
+    from distributed import Client, LocalCluster
+
     markers = tmp_path / "markers"
     markers.mkdir()
-    monkeypatch.setenv(DIAGNOSTIC_KILL, f"{run_and_times}:{markers}:{signal_name}")
     out = tmp_path / "batch"
-    result = run_batch(load_scenario(mc_scenario), out, runs, workers=2, backend="direct", retries=retries,
-                       figures=False)
+    with LocalCluster(n_workers=2, processes=True, threads_per_worker=1, dashboard_address=None) as cluster, \
+            Client(cluster) as client:
+        client.register_plugin(KillRun(run, times, markers, signum), name="kill-run")
+        result = run_batch(load_scenario(mc_scenario), out, runs, scheduler=cluster.scheduler_address,
+                           backend="direct", retries=retries, figures=False)
     return result, out, sorted(p.name for p in markers.iterdir())
 
 
-def test_a_killed_worker_is_retried_and_the_batch_completes(reference, mc_scenario, tmp_path, monkeypatch):
+def test_a_killed_worker_is_retried_and_the_batch_completes(reference, mc_scenario, tmp_path):
     """SIGKILL half-way through run 3 on its first attempt: Dask reschedules it; every file as the reference."""
-    result, out, markers = batch_with_crashes(mc_scenario, tmp_path, monkeypatch, "3:1", runs=6, retries=2)
+    result, out, markers = batch_with_crashes(mc_scenario, tmp_path, 3, 1, runs=6, retries=2)
     assert markers == ["kill-run-3-0"]  # the worker did die once
     assert result.finished == list(range(6)) and not result.failed
     assert_same_runs(out, reference, range(6))
 
 
-def test_a_run_whose_worker_always_crashes_is_recorded_failed(reference, mc_scenario, tmp_path, monkeypatch):
+def test_a_run_whose_worker_always_crashes_is_recorded_failed(reference, mc_scenario, tmp_path):
     """A segfault on every attempt of run 1: R + 1 attempts, then run-00001.failed.json; the rest finish."""
-    result, out, markers = batch_with_crashes(mc_scenario, tmp_path, monkeypatch, "1:99", runs=5, retries=1,
-                                              signal_name="SEGV")
+    result, out, markers = batch_with_crashes(mc_scenario, tmp_path, 1, 99, runs=5, retries=1,
+                                              signum=signal.SIGSEGV)
     assert markers == ["kill-run-1-0", "kill-run-1-1"]
     assert list(result.failed) == [1] and result.finished == [0, 2, 3, 4]
     failure = json.loads((out / "runs" / "run-00001.failed.json").read_text())
@@ -303,4 +361,12 @@ def test_rerun_recording_of_a_batch(mc_scenario, tmp_path):
                             "--backend", "direct", "-o", str(tmp_path / "batch"), "--rerun-save", str(rrd)],
                            capture_output=True, text=True, timeout=300)
     assert child.returncode == 0, child.stderr
+    assert rrd.stat().st_size > 10_000
+
+
+def test_rerun_recording_of_a_batch_run_in_process(mc_scenario, tmp_path):
+    """`cli.main([...])` in this process takes the --rerun-* options of the argv it is given."""
+    rrd = tmp_path / "mc.rrd"
+    assert cli.main(["mc", str(mc_scenario), "--runs", "2", "--workers", "0", "--backend", "direct",
+                     "-o", str(tmp_path / "batch"), "--rerun-save", str(rrd)]) == 0
     assert rrd.stat().st_size > 10_000

@@ -25,7 +25,7 @@ from ginscal.components import MODELS
 from ginscal.components.sensors import SENSOR_ERROR_NAMES, TABLE1_SIGMA
 from ginscal.components.units import FOOT
 from ginscal.fmus import native
-from ginscal.orchestrator.export import hostenv
+from ginscal.orchestrator.cli import main as cli_main
 
 pytestmark = pytest.mark.skipif(sys.platform != "linux", reason="the loader is built for linux64")
 
@@ -103,7 +103,7 @@ def host_env_lines():
 
 
 def test_plain_pythonfmu_binary_does_not_load_without_python(c_host, loader_fmus):
-    """The problem the loader solves (PITFALLS.md): libpython is not linked."""
+    """The problem the loader solves (docs/hosts.md): a plain pythonfmu binary does not link libpython."""
     md, folder, _ = loader_fmus["TrueModel"]
     status, _, err, _ = host_run(c_host, loader_fmus["TrueModel"], f"{md.coSimulation.modelIdentifier}.pythonfmu.so",
                                  {}, BARE_ENV)
@@ -171,7 +171,7 @@ def test_host_env_prints_this_installation():
 
 
 def test_host_env_says_the_loader_makes_it_unnecessary(capsys):
-    assert hostenv.main([]) == 0
+    assert cli_main(["host-env"]) == 0
     text = capsys.readouterr().out
     assert "loader" in text and "export LD_PRELOAD=" in text and "GINSCAL_PYTHON" in text
 

@@ -1,7 +1,7 @@
 """Rerun visualisation: recordings read back, a live viewer, the default blueprint rendered.
 
 The run is real: the direct models (GinsPlatform, TrueModel and one
-CalibrationFilter per case) are stepped here in Jacobi order (DESIGN.md §5)
+CalibrationFilter per case) are stepped here in Jacobi order (docs/design.md §5)
 and handed to the sink as the master does (a block every 100 steps, the
 first starting at t0). Recordings are read back with
 ``rerun.chunk.RrdReader`` and compared with what was fed, in the unit logged.
@@ -29,10 +29,14 @@ from rerun.chunk import RrdReader
 from ginscal.components import MODELS
 from ginscal.components.sensors import SENSOR_ERROR_NAMES, TABLE1_SIGMA
 from ginscal.components.transform import tilt_angle
-from ginscal.orchestrator.viz import views as views
+from ginscal.components.units import DISPLAY_UNITS
+from ginscal.orchestrator.viz import attitude, display
+from ginscal.orchestrator.viz.options import DEFAULT_TILT_EXAGGERATION
+from ginscal.orchestrator.viz.plan import plan_run
 from ginscal.orchestrator.viz.mc import McRecorder
-from ginscal.orchestrator.viz.sink import (RerunOptionError, RerunOptions, RerunSink,
-                                             add_rerun_arguments, sinks_from_args)
+from ginscal.orchestrator.cli.rerun_options import add_rerun_arguments, sinks_from_args
+from ginscal.orchestrator.viz.options import RerunOptionError, RerunOptions
+from ginscal.orchestrator.viz.sink import RerunSink
 from ginscal.orchestrator.cosim.sinks import RunInfo
 
 HAS_FILTER = "CalibrationFilter" in MODELS
@@ -41,8 +45,8 @@ BLOCK_STEPS = 100
 
 # Table 1 one-sigma values with alternating signs: every coefficient non-zero.
 SENSOR_ERRORS = {n: (-1) ** i * getattr(TABLE1_SIGMA, n) for i, n in enumerate(SENSOR_ERROR_NAMES)}
-FILTER_INPUTS = {**{f"gins_{v}": ("gins", v) for v in views.NAV_VARIABLES},
-                 **{f"ref_{v}": ("truth", v) for v in (*views.NAV_VARIABLES, "q0", "q1", "q2", "q3",
+FILTER_INPUTS = {**{f"gins_{v}": ("gins", v) for v in display.NAV_VARIABLES},
+                 **{f"ref_{v}": ("truth", v) for v in (*display.NAV_VARIABLES, "q0", "q1", "q2", "q3",
                                                          "f_x", "f_y", "f_z")}}
 """Filter input -> (instance, output), the connections of scenarios/paper_east_1500.yaml."""
 
@@ -193,9 +197,9 @@ class Viewer:
                 self.proc.wait(10)
 
 
-def check_run_recorded(run: DirectRun, rrd: dict, tilt_exaggeration: float = views.DEFAULT_TILT_EXAGGERATION):
+def check_run_recorded(run: DirectRun, rrd: dict, tilt_exaggeration: float = DEFAULT_TILT_EXAGGERATION):
     """Every per-row entity of the plan has n_steps + 1 samples equal to what was fed."""
-    plan = views.plan_run(run.info, tilt_exaggeration)
+    plan = plan_run(run.info, tilt_exaggeration)
     assert plan.series, "nothing planned"
     for s in plan.series:
         t, vals = series(rrd, s.path)
@@ -205,7 +209,7 @@ def check_run_recorded(run: DirectRun, rrd: dict, tilt_exaggeration: float = vie
         t, q = series(rrd, f"/platform3d/{p.instance}/body", "Transform3D:quaternion")
         assert len(t) == run.info.n_steps + 1
         logged = np.array([row[0] for row in q])  # float32, x y z w
-        expected = views.xyzw(views.exaggerate_tilt(run.values[:, list(p.quaternion)], tilt_exaggeration))
+        expected = attitude.xyzw(attitude.exaggerate_tilt(run.values[:, list(p.quaternion)], tilt_exaggeration))
         assert np.array_equal(logged, expected.astype(np.float32)), p.instance
         t, pos = series(rrd, f"/map/{p.instance}/position", "GeoPoints:positions")
         assert np.array_equal(np.array([row[0] for row in pos]), np.degrees(run.values[:, list(p.position)]))
@@ -258,7 +262,7 @@ def test_platform_tilt_is_exaggerated_as_documented(saved):
     _, q = series(rrd, "/platform3d/gins/body", "Transform3D:quaternion")
     logged = np.array([row[0] for row in q], dtype=float)[:, [3, 0, 1, 2]]  # back to scalar first
     tilt_shown = np.array([tilt_angle(x / np.linalg.norm(x)) for x in logged])
-    k = views.DEFAULT_TILT_EXAGGERATION
+    k = DEFAULT_TILT_EXAGGERATION
     assert run.column("gins.tilt").max() > 0.01  # the test is not vacuous: the platform has tilted
     assert np.allclose(tilt_shown, k * run.column("gins.tilt"), rtol=0, atol=2e-6)  # float32 rounding
 
@@ -270,8 +274,8 @@ def test_exaggerate_tilt_scales_tilt_and_keeps_twist():
     angles = rng.uniform(0.0, 0.2, size=200)
     axes /= np.linalg.norm(axes, axis=1, keepdims=True)
     q = np.column_stack([np.cos(angles / 2), np.sin(angles / 2)[:, None] * axes])
-    assert np.allclose(views.exaggerate_tilt(q, 1.0), q, rtol=0, atol=1e-15)
-    q7 = views.exaggerate_tilt(q, 7.0)
+    assert np.allclose(attitude.exaggerate_tilt(q, 1.0), q, rtol=0, atol=1e-15)
+    q7 = attitude.exaggerate_tilt(q, 7.0)
     assert np.allclose(np.linalg.norm(q7, axis=1), 1.0, atol=1e-15)
     assert np.allclose([tilt_angle(a) for a in q7], [7.0 * tilt_angle(a) for a in q], rtol=1e-12, atol=1e-15)
     twist = q[:, [0, 3]] / np.linalg.norm(q[:, [0, 3]], axis=1, keepdims=True)
@@ -294,9 +298,9 @@ def test_actual_attitude_error_recovers_a_small_rotation():
     eps = np.array([2e-5, -3e-5, 5e-5])
     qt = normalize(np.array([0.99, 0.05, -0.03, 0.1]))
     qg = normalize(quat_product(np.array([1.0, *(eps / 2)]), qt))
-    got = views.actual_attitude_error(qg[None], qt[None], views.EULER_ERRORS)[0]
+    got = attitude.actual_attitude_error(qg[None], qt[None], display.EULER_ERRORS)[0]
     assert np.allclose(got, eps, rtol=0, atol=1e-12)  # |ε|² ~ 4e-9 rad, the neglected order, times ε
-    assert np.allclose(views.actual_attitude_error(qg[None], qt[None], views.QUATERNION_ERRORS)[0], qg - qt)
+    assert np.allclose(attitude.actual_attitude_error(qg[None], qt[None], display.QUATERNION_ERRORS)[0], qg - qt)
 
 
 def test_event_log_and_blueprint(saved):
@@ -436,10 +440,10 @@ def test_monte_carlo_recording(tmp_path):
     assert np.array_equal(tt, t) and np.array_equal(np.array(e)[:, 0], errors[1][1]["gyro_bias_x"] / DEG_PER_HOUR)
     rms = np.sqrt(sum(x[3]["mass_unbalance_ix"] ** 2 for x in errors) / 3)  # all three runs count
     _, got = series(rrd, "/mc/case3/mass_unbalance_ix/rms")
-    unit = views.DISPLAY_UNITS["deg/h/g"].factor
+    unit = DISPLAY_UNITS["deg/h/g"].factor
     assert np.allclose(np.array(got)[:, 0], rms / unit, rtol=1e-12, atol=0)
     _, sig = series(rrd, "/mc/case1/accel_bias_y/mean_sigma")
-    mean = sum(x[1]["accel_bias_y"] for x in sigmas) / 3 / views.DISPLAY_UNITS["ug"].factor
+    mean = sum(x[1]["accel_bias_y"] for x in sigmas) / 3 / DISPLAY_UNITS["ug"].factor
     assert np.allclose(np.array(sig), np.column_stack([mean, -mean]), rtol=1e-12, atol=0)
     assert len(RrdReader(path).blueprints()) == 1
     given = McRecorder(RerunOptions(save=tmp_path / "mc2.rrd"))  # the MC engineer's own RMS and σ
@@ -504,11 +508,11 @@ def test_screenshot_of_the_default_blueprint(tmp_path):
     platforms = image[int(0.06 * h):int(0.4 * h), :int(0.33 * w)]
     bins, counts = np.unique((plots // 32).reshape(-1, 3), axis=0, return_counts=True)
     assert (counts >= 50).sum() >= 12, "the plot area is nearly uniform"
-    assert _color_pixels(platforms, views.INS_COLORS["GinsPlatform"]) > 300, "no GINS platform box"
-    assert _color_pixels(platforms, views.INS_COLORS["TrueModel"]) > 300, "no true-model platform box"
+    assert _color_pixels(platforms, display.INS_COLORS["GinsPlatform"]) > 300, "no GINS platform box"
+    assert _color_pixels(platforms, display.INS_COLORS["TrueModel"]) > 300, "no true-model platform box"
     if HAS_FILTER:  # the first tab: case 1 sensor-error estimates against their true values
-        assert _color_pixels(plots, views.CASE_COLORS[1]) > 300, "no case-1 estimate lines"
-        assert _color_pixels(plots, views.TRUE_COLOR) > 300, "no true-value lines"
+        assert _color_pixels(plots, display.CASE_COLORS[1]) > 300, "no case-1 estimate lines"
+        assert _color_pixels(plots, display.TRUE_COLOR) > 300, "no true-value lines"
     keep = os.environ.get("GINSCAL_RERUN_SCREENSHOT")
     if keep:
         Path(keep).write_bytes(png.read_bytes())
@@ -517,7 +521,7 @@ def test_screenshot_of_the_default_blueprint(tmp_path):
 def test_sent_columns_do_not_hold_numpy_memory_and_carry_the_same_data(tmp_path):
     """send_columns copies into Arrow's pool: the numpy source can change after the call (so
     Rerun's writer thread never releases Python memory), and the file holds the values sent."""
-    from ginscal.orchestrator.viz.sink import _PoolCopy, scalar_column, send_columns, time_column
+    from ginscal.orchestrator.viz.arrow import _PoolCopy, scalar_column, send_columns, time_column
     values = np.random.default_rng(3).normal(size=(50, 3))
     column = scalar_column(values)
     copied = _PoolCopy(column).as_arrow_array()

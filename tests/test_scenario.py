@@ -1,7 +1,7 @@
 """Scenario files: valid ones load, each malformed one is one error naming its field.
 
 Also the unit-bearing values (:mod:`ginscal.orchestrator.scenario.quantities`) and the
-seeded draws (:mod:`ginscal.orchestrator.scenario.draws`, DESIGN.md §6).
+seeded draws (:mod:`ginscal.orchestrator.scenario.draws`, docs/design.md §6).
 """
 import copy
 import math
@@ -21,7 +21,7 @@ from ginscal.components.variables import Model, Variable, output, parameter
 from ginscal.orchestrator.scenario.draws import SEED_BOUND, RandomSpec, draw_parameters
 from ginscal.orchestrator.scenario.interfaces import builtin_interface
 from ginscal.orchestrator.scenario.quantities import QuantityError, format_quantity, parse_quantity
-from ginscal.orchestrator.scenario.resolve import ScenarioError, load_scenario, scenario_from_dict
+from ginscal.orchestrator.scenario import ScenarioError, load_scenario, scenario_from_dict
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIOS = ROOT / "scenarios"
@@ -540,7 +540,7 @@ def test_declared_ranges_are_checked_for_set_and_drawn_values(monkeypatch):
     with pytest.raises(ScenarioError, match=r"r\.yaml: parameters\.count: 0 is out of range: count must be >= 1 "
                                             r"\(Ranged declares it\)$"):
         scenario_from_dict(data, source="r.yaml")
-    from ginscal.orchestrator.cosim.master import run_scenario
+    from ginscal.orchestrator.cosim import run_scenario
 
     data["parameters"] = {}
     data["random"] = {"seed": 3, "normal": {"r.latitude0": "1000 deg"}}

@@ -33,9 +33,10 @@ from hypothesis import strategies as st
 
 from ginscal.components import MODELS
 from ginscal.components.units import DISPLAY_UNITS
-from ginscal.orchestrator.cosim.master import run_scenario
+from ginscal.orchestrator.cosim import run_scenario
 from ginscal.orchestrator.scenario.quantities import format_quantity, parse_quantity
-from ginscal.orchestrator.scenario.resolve import ScenarioError, field_path, load_scenario, scenario_from_dict
+from ginscal.orchestrator.scenario import ScenarioError, load_scenario, scenario_from_dict
+from ginscal.orchestrator.scenario.yaml_data import field_path
 
 pytestmark = pytest.mark.skipif("CalibrationFilter" not in MODELS, reason="components/filters.py missing")
 
@@ -522,7 +523,7 @@ def v_split_groups(draw, data):
 
 def v_yaml_style(draw, data):
     """Another YAML layout of the same document (keys in the same order: ``random.normal``'s order is
-    the order of the draws, DESIGN.md §6)."""
+    the order of the draws, docs/design.md §6)."""
     style = draw(st.sampled_from([True, False, None]))
     text = yaml.safe_dump(data, default_flow_style=style, sort_keys=False, width=draw(st.sampled_from([40, 200])))
     return "# a comment\n" + text, True

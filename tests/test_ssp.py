@@ -9,9 +9,9 @@ from fmpy.ssp.ssd import read_ssd as fmpy_read_ssd
 from lxml import etree
 
 from ginscal.fmus import native
-from ginscal.orchestrator.export import ssp
+from ginscal.orchestrator.export import ssp, ssp_check
 from ginscal.orchestrator.cli import main as cli_main
-from ginscal.orchestrator.scenario.resolve import load_scenario
+from ginscal.orchestrator.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / "scenarios" / "paper_east_1500.yaml"
@@ -32,12 +32,12 @@ def archives(scenario, tmp_path_factory):
 
 
 def components(path):
-    return {c.get("name"): c for c in ssp.read_ssd(path).iter(f"{{{ssp.SSD}}}Component")}
+    return {c.get("name"): c for c in ssp_check.read_ssd(path).iter(f"{{{ssp_check.SSD}}}Component")}
 
 
 def test_archives_validate_against_the_ssp_schemas(archives):
     for path in archives.values():
-        ssp.validate_ssp(path)  # raises on any problem
+        ssp_check.validate_ssp(path)  # raises on any problem
         system = fmpy_read_ssd(str(path), validate=True).system  # fmpy's reader, its own schema check
         assert len(system.elements) == 5
 
@@ -50,15 +50,15 @@ def test_the_validator_rejects_a_broken_archive(archives, tmp_path):
             if item.filename == ssp.SSD_NAME:
                 data = data.replace(b'kind="output"', b'kind="sideways"', 1)
             dst.writestr(item, data)
-    with pytest.raises(ssp.SspError, match="sideways"):
-        ssp.validate_ssp(broken)
+    with pytest.raises(ssp_check.SspError, match="sideways"):
+        ssp_check.validate_ssp(broken)
 
 
 def test_every_connector_is_declared(scenario, archives):
     found = components(archives[None])
     assert list(found) == list(scenario.instances)
     for name, spec in scenario.instances.items():
-        connectors = found[name].find(f"{{{ssp.SSD}}}Connectors")
+        connectors = found[name].find(f"{{{ssp_check.SSD}}}Connectors")
         declared = [(c.get("name"), c.get("kind"), etree.QName(c[0]).localname, c[0].get("unit"))
                     for c in connectors]
         assert declared == [(v.name, v.causality, v.type, v.unit if v.type == "Real" else None)
@@ -67,13 +67,13 @@ def test_every_connector_is_declared(scenario, archives):
 
 def test_connections_round_trip(scenario, archives):
     found = [(c.get("startElement"), c.get("startConnector"), c.get("endElement"), c.get("endConnector"))
-             for c in ssp.read_ssd(archives[None]).iter(f"{{{ssp.SSD}}}Connection")]
+             for c in ssp_check.read_ssd(archives[None]).iter(f"{{{ssp_check.SSD}}}Connection")]
     assert found == [(c.source, c.output, c.target, c.input) for c in scenario.connections]
     assert len(found) == 45
 
 
 def test_default_experiment(scenario, archives):
-    experiment = ssp.read_ssd(archives[None]).find(f"{{{ssp.SSD}}}DefaultExperiment")
+    experiment = ssp_check.read_ssd(archives[None]).find(f"{{{ssp_check.SSD}}}DefaultExperiment")
     assert float(experiment.get("startTime")) == scenario.start
     assert float(experiment.get("stopTime")) == scenario.stop
     step = experiment.find(f".//{{{ssp.OSP}}}FixedStepAlgorithm")
@@ -85,7 +85,7 @@ def flat(values):
 
 
 def test_one_parameter_set_holds_every_parameter(scenario, archives):
-    sets = ssp.read_parameter_sets(archives[None])
+    sets = ssp_check.read_parameter_sets(archives[None])
     assert list(sets) == [scenario.name]
     expected = flat(ssp.parameter_values(scenario))
     assert sets[scenario.name] == expected  # exact: SI values written with repr()
@@ -96,11 +96,11 @@ def test_one_parameter_set_holds_every_parameter(scenario, archives):
 
 def test_run_k_exports_that_runs_draws(scenario, archives):
     name = ssp.parameter_set_name(scenario, RUN)
-    values = ssp.read_parameter_sets(archives[RUN])[name]
+    values = ssp_check.read_parameter_sets(archives[RUN])[name]
     assert values == flat(scenario.resolved_parameters(RUN))
     drawn = scenario.drawn(RUN)
     assert len(drawn) == 12
-    nominal = ssp.read_parameter_sets(archives[None])[scenario.name]
+    nominal = ssp_check.read_parameter_sets(archives[None])[scenario.name]
     for key, value in drawn.items():
         assert values[key] == value != nominal[key]
     assert {k: v for k, v in values.items() if k not in drawn} == {k: v for k, v in nominal.items() if k not in drawn}
@@ -123,14 +123,14 @@ def test_export_ssp_command(tmp_path, built_fmus):
     with contextlib.redirect_stdout(text):
         assert cli_main(["export-ssp", str(short), "-o", str(out), "--run", "1"]) == 0
     assert "paper_east_1500_run1" in text.getvalue() and out.is_file()
-    ssp.validate_ssp(out)
-    assert float(ssp.read_ssd(out).find(f"{{{ssp.SSD}}}DefaultExperiment").get("stopTime")) == 12.0
+    ssp_check.validate_ssp(out)
+    assert float(ssp_check.read_ssd(out).find(f"{{{ssp_check.SSD}}}DefaultExperiment").get("stopTime")) == 12.0
 
 
 def test_export_ssp_command_refuses_a_bad_scenario(tmp_path, capsys):
     bad = tmp_path / "bad.yaml"
     bad.write_text(PAPER.read_text().replace("model: TrueModel", "model: NoSuchModel"))
-    assert ssp.main([str(bad), "-o", str(tmp_path / "x.ssp")]) == 2
+    assert cli_main(["export-ssp", str(bad), "-o", str(tmp_path / "x.ssp")]) == 2
     err = capsys.readouterr().err
     assert "NoSuchModel" in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "x.ssp").exists()

@@ -1,4 +1,52 @@
-"""The ``ginscal`` command."""
+"""The ``ginscal`` command: one module per subcommand, every exit status and message.
+
+::
+
+    ginscal run SCENARIO.yaml [-o OUTDIR] [--backend fmu|direct] [--run-index K] [--no-build] [--rerun-*]
+    ginscal validate SCENARIO.yaml
+    ginscal mc SCENARIO.yaml --runs N [--workers W | --scheduler ADDRESS] [-o OUTDIR] [--resume] ...
+    ginscal export-ssp SCENARIO.yaml -o SYSTEM.ssp [--run K]
+    ginscal build-fmus [-o DIR] [NAMES...]
+    ginscal host-env [--format sh|env]
+
+One module per command (:mod:`.run`, :mod:`.validate`, :mod:`.mc`,
+:mod:`.export_ssp`, :mod:`.host_env`; ``build-fmus`` is
+:func:`ginscal.fmus.build.run`), each with ``add_arguments(parser)`` and
+``run(args) -> int``; :mod:`.main` names them all. :mod:`.common` holds what
+they share, :mod:`.rerun_options` the ``--rerun-*`` options.
+
+Exit status (docs/guarantees.md): 0 success; 1 a run that failed (one
+line on stderr: which instance failed at which time and why; the result
+files are written and say so) or result files that could not be written;
+2 an invalid scenario, command line, output folder, or FMUs that are not
+built (one line on stderr); 3 an internal error, i.e. a bug (one line; set
+``GINSCAL_TRACEBACK=1`` to see the traceback); 128 + N a run stopped by
+signal N (130: Ctrl-C, 143: SIGTERM) — the run stops at the next
+communication point and its files are written, marked failed; a second
+signal ends the command at once. Never a traceback otherwise. Warnings
+(an unconnected FMU input, an FMU's warning, a Python ``RuntimeWarning``)
+are one line each, ``ginscal: warning: ...``.
+
+Result files are written into a hidden staging folder inside OUTDIR and
+moved into place one by one, ``summary.json`` last (and removed first):
+every file in OUTDIR is whole, and when ``summary.json`` is there every
+result file next to it belongs to the run it describes (files of an earlier
+run that this run does not write are removed).
+
+Built-in FMUs: on the FMU backend ``ginscal run`` first (re)builds the FMUs
+of the scenario's built-in models that are missing or were built from other
+sources (:func:`ginscal.fmus.build.ensure_built`, a few seconds, into
+``fmus/build/``), saying so on stderr; with ``--no-build`` it refuses
+instead (exit 2, telling to run ``ginscal build-fmus``). The library API
+(:class:`~ginscal.orchestrator.cosim.master.Master`) never builds: it raises
+:class:`~ginscal.orchestrator.scenario.builtin_fmus.FmuNotAvailable`.
+
+Rerun: ``ginscal run`` and ``ginscal mc`` take the ``--rerun-*`` options
+(save, spawn, connect, serve; :mod:`.rerun_options`). Rerun takes about a
+second to import: it is imported only when one of them is given.
+
+May import every other orchestrator subpackage; nothing imports it.
+"""
 from .main import main
 
 __all__ = ["main"]

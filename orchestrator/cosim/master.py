@@ -1,4 +1,4 @@
-"""The fixed-step Jacobi co-simulation master (DESIGN.md §5).
+"""The fixed-step Jacobi co-simulation master (docs/design.md §5).
 
 Time points are computed, never accumulated: t_k = t0 + k·h. The master
 initialises every instance (setupExperiment(t0, stop), parameters,
@@ -15,10 +15,11 @@ order. A :class:`Master` keeps its instances between runs (Monte Carlo
 resets and reuses them); :func:`run_scenario` is the one-call API.
 
 When things go wrong (docs/guarantees.md) a run is neither a crash nor a
-silent NaN: :meth:`Master.run` returns a :class:`RunResult` with ``status``
-"failed: …" and a :class:`Failure` naming the instance, the time and the
+silent NaN: :meth:`Master.run` returns a
+:class:`~ginscal.orchestrator.results.recording.Recording` with ``status``
+"failed: …" and a :class:`~ginscal.orchestrator.results.recording.Failure` naming the instance, the time and the
 reason, with the rows recorded before the failure. Causes: an instance
-failure (:class:`~.backends.InstanceFailure`: a model exception, an FMU
+failure (:class:`~.instance.InstanceFailure`: a model exception, an FMU
 status above warning), a non-finite output (the first row holding one ends
 the recording, so every recorded row is finite; rows are checked before the
 sinks see them and at the end), a drawn parameter outside its declared
@@ -30,37 +31,23 @@ from __future__ import annotations
 
 import os
 import time as _time
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterable, Sequence
 
 import numpy as np
 
-from ..cosim.backends import BACKENDS, Instance, InstanceFailure
-from ..scenario.resolve import Scenario
-from ..cosim.sinks import RunInfo, Sink
+from ..results.files import write_results
+from ..results.recording import Failure, Recording
+from ..scenario import Scenario
+from .direct import DirectInstance
+from .fmu import FmuInstance
+from .instance import Instance, InstanceFailure
+from .sinks import RunInfo, Sink
 
 DEFAULT_BLOCK_STEPS = 100
 """Steps between two :meth:`Sink.block` calls."""
-
-
-@dataclass(frozen=True)
-class Failure:
-    """Why a run stopped: which instance (None: not an instance), at which time [s], what it said.
-
-    ``time`` is the start of the communication step that failed (t0 for
-    initialization, the last communication point recorded for termination
-    and for a stop request).
-    """
-
-    instance: str | None
-    time: float
-    message: str
-
-    def __str__(self) -> str:
-        if self.instance is None:
-            return f"run stopped at t = {self.time:g} s: {self.message}"
-        return f"instance {self.instance} failed at t = {self.time:g} s: {self.message}"
+BACKENDS: dict[str, type[Instance]] = {"fmu": FmuInstance, "direct": DirectInstance}
+"""Backend name → instance class."""
 
 
 def physical_memory() -> int | None:
@@ -78,48 +65,6 @@ def first_nonfinite(values: np.ndarray, start: int, stop: int) -> tuple[int, int
         return None
     row, column = np.argwhere(~finite)[0]
     return start + int(row), int(column)
-
-
-@dataclass
-class RunResult:
-    """The outcome of one run.
-
-    Attributes
-    ----------
-    scenario : the scenario run.
-    backend : "fmu" or "direct".
-    run_index : which draw of the scenario's random parameters.
-    time : (n_rows,) [s]; n_rows = n_steps + 1 unless the run failed.
-    values : (n_rows, n_columns) recorded outputs [SI].
-    columns, units : "instance.variable" and SI unit of each column.
-    parameters : instance → parameter → value used [SI].
-    drawn : (instance, parameter) → drawn value [SI].
-    status : "ok" or "failed: <why>".
-    failure : the :class:`Failure`, or None.
-    wall_time : seconds of wall-clock time, initialization included.
-    """
-
-    scenario: Scenario
-    backend: str
-    run_index: int
-    time: np.ndarray
-    values: np.ndarray
-    columns: tuple[str, ...]
-    units: tuple[str, ...]
-    parameters: dict[str, dict[str, float | int]]
-    drawn: dict[tuple[str, str], float | int]
-    status: str
-    failure: Failure | None = None
-    wall_time: float = 0.0
-    out_dir: Path | None = field(default=None, repr=False)
-
-    @property
-    def ok(self) -> bool:
-        return self.failure is None
-
-    def column(self, name: str) -> np.ndarray:
-        """The recorded values of ``"instance.variable"``, shape (n_rows,)."""
-        return self.values[:, self.columns.index(name)]
 
 
 class Master:
@@ -196,11 +141,11 @@ class Master:
                        parameters, self.columns, self.units)
 
     def run(self, run_index: int = 0, sinks: Sequence[Sink] = (),
-            block_steps: int = DEFAULT_BLOCK_STEPS) -> RunResult:
+            block_steps: int = DEFAULT_BLOCK_STEPS) -> Recording:
         """One run with the draws of ``run_index``; sinks are told as it goes.
 
         A failing instance, a non-finite output or a stop request do not
-        raise: the :class:`RunResult` says "failed: …" (module docstring).
+        raise: the :class:`Recording` says "failed: …" (module docstring).
         Every recorded row is finite.
         """
         s = self.scenario
@@ -237,8 +182,8 @@ class Master:
             self._event(sinks, failure.time, "error", str(failure))
         for sink in sinks:
             sink.finish(status)
-        return RunResult(s, self.backend, run_index, time[:rows], values[:rows], self.columns,
-                         self.units, parameters, drawn, status, failure, wall)
+        return Recording(time[:rows], values[:rows], self.columns, self.units, run_index, status, failure,
+                         parameters, drawn, s, self.backend, wall)
 
     def _steps(self, parameters, time: np.ndarray, values: np.ndarray, sinks: Sequence[Sink],
                block_steps: int) -> Failure | None:
@@ -353,7 +298,7 @@ class Master:
 
 def run_scenario(scenario: Scenario, backend: str = "fmu", run_index: int = 0,
                  sinks: Sequence[Sink] = (), out_dir: str | Path | None = None,
-                 block_steps: int = DEFAULT_BLOCK_STEPS) -> RunResult:
+                 block_steps: int = DEFAULT_BLOCK_STEPS) -> Recording:
     """Run one scenario once; with ``out_dir``, write the result files there.
 
     See :func:`ginscal.orchestrator.results.files.write_results` for the files.
@@ -361,7 +306,5 @@ def run_scenario(scenario: Scenario, backend: str = "fmu", run_index: int = 0,
     with Master(scenario, backend) as master:
         result = master.run(run_index, sinks, block_steps)
     if out_dir is not None:
-        from ..results.files import write_results
-
         write_results(result, out_dir)
     return result

@@ -1,21 +1,21 @@
-"""``ginscal host-env``: the environment a non-Python host needs for a plain pythonfmu binary.
+"""The environment a non-Python host needs for a plain pythonfmu binary (``ginscal host-env``).
 
 A pythonfmu binary without ginscal's loader (``fmus/loader/``) loads only
-where libpython is already in the process, and its embedded interpreter
-must then find this installation's standard library and site-packages
-(PITFALLS.md). For such hosts this prints the exact lines: ``LD_PRELOAD``
-(the libpython), ``PYTHONHOME`` and ``PYTHONPATH``. ginscal's own FMUs carry
+where libpython is already in the process (it does not link it), and its
+embedded interpreter must then find this installation's standard library
+and site-packages: ``PYTHONPATH`` for numpy, ``PYTHONHOME`` when the
+``python3`` on PATH belongs to another installation; without numpy
+``fmi2Instantiate`` returns NULL (docs/hosts.md). For such hosts this prints
+the exact lines: ``LD_PRELOAD`` (the libpython), ``PYTHONHOME`` and ``PYTHONPATH``. ginscal's own FMUs carry
 the loader, which finds the same Python by itself, so they need none of
 these; the loader's overrides are ``GINSCAL_PYTHON`` and ``GINSCAL_LIBPYTHON``.
 """
 from __future__ import annotations
 
-import argparse
 import os
 import shlex
-import sys
 
-from ...fmus.native import NativeLoaderError, python_environment
+from ...fmus.native import python_environment
 
 
 def host_environment() -> dict[str, str]:
@@ -46,28 +46,3 @@ NOTE = ("# For FMI hosts without Python of their own that load a plain pythonfmu
         "# ginscal's FMUs do not need these: their loader (binaries/linux64/<id>.so) starts\n"
         "# this Python by itself; override it with GINSCAL_PYTHON=/path/to/python or\n"
         "# GINSCAL_LIBPYTHON=/path/to/libpython3.X.so.1.0.")
-
-
-def main(argv: list[str] | None = None) -> int:
-    """Print the environment lines; ``--format env`` for plain NAME=value lines."""
-    parser = argparse.ArgumentParser(
-        prog="ginscal host-env",
-        description="Print LD_PRELOAD, PYTHONHOME and PYTHONPATH for hosts that load a plain "
-                    "pythonfmu binary (ginscal's FMUs carry a loader that makes them unnecessary).")
-    parser.add_argument("--format", choices=("sh", "env"), default="sh",
-                        help="sh: `export NAME=value` lines with a comment, for eval (default); "
-                             "env: bare NAME=value lines, for env files")
-    args = parser.parse_args(argv)
-    try:
-        env = host_environment()
-    except NativeLoaderError as exc:
-        print(f"ginscal host-env: {exc}", file=sys.stderr)
-        return 1
-    if args.format == "sh":
-        print(NOTE)
-    print("\n".join(format_lines(env, args.format)))
-    return 0
-
-
-if __name__ == "__main__":  # pragma: no cover
-    raise SystemExit(main())

@@ -1,4 +1,4 @@
-"""export a scenario as an SSP 1.0 archive for third-party FMI masters (ecos, libcosim)
+"""A scenario as an SSP 1.0 archive for third-party FMI masters (ecos, libcosim).
 
 ``export_ssp(scenario, "system.ssp", run_index=None)`` writes a zip holding
 
@@ -19,15 +19,13 @@
   built FMU has none), so that masters without Python run them.
 
 The SSD and each parameter set are validated against fmpy's copy of the SSP
-1.0 schemas (:func:`validate_ssp`, with lxml). Command line:
-``ginscal export-ssp SCENARIO.yaml -o SYSTEM.ssp [--run K]``.
+1.0 schemas (:func:`~.ssp_check.validate_ssp`, with lxml). Command line:
+``ginscal export-ssp SCENARIO.yaml -o SYSTEM.ssp [--run K]`` (:mod:`ginscal.orchestrator.cli.export_ssp`).
 """
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import shutil
-import sys
 import tempfile
 import warnings
 import zipfile
@@ -37,25 +35,16 @@ from lxml import etree
 
 from ... import __version__
 from ...components.units import SI_UNITS
-from ..scenario.resolve import Scenario
+from ..scenario import Scenario
+from ..scenario.builtin_fmus import builtin_fmu
+from .ssp_check import SSD, SSD_NAME, SSV, q as _q, validate_ssp
 
-SSD = "http://ssp-standard.org/SSP1/SystemStructureDescription"
 SSC = "http://ssp-standard.org/SSP1/SystemStructureCommon"
-SSV = "http://ssp-standard.org/SSP1/SystemStructureParameterValues"
 OSP = "http://opensimulationplatform.com/SSP/OSPAnnotations"
 NSMAP = {"ssd": SSD, "ssc": SSC, "ssv": SSV, "osp": OSP}
 """Namespace prefixes, all declared on the root (libcosim reads an attribute on
 ``osp:Algorithm``, even ``xmlns:osp``, as an unknown algorithm)."""
-SSD_NAME = "SystemStructure.ssd"
 FMU_TYPE = "application/x-fmu-sharedlibrary"
-
-
-class SspError(ValueError):
-    """An archive that cannot be written or does not validate; one line per problem."""
-
-
-def _q(ns: str, tag: str) -> str:
-    return f"{{{ns}}}{tag}"
 
 
 def parameter_set_name(scenario: Scenario, run_index: int | None = None) -> str:
@@ -85,8 +74,6 @@ def instance_fmus(scenario: Scenario) -> dict[str, Path]:
     FmuNotAvailable
         A built-in model's FMU is missing or stale (``ginscal build-fmus``).
     """
-    from ..scenario.interfaces import builtin_fmu
-
     files = {}
     for name, spec in scenario.instances.items():
         files[name] = spec.interface.fmu if spec.interface.fmu is not None else builtin_fmu(spec.model).fmu
@@ -212,7 +199,7 @@ def export_ssp(scenario: Scenario, out_path: str | Path, run_index: int | None =
     ------
     FmuNotAvailable
         A built-in model's FMU is missing or stale.
-    SspError
+    ~.ssp_check.SspError
         The written archive does not validate (a bug: never expected).
     """
     out_path = Path(out_path)
@@ -235,116 +222,3 @@ def export_ssp(scenario: Scenario, out_path: str | Path, run_index: int | None =
     finally:
         partial.unlink(missing_ok=True)
     return out_path
-
-
-# --------------------------------------------------------------------------- reading back
-
-def _schema(name: str) -> etree.XMLSchema:
-    import fmpy
-
-    return etree.XMLSchema(file=str(Path(fmpy.__file__).parent / "ssp" / "schema" / name))
-
-
-def read_ssd(path: str | Path):
-    """The parsed ``SystemStructure.ssd`` of an archive (or of an extracted folder)."""
-    path = Path(path)
-    if path.is_dir():
-        return etree.parse(str(path / SSD_NAME)).getroot()
-    with zipfile.ZipFile(path) as archive:
-        return etree.fromstring(archive.read(SSD_NAME))
-
-
-def validate_ssp(path: str | Path) -> None:
-    """Validate an archive's SSD and its inline parameter sets against the SSP 1.0 schemas.
-
-    Also checks that every component's FMU is in the archive.
-
-    Raises
-    ------
-    SspError
-        Listing every problem, one per line.
-    """
-    root = read_ssd(path)
-    problems = []
-    for element, schema in [(root, _schema("SystemStructureDescription.xsd"))] + [
-            (pset, _schema("SystemStructureParameterValues.xsd")) for pset in root.iter(_q(SSV, "ParameterSet"))]:
-        if not schema.validate(element):
-            problems += [f"line {e.line}: {e.message}" for e in schema.error_log]
-    with zipfile.ZipFile(path) as archive:
-        inside = set(archive.namelist())
-    for component in root.iter(_q(SSD, "Component")):
-        if component.get("source") not in inside:
-            problems.append(f"component {component.get('name')}: {component.get('source')} is not in the archive")
-    if problems:
-        raise SspError(f"{path} is not a valid SSP 1.0 archive:\n" + "\n".join(problems))
-
-
-def read_parameter_sets(path: str | Path) -> dict[str, dict[tuple[str, str], float | int]]:
-    """The component parameter bindings of an archive.
-
-    Returns
-    -------
-    set name → (component, parameter) → value (float for Real, int for Integer).
-    """
-    sets: dict[str, dict[tuple[str, str], float | int]] = {}
-    for component in read_ssd(path).iter(_q(SSD, "Component")):
-        for pset in component.iter(_q(SSV, "ParameterSet")):
-            values = sets.setdefault(pset.get("name"), {})
-            for p in pset.iter(_q(SSV, "Parameter")):
-                real, integer = p.find(_q(SSV, "Real")), p.find(_q(SSV, "Integer"))
-                values[(component.get("name"), p.get("name"))] = (
-                    float(real.get("value")) if real is not None else int(integer.get("value")))
-    return sets
-
-
-# --------------------------------------------------------------------------- command line
-
-def run_cli(args) -> int:
-    """``ginscal export-ssp``: build stale built-in FMUs, export, print a summary."""
-    from ..scenario.interfaces import FmuNotAvailable
-    from ..cli.main import _ensure_fmus, _fail
-    from ..scenario.resolve import ScenarioError, load_scenario
-
-    try:
-        scenario = load_scenario(args.scenario)
-    except ScenarioError as error:
-        return _fail(str(error))
-    if args.run is not None and args.run < 0:
-        return _fail(f"--run must be >= 0, got {args.run}")
-    try:
-        _ensure_fmus(scenario, build=True)
-        path = export_ssp(scenario, args.output, args.run)
-    except FmuNotAvailable as error:
-        return _fail(str(error))
-    n_parameters = sum(len(v) for v in parameter_values(scenario, args.run).values())
-    print(f"wrote {path}: {len(scenario.instances)} components, {len(scenario.connections)} connections, "
-          f"parameter set {parameter_set_name(scenario, args.run)!r} ({n_parameters} parameters, SI), "
-          f"{scenario.start:g} s to {scenario.stop:g} s, step {scenario.step:g} s")
-    return 0
-
-
-def configure_cli(parser: argparse.ArgumentParser) -> None:
-    """Add the ``export-ssp`` arguments to ``parser`` and set its handler."""
-    parser.description = ("Export a scenario as an SSP 1.0 archive (SystemStructure.ssd, one parameter "
-                          "set in SI, the FMUs with their native loader) for ecos, libcosim and other masters.")
-    parser.add_argument("scenario", metavar="SCENARIO.yaml")
-    parser.add_argument("-o", "--output", metavar="SYSTEM.ssp", required=True, type=Path,
-                        help="the archive to write")
-    parser.add_argument("--run", type=int, default=None, metavar="K",
-                        help="export the drawn values of Monte Carlo run K (default: the scenario's own values)")
-    parser.set_defaults(handler=run_cli)
-
-
-def main(argv: list[str] | None = None) -> int:
-    """``ginscal export-ssp SCENARIO.yaml -o SYSTEM.ssp [--run K]``; returns the exit status."""
-    parser = argparse.ArgumentParser(prog="ginscal export-ssp")
-    configure_cli(parser)
-    try:
-        args = parser.parse_args(argv)
-    except SystemExit as exit_:
-        return int(exit_.code or 0)
-    return args.handler(args)
-
-
-if __name__ == "__main__":  # pragma: no cover
-    raise SystemExit(main(sys.argv[1:]))

@@ -1,1 +1,18 @@
-"""montecarlo."""
+"""Monte Carlo batches: runs on Dask workers, one file per run, and their summary.
+
+Owns :mod:`.batch` (:func:`run_batch`, the batch's progress line),
+:mod:`.execution` (this process or Dask workers; retries and crashed
+workers), :mod:`.worker` (one reusable master per worker process),
+:mod:`.runs` (the run files), :mod:`.identity` (``batch.json``: what the batch
+is, what ``--resume`` accepts), :mod:`.curves` (the estimation errors read
+back), :mod:`.metrics` (RMS, NEES), :mod:`.summary` (``summary.csv``/``.md``)
+and :mod:`.figures` (the PNG figures).
+
+May import: :mod:`ginscal.orchestrator.scenario`, :mod:`ginscal.orchestrator.cosim`,
+:mod:`ginscal.orchestrator.results`, ``ginscal.components.units`` and
+``ginscal.fmus.build`` (the model sources' hash); not :mod:`ginscal.orchestrator.viz`
+(a Rerun recorder is handed in) nor the CLI.
+"""
+from .batch import BatchProgress, BatchResult, run_batch
+
+__all__ = ["BatchProgress", "BatchResult", "run_batch"]

@@ -1,5 +1,11 @@
 """Monte Carlo figures (matplotlib, PNG).
 
+:func:`write_figures` writes ``fig_<parameter>.png`` for
+:data:`FIGURE_PARAMETERS` (the paper's Fig. 1 and 2) and
+``fig_all_parameters.png``, each also as ``*_late.png`` over the second half
+of the run only (on the whole run's linear axis the final errors, orders of
+magnitude below the prior, are invisible).
+
 The paper's Fig. 1 and Fig. 2 plot the estimation error of the north gyro
 bias and of the east accelerometer bias against time for the three filter
 cases; :func:`plot_parameter` draws one such panel (Monte Carlo RMS of the
@@ -19,13 +25,21 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from ...components.units import DISPLAY_UNITS  # noqa: E402
+from .curves import BatchCurves  # noqa: E402
+from .metrics import rms  # noqa: E402
+
+GRID_FIGURE = "fig_all_parameters.png"
+FIGURE_PARAMETERS = ("gyro_bias_x", "accel_bias_y")
+"""Parameters with a figure of their own (the paper's Fig. 1 and 2), when estimated."""
+
 CASE_COLOURS = ("tab:red", "tab:blue", "tab:green", "tab:purple", "tab:orange")
 
 
 def _draw(ax, time_s: np.ndarray, curves: Mapping[str, tuple[np.ndarray, np.ndarray]],
           factor: float, unit: str, title: str) -> None:
-    for colour, (label, (rms, sigma)) in zip(CASE_COLOURS, curves.items()):
-        ax.plot(time_s, rms / factor, color=colour, lw=1.4, label=f"{label} RMS error")
+    for colour, (label, (rms_error, sigma)) in zip(CASE_COLOURS, curves.items()):
+        ax.plot(time_s, rms_error / factor, color=colour, lw=1.4, label=f"{label} RMS error")
         ax.plot(time_s, sigma / factor, color=colour, lw=1.0, ls="--", label=f"{label} mean σ")
     ax.set_title(title, fontsize=9)
     ax.set_xlabel("time [s]", fontsize=8)
@@ -69,3 +83,35 @@ def plot_grid(path: Path, time_s: np.ndarray, names: Sequence[str],
     fig.savefig(path)
     plt.close(fig)
     return path
+
+
+def mc_curves(curves: BatchCurves, pairs) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """instance → (Monte Carlo RMS of the error (T,), mean filter σ (T,)) [SI], for ``pairs``."""
+    return {p.instance: (rms(curves.errors[p.instance, p.parameter]),
+                         curves.sigmas[p.instance, p.parameter].mean(axis=0)) for p in pairs}
+
+
+def _late(curves: BatchCurves) -> BatchCurves:
+    """The second half of the recorded times (where the cases differ on a linear axis)."""
+    keep = curves.time >= curves.time[0] + 0.5 * (curves.time[-1] - curves.time[0])
+    return BatchCurves(curves.runs, curves.failed, curves.time[keep], curves.pairs,
+                       {k: v[:, keep] for k, v in curves.errors.items()},
+                       {k: v[:, keep] for k, v in curves.sigmas.items()})
+
+
+def write_figures(out_dir: Path, curves: BatchCurves) -> list[Path]:
+    """The PNG figures (see the module docstring), each also as ``*_late.png`` (second half only)."""
+    parameters = list(dict.fromkeys(p.parameter for p in curves.pairs))
+    of = {name: [p for p in curves.pairs if p.parameter == name] for name in parameters}
+    runs, paths = len(curves.runs), []
+    for part, suffix, what in ((curves, "", ""), (_late(curves), "_late", ", second half")):
+        for name in (n for n in FIGURE_PARAMETERS if n in of):
+            first = of[name][0]
+            paths.append(plot_parameter(Path(out_dir) / f"fig_{name}{suffix}.png", part.time,
+                                        mc_curves(part, of[name]), DISPLAY_UNITS[first.unit].factor, first.unit,
+                                        f"{first.description} ({name}): estimation error{what}", runs))
+        paths.append(plot_grid(Path(out_dir) / GRID_FIGURE.replace(".png", f"{suffix}.png"), part.time, parameters,
+                               {n: mc_curves(part, of[n]) for n in parameters},
+                               [DISPLAY_UNITS[of[n][0].unit].factor for n in parameters],
+                               [of[n][0].unit for n in parameters], runs))
+    return paths

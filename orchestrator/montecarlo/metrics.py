@@ -1,4 +1,4 @@
-"""Monte Carlo statistics of estimation errors (DESIGN.md §6).
+"""Monte Carlo statistics of estimation errors (docs/design.md §6).
 
 Pure functions over arrays; nothing here knows what is being estimated.
 Shapes: R runs, T recorded times, P estimated parameters.

@@ -6,7 +6,7 @@ Layout of ``OUTDIR``::
     runs/run-00000.parquet        run 0 finished: its recorded signals (decimated)
     runs/run-00001.failed.json    run 1 failed: why, when, after how many attempts
 
-A run file is ``signals.parquet`` of :func:`ginscal.orchestrator.results.files.write_signals`
+A run file is ``signals.parquet`` of :func:`ginscal.orchestrator.results.signals.write_signals`
 (column ``time`` [s], then every recorded output ``instance.variable`` with
 its SI unit), keeping the rows at t0 + j·``record_every`` and the last row.
 Its schema metadata holds ``ginscal.scenario``, ``ginscal.scenario_hash``,
@@ -16,38 +16,30 @@ the run's drawn values (the true sensor errors). Nothing in it depends on
 the wall clock, the worker or the backend, so the same run gives the same
 bytes.
 
-Every file is written to a temporary name in the same folder
-(``.run-00000.parquet.<pid>.tmp``), flushed to disk (fsync) and renamed over
-its final name (``os.replace``, atomic on POSIX), then the folder is
-fsynced. A reader therefore sees a run file whole or not at all;
+Every file is written with :func:`ginscal.orchestrator.results.atomic.write_atomically`
+(a temporary ``.run-00000.parquet.<pid>.tmp``, fsync, rename): a reader sees a
+run file whole or not at all;
 :func:`scan_runs` ignores anything else and :func:`remove_temporary_files`
 deletes the temporaries a killed batch leaves behind.
 """
 from __future__ import annotations
 
-import hashlib
 import json
-import os
 import re
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
-import pyarrow.parquet as pq
 
-from ..results.files import Signals, read_signals, write_signals
-from ..scenario.resolve import Scenario
+from ..results.atomic import write_atomically, write_json_atomically
+from ..results.recording import Recording
+from ..results.signals import read_signals, signals_metadata, write_signals
+from ..scenario import Scenario
 
 RUNS_DIR = "runs"
-BATCH_FILE = "batch.json"
 RUN_FILE = re.compile(r"run-(\d{5,})\.parquet")
 FAILED_FILE = re.compile(r"run-(\d{5,})\.failed\.json")
 TEMP_FILE = re.compile(r"\.(run-\d{5,}\.(?:parquet|failed\.json)|batch\.json)\.\d+\.tmp")
-
-
-class BatchError(ValueError):
-    """A batch folder that cannot be used as asked; the message is one line."""
 
 
 def run_name(run_index: int) -> str:
@@ -59,40 +51,6 @@ def failed_name(run_index: int) -> str:
     """``run-XXXXX.failed.json``."""
     return f"run-{run_index:05d}.failed.json"
 
-
-# --------------------------------------------------------------------------- atomic writes
-
-def _fsync_dir(folder: Path) -> None:
-    fd = os.open(folder, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
-def write_atomically(path: Path, write: Callable[[Path], None]) -> Path:
-    """``write(temporary)`` then fsync and rename it to ``path``: ``path`` is whole or absent."""
-    path = Path(path)
-    temporary = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        write(temporary)
-        with open(temporary, "rb+") as f:
-            os.fsync(f.fileno())
-        os.replace(temporary, path)
-    except BaseException:
-        temporary.unlink(missing_ok=True)
-        raise
-    _fsync_dir(path.parent)
-    return path
-
-
-def write_json_atomically(path: Path, content: dict) -> Path:
-    """A JSON file (indented, UTF-8) written with :func:`write_atomically`."""
-    text = json.dumps(content, indent=2, ensure_ascii=False) + "\n"
-    return write_atomically(path, lambda p: p.write_text(text, encoding="utf-8"))
-
-
-# --------------------------------------------------------------------------- one run
 
 def decimation(n_rows: int, step: float, record_every: float) -> np.ndarray:
     """Row indices kept: every ``record_every / step``-th row from row 0, and the last row.
@@ -107,46 +65,21 @@ def decimation(n_rows: int, step: float, record_every: float) -> np.ndarray:
     return rows if n_rows == 0 or rows[-1] == n_rows - 1 else np.append(rows, n_rows - 1)
 
 
-@dataclass(frozen=True)
-class RunRecord:
-    """What a worker sends back for one run.
-
-    Attributes
-    ----------
-    run_index : the run.
-    status : "ok" or "failed: <why>".
-    time : (m,) recorded times [s] (decimated); empty for a failed run.
-    values : (m, c) recorded outputs [SI].
-    columns, units : "instance.variable" and SI unit of each column.
-    drawn : "instance.parameter" → (value [SI], SI unit), the run's draws.
-    failure_time : simulated time [s] at which the run failed, or None.
-    wall_time : wall-clock seconds the run took in its worker.
-    """
-
-    run_index: int
-    status: str
-    time: np.ndarray
-    values: np.ndarray
-    columns: tuple[str, ...]
-    units: tuple[str, ...]
-    drawn: dict[str, tuple[float | int, str]]
-    failure_time: float | None = None
-    wall_time: float = 0.0
-
-    @property
-    def ok(self) -> bool:
-        return self.status == "ok"
+def drawn_with_units(scenario: Scenario, drawn: dict) -> dict[str, tuple[float | int, str]]:
+    """(instance, parameter) → value  as  "instance.parameter" → (value [SI], SI unit)."""
+    return {f"{i}.{p}": (v, scenario.instances[i].interface.by_name[p].unit) for (i, p), v in drawn.items()}
 
 
-def write_run(runs_dir: Path, record: RunRecord, scenario_name: str, scenario_hash: str,
+def write_run(runs_dir: Path, record: Recording, scenario: Scenario, scenario_hash: str,
               record_every: float) -> Path:
-    """Write ``run-XXXXX.parquet`` of an ``ok`` record atomically (and drop a stale ``.failed.json``)."""
+    """Write ``run-XXXXX.parquet`` of an ``ok`` recording atomically (and drop a stale ``.failed.json``)."""
     if not record.ok:
         raise ValueError(f"run {record.run_index} failed ({record.status}): use write_failure")
-    metadata = {"scenario": scenario_name, "scenario_hash": scenario_hash,
+    drawn = drawn_with_units(scenario, record.drawn)
+    metadata = {"scenario": scenario.name, "scenario_hash": scenario_hash,
                 "run_index": record.run_index, "status": record.status,
                 "record_every_s": repr(float(record_every)),
-                "drawn": json.dumps({k: {"value": v, "unit": u} for k, (v, u) in record.drawn.items()})}
+                "drawn": json.dumps({k: {"value": v, "unit": u} for k, (v, u) in drawn.items()})}
     path = write_atomically(runs_dir / run_name(record.run_index), lambda p: write_signals(
         p, record.time, record.values, record.columns, record.units, metadata))
     (runs_dir / failed_name(record.run_index)).unlink(missing_ok=True)
@@ -162,32 +95,21 @@ def write_failure(runs_dir: Path, run_index: int, message: str, attempts: int | 
         "drawn": {k: {"value": v, "unit": u} for k, (v, u) in drawn.items()}})
 
 
-@dataclass(frozen=True)
-class RunFile:
-    """A run file read back: its metadata and its signals."""
+def read_run(path: Path, scenario: Scenario | None = None) -> Recording:
+    """Read one ``run-XXXXX.parquet``: its signals, run index, status and draws.
 
-    run_index: int
-    status: str
-    scenario_hash: str
-    record_every: float
-    drawn: dict[str, float | int]
-    """"instance.parameter" → drawn value [SI]"""
-    signals: Signals
-
-
-def run_metadata(path: Path) -> dict[str, str]:
-    """The ``ginscal.*`` schema metadata of a run file (reads the footer only)."""
-    raw = pq.read_schema(path).metadata or {}
-    return {k.decode().removeprefix("ginscal."): v.decode() for k, v in raw.items()
-            if k.startswith(b"ginscal.")}
-
-
-def read_run(path: Path) -> RunFile:
-    """Read one ``run-XXXXX.parquet``."""
-    meta = run_metadata(path)
-    drawn = {k: v["value"] for k, v in json.loads(meta["drawn"]).items()}
-    return RunFile(int(meta["run_index"]), meta["status"], meta["scenario_hash"],
-                   float(meta["record_every_s"]), drawn, read_signals(path))
+    With ``scenario`` (the batch's), the recording also holds the parameters
+    the run used: the scenario's, with the file's draws.
+    """
+    recording = read_signals(path)
+    drawn = {tuple(k.split(".", 1)): v["value"] for k, v in json.loads(signals_metadata(path)["drawn"]).items()}
+    recording.drawn = drawn
+    if scenario is not None:
+        parameters = scenario.resolved_parameters(recording.run_index)
+        for (instance, name), value in drawn.items():
+            parameters[instance][name] = value
+        recording.parameters, recording.scenario = parameters, scenario
+    return recording
 
 
 # --------------------------------------------------------------------------- the folder
@@ -220,87 +142,3 @@ def remove_temporary_files(folder: Path) -> list[Path]:
     for path in stray:
         path.unlink(missing_ok=True)
     return stray
-
-
-# --------------------------------------------------------------------------- what the batch is
-
-def _canonical(value):
-    if isinstance(value, float):
-        return repr(value)  # exact, and the same text on every platform
-    if isinstance(value, dict):
-        return {str(k): _canonical(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_canonical(v) for v in value]
-    return value
-
-
-def scenario_identity(scenario: Scenario) -> dict:
-    """Everything of a scenario that determines its runs' numbers, as JSON-able data.
-
-    Name, time grid, instances (model identifier, FMU file and GUID, the
-    parameters the scenario sets), connections and the ``random`` section;
-    not the description, the comments or the file's layout.
-    """
-    random = scenario.random
-    return _canonical({
-        "name": scenario.name, "start": scenario.start, "stop": scenario.stop, "step": scenario.step,
-        "instances": {name: {"model": spec.model,
-                             "fmu": None if spec.interface.fmu is None else str(spec.interface.fmu),
-                             "guid": spec.interface.guid,
-                             "parameters": dict(sorted(spec.parameters.items()))}
-                      for name, spec in scenario.instances.items()},
-        "connections": [str(c) for c in scenario.connections],
-        "random": None if random is None else {
-            "seed": random.seed, "normal": [[f"{i}.{p}", s] for (i, p), s in random.normal],
-            "seeds": [f"{i}.{p}" for i, p in random.seeds]},
-    })
-
-
-def scenario_hash(scenario: Scenario) -> str:
-    """SHA-256 of :func:`scenario_identity` (canonical JSON)."""
-    text = json.dumps(scenario_identity(scenario), sort_keys=True, separators=(",", ":"))
-    return hashlib.sha256(text.encode()).hexdigest()
-
-
-def model_sources(scenario: Scenario) -> dict[str, str]:
-    """``{"components": hash}``: content hash of the model code the built-in models run.
-
-    :func:`ginscal.fmus.build.bundle_hash` (components, the generic slave,
-    versions), the same for both backends; empty when the scenario has only
-    FMU-file instances (their GUIDs are in :func:`scenario_identity`). Not the
-    FMUs' ``source_hash``, which also covers the build environment (the
-    Python executable's path) and so differs between ``python`` and ``python3``.
-    """
-    from ...fmus.build import bundle_hash
-
-    return {"components": bundle_hash()} if any(s.interface.fmu is None for s in scenario.instances.values()) \
-        else {}
-
-
-def read_batch(out_dir: Path) -> dict | None:
-    """``batch.json`` of ``out_dir``, or None when there is none."""
-    path = Path(out_dir) / BATCH_FILE
-    if not path.is_file():
-        return None
-    try:
-        return json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, ValueError) as error:
-        raise BatchError(f"{path}: cannot read: {error}") from None
-
-
-def check_resumable(batch: dict, out_dir: Path, identity_hash: str, sources: dict[str, str],
-                    record_every: float) -> None:
-    """Refuse (BatchError) to resume ``out_dir`` with another scenario, model sources or record interval."""
-    where = Path(out_dir) / BATCH_FILE
-    if batch.get("scenario_hash") != identity_hash:
-        raise BatchError(f"{where}: this batch was run with another scenario ({batch.get('scenario_source')}, "
-                         f"hash {str(batch.get('scenario_hash'))[:12]}); cannot --resume it with this one "
-                         f"(hash {identity_hash[:12]}): use another -o OUTDIR")
-    changed = sorted(m for m in set(sources) | set(batch.get("model_sources", {}))
-                     if sources.get(m) != batch.get("model_sources", {}).get(m))
-    if changed:
-        raise BatchError(f"{where}: the sources of {', '.join(changed)} changed since this batch started; "
-                         f"its runs would mix two versions: use another -o OUTDIR")
-    if float(batch.get("record_every_s", record_every)) != record_every:
-        raise BatchError(f"{where}: this batch records every {batch['record_every_s']:g} s, not every "
-                         f"{record_every:g} s: resume it with --record-every {batch['record_every_s']:g}")

@@ -1,4 +1,4 @@
-"""Seeded random parameters of a scenario's runs (DESIGN.md §6).
+"""Seeded random parameters of a scenario's runs (docs/design.md §6).
 
 Run ``k`` of a scenario whose ``random`` section has base seed ``s`` draws
 from ``numpy.random.default_rng(SeedSequence(s, spawn_key=(k,)))``, which is

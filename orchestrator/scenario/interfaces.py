@@ -5,18 +5,16 @@ SI unit, display unit, start), their declared ranges and the inputs that must
 be connected — from the :class:`~ginscal.components.variables.Model`
 declarations of a built-in model (:func:`builtin_interface`), or from an
 FMU's ``modelDescription.xml`` (:func:`fmu_interface`, with the value
-references). :func:`builtin_fmu` finds the built FMU of a built-in model and
-refuses it when it is missing or stale. The orchestrator knows nothing of
+references). The orchestrator knows nothing of
 the physics: only instances, variables, units, ranges and connections.
 
 Ranges are the model's own declarations: FMI ``min``/``max`` attributes of an
 FMU variable (or of its declared type), and for a built-in model the
 ``min``/``max`` attributes of its :class:`Variable` declarations when they
 have them. :meth:`ModelInterface.range_violation` is the one check used for
-scenario values (:mod:`.scenario`) and drawn values (:mod:`.master`).
+scenario values (:mod:`.resolve`) and drawn values (:mod:`ginscal.orchestrator.cosim.master`).
 
-Required inputs: every input of a built-in model is required (a model that
-declares a class attribute ``optional_inputs`` exempts those names), because
+Required inputs: every input of a built-in model is required, because
 the start values of a built-in model's inputs are placeholders, not data
 (the CalibrationFilter's are the paper's site at rest: a filter fed by them
 computes nonsense silently). An FMU's inputs are not required (FMI gives each
@@ -34,10 +32,6 @@ from typing import Mapping
 
 from ...components import MODELS
 from ...components.variables import Variable
-
-
-class FmuNotAvailable(RuntimeError):
-    """A built-in model's FMU is missing or older than its sources."""
 
 
 @dataclass(frozen=True)
@@ -101,7 +95,7 @@ class ModelInterface:
 
 def _show_bound(bound: float, variable: Variable) -> str:
     """A bound [SI] as the user reads it: in the display unit when the unit table knows it."""
-    from ..scenario.quantities import DISPLAY_UNITS, format_quantity
+    from .quantities import DISPLAY_UNITS, format_quantity
 
     if variable.type == "Integer":
         return str(int(bound))
@@ -122,8 +116,7 @@ def _declared_bound(value) -> float | None:
 
 
 def _builtin_required_inputs(model) -> frozenset[str]:
-    optional = set(getattr(model, "optional_inputs", ()))
-    return frozenset(v.name for v in model.of_causality("input") if v.name not in optional)
+    return frozenset(v.name for v in model.of_causality("input"))
 
 
 def builtin_interface(identifier: str) -> ModelInterface:
@@ -131,7 +124,7 @@ def builtin_interface(identifier: str) -> ModelInterface:
     model = MODELS[identifier]
     ranges = {}
     for v in model.variables:
-        low, high = _declared_bound(getattr(v, "min", None)), _declared_bound(getattr(v, "max", None))
+        low, high = _declared_bound(v.min), _declared_bound(v.max)
         if low is not None or high is not None:
             ranges[v.name] = (low, high)
     return ModelInterface(identifier, model.description, tuple(model.variables), ranges=ranges,
@@ -194,38 +187,3 @@ def fmu_interface(path: str | os.PathLike) -> ModelInterface:
             identifier, md.description or "", tuple(var for _, var in kept), path,
             {var.name: v.valueReference for v, var in kept}, md.guid, ranges, required)
     return _FMU_INTERFACES[key]
-
-
-def project_fmu_dir() -> Path:
-    """The project's FMU folder (where ``ginscal build-fmus`` writes), resolved."""
-    from ...fmus.build import DEFAULT_BUILD_DIR
-
-    return Path(DEFAULT_BUILD_DIR).resolve()
-
-
-def builtin_fmu(identifier: str) -> ModelInterface:
-    """The built FMU of a built-in model, checked against the model's declarations.
-
-    Raises
-    ------
-    FmuNotAvailable
-        The FMU is missing, was built from other sources than the current
-        ones (:func:`ginscal.fmus.build.is_stale`), or declares other
-        variables than the model: run ``ginscal build-fmus``.
-    """
-    from ...fmus.build import DEFAULT_BUILD_DIR, is_stale
-
-    path = Path(DEFAULT_BUILD_DIR) / f"{identifier}.fmu"
-    hint = "run `ginscal build-fmus`"
-    if not path.is_file():
-        raise FmuNotAvailable(f"the {identifier} FMU is not built ({path} is missing): {hint}")
-    if is_stale(identifier):
-        raise FmuNotAvailable(f"the {identifier} FMU ({path}) was built from other sources "
-                              f"than the current ones: {hint}")
-    fmu = fmu_interface(path)
-    declared = [(v.name, v.causality, v.type, v.unit) for v in builtin_interface(identifier).variables]
-    built = [(v.name, v.causality, v.type, v.unit) for v in fmu.variables]
-    if declared != built:
-        raise FmuNotAvailable(f"the {identifier} FMU ({path}) declares other variables "
-                              f"than the {identifier} model: {hint}")
-    return fmu

@@ -3,7 +3,7 @@
 A value is either a number, taken as SI (or dimensionless), or a string
 ``"<number> <unit>"`` whose unit is a key of
 :data:`ginscal.components.units.DISPLAY_UNITS`. The unit's SI dimension must
-equal the declared unit of the variable it is written to (DESIGN.md §2:
+equal the declared unit of the variable it is written to (docs/design.md §2:
 SI inside the code).
 
 Conversion is decimal-exact: the number as written is multiplied by the

@@ -1,306 +1,46 @@
-"""Scenario files: loading, validation and the resolved :class:`Scenario`.
+"""The meaning of a scenario file, checked after its structure (:mod:`.schema`).
 
-Format (see ``scenarios/paper_true_model.yaml``)::
-
-    name: paper_true_model            # [A-Za-z0-9_-]+
-    description: ...                  # optional
-    time: {start: 0 s, stop: 5000 s, step: 1 s}
-    parameters: {latitude0: 36.4 deg} # set on every instance declaring that parameter
-    instances:                        # name -> {model: X} or {fmu: path.fmu}, + parameters
-      truth: {model: TrueModel}
-    connections:                      # "a.out -> b.in", or a group
-      - from: gins                    #   one source, one or several targets,
-        to: [case1, case2]            #   output -> input variable map
-        variables: {latitude: gins_latitude}
-    random: {seed: 1, normal: {gins.gyro_bias_x: 0.01 deg/h}, seeds: [gins.seed]}
-
-A scenario file is data (:mod:`.yaml_data`): only plain YAML data tags are
-allowed — a ``!!python/object`` or any other tag is an error, not an object —
-and a key given twice in one mapping is an error. Then its structure is checked with pydantic (unknown keys refused
-everywhere), then its meaning: models and FMUs exist, ``fmu:`` paths
-(relative to the scenario's folder) stay inside the scenario's folder or the
-project's FMU folder (or a folder the caller allows), values have units of the right dimension
-(:mod:`.quantities`) and lie in the ranges the models declare, each
-built-in model accepts its parameters (it is constructed once, as a run
-would), parameters are parameters, connections go from an output to an
-input of the same dimension, an input has at most one connection, every
-required input (:mod:`.interfaces`) has one, the time grid is whole.
-
-Every problem is a :class:`ScenarioError` of one line,
-``FILE: FIELD.PATH: what is wrong`` (``FILE: line L, column C: ...`` for
-YAML syntax). An unconnected input that is not required (an FMU's) is
-not an error: it is listed in :attr:`Scenario.warnings`.
+:class:`Resolver` checks, at the first problem one :class:`~.spec.ScenarioError`:
+models and FMUs exist; ``fmu:`` paths (relative to the scenario's folder) stay
+inside the scenario's folder, the project's FMU folder or a folder the caller
+allows; values have units of the right dimension (:mod:`.quantities`) and lie
+in the ranges the models declare; each built-in model accepts its parameters
+(it is constructed once, as a run would); parameters are parameters;
+connections go from an output to an input of the same dimension; an input has
+at most one connection and every required input (:mod:`.interfaces`) has one;
+the time grid is whole. An unconnected input that is not required (an FMU's)
+is not an error: it goes to :attr:`~.spec.Scenario.warnings`.
 """
 from __future__ import annotations
 
-import dataclasses
+
+
 import difflib
 import re
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterable, Mapping
+from typing import Any, Mapping
 
 import pydantic
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from ...components import MODELS
 from ...components.variables import Variable
-from ..scenario.interfaces import ModelInterface, builtin_interface, fmu_interface, project_fmu_dir
-from ..scenario.draws import RandomSpec, draw_parameters
-from ..scenario.quantities import QuantityError, parse_quantity, same_dimension, shown
-from ..scenario.yaml_data import MAX_FILE_BYTES, YamlDataError, field_path, read_yaml_file  # noqa: F401 (re-exported)
+from .builtin_fmus import project_fmu_dir
+from .draws import RandomSpec
+from .interfaces import ModelInterface, builtin_interface, fmu_interface
+from .quantities import QuantityError, parse_quantity, same_dimension, shown
+from .schema import File, Group, Instance, MonteCarlo, Random, pydantic_message
+from .spec import Connection, InstanceSpec, MonteCarloSpec, Scenario, ScenarioError, time_grid
+from .yaml_data import field_path
 
 INSTANCE_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
 CONNECTION = re.compile(r"\s*([A-Za-z_]\w*)\.(\S+)\s*->\s*([A-Za-z_]\w*)\.(\S+)\s*")
-GRID_TOLERANCE = 1e-9
-"""(stop − start)/step must be an integer within this relative tolerance."""
 
 
 def _a(word: str) -> str:
     return f"{'an' if word[0] in 'aeiou' else 'a'} {word}"
 
 
-class ScenarioError(ValueError):
-    """An invalid scenario; the message is one line naming file and field."""
-
-
-# --------------------------------------------------------------------------- file structure
-
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", strict=True)
-
-
-class _Time(_Strict):
-    start: Any
-    stop: Any
-    step: Any
-
-
-class _Instance(_Strict):
-    model: str | None = None
-    fmu: str | None = None
-    parameters: dict[str, Any] = {}
-
-    @model_validator(mode="after")
-    def _one_kind(self):
-        if (self.model is None) == (self.fmu is None):
-            raise ValueError("give exactly one of 'model' and 'fmu'")
-        return self
-
-
-class _Group(_Strict):
-    source: str = Field(alias="from")
-    to: list[str] = Field(min_length=1)
-    variables: dict[str, str] = Field(min_length=1)
-
-    @field_validator("to", mode="before")
-    @classmethod
-    def _one_target(cls, value):
-        return [value] if isinstance(value, str) else value
-
-
-class _Random(_Strict):
-    seed: int = Field(ge=0)
-    normal: dict[str, Any] = {}
-    seeds: list[str] = []
-
-
-class _MonteCarlo(_Strict):
-    runs: int = Field(ge=1)
-    record_every: Any = None
-
-
-class _File(_Strict):
-    name: str = Field(pattern=r"^[A-Za-z0-9_-]+$")
-    description: str | None = None
-    time: _Time
-    parameters: dict[str, Any] = {}
-    instances: dict[str, _Instance] = Field(min_length=1)
-    connections: list[Any] = []
-    random: _Random | None = None
-    monte_carlo: _MonteCarlo | None = None
-
-
-def _keys_of(loc: list, group: bool) -> list[str]:
-    """The keys allowed in the mapping that holds ``loc[-1]`` (a connection group's if ``group``)."""
-    model = (_Group if group else _File if len(loc) == 1 else _Time if loc[0] == "time"
-             else _Random if loc[0] == "random" else _MonteCarlo if loc[0] == "monte_carlo"
-             else _Instance if loc[0] == "instances" and len(loc) == 3 else None)
-    return [] if model is None else [f.alias or name for name, f in model.model_fields.items()]
-
-
-def _pydantic_message(source: str, error: pydantic.ValidationError, *prefix) -> ScenarioError:
-    """The one line for a pydantic error: its first problem, or a misspelt key in place of the one it misses."""
-    errors = error.errors()
-    missing = {tuple(e["loc"]) for e in errors if e["type"] == "missing"}
-    first, hint = errors[0], None
-    for e in errors:  # a misspelt key says more than the required key it leaves missing
-        loc = tuple(e["loc"])
-        if e["type"] == "extra_forbidden" and loc and isinstance(loc[-1], str):
-            close = difflib.get_close_matches(loc[-1], _keys_of(list(loc), bool(prefix)), 1)
-            if close and (e is errors[0] or loc[:-1] + (close[0],) in missing):
-                first, hint = e, close[0]
-                break
-    loc = list(first["loc"])
-    message = {"extra_forbidden": "unknown key", "missing": "required field missing"}.get(
-        first["type"], first["msg"].removeprefix("Value error, "))
-    if hint:
-        message += f" (did you mean {hint!r}?)"
-    if loc and loc[-1] == "[key]":  # a mapping key of the wrong type
-        loc.pop()
-        message = f"key {shown(loc[-1])} must be a string" if loc else "keys must be strings"
-    elif first["type"] not in ("extra_forbidden", "missing") and "input" in first:
-        message += f" (got {shown(first['input'])})"
-    more = error.error_count() - 1
-    if more:
-        message += f" (and {more} more problem{'s' if more > 1 else ''})"
-    return ScenarioError(f"{source}: {field_path(*prefix, *loc)}: {message}")
-
-
-# --------------------------------------------------------------------------- resolved scenario
-
-@dataclass(frozen=True)
-class Connection:
-    """``source.output -> target.input``."""
-
-    source: str
-    output: str
-    target: str
-    input: str
-
-    def __str__(self) -> str:
-        return f"{self.source}.{self.output} -> {self.target}.{self.input}"
-
-
-@dataclass(frozen=True)
-class InstanceSpec:
-    """One instance: its model and the parameters the scenario sets (SI)."""
-
-    name: str
-    interface: ModelInterface
-    parameters: dict[str, float | int]
-
-    @property
-    def model(self) -> str:
-        """Model identifier."""
-        return self.interface.identifier
-
-
-@dataclass(frozen=True)
-class MonteCarloSpec:
-    """The ``monte_carlo`` section: number of runs, record interval [s] (None: the default)."""
-
-    runs: int
-    record_every: float | None = None
-
-
-@dataclass(frozen=True)
-class Scenario:
-    """A validated scenario, every value in SI.
-
-    Attributes
-    ----------
-    name, description : from the file.
-    source : the file it came from (or a label).
-    start, stop, step : time grid [s]; ``n_steps`` = (stop − start)/step.
-    instances : name → :class:`InstanceSpec`, file order.
-    connections : every connection, one per connected input.
-    random : the seeded draws, or None.
-    monte_carlo : the batch defaults of ``ginscal mc``, or None.
-    warnings : one line each (``FILE: FIELD.PATH: ...``): what is allowed but
-        probably unintended (an FMU input left unconnected).
-    """
-
-    name: str
-    description: str
-    source: str
-    start: float
-    stop: float
-    step: float
-    n_steps: int
-    instances: dict[str, InstanceSpec]
-    connections: tuple[Connection, ...]
-    random: RandomSpec | None = None
-    warnings: tuple[str, ...] = ()
-    monte_carlo: MonteCarloSpec | None = None
-
-    def with_time(self, start: float | None = None, stop: float | None = None,
-                  step: float | None = None) -> "Scenario":
-        """A copy on another time grid [s] (e.g. shortened for a test)."""
-        start = self.start if start is None else float(start)
-        stop = self.stop if stop is None else float(stop)
-        step = self.step if step is None else float(step)
-        return dataclasses.replace(self, start=start, stop=stop, step=step,
-                                   n_steps=time_grid(start, stop, step))
-
-    def drawn(self, run_index: int = 0) -> dict[tuple[str, str], float | int]:
-        """The values drawn for run ``run_index`` (empty without a ``random`` section)."""
-        return draw_parameters(self.random, run_index) if self.random else {}
-
-    def resolved_parameters(self, run_index: int = 0) -> dict[str, dict[str, float | int]]:
-        """Every parameter of every instance [SI]: defaults, scenario values, then draws."""
-        resolved = {}
-        for name, spec in self.instances.items():
-            values = {v.name: float(v.start) if v.type == "Real" else int(v.start)
-                      for v in spec.interface.of_causality("parameter")}
-            values.update(spec.parameters)
-            resolved[name] = values
-        for (instance, parameter), value in self.drawn(run_index).items():
-            resolved[instance][parameter] = value
-        return resolved
-
-
-def time_grid(start: float, stop: float, step: float) -> int:
-    """The number of steps of a time grid; ValueError unless it is whole and forward."""
-    if not step > 0.0:
-        raise ValueError(f"step must be > 0 s, got {step} s")
-    if not stop > start:
-        raise ValueError(f"stop ({stop} s) must be after start ({start} s)")
-    steps = (stop - start) / step
-    n = round(steps)
-    if n < 1 or abs(steps - n) > GRID_TOLERANCE * steps:
-        raise ValueError(f"(stop - start)/step = {steps!r} is not a whole number of steps")
-    return n
-
-
-# --------------------------------------------------------------------------- loading
-
-def load_scenario(path: str | Path, fmu_dirs: Iterable[str | Path] = ()) -> Scenario:
-    """Read, validate and resolve a scenario file. Raises :class:`ScenarioError`.
-
-    The file is read as plain YAML data (:func:`.yaml_data.read_yaml_file`).
-    ``fmu_dirs``: folders besides the scenario's own and the project's FMU
-    folder that ``fmu:`` paths may point into.
-    """
-    path = Path(path)
-    try:
-        data = read_yaml_file(path)
-    except YamlDataError as error:
-        raise ScenarioError(f"{path}: {error}") from None
-    return scenario_from_dict(data, source=str(path), base_dir=path.parent, fmu_dirs=fmu_dirs)
-
-
-def scenario_from_dict(data: Any, source: str = "<scenario>", base_dir: str | Path = ".",
-                       fmu_dirs: Iterable[str | Path] = ()) -> Scenario:
-    """Validate and resolve a scenario given as parsed YAML. Raises :class:`ScenarioError`.
-
-    ``base_dir`` is the scenario's folder: ``fmu:`` paths are relative to it
-    and must stay inside it, the project's FMU folder or one of ``fmu_dirs``.
-    """
-    if data is None:
-        raise ScenarioError(f"{source}: (top level): the scenario is empty")
-    if not isinstance(data, dict):
-        raise ScenarioError(f"{source}: (top level): expected a mapping, got {type(data).__name__}")
-    try:
-        raw = _File.model_validate(data)
-    except pydantic.ValidationError as error:
-        raise _pydantic_message(source, error) from None
-    except RecursionError:
-        raise ScenarioError(f"{source}: (top level): nested too deeply") from None
-    return _Resolver(source, Path(base_dir), tuple(Path(d) for d in fmu_dirs)).resolve(raw)
-
-
-class _Resolver:
+class Resolver:
     """The semantic checks, one :class:`ScenarioError` at the first problem."""
 
     def __init__(self, source: str, base_dir: Path, fmu_dirs: tuple[Path, ...] = ()):
@@ -326,7 +66,7 @@ class _Resolver:
             raise self.error(path, f"{shown(value)} is out of range: {variable.name} {violation}")
         return result
 
-    def resolve(self, raw: _File) -> Scenario:
+    def resolve(self, raw: File) -> Scenario:
         t = raw.time
         start, stop, step = (self.value(getattr(t, key), Variable(key, "parameter", "s", ""), ("time", key))
                              for key in ("start", "stop", "step"))
@@ -346,7 +86,7 @@ class _Resolver:
         return Scenario(raw.name, raw.description or "", self.source, start, stop, step, n_steps,
                         instances, connections, random, tuple(self.warnings), self.monte_carlo(raw.monte_carlo))
 
-    def monte_carlo(self, raw: _MonteCarlo | None) -> MonteCarloSpec | None:
+    def monte_carlo(self, raw: MonteCarlo | None) -> MonteCarloSpec | None:
         """The ``monte_carlo`` section with its record interval in s."""
         if raw is None:
             return None
@@ -358,7 +98,7 @@ class _Resolver:
                 raise self.error(("monte_carlo", "record_every"), f"must be > 0 s, got {every:g} s")
         return MonteCarloSpec(raw.runs, every)
 
-    def interface(self, name: str, spec: _Instance) -> ModelInterface:
+    def interface(self, name: str, spec: Instance) -> ModelInterface:
         path = ("instances", name)
         if not INSTANCE_NAME.fullmatch(name):
             raise self.error(path, f"instance name {name!r} must match {INSTANCE_NAME.pattern}")
@@ -412,7 +152,7 @@ class _Resolver:
                              f"not {_a(causality)}")
         return variable
 
-    def parameters(self, raw: _File) -> dict[str, dict[str, float | int]]:
+    def parameters(self, raw: File) -> dict[str, dict[str, float | int]]:
         values: dict[str, dict[str, float | int]] = {name: {} for name in raw.instances}
         for name, value in raw.parameters.items():
             declaring = [(instance, iface.by_name[name]) for instance, iface in self.interfaces.items()
@@ -473,9 +213,9 @@ class _Resolver:
                 pairs = [(Connection(*match.groups()), path)]
             elif isinstance(item, dict):
                 try:
-                    group = _Group.model_validate(item)
+                    group = Group.model_validate(item)
                 except pydantic.ValidationError as error:
-                    raise _pydantic_message(self.source, error, *path) from None
+                    raise pydantic_message(self.source, error, *path) from None
                 pairs = [(Connection(group.source, output, target, input_),
                           path + ("variables", output))
                          for target in group.to for output, input_ in group.variables.items()]
@@ -515,7 +255,7 @@ class _Resolver:
                 self.warnings.append(f"{self.source}: {field_path('instances', name)}: input {v.name} is "
                                      f"not connected; it keeps its start value {v.start!r}")
 
-    def random(self, raw: _Random) -> RandomSpec:
+    def random(self, raw: Random) -> RandomSpec:
         normal = []
         for key, sigma in raw.normal.items():
             path = ("random", "normal", key)

@@ -1,6 +1,6 @@
 """Rerun recording of a Monte Carlo batch: every run's estimation error, RMS and mean σ.
 
-One recording per batch (DESIGN.md §6). For each filter case and estimated
+One recording per batch (docs/design.md §6). For each filter case and estimated
 parameter, the view ``/mc/<case>/<parameter>`` shows
 
 - ``/mc/<case>/<parameter>/run-XXXXX``: x̂ − x of run XXXXX over time (thin grey
@@ -29,9 +29,11 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from ginscal.orchestrator.viz import views as views
-from ginscal.orchestrator.viz.sink import (RerunOptions, _stderr, close_recording, log_row, open_recording,
-                                             scalar_column, send_columns, serve_forever, time_column)
+from . import display
+from .arrow import log_row, scalar_column, send_columns, time_column
+from .blueprint import whole_run_axis
+from .options import RerunOptions
+from .stream import announce_on_stderr, close_recording, open_recording, serve_forever
 
 Curves = Mapping[object, Mapping[str, np.ndarray]]
 """case -> parameter -> (n,) values [SI]."""
@@ -45,12 +47,12 @@ def case_part(case) -> str:
     """The entity path part of a filter case: ``case<k>`` for an integer k."""
     if isinstance(case, (int, np.integer)) and not isinstance(case, bool):
         return f"case{int(case)}"
-    return views.part(str(case))
+    return display.part(str(case))
 
 
 def parameter_unit(parameter: str) -> str:
     """Display unit of the estimation error of ``parameter`` (that of the filter's ``est_``)."""
-    return views.declared_display_unit(views.FILTER_MODEL, f"est_{parameter}", "1")
+    return display.declared_display_unit(display.FILTER_MODEL, f"est_{parameter}", "1")
 
 
 def mc_blueprint(curves: Curves) -> rrb.Blueprint:
@@ -58,11 +60,11 @@ def mc_blueprint(curves: Curves) -> rrb.Blueprint:
     tabs = []
     for case, per in curves.items():
         plots = [rrb.TimeSeriesView(origin=f"/mc/{case_part(case)}/{p}",
-                                    name=f"{views.SENSOR_SYMBOLS.get(p, p)} error [{parameter_unit(p)}]",
-                                    axis_x=views.whole_run_axis(),
+                                    name=f"{display.SENSOR_SYMBOLS.get(p, p)} error [{parameter_unit(p)}]",
+                                    axis_x=whole_run_axis(),
                                     plot_legend=rrb.PlotLegend(visible=False)) for p in per]
         tabs.append(rrb.Grid(*plots, name=case_part(case), grid_columns=4))
-    return rrb.Blueprint(rrb.Tabs(*tabs), rrb.TimePanel(timeline=views.TIMELINE, state="collapsed", play_state="following"),
+    return rrb.Blueprint(rrb.Tabs(*tabs), rrb.TimePanel(timeline=display.TIMELINE, state="collapsed", play_state="following"),
                          rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"))
 
 
@@ -78,7 +80,7 @@ class McRecorder:
     """
 
     def __init__(self, options: RerunOptions, max_runs: int = 20, name: str = "Monte Carlo",
-                 announce: Callable[[str], None] = _stderr):
+                 announce: Callable[[str], None] = announce_on_stderr):
         self.options = options.validate()
         self.max_runs = int(max_runs)
         self.name = name
@@ -130,7 +132,7 @@ class McRecorder:
                 path = f"/mc/{case_part(case)}/{p}/run-{int(run_index):05d}"
                 log_row(self.rec, path, rr.SeriesLines(colors=[RUN_COLOR], widths=[0.8],
                                                         names=[f"run {run_index}"]), static=True)
-                send_columns(self.rec, path, index, [scalar_column(views.to_display(e, parameter_unit(p)))])
+                send_columns(self.rec, path, index, [scalar_column(display.to_display(e, parameter_unit(p)))])
         return True
 
     def finish(self, rms: Curves | None = None, mean_sigma: Curves | None = None,
@@ -148,10 +150,10 @@ class McRecorder:
         for case, per in rms.items():
             for p, r in per.items():
                 send_columns(self.rec, f"/mc/{case_part(case)}/{p}/rms", index,
-                             [scalar_column(views.to_display(r, parameter_unit(p)))])
+                             [scalar_column(display.to_display(r, parameter_unit(p)))])
         for case, per in mean_sigma.items():
             for p, s in per.items():
-                s = views.to_display(s, parameter_unit(p))
+                s = display.to_display(s, parameter_unit(p))
                 send_columns(self.rec, f"/mc/{case_part(case)}/{p}/mean_sigma", index,
                              [scalar_column(np.column_stack([s, -s]))])
         close_recording(self.rec, keep_serving=self.options.serve)

@@ -22,7 +22,7 @@ from xml.etree.ElementTree import SubElement
 from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real
 from pythonfmu.enums import Fmi2Status
 
-# pythonfmu 0.7.0 releases this namespace once per instantiation (PITFALLS.md): keep one
+# pythonfmu 0.7.0 releases this namespace once per instantiation (docs/hosts.md): keep one
 # reference per execution in a module that outlives the script's re-executions.
 _refs = sys.modules.setdefault("_ginscal_faulty_refs", types.ModuleType("_ginscal_faulty_refs"))
 _refs.__dict__.setdefault("namespaces", []).append(globals())

@@ -1,24 +1,12 @@
-"""What the master drives: the FMU and the direct backend.
+"""The FMU backend: an FMI 2.0 co-simulation FMU run with fmpy's ``FMU2Slave``.
 
-Both backends create :class:`Instance` objects with one life cycle
-(DESIGN.md §5): ``initialize(parameters, start, stop)`` (setupExperiment,
-parameters, enter/exit initialization mode), then per communication step
-``set_inputs()`` (inputs from the master's vector of current outputs, the
-values at t), ``do_step(t, h)``, ``get_outputs()`` (this instance's outputs,
-now at t + h, written into the same vector), then ``terminate()``;
-``reset()`` makes an instance ready for the next run.
+:class:`FmuInstance`: every FMU file is extracted once per process
+(:mod:`.fmu_files`); the per-step calls go through ctypes prototypes that take
+raw addresses, so one ``fmi2SetReal``, ``fmi2DoStep`` and ``fmi2GetReal`` per
+instance and step touch only preallocated memory. The FMU log (instantiated
+with logging on) feeds warnings to the master and the failure message.
 
-- :class:`FmuInstance` runs an FMI 2.0 co-simulation FMU with fmpy's
-  ``FMU2Slave``: every FMU file is extracted once per process; the per-step
-  calls go through ctypes prototypes that take raw addresses, so one
-  ``fmi2SetReal``, ``fmi2DoStep`` and ``fmi2GetReal`` per instance and step
-  touch only preallocated memory. The FMU log (instantiated with logging on)
-  feeds warnings to the master and the failure message.
-- :class:`DirectInstance` runs the same :data:`ginscal.components.MODELS`
-  class in-process: same floats in, same floats out.
-
-A model exception or an FMU status above warning raises
-:class:`InstanceFailure`. What an instance receives after a failure follows
+An FMU status above warning raises :class:`~.instance.InstanceFailure`. What an instance receives after a failure follows
 FMI 2.0 (§2.1.3, the state machine of §4.2.4):
 
 - fmi2Discard or fmi2Error: nothing but ``fmi2Reset`` (the next run) or
@@ -36,177 +24,18 @@ FMI 2.0 (§2.1.3, the state machine of §4.2.4):
 """
 from __future__ import annotations
 
-import atexit
 import collections
 import ctypes
-import shutil
-import tempfile
 from ctypes import CFUNCTYPE, c_double, c_int, c_size_t, c_uint, c_void_p
-from pathlib import Path
-from typing import Any, Mapping
 
 import numpy as np
 
-from ...components import MODELS
-from ..scenario.interfaces import FmuNotAvailable, ModelInterface, builtin_fmu
-
-__all__ = ["BACKENDS", "DirectInstance", "FmuInstance", "FmuNotAvailable", "Instance", "InstanceFailure",
-           "builtin_fmu"]
+from ..scenario.builtin_fmus import builtin_fmu
+from .fmu_files import extracted
+from .instance import Instance, InstanceFailure
 
 STATUS_LABELS = ("ok", "warning", "discard", "error", "fatal", "pending")
 """fmi2Status values, by code."""
-
-
-class InstanceFailure(RuntimeError):
-    """An instance failed: a model exception or an FMU status above warning.
-
-    Attributes
-    ----------
-    instance : instance name.
-    message : one line: what failed and why (with the FMU's log).
-    fatal : the instance must not be called again.
-    """
-
-    def __init__(self, instance: str, message: str, fatal: bool = False):
-        super().__init__(f"{instance}: {message}")
-        self.instance = instance
-        self.message = message
-        self.fatal = fatal
-
-
-# --------------------------------------------------------------------------- instances
-
-class Instance:
-    """One model instance in a master (the interface both backends implement).
-
-    Parameters
-    ----------
-    name : instance name.
-    interface : the model's variables.
-    inputs : the connected inputs, in the order of ``sources``.
-    sources : column (in ``current``) of the source output of each connected input.
-    first_column : column of this instance's first recorded output.
-    current : the master's current outputs, (n_columns,) float64, C-contiguous:
-        inputs are read from it, outputs written to it (columns
-        ``first_column`` on, in :attr:`outputs` order).
-    events : shared list the instance appends (instance, level, message) to.
-    """
-
-    def __init__(self, name: str, interface: ModelInterface, inputs: tuple[str, ...],
-                 sources: tuple[int, ...], first_column: int, current: np.ndarray, events: list):
-        if not (current.flags.c_contiguous and current.dtype == np.float64 and current.ndim == 1):
-            raise ValueError("the current outputs must be a C-contiguous float64 vector")
-        self.name = name
-        self.interface = interface
-        self.inputs = tuple(inputs)
-        self.sources = np.asarray(sources, dtype=np.intp)
-        self.outputs = tuple(v.name for v in interface.recorded_outputs)
-        self.first_column = first_column
-        self.current = current
-        self.events = events
-
-    def initialize(self, parameters: Mapping[str, Any], start: float, stop: float) -> None:
-        raise NotImplementedError
-
-    def set_inputs(self) -> None:
-        raise NotImplementedError
-
-    def do_step(self, t: float, h: float) -> None:
-        raise NotImplementedError
-
-    def get_outputs(self) -> None:
-        raise NotImplementedError
-
-    def terminate(self) -> None:
-        raise NotImplementedError
-
-    def reset(self) -> None:
-        raise NotImplementedError
-
-    def close(self) -> None:
-        raise NotImplementedError
-
-
-class DirectInstance(Instance):
-    """A built-in model run in-process through its :class:`Model` class."""
-
-    def __init__(self, *args, **kwargs):
-        super().__init__(*args, **kwargs)
-        if self.interface.fmu is not None:
-            raise ValueError(f"{self.name}: the direct backend runs built-in models only, "
-                             f"not {self.interface.fmu}")
-        self.model_class = MODELS[self.interface.identifier]
-        self.model = None
-        self._starts = {v.name: v.start for v in self.interface.of_causality("input")}
-
-    def _failure(self, what: str, error: Exception) -> InstanceFailure:
-        text = " ".join(str(error).split())
-        return InstanceFailure(self.name, f"{what} raised {type(error).__name__}: {text}")
-
-    def initialize(self, parameters, start, stop):
-        try:
-            self.model = self.model_class(dict(parameters))
-            self.model.set_inputs(self._starts)
-        except Exception as error:
-            raise self._failure("initialization", error) from error
-
-    def set_inputs(self):
-        if self.inputs:
-            try:
-                self.model.set_inputs(dict(zip(self.inputs, self.current.take(self.sources).tolist())))
-            except Exception as error:
-                raise self._failure("set_inputs", error) from error
-
-    def do_step(self, t, h):
-        try:
-            self.model.do_step(t, h)
-        except Exception as error:
-            raise self._failure("do_step", error) from error
-
-    def get_outputs(self):
-        try:
-            out = self.model.outputs()
-            self.current[self.first_column:self.first_column + len(self.outputs)] = [
-                out[name] for name in self.outputs]
-        except Exception as error:
-            raise self._failure("outputs", error) from error
-
-    def terminate(self):
-        pass
-
-    def reset(self):
-        self.model = None
-
-    def close(self):
-        self.model = None
-
-
-# --- FMU support: extraction once per process, one logger for every instance
-
-_EXTRACTED: dict[tuple[str, int, int], str] = {}
-_TEMP_DIRS: list[str] = []
-
-
-def _remove_temp_dirs() -> None:
-    for folder in _TEMP_DIRS:
-        shutil.rmtree(folder, ignore_errors=True)
-
-
-atexit.register(_remove_temp_dirs)
-
-
-def extracted(path: Path) -> str:
-    """The folder where ``path`` is extracted, extracting it on first use in this process."""
-    from fmpy import extract
-
-    stat = path.stat()
-    key = (str(path), stat.st_size, stat.st_mtime_ns)
-    if key not in _EXTRACTED:
-        folder = tempfile.mkdtemp(prefix=f"ginscal-{path.stem}-")
-        _TEMP_DIRS.append(folder)
-        _EXTRACTED[key] = extract(str(path), unzipdir=folder)
-    return _EXTRACTED[key]
-
 
 _LISTENERS: dict[int, "FmuInstance"] = {}
 """componentEnvironment id → instance whose FMU log it receives."""
@@ -387,12 +216,8 @@ class FmuInstance(Instance):
             self.state = "instantiated"
 
     def close(self):
-        _LISTENERS.pop(getattr(self, "_environment", None), None)
+        _LISTENERS.pop(self._environment, None)
         if self.state in ("fatal", "closed"):
             return
         self.state = "closed"
         self.slave.freeInstance()
-
-
-BACKENDS: dict[str, type[Instance]] = {"fmu": FmuInstance, "direct": DirectInstance}
-"""Backend name → instance class."""

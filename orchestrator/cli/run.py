@@ -1,0 +1,105 @@
+"""``ginscal run SCENARIO.yaml``: one run, its result files and its estimates table.
+
+Ctrl-C or SIGTERM asks the master to stop at its next communication point;
+the files are written, marked failed, and the exit status is 128 + N; a
+second signal ends the command at once.
+"""
+from __future__ import annotations
+
+import argparse
+import contextlib
+import signal
+import sys
+import time
+from pathlib import Path
+
+from .common import ensure_fmus, fail, load, output_problem
+from .rerun_options import add_rerun_arguments, sinks_from_args
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.description = ("Run a scenario once; write signals.parquet, scenario.resolved.yaml, "
+                          "summary.json (and estimates.*).")
+    parser.add_argument("scenario", metavar="SCENARIO.yaml")
+    parser.add_argument("-o", "--output", metavar="OUTDIR", help="output folder (default: out/<scenario name>)")
+    parser.add_argument("--backend", choices=("fmu", "direct"), default="fmu",
+                        help="fmu: the built FMUs through fmpy (default); direct: the model classes in-process")
+    parser.add_argument("--run-index", type=int, default=0, metavar="K",
+                        help="which draw of the scenario's random parameters (default 0)")
+    parser.add_argument("--no-build", action="store_true",
+                        help="refuse missing or out-of-date built-in FMUs instead of building them")
+    add_rerun_arguments(parser)
+
+
+@contextlib.contextmanager
+def stop_on_signals(master):
+    """SIGINT/SIGTERM ask ``master`` to stop at its next communication point; a second one ends at once.
+
+    Yields a list that holds the first signal's number once one arrived.
+    """
+    received: list[int] = []
+
+    def handler(signum, frame):
+        if received:
+            raise KeyboardInterrupt
+        received.append(signum)
+        master.request_stop()
+
+    previous = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield received
+    finally:
+        for sig, old in previous.items():
+            signal.signal(sig, old)
+
+
+def run(args) -> int:
+    """Run the scenario once (run index ``--run-index``), write its files, print its estimates."""
+    from ..cosim.instance import InstanceFailure
+    from ..cosim.master import Master
+    from ..cosim.progress import ProgressSink
+    from ..results.estimates import estimates, estimates_markdown
+    from ..results.files import write_results
+    from ..scenario.builtin_fmus import FmuNotAvailable
+
+    scenario = load(args.scenario)
+    if args.run_index < 0:
+        return fail(f"--run-index must be >= 0, got {args.run_index}")
+    fmu_instances = [n for n, spec in scenario.instances.items() if spec.interface.fmu is not None]
+    if args.backend == "direct" and fmu_instances:
+        return fail(f"{scenario.source}: instances.{fmu_instances[0]}.fmu: "
+                    f"the direct backend runs built-in models only")
+    out_dir = Path(args.output) if args.output else Path("out") / scenario.name
+    problem = output_problem(out_dir)
+    if problem:
+        return fail(problem)
+    started = time.perf_counter()
+    try:
+        sinks = [ProgressSink(sys.stderr), *sinks_from_args(args, "run")]
+    except ValueError as error:  # RerunOptionError: an output that cannot work here
+        return fail(str(error))
+    try:
+        if args.backend == "fmu":
+            ensure_fmus(scenario, build=not args.no_build)
+        with Master(scenario, args.backend) as master, stop_on_signals(master) as signals:
+            result = master.run(args.run_index, sinks)
+    except FmuNotAvailable as error:
+        return fail(str(error))
+    except InstanceFailure as error:
+        return fail(f"instance {error.instance} failed at instantiation: {error.message}", 1)
+    try:
+        paths = write_results(result, out_dir)
+    except OSError as error:
+        return fail(f"cannot write results to {out_dir}: {error.strerror or error}", 1)
+    table = estimates(result)
+    if table:
+        print(estimates_markdown(table))
+    print(f"wrote {', '.join(sorted(p.name for p in paths.values()))} to {out_dir}/")
+    simulated = result.time[-1] - result.time[0] if len(result.time) else 0.0
+    print(f"simulated {simulated:g} s in {result.wall_time:.2f} s wall time "
+          f"({args.backend} backend; {time.perf_counter() - started:.2f} s with setup and files)")
+    if not result.ok:
+        return fail(str(result.failure), 128 + signals[0] if signals else 1)
+    for sink in sinks[1:]:  # --rerun-serve: keep the servers up for late viewers until Ctrl-C
+        sink.serve_forever()
+    return 0

@@ -1,0 +1,105 @@
+"""The estimation errors of a batch's finished runs, read from its run files only (docs/design.md §6).
+
+For every estimating instance (filter case) and every parameter it
+estimates — an output pair ``est_NAME`` / ``sigma_NAME`` fed by an instance
+with a parameter ``NAME``, paired by :func:`ginscal.orchestrator.results.estimates.estimates`
+— the estimation error x̂ − x of each run over the recorded times, with x the
+run's drawn (true) value read from the run file, and the filter's σ.
+"""
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..results.estimates import estimates
+from ..results.recording import Recording
+from ..scenario import Scenario
+from .identity import BatchError
+from .runs import RUNS_DIR, read_run, scan_runs
+
+
+@dataclass(frozen=True)
+class Pair:
+    """One estimated parameter of one estimating instance."""
+
+    instance: str
+    model: str
+    parameter: str
+    source: str
+    unit: str
+    """display unit of the true parameter"""
+    prior: float
+    """prior 1σ [SI] (the instance's ``prior_<parameter>``), NaN when it has none"""
+    description: str
+
+
+@dataclass(frozen=True)
+class BatchCurves:
+    """Estimation errors and filter σ of every finished run, over the recorded times.
+
+    Attributes
+    ----------
+    runs : (R,) indices of the finished runs, ascending.
+    failed : run index → message, for the runs of the batch that failed.
+    time : (T,) recorded times [s], the same for every run.
+    pairs : the estimated parameters.
+    errors, sigmas : (instance, parameter) → (R, T) x̂ − x and the filter's σ [SI].
+    """
+
+    runs: np.ndarray
+    failed: dict[int, str]
+    time: np.ndarray
+    pairs: tuple[Pair, ...]
+    errors: dict[tuple[str, str], np.ndarray]
+    sigmas: dict[tuple[str, str], np.ndarray]
+
+
+def load_curves(out_dir: Path, scenario: Scenario, runs: int) -> BatchCurves:
+    """Read runs 0 … ``runs`` − 1 of the batch in ``out_dir`` (BatchError if none finished)."""
+    on_disk = scan_runs(Path(out_dir) / RUNS_DIR)
+    indices = [k for k in sorted(on_disk.finished) if k < runs]
+    failed = {k: json.loads(p.read_text(encoding="utf-8")).get("message", "")
+              for k, p in sorted(on_disk.failed.items()) if k < runs}
+    if not indices:
+        raise BatchError(f"{out_dir}: no finished run among runs 0-{runs - 1}: nothing to summarize")
+    pairs, time, errors, sigmas = None, None, {}, {}
+    for k in indices:
+        result = read_run(on_disk.finished[k], scenario)
+        if pairs is None:
+            pairs = _pairs(scenario, result)
+            time = result.time
+        elif not np.array_equal(result.time, time):
+            raise BatchError(f"{on_disk.finished[k]}: its recorded times differ from those of run {indices[0]}")
+        for p in pairs:
+            true = float(result.parameters[p.source][p.parameter])
+            errors.setdefault((p.instance, p.parameter), []).append(
+                result.column(f"{p.instance}.est_{p.parameter}") - true)
+            sigmas.setdefault((p.instance, p.parameter), []).append(
+                result.column(f"{p.instance}.sigma_{p.parameter}"))
+    return BatchCurves(np.array(indices), failed, time, pairs,
+                       {k: np.array(v) for k, v in errors.items()}, {k: np.array(v) for k, v in sigmas.items()})
+
+
+def _pairs(scenario: Scenario, result: Recording) -> tuple[Pair, ...]:
+    pairs = []
+    for row in estimates(result):
+        prior = result.parameters[row.instance].get(f"prior_{row.parameter}", math.nan)
+        declared = scenario.instances[row.source].interface.by_name[row.parameter]
+        pairs.append(Pair(row.instance, row.model, row.parameter, row.source, row.unit, float(prior),
+                          declared.description))
+    return tuple(pairs)
+
+
+def record_curves(recorder, curves: BatchCurves) -> None:
+    """Send every run to a Rerun :class:`~ginscal.orchestrator.viz.mc.McRecorder`, then finish it."""
+    for i, k in enumerate(curves.runs):
+        errors, sigmas = {}, {}
+        for (instance, parameter), e in curves.errors.items():
+            errors.setdefault(instance, {})[parameter] = e[i]
+            sigmas.setdefault(instance, {})[parameter] = curves.sigmas[instance, parameter][i]
+        recorder.add_run(int(k), curves.time, errors, sigmas)
+    recorder.finish()

@@ -1,0 +1,104 @@
+"""Where the runs of a batch execute: in this process, or as Dask tasks on worker processes.
+
+Execution: a ``LocalCluster`` of W worker processes (one thread each,
+``OMP_NUM_THREADS=OPENBLAS_NUM_THREADS=1``; default W = the number of cores)
+or the cluster of ``--scheduler`` — the same code path. Each run is one task
+(``client.submit(..., pure=False, retries=R)``); each worker process keeps
+one master and resets it between its runs (:mod:`.worker`). ``--workers 0``
+runs everything in this process, without Dask. A task that raises is
+retried R times (``retries``); a run whose worker process dies (SIGKILL,
+segfault inside an FMU) is rescheduled by Dask, which counts the death
+against ``distributed.scheduler.allowed-failures`` — set to R on the
+scheduler — so a run gets R + 1 attempts before it is recorded as failed. A
+run that fails inside the co-simulation (an FMU error) is a result, not
+retried.
+"""
+from __future__ import annotations
+
+import logging
+import os
+import time as _time
+from dataclasses import dataclass
+from typing import Iterator
+
+from ..results.recording import Recording
+from .identity import BatchError
+from .worker import THREAD_ENVIRONMENT, BatchJob, WorkerSetupError, run_one
+
+WORKER_CONFIG = {
+    "distributed.scheduler.worker-saturation": 1.0,
+    "distributed.worker.profile.enabled": False,
+    "distributed.admin.tick.interval": "1s",
+}
+"""Dask settings of a local cluster. One queued run per one-thread worker (see
+:func:`_configure_scheduler`). No statistical profiler and a 1 s event-loop
+tick in the workers: the profiler samples every thread's stack every 10 ms,
+and with the loop's 20 ms tick it makes the run thread, which holds the GIL
+almost all the time, hand the GIL over so often that a run takes much more
+CPU time in a worker than in a main thread (measured in docs/performance.md)."""
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """One run as the batch learns it: a record, or a failure outside the co-simulation."""
+
+    run_index: int
+    record: Recording | None
+    message: str = ""
+    attempts: int | None = 1
+
+
+def _configure_scheduler(dask_scheduler, retries: int) -> None:
+    """Worker deaths allowed per task = ``retries``; one task at a time on a one-thread worker.
+
+    Dask counts a worker's death against every task it was *processing*,
+    queued ones included: with the default saturation (1.1) a second run
+    waiting on a worker that a crash kills would be charged for that crash.
+    """
+    dask_scheduler.allowed_failures = retries
+    dask_scheduler.WORKER_SATURATION = 1.0
+
+
+def run_in_process(job: BatchJob, todo: list[int]) -> Iterator[Outcome]:
+    """Every run of ``todo`` in this process, in order (``--workers 0``)."""
+    for k in todo:
+        try:
+            yield Outcome(k, run_one(job, k))
+        except WorkerSetupError as error:
+            raise BatchError(f"cannot set up the co-simulation: {error}") from None
+        except Exception as error:  # an unforeseen bug
+            yield Outcome(k, None, f"{type(error).__name__}: {error}")
+
+
+def run_on_dask(job: BatchJob, todo: list[int], workers: int | None, scheduler: str | None,
+                retries: int) -> Iterator[Outcome]:
+    """Every run of ``todo`` as a Dask task, yielded as they finish."""
+    import dask
+    from distributed import Client, LocalCluster, as_completed
+    from distributed.scheduler import KilledWorker
+
+    with dask.config.set({**WORKER_CONFIG, "distributed.scheduler.allowed-failures": retries}):
+        cluster = None if scheduler else LocalCluster(
+            n_workers=workers, processes=True, threads_per_worker=1, dashboard_address="127.0.0.1:0",
+            env=THREAD_ENVIRONMENT, silence_logs=logging.CRITICAL)
+        try:
+            with Client(scheduler or cluster) as client:
+                client.run_on_scheduler(_configure_scheduler, retries=retries)
+                futures = {client.submit(run_one, job, k, key=f"ginscal-run-{k:05d}-{os.getpid()}-{_time.time_ns()}",
+                                         pure=False, retries=retries): k for k in todo}
+                for future in as_completed(futures):
+                    k = futures.pop(future)
+                    try:
+                        yield Outcome(k, future.result())
+                    except WorkerSetupError as error:
+                        raise BatchError(f"cannot set up the co-simulation in a worker: {error}") from None
+                    except KilledWorker:
+                        yield Outcome(k, None, f"the worker process died {retries + 1} times while running "
+                                               f"it (killed, or crashed inside an FMU)", retries + 1)
+                    except Exception as error:
+                        yield Outcome(k, None, f"{type(error).__name__}: {error}", retries + 1)
+                    finally:
+                        future.release()
+        finally:
+            if cluster is not None:
+                cluster.close()

@@ -1,0 +1,101 @@
+"""The estimates table of a run: what every estimating instance found, against the true values.
+
+An instance "estimates" a parameter ``NAME`` of another when it has the
+output pair ``est_NAME`` / ``sigma_NAME`` and is fed by an instance with a
+parameter ``NAME`` (see :func:`estimates`). Written as ``estimates.csv`` and
+``estimates.md``.
+"""
+from __future__ import annotations
+
+import csv
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+from ..scenario.quantities import from_si
+from .recording import Recording
+
+ESTIMATES_CSV = "estimates.csv"
+ESTIMATES_MD = "estimates.md"
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """One row of the estimates table, in ``unit`` (the parameter's display unit)."""
+
+    instance: str
+    model: str
+    parameter: str
+    source: str
+    unit: str
+    time: float
+    true: float
+    estimate: float
+    error: float
+    sigma: float
+
+
+def estimates(result: Recording) -> list[Estimate]:
+    """The final estimates of every instance output pair ``est_NAME`` / ``sigma_NAME``.
+
+    A pair counts when its instance is fed (connected) by an instance that has
+    a parameter ``NAME``: that parameter's value used in the run is the true
+    value. Values are given in the parameter's display unit (its SI unit if
+    it declares none). With several such feeders the first in scenario order is used.
+    """
+    s = result.scenario
+    if len(result.time) == 0:
+        return []
+    rows = []
+    final = dict(zip(result.columns, result.values[-1]))
+    for name, spec in s.instances.items():
+        feeders = {c.source for c in s.connections if c.target == name}
+        outputs = {v.name for v in spec.interface.recorded_outputs}
+        for output in spec.interface.recorded_outputs:
+            parameter = output.name.removeprefix("est_")
+            if not output.name.startswith("est_") or f"sigma_{parameter}" not in outputs:
+                continue
+            for source in (n for n in s.instances if n in feeders):
+                declared = s.instances[source].interface.by_name.get(parameter)
+                if declared is None or declared.causality != "parameter":
+                    continue
+                unit = declared.display_unit or declared.unit
+                true = float(result.parameters[source][parameter])
+                est = float(final[f"{name}.{output.name}"])
+                sig = float(final[f"{name}.sigma_{parameter}"])
+                rows.append(Estimate(name, spec.model, parameter, source, unit, float(result.time[-1]),
+                                     from_si(true, unit), from_si(est, unit),
+                                     from_si(est - true, unit), from_si(sig, unit)))
+                break
+    return rows
+
+
+def estimates_markdown(rows: list[Estimate]) -> str:
+    """One markdown table per estimating instance."""
+    parts = []
+    for instance in dict.fromkeys(r.instance for r in rows):
+        mine = [r for r in rows if r.instance == instance]
+        parts += [f"### {instance} ({mine[0].model}): estimates at t = {mine[0].time:g} s", "",
+                  "| parameter | unit | true | estimate | error | σ | error/σ |",
+                  "|---|---|---:|---:|---:|---:|---:|"]
+        for r in mine:
+            ratio = r.error / r.sigma if r.sigma > 0 else math.nan
+            parts.append(f"| {r.source}.{r.parameter} | {r.unit} | {r.true:.4g} | {r.estimate:.4g} "
+                         f"| {r.error:.3g} | {r.sigma:.3g} | {ratio:.2f} |")
+        parts.append("")
+    return "\n".join(parts)
+
+
+def write_estimates(out_dir: Path, rows: list[Estimate]) -> list[Path]:
+    """Write ``estimates.csv`` and ``estimates.md`` (nothing when there are no rows)."""
+    if not rows:
+        return []
+    with open(out_dir / ESTIMATES_CSV, "w", newline="", encoding="utf-8") as f:
+        writer = csv.writer(f)
+        writer.writerow(["instance", "model", "parameter", "source", "unit", "time_s",
+                         "true", "estimate", "error", "sigma"])
+        for r in rows:
+            writer.writerow([r.instance, r.model, r.parameter, r.source, r.unit, repr(r.time),
+                             repr(r.true), repr(r.estimate), repr(r.error), repr(r.sigma)])
+    (out_dir / ESTIMATES_MD).write_text(estimates_markdown(rows), encoding="utf-8")
+    return [out_dir / ESTIMATES_CSV, out_dir / ESTIMATES_MD]
