@@ -1,6 +1,6 @@
 """WGS-84 Earth model: radii of curvature, their derivatives, normal gravity.
 
-DESIGN.md §2. All angles in rad, lengths in m.
+docs/design.md §2. All angles in rad, lengths in m.
 
 References
 ----------
@@ -73,7 +73,7 @@ def normal_gravity(lat: float, height: float = 0.0) -> float:
 def earth_rate_ned(lat: float) -> tuple[float, float, float]:
     """Earth rate in local-level NED axes ω_ie^n = [Ω cosL, 0, -Ω sinL] [rad/s].
 
-    For the vehicle at rest this is also ω_in^n (DESIGN.md §3).
+    For the vehicle at rest this is also ω_in^n (docs/design.md §3).
     """
     return (RATE * math.cos(lat), 0.0, -RATE * math.sin(lat))
 

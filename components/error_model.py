@@ -1,4 +1,4 @@
-"""Error-state dynamics of the calibration filter (DESIGN.md §4).
+"""Error-state dynamics of the calibration filter (docs/design.md §4).
 
 δ means GINS minus true model. The dynamics are linearized about the
 true-model trajectory (L, V_N, V_E, q, f^p of the true model, held for one
@@ -19,7 +19,7 @@ step.
 
 Radii R_M, R_N are those at the reference latitude plus the site height
 (the computer's radii, :func:`ginscal.components.ins.navigation_rates`);
-their latitude derivatives are kept (DESIGN.md §4).
+their latitude derivatives are kept (docs/design.md §4).
 """
 from __future__ import annotations
 
@@ -135,7 +135,7 @@ def reference_point(site: Site, lat: float, vn: float, ve: float, q, fx: float, 
 
 
 def rate_error_rows(m, ref: Reference, att) -> list[tuple]:
-    """Rows of M ∂δω/∂x: the platform rate error δω mapped by a (k, 3) matrix M (DESIGN.md §4).
+    """Rows of M ∂δω/∂x: the platform rate error δω mapped by a (k, 3) matrix M (docs/design.md §4).
 
     δω = δω_cmd + δω_sensor: δω_cmd = ∂ω_cmd/∂L δL + [0, −1/R_M, 0] δV_N
     + [1/R_N, 0, −tanL/R_N] δV_E; δω_sensor = the coefficients of
@@ -172,7 +172,7 @@ def rate_error(x: np.ndarray, ref: Reference) -> list[float]:
 
 
 def navigation_rows(ref: Reference, att_vn, att_ve) -> list[tuple]:
-    """The position and velocity rows of F (DESIGN.md §4, with the radius-derivative terms)::
+    """The position and velocity rows of F (docs/design.md §4, with the radius-derivative terms)::
 
         δL̇   = δV_N / R_M − V_N R_M'/R_M² δL
         δl̇   = δV_E / (R_N cosL) + (V_E tanL/(R_N cosL) − V_E R_N'/(R_N² cosL)) δL
@@ -202,7 +202,7 @@ def navigation_rows(ref: Reference, att_vn, att_ve) -> list[tuple]:
 
 
 def system_matrix_euler(F: np.ndarray, ref: Reference) -> np.ndarray:
-    """Case 1 system matrix (18, 18), written into F and returned (DESIGN.md §4).
+    """Case 1 system matrix (18, 18), written into F and returned (docs/design.md §4).
 
     ε̇ = −ω_in^n × ε + C(q_T) δω, δω of :func:`rate_error_rows`;
     [δf_x, δf_y] = first two components of C(q_T)ᵀ [g δθ, −g δφ, 0] (+ accelerometer errors).
@@ -216,7 +216,7 @@ def system_matrix_euler(F: np.ndarray, ref: Reference) -> np.ndarray:
 
 
 def quaternion_kinematics_matrix(w, n) -> tuple:
-    """∂q̇/∂q of q̇ = ½ q ⊗ [0, w] − ½ [0, n] ⊗ q, as 4 row tuples (DESIGN.md §3).
+    """∂q̇/∂q of q̇ = ½ q ⊗ [0, w] − ½ [0, n] ⊗ q, as 4 row tuples (docs/design.md §3).
 
     Parameters
     ----------
@@ -228,7 +228,7 @@ def quaternion_kinematics_matrix(w, n) -> tuple:
 
 
 def tilt_coupling(q, g: float) -> tuple:
-    """∂(−g C31(q))/∂q and ∂(−g C32(q))/∂q, two 4-tuples [m/s²] (DESIGN.md §4).
+    """∂(−g C31(q))/∂q and ∂(−g C32(q))/∂q, two 4-tuples [m/s²] (docs/design.md §4).
 
     −g δC31 = 2g (q2 δq0 − q3 δq1 + q0 δq2 − q1 δq3),
     −g δC32 = −2g (q1 δq0 + q0 δq1 + q3 δq2 + q2 δq3).
@@ -246,7 +246,7 @@ def _half_u(q) -> list:
 
 
 def system_matrix_quaternion(F: np.ndarray, ref: Reference) -> np.ndarray:
-    """Cases 2/3 system matrix (19, 19), written into F and returned (DESIGN.md §4).
+    """Cases 2/3 system matrix (19, 19), written into F and returned (docs/design.md §4).
 
     δq̇ = ½ δq ⊗ [0, ω_ip,T] − ½ [0, ω_in^n] ⊗ δq + ½ U(q_T) δω,
     δf_x = −g δC31 + B_x + K_x f_x, δf_y = −g δC32 + B_y + K_y f_y.
@@ -262,7 +262,7 @@ def system_matrix(F: np.ndarray, ref: Reference, case: int) -> np.ndarray:
 
 
 def second_order_terms(x: np.ndarray, ref: Reference, dw=None) -> np.ndarray:
-    """Case-3 second-order terms s(x), shape (19,) (DESIGN.md §4, paper eq. 8, 12).
+    """Case-3 second-order terms s(x), shape (19,) (docs/design.md §4, paper eq. 8, 12).
 
     Velocity rows, Δv = (2δω_ie + δω_en) × δV + ΔC f with the sign of §3
     (only the vertical rate error δc = ∂c/∂L δL + ∂c/∂V_E δV_E multiplies the
@@ -275,7 +275,7 @@ def second_order_terms(x: np.ndarray, ref: Reference, dw=None) -> np.ndarray:
     (first order; pass it as ``dw`` if already computed).
 
     Other second-order products of the exact difference are not modelled
-    (DESIGN.md keeps only these): δL δV and δL² in the position, Coriolis and
+    (docs/design.md keeps only these): δL δV and δL² in the position, Coriolis and
     torquing terms, and the sensor-error products K δf, m δf (the
     accelerometer and gyro see the GINS specific force, the model the true one).
     """

@@ -1,4 +1,4 @@
-"""The calibration Kalman filter as a co-simulation model (DESIGN.md §4, §5).
+"""The calibration Kalman filter as a co-simulation model (docs/design.md §4, §5).
 
 One instance runs one filter case:
 
@@ -8,7 +8,7 @@ One instance runs one filter case:
   :func:`~ginscal.components.error_model.second_order_terms` (the paper's EKF).
   With ``second_order = 0`` it runs exactly the case-2 computation.
 
-Timing (Jacobi coupling, DESIGN.md §5): the inputs at t are the GINS and
+Timing (Jacobi coupling, docs/design.md §5): the inputs at t are the GINS and
 true-model outputs at t. ``do_step(t, h)`` updates with z(t) = GINS − true
 (latitude, longitude, north and east velocity), then propagates to t + h with
 F built from the true-model inputs at t (``linearization = 0``, the default)
@@ -154,7 +154,7 @@ def _nonnegative(value: Any, name: str, unit: str, strict: bool = False) -> floa
 
 
 class CalibrationFilterModel(Model):
-    """The calibration Kalman filter of DESIGN.md §4, one case per instance."""
+    """The calibration Kalman filter of docs/design.md §4, one case per instance."""
 
     name = "CalibrationFilter"
     description = ("Calibration Kalman filter of a gimballed INS: estimates navigation errors and the 11 "
@@ -196,7 +196,7 @@ class CalibrationFilterModel(Model):
     # --- co-simulation ---------------------------------------------------
 
     def do_step(self, t: float, h: float) -> None:
-        """Update with the measurement at t, then propagate to t + h (DESIGN.md §5).
+        """Update with the measurement at t, then propagate to t + h (docs/design.md §5).
 
         Raises
         ------

@@ -1,4 +1,4 @@
-"""One run of the gimballed INS at rest (DESIGN.md §3).
+"""One run of the gimballed INS at rest (docs/design.md §3).
 
 The state is ``x = [L, l, V_N, V_E, q0, q1, q2, q3]`` (shape (8,)): the
 navigation computer's latitude and longitude [rad], its velocity [m/s] and
@@ -46,7 +46,7 @@ class Site:
 
 
 def torquing_command(lat: float, v_north: float, v_east: float, height: float) -> tuple[float, float, float]:
-    """Platform torquing command ω_cmd in platform axes [rad/s] (DESIGN.md §3).
+    """Platform torquing command ω_cmd in platform axes [rad/s] (docs/design.md §3).
 
     ω_cmd = [Ω cos L + V_E/(R_N+h), −V_N/(R_M+h), −Ω sin L − V_E tan L/(R_N+h)].
     """
@@ -60,7 +60,7 @@ def torquing_command(lat: float, v_north: float, v_east: float, height: float) -
 def specific_force_platform(q: np.ndarray, gravity: float) -> tuple[float, float, float]:
     """Specific force at rest sensed in platform axes f^p = C(q)ᵀ [0, 0, −g] [m/s²].
 
-    f_x = −g C31, f_y = −g C32, f_z = −g C33 (DESIGN.md §3).
+    f_x = −g C31, f_y = −g C32, f_z = −g C33 (docs/design.md §3).
     """
     q0, q1, q2, q3 = q
     return (-gravity * 2.0 * (q1 * q3 - q0 * q2),
@@ -70,7 +70,7 @@ def specific_force_platform(q: np.ndarray, gravity: float) -> tuple[float, float
 
 def navigation_rates(lat: float, v_north: float, v_east: float, fx: float, fy: float,
                      height: float) -> tuple[float, float, float, float]:
-    """Navigation computer rates (L̇, l̇, V̇_N, V̇_E) (DESIGN.md §3).
+    """Navigation computer rates (L̇, l̇, V̇_N, V̇_E) (docs/design.md §3).
 
     L̇ = V_N/(R_M+h), l̇ = V_E/((R_N+h) cos L),
     V̇_N = f̃_x − (2Ω sin L + V_E tan L/(R_N+h)) V_E,
@@ -87,7 +87,7 @@ def navigation_rates(lat: float, v_north: float, v_east: float, fx: float, fy: f
 
 
 def ins_derivative(x: np.ndarray, site: Site, errors: SensorErrors) -> np.ndarray:
-    """ẋ of the INS state (8,) at rest on ``site`` with ``errors`` (DESIGN.md §3).
+    """ẋ of the INS state (8,) at rest on ``site`` with ``errors`` (docs/design.md §3).
 
     The platform's inertial rate is ω_ip^p = ω_cmd + δω; q̇ = ½ q ⊗ [0, ω_ip^p]
     − ½ [0, ω_in^n] ⊗ q.

@@ -1,4 +1,4 @@
-"""Kalman filter numerics: discretization, Joseph update, covariance health (DESIGN.md §4).
+"""Kalman filter numerics: discretization, Joseph update, covariance health (docs/design.md §4).
 
 The error model's F has the block form ``[[A11, A12], [0, 0]]``: ``n``
 navigation states with dynamics, then random-constant states. Everything
@@ -97,7 +97,7 @@ def expm_series(m: np.ndarray, terms: int) -> np.ndarray:
 
 
 def transition_top(f_top: np.ndarray, h: float, terms: int) -> np.ndarray:
-    """Φ_top, the first n rows of expm(F h) for F = [[f_top], [0]] (DESIGN.md §4).
+    """Φ_top, the first n rows of expm(F h) for F = [[f_top], [0]] (docs/design.md §4).
 
     Parameters
     ----------

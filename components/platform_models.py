@@ -1,4 +1,4 @@
-"""The GINS platform and the true model as co-simulation models (DESIGN.md §3).
+"""The GINS platform and the true model as co-simulation models (docs/design.md §3).
 
 Both run :mod:`ginscal.components.ins`; the GINS with its 11 sensor errors and
 quantized velocity output, the true model error-free. Defaults are the
@@ -168,7 +168,7 @@ class GinsPlatformModel(InsModel):
 
 
 class TrueModelModel(InsModel):
-    """The error-free software copy of the same test (DESIGN.md §1)."""
+    """The error-free software copy of the same test (docs/design.md §1)."""
 
     name = "TrueModel"
     description = ("Error-free model of the same INS test: same injected velocity error, "

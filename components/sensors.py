@@ -1,6 +1,6 @@
 """Sensor error model of the gimballed platform, and velocity quantization.
 
-DESIGN.md §3, Table 1 of the paper. All values SI: gyro biases in rad/s,
+docs/design.md §3, Table 1 of the paper. All values SI: gyro biases in rad/s,
 mass-unbalance coefficients in rad/s per m/s² of specific force,
 accelerometer biases in m/s², scale factors dimensionless.
 """
@@ -61,11 +61,11 @@ TABLE1_SIGMA = SensorErrors(
 """Table 1 of the paper: 1σ of each coefficient (SI)."""
 
 VELOCITY_QUANTUM = 0.15 * FOOT
-"""Velocity output quantum of the GINS: 0.15 ft/s [m/s] (DESIGN.md §3)."""
+"""Velocity output quantum of the GINS: 0.15 ft/s [m/s] (docs/design.md §3)."""
 
 
 def gyro_drift(e: SensorErrors, fx: float, fy: float) -> tuple[float, float, float]:
-    """Gyro drift δω in platform axes [rad/s] (DESIGN.md §3).
+    """Gyro drift δω in platform axes [rad/s] (docs/design.md §3).
 
     δω_x = w_dx + m_ix f_x + m_sx f_y,
     δω_y = w_dy + m_iy f_y + m_sy f_x,
@@ -78,13 +78,13 @@ def gyro_drift(e: SensorErrors, fx: float, fy: float) -> tuple[float, float, flo
 
 
 def accelerometer_output(e: SensorErrors, fx: float, fy: float) -> tuple[float, float]:
-    """Horizontal accelerometer outputs f̃ = f + B + K f [m/s²] (DESIGN.md §3)."""
+    """Horizontal accelerometer outputs f̃ = f + B + K f [m/s²] (docs/design.md §3)."""
     return (fx + e.accel_bias_x + e.accel_scale_x * fx,
             fy + e.accel_bias_y + e.accel_scale_y * fy)
 
 
 class VelocityQuantizer:
-    """Seeded quantization noise of the velocity outputs (DESIGN.md §3).
+    """Seeded quantization noise of the velocity outputs (docs/design.md §3).
 
     Each output sample adds u ~ U[-quantum/2, quantum/2], independent per axis
     and per sample, drawn from ``numpy.random.Generator(PCG64(seed))`` in

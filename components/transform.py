@@ -1,6 +1,6 @@
 """Quaternions and attitude: Hamilton product, direction cosines, tilt, azimuth.
 
-DESIGN.md §2: quaternions are scalar first, q = [q0 q1 q2 q3] = q_p^n, so that
+docs/design.md §2: quaternions are scalar first, q = [q0 q1 q2 q3] = q_p^n, so that
 v^n = C(q) v^p. Functions take and return numpy arrays of shape (4,) or
 (3, 3); the hot paths use scalar arithmetic, which for these sizes is faster
 than vectorised numpy.
@@ -25,7 +25,7 @@ def quat_product(p: np.ndarray, q: np.ndarray) -> np.ndarray:
 
 
 def quat_rate(q: np.ndarray, omega_body: np.ndarray, omega_frame: np.ndarray) -> np.ndarray:
-    """Kinematics q̇ = ½ q ⊗ [0, ω_body] − ½ [0, ω_frame] ⊗ q (DESIGN.md §3).
+    """Kinematics q̇ = ½ q ⊗ [0, ω_body] − ½ [0, ω_frame] ⊗ q (docs/design.md §3).
 
     Parameters
     ----------
@@ -38,7 +38,7 @@ def quat_rate(q: np.ndarray, omega_body: np.ndarray, omega_frame: np.ndarray) ->
 
 
 def dcm_from_quat(q: np.ndarray) -> np.ndarray:
-    """Direction cosine matrix C(q), shape (3, 3), v^n = C v^p (DESIGN.md §2)."""
+    """Direction cosine matrix C(q), shape (3, 3), v^n = C v^p (docs/design.md §2)."""
     q0, q1, q2, q3 = q
     return np.array([
         [q0 * q0 + q1 * q1 - q2 * q2 - q3 * q3, 2 * (q1 * q2 - q0 * q3), 2 * (q1 * q3 + q0 * q2)],
@@ -50,7 +50,7 @@ def dcm_from_quat(q: np.ndarray) -> np.ndarray:
 def quat_rate_matrix(q: np.ndarray) -> np.ndarray:
     """U(q), shape (4, 3): ½ U(q) δω is the change of q̇ for a body-rate change δω.
 
-    U(q) = [[-q1,-q2,-q3],[q0,-q3,q2],[q3,q0,-q1],[-q2,q1,q0]] (DESIGN.md §4),
+    U(q) = [[-q1,-q2,-q3],[q0,-q3,q2],[q3,q0,-q1],[-q2,q1,q0]] (docs/design.md §4),
     so that q ⊗ [0, ω] = U(q) ω.
     """
     q0, q1, q2, q3 = q
@@ -81,7 +81,7 @@ def azimuth_angle(q: np.ndarray) -> float:
 
 
 def euler_from_small_dcm(dc: np.ndarray) -> np.ndarray:
-    """Small-angle vector ε = [δφ, δθ, δψ] from C_G C_Tᵀ = I + [ε×] (DESIGN.md §4, case 1).
+    """Small-angle vector ε = [δφ, δθ, δψ] from C_G C_Tᵀ = I + [ε×] (docs/design.md §4, case 1).
 
     Uses the antisymmetric part of ``dc`` (3, 3).
     """

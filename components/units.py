@@ -1,6 +1,6 @@
 """Units: SI units of the models, display units and their factors.
 
-DESIGN.md §2: SI inside the code; user-facing files and FMU display units
+docs/design.md §2: SI inside the code; user-facing files and FMU display units
 may use ft/s, deg, deg/h, deg/h/g, µg, ppm.
 
 Each SI unit is described by its exponents of the FMI base units
@@ -80,22 +80,6 @@ DISPLAY_UNITS: dict[str, DisplayUnit] = {
     "deg/h/g": DisplayUnit("rad.s/m", DEG_PER_HOUR / STANDARD_GRAVITY),
 }
 """Every unit accepted in scenario files and used as an FMU display unit."""
-
-
-def to_si(value: float, unit: str) -> tuple[float, str]:
-    """Convert ``value`` in ``unit`` to SI.
-
-    Returns
-    -------
-    (value_si, si_unit_name)
-
-    Raises
-    ------
-    KeyError
-        If the unit is unknown.
-    """
-    display = DISPLAY_UNITS[unit]
-    return value * display.factor, display.si
 
 
 def display_units_of(si: str) -> list[str]:

@@ -1,7 +1,7 @@
 """The native loader that lets ginscal's FMUs run in hosts without Python.
 
 pythonfmu 0.7.0's Linux binary leaves the Python C API unresolved and does
-not link libpython (PITFALLS.md): it loads only in a process that already has
+not link libpython (docs/hosts.md): it loads only in a process that already has
 an interpreter. :func:`install_loader` replaces ``binaries/linux64/<id>.so``
 of a built FMU by a small C library (``fmus/loader/``, compiled here with
 gcc against fmpy's FMI 2.0 headers), keeps the original next to it as

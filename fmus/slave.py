@@ -1,4 +1,4 @@
-"""Generic pythonfmu slave around a component :class:`Model` (DESIGN.md §5).
+"""Generic pythonfmu slave around a component :class:`Model` (docs/design.md §5).
 
 Each FMU's script is a short declaration (``fmus/slaves/``)::
 
@@ -39,7 +39,7 @@ from . import __version__
 
 AUTHOR = "ginscal"
 DEFAULT_EXPERIMENT = DefaultExperiment(start_time=0.0, stop_time=5000.0, step_size=1.0)
-"""The paper's test: 5000 s at the 1 s communication step (DESIGN.md §1, §5)."""
+"""The paper's test: 5000 s at the 1 s communication step (docs/design.md §1, §5)."""
 BUILD_INFO = "ginscal_build.json"
 """Name of the build record in an FMU's ``resources/`` (written by the build)."""
 
@@ -51,8 +51,7 @@ def keep_alive(namespace: dict) -> None:
 
     pythonfmu 0.7.0 executes the slave script again at every
     ``fmi2Instantiate`` and then releases the module's namespace dictionary,
-    which it only borrowed (PITFALLS.md, "Reference-count bug on
-    instantiation"). Calling this once at the script's top level adds exactly
+    which it only borrowed (docs/hosts.md). Calling this once at the script's top level adds exactly
     one reference per execution, balancing each release; without it the
     second or a later instantiation in a process fails or crashes.
     """
@@ -65,7 +64,7 @@ def scalar_variable(v) -> Real | Integer:
     Parameters are ``fixed`` (the model is built from them when
     initialization ends) and ``exact``; inputs and outputs vary
     continuously (Integer ones discretely); outputs are ``initial="exact"``
-    (PITFALLS.md: pythonfmu writes no InitialUnknowns).
+    (pythonfmu 0.7.0 writes no InitialUnknowns).
     """
     kind = Real if v.type == "Real" else Integer
     varying = Fmi2Variability.continuous if kind is Real else Fmi2Variability.discrete

@@ -381,9 +381,8 @@ def test_build_command(tmp_path, capsys):
     assert "unknown FMU 'NoSuchModel'" in capsys.readouterr().err
 
 
-def test_a_missing_model_is_skipped_by_default_and_an_error_when_asked_for(monkeypatch):
-    monkeypatch.delitem(MODELS, "TrueModel")
-    with pytest.warns(build.ModelNotAvailableWarning, match="skipping the TrueModel FMU"):
-        assert "TrueModel" not in build.select_models()
-    with pytest.raises(ValueError, match="cannot build the TrueModel FMU"):
-        build.select_models(["TrueModel"])
+def test_every_fmu_is_built_by_default_and_an_unknown_name_is_refused():
+    assert build.select_models() == list(build.SLAVE_SCRIPTS) == list(MODELS)
+    assert build.select_models(["CalibrationFilter", "TrueModel"]) == ["TrueModel", "CalibrationFilter"]
+    with pytest.raises(ValueError, match="unknown FMU 'NoSuchModel'"):
+        build.select_models(["NoSuchModel"])

@@ -1,4 +1,4 @@
-"""FMU ``CalibrationFilter``: the calibration Kalman filter (DESIGN.md §4, §5)."""
+"""FMU ``CalibrationFilter``: the calibration Kalman filter (docs/design.md §4, §5)."""
 from ginscal_fmu.components.filters import CalibrationFilterModel
 from ginscal_fmu.slave import ModelSlave, keep_alive
 
@@ -9,4 +9,4 @@ class CalibrationFilter(ModelSlave):
     model_class = CalibrationFilterModel
 
 
-keep_alive(globals())  # one reference per execution of this script (PITFALLS.md)
+keep_alive(globals())  # one reference per execution of this script (docs/hosts.md)

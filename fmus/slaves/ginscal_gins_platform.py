@@ -1,4 +1,4 @@
-"""FMU ``GinsPlatform``: the gimballed INS under test (DESIGN.md §3, §5)."""
+"""FMU ``GinsPlatform``: the gimballed INS under test (docs/design.md §3, §5)."""
 from ginscal_fmu.components import GinsPlatformModel
 from ginscal_fmu.slave import ModelSlave, keep_alive
 
@@ -9,4 +9,4 @@ class GinsPlatform(ModelSlave):
     model_class = GinsPlatformModel
 
 
-keep_alive(globals())  # one reference per execution of this script (PITFALLS.md)
+keep_alive(globals())  # one reference per execution of this script (docs/hosts.md)

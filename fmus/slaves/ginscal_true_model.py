@@ -1,4 +1,4 @@
-"""FMU ``TrueModel``: the error-free model of the same INS test (DESIGN.md §1, §5)."""
+"""FMU ``TrueModel``: the error-free model of the same INS test (docs/design.md §1, §5)."""
 from ginscal_fmu.components import TrueModelModel
 from ginscal_fmu.slave import ModelSlave, keep_alive
 
@@ -9,4 +9,4 @@ class TrueModel(ModelSlave):
     model_class = TrueModelModel
 
 
-keep_alive(globals())  # one reference per execution of this script (PITFALLS.md)
+keep_alive(globals())  # one reference per execution of this script (docs/hosts.md)
