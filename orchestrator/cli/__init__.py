@@ -42,8 +42,8 @@ instead (exit 2, telling to run ``ginscal build-fmus``). The library API
 :class:`~ginscal.orchestrator.scenario.builtin_fmus.FmuNotAvailable`.
 
 Rerun: ``ginscal run`` and ``ginscal mc`` take the ``--rerun-*`` options
-(save, spawn, connect, serve; :mod:`.rerun_options`). Rerun takes about a
-second to import: it is imported only when one of them is given.
+(save, spawn, connect, serve; :mod:`.rerun_options`). Rerun is slow to
+import: it is imported only when one of them is given.
 
 May import every other orchestrator subpackage; nothing imports it.
 """

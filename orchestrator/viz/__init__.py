@@ -1,7 +1,7 @@
 """Visualisation in Rerun: a run streamed as it goes, a Monte Carlo batch, their layouts.
 
 Owns :mod:`.options` (where a recording goes; no Rerun import, so the CLI
-can offer the options without the ≈ 1 s import of Rerun), :mod:`.stream`
+can offer the options without importing Rerun, which is slow to import), :mod:`.stream`
 (a recording to every output at once), :mod:`.arrow` (data in Arrow's memory),
 :mod:`.display` (timeline, display units, colours), :mod:`.attitude`
 (tilt exaggeration, attitude errors), :mod:`.plan` (what a run shows),
