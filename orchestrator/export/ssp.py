@@ -187,7 +187,7 @@ def export_ssp(scenario: Scenario, out_path: str | Path, run_index: int | None =
 
     Parameters
     ----------
-    scenario : a loaded scenario (:func:`~ginscal.orchestrator.scenario.resolve.load_scenario`).
+    scenario : a loaded scenario (:func:`~ginscal.orchestrator.scenario.load.load_scenario`).
     out_path : the ``.ssp`` file to write (its folder is created).
     run_index : None for the scenario's own values; k for Monte Carlo run k's draws.
 
