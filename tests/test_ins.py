@@ -1,4 +1,4 @@
-"""The INS run against the textbook closed forms of DESIGN.md §8."""
+"""The INS run against the textbook closed forms of docs/design.md §8."""
 import math
 
 import numpy as np
@@ -143,7 +143,7 @@ def _tilts_about_north_and_east(out):
 def test_a_north_injection_after_the_east_one_adds_a_schuler_tilt_about_east(paper_truth):
     """East −1500 ft/s at t = 0, then north +Δ at T: the east-axis tilt gains −Δ/√(gR) sin ω_s(t − T).
 
-    The north velocity error torques the platform about east (ω_cmd,y = −V_N/R_M), DESIGN.md §8;
+    The north velocity error torques the platform about east (ω_cmd,y = −V_N/R_M), docs/design.md §8;
     it adds to the east injection's response (subtracted here: the same run without the
     second injection). Until T the two runs are the same bit for bit.
     """

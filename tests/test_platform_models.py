@@ -11,7 +11,7 @@ from ginscal.components import earth, ins
 from ginscal.components.platform_models import GinsPlatformModel, TrueModelModel
 from ginscal.components.sensors import SENSOR_ERROR_NAMES, TABLE1_SIGMA, VELOCITY_QUANTUM, SensorErrors
 from ginscal.components.units import DEG, DEG_PER_ROOT_HOUR, FOOT, STANDARD_GRAVITY
-from ginscal.orchestrator.quantities import parse_quantity
+from ginscal.orchestrator.scenario.quantities import parse_quantity
 
 ERRORS = {name: (-1.0) ** i * getattr(TABLE1_SIGMA, name) for i, name in enumerate(SENSOR_ERROR_NAMES)}
 """1σ of Table 1 with alternating signs: every sensor error non-zero."""
@@ -143,7 +143,7 @@ def test_the_scenario_syntax_takes_the_noise_units(text, name, si):
 
 
 def test_a_random_walk_unit_is_not_a_rate():
-    from ginscal.orchestrator.quantities import QuantityError
+    from ginscal.orchestrator.scenario.quantities import QuantityError
     with pytest.raises(QuantityError, match="converts to"):
         parse_quantity("0.01 deg/h", "rad/s0.5")
     with pytest.raises(QuantityError, match="converts to"):

@@ -33,9 +33,10 @@ from hypothesis import strategies as st
 
 from ginscal.components import MODELS
 from ginscal.components.units import DISPLAY_UNITS
-from ginscal.orchestrator.master import run_scenario
-from ginscal.orchestrator.quantities import format_quantity, parse_quantity
-from ginscal.orchestrator.scenario import ScenarioError, field_path, load_scenario, scenario_from_dict
+from ginscal.orchestrator.cosim import run_scenario
+from ginscal.orchestrator.scenario.quantities import format_quantity, parse_quantity
+from ginscal.orchestrator.scenario import ScenarioError, load_scenario, scenario_from_dict
+from ginscal.orchestrator.scenario.yaml_data import field_path
 
 pytestmark = pytest.mark.skipif("CalibrationFilter" not in MODELS, reason="components/filters.py missing")
 
@@ -524,7 +525,7 @@ def v_split_groups(draw, data):
 
 def v_yaml_style(draw, data):
     """Another YAML layout of the same document (keys in the same order: ``random.normal``'s order is
-    the order of the draws, DESIGN.md §6)."""
+    the order of the draws, docs/design.md §6)."""
     style = draw(st.sampled_from([True, False, None]))
     text = yaml.safe_dump(data, default_flow_style=style, sort_keys=False, width=draw(st.sampled_from([40, 200])))
     return "# a comment\n" + text, True

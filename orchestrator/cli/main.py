@@ -1,0 +1,62 @@
+"""The ``ginscal`` argument parser, with every subcommand named, and the one-line error policy."""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import warnings
+from pathlib import Path
+
+from ...fmus import build as build_fmus
+from . import export_ssp, host_env, mc, run, validate
+from .common import CommandError, fail, warn
+
+SUBCOMMANDS = (
+    ("run", run, "run a scenario once and write its result files"),
+    ("validate", validate, "check a scenario file"),
+    ("mc", mc, "run a scenario's Monte Carlo batch on Dask workers and summarize it"),
+    ("export-ssp", export_ssp, "export a scenario as an SSP 1.0 archive for third-party FMI masters"),
+    ("build-fmus", build_fmus, "build the co-simulation FMUs"),
+    ("host-env", host_env, "print the environment a non-Python FMI host needs"),
+)
+"""Name, module (with ``add_arguments(parser)`` and ``run(args) -> int``) and help of each subcommand."""
+
+
+def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    """``warnings.showwarning`` for the command: one line, no source line."""
+    warn(f"{category.__name__}: {message} ({Path(filename).name}:{lineno})")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``ginscal`` argument parser."""
+    parser = argparse.ArgumentParser(
+        prog="ginscal", description="System-level calibration of a gimballed INS by co-simulation.")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+    for name, module, help_ in SUBCOMMANDS:
+        command = sub.add_parser(name, help=help_, description=help_)
+        module.add_arguments(command)
+        command.set_defaults(handler=module.run)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``ginscal``; returns the exit status (:mod:`ginscal.orchestrator.cli`)."""
+    argv = sys.argv[1:] if argv is None else list(argv)
+    with warnings.catch_warnings():
+        warnings.showwarning = _show_warning
+        try:
+            try:
+                args = build_parser().parse_args(argv)
+            except SystemExit as exit_:  # argparse: --help (0) or a usage error (2), already printed
+                return int(exit_.code or 0)
+            return args.handler(args)
+        except CommandError as error:
+            return fail(str(error), error.status)
+        except KeyboardInterrupt:
+            return fail("interrupted", 130)
+        except Exception as error:  # a bug: one line, the traceback on request
+            if os.environ.get("GINSCAL_TRACEBACK"):
+                raise
+            return fail(f"internal error: {type(error).__name__}: {error} "
+                        f"(set GINSCAL_TRACEBACK=1 to see the traceback)", 3)

@@ -1,0 +1,310 @@
+"""The fixed-step Jacobi co-simulation master (docs/design.md §5).
+
+Time points are computed, never accumulated: t_k = t0 + k·h. The master
+initialises every instance (setupExperiment(t0, stop), parameters,
+enter/exit initialization mode), reads every output at t0 and records it as
+row 0; then for k = 0 … n−1 it sets every connected input from the outputs
+at t_k, steps every instance t_k → t_k + h, reads every output (now at
+t_{k+1}) and records it as row k + 1. Unconnected inputs keep their start
+values. The instances read inputs from and write outputs to one vector of
+current outputs, copied into the recording once per step.
+
+The recording is preallocated, (n + 1, n_columns) float64, columns
+``instance.variable`` for every Real output in instance then declaration
+order. A :class:`Master` keeps its instances between runs (Monte Carlo
+resets and reuses them); :func:`run_scenario` is the one-call API.
+
+When things go wrong (docs/guarantees.md) a run is neither a crash nor a
+silent NaN: :meth:`Master.run` returns a
+:class:`~ginscal.orchestrator.results.recording.Recording` with ``status``
+"failed: …" and a :class:`~ginscal.orchestrator.results.recording.Failure` naming the instance, the time and the
+reason, with the rows recorded before the failure. Causes: an instance
+failure (:class:`~.instance.InstanceFailure`: a model exception, an FMU
+status above warning), a non-finite output (the first row holding one ends
+the recording, so every recorded row is finite; rows are checked before the
+sinks see them and at the end), a drawn parameter outside its declared
+range, a recording larger than the machine's memory, or a stop request
+(:meth:`Master.request_stop`, e.g. Ctrl-C in the CLI); see
+:class:`Failure` for its time.
+"""
+from __future__ import annotations
+
+import os
+import time as _time
+from pathlib import Path
+from typing import Iterable, Sequence
+
+import numpy as np
+
+from ..results.files import write_results
+from ..results.recording import Failure, Recording
+from ..scenario import Scenario
+from .direct import DirectInstance
+from .fmu import FmuInstance
+from .instance import Instance, InstanceFailure
+from .sinks import RunInfo, Sink
+
+DEFAULT_BLOCK_STEPS = 100
+"""Steps between two :meth:`Sink.block` calls."""
+BACKENDS: dict[str, type[Instance]] = {"fmu": FmuInstance, "direct": DirectInstance}
+"""Backend name → instance class."""
+
+
+def physical_memory() -> int | None:
+    """Bytes of physical memory of this machine, or None if unknown."""
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def first_nonfinite(values: np.ndarray, start: int, stop: int) -> tuple[int, int] | None:
+    """(row, column) of the first non-finite entry of ``values[start:stop]`` in row order, or None."""
+    finite = np.isfinite(values[start:stop])
+    if finite.all():
+        return None
+    row, column = np.argwhere(~finite)[0]
+    return start + int(row), int(column)
+
+
+class Master:
+    """A Jacobi master over one scenario's instances, reusable across runs.
+
+    Parameters
+    ----------
+    scenario : the validated scenario.
+    backend : "fmu" (fmpy FMU2Slave) or "direct" (the component classes).
+
+    Raises
+    ------
+    InstanceFailure
+        An instance could not be created (e.g. fmi2Instantiate failed).
+
+    Attributes
+    ----------
+    stop_requested : set by :meth:`request_stop`; a run checks it at every
+        communication point and ends as failed ("stop requested").
+    """
+
+    stop_requested: bool = False
+
+    def __init__(self, scenario: Scenario, backend: str = "fmu"):
+        if backend not in BACKENDS:
+            raise ValueError(f"unknown backend {backend!r} (choose from {', '.join(BACKENDS)})")
+        self.scenario = scenario
+        self.backend = backend
+        first_column, columns, units = {}, [], []
+        for name, spec in scenario.instances.items():
+            first_column[name] = len(columns)
+            for v in spec.interface.recorded_outputs:
+                columns.append(f"{name}.{v.name}")
+                units.append(v.unit)
+        self.columns, self.units = tuple(columns), tuple(units)
+        index = {c: i for i, c in enumerate(columns)}
+        self.events: list[tuple[str, str, str]] = []
+        self.current = np.zeros(len(columns))
+        self.instances: list[Instance] = []
+        try:
+            for name, spec in scenario.instances.items():
+                feeds = [c for c in scenario.connections if c.target == name]
+                self.instances.append(BACKENDS[backend](
+                    name, spec.interface, tuple(c.input for c in feeds),
+                    tuple(index[f"{c.source}.{c.output}"] for c in feeds),
+                    first_column[name], self.current, self.events))
+        except BaseException:
+            self.close()
+            raise
+
+    def __enter__(self) -> "Master":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Free every instance (a fatal FMU is left alone)."""
+        for instance in self.instances:
+            instance.close()
+        self.instances = []
+
+    def request_stop(self) -> None:
+        """Make the current run (and any later one) stop at its next communication point.
+
+        Safe to call from a signal handler: it only sets :attr:`stop_requested`.
+        """
+        self.stop_requested = True
+
+    def run_info(self, run_index: int, parameters: dict) -> RunInfo:
+        s = self.scenario
+        return RunInfo(s.name, run_index, s.start, s.step, s.n_steps,
+                       {n: spec.model for n, spec in s.instances.items()},
+                       parameters, self.columns, self.units)
+
+    def run(self, run_index: int = 0, sinks: Sequence[Sink] = (),
+            block_steps: int = DEFAULT_BLOCK_STEPS) -> Recording:
+        """One run with the draws of ``run_index``; sinks are told as it goes.
+
+        A failing instance, a non-finite output or a stop request do not
+        raise: the :class:`Recording` says "failed: …" (module docstring).
+        Every recorded row is finite.
+        """
+        s = self.scenario
+        parameters = s.resolved_parameters(run_index)
+        drawn = s.drawn(run_index)
+        t0, h, n = s.start, s.step, s.n_steps
+        time = t0 + np.arange(n + 1, dtype=np.float64) * h
+        started = _time.perf_counter()
+        failure = self._check_drawn(drawn, run_index, t0)
+        values = self._recording(n + 1)
+        if values is None:
+            failure = failure or Failure(None, t0, self._memory_message(n + 1))
+            values = np.empty((0, len(self.columns)))
+        for sink in sinks:
+            sink.start(self.run_info(run_index, parameters))
+        self._event(sinks, t0, "info", f"run {run_index} of {s.name} started ({self.backend} backend, "
+                                       f"{n} steps of {h:g} s)")
+        self._t, self._rows, self._emitted = t0, 0, 0
+        if failure is None:
+            try:
+                failure = self._steps(parameters, time, values, sinks, block_steps)
+            except InstanceFailure as error:
+                failure = Failure(error.instance, self._t, error.message)
+            finally:
+                failure = self._terminate(failure, float(time[self._rows - 1]) if self._rows else t0)
+        failure, rows = self._nonfinite(failure, time, values)
+        wall = _time.perf_counter() - started
+        self._drain(sinks, float(time[rows - 1]) if rows else t0)
+        self._block(sinks, time, values, self._emitted, rows)
+        status = "ok" if failure is None else f"failed: {failure}"
+        if failure is None:
+            self._event(sinks, float(time[rows - 1]), "info", f"run finished in {wall:.3f} s")
+        else:
+            self._event(sinks, failure.time, "error", str(failure))
+        for sink in sinks:
+            sink.finish(status)
+        return Recording(time[:rows], values[:rows], self.columns, self.units, run_index, status, failure,
+                         parameters, drawn, s, self.backend, wall)
+
+    def _steps(self, parameters, time: np.ndarray, values: np.ndarray, sinks: Sequence[Sink],
+               block_steps: int) -> Failure | None:
+        """Initialize, then step every instance; the progress is in ``_t``, ``_rows``, ``_emitted``.
+
+        Returns early (None) at a block holding a non-finite value, which
+        :meth:`_nonfinite` then reports; raises :class:`InstanceFailure`.
+        """
+        s = self.scenario
+        t0, h, n = s.start, s.step, s.n_steps
+        current = self.current
+        current[:] = np.nan
+        for instance in self.instances:
+            instance.initialize(parameters[instance.name], t0, s.stop)
+        for instance in self.instances:
+            instance.get_outputs()
+        values[0] = current
+        self._rows = 1
+        setters = [i.set_inputs for i in self.instances if i.inputs]
+        steppers = [i.do_step for i in self.instances]
+        getters = [i.get_outputs for i in self.instances]
+        events = self.events
+        for k in range(n):
+            if self.stop_requested:  # at the communication point t_k, the last row recorded
+                return Failure(None, t0 + k * h, "stop requested")
+            self._t = t = t0 + k * h
+            for set_inputs in setters:
+                set_inputs()
+            for do_step in steppers:
+                do_step(t, h)
+            for get_outputs in getters:
+                get_outputs()
+            values[k + 1] = current
+            self._rows = rows = k + 2
+            if events:
+                self._drain(sinks, t + h)
+            if rows - self._emitted >= block_steps:
+                if first_nonfinite(values, self._emitted, rows) is not None:
+                    return None  # no sink sees the block; _nonfinite reports it
+                self._emitted = self._block(sinks, time, values, self._emitted, rows)
+        return None
+
+    def _nonfinite(self, failure: Failure | None, time: np.ndarray,
+                   values: np.ndarray) -> tuple[Failure | None, int]:
+        """(failure, rows to keep): the recording ends before its first non-finite row.
+
+        That output is then the failure; an instance failure reported later
+        in the run is its consequence (the value fed it) and gives way.
+        """
+        bad = first_nonfinite(values, self._emitted, self._rows)
+        if bad is None:
+            return failure, self._rows
+        row, column = bad
+        instance, _, variable = self.columns[column].partition(".")
+        where = (f"at t = {time[0]:g} s (initial outputs)" if row == 0 else
+                 f"at t = {time[row]:g} s (after the step from {time[row - 1]:g} s)")
+        return Failure(instance, float(time[max(row - 1, 0)]),
+                       f"output {variable} is not finite ({float(values[row, column])!r}) {where}"), row
+
+    def _recording(self, n_rows: int) -> np.ndarray | None:
+        """The preallocated recording, or None when it would not fit in the machine's memory."""
+        memory = physical_memory()
+        if memory is not None and n_rows * len(self.columns) * 8 > memory:
+            return None
+        try:
+            return np.empty((n_rows, len(self.columns)))
+        except MemoryError:
+            return None
+
+    def _memory_message(self, n_rows: int) -> str:
+        memory = physical_memory()
+        return (f"the recording of {n_rows} rows x {len(self.columns)} columns needs "
+                f"{n_rows * len(self.columns) * 8 / 2**30:.1f} GiB, more than the memory available"
+                + (f" ({memory / 2**30:.1f} GiB)" if memory else "") + "; shorten the run or lengthen the step")
+
+    def _check_drawn(self, drawn: dict, run_index: int, t0: float) -> Failure | None:
+        """A drawn value outside the range its variable declares (it is never passed to the model)."""
+        for (instance, name), value in drawn.items():
+            why = self.scenario.instances[instance].interface.range_violation(name, value)
+            if why:
+                return Failure(instance, t0, f"parameter {name} = {value!r} drawn for run {run_index} {why}")
+        return None
+
+    def _terminate(self, failure: Failure | None, t: float) -> Failure | None:
+        """Terminate every instance that can be; the first failure wins."""
+        for instance in self.instances:
+            try:
+                instance.terminate()
+            except InstanceFailure as error:
+                failure = failure or Failure(error.instance, t, error.message)
+        return failure
+
+    def _drain(self, sinks: Iterable[Sink], t: float) -> None:
+        pending, self.events[:] = list(self.events), []
+        for instance, level, message in pending:
+            self._event(sinks, t, level, f"{instance}: {message}")
+
+    @staticmethod
+    def _event(sinks: Iterable[Sink], t: float, level: str, message: str) -> None:
+        for sink in sinks:
+            sink.event(t, level, message)
+
+    @staticmethod
+    def _block(sinks: Iterable[Sink], time: np.ndarray, values: np.ndarray, start: int, stop: int) -> int:
+        if stop > start and sinks:
+            t_block, v_block = time[start:stop], values[start:stop]
+            t_block.flags.writeable = v_block.flags.writeable = False
+            for sink in sinks:
+                sink.block(t_block, v_block)
+        return stop
+
+
+def run_scenario(scenario: Scenario, backend: str = "fmu", run_index: int = 0,
+                 sinks: Sequence[Sink] = (), out_dir: str | Path | None = None,
+                 block_steps: int = DEFAULT_BLOCK_STEPS) -> Recording:
+    """Run one scenario once; with ``out_dir``, write the result files there.
+
+    See :func:`ginscal.orchestrator.results.files.write_results` for the files.
+    """
+    with Master(scenario, backend) as master:
+        result = master.run(run_index, sinks, block_steps)
+    if out_dir is not None:
+        write_results(result, out_dir)
+    return result

@@ -1,0 +1,180 @@
+"""A scenario's Monte Carlo batch: run the runs an output folder lacks, then summarize them.
+
+:func:`run_batch` is what ``ginscal mc`` (:mod:`ginscal.orchestrator.cli.mc`) calls.
+
+Run k draws its sensor errors and noise seed from the scenario's ``random``
+section with ``SeedSequence(seed, spawn_key=(k,))`` (:mod:`ginscal.orchestrator.scenario.draws`): the
+same k gives the same numbers whatever N, W, the backend or the order in
+which runs finish, so the run files are byte-identical across all of them.
+
+Where the runs execute (this process, or Dask workers; retries, crashed
+workers): :mod:`.execution`. A run that fails is recorded as failed; the
+batch always finishes with every other run.
+
+Files (:mod:`.runs`, :mod:`.identity`, :mod:`.summary`): ``OUTDIR/batch.json``,
+``OUTDIR/runs/run-XXXXX.parquet`` (or ``.failed.json``) written atomically as
+each run finishes, then ``summary.csv``, ``summary.md`` and the figures,
+computed from the run files only. ``--resume`` continues a batch that was
+interrupted (even by SIGKILL): it deletes stray temporary files, keeps every
+finished run and runs the missing and the failed ones; it refuses a batch
+of another scenario, of other model sources or another record interval.
+"""
+from __future__ import annotations
+
+import datetime as _dt
+import os
+import time as _time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TextIO
+
+from ..cosim.progress import ProgressLine, clock
+from ..results.atomic import write_json_atomically
+from ..scenario import Scenario
+from .execution import run_in_process, run_on_dask
+from .identity import BATCH_FILE, BatchError, check_resumable, model_sources, read_batch, scenario_hash
+from .runs import (RUNS_DIR, decimation, drawn_with_units, remove_temporary_files, scan_runs, write_failure,
+                   write_run)
+from .worker import BatchJob
+
+DEFAULT_RECORD_EVERY = 10.0
+"""Record interval of the run files [s]."""
+DEFAULT_RETRIES = 2
+
+
+def _now() -> str:
+    return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
+
+
+class BatchProgress:
+    """The batch's progress line: runs done and failed, wall time, estimated time left.
+
+    A :class:`~ginscal.orchestrator.cosim.progress.ProgressLine` (a line at
+    every tenth of the batch off a terminal); ``note`` writes a line of its own.
+    """
+
+    def __init__(self, total: int, done: int, stream: TextIO | None = None, interactive: bool | None = None):
+        self.line = ProgressLine(stream, interactive, lines=10)
+        self.total, self.done, self.failed, self.new = total, done, 0, 0
+
+    def text(self) -> str:
+        wall = self.line.wall()
+        left = self.total - self.done - self.failed
+        eta = clock(wall / self.new * left) if self.new else "?"
+        return (f"runs {self.done + self.failed}/{self.total}: {self.done} done, {self.failed} failed  "
+                f"wall {clock(wall)}  ETA {eta}")
+
+    def update(self, ok: bool) -> None:
+        self.new += 1
+        self.done, self.failed = self.done + ok, self.failed + (not ok)
+        self.line.show((self.done + self.failed) / self.total, self.text())
+
+    def note(self, message: str) -> None:
+        self.line.note(message)
+
+    def close(self) -> None:
+        self.line.close()
+
+
+@dataclass
+class BatchResult:
+    """What :func:`run_batch` did."""
+
+    out_dir: Path
+    runs: int
+    ran: list[int]
+    finished: list[int]
+    failed: dict[int, str]
+    wall_time: float
+    summary_paths: list[Path]
+    run_seconds: dict[int, float]
+    """wall time of each run of this session inside its worker [s]"""
+
+
+def _new_or_resumed(out_dir: Path, resume: bool, identity: str, sources: dict, record_every: float) -> dict | None:
+    batch = read_batch(out_dir)
+    on_disk = scan_runs(out_dir / RUNS_DIR)
+    if not resume and (batch is not None or on_disk.finished or on_disk.failed):
+        raise BatchError(f"{out_dir} already holds a Monte Carlo batch: add --resume to continue it, "
+                         f"or choose another -o OUTDIR")
+    if resume and batch is not None:
+        check_resumable(batch, out_dir, identity, sources, record_every)
+    elif resume and (on_disk.finished or on_disk.failed):
+        raise BatchError(f"{out_dir / BATCH_FILE} is missing: cannot tell which scenario the run files "
+                         f"in {out_dir / RUNS_DIR} belong to")
+    return batch
+
+
+def run_batch(scenario: Scenario, out_dir: str | Path, runs: int, *, workers: int | None = None,
+              scheduler: str | None = None, backend: str = "fmu", retries: int = DEFAULT_RETRIES,
+              record_every: float = DEFAULT_RECORD_EVERY, resume: bool = False,
+              progress: BatchProgress | None = None, figures: bool = True, recorder=None) -> BatchResult:
+    """Run the runs 0 … ``runs`` − 1 of ``scenario`` that ``out_dir`` lacks, then summarize.
+
+    ``workers=0`` runs in this process; ``workers=None`` means one per core.
+    Raises BatchError for an output folder that cannot be used, ValueError
+    for a bad argument. See the module docstring for the rest.
+    """
+    from .curves import record_curves
+    from .summary import write_summary
+
+    if runs < 1:
+        raise ValueError(f"--runs must be >= 1, got {runs}")
+    if retries < 0:
+        raise ValueError(f"--retries must be >= 0, got {retries}")
+    decimation(1, scenario.step, record_every)  # refuses an interval that is not whole steps
+    if workers is None and scheduler is None:
+        workers = os.cpu_count() or 1
+    if workers is not None and workers < 0:
+        raise ValueError(f"--workers must be >= 0, got {workers}")
+    out_dir = Path(out_dir)
+    runs_dir = out_dir / RUNS_DIR
+    identity, sources = scenario_hash(scenario), model_sources(scenario)
+    batch = _new_or_resumed(out_dir, resume, identity, sources, record_every)
+    runs_dir.mkdir(parents=True, exist_ok=True)
+    remove_temporary_files(runs_dir)
+    remove_temporary_files(out_dir)
+    write_json_atomically(out_dir / BATCH_FILE, {
+        "scenario": scenario.name, "scenario_source": scenario.source, "scenario_hash": identity,
+        "model_sources": sources, "seed": scenario.random.seed if scenario.random else None,
+        "runs": max(runs, (batch or {}).get("runs", 0)), "record_every_s": record_every,
+        "started": (batch or {}).get("started", _now()), "last_session": {
+            "started": _now(), "backend": backend, "workers": workers, "scheduler": scheduler,
+            "retries": retries, "runs": runs}})
+    finished = scan_runs(runs_dir).finished
+    todo = [k for k in range(runs) if k not in finished]
+    progress = progress or BatchProgress(runs, runs - len(todo))
+    started = _time.perf_counter()
+    job = BatchJob(scenario, backend, identity, float(record_every))
+    outcomes = (run_in_process(job, todo) if workers == 0 and scheduler is None
+                else run_on_dask(job, todo, workers, scheduler, retries))
+    failed: dict[int, str] = {}
+    seconds: dict[int, float] = {}
+    try:
+        for outcome in outcomes:
+            record = outcome.record
+            if record is not None:
+                seconds[record.run_index] = record.wall_time
+            if record is not None and record.ok:
+                write_run(runs_dir, record, scenario, identity, record_every)
+            else:
+                k = outcome.run_index
+                message = record.status.removeprefix("failed: ") if record is not None else outcome.message
+                drawn = drawn_with_units(scenario, record.drawn if record is not None else scenario.drawn(k))
+                write_failure(runs_dir, k, message, outcome.attempts,
+                              record.failure.time if record is not None else None, drawn, _now())
+                failed[k] = message
+                progress.note(f"run {k} failed: {message}")
+            progress.update(record is not None and record.ok)
+    finally:
+        outcomes.close()
+        progress.close()
+    wall = _time.perf_counter() - started
+    on_disk = scan_runs(runs_dir)
+    paths = []
+    if any(k < runs for k in on_disk.finished):
+        curves, _, paths = write_summary(out_dir, scenario, runs, figures=figures)
+        if recorder is not None:
+            record_curves(recorder, curves)
+    return BatchResult(out_dir, runs, todo, sorted(k for k in on_disk.finished if k < runs),
+                       failed, wall, paths, seconds)

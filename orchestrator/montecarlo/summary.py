@@ -1,0 +1,143 @@
+"""The aggregate of a Monte Carlo batch, computed from its run files only (docs/design.md §6).
+
+From the final errors of the R finished runs (:mod:`.curves`),
+:func:`~ginscal.orchestrator.montecarlo.metrics.summarize_errors`
+gives the Monte Carlo mean and RMS, the mean filter σ, RMS / prior σ,
+σ / prior σ (prior σ: the instance's parameter ``prior_NAME``) and the
+average NEES with its two-sided 95 % χ²(R)/R interval. Values are in the
+display unit of the true parameter's declaration.
+
+Files written into ``OUTDIR``: ``summary.csv`` (one row per instance and
+parameter, every number as the shortest text that reads back exactly),
+``summary.md`` (the same, rounded, plus an RMS / prior σ comparison of the
+instances) and the figures (:mod:`.figures`). Nothing in them depends on the
+order in which the runs finished, the workers or the wall clock: the same
+run files give the same summary.
+"""
+from __future__ import annotations
+
+import csv
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..scenario import Scenario
+from ...components.units import DISPLAY_UNITS
+from .curves import BatchCurves, Pair, load_curves
+from .figures import write_figures
+from .metrics import ErrorSummary, summarize_errors
+
+SUMMARY_CSV = "summary.csv"
+SUMMARY_MD = "summary.md"
+
+
+@dataclass(frozen=True)
+class SummaryRow:
+    """One instance and parameter; every value in ``pair.unit`` except the ratios and NEES."""
+
+    pair: Pair
+    runs: int
+    final_time: float
+    mean_error: float
+    rms_error: float
+    mean_sigma: float
+    prior_sigma: float
+    rms_over_prior: float
+    sigma_over_prior: float
+    nees: float
+    nees_bounds: tuple[float, float]
+
+    @property
+    def consistent(self) -> bool:
+        return self.nees_bounds[0] <= self.nees <= self.nees_bounds[1]
+
+
+def summary_rows(curves: BatchCurves) -> list[SummaryRow]:
+    """The statistics of the final estimation errors (see the module docstring)."""
+    rows = []
+    for instance in dict.fromkeys(p.instance for p in curves.pairs):
+        mine = [p for p in curves.pairs if p.instance == instance]
+        factor = np.array([DISPLAY_UNITS[p.unit].factor for p in mine])
+        errors = np.column_stack([curves.errors[instance, p.parameter][:, -1] for p in mine]) / factor
+        sigmas = np.column_stack([curves.sigmas[instance, p.parameter][:, -1] for p in mine]) / factor
+        prior = np.array([p.prior for p in mine]) / factor
+        s: ErrorSummary = summarize_errors(errors, sigmas, prior)
+        rows += [SummaryRow(p, s.runs, float(curves.time[-1]), float(s.mean_error[i]), float(s.rms_error[i]),
+                            float(s.mean_sigma[i]), float(prior[i]), float(s.rms_over_prior[i]),
+                            float(s.sigma_over_prior[i]), float(s.nees[i]), s.nees_bounds)
+                 for i, p in enumerate(mine)]
+    return rows
+
+
+CSV_HEADER = ("instance", "model", "parameter", "source", "unit", "runs", "final_time_s", "mean_error",
+              "rms_error", "mean_sigma", "prior_sigma", "rms_over_prior", "sigma_over_prior", "nees",
+              "nees_lower_95", "nees_upper_95", "nees_consistent")
+
+
+def write_csv(path: Path, rows: list[SummaryRow]) -> Path:
+    """``summary.csv``: :data:`CSV_HEADER`, numbers as ``repr`` (exact)."""
+    with open(path, "w", newline="", encoding="utf-8") as f:
+        writer = csv.writer(f, lineterminator="\n")
+        writer.writerow(CSV_HEADER)
+        for r in rows:
+            p = r.pair
+            writer.writerow([p.instance, p.model, p.parameter, p.source, p.unit, r.runs, repr(r.final_time),
+                             *(repr(v) for v in (r.mean_error, r.rms_error, r.mean_sigma, r.prior_sigma,
+                                                 r.rms_over_prior, r.sigma_over_prior, r.nees,
+                                                 *r.nees_bounds)),
+                             "yes" if r.consistent else "no"])
+    return path
+
+
+def _g(value: float, digits: int = 3) -> str:
+    return "n/a" if not math.isfinite(value) else f"{value:.{digits}g}"
+
+
+def markdown(scenario: Scenario, curves: BatchCurves, rows: list[SummaryRow]) -> str:
+    """The text of ``summary.md``."""
+    r0 = rows[0]
+    lo, hi = r0.nees_bounds
+    lines = [f"# Monte Carlo summary: {scenario.name}", "",
+             f"{len(curves.runs)} finished runs, {len(curves.failed)} failed; final time "
+             f"t = {r0.final_time:g} s. Estimation error = estimate − true value, in the display unit "
+             f"of the parameter. NEES = mean over runs of (error/σ)²; 95 % interval for "
+             f"{r0.runs} runs: [{lo:.3f}, {hi:.3f}].", ""]
+    instances = list(dict.fromkeys(r.pair.instance for r in rows))
+    by = {(r.pair.instance, r.pair.parameter): r for r in rows}
+    parameters = list(dict.fromkeys(r.pair.parameter for r in rows))
+    lines += ["## RMS error / prior σ at the final time (1 = nothing learnt)", "",
+              "| parameter | unit | prior σ | " + " | ".join(instances) + " |",
+              "|---|---|---:|" + "---:|" * len(instances)]
+    for name in parameters:
+        first = next(r for r in rows if r.pair.parameter == name)
+        cells = [_g(by[i, name].rms_over_prior) if (i, name) in by else "" for i in instances]
+        lines.append(f"| {name} | {first.pair.unit} | {_g(first.prior_sigma)} | " + " | ".join(cells) + " |")
+    for instance in instances:
+        mine = [r for r in rows if r.pair.instance == instance]
+        lines += ["", f"## {instance} ({mine[0].pair.model})", "",
+                  "| parameter | unit | mean error | RMS error | mean σ | prior σ | RMS/prior | σ/prior "
+                  "| NEES | NEES in 95 % |", "|---|---|---:|---:|---:|---:|---:|---:|---:|:---:|"]
+        lines += [f"| {r.pair.parameter} | {r.pair.unit} | {_g(r.mean_error)} | {_g(r.rms_error)} "
+                  f"| {_g(r.mean_sigma)} | {_g(r.prior_sigma)} | {_g(r.rms_over_prior)} "
+                  f"| {_g(r.sigma_over_prior)} | {_g(r.nees)} | {'yes' if r.consistent else 'no'} |"
+                  for r in mine]
+    if curves.failed:
+        lines += ["", "## Failed runs", ""]
+        lines += [f"- run {k}: {message}" for k, message in curves.failed.items()]
+    return "\n".join(lines) + "\n"
+
+
+def write_summary(out_dir: Path, scenario: Scenario, runs: int, figures: bool = True
+                  ) -> tuple[BatchCurves, list[SummaryRow], list[Path]]:
+    """Read the run files of ``out_dir``, write ``summary.csv``, ``summary.md`` and the figures."""
+    out_dir = Path(out_dir)
+    curves = load_curves(out_dir, scenario, runs)
+    rows = summary_rows(curves)
+    paths = [write_csv(out_dir / SUMMARY_CSV, rows)]
+    (out_dir / SUMMARY_MD).write_text(markdown(scenario, curves, rows), encoding="utf-8")
+    paths.append(out_dir / SUMMARY_MD)
+    if figures:
+        paths += write_figures(out_dir, curves)
+    return curves, rows, paths
