@@ -173,7 +173,9 @@ def run_ecos_engine(ecos, ecos_host, case):
 def test_ecos_engine_matches_ginscal_run_to_1e9(ecos, ecos_host, paper):
     """The ecos engine in a C process (no Python of its own), every output at full precision."""
     time, columns = run_ecos_engine(ecos, ecos_host, paper)
-    assert len(paper.signals.columns) == 173
+    # every output of every instance is compared, none left out
+    assert len(paper.signals.columns) == sum(len(spec.interface.recorded_outputs)
+                                             for spec in paper.scenario.instances.values())
     assert assert_matches(paper, time, columns) == 0.0  # the same FMU calls give the same bits
 
 
