@@ -137,12 +137,12 @@ def _variables() -> tuple:
         for name, unit, display, meaning in _MEASUREMENTS:
             value = {"latitude": PAPER_LATITUDE, "longitude": PAPER_LONGITUDE, "v_north": 0.0,
                      "v_east": PAPER_V0_EAST}[name]
-            inputs.append(input_(f"{source}_{name}", unit, f"{what}: {meaning}", value, display))
+            inputs.append(input_(f"{source}_{name}", unit, f"{what}: {meaning}", value, display, required=True))
     inputs += [input_(f"ref_q{i}", "1", f"true-model platform attitude quaternion q_p^n, component {i}",
-                      1.0 if i == 0 else 0.0) for i in range(4)]
+                      1.0 if i == 0 else 0.0, required=True) for i in range(4)]
     inputs += [input_(f"ref_f_{a}", "m/s2", f"true-model specific force in platform axes, {a} component"
                       + (" (not used: the vertical channel is not mechanized)" if a == "z" else ""),
-                      -_G0 if a == "z" else 0.0, "g" if a == "z" else "ug") for a in "xyz"]
+                      -_G0 if a == "z" else 0.0, "g" if a == "z" else "ug", required=a != "z") for a in "xyz"]
     outputs = []
     for n in SENSOR_ERROR_NAMES:
         v = _SENSOR[n]

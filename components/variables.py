@@ -33,6 +33,9 @@ class Variable:
     min, max : the allowed range [SI], inclusive (FMI ``min``/``max``), or None
         where the model accepts any value; the orchestrator refuses scenario
         and drawn values outside it before the model sees them.
+    required : for an input, whether the model needs a host to set it: its start
+        value is a placeholder, not data (the FMU logs a warning at its first step
+        when a required input was never set; docs/guarantees.md).
     """
 
     name: str
@@ -44,6 +47,7 @@ class Variable:
     type: Literal["Real", "Integer"] = "Real"
     min: float | None = None
     max: float | None = None
+    required: bool = False
 
 
 def parameter(name, unit, description, start=0.0, display_unit=None, type="Real", min=None, max=None) -> Variable:
@@ -51,9 +55,9 @@ def parameter(name, unit, description, start=0.0, display_unit=None, type="Real"
     return Variable(name, "parameter", unit, description, start, display_unit, type, min, max)
 
 
-def input_(name, unit, description, start=0.0, display_unit=None) -> Variable:
-    """An input declaration."""
-    return Variable(name, "input", unit, description, start, display_unit)
+def input_(name, unit, description, start=0.0, display_unit=None, required=False) -> Variable:
+    """An input declaration (``required``: its start value is a placeholder a host must replace)."""
+    return Variable(name, "input", unit, description, start, display_unit, required=required)
 
 
 def output(name, unit, description, display_unit=None) -> Variable:

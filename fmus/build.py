@@ -75,9 +75,10 @@ def bundle_hash() -> str:
 
 
 def source_hash(name: str) -> str:
-    """Content hash of everything the FMU ``name`` is built from (this build step included)."""
+    """Content hash of everything the FMU ``name`` is built from (this build step and the loader's included)."""
     return _digest(_bundled_files(name), bundle_hash(), (HERE / "build.py").read_text(encoding="utf-8"),
-                   native.loader_digest(), json.dumps(_environment_identity(), sort_keys=True))
+                   (HERE / "native.py").read_text(encoding="utf-8"), native.loader_digest(),
+                   json.dumps(_environment_identity(), sort_keys=True))
 
 
 def _environment_identity() -> dict:

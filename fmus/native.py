@@ -194,13 +194,24 @@ def has_loader(fmu_path: str | Path) -> bool:
         return f"{PLATFORM_DIR}/{ident}{ORIGINAL_SUFFIX}" in fmu.namelist()
 
 
+def is_foreign_binary(name: str) -> bool:
+    """Whether archive entry ``name`` is under ``binaries/`` but not :data:`PLATFORM_DIR`.
+
+    pythonfmu ships its stock ``win64`` DLL (and other platforms' binaries),
+    which lack the loader; an FMU advertising them would fail there, so the
+    built FMU leaves them out (docs/hosts.md).
+    """
+    return name.startswith("binaries/") and not name.startswith(PLATFORM_DIR + "/")
+
+
 def install_loader(fmu_path: str | Path, required_modules: Iterable[str] = DEFAULT_REQUIRED_MODULES,
                    cc: str | None = None) -> Path:
     """Put the loader into a built pythonfmu FMU, in place.
 
     ``binaries/linux64/<id>.so`` becomes the loader, the pythonfmu binary is
     kept as ``<id>.pythonfmu.so`` and ``resources/ginscal_python.json``
-    records this Python (:func:`python_environment`). Installing again
+    records this Python (:func:`python_environment`); binaries of other
+    platforms are left out (:func:`is_foreign_binary`). Installing again
     replaces the loader and the record and keeps the original.
 
     Parameters
@@ -227,7 +238,7 @@ def install_loader(fmu_path: str | Path, required_modules: Iterable[str] = DEFAU
                                         f"or no resources/slavemodule.txt)")
             replaced = {binary, original, f"resources/{CONFIG_NAME}"}
             for info in src.infolist():
-                if info.filename not in replaced:
+                if info.filename not in replaced and not is_foreign_binary(info.filename):
                     dst.writestr(info, src.read(info.filename))
             kept = src.getinfo(original if original in names else binary)
             dst.writestr(_renamed(kept, original), src.read(kept.filename))

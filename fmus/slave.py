@@ -164,6 +164,8 @@ class ModelSlave(Fmi2Slave):
         self._input_refs = tuple(refs[n] for n in m.input_names())
         self._output_refs = tuple(refs[n] for n in m.output_names())
         self._input_slice, self._output_slice = contiguous(self._input_refs), contiguous(self._output_refs)
+        self._unset_required = {refs[v.name] for v in m.of_causality("input") if v.required}
+        """Required inputs (value references) not set since instantiation; warned of at the first step."""
         if any(v.type != "Real" for v in (*m.of_causality("input"), *m.of_causality("output"))):
             raise TypeError(f"{m.name}: inputs and outputs must be Real")
         self._log_fallback()
@@ -178,6 +180,8 @@ class ModelSlave(Fmi2Slave):
 
     def do_step(self, current_time: float, step_size: float) -> bool:
         """Advance from ``current_time`` to ``current_time + step_size`` [s]."""
+        if self._unset_required is not None:
+            self._warn_unset_inputs(current_time)
         return self._guarded("doStep", self._step, current_time, step_size)
 
     def get_real(self, vrs) -> list[float]:
@@ -207,6 +211,8 @@ class ModelSlave(Fmi2Slave):
             raise TypeError(self._type_error("fmi2Set", kind, store, vrs))
         for vr, value in zip(vrs, values):
             store[vr] = value
+        if self._unset_required:
+            self._unset_required.difference_update(vrs)
 
     def _type_error(self, call: str, kind: str, store: list, vrs) -> str:
         wrong = [vr for vr in vrs if vr >= len(store) or store[vr] is None]
@@ -311,6 +317,18 @@ class ModelSlave(Fmi2Slave):
         if notice:
             self.log(f"{self.model_class.name}: {notice}", Fmi2Status.ok)
         _FALLBACK_LOGGED.add(key)
+
+    def _warn_unset_inputs(self, t: float) -> None:
+        """At the first step: one FMI log message (status Warning) naming the required inputs never set.
+
+        A required input's start value is a placeholder (``Variable.required``):
+        a host that never connects it runs the model on that placeholder.
+        """
+        if self._unset_required:
+            names = [v.name for vr, v in enumerate(self.model_class.variables) if vr in self._unset_required]
+            self.log(f"{self.model_class.name} at t = {t:g} s: required inputs never set since instantiation, "
+                     f"running on their start values (placeholders): {', '.join(names)}", Fmi2Status.warning)
+        self._unset_required = None
 
     def _units_module(self):
         """The ``units`` module of the components package ``model_class`` comes from."""

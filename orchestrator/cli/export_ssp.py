@@ -1,4 +1,9 @@
-"""``ginscal export-ssp SCENARIO.yaml -o SYSTEM.ssp [--run K]`` (:mod:`ginscal.orchestrator.export.ssp`)."""
+"""``ginscal export-ssp SCENARIO.yaml -o SYSTEM.ssp [--run-index K]`` (:mod:`ginscal.orchestrator.export.ssp`).
+
+``--run-index`` is ``ginscal run``'s option, with its default (0): the archive
+holds the parameters ``ginscal run`` uses, run 0's draws included. The old
+``--run K`` still works, as argparse's abbreviation of ``--run-index``.
+"""
 from __future__ import annotations
 
 import argparse
@@ -14,8 +19,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("scenario", metavar="SCENARIO.yaml")
     parser.add_argument("-o", "--output", metavar="SYSTEM.ssp", required=True, type=Path,
                         help="the archive to write")
-    parser.add_argument("--run", type=int, default=None, metavar="K",
-                        help="export the drawn values of Monte Carlo run K (default: the scenario's own values)")
+    parser.add_argument("--run-index", type=int, default=0, metavar="K",
+                        help="export the parameters of run K, its draws included, as `ginscal run --run-index K` "
+                             "uses them (default 0)")
 
 
 def run(args) -> int:
@@ -24,15 +30,15 @@ def run(args) -> int:
     from ..scenario.builtin_fmus import FmuNotAvailable
 
     scenario = load(args.scenario)
-    if args.run is not None and args.run < 0:
-        return fail(f"--run must be >= 0, got {args.run}")
+    if args.run_index < 0:
+        return fail(f"--run-index must be >= 0, got {args.run_index}")
     try:
         ensure_fmus(scenario, build=True)
-        path = export_ssp(scenario, args.output, args.run)
+        path = export_ssp(scenario, args.output, args.run_index)
     except FmuNotAvailable as error:
         return fail(str(error))
-    n_parameters = sum(len(v) for v in parameter_values(scenario, args.run).values())
+    n_parameters = sum(len(v) for v in parameter_values(scenario, args.run_index).values())
     print(f"wrote {path}: {len(scenario.instances)} components, {len(scenario.connections)} connections, "
-          f"parameter set {parameter_set_name(scenario, args.run)!r} ({n_parameters} parameters, SI), "
+          f"parameter set {parameter_set_name(scenario, args.run_index)!r} ({n_parameters} parameters, SI), "
           f"{scenario.start:g} s to {scenario.stop:g} s, step {scenario.step:g} s")
     return 0

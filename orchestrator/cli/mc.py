@@ -4,16 +4,25 @@
 
     ginscal mc SCENARIO.yaml --runs N [--workers W | --scheduler ADDRESS] [-o OUTDIR]
                [--resume] [--backend fmu|direct] [--retries R] [--record-every SECONDS]
-               [--no-build] [--rerun-save PATH.rrd ...]
+               [--scheduler-timeout SECONDS] [--dry-run] [--no-build] [--rerun-save PATH.rrd ...]
 
 --runs and --record-every default to a resumed batch's, else to the
-scenario's ``monte_carlo`` section. Exit status: 0 every run finished, 1 some
-run failed (the summary covers the others), 2 an invalid scenario, command
-line or output folder.
+scenario's ``monte_carlo`` section. ``--dry-run`` prints the estimated wall
+time and disk of the batch (:mod:`ginscal.orchestrator.montecarlo.cost`: a
+timed probe run) and exits without running it or writing anything. Exit
+status: 0 every run finished (or a dry run), 1 some run failed (the summary
+covers the others), 2 an invalid scenario, command line or output folder, or
+a ``--scheduler`` that does not answer within ``--scheduler-timeout``;
+130 / 143 stopped by Ctrl-C / SIGTERM: the runs in flight are dropped at
+once, the finished ones are kept, and one line says how many and the
+command that continues the batch (``--resume``).
 """
 from __future__ import annotations
 
 import argparse
+import contextlib
+import shlex
+import signal
 from pathlib import Path
 
 from .common import ensure_fmus, fail, load
@@ -23,6 +32,7 @@ from .rerun_options import add_rerun_arguments, sinks_from_args
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the ``mc`` options to ``parser``."""
     from ..montecarlo.batch import DEFAULT_RECORD_EVERY, DEFAULT_RETRIES
+    from ..montecarlo.execution import DEFAULT_SCHEDULER_TIMEOUT
 
     parser.description = ("Run the Monte Carlo batch of a scenario on Dask worker processes; write one "
                           "file per run and the summary (summary.csv, summary.md, figures).")
@@ -33,6 +43,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                        help="local worker processes (default: one per core; 0: run in this process)")
     where.add_argument("--scheduler", metavar="ADDRESS",
                        help="use the Dask cluster of this scheduler (e.g. tcp://host:8786) instead")
+    parser.add_argument("--scheduler-timeout", type=float, default=DEFAULT_SCHEDULER_TIMEOUT, metavar="SECONDS",
+                        help="give up on a --scheduler that does not answer within this time "
+                             "(default %(default)g s; exit 2)")
     parser.add_argument("-o", "--output", metavar="OUTDIR", help="output folder (default: out/<scenario>-mc)")
     parser.add_argument("--resume", action="store_true",
                         help="continue the batch in OUTDIR: run only its missing and failed runs")
@@ -43,6 +56,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--record-every", type=float, metavar="SECONDS",
                         help=f"record interval of the run files, a whole number of steps "
                              f"(default {DEFAULT_RECORD_EVERY:g} s; the final step is always kept)")
+    parser.add_argument("--dry-run", action="store_true",
+                        help="print the estimated wall time and disk of the batch (from a timed probe run) "
+                             "and exit without running it")
     parser.add_argument("--no-build", action="store_true",
                         help="refuse missing or out-of-date built-in FMUs instead of building them")
     add_rerun_arguments(parser)
@@ -66,11 +82,58 @@ def _defaults(args, scenario, out_dir: Path) -> tuple[int | None, float]:
     return runs, float(every)
 
 
+@contextlib.contextmanager
+def _sigterm_as_interrupt():
+    """SIGTERM raises KeyboardInterrupt, as Ctrl-C does; yields a list holding the signal that came."""
+    received: list[int] = []
+
+    def handler(signum, frame):
+        received.append(signum)
+        raise KeyboardInterrupt
+
+    previous = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield received
+    finally:
+        for sig, old in previous.items():
+            signal.signal(sig, old)
+
+
+def _resume_command(args, out_dir: Path) -> str:
+    """The command line that continues this batch."""
+    words = ["ginscal", "mc", args.scenario, "-o", str(out_dir), "--resume"]
+    words += ["--backend", args.backend] if args.backend != "fmu" else []
+    return " ".join(shlex.quote(w) for w in words)
+
+
+def _dry_run(args, scenario, out_dir: Path, runs: int, record_every: float) -> int:
+    """Print the estimated cost of the batch (what would run, wall time, disk); write nothing."""
+    import os
+
+    from ..cosim.progress import clock
+    from ..montecarlo.batch import pending_runs
+    from ..montecarlo.cost import estimate_cost
+
+    todo = pending_runs(scenario, out_dir, runs, args.resume, record_every)
+    lanes = (1 if args.workers == 0 else args.workers) if args.scheduler is None else None
+    cost = estimate_cost(scenario, len(todo), lanes or os.cpu_count() or 1, args.backend, record_every)
+    where = (f"on {cost.lanes} worker process{'es' if cost.lanes > 1 else ''}" if lanes is not None
+             else f"if the cluster of {args.scheduler} runs {cost.lanes} at once (this machine's cores)")
+    print(f"dry run: {len(todo)} of {runs} runs to run ({runs - len(todo)} already in {out_dir}), "
+          f"{scenario.n_steps} steps of {scenario.step:g} s each, {args.backend} backend")
+    print(f"time: about {clock(cost.wall_seconds)} wall {where} ({clock(cost.run_seconds)} per run, "
+          f"{cost.step_seconds * 1e3:.3g} ms per step, from a timed probe of {cost.probe_steps} steps "
+          f"in this process; {cost.setup_seconds:.2g} s set-up)")
+    print(f"disk: about {cost.disk_bytes / 1e6:.3g} MB of run files in {out_dir / 'runs'} "
+          f"({cost.bytes_per_run / 1e3:.3g} kB per run, recorded every {record_every:g} s), plus the summary")
+    return 0
+
+
 def run(args) -> int:
     """The ``ginscal mc`` command (see the module docstring)."""
     from ..montecarlo.batch import run_batch
     from ..montecarlo.identity import BatchError
-    from ..montecarlo.runs import RUNS_DIR
+    from ..montecarlo.runs import RUNS_DIR, scan_runs
     from ..scenario.builtin_fmus import FmuNotAvailable
 
     scenario = load(args.scenario)
@@ -83,12 +146,22 @@ def run(args) -> int:
         runs, record_every = _defaults(args, scenario, out_dir)
         if runs is None:
             return fail("give the number of runs: --runs N")
-        recorder = (sinks_from_args(args, "mc") or [None])[0]
         if args.backend == "fmu":
             ensure_fmus(scenario, build=not args.no_build)
-        result = run_batch(scenario, out_dir, runs, workers=args.workers, scheduler=args.scheduler,
-                           backend=args.backend, retries=args.retries, record_every=record_every,
-                           resume=args.resume, recorder=recorder)
+        if args.dry_run:
+            return _dry_run(args, scenario, out_dir, runs, record_every)
+        recorder = (sinks_from_args(args, "mc") or [None])[0]
+        with _sigterm_as_interrupt() as signals:
+            try:
+                result = run_batch(scenario, out_dir, runs, workers=args.workers, scheduler=args.scheduler,
+                                   scheduler_timeout=args.scheduler_timeout, backend=args.backend,
+                                   retries=args.retries, record_every=record_every, resume=args.resume,
+                                   recorder=recorder)
+            except KeyboardInterrupt:
+                saved = sum(1 for k in scan_runs(out_dir / RUNS_DIR).finished if k < runs)
+                return fail(f"batch stopped by {'SIGTERM' if signals[-1:] == [signal.SIGTERM] else 'Ctrl-C'}: "
+                            f"{saved} of {runs} runs saved; `{_resume_command(args, out_dir)}` continues the batch",
+                            128 + (signals[-1] if signals else signal.SIGINT))
     except (BatchError, ValueError, FmuNotAvailable) as error:
         return fail(str(error))
     print(f"{len(result.finished)} of {runs} runs finished ({len(result.ran)} run now, "

@@ -6,9 +6,12 @@ which does not import Rerun); Rerun itself is imported only when one is given.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 from typing import Callable
 
-from ..viz.options import DEFAULT_TILT_EXAGGERATION, RerunOptionError, RerunOptions, check_grpc_url, check_rrd_path
+from ..viz.options import (DEFAULT_TILT_EXAGGERATION, PROBE_TIMEOUT, RerunOptionError, RerunOptions, check_grpc_url,
+                           check_rrd_path, viewer_listening)
+from .common import warn
 
 
 def _argument(check: Callable):
@@ -61,8 +64,15 @@ def sinks_from_args(args: argparse.Namespace, info_kind: str = "run") -> list:
     ``[McRecorder]`` (one recording for the whole batch, see
     :mod:`ginscal.orchestrator.viz.mc`). Raises RerunOptionError at once
     for an option that cannot work (e.g. ``--rerun-spawn`` without a display).
+    A ``--rerun-connect`` viewer that does not answer within PROBE_TIMEOUT is
+    one warning, and the run goes on without streaming to it (docs/rerun.md):
+    a viewer never costs a run.
     """
     options = options_from_args(args)
+    if options.connect is not None and not viewer_listening(options.connect):
+        warn(f"no Rerun viewer answers at {options.connect} (within {PROBE_TIMEOUT:g} s): running without "
+             f"streaming to it; start one with `rerun` first")
+        options = dataclasses.replace(options, connect=None)
     if not options.enabled:
         return []
     if info_kind == "run":

@@ -20,7 +20,7 @@
 
 The SSD and each parameter set are validated against fmpy's copy of the SSP
 1.0 schemas (:func:`~.ssp_check.validate_ssp`, with lxml). Command line:
-``ginscal export-ssp SCENARIO.yaml -o SYSTEM.ssp [--run K]`` (:mod:`ginscal.orchestrator.cli.export_ssp`).
+``ginscal export-ssp SCENARIO.yaml -o SYSTEM.ssp [--run-index K]`` (:mod:`ginscal.orchestrator.cli.export_ssp`).
 """
 from __future__ import annotations
 

@@ -17,7 +17,9 @@ each run finishes, then ``summary.csv``, ``summary.md`` and the figures,
 computed from the run files only. ``--resume`` continues a batch that was
 interrupted (even by SIGKILL): it deletes stray temporary files, keeps every
 finished run and runs the missing and the failed ones; it refuses a batch
-of another scenario, of other model sources or another record interval.
+of another scenario, of other model sources or another record interval, and
+a ``--runs`` smaller than the batch's (its summary would silently cover
+fewer runs); a larger one extends the batch.
 """
 from __future__ import annotations
 
@@ -31,7 +33,7 @@ from typing import TextIO
 from ..cosim.progress import ProgressLine, clock
 from ..results.atomic import write_json_atomically
 from ..scenario import Scenario
-from .execution import run_in_process, run_on_dask
+from .execution import DEFAULT_SCHEDULER_TIMEOUT, run_in_process, run_on_dask
 from .identity import BATCH_FILE, BatchError, check_resumable, model_sources, read_batch, scenario_hash
 from .runs import (RUNS_DIR, decimation, drawn_with_units, remove_temporary_files, scan_runs, write_failure,
                    write_run)
@@ -91,7 +93,8 @@ class BatchResult:
     """wall time of each run of this session inside its worker [s]"""
 
 
-def _new_or_resumed(out_dir: Path, resume: bool, identity: str, sources: dict, record_every: float) -> dict | None:
+def _new_or_resumed(out_dir: Path, resume: bool, identity: str, sources: dict, record_every: float,
+                    runs: int) -> dict | None:
     batch = read_batch(out_dir)
     on_disk = scan_runs(out_dir / RUNS_DIR)
     if not resume and (batch is not None or on_disk.finished or on_disk.failed):
@@ -99,14 +102,28 @@ def _new_or_resumed(out_dir: Path, resume: bool, identity: str, sources: dict, r
                          f"or choose another -o OUTDIR")
     if resume and batch is not None:
         check_resumable(batch, out_dir, identity, sources, record_every)
+        if runs < batch.get("runs", 0):  # the summary would silently drop the runs from `runs` on
+            raise BatchError(f"{out_dir} holds a batch of {batch['runs']} runs: --runs {runs} would replace its "
+                             f"summary by one of runs 0-{runs - 1} only; resume with --runs {batch['runs']} "
+                             f"(or more, to extend it), or without --runs")
     elif resume and (on_disk.finished or on_disk.failed):
         raise BatchError(f"{out_dir / BATCH_FILE} is missing: cannot tell which scenario the run files "
                          f"in {out_dir / RUNS_DIR} belong to")
     return batch
 
 
+def pending_runs(scenario: Scenario, out_dir: str | Path, runs: int, resume: bool = False,
+                 record_every: float = DEFAULT_RECORD_EVERY) -> list[int]:
+    """The run indices :func:`run_batch` would run now, after the same checks; writes nothing."""
+    out_dir = Path(out_dir)
+    _new_or_resumed(out_dir, resume, scenario_hash(scenario), model_sources(scenario), record_every, runs)
+    finished = scan_runs(out_dir / RUNS_DIR).finished
+    return [k for k in range(runs) if k not in finished]
+
+
 def run_batch(scenario: Scenario, out_dir: str | Path, runs: int, *, workers: int | None = None,
-              scheduler: str | None = None, backend: str = "fmu", retries: int = DEFAULT_RETRIES,
+              scheduler: str | None = None, scheduler_timeout: float = DEFAULT_SCHEDULER_TIMEOUT,
+              backend: str = "fmu", retries: int = DEFAULT_RETRIES,
               record_every: float = DEFAULT_RECORD_EVERY, resume: bool = False,
               progress: BatchProgress | None = None, figures: bool = True, recorder=None) -> BatchResult:
     """Run the runs 0 … ``runs`` − 1 of ``scenario`` that ``out_dir`` lacks, then summarize.
@@ -122,6 +139,8 @@ def run_batch(scenario: Scenario, out_dir: str | Path, runs: int, *, workers: in
         raise ValueError(f"--runs must be >= 1, got {runs}")
     if retries < 0:
         raise ValueError(f"--retries must be >= 0, got {retries}")
+    if not scheduler_timeout > 0:
+        raise ValueError(f"--scheduler-timeout must be > 0, got {scheduler_timeout:g}")
     decimation(1, scenario.step, record_every)  # refuses an interval that is not whole steps
     if workers is None and scheduler is None:
         workers = os.cpu_count() or 1
@@ -130,7 +149,7 @@ def run_batch(scenario: Scenario, out_dir: str | Path, runs: int, *, workers: in
     out_dir = Path(out_dir)
     runs_dir = out_dir / RUNS_DIR
     identity, sources = scenario_hash(scenario), model_sources(scenario)
-    batch = _new_or_resumed(out_dir, resume, identity, sources, record_every)
+    batch = _new_or_resumed(out_dir, resume, identity, sources, record_every, runs)
     runs_dir.mkdir(parents=True, exist_ok=True)
     remove_temporary_files(runs_dir)
     remove_temporary_files(out_dir)
@@ -147,7 +166,7 @@ def run_batch(scenario: Scenario, out_dir: str | Path, runs: int, *, workers: in
     started = _time.perf_counter()
     job = BatchJob(scenario, backend, identity, float(record_every))
     outcomes = (run_in_process(job, todo) if workers == 0 and scheduler is None
-                else run_on_dask(job, todo, workers, scheduler, retries))
+                else run_on_dask(job, todo, workers, scheduler, retries, scheduler_timeout))
     failed: dict[int, str] = {}
     seconds: dict[int, float] = {}
     try:
@@ -166,6 +185,10 @@ def run_batch(scenario: Scenario, out_dir: str | Path, runs: int, *, workers: in
                 failed[k] = message
                 progress.note(f"run {k} failed: {message}")
             progress.update(record is not None and record.ok)
+    except BatchError:  # e.g. no scheduler: a new batch that never ran leaves no batch behind
+        if batch is None and not seconds and not failed:
+            (out_dir / BATCH_FILE).unlink(missing_ok=True)
+        raise
     finally:
         outcomes.close()
         progress.close()

@@ -12,11 +12,24 @@ against ``distributed.scheduler.allowed-failures`` — set to R on the
 scheduler — so a run gets R + 1 attempts before it is recorded as failed. A
 run that fails inside the co-simulation (an FMU error) is a result, not
 retried.
+
+Submission is bounded: at most :data:`IN_FLIGHT_PER_WORKER` tasks per
+worker are submitted at a time, and one more each time one finishes, so runs
+start at once and the client's and scheduler's memory does not grow with the
+batch size. Ctrl-C (KeyboardInterrupt in this process) cancels the tasks in
+flight and kills the local worker processes at once; the local workers
+ignore SIGINT themselves (a terminal sends it to the whole process group),
+so that only this process reacts to it. A ``--scheduler`` that does not
+answer within ``scheduler_timeout`` seconds is a BatchError.
 """
 from __future__ import annotations
 
+import contextlib
+import itertools
 import logging
 import os
+import signal
+import threading
 import time as _time
 from dataclasses import dataclass
 from typing import Iterator
@@ -24,6 +37,11 @@ from typing import Iterator
 from ..results.recording import Recording
 from .identity import BatchError
 from .worker import THREAD_ENVIRONMENT, BatchJob, WorkerSetupError, run_one
+
+IN_FLIGHT_PER_WORKER = 2
+"""Tasks submitted ahead per worker: one running, one queued, so no worker waits for the client."""
+DEFAULT_SCHEDULER_TIMEOUT = 10.0
+"""Seconds to wait for a ``--scheduler`` to answer (``--scheduler-timeout``)."""
 
 WORKER_CONFIG = {
     "distributed.scheduler.worker-saturation": 1.0,
@@ -70,35 +88,98 @@ def run_in_process(job: BatchJob, todo: list[int]) -> Iterator[Outcome]:
             yield Outcome(k, None, f"{type(error).__name__}: {error}")
 
 
+@contextlib.contextmanager
+def _sigint_ignored_in_children():
+    """SIGINT ignored while the local worker processes start (they inherit it); this process's handler after."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def _kill_local_workers(cluster) -> None:
+    """SIGKILL the worker processes of a LocalCluster (on Ctrl-C: their runs are lost anyway)."""
+    for nanny in list(cluster.workers.values()):
+        nanny.close_gracefully(reason="ginscal-interrupted")  # do not start a new worker process
+        process = getattr(getattr(nanny, "process", None), "process", None)
+        pid = getattr(process, "pid", None)
+        if pid:
+            with contextlib.suppress(OSError):
+                os.kill(pid, signal.SIGKILL)
+
+
+def _connect(scheduler: str, timeout: float):
+    """A Client of the scheduler at ``scheduler``, or BatchError when it does not answer within ``timeout`` s."""
+    from distributed import Client
+
+    try:
+        return Client(scheduler, timeout=timeout)
+    except (OSError, TimeoutError, ValueError) as error:
+        raise BatchError(f"cannot reach the Dask scheduler {scheduler} within {timeout:g} s "
+                         f"(--scheduler-timeout): {' '.join(str(error).split()) or type(error).__name__}") from None
+
+
 def run_on_dask(job: BatchJob, todo: list[int], workers: int | None, scheduler: str | None,
-                retries: int) -> Iterator[Outcome]:
-    """Every run of ``todo`` as a Dask task, yielded as they finish."""
+                retries: int, scheduler_timeout: float = DEFAULT_SCHEDULER_TIMEOUT) -> Iterator[Outcome]:
+    """Every run of ``todo`` as a Dask task, yielded as they finish (at most 2 per worker in flight)."""
     import dask
     from distributed import Client, LocalCluster, as_completed
     from distributed.scheduler import KilledWorker
 
     with dask.config.set({**WORKER_CONFIG, "distributed.scheduler.allowed-failures": retries}):
-        cluster = None if scheduler else LocalCluster(
-            n_workers=workers, processes=True, threads_per_worker=1, dashboard_address="127.0.0.1:0",
-            env=THREAD_ENVIRONMENT, silence_logs=logging.CRITICAL)
+        cluster = None
+        if not scheduler:
+            with _sigint_ignored_in_children():
+                cluster = LocalCluster(
+                    n_workers=workers, processes=True, threads_per_worker=1, dashboard_address="127.0.0.1:0",
+                    env=THREAD_ENVIRONMENT, silence_logs=logging.CRITICAL)
+        interrupted = False
         try:
-            with Client(scheduler or cluster) as client:
+            with (_connect(scheduler, scheduler_timeout) if scheduler else Client(cluster)) as client:
                 client.run_on_scheduler(_configure_scheduler, retries=retries)
-                futures = {client.submit(run_one, job, k, key=f"ginscal-run-{k:05d}-{os.getpid()}-{_time.time_ns()}",
-                                         pure=False, retries=retries): k for k in todo}
-                for future in as_completed(futures):
-                    k = futures.pop(future)
-                    try:
-                        yield Outcome(k, future.result())
-                    except WorkerSetupError as error:
-                        raise BatchError(f"cannot set up the co-simulation in a worker: {error}") from None
-                    except KilledWorker:
-                        yield Outcome(k, None, f"the worker process died {retries + 1} times while running "
-                                               f"it (killed, or crashed inside an FMU)", retries + 1)
-                    except Exception as error:
-                        yield Outcome(k, None, f"{type(error).__name__}: {error}", retries + 1)
-                    finally:
-                        future.release()
+                slots = workers if cluster is not None else sum(client.nthreads().values())
+                pending = iter(todo)
+                futures = {}
+
+                def submit(k: int):
+                    future = client.submit(run_one, job, k, key=f"ginscal-run-{k:05d}-{os.getpid()}-{_time.time_ns()}",
+                                           pure=False, retries=retries)
+                    futures[future] = k
+                    return future
+
+                window = IN_FLIGHT_PER_WORKER * max(1, slots)
+                finished = as_completed([submit(k) for k in itertools.islice(pending, window)])
+                try:
+                    for future in finished:
+                        k = futures.pop(future)
+                        following = next(pending, None)
+                        if following is not None:
+                            finished.add(submit(following))
+                        try:
+                            yield Outcome(k, future.result())
+                        except WorkerSetupError as error:
+                            raise BatchError(f"cannot set up the co-simulation in a worker: {error}") from None
+                        except KilledWorker:
+                            yield Outcome(k, None, f"the worker process died {retries + 1} times while running "
+                                                   f"it (killed, or crashed inside an FMU)", retries + 1)
+                        except Exception as error:
+                            yield Outcome(k, None, f"{type(error).__name__}: {error}", retries + 1)
+                        finally:
+                            future.release()
+                except BaseException:  # Ctrl-C, a BatchError, the consumer gone: drop what is in flight
+                    interrupted = True
+                    if cluster is not None:
+                        _kill_local_workers(cluster)
+                    else:
+                        client.cancel(list(futures), force=True)
+                    raise
         finally:
-            if cluster is not None:
+            if cluster is not None and interrupted:
+                with contextlib.suppress(Exception):  # the workers are dead: nothing left to wait for
+                    cluster.close(timeout=1)
+            elif cluster is not None:
                 cluster.close()

@@ -8,9 +8,13 @@ Rerun gRPC URL, ``spawn`` without a display).
 from __future__ import annotations
 
 import os
+import socket
 from dataclasses import dataclass
 from pathlib import Path
+from urllib.parse import urlsplit
 
+PROBE_TIMEOUT = 1.0
+"""Seconds :func:`viewer_listening` waits for a TCP connection to a ``--rerun-connect`` viewer."""
 DEFAULT_TILT_EXAGGERATION = 10.0
 """The 3-D view multiplies the platform tilt (~3.3 deg in the paper's test) by this."""
 
@@ -86,3 +90,17 @@ def check_grpc_url(url: str) -> str:
         raise RerunOptionError(
             f"Rerun viewer URL must look like rerun+http://127.0.0.1:9876/proxy, got {url!r}")
     return url
+
+
+def viewer_listening(url: str, timeout: float = PROBE_TIMEOUT) -> bool:
+    """Whether something accepts a TCP connection at the host and port of the Rerun URL ``url``.
+
+    Checked before a run: Rerun's own gRPC client retries an absent viewer
+    for seconds and logs from Rust on stderr. Port 9876 when the URL gives none.
+    """
+    parts = urlsplit(url.replace("rerun+", "", 1).replace("rerun://", "http://", 1))
+    try:
+        with socket.create_connection((parts.hostname or "127.0.0.1", parts.port or 9876), timeout=timeout):
+            return True
+    except (OSError, ValueError):
+        return False

@@ -1,0 +1,318 @@
+"""Unhappy paths through the real command (docs/guarantees.md): viewers, big batches, Ctrl-C, clusters, hosts."""
+import csv
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+import zipfile
+from pathlib import Path
+
+import fmpy
+import numpy as np
+import pytest
+import yaml
+
+from ginscal.components import MODELS
+from ginscal.orchestrator import cli
+from ginscal.orchestrator.export import ssp, ssp_check
+from ginscal.orchestrator.montecarlo.execution import IN_FLIGHT_PER_WORKER, run_on_dask
+from ginscal.orchestrator.montecarlo.runs import RUNS_DIR, scan_runs
+from ginscal.orchestrator.montecarlo.worker import BatchJob
+from ginscal.orchestrator.montecarlo.summary import SUMMARY_CSV
+from ginscal.orchestrator.results import SIGNALS, read_signals
+from ginscal.orchestrator.scenario import load_scenario
+from ginscal.orchestrator.viz.options import viewer_listening
+
+ROOT = Path(__file__).resolve().parent.parent
+PAPER = ROOT / "scenarios" / "paper_east_1500.yaml"
+TRUE_MODEL = ROOT / "scenarios" / "paper_true_model.yaml"
+CTRL_C_PROMISE = 2.0
+"""Seconds within which Ctrl-C ends `ginscal mc` (issue 12, docs/guarantees.md)."""
+
+
+def shortened(source: Path, folder: Path, stop: float, name: str | None = None) -> Path:
+    data = yaml.safe_load(source.read_text())
+    data["time"]["stop"] = f"{stop:g} s"
+    if name:
+        data["name"] = name
+    path = folder / f"{name or source.stem}.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return path
+
+
+def free_port() -> int:
+    """A local TCP port nothing listens on (bound, then released)."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def ginscal(*args, **kwargs):
+    return subprocess.run([sys.executable, "-m", "ginscal", *map(str, args)], capture_output=True, text=True,
+                          timeout=300, **kwargs)
+
+
+def group_alive(pgid: int) -> list[int]:
+    """The processes of group ``pgid`` that are running (not zombies waiting to be reaped)."""
+    alive = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(") ", 1)[1].split()
+        except (OSError, IndexError):
+            continue
+        if int(fields[2]) == pgid and fields[0] != "Z":
+            alive.append(int(stat.parent.name))
+    return alive
+
+
+def error_lines(stderr: str) -> list[str]:
+    return [line for line in stderr.replace("\r", "\n").splitlines() if line.startswith("ginscal: ")]
+
+
+# --------------------------------------------------------------------------- Rerun viewer
+
+def test_viewer_probe_sees_a_listening_port_and_not_a_closed_one():
+    with socket.socket() as server:
+        server.bind(("127.0.0.1", 0))
+        server.listen()
+        assert viewer_listening(f"rerun+http://127.0.0.1:{server.getsockname()[1]}/proxy")
+    assert not viewer_listening(f"rerun+http://127.0.0.1:{free_port()}/proxy")
+
+
+def test_rerun_connect_without_a_viewer_warns_once_and_the_run_keeps_its_files(tmp_path):
+    scenario = shortened(TRUE_MODEL, tmp_path, 30.0)
+    url = f"rerun+http://127.0.0.1:{free_port()}/proxy"
+    started = time.monotonic()
+    child = ginscal("run", scenario, "-o", tmp_path / "out", "--backend", "direct", "--rerun-connect", url)
+    elapsed = time.monotonic() - started
+    assert child.returncode == 0, child.stderr
+    lines = child.stderr.replace("\r", "\n").splitlines()
+    assert error_lines(child.stderr) == [f"ginscal: warning: no Rerun viewer answers at {url} (within 1 s): "
+                                         f"running without streaming to it; start one with `rerun` first"]
+    assert all(line.startswith(("ginscal: ", "paper_true_model: ")) for line in lines if line), child.stderr
+    assert read_signals(tmp_path / "out" / SIGNALS).time[-1] == 30.0
+    assert elapsed < 10.0, f"the probe must not wait like Rerun's own retries ({elapsed:.1f} s)"
+
+
+# --------------------------------------------------------------------------- big batches, Ctrl-C
+
+@pytest.fixture(scope="module")
+def mc_scenario(tmp_path_factory) -> Path:
+    return shortened(PAPER, tmp_path_factory.mktemp("scenario"), 100.0, "mc_unhappy")
+
+
+def test_ctrl_c_on_a_huge_batch_stops_at_once_and_says_how_to_resume(mc_scenario, tmp_path):
+    """100 000 runs: the first runs finish at once (bounded submission); Ctrl-C to the whole terminal
+    process group ends it within 2 s, exit 130, no traceback, one line with the count and the command."""
+    out = tmp_path / "batch"
+    started = time.monotonic()
+    child = subprocess.Popen([sys.executable, "-m", "ginscal", "mc", str(mc_scenario), "--runs", "100000",
+                              "--workers", "2", "--backend", "direct", "-o", str(out)],
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        while len(scan_runs(out / RUNS_DIR).finished) < 3:
+            assert child.poll() is None, child.communicate()[1]
+            assert time.monotonic() - started < 60, "no run finished within 60 s"
+            time.sleep(0.02)
+        first_runs = time.monotonic() - started
+        os.killpg(child.pid, signal.SIGINT)  # as a terminal's Ctrl-C: parent and workers alike
+        interrupted = time.monotonic()
+        stdout, stderr = child.communicate(timeout=60)
+        stopped = time.monotonic() - interrupted
+    finally:
+        if child.poll() is None:
+            os.killpg(child.pid, signal.SIGKILL)
+            child.wait()
+    saved = len(scan_runs(out / RUNS_DIR).finished)
+    assert child.returncode == 130, stderr
+    assert "Traceback" not in stderr and "KeyboardInterrupt" not in stderr, stderr
+    assert error_lines(stderr) == [
+        f"ginscal: error: batch stopped by Ctrl-C: {saved} of 100000 runs saved; "
+        f"`ginscal mc {mc_scenario} -o {out} --resume --backend direct` continues the batch"]
+    assert stopped < CTRL_C_PROMISE, f"Ctrl-C took {stopped:.2f} s"
+    assert first_runs < 30, f"the first runs took {first_runs:.1f} s to finish"
+    assert not [p for p in (out / RUNS_DIR).iterdir() if p.name.startswith(".")], "temporary files left"
+    deadline = time.monotonic() + 10
+    while group_alive(child.pid) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not group_alive(child.pid), "worker processes outlived the stopped batch"
+
+
+def test_submission_is_bounded_whatever_the_batch_size(mc_scenario):
+    """100 000 runs on one worker: while the first is handed back, at most a window of tasks exists."""
+    from distributed import default_client
+
+    job = BatchJob(load_scenario(mc_scenario), "direct", "unhappy", 10.0)
+    outcomes = run_on_dask(job, list(range(100000)), workers=1, scheduler=None, retries=0)
+    try:
+        first = next(outcomes)
+        in_flight = len(default_client().futures)
+    finally:
+        outcomes.close()
+    assert first.run_index == 0 and first.record.ok
+    assert in_flight <= IN_FLIGHT_PER_WORKER + 1, in_flight  # the window and the one being handed back
+
+
+def test_sigterm_on_a_batch_is_143_with_the_same_line(mc_scenario, tmp_path):
+    out = tmp_path / "batch"
+    child = subprocess.Popen([sys.executable, "-m", "ginscal", "mc", str(mc_scenario), "--runs", "1000",
+                              "--workers", "0", "--backend", "direct", "-o", str(out)],
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    while not scan_runs(out / RUNS_DIR).finished and time.monotonic() < deadline and child.poll() is None:
+        time.sleep(0.02)
+    child.send_signal(signal.SIGTERM)
+    _, stderr = child.communicate(timeout=60)
+    saved = len(scan_runs(out / RUNS_DIR).finished)
+    assert child.returncode == 143 and saved >= 1, stderr
+    assert error_lines(stderr) == [f"ginscal: error: batch stopped by SIGTERM: {saved} of 1000 runs saved; "
+                                   f"`ginscal mc {mc_scenario} -o {out} --resume --backend direct` "
+                                   f"continues the batch"]
+
+
+def test_dry_run_estimates_time_and_disk_and_runs_nothing(mc_scenario, tmp_path, capsys):
+    out = tmp_path / "batch"
+    assert cli.main(["mc", str(mc_scenario), "--runs", "100000", "--workers", "4", "--backend", "direct",
+                     "-o", str(out), "--dry-run"]) == 0
+    text = capsys.readouterr().out
+    assert not out.exists()
+    assert text.startswith("dry run: 100000 of 100000 runs to run (0 already in")
+    assert "on 4 worker processes" in text and "timed probe of 100 steps" in text
+    rows = 100 // 10 + 1  # every 10 s and the last row
+    columns = len(MODELS["TrueModel"].output_names()) + len(MODELS["GinsPlatform"].output_names()) \
+        + 3 * len(MODELS["CalibrationFilter"].output_names())
+    per_run = rows * (columns + 1) * 8
+    assert f"({per_run / 1e3:.3g} kB per run" in text and f"about {100000 * per_run / 1e6:.3g} MB" in text
+
+
+def test_dry_run_estimate_is_of_the_order_of_the_real_batch(mc_scenario, tmp_path, capsys):
+    """The probe's estimate of a small in-process batch against the wall time of its runs."""
+    out = tmp_path / "batch"
+    assert cli.main(["mc", str(mc_scenario), "--runs", "4", "--workers", "0", "--backend", "direct",
+                     "-o", str(out), "--dry-run"]) == 0
+    estimate = capsys.readouterr().out
+    assert cli.main(["mc", str(mc_scenario), "--runs", "4", "--workers", "0", "--backend", "direct",
+                     "-o", str(out)]) == 0
+    measured = float(capsys.readouterr().out.split(" s wall time")[0].rsplit(" in ", 1)[1])  # the runs, no summary
+    seconds = float(estimate.split("time: about ")[1].split(" s wall")[0])
+    assert measured / 5 < seconds < measured * 5, (seconds, measured)  # an order of magnitude, not a benchmark
+    size = sum(p.stat().st_size for p in (out / RUNS_DIR).iterdir())
+    disk = float(estimate.split("disk: about ")[1].split(" MB")[0]) * 1e6
+    assert size <= disk * 1.01, (size, disk)  # uncompressed data: an upper bound of the run files
+
+
+def test_resume_with_fewer_runs_is_refused_and_more_extends_the_batch(mc_scenario, tmp_path, capsys):
+    out = tmp_path / "batch"
+    base = ["mc", str(mc_scenario), "--workers", "0", "--backend", "direct", "-o", str(out)]
+    assert cli.main([*base, "--runs", "3"]) == 0
+    summary = (out / SUMMARY_CSV).read_bytes()
+    capsys.readouterr()
+    assert cli.main([*base, "--resume", "--runs", "2"]) == 2
+    err = capsys.readouterr().err
+    assert err == (f"ginscal: error: {out} holds a batch of 3 runs: --runs 2 would replace its summary by one of "
+                   f"runs 0-1 only; resume with --runs 3 (or more, to extend it), or without --runs\n")
+    assert (out / SUMMARY_CSV).read_bytes() == summary
+    assert cli.main([*base, "--resume", "--runs", "4"]) == 0
+    assert sorted(scan_runs(out / RUNS_DIR).finished) == [0, 1, 2, 3]
+    assert json.loads((out / "batch.json").read_text())["runs"] == 4
+
+
+def test_an_unreachable_scheduler_is_exit_2_within_the_timeout(mc_scenario, tmp_path):
+    out = tmp_path / "batch"
+    address = f"tcp://127.0.0.1:{free_port()}"
+    started = time.monotonic()
+    child = ginscal("mc", mc_scenario, "--runs", "2", "--scheduler", address, "--scheduler-timeout", "1",
+                    "--backend", "direct", "-o", out)
+    elapsed = time.monotonic() - started
+    assert child.returncode == 2, child.stderr
+    lines = error_lines(child.stderr)
+    assert len(lines) == 1 and lines[0].startswith(
+        f"ginscal: error: cannot reach the Dask scheduler {address} within 1 s (--scheduler-timeout)"), child.stderr
+    assert "Traceback" not in child.stderr
+    assert elapsed < 15, f"{elapsed:.1f} s (1 s timeout, the rest is start-up)"
+    assert not (out / "batch.json").exists(), "a batch that never started must not need --resume"
+
+
+# --------------------------------------------------------------------------- export-ssp
+
+def test_export_ssp_defaults_to_run_index_0_like_ginscal_run(tmp_path, built_fmus, capsys):
+    scenario_file = shortened(PAPER, tmp_path, 12.0)
+    scenario = load_scenario(scenario_file)
+    assert cli.main(["export-ssp", str(scenario_file), "-o", str(tmp_path / "default.ssp")]) == 0
+    assert cli.main(["export-ssp", str(scenario_file), "-o", str(tmp_path / "k2.ssp"), "--run-index", "2"]) == 0
+    assert cli.main(["export-ssp", str(scenario_file), "-o", str(tmp_path / "old.ssp"), "--run", "2"]) == 0
+    default = ssp_check.read_parameter_sets(tmp_path / "default.ssp")[ssp.parameter_set_name(scenario, 0)]
+    flat = {(i, n): v for i, values in scenario.resolved_parameters(0).items() for n, v in values.items()}
+    assert default == flat  # what `ginscal run` (--run-index 0 by default) uses
+    drawn = scenario.drawn(0)
+    assert drawn and all(default[key] == value != 0.0 for key, value in drawn.items())
+    k2 = ssp_check.read_parameter_sets(tmp_path / "k2.ssp")
+    assert k2 == ssp_check.read_parameter_sets(tmp_path / "old.ssp")
+    assert k2[ssp.parameter_set_name(scenario, 2)] != default
+    assert cli.main(["export-ssp", str(scenario_file), "-o", str(tmp_path / "x.ssp"), "--run-index", "-1"]) == 2
+
+
+# --------------------------------------------------------------------------- FMUs in other hosts
+
+REQUIRED = [v.name for v in MODELS["CalibrationFilter"].of_causality("input") if v.required]
+
+
+def filter_log(fmu: Path, start_values: dict) -> list[tuple[int, str]]:
+    messages = []
+
+    def logger(component, instance, status, category, message):
+        messages.append((status, message.decode()))
+
+    fmpy.simulate_fmu(str(fmu), stop_time=3.0, step_size=1.0, start_values=start_values, logger=logger,
+                      debug_logging=True)
+    return [(status, text) for status, text in messages if "required inputs" in text]
+
+
+def test_a_filter_whose_inputs_are_never_set_warns_through_the_fmi_logger(built_fmus):
+    fmu = built_fmus["CalibrationFilter"]
+    assert set(REQUIRED) == set(MODELS["CalibrationFilter"].input_names()) - {"ref_f_z"}
+    assert filter_log(fmu, {}) == [(1, "CalibrationFilter at t = 0 s: required inputs never set since "
+                                       "instantiation, running on their start values (placeholders): "
+                                       + ", ".join(REQUIRED))]  # one message, fmi2Warning
+    starts = {v.name: v.start for v in MODELS["CalibrationFilter"].of_causality("input")}
+    some = {name: starts[name] for name in REQUIRED[:8]}
+    assert filter_log(fmu, some) == [(1, "CalibrationFilter at t = 0 s: required inputs never set since "
+                                         "instantiation, running on their start values (placeholders): "
+                                         + ", ".join(REQUIRED[8:]))]
+    assert filter_log(fmu, {name: starts[name] for name in REQUIRED}) == []
+
+
+def test_ginscal_run_connects_every_filter_input_so_no_fmu_warns(tmp_path, built_fmus):
+    child = ginscal("run", shortened(PAPER, tmp_path, 5.0), "-o", tmp_path / "out")
+    assert child.returncode == 0, child.stderr
+    assert error_lines(child.stderr) == [], child.stderr
+
+
+def test_the_fmus_ship_only_the_platform_the_loader_covers(built_fmus):
+    for name, fmu in built_fmus.items():
+        with zipfile.ZipFile(fmu) as z:
+            binaries = sorted(n for n in z.namelist() if n.startswith("binaries/") and not n.endswith("/"))
+        assert binaries == [f"binaries/linux64/{name}.pythonfmu.so", f"binaries/linux64/{name}.so"], binaries
+
+
+def test_the_fmpy_command_line_of_docs_hosts_reproduces_ginscal_run(tmp_path, built_fmus):
+    """docs/hosts.md: `fmpy simulate GinsPlatform.fmu --step-size 1 --start-values ...` gives ginscal run's GINS."""
+    scenario_file = shortened(TRUE_MODEL, tmp_path, 20.0)
+    parameters = load_scenario(scenario_file).instances["gins"].parameters
+    start_values = [str(w) for name, value in parameters.items() for w in (name, repr(value))]
+    fmpy_cli = Path(sys.executable).with_name("fmpy")
+    done = subprocess.run([str(fmpy_cli), "simulate", str(built_fmus["GinsPlatform"]), "--stop-time", "20",
+                           "--step-size", "1", "--start-values", *start_values,
+                           "--output-file", str(tmp_path / "gins.csv")], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert ginscal("run", scenario_file, "-o", tmp_path / "out").returncode == 0
+    with open(tmp_path / "gins.csv", newline="") as f:
+        rows = list(csv.reader(f))
+    header, table = rows[0], np.array(rows[1:], dtype=float)
+    ours = read_signals(tmp_path / "out" / SIGNALS)
+    np.testing.assert_array_equal(table[:, 0], ours.time)  # 1 s steps, not fmpy's default
+    for j, name in enumerate(header[1:], start=1):
+        np.testing.assert_array_equal(table[:, j], ours.values[:, ours.columns.index(f"gins.{name}")], err_msg=name)
