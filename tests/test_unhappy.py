@@ -181,11 +181,9 @@ def test_dry_run_estimates_time_and_disk_and_runs_nothing(mc_scenario, tmp_path,
     assert not out.exists()
     assert text.startswith("dry run: 100000 of 100000 runs to run (0 already in")
     assert "on 4 worker processes" in text and "timed probe of 100 steps" in text
-    rows = 100 // 10 + 1  # every 10 s and the last row
-    columns = len(MODELS["TrueModel"].output_names()) + len(MODELS["GinsPlatform"].output_names()) \
-        + 3 * len(MODELS["CalibrationFilter"].output_names())
-    per_run = rows * (columns + 1) * 8
-    assert f"({per_run / 1e3:.3g} kB per run" in text and f"about {100000 * per_run / 1e6:.3g} MB" in text
+    per_run = float(text.split("MB of run files")[1].split("(")[1].split(" kB per run")[0]) * 1e3
+    disk = float(text.split("disk: about ")[1].split(" MB")[0]) * 1e6
+    assert disk == pytest.approx(100000 * per_run, rel=1e-2)  # both printed to 3 digits
 
 
 def test_dry_run_estimate_is_of_the_order_of_the_real_batch(mc_scenario, tmp_path, capsys):
@@ -201,7 +199,7 @@ def test_dry_run_estimate_is_of_the_order_of_the_real_batch(mc_scenario, tmp_pat
     assert measured / 5 < seconds < measured * 5, (seconds, measured)  # an order of magnitude, not a benchmark
     size = sum(p.stat().st_size for p in (out / RUNS_DIR).iterdir())
     disk = float(estimate.split("disk: about ")[1].split(" MB")[0]) * 1e6
-    assert size <= disk * 1.01, (size, disk)  # uncompressed data: an upper bound of the run files
+    assert abs(size - disk) < 0.1 * size, (size, disk)  # the probe's file sizes scaled to the rows kept
 
 
 def test_resume_with_fewer_runs_is_refused_and_more_extends_the_batch(mc_scenario, tmp_path, capsys):

@@ -6,21 +6,26 @@ batch's backend. Its set-up (building the master: instantiating the FMUs)
 and its time per step are measured separately, and the batch's wall time is
 set-up + ⌈runs / workers⌉ × steps × time per step — each worker process
 runs its share of the runs one after another, at the speed of the probe (a
-worker builds its master once; docs/performance.md). Disk is the run files'
-data uncompressed: rows kept × (columns + 1) × 8 bytes per run (float64
-columns, the time column included); Parquet's compression of noisy float64
-signals saves little, so this is close to, and above, what the run files
-take (the summary and its figures come on top).
+worker builds its master once; docs/performance.md). Disk comes from the
+same probe: its recording is written as a run file twice, with its first row
+only and with all its rows, which gives a run file's fixed size (Parquet's
+schema and metadata of every column) and its size per row; a run file of
+the batch is the fixed size plus its rows kept (every ``record_every``)
+times the size per row. The summary and its figures come on top.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
+import tempfile
 import time as _time
 from dataclasses import dataclass
+from pathlib import Path
 
 from ..cosim.master import Master
+from ..results.recording import Recording
 from ..scenario import Scenario
-from .runs import decimation
+from .runs import decimation, write_run
 
 PROBE_STEPS = 100
 """Communication steps of the timed probe run (fewer when the scenario has fewer)."""
@@ -39,7 +44,7 @@ class BatchCost:
     step_seconds : wall time per communication step of one run [s].
     run_seconds : one run, ``steps × step_seconds`` [s].
     wall_seconds : the batch, set-up + ⌈runs / lanes⌉ × run_seconds [s].
-    bytes_per_run : one run file's data, uncompressed [B].
+    bytes_per_run : one run file [B].
     disk_bytes : ``runs × bytes_per_run`` [B].
     """
 
@@ -54,10 +59,16 @@ class BatchCost:
     disk_bytes: int
 
 
-def run_file_bytes(scenario: Scenario, n_columns: int, record_every: float) -> int:
-    """Data bytes of one run file: rows kept × (``n_columns`` + time) × 8."""
+def run_file_bytes(scenario: Scenario, probe: Recording, record_every: float) -> int:
+    """Bytes of one run file of ``scenario``, from the probe's recording written with 1 and all its rows."""
     rows = len(decimation(scenario.n_steps + 1, scenario.step, record_every))
-    return rows * (n_columns + 1) * 8
+    sizes = []
+    with tempfile.TemporaryDirectory(prefix="ginscal-cost-") as tmp:
+        for n in (1, len(probe.time)):
+            part = dataclasses.replace(probe, time=probe.time[:n], values=probe.values[:n])
+            sizes.append(write_run(Path(tmp), part, scenario, "probe", record_every).stat().st_size)
+    per_row = (sizes[1] - sizes[0]) / max(1, len(probe.time) - 1)
+    return int(round(sizes[0] + (rows - 1) * per_row))
 
 
 def estimate_cost(scenario: Scenario, runs: int, lanes: int, backend: str, record_every: float,
@@ -73,6 +84,6 @@ def estimate_cost(scenario: Scenario, runs: int, lanes: int, backend: str, recor
     step_seconds = (ran - built) / steps
     run_seconds = step_seconds * scenario.n_steps
     lanes = max(1, lanes)
-    per_run = run_file_bytes(scenario, len(recording.columns), record_every)
+    per_run = run_file_bytes(scenario, recording, record_every) if recording.ok else 0
     return BatchCost(runs, lanes, steps, built - started, step_seconds, run_seconds,
                      (built - started) + math.ceil(runs / lanes) * run_seconds, per_run, runs * per_run)
