@@ -4,7 +4,7 @@
 
     ginscal run SCENARIO.yaml [-o OUTDIR] [--backend fmu|direct] [--run-index K] [--no-build] [--rerun-*]
     ginscal validate SCENARIO.yaml
-    ginscal mc SCENARIO.yaml --runs N [--workers W | --scheduler ADDRESS] [-o OUTDIR] [--resume] ...
+    ginscal mc SCENARIO.yaml --runs N [--workers W | --scheduler ADDRESS] [-o OUTDIR] [--resume] [--dry-run] ...
     ginscal export-ssp SCENARIO.yaml -o SYSTEM.ssp [--run-index K]
     ginscal build-fmus [-o DIR] [NAMES...]
     ginscal host-env [--format sh|env]

@@ -5,8 +5,9 @@ Owns :mod:`.batch` (:func:`run_batch`, the batch's progress line),
 workers), :mod:`.worker` (one reusable master per worker process),
 :mod:`.runs` (the run files), :mod:`.identity` (``batch.json``: what the batch
 is, what ``--resume`` accepts), :mod:`.curves` (the estimation errors read
-back), :mod:`.metrics` (RMS, NEES), :mod:`.summary` (``summary.csv``/``.md``)
-and :mod:`.figures` (the PNG figures).
+back), :mod:`.metrics` (RMS, NEES), :mod:`.summary` (``summary.csv``/``.md``),
+:mod:`.figures` (the PNG figures) and :mod:`.cost` (a batch's time and disk
+before it runs, ``--dry-run``).
 
 May import: :mod:`ginscal.orchestrator.scenario`, :mod:`ginscal.orchestrator.cosim`,
 :mod:`ginscal.orchestrator.results`, ``ginscal.components.units`` and
