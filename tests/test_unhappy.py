@@ -129,6 +129,8 @@ def test_ctrl_c_on_a_huge_batch_stops_at_once_and_says_how_to_resume(mc_scenario
     saved = len(scan_runs(out / RUNS_DIR).finished)
     assert child.returncode == 130, stderr
     assert "Traceback" not in stderr and "KeyboardInterrupt" not in stderr, stderr
+    other = [line for line in stderr.replace("\r", "\n").splitlines() if line and not line.startswith(("runs ", "ginscal: "))]
+    assert other == [], "lines that are neither the progress line nor ginscal's"
     assert error_lines(stderr) == [
         f"ginscal: error: batch stopped by Ctrl-C: {saved} of 100000 runs saved; "
         f"`ginscal mc {mc_scenario} -o {out} --resume --backend direct` continues the batch"]

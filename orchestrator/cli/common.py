@@ -1,9 +1,12 @@
 """What the commands share: one-line errors and warnings, the FMU build step, the output check."""
 from __future__ import annotations
 
+import contextlib
 import os
+import signal
 import sys
 from pathlib import Path
+from typing import Callable
 
 
 class CommandError(Exception):
@@ -61,3 +64,25 @@ def load(path: str):
     for warning in scenario.warnings:
         warn(warning)
     return scenario
+
+
+@contextlib.contextmanager
+def signals_received(on_first: Callable[[], None] | None = None):
+    """SIGINT and SIGTERM, recorded: the first calls ``on_first`` (KeyboardInterrupt without one), later ones raise.
+
+    Yields the list of the signal numbers received so far.
+    """
+    received: list[int] = []
+
+    def handler(signum, frame):
+        received.append(signum)
+        if len(received) > 1 or on_first is None:
+            raise KeyboardInterrupt
+        on_first()
+
+    previous = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield received
+    finally:
+        for sig, old in previous.items():
+            signal.signal(sig, old)

@@ -20,12 +20,11 @@ command that continues the batch (``--resume``).
 from __future__ import annotations
 
 import argparse
-import contextlib
 import shlex
 import signal
 from pathlib import Path
 
-from .common import ensure_fmus, fail, load
+from .common import ensure_fmus, fail, load, signals_received
 from .rerun_options import add_rerun_arguments, sinks_from_args
 
 
@@ -82,23 +81,6 @@ def _defaults(args, scenario, out_dir: Path) -> tuple[int | None, float]:
     return runs, float(every)
 
 
-@contextlib.contextmanager
-def _sigterm_as_interrupt():
-    """SIGTERM raises KeyboardInterrupt, as Ctrl-C does; yields a list holding the signal that came."""
-    received: list[int] = []
-
-    def handler(signum, frame):
-        received.append(signum)
-        raise KeyboardInterrupt
-
-    previous = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        yield received
-    finally:
-        for sig, old in previous.items():
-            signal.signal(sig, old)
-
-
 def _resume_command(args, out_dir: Path) -> str:
     """The command line that continues this batch."""
     words = ["ginscal", "mc", args.scenario, "-o", str(out_dir), "--resume"]
@@ -151,7 +133,7 @@ def run(args) -> int:
         if args.dry_run:
             return _dry_run(args, scenario, out_dir, runs, record_every)
         recorder = (sinks_from_args(args, "mc") or [None])[0]
-        with _sigterm_as_interrupt() as signals:
+        with signals_received() as signals:  # Ctrl-C and SIGTERM alike: KeyboardInterrupt
             try:
                 result = run_batch(scenario, out_dir, runs, workers=args.workers, scheduler=args.scheduler,
                                    scheduler_timeout=args.scheduler_timeout, backend=args.backend,

@@ -7,13 +7,11 @@ second signal ends the command at once.
 from __future__ import annotations
 
 import argparse
-import contextlib
-import signal
 import sys
 import time
 from pathlib import Path
 
-from .common import ensure_fmus, fail, load, output_problem
+from .common import ensure_fmus, fail, load, output_problem, signals_received
 from .rerun_options import add_rerun_arguments, sinks_from_args
 
 
@@ -29,28 +27,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-build", action="store_true",
                         help="refuse missing or out-of-date built-in FMUs instead of building them")
     add_rerun_arguments(parser)
-
-
-@contextlib.contextmanager
-def stop_on_signals(master):
-    """SIGINT/SIGTERM ask ``master`` to stop at its next communication point; a second one ends at once.
-
-    Yields a list that holds the first signal's number once one arrived.
-    """
-    received: list[int] = []
-
-    def handler(signum, frame):
-        if received:
-            raise KeyboardInterrupt
-        received.append(signum)
-        master.request_stop()
-
-    previous = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        yield received
-    finally:
-        for sig, old in previous.items():
-            signal.signal(sig, old)
 
 
 def run(args) -> int:
@@ -81,7 +57,7 @@ def run(args) -> int:
     try:
         if args.backend == "fmu":
             ensure_fmus(scenario, build=not args.no_build)
-        with Master(scenario, args.backend) as master, stop_on_signals(master) as signals:
+        with Master(scenario, args.backend) as master, signals_received(master.request_stop) as signals:
             result = master.run(args.run_index, sinks)
     except FmuNotAvailable as error:
         return fail(str(error))
