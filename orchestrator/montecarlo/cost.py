@@ -1,0 +1,89 @@
+"""What a batch will cost before it runs (``ginscal mc --dry-run``): wall time and disk.
+
+Time comes from a **timed probe run** in this process: the scenario cut to
+its first :data:`PROBE_STEPS` communication steps, run 0's draws, on the
+batch's backend. Its set-up (building the master: instantiating the FMUs)
+and its time per step are measured separately, and the batch's wall time is
+set-up + ⌈runs / workers⌉ × steps × time per step — each worker process
+runs its share of the runs one after another, at the speed of the probe (a
+worker builds its master once; docs/performance.md). Disk comes from the
+same probe: its recording is written as a run file twice, with its first row
+only and with all its rows, which gives a run file's fixed size (Parquet's
+schema and metadata of every column) and its size per row; a run file of
+the batch is the fixed size plus its rows kept (every ``record_every``)
+times the size per row. The summary and its figures come on top.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import tempfile
+import time as _time
+from dataclasses import dataclass
+from pathlib import Path
+
+from ..cosim.master import Master
+from ..results.recording import Recording
+from ..scenario import Scenario
+from .runs import decimation, write_run
+
+PROBE_STEPS = 100
+"""Communication steps of the timed probe run (fewer when the scenario has fewer)."""
+
+
+@dataclass(frozen=True)
+class BatchCost:
+    """The estimated cost of running ``runs`` runs.
+
+    Attributes
+    ----------
+    runs : runs to run.
+    lanes : runs that execute at once (worker processes; 1 in this process).
+    probe_steps : steps of the probe run.
+    setup_seconds : building one master [s].
+    step_seconds : wall time per communication step of one run [s].
+    run_seconds : one run, ``steps × step_seconds`` [s].
+    wall_seconds : the batch, set-up + ⌈runs / lanes⌉ × run_seconds [s].
+    bytes_per_run : one run file [B].
+    disk_bytes : ``runs × bytes_per_run`` [B].
+    """
+
+    runs: int
+    lanes: int
+    probe_steps: int
+    setup_seconds: float
+    step_seconds: float
+    run_seconds: float
+    wall_seconds: float
+    bytes_per_run: int
+    disk_bytes: int
+
+
+def run_file_bytes(scenario: Scenario, probe: Recording, record_every: float) -> int:
+    """Bytes of one run file of ``scenario``, from the probe's recording written with 1 and all its rows."""
+    rows = len(decimation(scenario.n_steps + 1, scenario.step, record_every))
+    sizes = []
+    with tempfile.TemporaryDirectory(prefix="ginscal-cost-") as tmp:
+        for n in (1, len(probe.time)):
+            part = dataclasses.replace(probe, time=probe.time[:n], values=probe.values[:n])
+            sizes.append(write_run(Path(tmp), part, scenario, "probe", record_every).stat().st_size)
+    per_row = (sizes[1] - sizes[0]) / max(1, len(probe.time) - 1)
+    return int(round(sizes[0] + (rows - 1) * per_row))
+
+
+def estimate_cost(scenario: Scenario, runs: int, lanes: int, backend: str, record_every: float,
+                  probe_steps: int = PROBE_STEPS) -> BatchCost:
+    """Time a probe run of ``probe_steps`` steps on ``backend`` and scale it to ``runs`` runs on ``lanes``."""
+    steps = max(1, min(probe_steps, scenario.n_steps))
+    probe = scenario.with_time(stop=scenario.start + steps * scenario.step)
+    started = _time.perf_counter()
+    with Master(probe, backend) as master:
+        built = _time.perf_counter()
+        recording = master.run(0)
+        ran = _time.perf_counter()
+    step_seconds = (ran - built) / steps
+    run_seconds = step_seconds * scenario.n_steps
+    lanes = max(1, lanes)
+    per_run = run_file_bytes(scenario, recording, record_every) if recording.ok else 0
+    return BatchCost(runs, lanes, steps, built - started, step_seconds, run_seconds,
+                     (built - started) + math.ceil(runs / lanes) * run_seconds, per_run, runs * per_run)
