@@ -50,12 +50,19 @@ def output_problem(out_dir: Path) -> str | None:
     return None
 
 
-def load(path: str):
-    """The scenario at ``path``, its warnings printed; CommandError when it is invalid."""
+def add_set_argument(parser) -> None:
+    """The ``--set PATH=VALUE`` option (repeatable; :func:`ginscal.orchestrator.scenario.overrides.apply_overrides`)."""
+    parser.add_argument("--set", action="append", default=[], metavar="PATH=VALUE", dest="set",
+                        help="override a scenario value, e.g. --set gins.v0_east='-500 ft/s' --set time.stop='600 s' "
+                             "(repeatable; paths as in the file, INSTANCE.PARAMETER for instance parameters)")
+
+
+def load(path: str, sets=()):
+    """The scenario at ``path`` with the overrides ``sets``, its warnings printed; CommandError when invalid."""
     from ..scenario import ScenarioError, load_scenario
 
     try:
-        scenario = load_scenario(path)
+        scenario = load_scenario(path, sets=sets)
     except ScenarioError as error:
         raise CommandError(str(error)) from None
     for warning in scenario.warnings:

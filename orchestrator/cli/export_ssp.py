@@ -4,7 +4,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from .common import ensure_fmus, fail, load
+from .common import add_set_argument, ensure_fmus, fail, load
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -12,6 +12,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.description = ("Export a scenario as an SSP 1.0 archive (SystemStructure.ssd, one parameter "
                           "set in SI, the FMUs with their native loader) for ecos, libcosim and other masters.")
     parser.add_argument("scenario", metavar="SCENARIO.yaml")
+    add_set_argument(parser)
     parser.add_argument("-o", "--output", metavar="SYSTEM.ssp", required=True, type=Path,
                         help="the archive to write")
     parser.add_argument("--run", type=int, default=None, metavar="K",
@@ -23,7 +24,7 @@ def run(args) -> int:
     from ..export.ssp import export_ssp, parameter_set_name, parameter_values
     from ..scenario.builtin_fmus import FmuNotAvailable
 
-    scenario = load(args.scenario)
+    scenario = load(args.scenario, args.set)
     if args.run is not None and args.run < 0:
         return fail(f"--run must be >= 0, got {args.run}")
     try:

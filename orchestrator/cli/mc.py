@@ -16,7 +16,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from .common import ensure_fmus, fail, load
+from .common import add_set_argument, ensure_fmus, fail, load
 from .rerun_options import add_rerun_arguments, sinks_from_args
 
 
@@ -27,6 +27,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.description = ("Run the Monte Carlo batch of a scenario on Dask worker processes; write one "
                           "file per run and the summary (summary.csv, summary.md, figures).")
     parser.add_argument("scenario", metavar="SCENARIO.yaml")
+    add_set_argument(parser)
     parser.add_argument("--runs", type=int, metavar="N", help="number of runs (run indices 0 … N-1)")
     where = parser.add_mutually_exclusive_group()
     where.add_argument("--workers", type=int, metavar="W",
@@ -73,7 +74,7 @@ def run(args) -> int:
     from ..montecarlo.runs import RUNS_DIR
     from ..scenario.builtin_fmus import FmuNotAvailable
 
-    scenario = load(args.scenario)
+    scenario = load(args.scenario, args.set)
     if scenario.random is None:
         return fail(f"{scenario.source}: random: a Monte Carlo batch needs a 'random' section")
     if args.backend == "direct" and any(s.interface.fmu is not None for s in scenario.instances.values()):

@@ -13,7 +13,7 @@ import sys
 import time
 from pathlib import Path
 
-from .common import ensure_fmus, fail, load, output_problem
+from .common import add_set_argument, ensure_fmus, fail, load, output_problem
 from .rerun_options import add_rerun_arguments, sinks_from_args
 
 
@@ -21,6 +21,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.description = ("Run a scenario once; write signals.parquet, scenario.resolved.yaml, "
                           "summary.json (and estimates.*).")
     parser.add_argument("scenario", metavar="SCENARIO.yaml")
+    add_set_argument(parser)
     parser.add_argument("-o", "--output", metavar="OUTDIR", help="output folder (default: out/<scenario name>)")
     parser.add_argument("--backend", choices=("fmu", "direct"), default="fmu",
                         help="fmu: the built FMUs through fmpy (default); direct: the model classes in-process")
@@ -62,7 +63,7 @@ def run(args) -> int:
     from ..results.files import write_results
     from ..scenario.builtin_fmus import FmuNotAvailable
 
-    scenario = load(args.scenario)
+    scenario = load(args.scenario, args.set)
     if args.run_index < 0:
         return fail(f"--run-index must be >= 0, got {args.run_index}")
     fmu_instances = [n for n, spec in scenario.instances.items() if spec.interface.fmu is not None]

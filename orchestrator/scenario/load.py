@@ -10,16 +10,19 @@ from typing import Any, Iterable
 
 import pydantic
 
+from .overrides import apply_overrides
 from .resolve import Resolver
 from .schema import File, pydantic_message
 from .spec import Scenario, ScenarioError
 from .yaml_data import YamlDataError, read_yaml_file
 
 
-def load_scenario(path: str | Path, fmu_dirs: Iterable[str | Path] = ()) -> Scenario:
+def load_scenario(path: str | Path, fmu_dirs: Iterable[str | Path] = (), sets=()) -> Scenario:
     """Read, validate and resolve a scenario file. Raises :class:`ScenarioError`.
 
-    The file is read as plain YAML data (:func:`.yaml_data.read_yaml_file`).
+    The file is read as plain YAML data (:func:`.yaml_data.read_yaml_file`);
+    ``sets`` are overrides applied to it first (``"PATH=VALUE"`` strings or a
+    mapping, :func:`.overrides.apply_overrides`).
     ``fmu_dirs``: folders besides the scenario's own and the project's FMU
     folder that ``fmu:`` paths may point into.
     """
@@ -28,6 +31,8 @@ def load_scenario(path: str | Path, fmu_dirs: Iterable[str | Path] = ()) -> Scen
         data = read_yaml_file(path)
     except YamlDataError as error:
         raise ScenarioError(f"{path}: {error}") from None
+    if sets:
+        data = apply_overrides(data, sets, str(path))
     return scenario_from_dict(data, source=str(path), base_dir=path.parent, fmu_dirs=fmu_dirs)
 
 

@@ -54,6 +54,21 @@ class Random(_Strict):
     seed: int = Field(ge=0)
     normal: dict[str, Any] = {}
     seeds: list[str] = []
+    uniform: dict[str, Any] = {}
+    fixed: dict[str, Any] = {}
+
+
+class Sweep(_Strict):
+    """``sweep:``: scenario paths → lists of values, as a cartesian product and/or zipped lists."""
+
+    product: dict[str, list[Any]] = {}
+    zip: dict[str, list[Any]] = {}
+
+    @model_validator(mode="after")
+    def _some_axis(self):
+        if not self.product and not self.zip:
+            raise ValueError("give 'product' or 'zip' (scenario paths -> lists of values)")
+        return self
 
 
 class MonteCarlo(_Strict):
@@ -70,12 +85,14 @@ class File(_Strict):
     connections: list[Any] = []
     random: Random | None = None
     monte_carlo: MonteCarlo | None = None
+    sweep: Sweep | None = None
 
 
 def _keys_of(loc: list, group: bool) -> list[str]:
     """The keys allowed in the mapping that holds ``loc[-1]`` (a connection group's if ``group``)."""
     model = (Group if group else File if len(loc) == 1 else Time if loc[0] == "time"
              else Random if loc[0] == "random" else MonteCarlo if loc[0] == "monte_carlo"
+             else Sweep if loc[0] == "sweep"
              else Instance if loc[0] == "instances" and len(loc) == 3 else None)
     return [] if model is None else [f.alias or name for name, f in model.model_fields.items()]
 
