@@ -26,6 +26,7 @@ from ...components import MODELS
 from ...components.variables import Variable
 from .builtin_fmus import project_fmu_dir
 from .draws import RandomSpec
+from .injections import expand_injections
 from .interfaces import ModelInterface, builtin_interface, fmu_interface
 from .quantities import QuantityError, parse_quantity, same_dimension, shown
 from .schema import File, Group, Instance, MonteCarlo, Random, pydantic_message
@@ -154,18 +155,22 @@ class Resolver:
 
     def parameters(self, raw: File) -> dict[str, dict[str, float | int]]:
         values: dict[str, dict[str, float | int]] = {name: {} for name in raw.instances}
-        for name, value in raw.parameters.items():
+        top, origins = expand_injections(raw.parameters, list(self.interfaces.values()), ("parameters",),
+                                         self.error)
+        for name, value in top.items():
             declaring = [(instance, iface.by_name[name]) for instance, iface in self.interfaces.items()
                          if name in iface.by_name and iface.by_name[name].causality == "parameter"]
             if not declaring:
                 raise self.error(("parameters", name), f"no instance declares a parameter {shown(name)}")
             for instance, variable in declaring:
-                values[instance][name] = self.value(value, variable, ("parameters", name),
-                                                    self.interfaces[instance])
-                self.origin[instance, name] = ("parameters", name)
+                path = origins.get(name, ("parameters", name))
+                values[instance][name] = self.value(value, variable, path, self.interfaces[instance])
+                self.origin[instance, name] = path
         for instance, spec in raw.instances.items():
-            for name, value in spec.parameters.items():
-                path = ("instances", instance, "parameters", name)
+            where = ("instances", instance, "parameters")
+            given, origins = expand_injections(spec.parameters, [self.interfaces[instance]], where, self.error)
+            for name, value in given.items():
+                path = origins.get(name, where + (name,))
                 variable = self.variable(instance, name, "parameter", path)
                 values[instance][name] = self.value(value, variable, path, self.interfaces[instance])
                 self.origin[instance, name] = path
