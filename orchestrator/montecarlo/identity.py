@@ -48,8 +48,17 @@ def scenario_identity(scenario: Scenario) -> dict:
         "connections": [str(c) for c in scenario.connections],
         "random": None if random is None else {
             "seed": random.seed, "normal": [[f"{i}.{p}", s] for (i, p), s in random.normal],
-            "seeds": [f"{i}.{p}" for i, p in random.seeds]},
+            "seeds": [f"{i}.{p}" for i, p in random.seeds],
+            **_other_draws(random)},
     })
+
+
+def _other_draws(random) -> dict:
+    """Means, uniform and fixed draws, only when the scenario has them (earlier batches keep their hash)."""
+    other = {"means": [[f"{i}.{p}", m] for (i, p), m in random.means],
+             "uniform": [[f"{i}.{p}", low, high] for (i, p), low, high in random.uniform],
+             "fixed": [[f"{i}.{p}", v] for (i, p), v in random.fixed]}
+    return {key: value for key, value in other.items() if value}
 
 
 def scenario_hash(scenario: Scenario) -> str:

@@ -36,7 +36,6 @@ def resolved_yaml(result: Recording) -> str:
     lines += [f"name: {_yaml_string(s.name)}", f"description: {_yaml_string(s.description)}",
               "time:"]
     lines += [f"  {key}: {_yaml_value(getattr(s, key), 's')}" for key in ("start", "stop", "step")]
-    sigma = dict(s.random.normal) if s.random is not None else {}
     lines.append("instances:")
     for name, spec in s.instances.items():
         iface = spec.interface
@@ -48,8 +47,8 @@ def resolved_yaml(result: Recording) -> str:
             line = f"      {parameter.name}: {_yaml_value(value, parameter.unit)}"
             if (name, parameter.name) in result.drawn:
                 unit = "" if parameter.unit == "1" else f" {parameter.unit}"
-                line += "  # drawn" + (f", 1-sigma {sigma[name, parameter.name]!r}{unit}"
-                                       if (name, parameter.name) in sigma else " seed")
+                how = s.random.describe((name, parameter.name)) if s.random is not None else "seed"
+                line += "  # drawn" + (f" {how}" if how in ("seed", "fixed") else f", {how}{unit}")
             lines.append(line)
     lines.append("connections:" + ("" if s.connections else " []"))
     lines += [f"  - {_yaml_string(str(c))}" for c in s.connections]

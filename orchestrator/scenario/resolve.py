@@ -261,26 +261,72 @@ class Resolver:
                                      f"not connected; it keeps its start value {v.start!r}")
 
     def random(self, raw: Random) -> RandomSpec:
-        normal = []
+        normal, means = [], []
         for key, sigma in raw.normal.items():
             path = ("random", "normal", key)
             variable = self.variable(*self.split(key, path), "parameter", path)
             if variable.type != "Real":
                 raise self.error(path, f"{key} is an Integer parameter; draw it under 'seeds'")
+            if isinstance(sigma, dict):  # {mean: X, sigma: Y}
+                mean, sigma, path = self.draw_fields(sigma, ("mean", "sigma"), ("sigma",), variable, path)
+                if mean is not None:
+                    means.append((self.split(key, ("random", "normal", key)), mean))
             value = self.value(sigma, variable, path)
             if not value >= 0.0:
                 raise self.error(path, f"1-sigma must be >= 0, got {shown(sigma)}")
-            normal.append((self.split(key, path), value))
+            normal.append((self.split(key, ("random", "normal", key)), value))
+        uniform, fixed = self.uniform_and_fixed(raw, {k for k, _ in normal})
         seeds = []
         for i, key in enumerate(raw.seeds):
             path = ("random", "seeds", i)
             variable = self.variable(*self.split(key, path), "parameter", path)
             if variable.type != "Integer":
                 raise self.error(path, f"{key} is not an Integer parameter")
-            if key in raw.normal or self.split(key, path) in seeds:
+            if key in raw.normal or self.split(key, path) in seeds or key in raw.uniform or key in raw.fixed:
                 raise self.error(path, f"{key} is drawn twice")
             seeds.append(self.split(key, path))
-        return RandomSpec(raw.seed, tuple(normal), tuple(seeds))
+        return RandomSpec(raw.seed, tuple(normal), tuple(seeds), tuple(means), tuple(uniform), tuple(fixed))
+
+    def draw_fields(self, given: dict, keys: tuple, required: tuple, variable: Variable, path: tuple):
+        """The fields ``keys`` of a draw's mapping: the first in SI (None when absent), the last raw, its path."""
+        for key in given:
+            if key not in keys:
+                hint = difflib.get_close_matches(str(key), keys, 1)
+                raise self.error(path + (key,), "unknown key" + (f" (did you mean {hint[0]!r}?)" if hint else ""))
+        for key in required:
+            if key not in given:
+                raise self.error(path + (key,), "required field missing")
+        first = (self.value(given[keys[0]], variable, path + (keys[0],), self.interfaces[path[2].split(".")[0]])
+                 if keys[0] in given else None)
+        return first, given[keys[-1]], path + (keys[-1],)
+
+    def uniform_and_fixed(self, raw: Random, taken: set) -> tuple[list, list]:
+        """``random.uniform`` ({low, high} or [low, high], with units) and ``random.fixed`` (a value)."""
+        uniform, fixed = [], []
+        for section, entries in (("uniform", raw.uniform), ("fixed", raw.fixed)):
+            for key, given in entries.items():
+                path = ("random", section, key)
+                pair = self.split(key, path)
+                variable = self.variable(*pair, "parameter", path)
+                interface = self.interfaces[pair[0]]
+                if variable.type != "Real":
+                    raise self.error(path, f"{key} is an Integer parameter; draw it under 'seeds'")
+                if pair in taken:
+                    raise self.error(path, f"{key} is drawn twice")
+                taken.add(pair)
+                if section == "fixed":
+                    fixed.append((pair, self.value(given, variable, path, interface)))
+                    continue
+                if isinstance(given, list) and len(given) == 2:
+                    given = {"low": given[0], "high": given[1]}
+                if not isinstance(given, dict):
+                    raise self.error(path, f"expected {{low: X, high: Y}} or [X, Y], got {shown(given)}")
+                low, high, high_path = self.draw_fields(given, ("low", "high"), ("low", "high"), variable, path)
+                high = self.value(high, variable, high_path, interface)
+                if not high >= low:
+                    raise self.error(path, f"high must be >= low, got [{shown(given['low'])}, {shown(given['high'])}]")
+                uniform.append((pair, low, high))
+        return uniform, fixed
 
     def split(self, key: str, path: tuple) -> tuple[str, str]:
         instance, dot, name = key.partition(".")
