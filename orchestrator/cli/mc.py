@@ -26,7 +26,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
     parser.description = ("Run the Monte Carlo batch of a scenario on Dask worker processes; write one "
                           "file per run and the summary (summary.csv, summary.md, figures).")
-    parser.add_argument("scenario", metavar="SCENARIO.yaml")
+    parser.add_argument("scenario", metavar="SCENARIO.yaml", nargs="+",
+                        help="one or several scenario files (several, or a sweep: see ginscal.orchestrator.cli.batches)")
     add_set_argument(parser)
     parser.add_argument("--runs", type=int, metavar="N", help="number of runs (run indices 0 … N-1)")
     where = parser.add_mutually_exclusive_group()
@@ -74,6 +75,11 @@ def run(args) -> int:
     from ..montecarlo.runs import RUNS_DIR
     from ..scenario.builtin_fmus import FmuNotAvailable
 
+    from .batches import run_mc, wants_many
+
+    if wants_many(args.scenario, args.set):  # several files or a sweep: one batch each, on one cluster
+        return run_mc(args, _defaults)
+    args.scenario = args.scenario[0]
     scenario = load(args.scenario, args.set)
     if scenario.random is None:
         return fail(f"{scenario.source}: random: a Monte Carlo batch needs a 'random' section")

@@ -20,7 +20,8 @@ from .rerun_options import add_rerun_arguments, sinks_from_args
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.description = ("Run a scenario once; write signals.parquet, scenario.resolved.yaml, "
                           "summary.json (and estimates.*).")
-    parser.add_argument("scenario", metavar="SCENARIO.yaml")
+    parser.add_argument("scenario", metavar="SCENARIO.yaml", nargs="+",
+                        help="one or several scenario files (several, or a sweep: each once, one folder each)")
     add_set_argument(parser)
     parser.add_argument("-o", "--output", metavar="OUTDIR", help="output folder (default: out/<scenario name>)")
     parser.add_argument("--backend", choices=("fmu", "direct"), default="fmu",
@@ -63,7 +64,15 @@ def run(args) -> int:
     from ..results.files import write_results
     from ..scenario.builtin_fmus import FmuNotAvailable
 
-    scenario = load(args.scenario, args.set)
+    from .batches import run_each, wants_many
+
+    if getattr(args, "scenario_object", None) is not None:  # one of several (cli.batches.run_each)
+        scenario = args.scenario_object
+    elif wants_many(args.scenario, args.set):
+        return run_each(args, run)
+    else:
+        args.scenario = args.scenario[0]
+        scenario = load(args.scenario, args.set)
     if args.run_index < 0:
         return fail(f"--run-index must be >= 0, got {args.run_index}")
     fmu_instances = [n for n, spec in scenario.instances.items() if spec.interface.fmu is not None]

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import argparse
 
-from .common import add_set_argument, load
+from .common import CommandError, add_set_argument, load
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -14,8 +14,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args) -> int:
     """Load the scenario and print one line on what it holds."""
+    from ..scenario import ScenarioError
+    from ..scenario.sweep import load_file_scenarios
+
     s = load(args.scenario, args.set)
-    random = f", {len(s.random.normal) + len(s.random.seeds)} drawn parameters" if s.random else ""
+    try:
+        points = load_file_scenarios(args.scenario, args.set).points
+    except ScenarioError as error:  # a sweep point that does not resolve
+        raise CommandError(str(error)) from None
+    random = f", {len(s.random.normal) + len(s.random.seeds) + len(s.random.uniform) + len(s.random.fixed)} drawn parameters" if s.random else ""
     print(f"{args.scenario}: valid: {s.name}, {len(s.instances)} instances, "
-          f"{len(s.connections)} connections, {s.n_steps} steps of {s.step:g} s{random}")
+          f"{len(s.connections)} connections, {s.n_steps} steps of {s.step:g} s{random}"
+          + (f", a sweep of {len(points)} points" if points else ""))
     return 0
