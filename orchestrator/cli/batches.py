@@ -111,7 +111,7 @@ def run_mc(args: argparse.Namespace, defaults: Callable) -> int:
           file=sys.stderr)
     outcomes = run_batches(
         items, workers=args.workers, scheduler=args.scheduler, backend=args.backend, retries=args.retries,
-        resume=args.resume, prepare=(lambda s: ensure_fmus(s, build=not args.no_build)) if args.backend == "fmu"
+        resume=args.resume, figures=not args.no_figures, prepare=(lambda s: ensure_fmus(s, build=not args.no_build)) if args.backend == "fmu"
         else None, report=lambda line: print(line, file=sys.stderr))
     failures = {o.item.label: o.failure for o in outcomes if o.failure}
     written = []

@@ -45,6 +45,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--record-every", type=float, metavar="SECONDS",
                         help=f"record interval of the run files, a whole number of steps "
                              f"(default {DEFAULT_RECORD_EVERY:g} s; the final step is always kept)")
+    parser.add_argument("--no-figures", action="store_true",
+                        help="write each batch's summary tables without its figures (a sweep's and a "
+                             "comparison's figures are still written)")
     parser.add_argument("--no-build", action="store_true",
                         help="refuse missing or out-of-date built-in FMUs instead of building them")
     add_rerun_arguments(parser)
@@ -95,7 +98,7 @@ def run(args) -> int:
             ensure_fmus(scenario, build=not args.no_build)
         result = run_batch(scenario, out_dir, runs, workers=args.workers, scheduler=args.scheduler,
                            backend=args.backend, retries=args.retries, record_every=record_every,
-                           resume=args.resume, recorder=recorder)
+                           resume=args.resume, recorder=recorder, figures=not args.no_figures)
     except (BatchError, ValueError, FmuNotAvailable) as error:
         return fail(str(error))
     print(f"{len(result.finished)} of {runs} runs finished ({len(result.ran)} run now, "
