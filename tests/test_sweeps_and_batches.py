@@ -113,7 +113,7 @@ def test_three_files_one_broken_the_others_complete_one_line_exit_1_and_resume(t
 
     kept = {p: p.stat().st_mtime_ns for name in ("a", "b") for p in (out / name / RUNS_DIR).iterdir()}
     broken.write_text(broken.read_text().replace("100 furlongs", "100 ug"))
-    resume = [a for a in argv if a not in ("--workers", "2")] + ["--workers", "0", "--resume"]  # same runs in-process
+    resume = argv[:argv.index("--workers")] + argv[argv.index("--workers") + 2:] + ["--workers", "0", "--resume"]
     assert cli.main(resume) == 0
     assert {p: p.stat().st_mtime_ns for p in kept} == kept  # the finished batches ran nothing again
     assert sorted(scan_runs(out / "c" / RUNS_DIR).finished) == [0, 1]
