@@ -6,7 +6,9 @@ workers), :mod:`.worker` (one reusable master per worker process),
 :mod:`.runs` (the run files), :mod:`.identity` (``batch.json``: what the batch
 is, what ``--resume`` accepts), :mod:`.curves` (the estimation errors read
 back), :mod:`.metrics` (RMS, NEES), :mod:`.summary` (``summary.csv``/``.md``)
-and :mod:`.figures` (the PNG figures).
+and :mod:`.figures` (the PNG figures); :mod:`.multi` (several batches on one
+cluster: files, a sweep's points) and :mod:`.comparison` (their
+``comparison.*`` and ``sweep.*`` tables and figures, from the summaries).
 
 May import: :mod:`ginscal.orchestrator.scenario`, :mod:`ginscal.orchestrator.cosim`,
 :mod:`ginscal.orchestrator.results`, ``ginscal.components.units`` and

@@ -55,10 +55,6 @@ class ItemOutcome:
     result: BatchResult | None = None
     failure: str | None = None
 
-    @property
-    def has_summary(self) -> bool:
-        return self.result is not None and bool(self.result.summary_paths)
-
 
 def failure_line(result: BatchResult) -> str | None:
     """One line for a batch whose runs did not all finish, or None."""
