@@ -87,3 +87,12 @@ def test_malformed_sets_are_refused(text):
 def test_a_set_value_is_checked_like_the_files_own():
     with pytest.raises(ScenarioError, match=r"instances\.gins\.parameters\.v0_east: .*unit"):
         load_scenario(PAPER, sets=["gins.v0_east=-500 deg"])
+
+
+def test_setting_a_schedule_replaces_the_injection_parameters_of_its_mapping():
+    s = load_scenario(PAPER, sets=["parameters.injections=[{time: 0 s, v_north: -500 ft/s}, "
+                                   "{time: 100 s, v_east: 200 ft/s}]"])
+    for name in ("gins", "truth"):
+        p = s.instances[name].parameters
+        assert p["v0_east"] == 0.0 and p["v0_north"] == parse_quantity("-500 ft/s", "m/s")
+        assert (p["injection1_time"], p["injection1_v_east"]) == (100.0, parse_quantity("200 ft/s", "m/s"))

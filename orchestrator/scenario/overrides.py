@@ -17,6 +17,9 @@ A path may name a value the file does not give yet when the file's
 structure (:mod:`.schema`) or the model's declarations allow it (a
 parameter the model declares, ``random.uniform``); any other path is
 refused with one line proposing the closest key ("did you mean").
+Setting ``...parameters.injections`` replaces the schedule: the
+``v0_north``, ``v0_east`` and ``injection{k}_*`` values of that mapping are
+removed (:mod:`.injections` refuses both in one mapping of a file).
 A VALUE is read as YAML plain data: ``5000 s`` and ``-1500 ft/s`` are
 strings (a value with its unit), ``3`` an integer, ``[1, 2]`` a list.
 """
@@ -24,6 +27,7 @@ from __future__ import annotations
 
 import copy
 import difflib
+import re
 from typing import Any, Iterable, Mapping
 
 from ...components import MODELS
@@ -39,6 +43,8 @@ _DOTTED = {("random", "normal"), ("random", "uniform"), ("random", "fixed"),
 """Mappings keyed by a scenario path (which holds dots): the rest of an override's PATH is one key."""
 INJECTIONS = "injections"
 """The key of an injection schedule in a ``parameters`` mapping (:mod:`.injections`)."""
+SCHEDULE_PARAMETER = re.compile(r"v0_north|v0_east|injection\d+_(?:time|v_north|v_east)")
+"""The parameters an ``injections`` list sets: an override of the list removes them from its mapping."""
 
 
 def _fields(model) -> list[str]:
@@ -169,5 +175,12 @@ def apply_overrides(data: Any, sets: Iterable[str] | Mapping[str, Any], source: 
     if items and not isinstance(result, dict):
         raise ScenarioError(f"{source}: (top level): expected a mapping, got {type(result).__name__}")
     for path, value in items:
-        _set(result, expand_path(result, path, source), copy.deepcopy(value))
+        keys = expand_path(result, path, source)
+        _set(result, keys, copy.deepcopy(value))
+        if keys[-1] == INJECTIONS:  # a new schedule replaces the one the mapping gave parameter by parameter
+            parent = result
+            for key in keys[:-1]:
+                parent = parent[key]
+            for name in [n for n in parent if SCHEDULE_PARAMETER.fullmatch(str(n))]:
+                del parent[name]
     return result
