@@ -107,7 +107,7 @@ def run_mc(args: argparse.Namespace, defaults: Callable) -> int:
         raise CommandError("--rerun-* show one batch: give one scenario file without a sweep")
     out, items, sweeps = _expand(args, defaults)
     runnable = [i for i in items if i.problem is None]
-    print(f"{len(items)} batches ({len(runnable)} to run, {sum(i.runs for i in runnable)} runs) -> {out}/",
+    print(f"{len(items)} batches ({len(runnable)} runnable, {sum(i.runs for i in runnable)} runs) -> {out}/",
           file=sys.stderr)
     outcomes = run_batches(
         items, workers=args.workers, scheduler=args.scheduler, backend=args.backend, retries=args.retries,

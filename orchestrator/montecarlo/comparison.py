@@ -103,7 +103,7 @@ def markdown(title: str, rows: list[ComparisonRow], failed: dict[str, str], path
     labels = list(dict.fromkeys(r.label for r in rows))
     lines = [f"# {title}", "", f"{len(labels)} batches with a summary, {len(failed)} failed. Ratios at the "
              "final time: RMS error / prior σ (1 = nothing learnt), the estimator's mean σ / prior σ, the "
-             "Cramér–Rao bound / prior σ (when the summary has it), NEES (1 when consistent; ✓ inside its "
+             "Cramér–Rao bound / prior σ (when the summary has it), NEES (1 when consistent; ✗ marks one outside its "
              "95 % interval).", ""]
     if paths:
         lines += ["| batch | " + " | ".join(paths) + " |", "|---|" + "---|" * len(paths)]
