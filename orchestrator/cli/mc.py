@@ -24,7 +24,7 @@ import shlex
 import signal
 from pathlib import Path
 
-from .common import ensure_fmus, fail, load, signals_received
+from .common import add_set_argument, ensure_fmus, fail, load, signals_received
 from .rerun_options import add_rerun_arguments, sinks_from_args
 
 
@@ -35,7 +35,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
     parser.description = ("Run the Monte Carlo batch of a scenario on Dask worker processes; write one "
                           "file per run and the summary (summary.csv, summary.md, figures).")
-    parser.add_argument("scenario", metavar="SCENARIO.yaml")
+    parser.add_argument("scenario", metavar="SCENARIO.yaml", nargs="+",
+                        help="one or several scenario files (several, or a sweep: see ginscal.orchestrator.cli.batches)")
+    add_set_argument(parser)
     parser.add_argument("--runs", type=int, metavar="N", help="number of runs (run indices 0 … N-1)")
     where = parser.add_mutually_exclusive_group()
     where.add_argument("--workers", type=int, metavar="W",
@@ -58,6 +60,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--dry-run", action="store_true",
                         help="print the estimated wall time and disk of the batch (from a timed probe run) "
                              "and exit without running it")
+    parser.add_argument("--no-figures", action="store_true",
+                        help="write each batch's summary tables without its figures (a sweep's and a "
+                             "comparison's figures are still written)")
     parser.add_argument("--no-build", action="store_true",
                         help="refuse missing or out-of-date built-in FMUs instead of building them")
     add_rerun_arguments(parser)
@@ -118,7 +123,12 @@ def run(args) -> int:
     from ..montecarlo.runs import RUNS_DIR, scan_runs
     from ..scenario.builtin_fmus import FmuNotAvailable
 
-    scenario = load(args.scenario)
+    from .batches import run_mc, wants_many
+
+    if wants_many(args.scenario, args.set):  # several files or a sweep: one batch each, on one cluster
+        return run_mc(args, _defaults)
+    args.scenario = args.scenario[0]
+    scenario = load(args.scenario, args.set)
     if scenario.random is None:
         return fail(f"{scenario.source}: random: a Monte Carlo batch needs a 'random' section")
     if args.backend == "direct" and any(s.interface.fmu is not None for s in scenario.instances.values()):
@@ -138,7 +148,7 @@ def run(args) -> int:
                 result = run_batch(scenario, out_dir, runs, workers=args.workers, scheduler=args.scheduler,
                                    scheduler_timeout=args.scheduler_timeout, backend=args.backend,
                                    retries=args.retries, record_every=record_every, resume=args.resume,
-                                   recorder=recorder)
+                                   recorder=recorder, figures=not args.no_figures)
             except KeyboardInterrupt:
                 saved = sum(1 for k in scan_runs(out_dir / RUNS_DIR).finished if k < runs)
                 return fail(f"batch stopped by {'SIGTERM' if signals[-1:] == [signal.SIGTERM] else 'Ctrl-C'}: "
