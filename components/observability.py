@@ -404,3 +404,79 @@ def observability_report(site: Site, x0: np.ndarray, h: float, steps: int, subst
     factors = information_factor(s[:, :N_MEAS], r, prior, upto=np.arange(steps + 1))
     return ObservabilityReport(SENSOR_ERROR_NAMES, h * np.arange(steps + 1), prior,
                                bayesian_sigma(factors, prior), crb_from_sensitivities(s[:, :N_MEAS], r, prior))
+
+
+def scheduled_sensitivities(site: Site, x0: np.ndarray, h: float, steps: int, substeps: int, theta: np.ndarray,
+                            schedule: tuple = ()) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`sensitivities` of a test with velocity injections during the run (docs/design.md §3, §4b).
+
+    At each communication point the injections due there
+    (:func:`~ginscal.components.ins.apply_injections`, times from the start)
+    are added to x_k, as the GinsPlatform and the TrueModel do; an injection
+    adds the same θ-free increment to both runs, so S_k is unchanged by it.
+    Injections at t = 0 are the caller's x0. Without a later injection this
+    is :func:`sensitivities` itself.
+
+    Parameters
+    ----------
+    site, x0, h, steps, substeps, theta : as for :func:`sensitivities`.
+    schedule : :class:`~ginscal.components.ins.Injection` tuple (:func:`~ginscal.components.ins.injection_schedule`).
+
+    Returns
+    -------
+    x : (N+1, 8) states, post-injection; S : (N+1, 8, 11) ∂x_k/∂θ.
+    """
+    from . import ins
+
+    later = tuple(i for i in schedule if ins.due_injections((i,), 0.0, steps * h))
+    if not later:
+        return sensitivities(site, x0, h, steps, substeps, theta)
+    theta = np.asarray(theta, dtype=float)
+    x = np.empty((steps + 1, ins_tangent.N_STATE))
+    s = np.empty((steps + 1, ins_tangent.N_STATE, ins_tangent.N_THETA))
+    x[0], s[0] = np.asarray(x0, dtype=float), 0.0
+    for k in range(steps):
+        y, phi, gamma = ins_tangent.step_tangent(x[k], h, substeps, site, theta)
+        x[k + 1] = ins.apply_injections(y, later, k * h, (k + 1) * h)
+        s[k + 1] = phi @ s[k] + gamma
+    return x, s
+
+
+def sigma_over_time(s_meas: np.ndarray, r_diag: np.ndarray, prior_sigma: np.ndarray,
+                    upto) -> tuple[np.ndarray, np.ndarray]:
+    """CRB σ_i(t) with and without the prior, over time, from one factor per time (docs/design.md §4b).
+
+    The factor T(t) with Tᵀ T = D J(t) D (D = diag prior σ) is accumulated by
+    QR of the whitened samples, as :func:`information_factor` without the
+    prior's I; with T = U Σ Vᵀ,
+
+        (J + P_θ⁻¹)⁻¹_ii = D_i² Σ_k V_ik² / (Σ_k² + 1),    (J⁻¹)_ii = D_i² Σ_k V_ik² / Σ_k².
+
+    J(t) counts as singular (σ without the prior = inf) while
+    Σ_min ≤ n ε Σ_max, the rule of :func:`crb_from_sensitivities`.
+
+    Parameters
+    ----------
+    s_meas : (K, m, n); r_diag : (m,); prior_sigma : (n,); upto : (T,) increasing sample indices.
+
+    Returns
+    -------
+    bayesian : (T, n) √diag (J(t) + P_θ⁻¹)⁻¹ of the samples 0 … upto[j] (SI).
+    unbiased : (T, n) √diag J(t)⁻¹ (SI), inf where J(t) is singular.
+    """
+    d = np.asarray(prior_sigma, dtype=float)
+    w = whitened_sensitivities(s_meas, r_diag, d)
+    n = w.shape[-1]
+    upto = _check_upto(upto, len(w))
+    factors = np.zeros((upto.size, n, n))
+    tri, start = np.zeros((0, n)), 0
+    for j, stop in enumerate(upto):
+        tri = np.linalg.qr(np.vstack([tri, w[start:stop + 1].reshape(-1, n)]), mode="r")
+        factors[j, :len(tri)], start = tri, stop + 1
+    _, sv, vt = np.linalg.svd(factors)
+    vt2 = vt ** 2
+    bayesian = d * np.sqrt(np.einsum("tki,tk->ti", vt2, 1.0 / (sv ** 2 + 1.0)))
+    resolved = sv[:, -1] > n * EPS * sv[:, 0]
+    unbiased = np.full((upto.size, n), np.inf)
+    unbiased[resolved] = d * np.sqrt(np.einsum("tki,tk->ti", vt2[resolved], 1.0 / sv[resolved] ** 2))
+    return bayesian, unbiased

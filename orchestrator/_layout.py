@@ -21,9 +21,10 @@ PACKAGE = "ginscal.orchestrator"
 LAYERS = ("scenario", "results", "cosim", "montecarlo", "viz", "export", "cli")
 """The subpackages, lowest first: each may import only those before it."""
 COMPONENTS_ALLOWED = ("ginscal.components", "ginscal.components.variables", "ginscal.components.units",
-                      "ginscal.components.transform")
+                      "ginscal.components.transform", "ginscal.components.calibration_bound")
 """What the orchestrator may import of ``ginscal.components``: the model declarations (``MODELS``,
-variables, units) and rotation math; never the INS, its error model or the filters directly."""
+variables, units), rotation math and the Cramér–Rao bound of a test given by model parameters
+(``calibration_bound``, docs/design.md §4b); never the INS, its error model or the filters directly."""
 
 
 def module_name(path: Path) -> str:

@@ -9,7 +9,8 @@ magnitude below the prior, are invisible).
 The paper's Fig. 1 and Fig. 2 plot the estimation error of the north gyro
 bias and of the east accelerometer bias against time for the three filter
 cases; :func:`plot_parameter` draws one such panel (Monte Carlo RMS of the
-estimation error, solid, and each case's mean filter σ, dashed) and
+estimation error, solid, each case's mean filter σ, dashed, and the
+Cramér–Rao bound of the test, dotted, when it is given) and
 :func:`plot_grid` all parameters. Nothing here knows the physics: curves,
 labels and display units are passed in.
 """
@@ -36,11 +37,17 @@ FIGURE_PARAMETERS = ("gyro_bias_x", "accel_bias_y")
 CASE_COLOURS = ("tab:red", "tab:blue", "tab:green", "tab:purple", "tab:orange")
 
 
-def _draw(ax, time_s: np.ndarray, curves: Mapping[str, tuple[np.ndarray, np.ndarray]],
+def _draw(ax, time_s: np.ndarray, curves: Mapping[str, tuple[np.ndarray, ...]],
           factor: float, unit: str, title: str) -> None:
-    for colour, (label, (rms_error, sigma)) in zip(CASE_COLOURS, curves.items()):
+    for colour, (label, (rms_error, sigma, *_)) in zip(CASE_COLOURS, curves.items()):
         ax.plot(time_s, rms_error / factor, color=colour, lw=1.4, label=f"{label} RMS error")
         ax.plot(time_s, sigma / factor, color=colour, lw=1.0, ls="--", label=f"{label} mean σ")
+    bounds = {label: c[2] for label, c in curves.items() if len(c) > 2}
+    shared = len(bounds) == len(curves) and all(np.array_equal(b, next(iter(bounds.values())))
+                                                for b in bounds.values())
+    for colour, (label, crb) in zip(CASE_COLOURS, list(bounds.items())[:1] if shared else bounds.items()):
+        ax.plot(time_s, crb / factor, color="black" if shared else colour, lw=1.0, ls=":",
+                label="Cramér–Rao bound" if shared else f"{label} Cramér–Rao bound")
     ax.set_title(title, fontsize=9)
     ax.set_xlabel("time [s]", fontsize=8)
     ax.set_ylabel(f"[{unit}]", fontsize=8)
@@ -78,17 +85,23 @@ def plot_grid(path: Path, time_s: np.ndarray, names: Sequence[str],
         ax.axis("off")
     handles, labels = axes.flat[0].get_legend_handles_labels()
     fig.legend(handles, labels, loc="lower right", fontsize=8, ncol=2)
-    fig.suptitle(f"Estimation error (solid: Monte Carlo RMS, dashed: mean filter σ), {runs} runs")
+    fig.suptitle(f"Estimation error (solid: Monte Carlo RMS, dashed: mean filter σ, dotted: CRB), {runs} runs")
     fig.tight_layout(rect=(0, 0, 1, 0.97))
     fig.savefig(path)
     plt.close(fig)
     return path
 
 
-def mc_curves(curves: BatchCurves, pairs) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """instance → (Monte Carlo RMS of the error (T,), mean filter σ (T,)) [SI], for ``pairs``."""
+def mc_curves(curves: BatchCurves, pairs, crb=None) -> dict[str, tuple[np.ndarray, ...]]:
+    """instance → (Monte Carlo RMS of the error (T,), mean filter σ (T,)[, CRB σ (T,)]) [SI], for ``pairs``.
+
+    ``crb`` : (instance, parameter) → CRB σ at ``curves.time`` (:func:`~.bound.crb_curves`), or None.
+    """
+    crb = crb or {}
     return {p.instance: (rms(curves.errors[p.instance, p.parameter]),
-                         curves.sigmas[p.instance, p.parameter].mean(axis=0)) for p in pairs}
+                         curves.sigmas[p.instance, p.parameter].mean(axis=0),
+                         *((crb[p.instance, p.parameter],) if (p.instance, p.parameter) in crb else ()))
+            for p in pairs}
 
 
 def _late(curves: BatchCurves) -> BatchCurves:
@@ -99,19 +112,23 @@ def _late(curves: BatchCurves) -> BatchCurves:
                        {k: v[:, keep] for k, v in curves.sigmas.items()})
 
 
-def write_figures(out_dir: Path, curves: BatchCurves) -> list[Path]:
-    """The PNG figures (see the module docstring), each also as ``*_late.png`` (second half only)."""
+def write_figures(out_dir: Path, curves: BatchCurves, crb=None) -> list[Path]:
+    """The PNG figures (see the module docstring), each also as ``*_late.png`` (second half only).
+
+    ``crb`` : (instance, parameter) → Cramér–Rao bound σ at ``curves.time``, drawn dotted; None: none.
+    """
     parameters = list(dict.fromkeys(p.parameter for p in curves.pairs))
     of = {name: [p for p in curves.pairs if p.parameter == name] for name in parameters}
     runs, paths = len(curves.runs), []
     for part, suffix, what in ((curves, "", ""), (_late(curves), "_late", ", second half")):
+        bound = {k: v[np.isin(curves.time, part.time)] for k, v in (crb or {}).items()}
         for name in (n for n in FIGURE_PARAMETERS if n in of):
             first = of[name][0]
             paths.append(plot_parameter(Path(out_dir) / f"fig_{name}{suffix}.png", part.time,
-                                        mc_curves(part, of[name]), DISPLAY_UNITS[first.unit].factor, first.unit,
+                                        mc_curves(part, of[name], bound), DISPLAY_UNITS[first.unit].factor, first.unit,
                                         f"{first.description} ({name}): estimation error{what}", runs))
         paths.append(plot_grid(Path(out_dir) / GRID_FIGURE.replace(".png", f"{suffix}.png"), part.time, parameters,
-                               {n: mc_curves(part, of[n]) for n in parameters},
+                               {n: mc_curves(part, of[n], bound) for n in parameters},
                                [DISPLAY_UNITS[of[n][0].unit].factor for n in parameters],
                                [of[n][0].unit for n in parameters], runs))
     return paths

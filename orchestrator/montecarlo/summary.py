@@ -4,8 +4,9 @@ From the final errors of the R finished runs (:mod:`.curves`),
 :func:`~ginscal.orchestrator.montecarlo.metrics.summarize_errors`
 gives the Monte Carlo mean and RMS, the mean filter σ, RMS / prior σ,
 σ / prior σ (prior σ: the instance's parameter ``prior_NAME``) and the
-average NEES with its two-sided 95 % χ²(R)/R interval. Values are in the
-display unit of the true parameter's declaration.
+average NEES with its two-sided 95 % χ²(R)/R interval; :mod:`.bound` adds
+the Cramér–Rao bound σ of the test, CRB / prior σ and the efficiency RMS / CRB
+(docs/design.md §4b). Values are in the display unit of the true parameter's declaration.
 
 Files written into ``OUTDIR``: ``summary.csv`` (one row per instance and
 parameter, every number as the shortest text that reads back exactly),
@@ -25,6 +26,7 @@ import numpy as np
 
 from ..scenario import Scenario
 from ...components.units import DISPLAY_UNITS
+from .bound import crb_curves, with_crb
 from .curves import BatchCurves, Pair, load_curves
 from .figures import write_figures
 from .metrics import ErrorSummary, summarize_errors
@@ -48,6 +50,10 @@ class SummaryRow:
     sigma_over_prior: float
     nees: float
     nees_bounds: tuple[float, float]
+    crb_sigma: float = math.nan
+    """Bayesian Cramér–Rao bound σ at the final time (:mod:`.bound`), in ``pair.unit``"""
+    crb_over_prior: float = math.nan
+    rms_over_crb: float = math.nan
 
     @property
     def consistent(self) -> bool:
@@ -73,7 +79,7 @@ def summary_rows(curves: BatchCurves) -> list[SummaryRow]:
 
 CSV_HEADER = ("instance", "model", "parameter", "source", "unit", "runs", "final_time_s", "mean_error",
               "rms_error", "mean_sigma", "prior_sigma", "rms_over_prior", "sigma_over_prior", "nees",
-              "nees_lower_95", "nees_upper_95", "nees_consistent")
+              "nees_lower_95", "nees_upper_95", "nees_consistent", "crb_sigma", "crb_over_prior", "rms_over_crb")
 
 
 def write_csv(path: Path, rows: list[SummaryRow]) -> Path:
@@ -87,7 +93,8 @@ def write_csv(path: Path, rows: list[SummaryRow]) -> Path:
                              *(repr(v) for v in (r.mean_error, r.rms_error, r.mean_sigma, r.prior_sigma,
                                                  r.rms_over_prior, r.sigma_over_prior, r.nees,
                                                  *r.nees_bounds)),
-                             "yes" if r.consistent else "no"])
+                             "yes" if r.consistent else "no",
+                             *(repr(v) for v in (r.crb_sigma, r.crb_over_prior, r.rms_over_crb))])
     return path
 
 
@@ -118,10 +125,12 @@ def markdown(scenario: Scenario, curves: BatchCurves, rows: list[SummaryRow]) ->
         mine = [r for r in rows if r.pair.instance == instance]
         lines += ["", f"## {instance} ({mine[0].pair.model})", "",
                   "| parameter | unit | mean error | RMS error | mean σ | prior σ | RMS/prior | σ/prior "
-                  "| NEES | NEES in 95 % |", "|---|---|---:|---:|---:|---:|---:|---:|---:|:---:|"]
+                  "| NEES | NEES in 95 % | CRB σ | CRB/prior | RMS/CRB |",
+                  "|---|---|---:|---:|---:|---:|---:|---:|---:|:---:|---:|---:|---:|"]
         lines += [f"| {r.pair.parameter} | {r.pair.unit} | {_g(r.mean_error)} | {_g(r.rms_error)} "
                   f"| {_g(r.mean_sigma)} | {_g(r.prior_sigma)} | {_g(r.rms_over_prior)} "
-                  f"| {_g(r.sigma_over_prior)} | {_g(r.nees)} | {'yes' if r.consistent else 'no'} |"
+                  f"| {_g(r.sigma_over_prior)} | {_g(r.nees)} | {'yes' if r.consistent else 'no'} "
+                  f"| {_g(r.crb_sigma)} | {_g(r.crb_over_prior)} | {_g(r.rms_over_crb)} |"
                   for r in mine]
     if curves.failed:
         lines += ["", "## Failed runs", ""]
@@ -134,10 +143,11 @@ def write_summary(out_dir: Path, scenario: Scenario, runs: int, figures: bool = 
     """Read the run files of ``out_dir``, write ``summary.csv``, ``summary.md`` and the figures."""
     out_dir = Path(out_dir)
     curves = load_curves(out_dir, scenario, runs)
-    rows = summary_rows(curves)
+    crb = crb_curves(scenario, curves.time)
+    rows = with_crb(summary_rows(curves), crb)
     paths = [write_csv(out_dir / SUMMARY_CSV, rows)]
     (out_dir / SUMMARY_MD).write_text(markdown(scenario, curves, rows), encoding="utf-8")
     paths.append(out_dir / SUMMARY_MD)
     if figures:
-        paths += write_figures(out_dir, curves)
+        paths += write_figures(out_dir, curves, crb)
     return curves, rows, paths
