@@ -72,11 +72,12 @@ def rows(scenario: Scenario, b: SourceBound) -> list[dict]:
             continue
         unit = display_unit(scenario, b.source, name)
         factor = DISPLAY_UNITS[unit].factor
-        out.append({"parameter": name, "unit": unit, "prior": r.prior[i] / factor, "crb_sigma": bayes[i] / factor,
-                    "crb_over_prior": bayes[i] / r.prior[i], "t_10pct_s": reached[0][i], "t_1pct_s": reached[1][i],
-                    "unbiased_sigma": unbiased[i] / factor, "unbiased_over_prior": unbiased[i] / r.prior[i],
-                    "unbiased_t_10pct_s": reached_unbiased[0][i], "unbiased_t_1pct_s": reached_unbiased[1][i],
-                    "prior_si": r.prior[i], "crb_sigma_si": bayes[i], "unbiased_sigma_si": unbiased[i]})
+        row = {"parameter": name, "unit": unit, "prior": r.prior[i] / factor, "crb_sigma": bayes[i] / factor,
+               "crb_over_prior": bayes[i] / r.prior[i], "t_10pct_s": reached[0][i], "t_1pct_s": reached[1][i],
+               "unbiased_sigma": unbiased[i] / factor, "unbiased_over_prior": unbiased[i] / r.prior[i],
+               "unbiased_t_10pct_s": reached_unbiased[0][i], "unbiased_t_1pct_s": reached_unbiased[1][i],
+               "prior_si": r.prior[i], "crb_sigma_si": bayes[i], "unbiased_sigma_si": unbiased[i]}
+        out.append({k: v if isinstance(v, str) else float(v) for k, v in row.items()})
     return out
 
 
