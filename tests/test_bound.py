@@ -88,10 +88,11 @@ def test_sigma_over_time_is_the_bound_of_the_samples_up_to_each_time():
     bayes, unbiased = ob.sigma_over_time(s[:, :4], r, PRIOR, upto)
     np.testing.assert_allclose(bayes[0], PRIOR, rtol=1e-15)             # S_0 = 0: the prior alone
     assert np.all(np.isinf(unbiased[:2]))                                # 8 non-zero rows < 11 unknowns
-    reference = ob.bayesian_sigma(ob.information_factor(s[:, :4], r, PRIOR, upto=upto), PRIOR)
-    for k in (2, 50, 150, 400):
+    picked = np.array([2, 50, 150, 400])
+    reference = ob.bayesian_sigma(ob.information_factor(s[:, :4], r, PRIOR, upto=picked), PRIOR)
+    for k, ref in zip(picked, reference):
         b = ob.crb_from_sensitivities(s[:k + 1, :4], r, PRIOR)
-        np.testing.assert_allclose(bayes[k], reference[k], rtol=_bayesian_rtol(b))
+        np.testing.assert_allclose(bayes[k], ref, rtol=_bayesian_rtol(b))
         np.testing.assert_allclose(bayes[k], b.sigma_bayes, rtol=_bayesian_rtol(b))
         if math.isfinite(b.condition):
             np.testing.assert_allclose(unbiased[k], b.sigma, rtol=_conditioning_rtol(b))
@@ -192,12 +193,12 @@ def test_the_table_is_the_components_computation(command, scenario_file):
     np.testing.assert_array_equal(entry["correlation"], expected.report.bound.correlation)
     assert entry["condition_number"] == expected.report.bound.condition
     assert f"condition number {expected.report.bound.condition:.3g}" in stdout
-    # independently: the scenario's test, built by hand, through the components' own report
+    # independently: the scenario's test built by hand, its bound from the SVD of the whitened stack
     site = ins.Site.at(36.4 * math.pi / 180, 127.4 * math.pi / 180, 0.0)
-    hand = ob.observability_report(site, ins.initial_state(site, 0.0, -1500 * FOOT), 1.0, int(STOP), 1,
-                                   velocity_quantum=0.15 * FOOT)
-    np.testing.assert_allclose([rows[n]["crb_sigma_si"] for n in SENSOR_ERROR_NAMES], hand.bound.sigma_bayes,
-                               rtol=_bayesian_rtol(hand.bound))
+    _, s = ob.sensitivities(site, ins.initial_state(site, 0.0, -1500 * FOOT), 1.0, int(STOP), 1, np.zeros(11))
+    hand = ob.crb_from_sensitivities(s[:, :4], ob.measurement_noise(velocity_quantum=0.15 * FOOT), PRIOR)
+    np.testing.assert_allclose([rows[n]["crb_sigma_si"] for n in SENSOR_ERROR_NAMES], hand.sigma_bayes,
+                               rtol=_bayesian_rtol(hand))
 
 
 def test_the_bound_is_below_the_prior_and_only_falls(command):

@@ -5,12 +5,13 @@
     ginscal run SCENARIO.yaml [-o OUTDIR] [--backend fmu|direct] [--run-index K] [--no-build] [--rerun-*]
     ginscal validate SCENARIO.yaml
     ginscal mc SCENARIO.yaml --runs N [--workers W | --scheduler ADDRESS] [-o OUTDIR] [--resume] ...
+    ginscal observability SCENARIO.yaml [-o OUTDIR] [--no-figures]
     ginscal export-ssp SCENARIO.yaml -o SYSTEM.ssp [--run K]
     ginscal build-fmus [-o DIR] [NAMES...]
     ginscal host-env [--format sh|env]
 
 One module per command (:mod:`.run`, :mod:`.validate`, :mod:`.mc`,
-:mod:`.export_ssp`, :mod:`.host_env`; ``build-fmus`` is
+:mod:`.observability`, :mod:`.export_ssp`, :mod:`.host_env`; ``build-fmus`` is
 :func:`ginscal.fmus.build.run`), each with ``add_arguments(parser)`` and
 ``run(args) -> int``; :mod:`.main` names them all. :mod:`.common` holds what
 they share, :mod:`.rerun_options` the ``--rerun-*`` options.

@@ -6,10 +6,13 @@ workers), :mod:`.worker` (one reusable master per worker process),
 :mod:`.runs` (the run files), :mod:`.identity` (``batch.json``: what the batch
 is, what ``--resume`` accepts), :mod:`.curves` (the estimation errors read
 back), :mod:`.metrics` (RMS, NEES), :mod:`.summary` (``summary.csv``/``.md``)
-and :mod:`.figures` (the PNG figures).
+and :mod:`.figures` (the PNG figures); :mod:`.bound` (the Cramér–Rao bound
+of a scenario's test, for the summary and ``ginscal observability``) and
+:mod:`.bound_files` (that command's files).
 
 May import: :mod:`ginscal.orchestrator.scenario`, :mod:`ginscal.orchestrator.cosim`,
-:mod:`ginscal.orchestrator.results`, ``ginscal.components.units`` and
+:mod:`ginscal.orchestrator.results`, ``ginscal.components.units``,
+``ginscal.components.calibration_bound`` (the bound from model parameters) and
 ``ginscal.fmus.build`` (the model sources' hash); not :mod:`ginscal.orchestrator.viz`
 (a Rerun recorder is handed in) nor the CLI.
 """
