@@ -6,13 +6,14 @@
     ginscal validate SCENARIO.yaml
     ginscal mc SCENARIO.yaml --runs N [--workers W | --scheduler ADDRESS] [-o OUTDIR] [--resume] [--dry-run] ...
     ginscal mc A.yaml B.yaml ... | SWEEP.yaml [...]   (several batches: :mod:`.batches`)
-    (run, mc, validate, export-ssp: --set PATH=VALUE, repeatable)
+    ginscal observability SCENARIO.yaml [-o OUTDIR] [--no-figures]
+    (run, mc, validate, observability, export-ssp: --set PATH=VALUE, repeatable)
     ginscal export-ssp SCENARIO.yaml -o SYSTEM.ssp [--run-index K]
     ginscal build-fmus [-o DIR] [NAMES...]
     ginscal host-env [--format sh|env]
 
 One module per command (:mod:`.run`, :mod:`.validate`, :mod:`.mc`,
-:mod:`.export_ssp`, :mod:`.host_env`; :mod:`.batches` is ``run`` and ``mc``
+:mod:`.observability`, :mod:`.export_ssp`, :mod:`.host_env`; :mod:`.batches` is ``run`` and ``mc``
 with several files or a sweep; ``build-fmus`` is
 :func:`ginscal.fmus.build.run`), each with ``add_arguments(parser)`` and
 ``run(args) -> int``; :mod:`.main` names them all. :mod:`.common` holds what

@@ -9,10 +9,13 @@ back), :mod:`.metrics` (RMS, NEES), :mod:`.summary` (``summary.csv``/``.md``),
 :mod:`.figures` (the PNG figures), :mod:`.cost` (a batch's time and disk
 before it runs, ``--dry-run``); :mod:`.multi` (several batches on one
 cluster: files, a sweep's points) and :mod:`.comparison` (their
-``comparison.*`` and ``sweep.*`` tables and figures, from the summaries).
+``comparison.*`` and ``sweep.*`` tables and figures, from the summaries);
+:mod:`.bound` (the Cramér–Rao bound of a scenario's test, for the summary
+and ``ginscal observability``) and :mod:`.bound_files` (that command's files).
 
 May import: :mod:`ginscal.orchestrator.scenario`, :mod:`ginscal.orchestrator.cosim`,
-:mod:`ginscal.orchestrator.results`, ``ginscal.components.units`` and
+:mod:`ginscal.orchestrator.results`, ``ginscal.components.units``,
+``ginscal.components.calibration_bound`` (the bound from model parameters) and
 ``ginscal.fmus.build`` (the model sources' hash); not :mod:`ginscal.orchestrator.viz`
 (a Rerun recorder is handed in) nor the CLI.
 """
