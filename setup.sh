@@ -46,7 +46,15 @@ done
 .venv/bin/python -m pip install -q --upgrade pip
 extras=""
 [ $want_test = 1 ] && extras="[test,masters]"
-.venv/bin/python -m pip install -q -e ".${extras}"
+# setuptools reports every editable install of a layout other than a plain src/ or flat one
+# (ours maps three folders into the package: components/, fmus/, orchestrator/ -> ginscal.*)
+# with an InformationOnly notice, "Editable installation. Please be careful with folders in
+# your working directory with the same name as your package ...", that pip shows as a
+# BuildBackendWarning. No setting selects a quiet strategy for such a layout (the "compat"
+# mode warns that it is deprecated, "strict" prints another notice), so exactly that notice
+# is filtered here, for this command only; any other warning still shows.
+PYTHONWARNINGS="ignore:Editable installation.:UserWarning" \
+  .venv/bin/python -m pip install -q -e ".${extras}"
 
 # --- FMUs ------------------------------------------------------------------------
 # builds the FMUs, then compiles the numba kernels into ~/.cache/ginscal/numba (or
