@@ -42,8 +42,8 @@ measurements determine goes negative by round-off (measured: −2e-36 on δL
 within 4 s with velocity_quantum = 0, in every case).
 
 Parameters are checked against their declared ranges by one function
-(:func:`check_declared`), so the constructor refuses exactly what the
-declaration excludes; the only further rule is ``max_step`` > 0.
+(:func:`~ginscal.components.variables.check_declared`), so the constructor
+refuses exactly what the declaration excludes.
 """
 from __future__ import annotations
 
@@ -63,13 +63,11 @@ from .kalman import (FilterHealthError, check_covariance, check_finite, correlat
 from .platform_models import (INJECTION_PARAMETERS, NOISE_PARAMETERS, PAPER_LATITUDE, PAPER_LONGITUDE,
                               PAPER_V0_EAST, SENSOR_PARAMETERS, SITE_PARAMETERS)
 from .sensors import CORRELATION_NAMES, CORRELATION_PAIRS, SENSOR_ERROR_NAMES, TABLE1_SIGMA
-from .variables import Model, Variable, input_, output, parameter
+from .variables import POSITIVE, Model, Variable, check_declared, input_, output, parameter
 
-__all__ = ["CalibrationFilterModel", "FilterHealthError", "check_declared"]
+__all__ = ["CalibrationFilterModel", "FilterHealthError"]
 
 _SENSOR = {v.name: v for v in SENSOR_PARAMETERS}
-_POSITIVE = math.ulp(0.0)
-"""The smallest positive double: the declared minimum of a parameter that must be > 0."""
 _MAX_STEP = {v.name: v for v in INJECTION_PARAMETERS}["max_step"]
 _GINS_NOISE = {v.name: v for v in NOISE_PARAMETERS}
 
@@ -120,16 +118,15 @@ def _variables() -> tuple:
         *(parameter(f"prior_{n}", _SENSOR[n].unit, f"Prior 1 sigma of the {_meaning(n)}", getattr(TABLE1_SIGMA, n),
                     _SENSOR[n].display_unit, min=0.0) for n in SENSOR_ERROR_NAMES),
         _gins_noise("velocity_quantum", "Velocity output quantum of the GINS: R = quantum^2/12 on each velocity "
-                    "difference (> 0)", _POSITIVE),
+                    "difference (> 0)", POSITIVE),
         _gins_noise("position_quantum", "Latitude and longitude output quantum of the GINS: R = quantum^2/12 on "
-                    "each position difference (> 0)", _POSITIVE),
+                    "each position difference (> 0)", POSITIVE),
         _gins_noise("gyro_random_walk", "Gyro white noise (angle random walk) of the GINS: process noise on the "
                     "attitude error"),
         _gins_noise("accel_random_walk", "Accelerometer white noise (velocity random walk) of the GINS: process "
                     "noise on the velocity errors"),
-        parameter("max_step", _MAX_STEP.unit, "Largest RK4 step of the case-3 prediction (same name and rule "
-                  "as the GinsPlatform's: a longer communication step is sub-stepped)", _MAX_STEP.start,
-                  _MAX_STEP.display_unit),
+        dataclasses.replace(_MAX_STEP, description="Largest RK4 step of the case-3 prediction (same name and "
+                            "rule as the GinsPlatform's: a longer communication step is sub-stepped)"),
         *SITE_PARAMETERS,
     )
     inputs = []
@@ -142,7 +139,7 @@ def _variables() -> tuple:
                       1.0 if i == 0 else 0.0) for i in range(4)]
     inputs += [input_(f"ref_f_{a}", "m/s2", f"true-model specific force in platform axes, {a} component"
                       + (" (not used: the vertical channel is not mechanized)" if a == "z" else ""),
-                      -_G0 if a == "z" else 0.0, "g" if a == "z" else "ug") for a in "xyz"]
+                      -_G0 if a == "z" else 0.0, "g" if a == "z" else "µg") for a in "xyz"]
     outputs = []
     for n in SENSOR_ERROR_NAMES:
         v = _SENSOR[n]
@@ -162,47 +159,6 @@ def _variables() -> tuple:
     return (*params, *inputs, *outputs)
 
 
-def check_declared(variables: tuple[Variable, ...], values: Mapping[str, Any]) -> dict[str, Any]:
-    """The parameter values, checked against their declarations: finite, integral where Integer, in [min, max].
-
-    The one place where a model's constructor reads its ranges, so that it
-    refuses exactly the values the declaration excludes.
-
-    Returns
-    -------
-    name → value as float (Real) or int (Integer), for every declared parameter.
-
-    Raises
-    ------
-    ValueError
-        Naming the parameter, its range and the value.
-    """
-    out = {}
-    for v in variables:
-        if v.causality != "parameter":
-            continue
-        raw = values[v.name]
-        value = float(raw)
-        unit = "" if v.unit == "1" else f" {v.unit}"
-        if v.type == "Integer":
-            if not (math.isfinite(value) and value == int(value)) or (v.min is not None and value < v.min) \
-                    or (v.max is not None and value > v.max):
-                allowed = (", ".join(str(i) for i in range(int(v.min), int(v.max) + 1))
-                           if v.min is not None and v.max is not None and v.max - v.min < 10 else None)
-                rule = f"one of {allowed}" if allowed else f"an integer in [{v.min}, {v.max}]"
-                raise ValueError(f"{v.name} must be {rule}, got {raw!r}")
-            out[v.name] = int(value)
-            continue
-        low = "" if v.min is None else f" > 0{unit}" if v.min == _POSITIVE else f" >= {v.min:g}{unit}"
-        high = f" <= {v.max:g}{unit}" if v.max is not None else ""
-        if not math.isfinite(value) or (v.min is not None and value < v.min) \
-                or (v.max is not None and value > v.max):
-            rule = " and".join(filter(None, (low, high))) or " finite"
-            raise ValueError(f"{v.name} must be{rule}, got {raw!r}")
-        out[v.name] = value
-    return out
-
-
 class CalibrationFilterModel(Model):
     """The calibration Kalman filter of docs/design.md §4, one case per instance."""
 
@@ -216,8 +172,6 @@ class CalibrationFilterModel(Model):
         p = check_declared(self.variables, self.parameters)
         self.case = p["case"]
         self.max_step = p["max_step"]
-        if not self.max_step > 0.0:
-            raise ValueError(f"max_step must be > 0 s, got {self.max_step}")
         qv, qp = p["velocity_quantum"], p["position_quantum"]
         self.accel_random_walk = p["accel_random_walk"]
         self.gyro_random_walk = p["gyro_random_walk"]

@@ -19,12 +19,12 @@ from . import ins
 from .sensors import (POSITION_QUANTUM, SENSOR_ERROR_NAMES, VELOCITY_QUANTUM, OutputQuantizer, SensorErrors,
                       accelerometer_output, noise_generator, with_white_noise)
 from .transform import azimuth_angle, tilt_angle
-from .units import DEG, FOOT
-from .variables import Model, output, parameter
+from .units import si_value
+from .variables import POSITIVE, Model, check_declared, output, parameter
 
-PAPER_LATITUDE = 36.4 * DEG
-PAPER_LONGITUDE = 127.4 * DEG
-PAPER_V0_EAST = -1500.0 * FOOT
+PAPER_LATITUDE = si_value("36.4", "deg")
+PAPER_LONGITUDE = si_value("127.4", "deg")
+PAPER_V0_EAST = si_value("-1500", "ft/s")
 
 SITE_PARAMETERS = (
     parameter("latitude0", "rad", "Latitude of the test site (geodetic, WGS-84)", PAPER_LATITUDE, "deg",
@@ -43,7 +43,7 @@ INJECTION_PARAMETERS = (
                     "applied at the first communication point at or after it", 0.0, min=0.0),
           parameter(north, "m/s", f"North velocity error added at injection {k} (0: slot unused)", 0.0, "ft/s"),
           parameter(east, "m/s", f"East velocity error added at injection {k} (0: slot unused)", 0.0, "ft/s"))),
-    parameter("max_step", "s", "Largest RK4 step; a longer communication step is sub-stepped", 1.0),
+    parameter("max_step", "s", "Largest RK4 step; a longer communication step is sub-stepped", 1.0, min=POSITIVE),
 )
 """The velocity-error injections (v0 and the slots of :data:`~ginscal.components.ins.INJECTION_SLOT_NAMES`)
 and the integration step, the same on GinsPlatform and TrueModel so that one scenario value sets both
@@ -57,8 +57,8 @@ _SENSOR_DOC = {
     "mass_unbalance_sx": ("rad.s/m", "deg/h/g", "x gyro drift per specific force along its spin axis (f_y)"),
     "mass_unbalance_iy": ("rad.s/m", "deg/h/g", "y gyro drift per specific force along its input axis (f_y)"),
     "mass_unbalance_sy": ("rad.s/m", "deg/h/g", "y gyro drift per specific force along its spin axis (f_x)"),
-    "accel_bias_x": ("m/s2", "ug", "Bias of the x (north) accelerometer"),
-    "accel_bias_y": ("m/s2", "ug", "Bias of the y (east) accelerometer"),
+    "accel_bias_x": ("m/s2", "µg", "Bias of the x (north) accelerometer"),
+    "accel_bias_y": ("m/s2", "µg", "Bias of the y (east) accelerometer"),
     "accel_scale_x": ("1", "ppm", "Scale-factor error of the x accelerometer"),
     "accel_scale_y": ("1", "ppm", "Scale-factor error of the y accelerometer"),
 }
@@ -79,8 +79,8 @@ def _ins_outputs(accel_doc: str) -> tuple:
         output("q1", "1", "Platform attitude quaternion q_p^n, x part"),
         output("q2", "1", "Platform attitude quaternion q_p^n, y part"),
         output("q3", "1", "Platform attitude quaternion q_p^n, z part"),
-        output("f_x", "m/s2", f"x {accel_doc}", "ug"),
-        output("f_y", "m/s2", f"y {accel_doc}", "ug"),
+        output("f_x", "m/s2", f"x {accel_doc}", "µg"),
+        output("f_y", "m/s2", f"y {accel_doc}", "µg"),
         output("f_z", "m/s2", f"z {accel_doc}", "g"),
         output("tilt", "rad", "Angle between the platform z axis and true down", "deg"),
         output("azimuth", "rad", "Heading of the platform x axis from true north", "deg"),
@@ -102,13 +102,11 @@ class InsModel(Model):
     """
 
     def __init__(self, parameters: Mapping[str, Any] | None = None):
-        p = self.with_defaults(parameters)
-        self.parameters = p
+        self.parameters = self.with_defaults(parameters)
+        p = check_declared(self.variables, self.parameters)
         self.site = ins.Site.at(p["latitude0"], p["longitude0"], p["height0"])
         self.errors = self._sensor_errors(p)
-        self.max_step = float(p["max_step"])
-        if not self.max_step > 0.0:
-            raise ValueError(f"max_step must be > 0 s, got {self.max_step}")
+        self.max_step = p["max_step"]
         self.schedule = ins.injection_schedule(p)
         self.t_start = None  # time of the first communication point, known at the first do_step
         self.inputs = {}
@@ -206,10 +204,7 @@ class GinsPlatformModel(InsModel):
     )
 
     def __init__(self, parameters: Mapping[str, Any] | None = None):
-        p = self.with_defaults(parameters)
-        for v in NOISE_PARAMETERS:
-            if not p[v.name] >= 0.0:
-                raise ValueError(f"{v.name} must be >= 0 {v.unit}, got {p[v.name]}")
+        p = check_declared(self.variables, self.with_defaults(parameters))
         self.rng = noise_generator(p["seed"])
         self.gyro_random_walk = float(p["gyro_random_walk"])
         self.accel_random_walk = float(p["accel_random_walk"])

@@ -12,7 +12,7 @@ from dataclasses import astuple, dataclass, fields, replace
 
 import numpy as np
 
-from .units import DEG_PER_HOUR, FOOT, STANDARD_GRAVITY
+from .units import si_value
 
 
 @dataclass(frozen=True)
@@ -58,21 +58,21 @@ full 11 × 11 covariance, which the 11-dimensional NEES needs (docs/design.md §
 
 
 TABLE1_SIGMA = SensorErrors(
-    gyro_bias_x=0.01 * DEG_PER_HOUR,
-    gyro_bias_y=0.01 * DEG_PER_HOUR,
-    gyro_bias_z=0.1 * DEG_PER_HOUR,
-    mass_unbalance_ix=0.2 * DEG_PER_HOUR / STANDARD_GRAVITY,
-    mass_unbalance_sx=0.2 * DEG_PER_HOUR / STANDARD_GRAVITY,
-    mass_unbalance_iy=0.2 * DEG_PER_HOUR / STANDARD_GRAVITY,
-    mass_unbalance_sy=0.2 * DEG_PER_HOUR / STANDARD_GRAVITY,
-    accel_bias_x=100e-6 * STANDARD_GRAVITY,
-    accel_bias_y=100e-6 * STANDARD_GRAVITY,
-    accel_scale_x=3e-4,
-    accel_scale_y=3e-4,
+    gyro_bias_x=si_value("0.01", "deg/h"),
+    gyro_bias_y=si_value("0.01", "deg/h"),
+    gyro_bias_z=si_value("0.1", "deg/h"),
+    mass_unbalance_ix=si_value("0.2", "deg/h/g"),
+    mass_unbalance_sx=si_value("0.2", "deg/h/g"),
+    mass_unbalance_iy=si_value("0.2", "deg/h/g"),
+    mass_unbalance_sy=si_value("0.2", "deg/h/g"),
+    accel_bias_x=si_value("100", "µg"),
+    accel_bias_y=si_value("100", "µg"),
+    accel_scale_x=si_value("300", "ppm"),
+    accel_scale_y=si_value("300", "ppm"),
 )
-"""Table 1 of the paper: 1σ of each coefficient (SI)."""
+"""Table 1 of the paper: 1σ of each coefficient (SI), the decimal values of the paper in its units."""
 
-VELOCITY_QUANTUM = 0.15 * FOOT
+VELOCITY_QUANTUM = si_value("0.15", "ft/s")
 """Velocity output quantum of the GINS: 0.15 ft/s [m/s] (docs/design.md §3)."""
 
 POSITION_QUANTUM = 2.0 * math.pi / 2**32

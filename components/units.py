@@ -10,7 +10,9 @@ Each SI unit is described by its exponents of the FMI base units
 """
 from __future__ import annotations
 
+import decimal
 import math
+from decimal import Decimal
 from fractions import Fraction
 from typing import NamedTuple
 
@@ -122,3 +124,25 @@ def base_unit_exponents(si: str) -> dict[str, str] | None:
 def display_units_of(si: str) -> list[str]:
     """The display units (other than ``si`` itself) whose SI unit is ``si``."""
     return [name for name, d in DISPLAY_UNITS.items() if d.si == si and name != si]
+
+
+_CONTEXT = decimal.Context(prec=60)
+
+
+def si_value(number: str | int | Decimal, unit: str) -> float:
+    """``number`` written in ``unit`` as the nearest double in SI: value_SI = factor · number (docs/design.md §2).
+
+    Decimal-exact: the number as written times the shortest decimal form of
+    the unit's factor, rounded once to the nearest double, so
+    ``si_value("-1500", "ft/s")`` is exactly −457.2 m/s (the binary product
+    ``-1500 * 0.3048`` is −457.20000000000005). The one conversion of a written
+    value: the models' defaults and the scenario files' values go through it.
+
+    Parameters
+    ----------
+    number : the number as written (a decimal string, an int or a Decimal; not a float).
+    unit : a key of :data:`DISPLAY_UNITS`.
+    """
+    if isinstance(number, float):
+        raise TypeError("si_value takes the number as written (str, int or Decimal), not a float")
+    return float(_CONTEXT.multiply(Decimal(number), Decimal(repr(DISPLAY_UNITS[unit].factor))))

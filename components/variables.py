@@ -8,12 +8,16 @@ parameters, inputs and outputs.
 from __future__ import annotations
 
 import functools
+import math
 from dataclasses import dataclass
 from typing import Any, ClassVar, Literal, Mapping
 
 import numpy as np
 
 Causality = Literal["parameter", "input", "output"]
+
+POSITIVE = math.ulp(0.0)
+"""The smallest positive double: the declared ``min`` of a parameter that must be > 0 (FMI ``min`` is inclusive)."""
 
 
 @dataclass(frozen=True)
@@ -59,6 +63,64 @@ def input_(name, unit, description, start=0.0, display_unit=None) -> Variable:
 def output(name, unit, description, display_unit=None) -> Variable:
     """An output declaration."""
     return Variable(name, "output", unit, description, 0.0, display_unit)
+
+
+class ParameterError(ValueError):
+    """A parameter value the model refuses; :attr:`name` says which parameter (the message names it too)."""
+
+    def __init__(self, name: str, message: str):
+        super().__init__(message)
+        self.name = name
+
+
+def check_declared(variables: tuple[Variable, ...], values: Mapping[str, Any]) -> dict[str, Any]:
+    """The parameter values, checked against their declarations: finite, integral where Integer, in [min, max].
+
+    The one place where a model's constructor checks its parameters, so that
+    it refuses exactly the values the declaration (and so the FMU's
+    ``min``/``max``) excludes.
+
+    Parameters
+    ----------
+    variables : the model's declarations; only the parameters are read.
+    values : parameter name → value, for every declared parameter.
+
+    Returns
+    -------
+    name → value as float (Real) or int (Integer), for every declared parameter.
+
+    Raises
+    ------
+    ParameterError
+        Naming the parameter, its range and the value.
+    """
+    out = {}
+    for v in variables:
+        if v.causality != "parameter":
+            continue
+        raw = values[v.name]
+        try:
+            value = float(raw)
+        except (TypeError, ValueError):
+            raise ParameterError(v.name, f"{v.name} must be a number, got {raw!r}") from None
+        unit = "" if v.unit == "1" else f" {v.unit}"
+        if v.type == "Integer":
+            if not (math.isfinite(value) and value == int(value)) or (v.min is not None and value < v.min) \
+                    or (v.max is not None and value > v.max):
+                allowed = (", ".join(str(i) for i in range(int(v.min), int(v.max) + 1))
+                           if v.min is not None and v.max is not None and v.max - v.min < 10 else None)
+                rule = f"one of {allowed}" if allowed else f"an integer in [{v.min}, {v.max}]"
+                raise ParameterError(v.name, f"{v.name} must be {rule}, got {raw!r}")
+            out[v.name] = int(value)
+            continue
+        low = "" if v.min is None else f" > 0{unit}" if v.min == POSITIVE else f" >= {v.min:g}{unit}"
+        high = f" <= {v.max:g}{unit}" if v.max is not None else ""
+        if not math.isfinite(value) or (v.min is not None and value < v.min) \
+                or (v.max is not None and value > v.max):
+            rule = " and".join(filter(None, (low, high))) or " finite"
+            raise ParameterError(v.name, f"{v.name} must be{rule}, got {raw!r}")
+        out[v.name] = value
+    return out
 
 
 class Model:

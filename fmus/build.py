@@ -13,6 +13,7 @@ line: ``ginscal build-fmus [-o DIR] [NAMES...]`` (:func:`main`).
 from __future__ import annotations
 
 import argparse
+import difflib
 import hashlib
 import json
 import os
@@ -103,8 +104,15 @@ def select_models(names=None) -> list[str]:
         return list(SLAVE_SCRIPTS)
     for name in names:
         if name not in SLAVE_SCRIPTS:
-            raise ValueError(f"unknown FMU {name!r}; known: {', '.join(SLAVE_SCRIPTS)}")
+            raise ValueError(unknown_model(name))
     return [n for n in SLAVE_SCRIPTS if n in names]
+
+
+def unknown_model(name: str) -> str:
+    """The one-line message for an unknown FMU name, with the closest known one."""
+    hint = difflib.get_close_matches(name, SLAVE_SCRIPTS, 1)
+    return (f"unknown FMU {name!r}" + (f" (did you mean {hint[0]!r}?)" if hint else "")
+            + f"; known: {', '.join(SLAVE_SCRIPTS)}")
 
 
 @contextmanager
@@ -210,7 +218,7 @@ def build_fmus(dest: Path | None = None, names=None) -> dict[str, Path]:
 def fmu_path(name: str, build_dir: Path | None = None) -> Path:
     """Path of the built FMU of the model ``name``; FileNotFoundError if it is not built."""
     if name not in SLAVE_SCRIPTS:
-        raise ValueError(f"unknown FMU {name!r}; known: {', '.join(SLAVE_SCRIPTS)}")
+        raise ValueError(unknown_model(name))
     path = Path(DEFAULT_BUILD_DIR if build_dir is None else build_dir) / f"{name}.fmu"
     if not path.is_file():
         raise FileNotFoundError(f"the {name} FMU is not built ({path} is missing): run `ginscal build-fmus`")
@@ -257,9 +265,9 @@ def run(args) -> int:
     """Build, and print each FMU's path, size and build time."""
     try:
         selected = select_models(args.names or None)
-    except ValueError as e:
+    except ValueError as e:  # a misspelled name: a usage error
         print(f"ginscal build-fmus: error: {e}", file=sys.stderr)
-        return 1
+        return 2
     for name in selected:
         start = time.perf_counter()
         path = build_fmu(name, args.output)

@@ -103,9 +103,9 @@ def test_validate_accepts_a_valid_file():
 
 
 def test_model_refusing_a_parameter_is_an_invalid_scenario(tmp_path):
-    """The model's own check at construction is one line naming the instance and the field."""
+    """The model's declared range, checked before the run, is one line naming the instance and the field."""
     data = yaml.safe_load(TRUE_MODEL.read_text())
-    data["instances"]["gins"]["parameters"]["max_step"] = "0 s"  # the model refuses it
+    data["instances"]["gins"]["parameters"]["max_step"] = "0 s"  # the declaration (min > 0) refuses it
     bad = tmp_path / "refused.yaml"
     bad.write_text(yaml.safe_dump(data))
     for command in ("validate", "run"):
@@ -113,8 +113,8 @@ def test_model_refusing_a_parameter_is_an_invalid_scenario(tmp_path):
             ginscal(command, bad, cwd=tmp_path)
         assert child.returncode == 2, child.stderr
         assert child.stderr.splitlines() == [
-            f"ginscal: error: {bad}: instances.gins.parameters.max_step: the GinsPlatform model of instance "
-            f"gins refuses max_step = 0.0: max_step must be > 0 s, got 0.0"]
+            f"ginscal: error: {bad}: instances.gins.parameters.max_step: '0 s' is out of range: max_step must "
+            f"be > 0 s (GinsPlatform declares it)"]
     assert not (tmp_path / "out").exists()
 
 

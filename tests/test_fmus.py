@@ -380,7 +380,7 @@ def test_build_command(tmp_path, capsys):
     assert f"built {tmp_path / 'TrueModel.fmu'} (" in capsys.readouterr().out
     assert validate_fmu(str(tmp_path / "TrueModel.fmu")) == []
     assert not build.is_stale("TrueModel", tmp_path)
-    assert build.main(["-o", str(tmp_path), "NoSuchModel"]) == 1
+    assert build.main(["-o", str(tmp_path), "NoSuchModel"]) == 2  # a usage error
     assert "unknown FMU 'NoSuchModel'" in capsys.readouterr().err
 
 

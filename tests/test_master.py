@@ -324,7 +324,7 @@ def test_estimates_table_pairs_est_and_sigma_outputs_with_the_feeding_parameter(
         assert r.sigma == from_si(result.column(f"{r.instance}.sigma_{r.parameter}")[-1], r.unit)
         assert r.error == pytest.approx(r.estimate - r.true, rel=1e-12, abs=1e-12 * abs(r.true))
     text = (tmp_path / "estimates.md").read_text()
-    assert text.count("### case") == 3 and "| gins.accel_bias_y | ug |" in text
+    assert text.count("### case") == 3 and "| gins.accel_bias_y | µg |" in text
     assert len((tmp_path / "estimates.csv").read_text().splitlines()) == 1 + len(rows)
 
 

@@ -11,6 +11,7 @@ from ginscal.components import earth, ins
 from ginscal.components.platform_models import GinsPlatformModel, TrueModelModel
 from ginscal.components.sensors import SENSOR_ERROR_NAMES, TABLE1_SIGMA, VELOCITY_QUANTUM, SensorErrors
 from ginscal.components.units import DEG, DEG_PER_ROOT_HOUR, FOOT, STANDARD_GRAVITY
+from ginscal.components.variables import ParameterError
 from ginscal.orchestrator.scenario.quantities import parse_quantity
 
 ERRORS = {name: (-1.0) ** i * getattr(TABLE1_SIGMA, name) for i, name in enumerate(SENSOR_ERROR_NAMES)}
@@ -243,8 +244,10 @@ def test_the_same_injection_into_gins_and_truth_leaves_gins_minus_truth_continuo
                                          ("injection4_time", math.inf), ("injection1_v_east", math.inf)])
 @pytest.mark.parametrize("model", [GinsPlatformModel, TrueModelModel])
 def test_invalid_injections_are_refused_naming_the_variable(model, name, value):
-    with pytest.raises(ValueError, match=f"^{name} must be a finite"):
+    """The declaration refuses them (check_declared): the error names the parameter structurally."""
+    with pytest.raises(ParameterError, match=f"^{name} must be ") as info:
         model({name: value})
+    assert info.value.name == name
 
 
 def test_model_state_restores_across_an_injection():

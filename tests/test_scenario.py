@@ -17,7 +17,7 @@ from scipy import stats
 from ginscal.components import MODELS
 from ginscal.components.sensors import SENSOR_ERROR_NAMES, TABLE1_SIGMA
 from ginscal.components.units import DISPLAY_UNITS, FOOT
-from ginscal.components.variables import Model, Variable, output, parameter
+from ginscal.components.variables import Model, ParameterError, Variable, output, parameter
 from ginscal.orchestrator.scenario.draws import SEED_BOUND, RandomSpec, draw_parameters
 from ginscal.orchestrator.scenario.interfaces import builtin_interface
 from ginscal.orchestrator.scenario.quantities import QuantityError, format_quantity, parse_quantity
@@ -446,19 +446,19 @@ def test_files_that_are_not_usable_fmus(faulty, tmp_path):
 @needs_filter
 @pytest.mark.parametrize("where, value, path, words", [
     (("instances", "kf", "parameters", "max_step"), "0 s", "instances.kf.parameters.max_step",
-     "the CalibrationFilter model of instance kf refuses max_step = 0.0: max_step must be > 0 s, got 0.0"),
+     "'0 s' is out of range: max_step must be > 0 s (CalibrationFilter declares it)"),
     (("parameters", "max_step"), "-1 s", "parameters.max_step",
-     "the GinsPlatform model of instance gins refuses max_step = -1.0: max_step must be > 0 s, got -1.0"),
+     "'-1 s' is out of range: max_step must be > 0 s (GinsPlatform declares it)"),
 ])
 def test_a_value_the_model_refuses_names_the_field_that_sets_it(where, value, path, words):
-    """Found by building the model once, as a run does (a global value is named where it is set)."""
+    """The declared range refuses it, where it is set (a global value is named where it is set)."""
     with pytest.raises(ScenarioError) as info:
         scenario_from_dict(changed(where, value), source="bad.yaml")
     assert str(info.value) == f"bad.yaml: {path}: {words}"
 
 
 class PickyModel(Model):
-    """Refuses a negative ``count`` with a message that does not name it (as numpy's seeding does)."""
+    """Refuses a negative ``count`` (a ParameterError naming it) and a product too large (a plain ValueError)."""
 
     name = "Picky"
     description = "a model with terse refusals"
@@ -468,12 +468,12 @@ class PickyModel(Model):
     def __init__(self, parameters=None):
         p = self.with_defaults(parameters)
         if p["count"] < 0:
-            raise ValueError("expected non-negative integer")
+            raise ParameterError("count", "expected non-negative integer")
         if p["count"] * p["size"] > 10:
             raise ValueError("too much")
 
 
-def test_the_one_value_a_model_refuses_alone_is_named_even_if_its_message_does_not(monkeypatch):
+def test_a_parameter_error_names_its_field_structurally_and_any_other_refusal_the_instance(monkeypatch):
     monkeypatch.setitem(MODELS, "Picky", PickyModel)
     data = {"name": "p", "time": {"start": 0, "stop": 1, "step": 1},
             "instances": {"p": {"model": "Picky", "parameters": {"size": "2 m", "count": -1}}}}

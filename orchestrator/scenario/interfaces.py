@@ -31,7 +31,8 @@ from pathlib import Path
 from typing import Mapping
 
 from ...components import MODELS
-from ...components.variables import Variable
+from ...components.units import DISPLAY_UNITS
+from ...components.variables import POSITIVE, Variable
 
 
 @dataclass(frozen=True)
@@ -86,6 +87,9 @@ class ModelInterface:
         variable = self.by_name[name]
         if low is not None and high is not None:
             bounds = f"must be in [{_show_bound(low, variable)}, {_show_bound(high, variable)}]"
+        elif low == POSITIVE:  # the declaration of "> 0" (FMI min is inclusive)
+            unit = variable.display_unit if variable.display_unit in DISPLAY_UNITS else variable.unit
+            bounds = "must be > 0" + ("" if unit == "1" else f" {unit}")
         elif low is not None:
             bounds = f"must be >= {_show_bound(low, variable)}"
         else:
@@ -95,7 +99,7 @@ class ModelInterface:
 
 def _show_bound(bound: float, variable: Variable) -> str:
     """A bound [SI] as the user reads it: in the display unit when the unit table knows it."""
-    from .quantities import DISPLAY_UNITS, format_quantity
+    from .quantities import format_quantity
 
     if variable.type == "Integer":
         return str(int(bound))

@@ -6,7 +6,8 @@ A value is either a number, taken as SI (or dimensionless), or a string
 equal the declared unit of the variable it is written to (docs/design.md §2:
 SI inside the code).
 
-Conversion is decimal-exact: the number as written is multiplied by the
+Conversion is decimal-exact (:func:`ginscal.components.units.si_value`, the
+same function that computes the models' defaults): the number as written is multiplied by the
 shortest decimal form of the unit's factor and rounded once to the nearest
 double, so ``-1500 ft/s`` is exactly ``-457.2`` m/s (a binary product
 ``-1500 * 0.3048`` would give ``-457.20000000000005``).
@@ -20,7 +21,7 @@ import reprlib
 from decimal import Decimal
 from numbers import Integral, Real
 
-from ...components.units import DISPLAY_UNITS, SI_UNITS, SIUnit
+from ...components.units import DISPLAY_UNITS, SI_UNITS, SIUnit, si_value
 
 INT32_RANGE = (-2**31, 2**31 - 1)
 """Range of an FMI 2.0 Integer (C ``int``)."""
@@ -83,11 +84,6 @@ def parse_number_with_unit(text: str) -> tuple[Decimal, str | None]:
     return value, unit
 
 
-def to_si(number: Decimal | float, unit: str) -> float:
-    """``number`` in ``unit`` as the nearest double in SI (decimal-exact product)."""
-    return float(_CONTEXT.multiply(Decimal(number), _factor(unit)))
-
-
 def parse_quantity(value, unit: str, type: str = "Real") -> float | int:
     """A scenario value for a variable declared in SI ``unit``, in SI.
 
@@ -126,7 +122,7 @@ def parse_quantity(value, unit: str, type: str = "Real") -> float | int:
     if given is not None and not same_dimension(given, unit):
         raise QuantityError(f"unit {given!r} converts to {DISPLAY_UNITS[given].si!r}, "
                             f"but the variable is in {unit!r}")
-    result = float(number) if given is None else to_si(number, given)
+    result = float(number) if given is None else si_value(number, given)
     if not math.isfinite(result):
         raise QuantityError(f"{shown(value)} overflows")
     return result
@@ -151,6 +147,6 @@ def format_quantity(value: float, unit: str) -> str:
     for digits in range(1, 18):
         rounded = decimal.Context(prec=digits).plus(exact)
         text = format(rounded, "f" if -6 <= rounded.adjusted() < 17 else "g")
-        if to_si(Decimal(text), unit) == value:
+        if si_value(Decimal(text), unit) == value:
             break
     return f"{text} {unit}"

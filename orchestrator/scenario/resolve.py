@@ -13,17 +13,15 @@ is not an error: it goes to :attr:`~.spec.Scenario.warnings`.
 """
 from __future__ import annotations
 
-
-
 import difflib
 import re
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 import pydantic
 
 from ...components import MODELS
-from ...components.variables import Variable
+from ...components.variables import ParameterError, Variable
 from .builtin_fmus import project_fmu_dir
 from .draws import RandomSpec
 from .interfaces import ModelInterface, builtin_interface, fmu_interface
@@ -174,32 +172,25 @@ class Resolver:
     def check_construction(self, spec: InstanceSpec) -> None:
         """Build a built-in model once with the scenario's values, as a run does.
 
-        The model's own checks (``case`` must be 1, 2 or 3, ...) then give a
-        scenario error naming the instance and, when one value alone is
-        refused, the field that sets it. FMU instances are checked when they
-        are initialized (a run), against their declared ranges here.
+        The model checks its parameters against their declarations
+        (:func:`~ginscal.components.variables.check_declared`); a refusal is a
+        :class:`~ginscal.components.variables.ParameterError` that names the
+        parameter, and so the field that sets it. Any other refusal names the
+        instance. FMU instances are checked when they are initialized (a run),
+        against their declared ranges here.
         """
         if spec.interface.fmu is not None:
             return
-        model = MODELS[spec.model]
-
-        def refusal(parameters: Mapping[str, float | int]) -> str | None:
-            try:
-                model(dict(parameters))
-            except Exception as error:  # any exception of the model's constructor is its refusal
-                return " ".join(str(error).split()) or type(error).__name__
-            return None
-
-        why = refusal(spec.parameters)
-        if why is None:
-            return
-        alone = [name for name in spec.parameters if refusal({name: spec.parameters[name]})]
-        named = [name for name in spec.parameters if re.search(rf"\b{re.escape(name)}\b", why)]
-        culprit = next(iter([n for n in alone if n in named] or alone or named), None)
-        if culprit is None:
-            raise self.error(("instances", spec.name), f"the {spec.model} model refuses its parameters: {why}")
-        raise self.error(self.origin[spec.name, culprit], f"the {spec.model} model of instance {spec.name} "
-                         f"refuses {culprit} = {shown(spec.parameters[culprit])}: {why}")
+        try:
+            MODELS[spec.model](dict(spec.parameters))
+        except ParameterError as error:
+            where = self.origin.get((spec.name, error.name), ("instances", spec.name))
+            raise self.error(where, f"the {spec.model} model of instance {spec.name} refuses {error.name} = "
+                             f"{shown(spec.parameters.get(error.name))}: {error}") from None
+        except Exception as error:  # any other exception of the model's constructor is its refusal
+            why = " ".join(str(error).split()) or type(error).__name__
+            raise self.error(("instances", spec.name), f"the {spec.model} model refuses its parameters: "
+                             f"{why}") from None
 
     def connections(self, items: list[Any]) -> tuple[Connection, ...]:
         result: list[Connection] = []
