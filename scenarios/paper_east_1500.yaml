@@ -66,21 +66,15 @@ connections:
       f_y: ref_f_y
       f_z: ref_f_z
 
-# Table 1 of the paper, 1 sigma (mean 0); drawn per run index from the seed.
+# Table 1 of the paper, 1 sigma (mean 0); drawn per run index from the seed. The 1 sigma of
+# each sensor error P of gins is the filters' prior_P, whose default is Table 1
+# (`ginscal info CalibrationFilter`): one place for the numbers, and the filter's prior is
+# the distribution the errors are drawn from. `gins.accel_bias_x: 100 ug` instead sets one
+# explicitly; `gins.accel_bias_x: case3.prior_accel_bias_x` names one reference.
 random:
   seed: 20240613
   normal:
-    gins.gyro_bias_x: 0.01 deg/h
-    gins.gyro_bias_y: 0.01 deg/h
-    gins.gyro_bias_z: 0.1 deg/h
-    gins.mass_unbalance_ix: 0.2 deg/h/g
-    gins.mass_unbalance_sx: 0.2 deg/h/g
-    gins.mass_unbalance_iy: 0.2 deg/h/g
-    gins.mass_unbalance_sy: 0.2 deg/h/g
-    gins.accel_bias_x: 100 ug
-    gins.accel_bias_y: 100 ug
-    gins.accel_scale_x: 300 ppm
-    gins.accel_scale_y: 300 ppm
+    gins.*: case3.prior_*
   seeds: [gins.seed]
 
 # `ginscal mc` defaults: the paper's Monte Carlo (--runs / --record-every override them).

@@ -1,14 +1,18 @@
 """One source of truth for every variable: ranges, start values and the Table 1 σ come from the declarations."""
 import math
 import re
+from pathlib import Path
 
 import pytest
+import yaml
 from fmpy import read_model_description
 
 from ginscal.components import MODELS
+from ginscal.components.sensors import SENSOR_ERROR_NAMES, TABLE1_SIGMA
 from ginscal.components.units import DISPLAY_UNITS, si_value
 from ginscal.components.variables import POSITIVE, ParameterError
 from ginscal.orchestrator.scenario.interfaces import builtin_interface, fmu_interface
+from ginscal.orchestrator.scenario import ScenarioError, load_scenario, scenario_from_dict
 from ginscal.orchestrator.scenario.quantities import format_quantity, parse_quantity
 
 PARAMETERS = [(m, v) for m in MODELS.values() for v in m.of_causality("parameter")]
@@ -76,3 +80,48 @@ def test_every_model_refuses_exactly_what_its_declaration_excludes(model, v):
         assert info.value.name == v.name and str(info.value).startswith(f"{v.name} must be ")
         assert builtin_interface(model.name).range_violation(v.name, past) is not None
         assert builtin_interface(model.name).range_violation(v.name, bound) is None
+
+
+# --------------------------------------------------------------------------- Table 1 in one place
+
+PAPER = Path(__file__).resolve().parent.parent / "scenarios" / "paper_east_1500.yaml"
+
+
+def _paper(normal=None, **case3):
+    data = yaml.safe_load(PAPER.read_text())
+    if normal is not None:
+        data["random"]["normal"] = normal
+    data["instances"]["case3"]["parameters"].update(case3)
+    return data
+
+
+def test_the_paper_draws_each_sensor_error_with_the_filter_prior_and_writes_no_sigma():
+    raw = yaml.safe_load(PAPER.read_text())["random"]["normal"]
+    assert raw == {"gins.*": "case3.prior_*"}
+    sigma = dict(load_scenario(PAPER).random.normal)
+    prior = MODELS["CalibrationFilter"].default_parameters()
+    assert list(sigma) == [("gins", n) for n in SENSOR_ERROR_NAMES]  # declaration order: the draw order
+    for n in SENSOR_ERROR_NAMES:
+        assert sigma["gins", n] == getattr(TABLE1_SIGMA, n) == prior[f"prior_{n}"]
+    assert getattr(TABLE1_SIGMA, "accel_bias_x") == parse_quantity("100 µg", "m/s2")  # Table 1, decimal-exact
+
+
+def test_a_referenced_sigma_is_the_value_the_scenario_gives_the_parameter():
+    s = scenario_from_dict(_paper({"gins.*": "case3.prior_*"}, prior_gyro_bias_x="0.5 deg/h"), source="p.yaml")
+    assert dict(s.random.normal)["gins", "gyro_bias_x"] == parse_quantity("0.5 deg/h", "rad/s")
+    s = scenario_from_dict(_paper({"gins.accel_bias_y": "case1.prior_accel_bias_y"}), source="p.yaml")
+    assert s.random.normal == ((("gins", "accel_bias_y"), TABLE1_SIGMA.accel_bias_y),)
+
+
+@pytest.mark.parametrize("normal, field, words", [
+    ({"gins.gyro_bias_x": "case3.prior_accel_bias_x"}, "gins.gyro_bias_x", "is in 'm/s2', but gyro_bias_x"),
+    ({"gins.gyro_bias_x": "case9.prior_gyro_bias_x"}, "gins.gyro_bias_x", "no instance 'case9'"),
+    ({"gins.*": "case3.nothing_*"}, "gins.*", "case3 declares no parameter nothing_P"),
+    ({"gins.*": "0.1 deg/h"}, "gins.*", "takes a pattern 'instance.prefix*'"),
+    ({"gins.*": "case3.prior_*", "gins.gyro_bias_x": "1 deg/h"}, "gins.*", "gins.gyro_bias_x is drawn twice"),
+])
+def test_a_bad_reference_is_one_line_naming_the_entry(normal, field, words):
+    with pytest.raises(ScenarioError) as info:
+        scenario_from_dict(_paper(normal), source="p.yaml")
+    assert str(info.value).startswith(f"p.yaml: random.normal.{field}: ") and words in str(info.value), \
+        str(info.value)

@@ -28,6 +28,8 @@ Scenario format (see ``scenarios/paper_true_model.yaml``)::
         to: [case1, case2]            #   output -> input variable map
         variables: {latitude: gins_latitude}
     random: {seed: 1, normal: {gins.gyro_bias_x: 0.01 deg/h}, seeds: [gins.seed]}
+                                      # a 1-sigma may name a parameter: case3.prior_gyro_bias_x,
+                                      # or all at once: {gins.*: case3.prior_*}
     monte_carlo: {runs: 100, record_every: 10 s}   # optional: defaults of `ginscal mc`
 
 Every problem is a :class:`ScenarioError` of one line,

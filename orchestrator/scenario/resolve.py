@@ -31,6 +31,12 @@ from .spec import Connection, InstanceSpec, MonteCarloSpec, Scenario, ScenarioEr
 from .yaml_data import field_path
 
 INSTANCE_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
+REFERENCE = re.compile(r"([A-Za-z_]\w*)\.([A-Za-z_]\w*)")
+"""A 1σ given as another parameter: ``case3.prior_gyro_bias_x``."""
+PATTERN = re.compile(r"([A-Za-z_]\w*)\.\*")
+"""A ``normal`` key for every parameter of an instance: ``gins.*``."""
+REFERENCE_PATTERN = re.compile(r"([A-Za-z_]\w*)\.(\w*)\*")
+"""Its 1σ parameters: ``case3.prior_*``."""
 CONNECTION = re.compile(r"\s*([A-Za-z_]\w*)\.(\S+)\s*->\s*([A-Za-z_]\w*)\.(\S+)\s*")
 
 
@@ -74,6 +80,7 @@ class Resolver:
             raise self.error(("time",), str(error)) from None
         self.interfaces = {name: self.interface(name, spec) for name, spec in raw.instances.items()}
         parameters = self.parameters(raw)
+        self.parameter_values = parameters
         instances = {name: InstanceSpec(name, self.interfaces[name], parameters[name])
                      for name in raw.instances}
         for spec in instances.values():
@@ -132,13 +139,17 @@ class Resolver:
             raise self.error(path, f"no FMU file {str(fmu)!r}")
         return fmu
 
-    def variable(self, instance: str, name: str, causality: str, path: tuple) -> Variable:
-        """The variable ``instance.name``, which must have ``causality``."""
+    def instance(self, instance: str, path: tuple) -> ModelInterface:
+        """The interface of the instance named ``instance``, which must exist."""
         if instance not in self.interfaces:
             hint = difflib.get_close_matches(instance, self.interfaces, 1)
             raise self.error(path, f"no instance {shown(instance)}"
                              + (f" (did you mean {hint[0]!r}?)" if hint else ""))
-        iface = self.interfaces[instance]
+        return self.interfaces[instance]
+
+    def variable(self, instance: str, name: str, causality: str, path: tuple) -> Variable:
+        """The variable ``instance.name``, which must have ``causality``."""
+        iface = self.instance(instance, path)
         variable = iface.by_name.get(name)
         if variable is None:
             names = [v.name for v in iface.of_causality(causality)]
@@ -248,12 +259,12 @@ class Resolver:
 
     def random(self, raw: Random) -> RandomSpec:
         normal = []
-        for key, sigma in raw.normal.items():
+        for key, sigma in self.expand_patterns(raw.normal).items():
             path = ("random", "normal", key)
             variable = self.variable(*self.split(key, path), "parameter", path)
             if variable.type != "Real":
                 raise self.error(path, f"{key} is an Integer parameter; draw it under 'seeds'")
-            value = self.value(sigma, variable, path)
+            value = self.sigma(sigma, variable, path)
             if not value >= 0.0:
                 raise self.error(path, f"1-sigma must be >= 0, got {shown(sigma)}")
             normal.append((self.split(key, path), value))
@@ -267,6 +278,45 @@ class Resolver:
                 raise self.error(path, f"{key} is drawn twice")
             seeds.append(self.split(key, path))
         return RandomSpec(raw.seed, tuple(normal), tuple(seeds))
+
+    def expand_patterns(self, normal: dict[str, Any]) -> dict[str, Any]:
+        """``normal`` with each ``A.*: B.prefix*`` entry replaced by ``A.P: B.prefixP`` for every Real
+        parameter P of instance A for which B declares a parameter ``prefixP``, in A's declaration order."""
+        out: dict[str, Any] = {}
+        for key, value in normal.items():
+            match = PATTERN.fullmatch(key)
+            if match is None:
+                out[key] = value
+                continue
+            path = ("random", "normal", key)
+            target = REFERENCE_PATTERN.fullmatch(value) if isinstance(value, str) else None
+            if target is None:
+                raise self.error(path, f"a pattern {key!r} takes a pattern 'instance.prefix*' of the 1-sigma "
+                                 f"parameters, got {shown(value)}")
+            source, (instance, prefix) = match.group(1), target.groups()
+            declared = self.instance(instance, path).by_name
+            matched = {f"{source}.{v.name}": f"{instance}.{prefix}{v.name}"
+                       for v in self.instance(source, path).of_causality("parameter")
+                       if v.type == "Real" and prefix + v.name in declared}
+            if not matched:
+                raise self.error(path, f"{instance} declares no parameter {prefix}P for any parameter P of {source}")
+            for drawn in matched:
+                if drawn in normal or drawn in out:
+                    raise self.error(path, f"{drawn} is drawn twice")
+            out.update(matched)
+        return out
+
+    def sigma(self, value: Any, variable: Variable, path: tuple) -> float:
+        """A 1σ [SI] for ``variable``: a quantity, or ``instance.parameter``, the value that parameter has in
+        this scenario (the value set, else its declared default; never a drawn value)."""
+        reference = REFERENCE.fullmatch(value) if isinstance(value, str) else None
+        if reference is None:
+            return self.value(value, variable, path)
+        source = self.variable(*reference.groups(), "parameter", path)
+        if not same_dimension(source.unit, variable.unit) or source.type != "Real":
+            raise self.error(path, f"{value} is in {source.unit!r}, but {variable.name} is in {variable.unit!r}")
+        instance, name = reference.groups()
+        return float(self.parameter_values[instance].get(name, source.start))
 
     def split(self, key: str, path: tuple) -> tuple[str, str]:
         instance, dot, name = key.partition(".")
