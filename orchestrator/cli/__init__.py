@@ -8,9 +8,11 @@
     ginscal export-ssp SCENARIO.yaml -o SYSTEM.ssp [--run K]
     ginscal build-fmus [-o DIR] [NAMES...]
     ginscal host-env [--format sh|env]
+    ginscal info [MODEL | FILE.fmu]
+    ginscal --version
 
 One module per command (:mod:`.run`, :mod:`.validate`, :mod:`.mc`,
-:mod:`.export_ssp`, :mod:`.host_env`; ``build-fmus`` is
+:mod:`.export_ssp`, :mod:`.host_env`, :mod:`.info`; ``build-fmus`` is
 :func:`ginscal.fmus.build.run`), each with ``add_arguments(parser)`` and
 ``run(args) -> int``; :mod:`.main` names them all. :mod:`.common` holds what
 they share, :mod:`.rerun_options` the ``--rerun-*`` options.

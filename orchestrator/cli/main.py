@@ -8,7 +8,8 @@ import warnings
 from pathlib import Path
 
 from ...fmus import build as build_fmus
-from . import export_ssp, host_env, mc, run, validate
+from ... import __version__
+from . import export_ssp, host_env, info, mc, run, validate
 from .common import CommandError, fail, warn
 
 SUBCOMMANDS = (
@@ -18,6 +19,7 @@ SUBCOMMANDS = (
     ("export-ssp", export_ssp, "export a scenario as an SSP 1.0 archive for third-party FMI masters"),
     ("build-fmus", build_fmus, "build the co-simulation FMUs"),
     ("host-env", host_env, "print the environment a non-Python FMI host needs"),
+    ("info", info, "list the models, or one model's variables with units, defaults and ranges"),
 )
 """Name, module (with ``add_arguments(parser)`` and ``run(args) -> int``) and help of each subcommand."""
 
@@ -31,6 +33,7 @@ def build_parser() -> argparse.ArgumentParser:
     """The ``ginscal`` argument parser."""
     parser = argparse.ArgumentParser(
         prog="ginscal", description="System-level calibration of a gimballed INS by co-simulation.")
+    parser.add_argument("--version", action="version", version=f"ginscal {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
     for name, module, help_ in SUBCOMMANDS:

@@ -86,26 +86,27 @@ class ModelInterface:
             return None
         variable = self.by_name[name]
         if low is not None and high is not None:
-            bounds = f"must be in [{_show_bound(low, variable)}, {_show_bound(high, variable)}]"
+            bounds = f"must be in [{show_value(low, variable)}, {show_value(high, variable)}]"
         elif low == POSITIVE:  # the declaration of "> 0" (FMI min is inclusive)
             unit = variable.display_unit if variable.display_unit in DISPLAY_UNITS else variable.unit
             bounds = "must be > 0" + ("" if unit == "1" else f" {unit}")
         elif low is not None:
-            bounds = f"must be >= {_show_bound(low, variable)}"
+            bounds = f"must be >= {show_value(low, variable)}"
         else:
-            bounds = f"must be <= {_show_bound(high, variable)}"
+            bounds = f"must be <= {show_value(high, variable)}"
         return f"{bounds} ({self.identifier} declares it)"
 
 
-def _show_bound(bound: float, variable: Variable) -> str:
-    """A bound [SI] as the user reads it: in the display unit when the unit table knows it."""
+def show_value(bound: float, variable: Variable) -> str:
+    """A value [SI] of ``variable`` as the user reads it: in the display unit when the unit table knows it."""
     from .quantities import format_quantity
 
     if variable.type == "Integer":
         return str(int(bound))
-    if variable.display_unit in DISPLAY_UNITS:
-        return format_quantity(bound, variable.display_unit)
-    return repr(bound) if variable.unit == "1" else f"{bound!r} {variable.unit}"
+    unit = variable.display_unit if variable.display_unit in DISPLAY_UNITS else variable.unit
+    if unit == "1" or unit not in DISPLAY_UNITS:
+        return repr(float(bound)) if unit == "1" else f"{float(bound)!r} {unit}"
+    return format_quantity(bound, unit)
 
 
 def _declared_bound(value) -> float | None:
