@@ -176,6 +176,17 @@ NOISE_PARAMETERS = (
 """The GINS's noise: output quantization and sensor white noise (docs/design.md §3)."""
 
 
+FEATURED_BY_INJECTION = {
+    **{name: ("gyro_bias_x", "accel_bias_y")
+       for name in ("v0_east", *(east for _, _, east in ins.INJECTION_SLOT_NAMES))},
+    **{name: ("gyro_bias_y", "accel_bias_x")
+       for name in ("v0_north", *(north for _, north, _ in ins.INJECTION_SLOT_NAMES))},
+}
+"""Injection parameter → the sensor errors an injection on that axis features (the paper's Fig. 1 and 2
+for the east axis: the north gyro bias and the east accelerometer bias; for the north axis the
+analogous east gyro and north accelerometer biases), for :attr:`Model.featured`."""
+
+
 class GinsPlatformModel(InsModel):
     """The gimballed INS under test: sensor errors, sensor white noise, quantized outputs.
 
@@ -196,6 +207,7 @@ class GinsPlatformModel(InsModel):
     description = ("Gimballed local-level INS at rest with an injected velocity error, "
                    "11 sensor error coefficients, optional sensor white noise and quantized "
                    "velocity and position outputs (ginscal)")
+    featured = FEATURED_BY_INJECTION
     variables = (
         *SITE_PARAMETERS, *INJECTION_PARAMETERS, *SENSOR_PARAMETERS, *NOISE_PARAMETERS,
         parameter("seed", "1", "Seed of the output quantization and sensor white noise", 0,

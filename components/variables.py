@@ -144,6 +144,9 @@ class Model:
     """FMU model identifier."""
     description: ClassVar[str]
     variables: ClassVar[tuple[Variable, ...]]
+    featured: ClassVar[Mapping[str, tuple[str, ...]]] = {}
+    """Parameter name → the parameters that figures feature when that parameter is non-zero in a scenario
+    (metadata for the orchestrator, which knows no physics; empty: nothing featured)."""
 
     @classmethod
     def of_causality(cls, causality: Causality) -> tuple[Variable, ...]:

@@ -1,21 +1,24 @@
 """Monte Carlo figures (matplotlib, PNG).
 
-:func:`write_figures` writes ``fig_<parameter>.png`` for
-:data:`FIGURE_PARAMETERS` (the paper's Fig. 1 and 2) and
-``fig_all_parameters.png``, each also as ``*_late.png`` over the second half
+:func:`write_figures` writes ``fig_<parameter>.png`` for the featured
+parameters (:func:`featured_parameters`: for the paper's east injection its
+Fig. 1 and 2) and ``fig_all_parameters.png``, each also as ``*_late.png`` over the second half
 of the run only (on the whole run's linear axis the final errors, orders of
 magnitude below the prior, are invisible).
 
 The paper's Fig. 1 and Fig. 2 plot the estimation error of the north gyro
 bias and of the east accelerometer bias against time for the three filter
 cases; :func:`plot_parameter` draws one such panel (Monte Carlo RMS of the
-estimation error, solid, and each case's mean filter σ, dashed) and
+estimation error, solid, and each case's mean filter σ, dashed; each case
+with its own colour and marker, so that coinciding curves stay visible) and
 :func:`plot_grid` all parameters. Nothing here knows the physics: curves,
-labels and display units are passed in.
+labels and display units are passed in, and the featured parameters are the
+models' declarations (:attr:`ginscal.components.variables.Model.featured`).
 """
 from __future__ import annotations
 
 import math
+import textwrap
 from pathlib import Path
 from typing import Mapping, Sequence
 
@@ -25,23 +28,56 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from ...components import MODELS  # noqa: E402
 from ...components.units import DISPLAY_UNITS  # noqa: E402
+from ..scenario import Scenario  # noqa: E402
 from .curves import BatchCurves  # noqa: E402
 from .metrics import rms  # noqa: E402
 
 GRID_FIGURE = "fig_all_parameters.png"
-FIGURE_PARAMETERS = ("gyro_bias_x", "accel_bias_y")
-"""Parameters with a figure of their own (the paper's Fig. 1 and 2), when estimated."""
 
 CASE_COLOURS = ("tab:red", "tab:blue", "tab:green", "tab:purple", "tab:orange")
+CASE_MARKERS = ("o", "s", "^", "D", "v")
+MARKS = 12
+"""Markers per curve, staggered between cases so that curves lying on each other stay distinguishable."""
+TITLE_WIDTH = {"panel": 60, "figure": 80}
+"""Characters per title line (wrapped, never clipped)."""
+
+
+def featured_parameters(scenario: Scenario, pairs) -> list[str]:
+    """The estimated parameters that get a figure of their own, in first-declared order.
+
+    Those that the feeding instances' models feature for the parameters that
+    are non-zero in ``scenario`` (:attr:`~ginscal.components.variables.Model.featured`,
+    e.g. an east injection features the north gyro and east accelerometer
+    biases), among the parameters of ``pairs``.
+    """
+    estimated = {p.parameter for p in pairs}
+    featured: list[str] = []
+    for source in dict.fromkeys(p.source for p in pairs):
+        spec = scenario.instances[source]
+        model = MODELS.get(spec.interface.identifier)
+        for trigger, names in (model.featured if model is not None else {}).items():
+            if spec.parameters.get(trigger, spec.interface.by_name[trigger].start) != 0.0:
+                featured += [n for n in names if n in estimated and n not in featured]
+    return featured
+
+
+def _marks(k: int, n: int, samples: int, half: bool = False) -> tuple[int, int]:
+    """``markevery`` of case k of n: every ``samples // MARKS``-th sample, offset by case (and by half a step)."""
+    step = max(1, samples // MARKS)
+    return min(step * k // max(n, 1) + (step // 2 if half else 0), max(samples - 1, 0)), step
 
 
 def _draw(ax, time_s: np.ndarray, curves: Mapping[str, tuple[np.ndarray, np.ndarray]],
           factor: float, unit: str, title: str) -> None:
-    for colour, (label, (rms_error, sigma)) in zip(CASE_COLOURS, curves.items()):
-        ax.plot(time_s, rms_error / factor, color=colour, lw=1.4, label=f"{label} RMS error")
-        ax.plot(time_s, sigma / factor, color=colour, lw=1.0, ls="--", label=f"{label} mean σ")
-    ax.set_title(title, fontsize=9)
+    for k, (label, (rms_error, sigma)) in enumerate(curves.items()):
+        colour, marker = CASE_COLOURS[k % len(CASE_COLOURS)], CASE_MARKERS[k % len(CASE_MARKERS)]
+        ax.plot(time_s, rms_error / factor, color=colour, lw=1.4, marker=marker, ms=4,
+                markevery=_marks(k, len(curves), len(time_s)), label=f"{label} RMS error")
+        ax.plot(time_s, sigma / factor, color=colour, lw=1.0, ls="--", marker=marker, ms=4, mfc="none",
+                markevery=_marks(k, len(curves), len(time_s), half=True), label=f"{label} mean σ")
+    ax.set_title(textwrap.fill(title, TITLE_WIDTH["panel"]), fontsize=9)
     ax.set_xlabel("time [s]", fontsize=8)
     ax.set_ylabel(f"[{unit}]", fontsize=8)
     ax.set_ylim(bottom=0)
@@ -56,13 +92,20 @@ def plot_parameter(path: Path, time_s: np.ndarray,
 
     ``factor`` converts display unit to SI (value_SI = factor · value_display).
     """
-    fig, ax = plt.subplots(figsize=(7, 4), dpi=120)
-    _draw(ax, time_s, curves, factor, unit, f"{title} — {runs} Monte Carlo runs")
-    ax.legend(fontsize=7, ncol=2)
-    fig.tight_layout()
+    fig = parameter_figure(time_s, curves, factor, unit, title, runs)
     fig.savefig(path)
     plt.close(fig)
     return path
+
+
+def parameter_figure(time_s: np.ndarray, curves: Mapping[str, tuple[np.ndarray, np.ndarray]],
+                     factor: float, unit: str, title: str, runs: int) -> plt.Figure:
+    """The figure :func:`plot_parameter` saves."""
+    fig, ax = plt.subplots(figsize=(7, 4.4), dpi=120)
+    _draw(ax, time_s, curves, factor, unit, f"{title} — {runs} Monte Carlo runs")
+    ax.legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    return fig
 
 
 def plot_grid(path: Path, time_s: np.ndarray, names: Sequence[str],
@@ -78,7 +121,8 @@ def plot_grid(path: Path, time_s: np.ndarray, names: Sequence[str],
         ax.axis("off")
     handles, labels = axes.flat[0].get_legend_handles_labels()
     fig.legend(handles, labels, loc="lower right", fontsize=8, ncol=2)
-    fig.suptitle(f"Estimation error (solid: Monte Carlo RMS, dashed: mean filter σ), {runs} runs")
+    fig.suptitle(textwrap.fill(f"Estimation error (solid: Monte Carlo RMS, dashed: mean filter σ), {runs} runs",
+                               TITLE_WIDTH["figure"]))
     fig.tight_layout(rect=(0, 0, 1, 0.97))
     fig.savefig(path)
     plt.close(fig)
@@ -99,13 +143,14 @@ def _late(curves: BatchCurves) -> BatchCurves:
                        {k: v[:, keep] for k, v in curves.sigmas.items()})
 
 
-def write_figures(out_dir: Path, curves: BatchCurves) -> list[Path]:
+def write_figures(out_dir: Path, curves: BatchCurves, scenario: Scenario) -> list[Path]:
     """The PNG figures (see the module docstring), each also as ``*_late.png`` (second half only)."""
     parameters = list(dict.fromkeys(p.parameter for p in curves.pairs))
+    featured = featured_parameters(scenario, curves.pairs)
     of = {name: [p for p in curves.pairs if p.parameter == name] for name in parameters}
     runs, paths = len(curves.runs), []
     for part, suffix, what in ((curves, "", ""), (_late(curves), "_late", ", second half")):
-        for name in (n for n in FIGURE_PARAMETERS if n in of):
+        for name in featured:
             first = of[name][0]
             paths.append(plot_parameter(Path(out_dir) / f"fig_{name}{suffix}.png", part.time,
                                         mc_curves(part, of[name]), DISPLAY_UNITS[first.unit].factor, first.unit,

@@ -139,5 +139,5 @@ def write_summary(out_dir: Path, scenario: Scenario, runs: int, figures: bool = 
     (out_dir / SUMMARY_MD).write_text(markdown(scenario, curves, rows), encoding="utf-8")
     paths.append(out_dir / SUMMARY_MD)
     if figures:
-        paths += write_figures(out_dir, curves)
+        paths += write_figures(out_dir, curves, scenario)
     return curves, rows, paths

@@ -1,0 +1,59 @@
+"""Monte Carlo figures: featured parameters from the models' declarations, readable titles, visible curves."""
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from ginscal.components.sensors import SENSOR_ERROR_NAMES
+from ginscal.components.units import DISPLAY_UNITS
+from ginscal.orchestrator.montecarlo.curves import Pair
+from ginscal.orchestrator.montecarlo.figures import featured_parameters, parameter_figure
+from ginscal.orchestrator.scenario import scenario_from_dict
+
+PAPER = Path(__file__).resolve().parent.parent / "scenarios" / "paper_east_1500.yaml"
+PAIRS = tuple(Pair(f"case{k}", "CalibrationFilter", n, "gins", "1", np.nan, n)
+              for k in (1, 2, 3) for n in SENSOR_ERROR_NAMES)
+
+
+def _paper(**parameters):
+    data = yaml.safe_load(PAPER.read_text())
+    data["parameters"].update(parameters)
+    return scenario_from_dict(data, source="p.yaml")
+
+
+@pytest.mark.parametrize("parameters, featured", [
+    ({}, ["gyro_bias_x", "accel_bias_y"]),  # the paper's east injection: its Fig. 1 and 2
+    ({"v0_east": "0 ft/s", "v0_north": "-1500 ft/s"}, ["gyro_bias_y", "accel_bias_x"]),
+    ({"v0_east": "0 ft/s", "injection2_time": "100 s", "injection2_v_north": "10 ft/s"},
+     ["gyro_bias_y", "accel_bias_x"]),
+    ({"v0_north": "5 ft/s"}, ["gyro_bias_x", "accel_bias_y", "gyro_bias_y", "accel_bias_x"]),
+    ({"v0_east": "0 ft/s"}, []),  # nothing injected: only the grid figure
+])
+def test_featured_parameters_follow_the_injection_axis(parameters, featured):
+    assert featured_parameters(_paper(**parameters), PAIRS) == featured
+    assert featured_parameters(_paper(**parameters), [p for p in PAIRS if p.parameter != "accel_bias_y"]) == \
+        [n for n in featured if n != "accel_bias_y"]  # only estimated parameters
+
+
+def test_a_parameter_figure_keeps_its_title_and_its_coinciding_curves_visible():
+    time = np.arange(0.0, 5001.0, 10.0)
+    same = (np.exp(-time / 1000.0) * 50e-6 * 9.80665, np.full(time.shape, 40e-6 * 9.80665))
+    curves = {f"case{k}": same for k in (1, 2, 3)}  # three cases exactly on top of each other
+    long_title = "Bias of the y (east) accelerometer (accel_bias_y): estimation error, second half"
+    fig = parameter_figure(time, curves, DISPLAY_UNITS["µg"].factor, "µg", long_title, 100)
+    fig.canvas.draw()
+    renderer = fig.canvas.get_renderer()
+    ax = fig.axes[0]
+    box, frame = ax.title.get_window_extent(renderer), fig.bbox
+    assert frame.x0 <= box.x0 and box.x1 <= frame.x1 and box.y1 <= frame.y1  # not clipped
+    assert ax.get_ylabel() == "[µg]"
+    lines = ax.get_lines()
+    assert len(lines) == 6
+    styles = {(line.get_color(), line.get_marker(), line.get_linestyle()) for line in lines}
+    assert len(styles) == 6  # every curve its own look
+    marked = [tuple(np.asarray(line.get_xdata())[slice(*line.get_markevery()[:1], None, line.get_markevery()[1])])
+              for line in lines]
+    assert all(len(m) >= 5 for m in marked)
+    assert len({m[0] for m in marked}) == 6  # markers at different times: none hidden under another
+    assert np.allclose(lines[0].get_ydata(), same[0] / DISPLAY_UNITS["µg"].factor)
