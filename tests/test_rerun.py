@@ -567,3 +567,37 @@ def test_spawn_opens_a_viewer_that_gets_the_run(tmp_path, monkeypatch):
         psutil.wait_procs(spawned, timeout=10)
         os.killpg(xvfb.pid, 15)
         xvfb.wait(10)
+
+
+def test_the_3d_view_labels_north_east_down(saved):
+    """The platforms' frame is x north, y east, z down (FRD); three labelled arrows say so."""
+    _, _, rrd = saved
+    [(_, [labels])] = rrd["/platform3d/ned"]["Arrows3D:labels"]
+    [(_, [vectors])] = rrd["/platform3d/ned"]["Arrows3D:vectors"]
+    assert labels == ["north", "east", "down"]
+    assert np.array_equal(np.sign(np.array(vectors)), np.eye(3))  # along the view's x, y, z
+
+
+def test_run_and_mc_plot_titles_are_the_declared_names_and_display_units(tmp_path):
+    from ginscal.orchestrator.viz.mc import mc_blueprint, parameter_unit
+
+    declared = {v.name: v for v in MODELS["GinsPlatform"].of_causality("parameter")}
+    grid = mc_blueprint({1: {n: None for n in SENSOR_ERROR_NAMES}}).root_container.contents[0]
+    titles = [v.name for v in grid.contents if type(v).__name__ == "TimeSeriesView"]
+    assert titles == [f"{n} error [{declared[n].display_unit}]" for n in SENSOR_ERROR_NAMES]
+    assert parameter_unit("accel_bias_y") == "µg"
+    legends = [v for v in grid.contents if type(v).__name__ == "TextDocumentView"]
+    assert [v.origin for v in legends] == ["/mc/case1/legend"]
+    plan = plan_run(drive(3).info)
+    sensor = [s for s in plan.series if "/sensor/" in s.path]
+    assert sensor and all(s.title == f"{s.path.rsplit('/', 1)[1]} [{declared[s.path.rsplit('/', 1)[1]].display_unit}]"
+                          for s in sensor)
+
+
+def test_the_mc_recording_has_a_legend(tmp_path):
+    t = np.arange(0.0, 11.0)
+    rec = McRecorder(RerunOptions(save=tmp_path / "mc.rrd"), max_runs=4)
+    rec.add_run(0, t, {1: {"gyro_bias_x": np.ones(11) * 1e-8}}, {1: {"gyro_bias_x": np.ones(11)}})
+    rec.finish()
+    [(_, [[text]])] = read_rrd(tmp_path / "mc.rrd")["/mc/case1/legend"]["TextDocument:text"]
+    assert "one run each (the first 4)" in text and "Monte Carlo RMS" in text and "mean filter σ" in text

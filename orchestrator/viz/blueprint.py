@@ -36,7 +36,7 @@ def legend_markdown(f: FilterInfo) -> str:
     """What the lines of a filter's sensor-error plots are (the grid's spare cell)."""
     color = {1: "red", 2: "purple", 3: "green"}.get(f.case, "grey")
     return (f"**{f.instance} ({f.label})**\n\n- {color}: estimate x̂\n- grey: x̂ ± 1σ\n"
-            "- yellow: true value x\n\nw_d gyro bias, m mass unbalance, B accel. bias, K scale factor")
+            "- yellow: true value x\n\nPlot titles are the GinsPlatform parameter names, in their display units.")
 
 
 def _views(series: list[Series], prefix: str, legend: str = "all") -> list[rrb.TimeSeriesView]:

@@ -27,9 +27,6 @@ SENSOR_ERROR_NAMES = tuple(
     v.name.removeprefix("est_") for v in MODELS[FILTER_MODEL].of_causality("output")
     if v.name.startswith("est_") and v.name.removeprefix("est_") in MODELS[GINS_MODEL].default_parameters())
 """The GinsPlatform parameters the CalibrationFilter estimates (its ``est_<name>`` outputs), in its order."""
-SENSOR_SYMBOLS = dict(zip(SENSOR_ERROR_NAMES, ("w_dx", "w_dy", "w_dz", "m_ix", "m_sx", "m_iy", "m_sy",
-                                                "B_x", "B_y", "K_x", "K_y")))
-"""The paper's symbol of each sensor error (docs/design.md §3), used as plot title."""
 
 Color = tuple[int, int, int]
 INS_COLORS: dict[str, Color] = {GINS_MODEL: (255, 140, 30), TRUE_MODEL: (60, 150, 230)}

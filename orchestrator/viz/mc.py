@@ -7,8 +7,9 @@ parameter, the view ``/mc/<case>/<parameter>`` shows
   lines; the first ``max_runs`` runs added);
 - ``/mc/<case>/<parameter>/rms``: the Monte Carlo RMS of x̂ − x over time;
 - ``/mc/<case>/<parameter>/mean_sigma``: ± the mean filter σ over time,
+- ``/mc/<case>/legend``: what the lines are (the grid's spare cell),
 
-all in the parameter's display unit (deg/h, deg/h/g, ug, ppm for the sensor
+all in the parameter's display unit (deg/h, deg/h/g, µg, ppm for the sensor
 errors). ``<case>`` is ``case<k>`` for an integer case k, else the key given.
 
 Usage (the Monte Carlo driver)::
@@ -55,15 +56,29 @@ def parameter_unit(parameter: str) -> str:
     return display.declared_display_unit(display.FILTER_MODEL, f"est_{parameter}", "1")
 
 
+def _hex(color) -> str:
+    return "#" + "".join(f"{c:02x}" for c in color)
+
+
+def mc_legend_markdown(case, max_runs: int) -> str:
+    """What the lines of a case's Monte Carlo plots are (the grid's spare cell)."""
+    return (f"**{case_part(case)}: estimation error x̂ − x**\n\n"
+            f"- grey ({_hex(RUN_COLOR)}): one run each (the first {max_runs})\n"
+            f"- orange ({_hex(RMS_COLOR)}): Monte Carlo RMS over all runs\n"
+            f"- blue ({_hex(SIGMA_COLOR)}): ± mean filter σ\n\n"
+            "Plot titles are the GinsPlatform parameter names, in their display units.")
+
+
 def mc_blueprint(curves: Curves) -> rrb.Blueprint:
     """One tab per case, one plot per parameter (its runs, RMS and ± mean σ)."""
     tabs = []
     for case, per in curves.items():
         plots = [rrb.TimeSeriesView(origin=f"/mc/{case_part(case)}/{p}",
-                                    name=f"{display.SENSOR_SYMBOLS.get(p, p)} error [{parameter_unit(p)}]",
+                                    name=f"{p} error [{parameter_unit(p)}]",
                                     axis_x=whole_run_axis(),
                                     plot_legend=rrb.PlotLegend(visible=False)) for p in per]
-        tabs.append(rrb.Grid(*plots, name=case_part(case), grid_columns=4))
+        legend = rrb.TextDocumentView(origin=f"/mc/{case_part(case)}/legend", name="legend")
+        tabs.append(rrb.Grid(*plots, legend, name=case_part(case), grid_columns=4))
     return rrb.Blueprint(rrb.Tabs(*tabs), rrb.TimePanel(timeline=display.TIMELINE, state="collapsed", play_state="following"),
                          rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"))
 
@@ -96,6 +111,8 @@ class McRecorder:
         if self.rec is None:
             self.rec = open_recording(self.options, self.name, mc_blueprint(curves), self.announce)
             for case, per in curves.items():
+                log_row(self.rec, f"/mc/{case_part(case)}/legend", rr.TextDocument(
+                    mc_legend_markdown(case, self.max_runs), media_type="text/markdown"), static=True)
                 for p in per:
                     base = f"/mc/{case_part(case)}/{p}"
                     log_row(self.rec, f"{base}/rms", rr.SeriesLines(colors=[RMS_COLOR], widths=[2.5],

@@ -15,7 +15,7 @@ import rerun as rr
 from ...components.units import DISPLAY_UNITS
 from .attitude import actual_attitude_error
 from .display import (CASE_COLORS, DIFFERENCE_COLOR, EULER_ERRORS, FILTER_MODEL, GINS_MODEL, INS_COLORS,
-                      NAV_VARIABLES, QUATERNION_ERRORS, SENSOR_ERROR_NAMES, SENSOR_SYMBOLS, SIGMA_COLOR,
+                      NAV_VARIABLES, QUATERNION_ERRORS, SENSOR_ERROR_NAMES, SIGMA_COLOR,
                       TRUE_COLOR, TRUE_MODEL, Color, declared_display_unit, error_display_unit, part,
                       sensor_display_unit, to_display)
 from .options import DEFAULT_TILT_EXAGGERATION
@@ -217,7 +217,7 @@ def _filter_series(f: FilterInfo, pair, info: RunInfo, cols: _Columns) -> list[S
     truth = info.parameters.get(gins, {}) if gins else {}
     out = []
     for name in SENSOR_ERROR_NAMES:  # the true value is the GinsPlatform parameter of that name
-        out += _estimate_series(f, cols, name, f"{base}/sensor/{name}", SENSOR_SYMBOLS[name],
+        out += _estimate_series(f, cols, name, f"{base}/sensor/{name}", name,
                                 sensor_display_unit(name),
                                 lambda scale, name=name: truth[name] / scale if name in truth else None,
                                 "true value")

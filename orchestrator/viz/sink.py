@@ -36,6 +36,11 @@ MAX_TRACK_POINTS = 500
 to 7 h); each logged row holds the whole track so far."""
 TRACK_EVERY = 50
 """The map track (the whole track so far) is logged every this many rows, and at each send's last."""
+NED_ORIGIN = (-2.6, 0.0, 0.0)
+"""Where the 3-D view's north, east and down arrows start: south of the platforms [view units]."""
+NED_LENGTH = 1.2
+NED_COLORS = [(230, 70, 70), (70, 200, 90), (60, 150, 230)]
+"""north, east, down: the colours Rerun gives x, y, z."""
 _LEVELS = {"info": rr.TextLogLevel.INFO, "warning": rr.TextLogLevel.WARN, "error": rr.TextLogLevel.ERROR}
 
 
@@ -109,6 +114,9 @@ class RerunSink:
         log_row(rec, "/scenario", rr.TextDocument(scenario_markdown(info), media_type="text/markdown"),
                 static=True)
         log_row(rec, "/platform3d", rr.ViewCoordinates.FRD, static=True)  # x north, y east, z down (NED)
+        log_row(rec, "/platform3d/ned", rr.Arrows3D(
+            origins=[NED_ORIGIN] * 3, vectors=np.eye(3) * NED_LENGTH, colors=NED_COLORS,
+            labels=["north", "east", "down"], show_labels=True, radii=0.03), static=True)
         for p in plan.platforms:
             base = f"/platform3d/{display.part(p.instance)}"
             log_row(rec, base, rr.Transform3D(translation=p.offset), static=True)
