@@ -460,47 +460,23 @@ def _color_pixels(region: np.ndarray, color, tol: int = 40) -> int:
 def test_screenshot_of_the_default_blueprint(tmp_path):
     """The default blueprint rendered by a headless viewer (CPU Vulkan, Mesa lavapipe).
 
-    ``rerun rec.rrd --headless --screenshot-to`` shoots at a fixed frame and in
-    Rerun 0.41 often before the file has loaded ("Data source finished without
-    loading a recording"); the headless viewer driven through
-    ``rerun.experimental.ViewerClient`` waits for the load, then shoots.
-    Set GINSCAL_RERUN_SCREENSHOT=docs/rerun_screenshot.png to keep the picture.
+    Through :func:`ginscal.orchestrator.viz.screenshot.screenshot`, which waits
+    for the load (``--screenshot-to`` alone often shoots before it). The picture
+    in docs/rerun.md is the paper's scenario, made by the recipe there.
     """
     from PIL import Image
-    from rerun.experimental import ViewerClient
+
+    from ginscal.orchestrator.viz.screenshot import screenshot
     n, shown = 1500, 1300.0  # the cursor near a quarter Schuler period: the tilt is near its peak
     rrd, png = tmp_path / "shot.rrd", tmp_path / "shot.png"
     drive(n, [RerunSink(RerunOptions(save=rrd))],
           events=[(600, "warning", "example FMU warning (synthetic, from the test)")])
     try:
-        viewer = Viewer(tmp_path / "home", "--headless", "--window-size", "1280x720")
+        screenshot(rrd, png, shown)
     except RuntimeError as e:
-        pytest.skip(f"the headless Rerun viewer cannot run here: {e}")
-    try:
-        client = ViewerClient.connect(viewer.url)
-        client.open(str(rrd))
-        deadline = time.monotonic() + 60.0
-        while True:
-            state = client.get_state()
-            ends = [tl.end for r in state.recordings for tl in r.timelines if tl.name == "time"]
-            if not state.loading and ends and max(e or 0 for e in ends) == n * 10**9:
-                break
-            assert time.monotonic() < deadline, f"recording not loaded: {state}"
-            time.sleep(0.2)
-        client.set_time("time", duration=shown, play_state="paused")
-        time.sleep(0.5)
-        client.save_screenshot(str(png))
-        errors = [(v.name, r.summary) for v in client.get_state().views for r in v.reports
-                  if r.severity == "error"]
-        assert not errors, errors
-    except Exception:
-        time.sleep(0.5)
-        if viewer.proc.poll() is not None and "Failed to get render context" in "".join(viewer.log):
-            pytest.skip("the headless Rerun viewer found no GPU or CPU renderer "
-                        "(Failed to get render context): install Debian mesa-vulkan-drivers")
+        if "did not start" in str(e) or "Failed to get render context" in str(e):
+            pytest.skip(f"the headless Rerun viewer cannot run here (install Debian mesa-vulkan-drivers): {e}")
         raise
-    finally:
-        viewer.stop()
     image = np.asarray(Image.open(png).convert("RGB"))
     h, w, _ = image.shape
     assert (w, h) == (1280, 720)
@@ -513,9 +489,6 @@ def test_screenshot_of_the_default_blueprint(tmp_path):
     if HAS_FILTER:  # the first tab: case 1 sensor-error estimates against their true values
         assert _color_pixels(plots, display.CASE_COLORS[1]) > 300, "no case-1 estimate lines"
         assert _color_pixels(plots, display.TRUE_COLOR) > 300, "no true-value lines"
-    keep = os.environ.get("GINSCAL_RERUN_SCREENSHOT")
-    if keep:
-        Path(keep).write_bytes(png.read_bytes())
 
 
 def test_sent_columns_do_not_hold_numpy_memory_and_carry_the_same_data(tmp_path):
