@@ -61,3 +61,11 @@ def test_a_misspelled_model_is_exit_2_with_did_you_mean(command):
     assert child.returncode == 2 and "Traceback" not in child.stderr
     lines = child.stderr.splitlines()
     assert len(lines) == 1 and "unknown" in lines[0] and "(did you mean 'GinsPlatform'?)" in lines[0], lines
+
+
+def test_a_reader_that_leaves_early_is_no_internal_error():
+    """``ginscal info GinsPlatform | head -3``: the first lines, no error, no traceback."""
+    child = subprocess.run(f"{sys.executable} -m ginscal info CalibrationFilter | head -3", shell=True,
+                           capture_output=True, text=True, timeout=120)
+    assert len(child.stdout.splitlines()) == 3 and child.stdout.startswith("CalibrationFilter: ")
+    assert child.stderr == ""

@@ -58,6 +58,9 @@ def main(argv: list[str] | None = None) -> int:
             return fail(str(error), error.status)
         except KeyboardInterrupt:
             return fail("interrupted", 130)
+        except BrokenPipeError:  # the reader of stdout has gone (`ginscal info | head`): not an error of ours
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no second error at exit
+            return 128 + 13  # as if ended by SIGPIPE
         except Exception as error:  # a bug: one line, the traceback on request
             if os.environ.get("GINSCAL_TRACEBACK"):
                 raise
