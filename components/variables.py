@@ -35,8 +35,10 @@ class Variable:
     display_unit : the unit people read it in, or None.
     type : "Real" or "Integer".
     min, max : the allowed range [SI], inclusive (FMI ``min``/``max``), or None
-        where the model accepts any value; the orchestrator refuses scenario
-        and drawn values outside it before the model sees them.
+        where the model accepts any value (a ``min`` of :data:`POSITIVE` says
+        "> 0"); the FMU declares them as FMI ``min``/``max``, the orchestrator
+        refuses scenario and drawn values outside them before the model sees
+        them, and the model's constructor refuses them (:func:`check_declared`).
     """
 
     name: str

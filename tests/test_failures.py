@@ -26,6 +26,7 @@ from ginscal.orchestrator.results import write_results as write_run_files
 from ginscal.orchestrator.cosim import run_scenario
 from ginscal.orchestrator.results import SIGNALS, SUMMARY, read_signals
 from ginscal.orchestrator.scenario import ScenarioError, load_scenario, scenario_from_dict
+from ginscal.orchestrator.scenario.quantities import format_quantity
 
 ROOT = Path(__file__).resolve().parent.parent
 PAPER = ROOT / "scenarios" / "paper_east_1500.yaml"
@@ -263,9 +264,12 @@ def test_cli_failing_fmu_exits_1_with_one_line_and_marked_files(faulty, built_fm
 def absurd_paper(scale: float, stop: float) -> dict:
     """The paper's scenario with every Table 1 sigma times ``scale`` (the filters' prior stays Table 1)."""
     data = yaml.safe_load(PAPER.read_text())
-    for key, sigma in data["random"]["normal"].items():
-        number, unit = sigma.split(" ", 1)
-        data["random"]["normal"][key] = f"{float(number) * scale!r} {unit}"
+    gins = {v.name: v for v in MODELS["GinsPlatform"].of_causality("parameter")}
+    sigmas = load_scenario(PAPER).random.normal  # the filters' priors: Table 1
+    for (_, name), sigma in sigmas:
+        number, unit = format_quantity(sigma, gins[name].display_unit).split(" ", 1)
+        data["random"]["normal"][f"gins.{name}"] = f"{float(number) * scale!r} {unit}"
+    del data["random"]["normal"]["gins.*"]
     data["time"]["stop"] = f"{stop} s"
     return data
 

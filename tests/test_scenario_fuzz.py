@@ -43,6 +43,11 @@ pytestmark = pytest.mark.skipif("CalibrationFilter" not in MODELS, reason="compo
 ROOT = Path(__file__).resolve().parent.parent
 BASE = yaml.safe_load((ROOT / "scenarios" / "paper_east_1500.yaml").read_text())
 BASE["time"]["stop"] = "3 s"
+# the paper's `gins.*: case3.prior_*` spelled out, one quantity per sensor error (Table 1), so that
+# the mutations have quantities to break (references and patterns: tests/test_declarations.py)
+BASE["random"]["normal"] = {
+    f"gins.{name}": format_quantity(sigma, {v.name: v for v in MODELS["GinsPlatform"].variables}[name].display_unit)
+    for (_, name), sigma in load_scenario(ROOT / "scenarios" / "paper_east_1500.yaml").random.normal}
 SOURCE = "fuzz.yaml"
 INVALID_EXAMPLES = 600
 VALID_EXAMPLES = 120
