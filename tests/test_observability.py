@@ -196,7 +196,7 @@ def test_report_table_in_display_units(tangent):
     rows = {line.split()[0]: line.split() for line in text.splitlines()[2:13]}
     assert list(rows) == list(SENSOR_ERROR_NAMES)
     expected = {"gyro_bias_x": ("deg/h", 0.01), "gyro_bias_z": ("deg/h", 0.1),
-                "mass_unbalance_sy": ("deg/h/g", 0.2), "accel_bias_y": ("ug", 100.0),
+                "mass_unbalance_sy": ("deg/h/g", 0.2), "accel_bias_y": ("µg", 100.0),
                 "accel_scale_x": ("ppm", 300.0)}
     for name, (unit, prior) in expected.items():
         assert rows[name][1] == unit and float(rows[name][2]) == pytest.approx(prior, rel=1e-3)

@@ -6,7 +6,8 @@ can offer the options without importing Rerun, which is slow to import), :mod:`.
 :mod:`.display` (timeline, display units, colours), :mod:`.attitude`
 (tilt exaggeration, attitude errors), :mod:`.plan` (what a run shows),
 :mod:`.blueprint` (the default layouts), :mod:`.sink` (:class:`~.sink.RerunSink`,
-a master sink) and :mod:`.mc` (:class:`~.mc.McRecorder`, a batch).
+a master sink), :mod:`.mc` (:class:`~.mc.McRecorder`, a batch) and
+:mod:`.screenshot` (a saved recording rendered by a headless viewer).
 
 May import: :mod:`ginscal.orchestrator.cosim` (the sink protocol, for types
 only) and ``ginscal.components`` declarations (``MODELS``, ``units``) and
