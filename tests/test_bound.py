@@ -238,6 +238,7 @@ def test_the_csv_md_and_figures_are_written(command):
 def _no_estimator(data):
     data["instances"] = {k: v for k, v in data["instances"].items() if k in ("gins", "truth")}
     data["connections"] = []
+    data.pop("random")  # its draws take their σ from case3's priors
 
 
 def _no_position_noise(data):

@@ -460,47 +460,23 @@ def _color_pixels(region: np.ndarray, color, tol: int = 40) -> int:
 def test_screenshot_of_the_default_blueprint(tmp_path):
     """The default blueprint rendered by a headless viewer (CPU Vulkan, Mesa lavapipe).
 
-    ``rerun rec.rrd --headless --screenshot-to`` shoots at a fixed frame and in
-    Rerun 0.41 often before the file has loaded ("Data source finished without
-    loading a recording"); the headless viewer driven through
-    ``rerun.experimental.ViewerClient`` waits for the load, then shoots.
-    Set GINSCAL_RERUN_SCREENSHOT=docs/rerun_screenshot.png to keep the picture.
+    Through :func:`ginscal.orchestrator.viz.screenshot.screenshot`, which waits
+    for the load (``--screenshot-to`` alone often shoots before it). The picture
+    in docs/rerun.md is the paper's scenario, made by the recipe there.
     """
     from PIL import Image
-    from rerun.experimental import ViewerClient
+
+    from ginscal.orchestrator.viz.screenshot import screenshot
     n, shown = 1500, 1300.0  # the cursor near a quarter Schuler period: the tilt is near its peak
     rrd, png = tmp_path / "shot.rrd", tmp_path / "shot.png"
     drive(n, [RerunSink(RerunOptions(save=rrd))],
           events=[(600, "warning", "example FMU warning (synthetic, from the test)")])
     try:
-        viewer = Viewer(tmp_path / "home", "--headless", "--window-size", "1280x720")
+        screenshot(rrd, png, shown)
     except RuntimeError as e:
-        pytest.skip(f"the headless Rerun viewer cannot run here: {e}")
-    try:
-        client = ViewerClient.connect(viewer.url)
-        client.open(str(rrd))
-        deadline = time.monotonic() + 60.0
-        while True:
-            state = client.get_state()
-            ends = [tl.end for r in state.recordings for tl in r.timelines if tl.name == "time"]
-            if not state.loading and ends and max(e or 0 for e in ends) == n * 10**9:
-                break
-            assert time.monotonic() < deadline, f"recording not loaded: {state}"
-            time.sleep(0.2)
-        client.set_time("time", duration=shown, play_state="paused")
-        time.sleep(0.5)
-        client.save_screenshot(str(png))
-        errors = [(v.name, r.summary) for v in client.get_state().views for r in v.reports
-                  if r.severity == "error"]
-        assert not errors, errors
-    except Exception:
-        time.sleep(0.5)
-        if viewer.proc.poll() is not None and "Failed to get render context" in "".join(viewer.log):
-            pytest.skip("the headless Rerun viewer found no GPU or CPU renderer "
-                        "(Failed to get render context): install Debian mesa-vulkan-drivers")
+        if "did not start" in str(e) or "Failed to get render context" in str(e):
+            pytest.skip(f"the headless Rerun viewer cannot run here (install Debian mesa-vulkan-drivers): {e}")
         raise
-    finally:
-        viewer.stop()
     image = np.asarray(Image.open(png).convert("RGB"))
     h, w, _ = image.shape
     assert (w, h) == (1280, 720)
@@ -513,9 +489,6 @@ def test_screenshot_of_the_default_blueprint(tmp_path):
     if HAS_FILTER:  # the first tab: case 1 sensor-error estimates against their true values
         assert _color_pixels(plots, display.CASE_COLORS[1]) > 300, "no case-1 estimate lines"
         assert _color_pixels(plots, display.TRUE_COLOR) > 300, "no true-value lines"
-    keep = os.environ.get("GINSCAL_RERUN_SCREENSHOT")
-    if keep:
-        Path(keep).write_bytes(png.read_bytes())
 
 
 def test_sent_columns_do_not_hold_numpy_memory_and_carry_the_same_data(tmp_path):
@@ -567,3 +540,37 @@ def test_spawn_opens_a_viewer_that_gets_the_run(tmp_path, monkeypatch):
         psutil.wait_procs(spawned, timeout=10)
         os.killpg(xvfb.pid, 15)
         xvfb.wait(10)
+
+
+def test_the_3d_view_labels_north_east_down(saved):
+    """The platforms' frame is x north, y east, z down (FRD); three labelled arrows say so."""
+    _, _, rrd = saved
+    [(_, [labels])] = rrd["/platform3d/ned"]["Arrows3D:labels"]
+    [(_, [vectors])] = rrd["/platform3d/ned"]["Arrows3D:vectors"]
+    assert labels == ["north", "east", "down"]
+    assert np.array_equal(np.sign(np.array(vectors)), np.eye(3))  # along the view's x, y, z
+
+
+def test_run_and_mc_plot_titles_are_the_declared_names_and_display_units(tmp_path):
+    from ginscal.orchestrator.viz.mc import mc_blueprint, parameter_unit
+
+    declared = {v.name: v for v in MODELS["GinsPlatform"].of_causality("parameter")}
+    grid = mc_blueprint({1: {n: None for n in SENSOR_ERROR_NAMES}}).root_container.contents[0]
+    titles = [v.name for v in grid.contents if type(v).__name__ == "TimeSeriesView"]
+    assert titles == [f"{n} error [{declared[n].display_unit}]" for n in SENSOR_ERROR_NAMES]
+    assert parameter_unit("accel_bias_y") == "µg"
+    legends = [v for v in grid.contents if type(v).__name__ == "TextDocumentView"]
+    assert [v.origin for v in legends] == ["/mc/case1/legend"]
+    plan = plan_run(drive(3).info)
+    sensor = [s for s in plan.series if "/sensor/" in s.path]
+    assert sensor and all(s.title == f"{s.path.rsplit('/', 1)[1]} [{declared[s.path.rsplit('/', 1)[1]].display_unit}]"
+                          for s in sensor)
+
+
+def test_the_mc_recording_has_a_legend(tmp_path):
+    t = np.arange(0.0, 11.0)
+    rec = McRecorder(RerunOptions(save=tmp_path / "mc.rrd"), max_runs=4)
+    rec.add_run(0, t, {1: {"gyro_bias_x": np.ones(11) * 1e-8}}, {1: {"gyro_bias_x": np.ones(11)}})
+    rec.finish()
+    [(_, [[text]])] = read_rrd(tmp_path / "mc.rrd")["/mc/case1/legend"]["TextDocument:text"]
+    assert "one run each (the first 4)" in text and "Monte Carlo RMS" in text and "mean filter σ" in text

@@ -11,9 +11,11 @@
     ginscal export-ssp SCENARIO.yaml -o SYSTEM.ssp [--run-index K]
     ginscal build-fmus [-o DIR] [NAMES...]
     ginscal host-env [--format sh|env]
+    ginscal info [MODEL | FILE.fmu]
+    ginscal --version
 
 One module per command (:mod:`.run`, :mod:`.validate`, :mod:`.mc`,
-:mod:`.observability`, :mod:`.export_ssp`, :mod:`.host_env`; :mod:`.batches` is ``run`` and ``mc``
+:mod:`.observability`, :mod:`.export_ssp`, :mod:`.host_env`, :mod:`.info`; :mod:`.batches` is ``run`` and ``mc``
 with several files or a sweep; ``build-fmus`` is
 :func:`ginscal.fmus.build.run`), each with ``add_arguments(parser)`` and
 ``run(args) -> int``; :mod:`.main` names them all. :mod:`.common` holds what

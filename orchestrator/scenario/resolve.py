@@ -13,17 +13,15 @@ is not an error: it goes to :attr:`~.spec.Scenario.warnings`.
 """
 from __future__ import annotations
 
-
-
 import difflib
 import re
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 import pydantic
 
 from ...components import MODELS
-from ...components.variables import Variable
+from ...components.variables import ParameterError, Variable
 from .builtin_fmus import project_fmu_dir
 from .draws import RandomSpec
 from .injections import expand_injections
@@ -34,6 +32,12 @@ from .spec import Connection, InstanceSpec, MonteCarloSpec, Scenario, ScenarioEr
 from .yaml_data import field_path
 
 INSTANCE_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
+REFERENCE = re.compile(r"([A-Za-z_]\w*)\.([A-Za-z_]\w*)")
+"""A 1σ given as another parameter: ``case3.prior_gyro_bias_x``."""
+PATTERN = re.compile(r"([A-Za-z_]\w*)\.\*")
+"""A ``normal`` key for every parameter of an instance: ``gins.*``."""
+REFERENCE_PATTERN = re.compile(r"([A-Za-z_]\w*)\.(\w*)\*")
+"""Its 1σ parameters: ``case3.prior_*``."""
 CONNECTION = re.compile(r"\s*([A-Za-z_]\w*)\.(\S+)\s*->\s*([A-Za-z_]\w*)\.(\S+)\s*")
 
 
@@ -77,6 +81,7 @@ class Resolver:
             raise self.error(("time",), str(error)) from None
         self.interfaces = {name: self.interface(name, spec) for name, spec in raw.instances.items()}
         parameters = self.parameters(raw)
+        self.parameter_values = parameters
         instances = {name: InstanceSpec(name, self.interfaces[name], parameters[name])
                      for name in raw.instances}
         for spec in instances.values():
@@ -135,13 +140,17 @@ class Resolver:
             raise self.error(path, f"no FMU file {str(fmu)!r}")
         return fmu
 
-    def variable(self, instance: str, name: str, causality: str, path: tuple) -> Variable:
-        """The variable ``instance.name``, which must have ``causality``."""
+    def instance(self, instance: str, path: tuple) -> ModelInterface:
+        """The interface of the instance named ``instance``, which must exist."""
         if instance not in self.interfaces:
             hint = difflib.get_close_matches(instance, self.interfaces, 1)
             raise self.error(path, f"no instance {shown(instance)}"
                              + (f" (did you mean {hint[0]!r}?)" if hint else ""))
-        iface = self.interfaces[instance]
+        return self.interfaces[instance]
+
+    def variable(self, instance: str, name: str, causality: str, path: tuple) -> Variable:
+        """The variable ``instance.name``, which must have ``causality``."""
+        iface = self.instance(instance, path)
         variable = iface.by_name.get(name)
         if variable is None:
             names = [v.name for v in iface.of_causality(causality)]
@@ -179,32 +188,25 @@ class Resolver:
     def check_construction(self, spec: InstanceSpec) -> None:
         """Build a built-in model once with the scenario's values, as a run does.
 
-        The model's own checks (``case`` must be 1, 2 or 3, ...) then give a
-        scenario error naming the instance and, when one value alone is
-        refused, the field that sets it. FMU instances are checked when they
-        are initialized (a run), against their declared ranges here.
+        The model checks its parameters against their declarations
+        (:func:`~ginscal.components.variables.check_declared`); a refusal is a
+        :class:`~ginscal.components.variables.ParameterError` that names the
+        parameter, and so the field that sets it. Any other refusal names the
+        instance. FMU instances are checked when they are initialized (a run),
+        against their declared ranges here.
         """
         if spec.interface.fmu is not None:
             return
-        model = MODELS[spec.model]
-
-        def refusal(parameters: Mapping[str, float | int]) -> str | None:
-            try:
-                model(dict(parameters))
-            except Exception as error:  # any exception of the model's constructor is its refusal
-                return " ".join(str(error).split()) or type(error).__name__
-            return None
-
-        why = refusal(spec.parameters)
-        if why is None:
-            return
-        alone = [name for name in spec.parameters if refusal({name: spec.parameters[name]})]
-        named = [name for name in spec.parameters if re.search(rf"\b{re.escape(name)}\b", why)]
-        culprit = next(iter([n for n in alone if n in named] or alone or named), None)
-        if culprit is None:
-            raise self.error(("instances", spec.name), f"the {spec.model} model refuses its parameters: {why}")
-        raise self.error(self.origin[spec.name, culprit], f"the {spec.model} model of instance {spec.name} "
-                         f"refuses {culprit} = {shown(spec.parameters[culprit])}: {why}")
+        try:
+            MODELS[spec.model](dict(spec.parameters))
+        except ParameterError as error:
+            where = self.origin.get((spec.name, error.name), ("instances", spec.name))
+            raise self.error(where, f"the {spec.model} model of instance {spec.name} refuses {error.name} = "
+                             f"{shown(spec.parameters.get(error.name))}: {error}") from None
+        except Exception as error:  # any other exception of the model's constructor is its refusal
+            why = " ".join(str(error).split()) or type(error).__name__
+            raise self.error(("instances", spec.name), f"the {spec.model} model refuses its parameters: "
+                             f"{why}") from None
 
     def connections(self, items: list[Any]) -> tuple[Connection, ...]:
         result: list[Connection] = []
@@ -262,7 +264,7 @@ class Resolver:
 
     def random(self, raw: Random) -> RandomSpec:
         normal, means = [], []
-        for key, sigma in raw.normal.items():
+        for key, sigma in self.expand_patterns(raw.normal).items():
             path = ("random", "normal", key)
             variable = self.variable(*self.split(key, path), "parameter", path)
             if variable.type != "Real":
@@ -271,7 +273,7 @@ class Resolver:
                 mean, sigma, path = self.draw_fields(sigma, ("mean", "sigma"), ("sigma",), variable, path)
                 if mean is not None:
                     means.append((self.split(key, ("random", "normal", key)), mean))
-            value = self.value(sigma, variable, path)
+            value = self.sigma(sigma, variable, path)
             if not value >= 0.0:
                 raise self.error(path, f"1-sigma must be >= 0, got {shown(sigma)}")
             normal.append((self.split(key, ("random", "normal", key)), value))
@@ -327,6 +329,46 @@ class Resolver:
                     raise self.error(path, f"high must be >= low, got [{shown(given['low'])}, {shown(given['high'])}]")
                 uniform.append((pair, low, high))
         return uniform, fixed
+
+    def expand_patterns(self, normal: dict[str, Any]) -> dict[str, Any]:
+        """``normal`` with each ``A.*: B.prefix*`` entry replaced by ``A.P: B.prefixP`` for every Real
+        parameter P of instance A for which B declares a parameter ``prefixP``, in A's declaration order.
+
+        An explicit ``A.P`` entry beside the pattern overrides it for that parameter and keeps the
+        pattern's place in the draw order (there is one pattern per instance: YAML keys are unique)."""
+        out: dict[str, Any] = {}
+        for key, value in normal.items():
+            match = PATTERN.fullmatch(key)
+            if match is None:
+                out.setdefault(key, value)
+                continue
+            path = ("random", "normal", key)
+            target = REFERENCE_PATTERN.fullmatch(value) if isinstance(value, str) else None
+            if target is None:
+                raise self.error(path, f"a pattern {key!r} takes a pattern 'instance.prefix*' of the 1-sigma "
+                                 f"parameters, got {shown(value)}")
+            source, (instance, prefix) = match.group(1), target.groups()
+            declared = self.instance(instance, path).by_name
+            matched = {f"{source}.{v.name}": f"{instance}.{prefix}{v.name}"
+                       for v in self.instance(source, path).of_causality("parameter")
+                       if v.type == "Real" and prefix + v.name in declared}
+            if not matched:
+                raise self.error(path, f"{instance} declares no parameter {prefix}P for any parameter P of {source}")
+            for drawn, sigma in matched.items():
+                out.setdefault(drawn, normal.get(drawn, sigma))
+        return out
+
+    def sigma(self, value: Any, variable: Variable, path: tuple) -> float:
+        """A 1σ [SI] for ``variable``: a quantity, or ``instance.parameter``, the value that parameter has in
+        this scenario (the value set, else its declared default; never a drawn value)."""
+        reference = REFERENCE.fullmatch(value) if isinstance(value, str) else None
+        if reference is None:
+            return self.value(value, variable, path)
+        source = self.variable(*reference.groups(), "parameter", path)
+        if not same_dimension(source.unit, variable.unit) or source.type != "Real":
+            raise self.error(path, f"{value} is in {source.unit!r}, but {variable.name} is in {variable.unit!r}")
+        instance, name = reference.groups()
+        return float(self.parameter_values[instance].get(name, source.start))
 
     def split(self, key: str, path: tuple) -> tuple[str, str]:
         instance, dot, name = key.partition(".")
