@@ -24,7 +24,7 @@ import math
 
 import numpy as np
 
-from . import earth, ins
+from . import earth, ins, sensors
 from .ins import Site
 from .sensors import SensorErrors
 
@@ -50,6 +50,7 @@ def derivative_jacobians(x: np.ndarray, site: Site, theta: np.ndarray) -> tuple[
 
     with ∂c/∂L = 2Ω cosL + V_E sec²L/R_N − V_E tanL R_N'/R_N², ∂c/∂V_E = tanL/R_N and
     Ω₄(ω) the 4 × 4 matrix of q ↦ ½ q ⊗ [0, ω] − ½ [0, ω_in^n] ⊗ q.
+    The equations are :func:`jacobians_into`.
 
     Parameters
     ----------
@@ -59,8 +60,40 @@ def derivative_jacobians(x: np.ndarray, site: Site, theta: np.ndarray) -> tuple[
     -------
     f : (8,) [rad/s, rad/s, m/s², m/s², 1/s]; A : (8, 8); B : (8, 11).
     """
-    lat, _, vn, ve, q0, q1, q2, q3 = x.tolist()
-    wdx, wdy, wdz, mix, msx, miy, msy, _, _, kx, ky = theta.tolist()
+    a = np.empty((N_STATE, N_STATE))
+    b = np.empty((N_STATE, N_THETA))
+    f = jacobians_into(np.asarray(x, dtype=float), site, SensorErrors.from_array(theta), a, b)
+    return f, a, b
+
+
+def _half_u_rows(q0: float, q1: float, q2: float, q3: float):
+    """½ U(q) of q̇ = ½ U(q) ω, as 4 row tuples of 3 (docs/design.md §3)."""
+    return ((-0.5 * q1, -0.5 * q2, -0.5 * q3), (0.5 * q0, -0.5 * q3, 0.5 * q2),
+            (0.5 * q3, 0.5 * q0, -0.5 * q1), (-0.5 * q2, 0.5 * q1, 0.5 * q0))
+
+
+def jacobians_into(x: np.ndarray, site, errors, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """:func:`derivative_jacobians` with the errors as an object, A and B written into ``a``, ``b``.
+
+    A pure function over arrays and scalars, compiled as is by
+    :mod:`ginscal.components.kernels` (``site`` and ``errors`` may be
+    :class:`~ginscal.components.ins.Site` / :class:`~ginscal.components.sensors.SensorErrors`
+    or the kernels' tuples with the same attribute names).
+
+    Parameters
+    ----------
+    x : (8,) state; site : the test site; errors : the 11 sensor errors (SI).
+    a : (8, 8), b : (8, 11) float64, overwritten with A = ∂f/∂x and B = ∂f/∂θ.
+
+    Returns
+    -------
+    f : (8,) ẋ, from :func:`ginscal.components.ins.ins_derivative` itself (so that the
+    tangent step's y is the integrator's bit for bit).
+    """
+    lat, vn, ve, q0, q1, q2, q3 = x[0], x[2], x[3], x[4], x[5], x[6], x[7]
+    mix, msx, miy, msy = (errors.mass_unbalance_ix, errors.mass_unbalance_sx,
+                          errors.mass_unbalance_iy, errors.mass_unbalance_sy)
+    kx, ky = errors.accel_scale_x, errors.accel_scale_y
     g, h0 = site.gravity, site.height
     nx, ny, nz = site.earth_rate
     rate = earth.RATE
@@ -71,8 +104,7 @@ def derivative_jacobians(x: np.ndarray, site: Site, theta: np.ndarray) -> tuple[
     drm = earth.meridian_radius_derivative(lat)
     drn = earth.prime_vertical_radius_derivative(lat)
 
-    fx = -g * 2.0 * (q1 * q3 - q0 * q2)
-    fy = -g * 2.0 * (q2 * q3 + q0 * q1)
+    fx, fy, _ = ins.specific_force_platform(x[4:], g)
     g2 = 2.0 * g
     dfx = (g2 * q2, -g2 * q3, g2 * q0, -g2 * q1)      # ∂f_x/∂q
     dfy = (-g2 * q1, -g2 * q0, -g2 * q3, -g2 * q2)    # ∂f_y/∂q
@@ -82,50 +114,52 @@ def derivative_jacobians(x: np.ndarray, site: Site, theta: np.ndarray) -> tuple[
     dcor_dve = t / rn
 
     cx, cy, cz = ins.torquing_command(lat, vn, ve, h0)
-    wx, wy, wz = cx + wdx + mix * fx + msx * fy, cy + wdy + miy * fy + msy * fx, cz + wdz
-    # ∂ω/∂(L, V_N, V_E) and ∂ω/∂q
+    ex, ey, ez = sensors.gyro_drift(errors, fx, fy)
+    wx, wy, wz = cx + ex, cy + ey, cz + ez
+    # ∂ω/∂(L, V_N, V_E), and ∂ω_x/∂q, ∂ω_y/∂q (ω_z does not depend on q)
     dw_dlat = (-rate * s - ve * drn / (rn * rn), vn * drm / (rm * rm),
                -rate * c - ve / (c * c * rn) + ve * t * drn / (rn * rn))
     dw_dvn = (0.0, -1.0 / rm, 0.0)
     dw_dve = (1.0 / rn, 0.0, -t / rn)
-    dw_dq = (tuple(mix * a + msx * b for a, b in zip(dfx, dfy)),
-             tuple(miy * b + msy * a for a, b in zip(dfx, dfy)),
-             (0.0, 0.0, 0.0, 0.0))
+    dwx_dq = (mix * dfx[0] + msx * dfy[0], mix * dfx[1] + msx * dfy[1],
+              mix * dfx[2] + msx * dfy[2], mix * dfx[3] + msx * dfy[3])
+    dwy_dq = (miy * dfy[0] + msy * dfx[0], miy * dfy[1] + msy * dfx[1],
+              miy * dfy[2] + msy * dfx[2], miy * dfy[3] + msy * dfx[3])
 
     ax, ay, az = 0.5 * (wx - nx), 0.5 * (wy - ny), 0.5 * (wz - nz)
-    bx_, by_, bz_ = 0.5 * (wx + nx), 0.5 * (wy + ny), 0.5 * (wz + nz)
-    omega4 = np.array([(0.0, -ax, -ay, -az), (ax, 0.0, bz_, -by_), (ay, -bz_, 0.0, bx_), (az, by_, -bx_, 0.0)])
-    half_u = 0.5 * np.array([[-q1, -q2, -q3], [q0, -q3, q2], [q3, q0, -q1], [-q2, q1, q0]])
+    bx, by, bz = 0.5 * (wx + nx), 0.5 * (wy + ny), 0.5 * (wz + nz)
+    omega4 = ((0.0, -ax, -ay, -az), (ax, 0.0, bz, -by), (ay, -bz, 0.0, bx), (az, by, -bx, 0.0))
+    half_u = _half_u_rows(q0, q1, q2, q3)
 
-    # f itself from the integrator's own derivative, so that the step is the integrator's bit for bit
-    f = ins.ins_derivative(x, site, SensorErrors.from_array(theta))
-
-    a = np.zeros((N_STATE, N_STATE))
+    a[:] = 0.0
     a[0, 0] = -vn * drm / (rm * rm)
     a[0, 2] = 1.0 / rm
     a[1, 0] = ve * (t - drn / rn) / (rn * c)
     a[1, 3] = 1.0 / (rn * c)
     a[2, 0] = -dcor_dlat * ve
     a[2, 3] = -cor - ve * dcor_dve
-    a[2, 4:] = [(1.0 + kx) * d for d in dfx]
     a[3, 0] = dcor_dlat * vn
     a[3, 2] = cor
     a[3, 3] = vn * dcor_dve
-    a[3, 4:] = [(1.0 + ky) * d for d in dfy]
-    a[4:, 0] = half_u @ dw_dlat
-    a[4:, 2] = half_u @ dw_dvn
-    a[4:, 3] = half_u @ dw_dve
-    a[4:, 4:] = omega4 + half_u @ np.array(dw_dq)
+    for j in range(4):
+        a[2, 4 + j] = (1.0 + kx) * dfx[j]
+        a[3, 4 + j] = (1.0 + ky) * dfy[j]
 
-    b = np.zeros((N_STATE, N_THETA))
+    b[:] = 0.0
     b[2, 7], b[2, 9] = 1.0, fx
     b[3, 8], b[3, 10] = 1.0, fy
-    # ∂δω/∂θ for (w_dx, w_dy, w_dz, m_ix, m_sx, m_iy, m_sy): columns of a (3, 7) matrix
-    dw_dtheta = np.array([(1.0, 0.0, 0.0, fx, fy, 0.0, 0.0),
-                          (0.0, 1.0, 0.0, 0.0, 0.0, fy, fx),
-                          (0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0)])
-    b[4:, :7] = half_u @ dw_dtheta
-    return f, a, b
+    for i in range(4):
+        u0, u1, u2 = half_u[i]
+        a[4 + i, 0] = u0 * dw_dlat[0] + u1 * dw_dlat[1] + u2 * dw_dlat[2]
+        a[4 + i, 2] = u1 * dw_dvn[1]
+        a[4 + i, 3] = u0 * dw_dve[0] + u2 * dw_dve[2]
+        for j in range(4):
+            a[4 + i, 4 + j] = omega4[i][j] + u0 * dwx_dq[j] + u1 * dwy_dq[j]
+        # ∂δω/∂θ for (w_dx, w_dy, w_dz, m_ix, m_sx, m_iy, m_sy), through ½ U(q)
+        b[4 + i, 0], b[4 + i, 1], b[4 + i, 2] = u0, u1, u2
+        b[4 + i, 3], b[4 + i, 4] = u0 * fx, u0 * fy
+        b[4 + i, 5], b[4 + i, 6] = u1 * fy, u1 * fx
+    return ins.ins_derivative(x, site, errors)
 
 
 def normalization_jacobian(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -147,7 +181,8 @@ def rk4_step_tangent(x: np.ndarray, h: float, site: Site,
     are differentiated along: with D = ∂/∂(x, θ), Dk_i = A_i DX_i + [0, B_i],
     Dy' = DX₁ + h/6 (Dk₁ + 2Dk₂ + 2Dk₃ + Dk₄), then the q rows of Dy' are
     mapped by :func:`normalization_jacobian`. y agrees with
-    :func:`ginscal.components.ins.rk4_step` to round-off.
+    :func:`ginscal.components.ins.rk4_step` to round-off. The equations are
+    :func:`rk4_tangent`.
 
     Parameters
     ----------
@@ -157,31 +192,35 @@ def rk4_step_tangent(x: np.ndarray, h: float, site: Site,
     -------
     y : (8,) state at t + h; phi : (8, 8) ∂y/∂x; gamma : (8, 11) ∂y/∂θ.
     """
+    return rk4_tangent(np.asarray(x, dtype=float), float(h), site, SensorErrors.from_array(theta))
+
+
+def _stage_derivative(x: np.ndarray, dx: np.ndarray, site, errors, a: np.ndarray, b: np.ndarray):
+    """k = f(X) and Dk = A DX + [0, B] of one RK4 stage X with DX = ∂X/∂(x, θ) (8, 19)."""
+    k = jacobians_into(x, site, errors, a, b)
+    d = a @ dx
+    d[:, N_STATE:] += b
+    return k, d
+
+
+def rk4_tangent(x: np.ndarray, h: float, site, errors) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`rk4_step_tangent` with the errors as an object (compiled as is by the kernels)."""
     n = N_STATE
-    eye_x = np.hstack([np.eye(n), np.zeros((n, N_THETA))])
-    k1, a1, b1 = derivative_jacobians(x, site, theta)
-    d1 = a1 @ eye_x
-    d1[:, n:] += b1
-    x2 = x + (0.5 * h) * k1
-    dx2 = eye_x + (0.5 * h) * d1
-    k2, a2, b2 = derivative_jacobians(x2, site, theta)
-    d2 = a2 @ dx2
-    d2[:, n:] += b2
-    x3 = x + (0.5 * h) * k2
-    dx3 = eye_x + (0.5 * h) * d2
-    k3, a3, b3 = derivative_jacobians(x3, site, theta)
-    d3 = a3 @ dx3
-    d3[:, n:] += b3
-    x4 = x + h * k3
-    dx4 = eye_x + h * d3
-    k4, a4, b4 = derivative_jacobians(x4, site, theta)
-    d4 = a4 @ dx4
-    d4[:, n:] += b4
+    a = np.empty((n, n))
+    b = np.empty((n, N_THETA))
+    eye_x = np.zeros((n, n + N_THETA))
+    for i in range(n):
+        eye_x[i, i] = 1.0
+    k1, d1 = _stage_derivative(x, eye_x, site, errors, a, b)
+    k2, d2 = _stage_derivative(x + (0.5 * h) * k1, eye_x + (0.5 * h) * d1, site, errors, a, b)
+    k3, d3 = _stage_derivative(x + (0.5 * h) * k2, eye_x + (0.5 * h) * d2, site, errors, a, b)
+    k4, d4 = _stage_derivative(x + h * k3, eye_x + h * d3, site, errors, a, b)
     y = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
     dy = eye_x + (h / 6.0) * (d1 + 2.0 * d2 + 2.0 * d3 + d4)
-    y[4:], jn = normalization_jacobian(y[4:])
-    dy[4:] = jn @ dy[4:]
-    return y, dy[:, :n], dy[:, n:]
+    unit, jn = normalization_jacobian(y[4:])
+    y[4:] = unit
+    dy[4:] = jn @ np.ascontiguousarray(dy[4:])
+    return y, np.ascontiguousarray(dy[:, :n]), np.ascontiguousarray(dy[:, n:])
 
 
 def step_tangent(x: np.ndarray, h: float, substeps: int, site: Site,
@@ -189,13 +228,19 @@ def step_tangent(x: np.ndarray, h: float, substeps: int, site: Site,
     """``substeps`` RK4 steps of h/substeps and their chained Jacobians.
 
     Φ = Φ_m ⋯ Φ_1, G = Σ_j Φ_m ⋯ Φ_{j+1} G_j (the chain rule through the sub-steps).
+    The equations are :func:`tangent_steps`.
 
     Returns
     -------
     y : (8,); phi : (8, 8); gamma : (8, 11).
     """
-    y, phi, gamma = rk4_step_tangent(x, h / substeps, site, theta)
+    return tangent_steps(np.asarray(x, dtype=float), float(h), int(substeps), site, SensorErrors.from_array(theta))
+
+
+def tangent_steps(x: np.ndarray, h: float, substeps: int, site, errors) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`step_tangent` with the errors as an object (compiled as is by the kernels)."""
+    y, phi, gamma = rk4_tangent(x, h / substeps, site, errors)
     for _ in range(substeps - 1):
-        y, p, g = rk4_step_tangent(y, h / substeps, site, theta)
+        y, p, g = rk4_tangent(y, h / substeps, site, errors)
         phi, gamma = p @ phi, p @ gamma + g
     return y, phi, gamma

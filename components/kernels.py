@@ -19,12 +19,15 @@ from dataclasses import fields
 
 import numpy as np
 
-from . import compiled, earth, ins, sensors
+from . import compiled, earth, ins, ins_tangent, sensors
 
 for _f in (earth.meridian_radius, earth.prime_vertical_radius,
+           earth.meridian_radius_derivative, earth.prime_vertical_radius_derivative,
            sensors.gyro_drift, sensors.accelerometer_output,
            ins.torquing_command, ins.specific_force_platform, ins.navigation_rates,
-           ins.ins_derivative, ins.rk4_step):
+           ins.ins_derivative, ins.rk4_step,
+           ins_tangent._half_u_rows, ins_tangent.jacobians_into, ins_tangent.normalization_jacobian,
+           ins_tangent._stage_derivative, ins_tangent.rk4_tangent, ins_tangent.tangent_steps):
     compiled.jitable(_f)
 
 SiteTuple = namedtuple("SiteTuple", [f.name for f in fields(ins.Site)])
@@ -72,6 +75,45 @@ def ins_rk4(x, h, n_sub, site_values, error_values, out):
     return out
 
 
+@compiled.jit
+def tangent_step(x, h, n_sub, site_values, theta, y, phi, gamma):
+    """:func:`.ins_tangent.step_tangent` into preallocated arrays (docs/design.md §3, §4).
+
+    Parameters
+    ----------
+    x : (8,) float64 state at t; h : communication step [s]; n_sub : RK4 sub-steps (≥ 1).
+    site_values : (7,) :meth:`.ins.Site.as_array`; theta : (11,) sensor errors (SI).
+    y : (8,), phi : (8, 8), gamma : (8, 11) float64, written with the state at t + h,
+        ∂y/∂x and ∂y/∂θ.
+    """
+    yy, p, g = ins_tangent.tangent_steps(x, h, n_sub, site_tuple(site_values), errors_tuple(theta))
+    y[:] = yy
+    phi[:] = p
+    gamma[:] = g
+
+
+@compiled.jit
+def sensitivity_run(x0, h, steps, n_sub, site_values, theta, x, s):
+    """The trajectory and sensitivities of :func:`.observability.sensitivities` in one call.
+
+    x_{k+1}, Φ_k, G_k = :func:`.ins_tangent.step_tangent` (x_k), S_{k+1} = Φ_k S_k + G_k,
+    S_0 = 0 (docs/design.md §4a, §4b).
+
+    Parameters
+    ----------
+    x0 : (8,) float64; h : step [s]; steps : N; n_sub : RK4 sub-steps per step.
+    site_values : (7,); theta : (11,).
+    x : (N+1, 8), s : (N+1, 8, 11) float64, written.
+    """
+    site, errors = site_tuple(site_values), errors_tuple(theta)
+    x[0] = x0
+    s[0] = 0.0
+    for k in range(steps):
+        y, phi, gamma = ins_tangent.tangent_steps(x[k].copy(), h, n_sub, site, errors)
+        x[k + 1] = y
+        s[k + 1] = phi @ s[k] + gamma
+
+
 def warm() -> dict[str, int]:
     """Compile (or load from the cache) every kernel for the types the models pass.
 
@@ -83,7 +125,11 @@ def warm() -> dict[str, int]:
     """
     site = ins.Site.at(0.6, 2.2, 0.0)
     x = ins.initial_state(site, 0.0, -450.0)
-    ins_rk4(x, 1.0, 1, site.as_array(), sensors.SensorErrors().as_array(), np.empty(8))
+    site_values, theta = site.as_array(), sensors.SensorErrors().as_array()
+    ins_rk4(x, 1.0, 1, site_values, theta, np.empty(8))
+    tangent_step(x, 1.0, 1, site_values, theta, np.empty(8), np.empty((8, 8)), np.empty((8, 11)))
+    sensitivity_run(x, 1.0, 2, 1, site_values, theta, np.empty((3, 8)), np.empty((3, 8, 11)))
+    names = ("ins_rk4", "tangent_step", "sensitivity_run")
     if not compiled.AVAILABLE:
-        return {"ins_rk4": 0}
-    return {"ins_rk4": sum(ins_rk4.stats.cache_hits.values())}
+        return dict.fromkeys(names, 0)
+    return {name: sum(globals()[name].stats.cache_hits.values()) for name in names}

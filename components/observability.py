@@ -33,7 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import solve_triangular
 
-from . import ins_tangent
+from . import compiled, ins_tangent
 from .ins import Site
 from .platform_models import SENSOR_PARAMETERS
 from .sensors import POSITION_QUANTUM, SENSOR_ERROR_NAMES, TABLE1_SIGMA, VELOCITY_QUANTUM
@@ -74,7 +74,9 @@ def sensitivities(site: Site, x0: np.ndarray, h: float, steps: int, substeps: in
 
     S_0 = 0, S_{k+1} = Φ_k S_k + G_k with (x_{k+1}, Φ_k, G_k) from
     :func:`~ginscal.components.ins_tangent.step_tangent`; x_k equals
-    :func:`ginscal.components.ins.integrate` with the same θ bit for bit.
+    :func:`ginscal.components.ins.integrate` with the same θ to round-off.
+    One compiled call (:func:`ginscal.components.kernels.sensitivity_run`)
+    where numba is available, else :func:`reference_sensitivities`.
 
     Parameters
     ----------
@@ -87,6 +89,20 @@ def sensitivities(site: Site, x0: np.ndarray, h: float, steps: int, substeps: in
     x : (N+1, 8) states at t = 0, h, …, N h.
     S : (N+1, 8, 11) ∂x_k/∂θ; the measurement sensitivities are S[:, :4].
     """
+    if not compiled.AVAILABLE:
+        return reference_sensitivities(site, x0, h, steps, substeps, theta)
+    from . import kernels
+    x = np.empty((steps + 1, ins_tangent.N_STATE))
+    s = np.empty((steps + 1, ins_tangent.N_STATE, ins_tangent.N_THETA))
+    kernels.sensitivity_run(np.array(x0, dtype=float), float(h), int(steps), int(substeps), site.as_array(),
+                            np.array(theta, dtype=float), x, s)
+    return x, s
+
+
+def reference_sensitivities(site: Site, x0: np.ndarray, h: float, steps: int, substeps: int,
+                            theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`sensitivities` step by step in numpy (the documented reference and the fallback)."""
+    compiled.warn_fallback()
     theta = np.asarray(theta, dtype=float)
     x = np.empty((steps + 1, ins_tangent.N_STATE))
     s = np.empty((steps + 1, ins_tangent.N_STATE, ins_tangent.N_THETA))

@@ -112,8 +112,12 @@ class InsModel(Model):
         self.schedule = ins.injection_schedule(p)
         self.t_start = None  # time of the first communication point, known at the first do_step
         self.inputs = {}
+        self._site_values = self.site.as_array()
+        self._error_values = self.errors.as_array()
+        self._step = ins.stepper()
+        self._out = np.zeros(len(self.output_names()))
         x0 = ins.initial_state(self.site, p["v0_north"], p["v0_east"])
-        self.x = ins.apply_injections(x0, self.schedule, None, 0.0)
+        self.x = np.array(ins.apply_injections(x0, self.schedule, None, 0.0), dtype=float)
         self.noise = self._next_noise()
 
     def _sensor_errors(self, p: Mapping[str, Any]) -> SensorErrors:
@@ -123,34 +127,56 @@ class InsModel(Model):
         """Output noise of the next sample on (v_north, v_east, latitude, longitude)."""
         return (0.0, 0.0, 0.0, 0.0)
 
-    def _step_errors(self, h: float) -> SensorErrors:
-        """The sensor errors for the next RK4 step of h."""
-        return self.errors
+    def _step_error_values(self, h: float) -> np.ndarray | None:
+        """The sensor errors (11,) for the next RK4 step of h, or None when they are the constant ones."""
+        return None
 
     def do_step(self, t: float, h: float) -> None:
-        """Advance the INS state from t to t + h (RK4, sub-stepped to ``max_step``), then inject what is due at t + h."""
+        """Advance the INS state from t to t + h (RK4, sub-stepped to ``max_step``), then inject what is due at t + h.
+
+        One call of the compiled INS step (:func:`~ginscal.components.ins.stepper`) per
+        communication step, or one per sub-step when the errors change per sub-step
+        (sensor white noise); the state is advanced in place.
+        """
         if self.t_start is None:
             self.t_start = float(t)
         n = ins.substep_count(h, self.max_step)
         x = self.x
-        for _ in range(n):
-            x = ins.rk4_step(x, h / n, self.site, self._step_errors(h / n))
-        self.x = ins.apply_injections(x, self.schedule, t - self.t_start, t + h - self.t_start)
+        values = self._step_error_values(h / n)
+        if values is None:
+            self._step(x, h, n, self._site_values, self._error_values, x)
+        else:
+            for k in range(n):
+                if k > 0:
+                    values = self._step_error_values(h / n)
+                self._step(x, h / n, 1, self._site_values, values, x)
+        if self.schedule:
+            self.x = ins.apply_injections(x, self.schedule, t - self.t_start, t + h - self.t_start)
         self.noise = self._next_noise()
 
     def _sensed_force(self) -> tuple[float, float, float]:
         return ins.specific_force_platform(self.x[4:], self.site.gravity)
 
+    def set_input_array(self, values: np.ndarray) -> None:
+        """The INS models have no inputs: ``values`` must be empty."""
+        if len(values):
+            raise ValueError(f"{self.name} has no inputs, got {len(values)} values")
+
+    def output_array(self) -> np.ndarray:
+        """The outputs (13,) in :meth:`output_names` order, in a buffer the next step overwrites."""
+        x, out, noise = self.x, self._out, self.noise
+        out[:8] = x
+        out[0] += noise[2]
+        out[1] += noise[3]
+        out[2] += noise[0]
+        out[3] += noise[1]
+        out[8:11] = self._sensed_force()
+        out[11] = tilt_angle(x[4:])
+        out[12] = azimuth_angle(x[4:])
+        return out
+
     def outputs(self) -> dict[str, float]:
-        x = self.x
-        fx, fy, fz = self._sensed_force()
-        return {
-            "latitude": float(x[0]) + self.noise[2], "longitude": float(x[1]) + self.noise[3],
-            "v_north": float(x[2]) + self.noise[0], "v_east": float(x[3]) + self.noise[1],
-            "q0": float(x[4]), "q1": float(x[5]), "q2": float(x[6]), "q3": float(x[7]),
-            "f_x": fx, "f_y": fy, "f_z": fz,
-            "tilt": tilt_angle(x[4:]), "azimuth": azimuth_angle(x[4:]),
-        }
+        return dict(zip(self.output_names(), self.output_array().tolist()))
 
     def get_state(self) -> dict:
         return {"x": [float(v) for v in self.x], "noise": list(self.noise), "t_start": self.t_start}
@@ -223,12 +249,13 @@ class GinsPlatformModel(InsModel):
     def _next_noise(self):
         return tuple(float(u) for u in self.quantizer.sample())
 
-    def _step_errors(self, h):
+    def _step_error_values(self, h):
         if self.gyro_random_walk == 0.0 and self.accel_random_walk == 0.0:
-            return self.errors
+            return None
         gyro = self.rng.standard_normal(3) if self.gyro_random_walk > 0.0 else np.zeros(3)
         accel = self.rng.standard_normal(2) if self.accel_random_walk > 0.0 else np.zeros(2)
-        return with_white_noise(self.errors, gyro, accel, self.gyro_random_walk, self.accel_random_walk, h)
+        return with_white_noise(self.errors, gyro, accel, self.gyro_random_walk, self.accel_random_walk,
+                                h).as_array()
 
     def _sensed_force(self):
         fx, fy, fz = super()._sensed_force()
