@@ -33,13 +33,12 @@ import numpy as np
 
 from . import earth
 from .ins import Site, rk4_step, torquing_command
-from .ins_tangent import step_tangent
-from .sensors import SENSOR_ERROR_NAMES, SensorErrors
-from .transform import dcm_from_quat, quat_rate_matrix
+from .ins_tangent import tangent_steps
+from .sensors import SENSOR_ERROR_NAMES, errors_from_array
+from .transform import dcm_from_quat, half_quat_rate_matrix, quat_rate_matrix
 
 N_SENSOR = len(SENSOR_ERROR_NAMES)
 """Number of sensor error states (11)."""
-_NO_ERRORS = SensorErrors()
 
 NAV_NAMES_EULER = ("d_latitude", "d_longitude", "d_v_north", "d_v_east", "d_phi", "d_theta", "d_psi")
 """Navigation error states of case 1."""
@@ -133,7 +132,8 @@ def reference_point(site: Site, lat: float, vn: float, ve: float, q, fx: float, 
     dc_dlat = 2.0 * earth.RATE * c + ve * sec2 / rn - t * ve_drn
     # ω_cmd = [Ω cosL + V_E/R_N, −V_N/R_M, −Ω sinL − V_E tanL/R_N] differentiated in L
     dw_dlat = (-earth.RATE * s - ve_drn, vn * drm / (rm * rm), -earth.RATE * c - ve * sec2 / rn + t * ve_drn)
-    return Reference(tuple(map(float, q)), float(fx), float(fy), float(vn), float(ve), site.gravity,
+    return Reference((float(q[0]), float(q[1]), float(q[2]), float(q[3])), float(fx), float(fy), float(vn),
+                     float(ve), site.gravity,
                      site.earth_rate, rm, rn, drm, drn, c, t, coriolis, dc_dlat, t / rn,
                      torquing_command(lat, vn, ve, h), dw_dlat)
 
@@ -160,9 +160,10 @@ def rate_error_rows(m, ref: Reference, att) -> list[tuple]:
     """
     a, b, c = ref.dw_dlat
     fx, fy, inv_rm, inv_rn, tan_rn = ref.fx, ref.fy, 1.0 / ref.rm, 1.0 / ref.rn, ref.tan_lat / ref.rn
-    return [(m0 * a + m1 * b + m2 * c, 0.0, -m1 * inv_rm, m0 * inv_rn - m2 * tan_rn, *row_att,
-             m0, m1, m2, m0 * fx, m0 * fy, m1 * fy, m1 * fx, 0.0, 0.0, 0.0, 0.0)
-            for (m0, m1, m2), row_att in zip(m, att)]
+    return [(m[i][0] * a + m[i][1] * b + m[i][2] * c, 0.0, -m[i][1] * inv_rm, m[i][0] * inv_rn - m[i][2] * tan_rn,
+             *att[i], m[i][0], m[i][1], m[i][2], m[i][0] * fx, m[i][0] * fy, m[i][1] * fy, m[i][1] * fx,
+             0.0, 0.0, 0.0, 0.0)
+            for i in range(len(att))]
 
 
 def navigation_rows(ref: Reference, att_vn, att_ve) -> list[tuple]:
@@ -187,8 +188,8 @@ def navigation_rows(ref: Reference, att_vn, att_ve) -> list[tuple]:
     """
     rm, rn, vn, ve = ref.rm, ref.rn, ref.vn, ref.ve
     rn_cos = rn * ref.cos_lat
-    za = (0.0,) * len(att_vn)
-    zg = (0.0,) * 7
+    za = tuple_zeros(att_vn)
+    zg = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
     return [(-vn * ref.drm / (rm * rm), 0.0, 1.0 / rm, 0.0, *za, *zg, 0.0, 0.0, 0.0, 0.0),
             (ve * (ref.tan_lat - ref.drn / rn) / rn_cos, 0.0, 0.0, 1.0 / rn_cos, *za, *zg, 0.0, 0.0, 0.0, 0.0),
             (-ref.dc_dlat * ve, 0.0, 0.0, -(ref.coriolis + ref.dc_dve * ve), *att_vn, *zg, 1.0, 0.0, ref.fx, 0.0),
@@ -202,10 +203,10 @@ def system_matrix_euler(F: np.ndarray, ref: Reference) -> np.ndarray:
     [δf_x, δf_y] = first two components of C(q_T)ᵀ [g δθ, −g δφ, 0] (+ accelerometer errors).
     """
     g, (n1, n2, n3) = ref.g, ref.n
-    c = dcm_from_quat(ref.q).tolist()
-    (c11, c12, _), (c21, c22, _) = c[0], c[1]
-    F[:7] = (navigation_rows(ref, (-g * c21, g * c11, 0.0), (-g * c22, g * c12, 0.0))
-             + rate_error_rows(c, ref, ((0.0, n3, -n2), (-n3, 0.0, n1), (n2, -n1, 0.0))))
+    c = dcm_from_quat(ref.q)
+    c11, c12, c21, c22 = c[0, 0], c[0, 1], c[1, 0], c[1, 1]
+    write_rows(F, navigation_rows(ref, (-g * c21, g * c11, 0.0), (-g * c22, g * c12, 0.0))
+               + rate_error_rows(c, ref, ((0.0, n3, -n2), (-n3, 0.0, n1), (n2, -n1, 0.0))))
     return F
 
 
@@ -233,9 +234,17 @@ def tilt_coupling(q, g: float) -> tuple:
     return (k * q2, -k * q3, k * q0, -k * q1), (-k * q1, -k * q0, -k * q3, -k * q2)
 
 
-def _half_u(q) -> list:
-    """½ U(q) = U(q/2) as nested lists (U of :func:`ginscal.components.transform.quat_rate_matrix` is linear)."""
-    return quat_rate_matrix([0.5 * v for v in q]).tolist()
+def tuple_zeros(like):
+    """A tuple of zeros as long as the tuple ``like`` (3 or 4)."""
+    return (0.0, 0.0, 0.0) if len(like) == 3 else (0.0, 0.0, 0.0, 0.0)
+
+
+def write_rows(F: np.ndarray, rows) -> None:
+    """F[i, j] = rows[i][j] for each row tuple of ``rows`` (the leading rows of F)."""
+    for i in range(len(rows)):
+        row = rows[i]
+        for j in range(len(row)):
+            F[i, j] = row[j]
 
 
 def system_matrix_quaternion(F: np.ndarray, ref: Reference) -> np.ndarray:
@@ -244,8 +253,9 @@ def system_matrix_quaternion(F: np.ndarray, ref: Reference) -> np.ndarray:
     δq̇ = ½ δq ⊗ [0, ω_ip,T] − ½ [0, ω_in^n] ⊗ δq + ½ U(q_T) δω,
     δf_x = −g δC31 + B_x + K_x f_x, δf_y = −g δC32 + B_y + K_y f_y.
     """
-    F[:8] = (navigation_rows(ref, *tilt_coupling(ref.q, ref.g))
-             + rate_error_rows(_half_u(ref.q), ref, quaternion_kinematics_matrix(ref.w, ref.n)))
+    vn_row, ve_row = tilt_coupling(ref.q, ref.g)
+    write_rows(F, navigation_rows(ref, vn_row, ve_row)
+               + rate_error_rows(half_quat_rate_matrix(ref.q), ref, quaternion_kinematics_matrix(ref.w, ref.n)))
     return F
 
 
@@ -264,7 +274,7 @@ def process_noise_density(ref: Reference, case: int, accel_random_walk: float,
     (``gyro_random_walk`` N_g [rad/√s]), mapped to ε by C(q_T) (case 1:
     N_g² I₃, C orthogonal) or to δq by ½ U(q_T) (cases 2, 3: ¼ N_g² U Uᵀ).
     """
-    n = len(nav_names(case))
+    n = len(NAV_NAMES_EULER) if case == 1 else len(NAV_NAMES_QUATERNION)
     qc = np.zeros((n, n))
     qc[2, 2] = qc[3, 3] = accel_random_walk ** 2
     if case == 1:
@@ -307,17 +317,24 @@ def exact_error_step(x_true: np.ndarray, dx: np.ndarray, theta: np.ndarray, h: f
     phi_top : (8, 19) the navigation rows of Φ = [[∂Ψ/∂x, ∂Ψ/∂θ], [0, I]].
     gamma : (8, 11) ∂Ψ/∂θ (a view of ``phi_top``), for the process noise.
     """
-    y, phi, gamma = step_tangent(x_true + dx, h, substeps, site, theta)
+    dx_next, phi_top = exact_error_map(np.asarray(x_true, dtype=float), np.asarray(dx, dtype=float),
+                                       np.asarray(theta, dtype=float), float(h), int(substeps), site)
+    return dx_next, phi_top, phi_top[:, 8:]
+
+
+def exact_error_map(x_true: np.ndarray, dx: np.ndarray, theta: np.ndarray, h: float, substeps: int,
+                    site) -> tuple[np.ndarray, np.ndarray]:
+    """(δx⁻, Φ_top) of :func:`exact_error_step` (compiled as is by the kernels; ``site`` a Site or its tuple)."""
+    y, phi, gamma = tangent_steps(x_true + dx, h, substeps, site, errors_from_array(theta))
     x = x_true
+    no_errors = errors_from_array(np.zeros(N_SENSOR))
     for _ in range(substeps):
-        x = rk4_step(x, h / substeps, site, _NO_ERRORS)  # the true model's step
-    phi_top = np.hstack([phi, gamma])
-    return y - x, phi_top, phi_top[:, 8:]
+        x = rk4_step(x, h / substeps, site, no_errors)  # the true model's step
+    return y - x, np.hstack((phi, gamma))
 
 
-_RANDOM_WALK_COLUMNS = (SENSOR_ERROR_NAMES.index("accel_bias_x"), SENSOR_ERROR_NAMES.index("accel_bias_y"),
-                        SENSOR_ERROR_NAMES.index("gyro_bias_x"), SENSOR_ERROR_NAMES.index("gyro_bias_y"),
-                        SENSOR_ERROR_NAMES.index("gyro_bias_z"))
+_RANDOM_WALK_COLUMNS = np.array([SENSOR_ERROR_NAMES.index(name) for name in (
+    "accel_bias_x", "accel_bias_y", "gyro_bias_x", "gyro_bias_y", "gyro_bias_z")])
 
 
 def exact_process_noise(gamma: np.ndarray, h: float, accel_random_walk: float,
@@ -332,8 +349,8 @@ def exact_process_noise(gamma: np.ndarray, h: float, accel_random_walk: float,
     the independent draws of m sub-steps. Consistent with Φ by construction
     (the same Jacobian), unlike van Loan's formula with a held F.
     """
-    gb = gamma[:, _RANDOM_WALK_COLUMNS]
+    gb = np.ascontiguousarray(gamma[:, _RANDOM_WALK_COLUMNS])
     d = np.array([accel_random_walk, accel_random_walk, gyro_random_walk, gyro_random_walk,
                   gyro_random_walk]) ** 2 / h
-    q = (gb * d) @ gb.T
+    q = (gb * d) @ np.ascontiguousarray(gb.T)
     return 0.5 * (q + q.T)

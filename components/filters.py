@@ -53,13 +53,14 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from . import earth, ins
-from .error_model import (N_SENSOR, NAV_NAMES_EULER, NAV_NAMES_QUATERNION, exact_error_step, exact_process_noise,
+from . import compiled, earth, ins
+from .error_model import (N_SENSOR, NAV_NAMES_EULER, NAV_NAMES_QUATERNION, exact_error_map, exact_process_noise,
                           nav_names, process_noise_density, reference_point, state_names,
                           system_matrix, vector_groups)
 from .ins import Site
-from .kalman import (FilterHealthError, check_covariance, check_finite, joseph_update, propagate_covariance,
-                     series_terms, state_groups, symmetrize, transition_top, van_loan_process_noise)
+from .kalman import (COVARIANCE_HEALTHY, FilterHealthError, check_covariance, check_finite, covariance_health,
+                     joseph_form, propagate_covariance, series_terms, state_groups, symmetrize, transition_top,
+                     van_loan_process_noise)
 from .platform_models import (INJECTION_PARAMETERS, NOISE_PARAMETERS, PAPER_LATITUDE, PAPER_LONGITUDE,
                               PAPER_V0_EAST, SENSOR_PARAMETERS, SITE_PARAMETERS)
 from .sensors import SENSOR_ERROR_NAMES, TABLE1_SIGMA
@@ -200,6 +201,95 @@ def check_declared(variables: tuple[Variable, ...], values: Mapping[str, Any]) -
     return out
 
 
+MEASUREMENT_NOT_FINITE, TRANSITION_NOT_FINITE, STATE_NOT_FINITE = 101, 102, 103
+"""Results of :func:`filter_step` besides the codes of :func:`~ginscal.components.kalman.covariance_health`."""
+
+
+def wrapped_difference(d: float) -> float:
+    """An angle difference d [rad] wrapped to [−π, π]: d − 2π round(d / 2π) (d itself for |d| < π)."""
+    return d - math.tau * round(d / math.tau)
+
+
+def measurement(u: np.ndarray) -> np.ndarray:
+    """z(t) = GINS − true (latitude, longitude, V_N, V_E) from the inputs (23,) in input order (docs/design.md §4)."""
+    return np.array([u[0] - u[4], wrapped_difference(u[1] - u[5]), u[2] - u[6], u[3] - u[7]])
+
+
+def filter_step(case: int, u: np.ndarray, x: np.ndarray, p: np.ndarray, r: np.ndarray, h: float, terms: int,
+                substeps: int, site, accel_random_walk: float, gyro_random_walk: float, f: np.ndarray,
+                starts: np.ndarray, index: np.ndarray, innovation: np.ndarray) -> tuple[int, float]:
+    """One step of the calibration filter: update with z(t), propagate to t + h (docs/design.md §4, §5).
+
+    A pure function over arrays, compiled as is into the filter's one call per
+    step (:func:`ginscal.components.kernels.filter_step`). Update: Joseph
+    form (:func:`~ginscal.components.kalman.joseph_form`). Propagation, cases
+    1 and 2: Φ = expm(F h) by :func:`~ginscal.components.kalman.transition_top`
+    with F at the true-model inputs at t, Q_d by van Loan; case 3: the exact
+    step (:func:`~ginscal.components.error_model.exact_error_map`) and
+    :func:`~ginscal.components.error_model.exact_process_noise`. Then the
+    health test of P (:func:`~ginscal.components.kalman.covariance_health`)
+    and P ← ½ (P + Pᵀ).
+
+    Parameters
+    ----------
+    case : 1, 2 or 3; u : (23,) inputs at t in :meth:`CalibrationFilterModel.input_names` order.
+    x : (N,) state, p : (N, N) covariance (C order), innovation : (4,): updated in place.
+    r : (4, 4) R; h : step [s]; terms : Taylor terms (:func:`~ginscal.components.kalman.series_terms`);
+    substeps : RK4 sub-steps of case 3; site : the test site (or the kernels' tuple of it).
+    accel_random_walk, gyro_random_walk : N_a [m/s/√s], N_g [rad/√s].
+    f : (N, N) work array of F (cases 1, 2; its sensor rows stay zero).
+    starts, index : :func:`~ginscal.components.kalman.state_groups` of the state.
+
+    Returns
+    -------
+    status : 0, or the first defect found (:data:`MEASUREMENT_NOT_FINITE`, :data:`TRANSITION_NOT_FINITE`,
+        :data:`STATE_NOT_FINITE`, a :func:`~ginscal.components.kalman.covariance_health` code); the
+        quantities are left as they were when it was found.
+    nis : νᵀ S⁻¹ ν of the update (0 if it was not reached).
+
+    Raises
+    ------
+    numpy.linalg.LinAlgError
+        S not positive definite.
+    """
+    z = measurement(u)
+    if not math.isfinite(z.sum()):
+        return MEASUREMENT_NOT_FINITE, 0.0
+    x_new, p_new, nu, nis = joseph_form(x, p, z, r)
+    x[:] = x_new
+    p[:] = p_new
+    innovation[:] = nu
+    n = 7 if case == 1 else 8
+    noise = accel_random_walk > 0.0 or gyro_random_walk > 0.0
+    qd = np.zeros((n, n))
+    if case == 3:
+        dx, phi_top = exact_error_map(np.ascontiguousarray(u[4:12]), x[:n].copy(), x[n:].copy(), h, substeps,
+                                      site)
+        if not math.isfinite(phi_top.sum()):
+            return TRANSITION_NOT_FINITE, nis
+        x[:n] = dx
+        if noise and h > 0.0:
+            qd = exact_process_noise(phi_top[:, n:], h, accel_random_walk, gyro_random_walk)
+    else:
+        ref = reference_point(site, u[4], u[6], u[7], (u[8], u[9], u[10], u[11]), u[12], u[13])
+        system_matrix(f, ref, case)
+        phi_top = transition_top(f[:n], h, terms)
+        x[:n] = phi_top @ x
+        if noise:
+            qc = process_noise_density(ref, case, accel_random_walk, gyro_random_walk)
+            qd = van_loan_process_noise(np.ascontiguousarray(f[:n, :n]), qc, h, terms)
+    if not math.isfinite(x.sum()):
+        return STATE_NOT_FINITE, nis
+    propagate_covariance(p, phi_top)
+    if noise:
+        p[:n, :n] += qd
+    status = covariance_health(p, starts, index)
+    if status != COVARIANCE_HEALTHY:
+        return status, nis
+    symmetrize(p)
+    return 0, nis
+
+
 class CalibrationFilterModel(Model):
     """The calibration Kalman filter of docs/design.md §4, one case per instance."""
 
@@ -225,21 +315,29 @@ class CalibrationFilterModel(Model):
         self.n_nav = len(nav_names(self.case))
         size = self.n_nav + N_SENSOR
         self.x = np.zeros(size)
-        # P is kept in Fortran order (the layout dgemm returns), so that a restored P takes the
-        # same BLAS paths and a restored filter continues bit-identically
-        self.P = np.asfortranarray(np.diag(np.concatenate([np.zeros(self.n_nav), np.square(prior)])))
+        # P is kept in C order (the layout of the products that update it), so that a restored P
+        # takes the same BLAS paths and a restored filter continues bit-identically
+        self.P = np.ascontiguousarray(np.diag(np.concatenate([np.zeros(self.n_nav), np.square(prior)])))
         self.innovation = np.zeros(4)
         self.nis = 0.0
-        self.inputs = {v.name: float(v.start) for v in self.of_causality("input")}
+        self._u = np.array([float(v.start) for v in self.of_causality("input")])
+        self._input_slot = {name: i for i, name in enumerate(self.input_names())}
         self._F = np.zeros((size, size))
         self._r_diag = np.array([qp * qp, qp * qp, qv * qv, qv * qv]) / 12.0
         self._r = np.diag(self._r_diag)
-        self._noise = self.accel_random_walk > 0.0 or self.gyro_random_walk > 0.0
         self._groups = state_groups(vector_groups(self.case))
         self._terms: dict[float, int] = {}
-        self._keys = ([f"est_{n}" for n in self.state_names] + [f"sigma_{n}" for n in self.state_names]
-                      + [f"innovation_{m[0]}" for m in _MEASUREMENTS] + ["nis"])
-        self._zeros = {v.name: 0.0 for v in self.of_causality("output")}
+        slot = {name: i for i, name in enumerate(self.output_names())}
+        self._est_slots = np.array([slot[f"est_{n}"] for n in self.state_names])
+        self._sigma_slots = np.array([slot[f"sigma_{n}"] for n in self.state_names])
+        self._innovation_slots = np.array([slot[f"innovation_{m[0]}"] for m in _MEASUREMENTS])
+        self._nis_slot = slot["nis"]
+        self._out = np.zeros(len(slot))
+        if compiled.AVAILABLE:
+            from .kernels import filter_step as step  # imported here: the kernel is compiled from this module
+            self._step, self._site_arg = step, self.site.as_array()
+        else:
+            self._step, self._site_arg = filter_step, self.site
 
     # --- co-simulation ---------------------------------------------------
 
@@ -256,69 +354,38 @@ class CalibrationFilterModel(Model):
         """
         if not h >= 0.0:
             raise ValueError(f"communication step must be >= 0 s, got {h!r}")
+        h = float(h)
+        terms = self._series_terms(h) if self.case != 3 else 0
+        substeps = ins.substep_count(h, self.max_step) if self.case == 3 else 1
         try:
-            self._update()
-            if self.case == 3:
-                self._propagate_exact(h)
-            else:
-                self._propagate_linear(h)
+            try:
+                with np.errstate(over="ignore", invalid="ignore"):  # the reference's math on an absurd estimate
+                    status, nis = self._step(self.case, self._u, self.x, self.P, self._r, h, terms, substeps,
+                                             self._site_arg, self.accel_random_walk, self.gyro_random_walk,
+                                             self._F, self._groups.starts, self._groups.index, self.innovation)
+            except np.linalg.LinAlgError as e:
+                raise FilterHealthError(f"innovation covariance S is not positive definite ({e})") from None
+            except (ValueError, OverflowError, ZeroDivisionError) as e:  # math.* on an absurd estimate
+                raise FilterHealthError(f"the INS step from the estimate failed ({e}): estimate "
+                                        f"{np.array2string(self.x, precision=3, max_line_width=10**6)}") from None
+            self.nis = float(nis)
+            if status != 0:
+                self._raise_defect(status)
         except FilterHealthError as e:
             raise FilterHealthError(f"CalibrationFilter case {self.case} at t = {t:.9g} s: {e}") from None
 
-    def _update(self) -> None:
-        """Joseph update with z(t) = GINS − true (latitude, longitude, V_N, V_E)."""
-        u = self.inputs
-        z = np.array([u["gins_latitude"] - u["ref_latitude"],
-                      math.remainder(u["gins_longitude"] - u["ref_longitude"], math.tau),
-                      u["gins_v_north"] - u["ref_v_north"],
-                      u["gins_v_east"] - u["ref_v_east"]])
-        if not math.isfinite(z.sum()):
-            check_finite(z, "measurement z = GINS − true model")
-        self.x, self.P, self.innovation, self.nis = joseph_update(self.x, self.P, z, self._r)
-
-    def _propagate_linear(self, h: float) -> None:
-        """Cases 1, 2: x̂, P from t to t + h with F at the true-model inputs at t."""
-        u = self.inputs
-        ref = reference_point(self.site, u["ref_latitude"], u["ref_v_north"], u["ref_v_east"],
-                              (u["ref_q0"], u["ref_q1"], u["ref_q2"], u["ref_q3"]), u["ref_f_x"], u["ref_f_y"])
-        n, x = self.n_nav, self.x
-        f = system_matrix(self._F, ref, self.case)
-        terms = self._series_terms(h)
-        phi_top = transition_top(f[:n], h, terms)
-        x[:n] = phi_top @ x
-        check_finite(x, "state estimate")
-        p = self.P
-        propagate_covariance(p, phi_top)
-        if self._noise:
-            qc = process_noise_density(ref, self.case, self.accel_random_walk, self.gyro_random_walk)
-            p[:n, :n] += van_loan_process_noise(f[:n, :n], qc, h, terms)
-        self._check_and_symmetrize()
-
-    def _propagate_exact(self, h: float) -> None:
-        """Case 3: the exact nonlinear step and its exact Jacobian (docs/design.md §4)."""
-        u = self.inputs
-        x_true = np.array([u["ref_latitude"], u["ref_longitude"], u["ref_v_north"], u["ref_v_east"],
-                           u["ref_q0"], u["ref_q1"], u["ref_q2"], u["ref_q3"]])
-        n, x = self.n_nav, self.x
-        try:
-            with np.errstate(over="ignore", invalid="ignore"):  # checked below
-                dx, phi_top, gamma = exact_error_step(x_true, x[:n], x[n:], h, ins.substep_count(h, self.max_step),
-                                                      self.site)
-        except (ValueError, OverflowError, ZeroDivisionError) as e:  # math.* on an absurd estimate
-            raise FilterHealthError(f"the INS step from the estimate failed ({e}): estimate "
-                                    f"{np.array2string(x, precision=3, max_line_width=10**6)}") from None
-        check_finite(phi_top, "transition matrix Φ")
-        x[:n] = dx
-        check_finite(x, "state estimate")
-        p = self.P
-        propagate_covariance(p, phi_top)
-        if self._noise and h > 0.0:
-            p[:n, :n] += exact_process_noise(gamma, h, self.accel_random_walk, self.gyro_random_walk)
-        self._check_and_symmetrize()
-
-    def _check_and_symmetrize(self) -> None:
-        check_covariance(self.P, "P", self.state_names, self._groups)
-        symmetrize(self.P)
+    def _raise_defect(self, status: int) -> None:
+        """The :class:`FilterHealthError` of a :func:`filter_step` status, naming the quantity."""
+        if status == MEASUREMENT_NOT_FINITE:
+            check_finite(measurement(self._u), "measurement z = GINS − true model")
+        elif status == TRANSITION_NOT_FINITE:
+            raise FilterHealthError(f"transition matrix Φ is not finite at the estimate "
+                                    f"{np.array2string(self.x, precision=3, max_line_width=10**6)}")
+        elif status == STATE_NOT_FINITE:
+            check_finite(self.x, "state estimate")
+        else:
+            check_covariance(self.P, "P", self.state_names, self._groups)
+        raise FilterHealthError(f"step status {status}")  # not reached: each check above raises
 
     def _series_terms(self, h: float) -> int:
         terms = self._terms.get(h)
@@ -326,12 +393,30 @@ class CalibrationFilterModel(Model):
             terms = self._terms[h] = series_terms(h)
         return terms
 
+    @property
+    def inputs(self) -> dict[str, float]:
+        """The inputs at the current communication point, by name."""
+        return dict(zip(self.input_names(), self._u.tolist()))
+
+    def set_inputs(self, inputs: Mapping[str, float]) -> None:
+        for key, value in inputs.items():
+            self._u[self._input_slot[key]] = float(value)
+
+    def set_input_array(self, values: np.ndarray) -> None:
+        self._u[:] = values
+
+    def output_array(self) -> np.ndarray:
+        """Estimates and σ of every state (0 for states the case lacks), innovations, NIS, in a buffer."""
+        out = self._out
+        out[self._est_slots] = self.x
+        out[self._sigma_slots] = np.sqrt(self.P.diagonal())
+        out[self._innovation_slots] = self.innovation
+        out[self._nis_slot] = self.nis
+        return out
+
     def outputs(self) -> dict[str, float]:
         """Estimates and σ of every state (0 for states the case lacks), innovations, NIS."""
-        out = dict(self._zeros)
-        out.update(zip(self._keys, self.x.tolist() + np.sqrt(self.P.diagonal()).tolist()
-                       + self.innovation.tolist() + [self.nis]))
-        return out
+        return dict(zip(self.output_names(), self.output_array().tolist()))
 
     def get_state(self) -> dict:
         """x̂, P, the last innovation and NIS and the latest inputs (JSON-able)."""
@@ -341,11 +426,11 @@ class CalibrationFilterModel(Model):
     def set_state(self, state: dict) -> None:
         """Restore a :meth:`get_state` snapshot (of an instance with the same case)."""
         x = np.array(state["x"], dtype=float)
-        p = np.array(state["P"], dtype=float, order="F")
+        p = np.array(state["P"], dtype=float, order="C")
         if x.shape != self.x.shape or p.shape != self.P.shape:
             raise ValueError(f"CalibrationFilter case {self.case} state needs {self.x.size} states, "
                              f"got x of shape {x.shape} and P of shape {p.shape}")
         self.x, self.P = x, p
         self.innovation = np.array(state["innovation"], dtype=float)
         self.nis = float(state["nis"])
-        self.inputs = {k: float(v) for k, v in state["inputs"].items()}
+        self.set_inputs(state["inputs"])

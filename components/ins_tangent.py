@@ -27,6 +27,7 @@ import numpy as np
 from . import earth, ins, sensors
 from .ins import Site
 from .sensors import SensorErrors
+from .transform import half_quat_rate_matrix
 
 N_STATE = 8
 """Size of the INS state."""
@@ -64,12 +65,6 @@ def derivative_jacobians(x: np.ndarray, site: Site, theta: np.ndarray) -> tuple[
     b = np.empty((N_STATE, N_THETA))
     f = jacobians_into(np.asarray(x, dtype=float), site, SensorErrors.from_array(theta), a, b)
     return f, a, b
-
-
-def _half_u_rows(q0: float, q1: float, q2: float, q3: float):
-    """½ U(q) of q̇ = ½ U(q) ω, as 4 row tuples of 3 (docs/design.md §3)."""
-    return ((-0.5 * q1, -0.5 * q2, -0.5 * q3), (0.5 * q0, -0.5 * q3, 0.5 * q2),
-            (0.5 * q3, 0.5 * q0, -0.5 * q1), (-0.5 * q2, 0.5 * q1, 0.5 * q0))
 
 
 def jacobians_into(x: np.ndarray, site, errors, a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -129,7 +124,7 @@ def jacobians_into(x: np.ndarray, site, errors, a: np.ndarray, b: np.ndarray) ->
     ax, ay, az = 0.5 * (wx - nx), 0.5 * (wy - ny), 0.5 * (wz - nz)
     bx, by, bz = 0.5 * (wx + nx), 0.5 * (wy + ny), 0.5 * (wz + nz)
     omega4 = ((0.0, -ax, -ay, -az), (ax, 0.0, bz, -by), (ay, -bz, 0.0, bx), (az, by, -bx, 0.0))
-    half_u = _half_u_rows(q0, q1, q2, q3)
+    half_u = half_quat_rate_matrix(x[4:])
 
     a[:] = 0.0
     a[0, 0] = -vn * drm / (rm * rm)
@@ -149,7 +144,7 @@ def jacobians_into(x: np.ndarray, site, errors, a: np.ndarray, b: np.ndarray) ->
     b[2, 7], b[2, 9] = 1.0, fx
     b[3, 8], b[3, 10] = 1.0, fy
     for i in range(4):
-        u0, u1, u2 = half_u[i]
+        u0, u1, u2 = half_u[i, 0], half_u[i, 1], half_u[i, 2]
         a[4 + i, 0] = u0 * dw_dlat[0] + u1 * dw_dlat[1] + u2 * dw_dlat[2]
         a[4 + i, 2] = u1 * dw_dvn[1]
         a[4 + i, 3] = u0 * dw_dve[0] + u2 * dw_dve[2]

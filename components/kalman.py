@@ -14,19 +14,17 @@ terms is below (RATE_BOUND h)^{N+1}/(N+1)! · e^{RATE_BOUND h} of the scaled
 entries. :func:`series_terms` picks N for :data:`SERIES_TOLERANCE` (h = 1 s:
 N = 4, 3e-16) and refuses steps longer than MAX_SERIES_ARGUMENT / RATE_BOUND.
 
-The per-step functions call BLAS/LAPACK directly (``scipy.linalg.blas``,
-``scipy.linalg.lapack``): for 19 × 19 matrices the cost is the call
-overhead, and one ``dgemm`` does a Horner step that numpy needs three calls for.
+The per-step functions are pure functions over arrays written in the subset
+of numpy that numba compiles (``@``, ``np.linalg.cholesky``/``solve``, loops):
+the filter's compiled step (:mod:`ginscal.components.kernels`) is these same
+functions compiled, and in numpy they are the documented reference.
 """
 from __future__ import annotations
 
 import math
-from functools import lru_cache
 from typing import NamedTuple
 
 import numpy as np
-from scipy.linalg.blas import dgemm, dgemv
-from scipy.linalg.lapack import dposv, dpotrf, dpotrs
 
 RATE_BOUND = 2e-3
 """Bound on the scaled ∞-norm of A11 [rad/s] (tests check it along the paper's test)."""
@@ -48,22 +46,6 @@ SYMMETRY_TOLERANCE = 1e-8
 
 class FilterHealthError(ValueError):
     """The filter's numbers went bad; the message names the quantity."""
-
-
-@lru_cache(maxsize=None)
-def _shift(n: int, tolerance: float) -> np.ndarray:
-    """tolerance · I (n × n), read-only."""
-    shift = tolerance * np.eye(n)
-    shift.flags.writeable = False
-    return shift
-
-
-@lru_cache(maxsize=None)
-def _eye(n: int) -> np.ndarray:
-    """A read-only n × n identity (cached: np.eye costs as much as a small matmul)."""
-    eye = np.eye(n)
-    eye.flags.writeable = False
-    return eye
 
 
 def series_terms(h: float, rate: float = RATE_BOUND, tolerance: float = SERIES_TOLERANCE) -> int:
@@ -89,10 +71,10 @@ def series_terms(h: float, rate: float = RATE_BOUND, tolerance: float = SERIES_T
 
 def expm_series(m: np.ndarray, terms: int) -> np.ndarray:
     """e^M by its Taylor series to M^terms/terms! (Horner), any square M (already times h)."""
-    eye = _eye(m.shape[0])
-    y = eye
+    eye = np.eye(m.shape[0])
+    y = eye.copy()
     for k in range(terms, 0, -1):
-        y = dgemm(1.0 / k, m, y, 1.0, eye)
+        y = (m @ y) * (1.0 / k) + eye
     return y
 
 
@@ -110,13 +92,12 @@ def transition_top(f_top: np.ndarray, h: float, terms: int) -> np.ndarray:
     """
     n = f_top.shape[0]
     y1 = f_top * h
-    b = y1[:, :n]
-    y = y1
+    b = np.ascontiguousarray(y1[:, :n])
+    y = y1.copy()
     for k in range(terms, 1, -1):
-        y = dgemm(1.0 / k, b, y, 1.0, y1)
-    if y is y1:
-        y = y1.copy()
-    y[:, :n] += _eye(n)
+        y = (b @ y) * (1.0 / k) + y1
+    for i in range(n):
+        y[i, i] += 1.0
     return y
 
 
@@ -135,7 +116,7 @@ def van_loan_process_noise(a11: np.ndarray, qc: np.ndarray, h: float, terms: int
     m[:n, n:] = qc
     m[n:, n:] = a11.T
     e = expm_series(m * h, terms + 1)
-    qd = e[n:, n:].T @ e[:n, n:]
+    qd = np.ascontiguousarray(e[n:, n:].T) @ np.ascontiguousarray(e[:n, n:])
     return 0.5 * (qd + qd.T)
 
 
@@ -155,10 +136,10 @@ def propagate_covariance(p: np.ndarray, phi_top: np.ndarray) -> None:
 def joseph_update(x: np.ndarray, p: np.ndarray, z: np.ndarray, r: np.ndarray):
     """Measurement update for z = H x + v, H = [I_m 0], R diagonal, Joseph form.
 
-    P⁺ = (I − K H) P (I − K H)ᵀ + K R Kᵀ, K = P Hᵀ S⁻¹, S = H P Hᵀ + R (Cholesky).
+    P⁺ = (I − K H) P (I − K H)ᵀ + K R Kᵀ, K = P Hᵀ S⁻¹, S = H P Hᵀ + R.
     (I − K H) is formed first: with R ≪ H P Hᵀ the entries 1 − K_ii are small,
     and forming them before multiplying keeps P⁺ accurate relative to itself.
-    P⁺ is symmetric up to round-off.
+    P⁺ is symmetric up to round-off. The equations are :func:`joseph_form`.
 
     Parameters
     ----------
@@ -174,16 +155,25 @@ def joseph_update(x: np.ndarray, p: np.ndarray, z: np.ndarray, r: np.ndarray):
     FilterHealthError
         If S is not positive definite.
     """
+    try:
+        x_new, p_new, nu, nis = joseph_form(x, p, z, r)
+    except np.linalg.LinAlgError as e:
+        raise FilterHealthError(f"innovation covariance S is not positive definite ({e})") from None
+    return x_new, p_new, nu, float(nis)
+
+
+def joseph_form(x: np.ndarray, p: np.ndarray, z: np.ndarray, r: np.ndarray):
+    """:func:`joseph_update`; raises ``numpy.linalg.LinAlgError`` if S is not positive definite."""
     m, size = z.shape[0], x.shape[0]
     nu = z - x[:m]
-    chol, kt, info = dposv(p[:m, :m] + r, p[:m], lower=1)
-    if info != 0:
-        raise FilterHealthError(f"innovation covariance S is not positive definite (LAPACK dposv info {info})")
-    k = kt.T
-    i_kh = _eye(size).copy()
+    s = p[:m, :m] + r
+    np.linalg.cholesky(s)  # the test of positive definiteness (LinAlgError)
+    kt = np.linalg.solve(s, np.ascontiguousarray(p[:m]))
+    k = np.ascontiguousarray(kt.T)
+    i_kh = np.eye(size)
     i_kh[:, :m] -= k
-    p_new = dgemm(1.0, i_kh @ p, i_kh, 1.0, k @ (r @ kt), trans_b=True)
-    return x + k @ nu, p_new, nu, float(nu @ dpotrs(chol, nu, lower=1)[0])
+    p_new = (i_kh @ p) @ np.ascontiguousarray(i_kh.T) + k @ (r @ kt)
+    return x + k @ nu, p_new, nu, nu @ np.linalg.solve(s, nu)
 
 
 def check_finite(a: np.ndarray, name: str) -> None:
@@ -221,10 +211,47 @@ def covariance_scale(p: np.ndarray, groups: StateGroups | None = None) -> np.nda
     four δq components) all get the largest variance of their group
     (``groups`` None: each state alone).
     """
-    d = p.diagonal()
     if groups is None:
-        return d.copy()
-    return np.maximum.reduceat(d, groups.starts)[groups.index]
+        return p.diagonal().copy()
+    return group_maxima(np.ascontiguousarray(p.diagonal()), groups.starts, groups.index)
+
+
+def group_maxima(d: np.ndarray, starts: np.ndarray, index: np.ndarray) -> np.ndarray:
+    """Each d_i replaced by the largest d of its group (:class:`StateGroups` ``starts``, ``index``), shape (N,)."""
+    top = np.empty(starts.size)
+    for g in range(starts.size):
+        stop = starts[g + 1] if g + 1 < starts.size else d.size
+        top[g] = d[starts[g]:stop].max()
+    return top[index]
+
+
+COVARIANCE_HEALTHY, NEGATIVE_VARIANCE, ASYMMETRIC, INDEFINITE = 0, 1, 2, 3
+"""Results of :func:`covariance_health`."""
+
+
+def covariance_health(p: np.ndarray, starts: np.ndarray, index: np.ndarray) -> int:
+    """The test of :func:`check_covariance` as a code: :data:`COVARIANCE_HEALTHY` or the first defect found.
+
+    :data:`NEGATIVE_VARIANCE` (a diagonal entry < 0), :data:`ASYMMETRIC`
+    (scaled asymmetry > :data:`SYMMETRY_TOLERANCE`, or not finite),
+    :data:`INDEFINITE` (C + :data:`PSD_TOLERANCE` I has no Cholesky factor);
+    ``starts``, ``index`` of :func:`state_groups`.
+    """
+    d = np.diag(p)
+    if d.min() < 0.0:
+        return NEGATIVE_VARIANCE
+    inv_s = (group_maxima(d, starts, index) + 1e-300) ** -0.5
+    c = p * inv_s
+    c *= np.expand_dims(inv_s, 1)
+    if not np.abs(c - c.T).max() <= SYMMETRY_TOLERANCE:
+        return ASYMMETRIC
+    for i in range(c.shape[0]):
+        c[i, i] += PSD_TOLERANCE
+    try:
+        np.linalg.cholesky(c)
+    except Exception:  # numpy.linalg.LinAlgError (the only exception numba's cholesky raises)
+        return INDEFINITE
+    return COVARIANCE_HEALTHY
 
 
 def check_covariance(p: np.ndarray, name: str = "P", names=None, groups: StateGroups | None = None) -> None:
@@ -233,7 +260,7 @@ def check_covariance(p: np.ndarray, name: str = "P", names=None, groups: StateGr
     Works on C = D⁻¹ P D⁻¹, D² = :func:`covariance_scale` (P's entries span many
     decades in SI units): |C − Cᵀ| ≤ :data:`SYMMETRY_TOLERANCE` (the caller
     symmetrizes P afterwards), no variance is negative, and
-    C + :data:`PSD_TOLERANCE`·I has a Cholesky factor.
+    C + :data:`PSD_TOLERANCE`·I has a Cholesky factor (:func:`covariance_health`).
 
     Semi-definite, not definite: P is singular by construction — the
     navigation errors start known (P0 = 0 there) and are driven only by the
@@ -249,30 +276,34 @@ def check_covariance(p: np.ndarray, name: str = "P", names=None, groups: StateGr
     FilterHealthError
         Naming the quantity (``name``, and the state from ``names`` where one is at fault).
     """
+    groups = groups if groups is not None else state_groups(np.arange(p.shape[0]))
+    status = covariance_health(p, groups.starts, groups.index)
+    if status == ASYMMETRIC:
+        check_finite(p, f"covariance {name}")
+    if status != COVARIANCE_HEALTHY:
+        raise FilterHealthError(covariance_defect(p, status, name, names, groups))
+
+
+def covariance_defect(p: np.ndarray, status: int, name: str, names, groups: StateGroups) -> str:
+    """The message of a :func:`covariance_health` ``status`` other than healthy, naming the state at fault."""
     label = (lambda i: names[i]) if names is not None else (lambda i: f"state {i}")
     d = p.diagonal()
-    if d.min() < 0.0:
+    if status == NEGATIVE_VARIANCE:
         i = int(d.argmin())
-        raise FilterHealthError(f"covariance {name} has a negative variance {d[i]:.3g} of {label(i)}")
+        return f"covariance {name} has a negative variance {d[i]:.3g} of {label(i)}"
     inv_s = (covariance_scale(p, groups) + 1e-300) ** -0.5
-    c = p * inv_s
-    c *= inv_s[:, None]
-    asym = np.abs(c - c.T)
-    worst = asym.max()
-    if not worst <= SYMMETRY_TOLERANCE:
-        check_finite(p, f"covariance {name}")
+    c = p * inv_s * inv_s[:, None]
+    if status == ASYMMETRIC:
+        asym = np.abs(c - c.T)
         i, j = np.unravel_index(int(asym.argmax()), asym.shape)
-        raise FilterHealthError(f"covariance {name} is not symmetric: scaled asymmetry "
-                                f"{worst:.3g} between {label(i)} and {label(j)}")
-    c += _shift(c.shape[0], PSD_TOLERANCE)
-    if dpotrf(c, lower=1, clean=0, overwrite_a=1)[1] != 0:
-        w, v = np.linalg.eigh(0.5 * (p + p.T) * inv_s * inv_s[:, None])
-        i = int(np.abs(v[:, 0]).argmax())
-        raise FilterHealthError(f"covariance {name} is not positive semi-definite: its scaled matrix "
-                                f"has eigenvalue {w[0]:.3g} (direction mostly {label(i)})")
+        return (f"covariance {name} is not symmetric: scaled asymmetry "
+                f"{asym.max():.3g} between {label(i)} and {label(j)}")
+    w, v = np.linalg.eigh(0.5 * (c + c.T))
+    i = int(np.abs(v[:, 0]).argmax())
+    return (f"covariance {name} is not positive semi-definite: its scaled matrix "
+            f"has eigenvalue {w[0]:.3g} (direction mostly {label(i)})")
 
 
 def symmetrize(p: np.ndarray) -> None:
-    """P ← ½ (P + Pᵀ) in place."""
-    p += p.T
-    p *= 0.5
+    """P ← ½ (P + Pᵀ) in place (through a new array: compiled code does not see that Pᵀ overlaps P)."""
+    p[:] = 0.5 * (p + p.T)

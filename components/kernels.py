@@ -19,15 +19,24 @@ from dataclasses import fields
 
 import numpy as np
 
-from . import compiled, earth, ins, ins_tangent, sensors
+from . import compiled, earth, error_model, filters, ins, ins_tangent, kalman, sensors, transform
 
 for _f in (earth.meridian_radius, earth.prime_vertical_radius,
            earth.meridian_radius_derivative, earth.prime_vertical_radius_derivative,
-           sensors.gyro_drift, sensors.accelerometer_output,
+           sensors.gyro_drift, sensors.accelerometer_output, transform.dcm_from_quat, transform.quat_rate_matrix,
+           transform.half_quat_rate_matrix,
            ins.torquing_command, ins.specific_force_platform, ins.navigation_rates,
            ins.ins_derivative, ins.rk4_step,
-           ins_tangent._half_u_rows, ins_tangent.jacobians_into, ins_tangent.normalization_jacobian,
-           ins_tangent._stage_derivative, ins_tangent.rk4_tangent, ins_tangent.tangent_steps):
+           ins_tangent.jacobians_into, ins_tangent.normalization_jacobian,
+           ins_tangent._stage_derivative, ins_tangent.rk4_tangent, ins_tangent.tangent_steps,
+           error_model.reference_point, error_model.rate_error_rows, error_model.navigation_rows,
+           error_model.quaternion_kinematics_matrix, error_model.tilt_coupling,
+           error_model.tuple_zeros, error_model.write_rows, error_model.system_matrix_euler,
+           error_model.system_matrix_quaternion, error_model.system_matrix, error_model.process_noise_density,
+           error_model.exact_error_map, error_model.exact_process_noise,
+           kalman.expm_series, kalman.transition_top, kalman.van_loan_process_noise, kalman.propagate_covariance,
+           kalman.joseph_form, kalman.group_maxima, kalman.covariance_health, kalman.symmetrize,
+           filters.wrapped_difference, filters.measurement, filters.filter_step):
     compiled.jitable(_f)
 
 SiteTuple = namedtuple("SiteTuple", [f.name for f in fields(ins.Site)])
@@ -47,6 +56,15 @@ def errors_tuple(values):
     """The :class:`ErrorsTuple` of ``values`` (11,) = :meth:`.sensors.SensorErrors.as_array`."""
     return ErrorsTuple(values[0], values[1], values[2], values[3], values[4], values[5],
                        values[6], values[7], values[8], values[9], values[10])
+
+
+if compiled.AVAILABLE:
+    from numba.extending import overload
+
+    @overload(sensors.errors_from_array)
+    def _errors_from_array(values):
+        """Compiled :func:`.sensors.errors_from_array`: the :class:`ErrorsTuple` of the values."""
+        return lambda values: errors_tuple(values)
 
 
 @compiled.jit
@@ -114,6 +132,18 @@ def sensitivity_run(x0, h, steps, n_sub, site_values, theta, x, s):
         s[k + 1] = phi @ s[k] + gamma
 
 
+@compiled.jit
+def filter_step(case, u, x, p, r, h, terms, substeps, site_values, accel_random_walk, gyro_random_walk, f,
+                starts, index, innovation):
+    """:func:`.filters.filter_step` compiled, the site given as :meth:`.ins.Site.as_array` (7,).
+
+    The calibration filter's one call per communication step (update,
+    propagation, health test; docs/design.md §4, §5).
+    """
+    return filters.filter_step(case, u, x, p, r, h, terms, substeps, site_tuple(site_values), accel_random_walk,
+                               gyro_random_walk, f, starts, index, innovation)
+
+
 def warm() -> dict[str, int]:
     """Compile (or load from the cache) every kernel for the types the models pass.
 
@@ -129,7 +159,10 @@ def warm() -> dict[str, int]:
     ins_rk4(x, 1.0, 1, site_values, theta, np.empty(8))
     tangent_step(x, 1.0, 1, site_values, theta, np.empty(8), np.empty((8, 8)), np.empty((8, 11)))
     sensitivity_run(x, 1.0, 2, 1, site_values, theta, np.empty((3, 8)), np.empty((3, 8, 11)))
-    names = ("ins_rk4", "tangent_step", "sensitivity_run")
+    for case, noise in ((1, 0.0), (2, 0.0), (3, 0.0), (1, 1e-9), (3, 1e-9)):
+        model = filters.CalibrationFilterModel({"case": case, "accel_random_walk": noise})
+        model.do_step(0.0, 1.0)
+    names = ("ins_rk4", "tangent_step", "sensitivity_run", "filter_step")
     if not compiled.AVAILABLE:
         return dict.fromkeys(names, 0)
     return {name: sum(globals()[name].stats.cache_hits.values()) for name in names}

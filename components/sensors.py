@@ -44,6 +44,11 @@ class SensorErrors:
         return cls(*map(float, values))
 
 
+def errors_from_array(values: np.ndarray) -> SensorErrors:
+    """:meth:`SensorErrors.from_array` as a function (compiled code gets the kernels' tuple of the same fields)."""
+    return SensorErrors.from_array(values)
+
+
 SENSOR_ERROR_NAMES: tuple[str, ...] = tuple(f.name for f in fields(SensorErrors))
 """The 11 coefficient names, in state order."""
 

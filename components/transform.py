@@ -57,6 +57,11 @@ def quat_rate_matrix(q: np.ndarray) -> np.ndarray:
     return np.array([[-q1, -q2, -q3], [q0, -q3, q2], [q3, q0, -q1], [-q2, q1, q0]])
 
 
+def half_quat_rate_matrix(q) -> np.ndarray:
+    """½ U(q) = U(q/2), shape (4, 3) (:func:`quat_rate_matrix` is linear): q̇ = ½ U(q) ω."""
+    return quat_rate_matrix((0.5 * q[0], 0.5 * q[1], 0.5 * q[2], 0.5 * q[3]))
+
+
 def normalize(q: np.ndarray) -> np.ndarray:
     """q / |q|."""
     return q / math.sqrt(float(q @ q))
