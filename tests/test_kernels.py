@@ -210,3 +210,146 @@ def test_build_warms_the_cache_of_the_direct_backend_and_of_the_bundled_copy(bui
     direct = json.loads(done.stdout)
     assert fmu.keys() == direct.keys() and "ins_rk4" in fmu
     assert all(n >= 1 for n in (*fmu.values(), *direct.values())), (fmu, direct)
+
+
+# --- the estimators' kernels against their numpy reference ------------------------------------------
+
+from ginscal.components import batch, filters, ins_tangent, observability  # noqa: E402
+from ginscal.components.platform_models import GinsPlatformModel, TrueModelModel  # noqa: E402
+
+
+def paper_inputs(steps, gins_parameters):
+    """The filter's input arrays (steps, 23) along the paper's test: GINS and true-model outputs at t_k."""
+    gins, truth = GinsPlatformModel(gins_parameters), TrueModelModel()
+    names = filters.CalibrationFilterModel.input_names()
+    rows = []
+    for k in range(steps):
+        g, r = gins.outputs(), truth.outputs()
+        rows.append([g[n[5:]] if n.startswith("gins_") else r[n[4:]] for n in names])
+        gins.do_step(float(k), 1.0)
+        truth.do_step(float(k), 1.0)
+    return np.array(rows)
+
+
+def run_filter(model, inputs, step, site):
+    """``step`` (the reference filters.filter_step or kernels.filter_step) over the inputs; (x, P) after."""
+    x, p, f, innovation = model.x.copy(), model.P.copy(), model._F.copy(), np.zeros(4)
+    for k, u in enumerate(inputs):
+        h = 1.0
+        terms = model._series_terms(h) if model.case != 3 else 0
+        status, _ = step(model.case, np.ascontiguousarray(u), x, p, model._r, h, terms, 2 if model.case == 3 else 1,
+                         site, model.accel_random_walk, model.gyro_random_walk, f, model._groups.starts,
+                         model._groups.index, innovation)
+        assert status == 0, (k, status)
+    return x, p
+
+
+@pytest.mark.parametrize("case", [1, 2, 3])
+@pytest.mark.parametrize("noise", [0.0, 1.0])
+def test_filter_kernel_matches_the_reference_after_100_steps(case, noise):
+    """x̂ and P after 100 steps of the paper's test (Table 1 errors 3σ, quantization; with noise: the
+    GINS's white noise and the filter's Q) through the compiled step and the numpy reference."""
+    walks = {"gyro_random_walk": noise * 1e-3 * DEG / 60.0, "accel_random_walk": noise * 3e-5}
+    gins_parameters = {**{n: getattr(ERRORS, n) for n in SENSOR_ERROR_NAMES}, "seed": 3, **walks}
+    inputs = paper_inputs(100, gins_parameters)
+    model = filters.CalibrationFilterModel({"case": case, **walks})
+    x_ref, p_ref = run_filter(model, inputs, filters.filter_step, model.site)
+    x_k, p_k = run_filter(model, inputs, kernels.filter_step, model.site.as_array())
+    np.testing.assert_allclose(x_k, x_ref, rtol=1e-12, atol=0.0)
+    np.testing.assert_allclose(p_k, p_ref, rtol=1e-12, atol=0.0)
+    n = model.n_nav
+    assert np.all(np.diag(p_ref)[n:] < np.diag(model.P)[n:])  # the filter learned something on every state
+    assert np.count_nonzero(x_ref[n:]) == 11
+
+
+def test_filter_model_runs_the_kernel():
+    assert filters.CalibrationFilterModel({"case": 2})._step is kernels.filter_step
+
+
+def test_tangent_kernel_matches_the_reference_after_100_steps():
+    """y, Φ, Γ of each of 100 steps (2 sub-steps) along a perturbed paper trajectory."""
+    site = ins.Site.at(PAPER_LATITUDE, PAPER_LONGITUDE, 0.0)
+    theta = ERRORS.as_array()
+    x = ins.initial_state(site, 3.0, PAPER_V0_EAST)
+    y, phi, gamma = np.empty(8), np.empty((8, 8)), np.empty((8, 11))
+    for _ in range(100):
+        expected = ins_tangent.step_tangent(x, 1.0, 2, site, theta)
+        kernels.tangent_step(x, 1.0, 2, site.as_array(), theta, y, phi, gamma)
+        for got, want in zip((y, phi, gamma), expected):
+            np.testing.assert_allclose(got, want, rtol=1e-12, atol=0.0)
+        x = expected[0]
+    assert np.count_nonzero(gamma[4:, :7]) == 28  # every gyro coefficient acts on every δq row
+
+
+def test_sensitivity_kernel_and_the_bound_equal_the_reference(monkeypatch):
+    """x_k, S_k of 300 steps, and the Cramér–Rao σ from them, compiled vs numpy (σ to 1e-10)."""
+    site = ins.Site.at(PAPER_LATITUDE, PAPER_LONGITUDE, 0.0)
+    x0 = ins.initial_state(site, 0.0, PAPER_V0_EAST)
+    theta = ERRORS.as_array()
+    x_k, s_k = observability.sensitivities(site, x0, 1.0, 300, 1, theta)
+    x_r, s_r = observability.reference_sensitivities(site, x0, 1.0, 300, 1, theta)
+    np.testing.assert_allclose(x_k, x_r, rtol=1e-12, atol=0.0)
+    np.testing.assert_allclose(s_k, s_r, rtol=1e-12, atol=1e-300)
+    r_diag = observability.measurement_noise()
+    bound_k = observability.crb_from_sensitivities(s_k[:, :4], r_diag, TABLE1_SIGMA.as_array())
+    bound_r = observability.crb_from_sensitivities(s_r[:, :4], r_diag, TABLE1_SIGMA.as_array())
+    np.testing.assert_allclose(bound_k.sigma_bayes, bound_r.sigma_bayes, rtol=1e-10)
+    assert np.all(bound_r.sigma_bayes < TABLE1_SIGMA.as_array())
+
+
+def test_batch_estimate_is_the_same_through_the_kernels_and_the_reference(monkeypatch):
+    site = ins.Site.at(PAPER_LATITUDE, PAPER_LONGITUDE, 0.0)
+    x0 = ins.initial_state(site, 0.0, PAPER_V0_EAST)
+    theta = 0.5 * ERRORS.as_array()
+    z = batch.synthetic_record(site, x0, 1.0, 400, 1, theta, rng=np.random.default_rng(5))
+    compiled_result = batch.BatchCalibration(site, x0, 1.0, 400).estimate(z)
+    monkeypatch.setattr(batch, "sensitivities", observability.reference_sensitivities)
+    reference_result = batch.BatchCalibration(site, x0, 1.0, 400).estimate(z)
+    assert compiled_result.iterations == reference_result.iterations
+    np.testing.assert_allclose(compiled_result.sigma, reference_result.sigma, rtol=1e-10)
+    assert np.all(np.abs(compiled_result.theta - reference_result.theta) <= 1e-10 * reference_result.sigma)
+
+
+@pytest.mark.parametrize("walks", [{}, {"gyro_random_walk": 1e-5, "accel_random_walk": 1e-4}])
+def test_gins_model_through_the_kernel_equals_the_reference_step(monkeypatch, walks):
+    """GinsPlatform outputs after 100 steps of 2.5 s (3 sub-steps, white noise drawn per sub-step)."""
+    parameters = {**{n: getattr(ERRORS, n) for n in SENSOR_ERROR_NAMES}, "seed": 9, **walks}
+    compiled_model = GinsPlatformModel(parameters)
+    assert compiled_model._step is kernels.ins_rk4
+    monkeypatch.setattr(ins, "_STEPPER", [ins.reference_step])
+    reference_model = GinsPlatformModel(parameters)
+    for k in range(100):
+        compiled_model.do_step(2.5 * k, 2.5)
+        reference_model.do_step(2.5 * k, 2.5)
+    np.testing.assert_allclose(compiled_model.output_array(), reference_model.output_array(), rtol=1e-12, atol=0.0)
+    assert compiled_model.outputs() == dict(zip(GinsPlatformModel.output_names(),
+                                                compiled_model.output_array().tolist()))
+
+
+FILTER_FALLBACK = r'''
+import json, sys
+from ginscal.components import compiled, filters
+inputs = json.loads(sys.argv[1])
+model = filters.CalibrationFilterModel({"case": int(sys.argv[2])})
+for k, u in enumerate(inputs):
+    model.set_input_array(u)
+    model.do_step(float(k), 1.0)
+print(json.dumps({"available": compiled.AVAILABLE, "x": model.x.tolist(), "P": model.P.tolist()}))
+'''
+
+
+@pytest.mark.parametrize("case", [1, 3])
+def test_without_numba_the_filter_gives_the_same_estimates(monkeypatch, case):
+    inputs = paper_inputs(30, {**{n: getattr(ERRORS, n) for n in SENSOR_ERROR_NAMES}, "seed": 4})
+    model = filters.CalibrationFilterModel({"case": case})
+    for k, u in enumerate(inputs):
+        model.set_input_array(u)
+        model.do_step(float(k), 1.0)
+    monkeypatch.setenv(compiled.DISABLE_VARIABLE, "1")
+    done = subprocess.run([sys.executable, "-c", FILTER_FALLBACK, json.dumps(inputs.tolist()), str(case)],
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    child = json.loads(done.stdout)
+    assert child["available"] is False
+    np.testing.assert_allclose(child["x"], model.x, rtol=1e-12, atol=0.0)
+    np.testing.assert_allclose(child["P"], model.P, rtol=1e-12, atol=0.0)
