@@ -7,12 +7,13 @@
 Prints medians (and the range) over ``--repeats`` interleaved repeats, all
 in this process unless said otherwise:
 
-1. **INS step** (the paper's GINS, Table 1 errors, one 1-s RK4 step):
-   the numpy reference ``ins.rk4_step``, the compiled kernel
-   ``kernels.ins_rk4`` into a preallocated output, and ``ins.step`` (the
-   dispatching entry point), in µs per step; and the GINS model's whole
-   ``do_step`` as it is and wired to ``ins.step`` (a subclass here: the
-   wiring proposed for ``platform_models.InsModel``).
+1. **Per-step cost of each kernel** against its numpy reference, in µs per
+   1-s step of the paper's test: the INS step (``ins.reference_step`` vs
+   ``kernels.ins_rk4``), the tangent-linear step (``ins_tangent.step_tangent``
+   vs ``kernels.tangent_step``), the filter step of cases 1, 2, 3
+   (``filters.filter_step`` vs ``kernels.filter_step``, on the state after
+   50 steps), the filter models' whole ``do_step`` with array I/O and the
+   GINS model's ``do_step``.
 2. **FMU slave wrapper**, the Python side of one communication step for the
    paper's five instances (gins, truth, case1-3): ``set_real`` of the
    connected inputs + ``do_step`` + ``get_real`` of every output, called on
@@ -30,17 +31,16 @@ in this process unless said otherwise:
    FMUs' bundled package copied to a new folder (as a host unpacks an FMU)
    imports it and makes the first kernel call (loaded from the cache warmed
    by ``ginscal build-fmus``); numba's import time is listed apart.
-4. **Whole steps through fmpy**: the paper's scenario run by the Master on
-   FMUs built with the old and with the lean slave (same components), each
-   run in a process of its own, alternately; thread CPU time per step,
-   master included.
+4. **Whole steps**: the paper's scenario run by the Master on FMUs built
+   with the old and with the lean slave (same components) and on the direct
+   backend, each run in a process of its own, alternately; thread CPU time
+   per step, master included.
 """
 from __future__ import annotations
 
 import argparse
 import importlib.util
 import json
-import math
 import os
 import statistics
 import subprocess
@@ -70,49 +70,55 @@ def summary(values: list[float]) -> str:
     return f"{statistics.median(values):8.2f}  [{min(values):.2f}, {max(values):.2f}]"
 
 
-# --- 1. INS step -------------------------------------------------------------
+# --- 1. per-step cost of each kernel against its numpy reference ---------------
 
-def ins_step_costs(repeats: int) -> dict[str, list[float]]:
-    from ginscal.components import ins, kernels
+def kernel_costs(repeats: int) -> dict[str, list[float]]:
+    """µs per call: (reference, kernel) of the INS step, the tangent step, and the filter step of cases
+    1, 2, 3 (on the state after 50 steps of the paper's test), and the models' whole do_step."""
+    from ginscal.components import filters, ins, ins_tangent, kernels
     from ginscal.components.platform_models import (PAPER_LATITUDE, PAPER_LONGITUDE, PAPER_V0_EAST,
-                                                    GinsPlatformModel)
+                                                    GinsPlatformModel, TrueModelModel)
     from ginscal.components.sensors import TABLE1_SIGMA
 
+    kernels.warm()
     site = ins.Site.at(PAPER_LATITUDE, PAPER_LONGITUDE, 0.0)
     x = ins.initial_state(site, 0.0, PAPER_V0_EAST)
-    site_values, error_values, out = site.as_array(), TABLE1_SIGMA.as_array(), np.empty(8)
-    kernels.warm()
+    site_values, theta, out = site.as_array(), TABLE1_SIGMA.as_array(), np.empty(8)
+    y, phi, gamma = np.empty(8), np.empty((8, 8)), np.empty((8, 11))
     calls = {
-        "numpy reference ins.rk4_step": (lambda: ins.rk4_step(x, 1.0, site, TABLE1_SIGMA), 2000),
-        "kernel kernels.ins_rk4 (preallocated out)": (
-            lambda: kernels.ins_rk4(x, 1.0, 1, site_values, error_values, out), 50000),
-        "ins.step (dispatch + kernel)": (lambda: ins.step(x, 1.0, 1, site_values, error_values, out), 50000),
+        "INS step, numpy reference (ins.reference_step)": (
+            lambda: ins.reference_step(x, 1.0, 1, site_values, theta, out), 2000),
+        "INS step, kernel kernels.ins_rk4": (lambda: kernels.ins_rk4(x, 1.0, 1, site_values, theta, out), 50000),
+        "tangent step, numpy reference (step_tangent)": (
+            lambda: ins_tangent.step_tangent(x, 1.0, 1, site, theta), 500),
+        "tangent step, kernel kernels.tangent_step": (
+            lambda: kernels.tangent_step(x, 1.0, 1, site_values, theta, y, phi, gamma), 20000),
     }
-    today, wired = GinsPlatformModel(), wired_gins()
-    calls["GinsPlatformModel.do_step today (rk4_step)"] = (lambda: today.do_step(0.0, 1.0), 2000)
-    calls["GinsPlatformModel.do_step wired to ins.step"] = (lambda: wired.do_step(0.0, 1.0), 20000)
+    gins, truth = GinsPlatformModel({n: float(v) for n, v in zip(TABLE1_SIGMA.__dataclass_fields__, theta)}), \
+        TrueModelModel()
+    models = {case: filters.CalibrationFilterModel({"case": case}) for case in (1, 2, 3)}
+    for k in range(50):
+        u = np.concatenate([gins.output_array()[:4], truth.output_array()[:11]])
+        for m in models.values():
+            m.set_input_array(u)
+            m.do_step(float(k), 1.0)
+        gins.do_step(float(k), 1.0)
+        truth.do_step(float(k), 1.0)
+    for case, m in models.items():
+        def step(function, site_arg, m=m):
+            terms = m._series_terms(1.0) if m.case != 3 else 0
+            return lambda: function(m.case, m._u, m.x, m.P, m._r, 1.0, terms, 1, site_arg, 0.0, 0.0, m._F,
+                                    m._groups.starts, m._groups.index, m.innovation)
+        calls[f"filter case {case}, numpy reference (filters.filter_step)"] = (step(filters.filter_step, m.site), 300)
+        calls[f"filter case {case}, kernel kernels.filter_step"] = (step(kernels.filter_step, site_values), 20000)
+        calls[f"filter case {case}, model do_step + array I/O"] = (
+            lambda m=m: (m.set_input_array(m._u), m.do_step(50.0, 1.0), m.output_array()), 20000)
+    calls["GINS model do_step + output_array"] = (lambda: (gins.do_step(50.0, 1.0), gins.output_array()), 20000)
     results = {name: [] for name in calls}
     for _ in range(repeats):
         for name, (call, n) in calls.items():
             results[name].append(per_call_us(call, n))
     return results
-
-
-def wired_gins():
-    """A GinsPlatformModel whose step goes through ``ins.step``: the wiring proposed to the models."""
-    from ginscal.components import ins
-    from ginscal.components.platform_models import GinsPlatformModel
-
-    class Wired(GinsPlatformModel):
-        def __init__(self, parameters=None):
-            super().__init__(parameters)
-            self._site_values, self._error_values = self.site.as_array(), self.errors.as_array()
-
-        def do_step(self, t, h):
-            n = max(1, math.ceil(h / self.max_step - 1e-9))
-            self.x = ins.step(self.x, h, n, self._site_values, self._error_values)
-            self.noise = self._next_noise()
-    return Wired()
 
 
 # --- 2. FMU slave wrapper ----------------------------------------------------
@@ -254,7 +260,7 @@ from ginscal.orchestrator.master import Master
 from ginscal.orchestrator.scenario import load_scenario
 scenario = load_scenario(sys.argv[1])
 scenario = scenario.with_time(stop=float(sys.argv[2]))
-with Master(scenario, "fmu") as master:
+with Master(scenario, sys.argv[3]) as master:
     master.run(0)  # warm-up
     cpu = time.thread_time()
     master.run(1)
@@ -296,11 +302,13 @@ def whole_step_costs(repeats: int, old_rev: str, stop: float) -> dict[str, list[
     if old.returncode == 0:
         (root / "slave_old.py").write_text(old.stdout, encoding="utf-8")
         scenarios["old FMUs"] = build_fmu_set(root / "old", root / "slave_old.py")
-    results = {name: [] for name in scenarios}
+    runs = {f"{name}, fmu backend": (scenario, "fmu") for name, scenario in scenarios.items()}
+    runs["direct backend"] = (PAPER, "direct")
+    results = {name: [] for name in runs}
     for _ in range(repeats):
-        for name, scenario in scenarios.items():
-            done = subprocess.run([sys.executable, "-c", WHOLE, str(scenario), str(stop)], capture_output=True,
-                                  text=True, check=True)
+        for name, (scenario, backend) in runs.items():
+            done = subprocess.run([sys.executable, "-c", WHOLE, str(scenario), str(stop), backend],
+                                  capture_output=True, text=True, check=True)
             results[name].append(json.loads(done.stdout.splitlines()[-1])["us_per_step"])
     return results
 
@@ -318,9 +326,9 @@ def main(argv=None) -> int:
           f"load average {' '.join(Path('/proc/loadavg').read_text().split()[:3])}")
     print(f"numba {compiled.numba.__version__ if compiled.AVAILABLE else compiled.UNAVAILABLE_REASON}, "
           f"numpy {np.__version__}; median [min, max] of {args.repeats} repeats, thread CPU time")
-    print("\nINS step, µs per 1 s step:")
-    for name, values in ins_step_costs(args.repeats).items():
-        print(f"  {name:45s} {summary(values)}")
+    print("\nPer-step cost, µs per 1 s step (paper's test):")
+    for name, values in kernel_costs(args.repeats).items():
+        print(f"  {name:55s} {summary(values)}")
     print("\nFMU slave wrapper, Python side, µs per communication step (models' do_step a no-op):")
     costs, same = wrapper_costs(args.repeats, args.old_slave)
     for name, values in costs.items():
