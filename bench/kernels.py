@@ -31,9 +31,8 @@ in this process unless said otherwise:
    FMUs' bundled package copied to a new folder (as a host unpacks an FMU)
    imports it and makes the first kernel call (loaded from the cache warmed
    by ``ginscal build-fmus``); numba's import time is listed apart.
-4. **Whole steps**: the paper's scenario run by the Master on FMUs built
-   with the old and with the lean slave (same components) and on the direct
-   backend, each run in a process of its own, alternately; thread CPU time
+4. **Whole steps**: the paper's scenario run by the Master on the FMUs
+   (lean slave) and on the direct backend, each run in a process of its own, alternately; thread CPU time
    per step, master included.
 """
 from __future__ import annotations
@@ -96,28 +95,50 @@ def kernel_costs(repeats: int) -> dict[str, list[float]]:
     }
     gins, truth = GinsPlatformModel({n: float(v) for n, v in zip(TABLE1_SIGMA.__dataclass_fields__, theta)}), \
         TrueModelModel()
-    models = {case: filters.CalibrationFilterModel({"case": case}) for case in (1, 2, 3)}
-    for k in range(50):
-        u = np.concatenate([gins.output_array()[:4], truth.output_array()[:11]])
-        for m in models.values():
-            m.set_input_array(u)
-            m.do_step(float(k), 1.0)
+    inputs = []
+    for k in range(2000):
+        inputs.append(np.concatenate([gins.output_array()[:4], truth.output_array()[:11]]))
         gins.do_step(float(k), 1.0)
         truth.do_step(float(k), 1.0)
-    for case, m in models.items():
-        def step(function, site_arg, m=m):
-            terms = m._series_terms(1.0) if m.case != 3 else 0
-            return lambda: function(m.case, m._u, m.x, m.P, m._r, 1.0, terms, 1, site_arg, 0.0, 0.0, m._F,
-                                    m._groups.starts, m._groups.index, m.innovation)
-        calls[f"filter case {case}, numpy reference (filters.filter_step)"] = (step(filters.filter_step, m.site), 300)
-        calls[f"filter case {case}, kernel kernels.filter_step"] = (step(kernels.filter_step, site_values), 20000)
-        calls[f"filter case {case}, model do_step + array I/O"] = (
-            lambda m=m: (m.set_input_array(m._u), m.do_step(50.0, 1.0), m.output_array()), 20000)
+
+    def filter_run(case, function, site_arg, steps):
+        """Mean over ``steps`` consecutive steps of the paper's test, from a new filter each time."""
+        def run():
+            m = filters.CalibrationFilterModel({"case": case})
+            terms = m._series_terms(1.0) if case != 3 else 0
+            start = time.thread_time_ns()
+            for u in inputs[:steps]:
+                function(case, u, m.x, m.P, m._r, 1.0, terms, 1, m.site if site_arg is None else site_arg, 0.0, 0.0,
+                         m._F, m._groups.starts, m._groups.index, m.innovation)
+            return (time.thread_time_ns() - start) / 1e3 / steps
+        return run
+
+    def model_run(case, steps):
+        def run():
+            m = filters.CalibrationFilterModel({"case": case})
+            start = time.thread_time_ns()
+            for k, u in enumerate(inputs[:steps]):
+                m.set_input_array(u)
+                m.do_step(float(k), 1.0)
+                m.output_array()
+            return (time.thread_time_ns() - start) / 1e3 / steps
+        return run
+
+    runs = {}
+    for case in (1, 2, 3):
+        runs[f"filter case {case}, numpy reference (filters.filter_step)"] = filter_run(case, filters.filter_step,
+                                                                                        None, 200)
+        runs[f"filter case {case}, kernel kernels.filter_step"] = filter_run(case, kernels.filter_step,
+                                                                             site_values, 2000)
+        runs[f"filter case {case}, model set_input_array + do_step + output_array"] = model_run(case, 2000)
     calls["GINS model do_step + output_array"] = (lambda: (gins.do_step(50.0, 1.0), gins.output_array()), 20000)
-    results = {name: [] for name in calls}
+    calls["TrueModel do_step + output_array"] = (lambda: (truth.do_step(50.0, 1.0), truth.output_array()), 20000)
+    results = {name: [] for name in [*calls, *runs]}
     for _ in range(repeats):
         for name, (call, n) in calls.items():
             results[name].append(per_call_us(call, n))
+        for name, run in runs.items():
+            results[name].append(run())
     return results
 
 
@@ -166,8 +187,8 @@ def frozen_model(model_class, stub: bool):
     if stub:
         def __init__(self, parameters=None):
             model_class.__init__(self, parameters)
-            self._dict = model_class.outputs(self)
-            self._array = np.array([self._dict[n] for n in model_class.output_names()])
+            self._array = model_class.output_array(self).copy()
+            self._dict = dict(zip(model_class.output_names(), self._array.tolist()))
         members.update(__init__=__init__, outputs=lambda self: self._dict, output_array=lambda self: self._array,
                        set_inputs=lambda self, values: None, set_input_array=lambda self, values: None)
     return type(model_class.__name__, (model_class,), members)
@@ -292,16 +313,13 @@ def build_fmu_set(folder: Path, slave_source: Path | None) -> Path:
     return scenario
 
 
-def whole_step_costs(repeats: int, old_rev: str, stop: float) -> dict[str, list[float]]:
-    """µs per step (thread CPU, master included) of one run through fmpy, old and lean FMUs
-    alternately, each in a process of its own (FMUs of other sources cannot share one)."""
+def whole_step_costs(repeats: int, stop: float) -> dict[str, list[float]]:
+    """µs per step (thread CPU, master included) of one run through fmpy (lean FMUs) and on the direct
+    backend alternately, each in a process of its own."""
     root = Path(tempfile.mkdtemp(prefix="ginscal-bench-fmus-"))
+    # FMUs with the old slave no longer build valid model descriptions (it predates the
+    # half-integer-power units of the noise parameters): the lean FMUs and the direct backend only
     scenarios = {"lean FMUs": build_fmu_set(root / "lean", None)}
-    old = subprocess.run(["git", "-C", str(ROOT), "show", f"{old_rev}:fmus/slave.py"], capture_output=True,
-                         text=True)
-    if old.returncode == 0:
-        (root / "slave_old.py").write_text(old.stdout, encoding="utf-8")
-        scenarios["old FMUs"] = build_fmu_set(root / "old", root / "slave_old.py")
     runs = {f"{name}, fmu backend": (scenario, "fmu") for name, scenario in scenarios.items()}
     runs["direct backend"] = (PAPER, "direct")
     results = {name: [] for name in runs}
@@ -339,7 +357,7 @@ def main(argv=None) -> int:
         print(f"  {name:45s} {summary(values)}")
     print(f"\nWhole communication step through fmpy (Master, paper scenario, {args.stop:g} s), "
           f"µs per step incl. the master:")
-    for name, values in whole_step_costs(max(3, args.repeats // 2), args.old_slave, args.stop).items():
+    for name, values in whole_step_costs(max(3, args.repeats // 2), args.stop).items():
         print(f"  {name:45s} {summary(values)}")
     return 0
 

@@ -144,11 +144,16 @@ class OutputQuantizer:
         self.quanta = np.array(quanta, dtype=float)
         self._active = self.quanta > 0.0
         self._half = 0.5 * self.quanta[self._active]
+        self._low, self._width = -self._half, 2.0 * self._half
         self._rng = rng
 
     def sample(self) -> np.ndarray:
-        """The noise u (k,) of the next output sample."""
+        """The noise u (k,) of the next output sample.
+
+        −q/2 + q r with r = ``rng.random()``: ``rng.uniform(−q/2, q/2)`` draw for draw
+        (numpy's own formula, low + (high − low) r), without its argument handling.
+        """
         u = np.zeros(len(self.quanta))
         if self._half.size:
-            u[self._active] = self._rng.uniform(-self._half, self._half)
+            u[self._active] = self._low + self._width * self._rng.random(self._half.size)
         return u

@@ -103,3 +103,17 @@ def test_white_noise_is_a_held_rate_added_to_the_biases():
             "accel_scale_x", "accel_scale_y")
     assert all(getattr(noisy, k) == getattr(e, k) for k in same)
     assert sensors.with_white_noise(e, n, nu, 0.0, 0.0, h) == e
+
+
+def test_quantizer_draws_are_numpys_uniform_draw_for_draw():
+    """The quantizer's −q/2 + q r is ``Generator.uniform(−q/2, q/2)`` bit for bit (the draws of earlier runs)."""
+    from ginscal.components.sensors import OutputQuantizer
+
+    quanta = np.array([0.15 * 0.3048, 0.0, 2 * np.pi / 2**32, 0.01])
+    quantizer = OutputQuantizer(quanta, np.random.Generator(np.random.PCG64(11)))
+    rng = np.random.Generator(np.random.PCG64(11))
+    active = quanta > 0
+    for _ in range(2000):
+        expected = np.zeros(4)
+        expected[active] = rng.uniform(-0.5 * quanta[active], 0.5 * quanta[active])
+        np.testing.assert_array_equal(quantizer.sample(), expected)
