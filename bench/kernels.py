@@ -228,11 +228,11 @@ def wrapper_costs(repeats: int, old_rev: str) -> tuple[dict[str, list[float]], b
                 for stub in (False, True) for kind, m in modules.items()}
     same = "old" not in modules or all(a() == b() for stub in (False, True)
                                        for a, b in zip(steppers["old", stub], steppers["lean", stub]))
-    results = {f"{kind}, {'stub models (wrapper only)' if stub else 'models dictionary interface'}": []
+    results = {f"{kind}, {'stub models (wrapper only)' if stub else 'models own I/O (old: dicts, lean: arrays)'}": []
                for kind, stub in steppers}
     for _ in range(repeats):
         for (kind, stub), steps in steppers.items():
-            label = f"{kind}, {'stub models (wrapper only)' if stub else 'models dictionary interface'}"
+            label = f"{kind}, {'stub models (wrapper only)' if stub else 'models own I/O (old: dicts, lean: arrays)'}"
             results[label].append(per_call_us(lambda: [s() for s in steps], 5000))
     return results, same
 
