@@ -19,12 +19,24 @@ from dataclasses import fields
 
 import numpy as np
 
-from . import compiled, earth, ins, sensors
+from . import compiled, earth, error_model, filters, ins, ins_tangent, kalman, sensors, transform
 
 for _f in (earth.meridian_radius, earth.prime_vertical_radius,
-           sensors.gyro_drift, sensors.accelerometer_output,
+           earth.meridian_radius_derivative, earth.prime_vertical_radius_derivative,
+           sensors.gyro_drift, sensors.accelerometer_output, transform.dcm_from_quat, transform.quat_rate_matrix,
+           transform.half_quat_rate_matrix,
            ins.torquing_command, ins.specific_force_platform, ins.navigation_rates,
-           ins.ins_derivative, ins.rk4_step):
+           ins.ins_derivative, ins.rk4_step,
+           ins_tangent.jacobians_into, ins_tangent.normalization_jacobian,
+           ins_tangent._stage_derivative, ins_tangent.rk4_tangent, ins_tangent.tangent_steps,
+           error_model.reference_point, error_model.rate_error_rows, error_model.navigation_rows,
+           error_model.quaternion_kinematics_matrix, error_model.tilt_coupling,
+           error_model.tuple_zeros, error_model.write_rows, error_model.system_matrix_euler,
+           error_model.system_matrix_quaternion, error_model.system_matrix, error_model.process_noise_density,
+           error_model.exact_error_map, error_model.exact_process_noise,
+           kalman.expm_series, kalman.transition_top, kalman.van_loan_process_noise, kalman.propagate_covariance,
+           kalman.joseph_form, kalman.group_maxima, kalman.covariance_health, kalman.symmetrize,
+           filters.wrapped_difference, filters.measurement, filters.filter_step):
     compiled.jitable(_f)
 
 SiteTuple = namedtuple("SiteTuple", [f.name for f in fields(ins.Site)])
@@ -44,6 +56,15 @@ def errors_tuple(values):
     """The :class:`ErrorsTuple` of ``values`` (11,) = :meth:`.sensors.SensorErrors.as_array`."""
     return ErrorsTuple(values[0], values[1], values[2], values[3], values[4], values[5],
                        values[6], values[7], values[8], values[9], values[10])
+
+
+if compiled.AVAILABLE:
+    from numba.extending import overload
+
+    @overload(sensors.errors_from_array)
+    def _errors_from_array(values):
+        """Compiled :func:`.sensors.errors_from_array`: the :class:`ErrorsTuple` of the values."""
+        return lambda values: errors_tuple(values)
 
 
 @compiled.jit
@@ -72,6 +93,57 @@ def ins_rk4(x, h, n_sub, site_values, error_values, out):
     return out
 
 
+@compiled.jit
+def tangent_step(x, h, n_sub, site_values, theta, y, phi, gamma):
+    """:func:`.ins_tangent.step_tangent` into preallocated arrays (docs/design.md §3, §4).
+
+    Parameters
+    ----------
+    x : (8,) float64 state at t; h : communication step [s]; n_sub : RK4 sub-steps (≥ 1).
+    site_values : (7,) :meth:`.ins.Site.as_array`; theta : (11,) sensor errors (SI).
+    y : (8,), phi : (8, 8), gamma : (8, 11) float64, written with the state at t + h,
+        ∂y/∂x and ∂y/∂θ.
+    """
+    yy, p, g = ins_tangent.tangent_steps(x, h, n_sub, site_tuple(site_values), errors_tuple(theta))
+    y[:] = yy
+    phi[:] = p
+    gamma[:] = g
+
+
+@compiled.jit
+def sensitivity_run(x0, h, steps, n_sub, site_values, theta, x, s):
+    """The trajectory and sensitivities of :func:`.observability.sensitivities` in one call.
+
+    x_{k+1}, Φ_k, G_k = :func:`.ins_tangent.step_tangent` (x_k), S_{k+1} = Φ_k S_k + G_k,
+    S_0 = 0 (docs/design.md §4a, §4b).
+
+    Parameters
+    ----------
+    x0 : (8,) float64; h : step [s]; steps : N; n_sub : RK4 sub-steps per step.
+    site_values : (7,); theta : (11,).
+    x : (N+1, 8), s : (N+1, 8, 11) float64, written.
+    """
+    site, errors = site_tuple(site_values), errors_tuple(theta)
+    x[0] = x0
+    s[0] = 0.0
+    for k in range(steps):
+        y, phi, gamma = ins_tangent.tangent_steps(x[k].copy(), h, n_sub, site, errors)
+        x[k + 1] = y
+        s[k + 1] = phi @ s[k] + gamma
+
+
+@compiled.jit
+def filter_step(case, u, x, p, r, h, terms, substeps, site_values, accel_random_walk, gyro_random_walk, f,
+                starts, index, innovation):
+    """:func:`.filters.filter_step` compiled, the site given as :meth:`.ins.Site.as_array` (7,).
+
+    The calibration filter's one call per communication step (update,
+    propagation, health test; docs/design.md §4, §5).
+    """
+    return filters.filter_step(case, u, x, p, r, h, terms, substeps, site_tuple(site_values), accel_random_walk,
+                               gyro_random_walk, f, starts, index, innovation)
+
+
 def warm() -> dict[str, int]:
     """Compile (or load from the cache) every kernel for the types the models pass.
 
@@ -83,7 +155,14 @@ def warm() -> dict[str, int]:
     """
     site = ins.Site.at(0.6, 2.2, 0.0)
     x = ins.initial_state(site, 0.0, -450.0)
-    ins_rk4(x, 1.0, 1, site.as_array(), sensors.SensorErrors().as_array(), np.empty(8))
+    site_values, theta = site.as_array(), sensors.SensorErrors().as_array()
+    ins_rk4(x, 1.0, 1, site_values, theta, np.empty(8))
+    tangent_step(x, 1.0, 1, site_values, theta, np.empty(8), np.empty((8, 8)), np.empty((8, 11)))
+    sensitivity_run(x, 1.0, 2, 1, site_values, theta, np.empty((3, 8)), np.empty((3, 8, 11)))
+    for case, noise in ((1, 0.0), (2, 0.0), (3, 0.0), (1, 1e-9), (3, 1e-9)):
+        model = filters.CalibrationFilterModel({"case": case, "accel_random_walk": noise})
+        model.do_step(0.0, 1.0)
+    names = ("ins_rk4", "tangent_step", "sensitivity_run", "filter_step")
     if not compiled.AVAILABLE:
-        return {"ins_rk4": 0}
-    return {"ins_rk4": sum(ins_rk4.stats.cache_hits.values())}
+        return dict.fromkeys(names, 0)
+    return {name: sum(globals()[name].stats.cache_hits.values()) for name in names}
