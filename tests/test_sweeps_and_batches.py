@@ -95,7 +95,7 @@ def test_three_files_one_broken_the_others_complete_one_line_exit_1_and_resume(t
     good_a, good_b = _file(tmp_path, "a"), _file(tmp_path, "b", parameters={
         **yaml.safe_load(PAPER.read_text())["parameters"], "v0_east": "-500 ft/s"})
     broken = _file(tmp_path, "c")
-    broken.write_text(broken.read_text().replace("100 ug", "100 furlongs"))
+    broken.write_text(broken.read_text().replace("-1500 ft/s", "-1500 furlongs"))
     out = tmp_path / "out"
     argv = ["mc", str(good_a), str(good_b), str(broken), "--runs", "2", "--workers", "2", "--no-figures",
             "-o", str(out)]
@@ -112,7 +112,7 @@ def test_three_files_one_broken_the_others_complete_one_line_exit_1_and_resume(t
     assert "- c: " in (out / "comparison.md").read_text() and (out / "comparison.png").is_file()
 
     kept = {p: p.stat().st_mtime_ns for name in ("a", "b") for p in (out / name / RUNS_DIR).iterdir()}
-    broken.write_text(broken.read_text().replace("100 furlongs", "100 ug"))
+    broken.write_text(broken.read_text().replace("-1500 furlongs", "-1500 ft/s"))
     resume = argv[:argv.index("--workers")] + argv[argv.index("--workers") + 2:] + ["--workers", "0", "--resume"]
     assert cli.main(resume) == 0
     assert {p: p.stat().st_mtime_ns for p in kept} == kept  # the finished batches ran nothing again

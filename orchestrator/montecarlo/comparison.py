@@ -22,7 +22,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from ..scenario.quantities import QuantityError, parse_number_with_unit, to_si
+from ...components.units import si_value
+from ..scenario.quantities import QuantityError, parse_number_with_unit
 from .summary import SUMMARY_CSV
 
 COMPARISON_CSV, COMPARISON_MD = "comparison.csv", "comparison.md"
@@ -189,7 +190,7 @@ def sweep_axis(values: Sequence[Any]) -> tuple[np.ndarray, str, bool]:
     if len(units) == 1:
         x, unit = np.array([float(n) for n, _ in parsed]), next(iter(units)) or ""
     else:
-        x = np.array([float(n) if u is None else to_si(n, u) for n, u in parsed])
+        x = np.array([float(n) if u is None else si_value(n, u) for n, u in parsed])
         unit = "SI"
     magnitude = np.abs(x)
     log = bool(len(x) > 1 and (np.all(x > 0) or np.all(x < 0)) and magnitude.max() >= 10 * magnitude.min())
