@@ -5,8 +5,11 @@ both drive the :class:`~ginscal.components.variables.Model` classes listed in
 :data:`MODELS`. Imports inside this package are relative, so that the FMUs can
 bundle it under a name of their own.
 """
+from .analyses import BatchCalibrationModel
 from .filters import CalibrationFilterModel
 from .platform_models import GinsPlatformModel, TrueModelModel
 
-MODELS = {m.name: m for m in (GinsPlatformModel, TrueModelModel, CalibrationFilterModel)}
-"""Model identifier → model class, for every model the project ships as an FMU."""
+MODELS = {m.name: m for m in (GinsPlatformModel, TrueModelModel, CalibrationFilterModel, BatchCalibrationModel)}
+"""Model identifier → model class: the co-simulation models the project ships as FMUs
+(``kind == "cosim"``) and the post-run analyses (``kind == "analysis"``, not FMUs;
+:mod:`.analyses`)."""

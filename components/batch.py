@@ -143,19 +143,21 @@ class BatchCalibration:
     position_quantum [rad], velocity_quantum [m/s] : the GINS output quanta, R = q²/12.
     prior_sigma : (11,) prior σ (default Table 1); prior mean 0.
     tolerance : stop when every |δθ_i| < tolerance · σ_i; max_iterations : step limit.
+    injections : the velocity injections after t = 0 (:func:`ginscal.components.ins.injection_schedule`).
     """
 
     def __init__(self, site: Site, x0: np.ndarray, h: float, steps: int, substeps: int = 1,
                  position_quantum: float = POSITION_QUANTUM, velocity_quantum: float = VELOCITY_QUANTUM,
-                 prior_sigma=None, tolerance: float = 1e-3, max_iterations: int = 20):
+                 prior_sigma=None, tolerance: float = 1e-3, max_iterations: int = 20, injections: tuple = ()):
         self.site, self.h, self.steps, self.substeps = site, float(h), int(steps), int(substeps)
         self.x0 = np.asarray(x0, dtype=float)
         self.prior = TABLE1_SIGMA.as_array() if prior_sigma is None else np.asarray(prior_sigma, dtype=float)
         self.r_diag = measurement_noise(position_quantum, velocity_quantum)
         self.whiten = 1.0 / np.sqrt(self.r_diag)
         self.tolerance, self.max_iterations = float(tolerance), int(max_iterations)
+        self.injections = tuple(injections)
         self.truth, s0 = sensitivities(site, self.x0, self.h, self.steps, self.substeps,
-                                       np.zeros(len(SENSOR_ERROR_NAMES)))
+                                       np.zeros(len(SENSOR_ERROR_NAMES)), self.injections)
         self._at_zero = (np.zeros(len(SENSOR_ERROR_NAMES)), self.truth, s0)
 
     def predicted(self, x: np.ndarray) -> np.ndarray:
@@ -167,7 +169,7 @@ class BatchCalibration:
         if np.array_equal(theta, self._at_zero[0]):
             x, s = self._at_zero[1:]
         else:
-            x, s = sensitivities(self.site, self.x0, self.h, self.steps, self.substeps, theta)
+            x, s = sensitivities(self.site, self.x0, self.h, self.steps, self.substeps, theta, self.injections)
         r = ((z - self.predicted(x)) * self.whiten).ravel()
         a = whitened_sensitivities(s[:, :N_MEAS], self.r_diag, self.prior).reshape(r.size, -1)
         u = theta / self.prior

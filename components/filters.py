@@ -81,7 +81,7 @@ def _gins_noise(name: str, role: str, minimum: float = 0.0) -> Variable:
     (docs/design.md §4); ``role`` says what the filter derives from it.
     """
     return dataclasses.replace(_GINS_NOISE[name], description=f"{role} (same name as the GinsPlatform's)",
-                               min=minimum)
+                               min=minimum, shared=True)
 
 
 _EULER_ONLY = " (case 1 only; 0 in cases 2 and 3)"
@@ -127,9 +127,8 @@ def _variables() -> tuple:
                     "attitude error"),
         _gins_noise("accel_random_walk", "Accelerometer white noise (velocity random walk) of the GINS: process "
                     "noise on the velocity errors"),
-        parameter("max_step", _MAX_STEP.unit, "Largest RK4 step of the case-3 prediction (same name and rule "
-                  "as the GinsPlatform's: a longer communication step is sub-stepped)", _MAX_STEP.start,
-                  _MAX_STEP.display_unit),
+        dataclasses.replace(_MAX_STEP, description="Largest RK4 step of the case-3 prediction (same name and "
+                            "rule as the GinsPlatform's: a longer communication step is sub-stepped)", shared=True),
         *SITE_PARAMETERS,
     )
     inputs = []

@@ -34,7 +34,7 @@ import numpy as np
 from scipy.linalg import solve_triangular
 
 from . import ins_tangent
-from .ins import Site
+from .ins import Site, apply_injections
 from .platform_models import SENSOR_PARAMETERS
 from .sensors import POSITION_QUANTUM, SENSOR_ERROR_NAMES, TABLE1_SIGMA, VELOCITY_QUANTUM
 from .units import DISPLAY_UNITS
@@ -69,18 +69,22 @@ def measurement_noise(position_quantum: float = POSITION_QUANTUM,
 
 
 def sensitivities(site: Site, x0: np.ndarray, h: float, steps: int, substeps: int,
-                  theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+                  theta: np.ndarray, injections: tuple = ()) -> tuple[np.ndarray, np.ndarray]:
     """Trajectory x_k(θ) and its sensitivities S_k = ∂x_k/∂θ (docs/design.md §4a, §4b).
 
     S_0 = 0, S_{k+1} = Φ_k S_k + G_k with (x_{k+1}, Φ_k, G_k) from
     :func:`~ginscal.components.ins_tangent.step_tangent`; x_k equals
     :func:`ginscal.components.ins.integrate` with the same θ bit for bit.
+    The velocity injections due at t_{k+1} = (k+1) h are added to x_{k+1}
+    as the GINS and the true model do (:func:`ginscal.components.ins.apply_injections`,
+    docs/design.md §3); a jump independent of θ, it leaves S unchanged.
 
     Parameters
     ----------
-    site : the test site; x0 : (8,) initial state (the same for any θ).
+    site : the test site; x0 : (8,) initial state (the same for any θ; injections at t = 0 included).
     h : communication step [s]; steps : number of steps N; substeps : RK4 steps per h.
     theta : (11,) sensor errors (SI).
+    injections : the schedule (:func:`ginscal.components.ins.injection_schedule`), times from the start.
 
     Returns
     -------
@@ -95,6 +99,8 @@ def sensitivities(site: Site, x0: np.ndarray, h: float, steps: int, substeps: in
     for k in range(steps):
         x[k + 1], phi, gamma = ins_tangent.step_tangent(x[k], h, substeps, site, theta)
         s[k + 1] = phi @ s[k] + gamma
+        if injections:
+            x[k + 1] = apply_injections(x[k + 1], injections, k * h, (k + 1) * h)
     return x, s
 
 

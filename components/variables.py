@@ -33,6 +33,10 @@ class Variable:
     min, max : the allowed range [SI], inclusive (FMI ``min``/``max``), or None
         where the model accepts any value; the orchestrator refuses scenario
         and drawn values outside it before the model sees them.
+    shared : a parameter that must have the same value in this model as in
+        the model feeding it, when that one declares the same name (an
+        estimator's noise model and integration step, the simulated GINS's;
+        docs/design.md §4.1): the orchestrator warns when they differ.
     """
 
     name: str
@@ -44,6 +48,7 @@ class Variable:
     type: Literal["Real", "Integer"] = "Real"
     min: float | None = None
     max: float | None = None
+    shared: bool = False
 
 
 def parameter(name, unit, description, start=0.0, display_unit=None, type="Real", min=None, max=None) -> Variable:
@@ -80,6 +85,9 @@ class Model:
 
     name: ClassVar[str]
     """FMU model identifier."""
+    kind: ClassVar[str] = "cosim"
+    """``"cosim"``: an FMU-like model stepped by the master; ``"analysis"``: a post-run analysis,
+    not stepped, run once on the recorded inputs by its ``analyse(time, inputs)`` (docs/design.md §4a)."""
     description: ClassVar[str]
     variables: ClassVar[tuple[Variable, ...]]
 

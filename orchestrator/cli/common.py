@@ -31,7 +31,7 @@ def ensure_fmus(scenario, build: bool) -> None:
     from ..scenario.builtin_fmus import builtin_fmu
 
     for model in dict.fromkeys(spec.model for spec in scenario.instances.values()
-                               if spec.interface.fmu is None):
+                               if spec.interface.fmu is None and not spec.is_analysis):
         if build and is_stale(model):
             print(f"ginscal: building the {model} FMU (missing or out of date) ...", file=sys.stderr)
             build_fmu(model)

@@ -31,6 +31,10 @@ def run(args) -> int:
         path = export_ssp(scenario, args.output, args.run)
     except FmuNotAvailable as error:
         return fail(str(error))
+    analyses = [n for n, spec in scenario.instances.items() if spec.is_analysis]
+    if analyses:
+        print(f"note: {', '.join(analyses)} left out: analyses are not FMUs (they run on a run's recording)")
+    scenario = scenario.cosim_only()
     n_parameters = sum(len(v) for v in parameter_values(scenario, args.run).values())
     print(f"wrote {path}: {len(scenario.instances)} components, {len(scenario.connections)} connections, "
           f"parameter set {parameter_set_name(scenario, args.run)!r} ({n_parameters} parameters, SI), "

@@ -11,7 +11,9 @@ current outputs, copied into the recording once per step.
 
 The recording is preallocated, (n + 1, n_columns) float64, columns
 ``instance.variable`` for every Real output in instance then declaration
-order. A :class:`Master` keeps its instances between runs (Monte Carlo
+order; the columns of the post-run analyses (:mod:`.analysis`: not
+stepped, run once on the recording when the co-simulation ends) come after
+them, NaN except in the last row. A :class:`Master` keeps its instances between runs (Monte Carlo
 resets and reuses them); :func:`run_scenario` is the one-call API.
 
 When things go wrong (docs/guarantees.md) a run is neither a crash nor a
@@ -39,6 +41,7 @@ import numpy as np
 from ..results.files import write_results
 from ..results.recording import Failure, Recording
 from ..scenario import Scenario
+from .analysis import AnalysisFailure, analysis_columns, run_analyses, with_analyses
 from .direct import DirectInstance
 from .fmu import FmuInstance
 from .instance import Instance, InstanceFailure
@@ -95,17 +98,24 @@ class Master:
         self.backend = backend
         first_column, columns, units = {}, [], []
         for name, spec in scenario.instances.items():
+            if spec.is_analysis:
+                continue
             first_column[name] = len(columns)
             for v in spec.interface.recorded_outputs:
                 columns.append(f"{name}.{v.name}")
                 units.append(v.unit)
-        self.columns, self.units = tuple(columns), tuple(units)
+        self.cosim_columns, self.cosim_units = tuple(columns), tuple(units)
+        extra_columns, extra_units = analysis_columns(scenario)
+        self.columns, self.units = self.cosim_columns + extra_columns, self.cosim_units + extra_units
+        """Every recorded column: the co-simulation's, then the analyses' (:mod:`.analysis`)."""
         index = {c: i for i, c in enumerate(columns)}
         self.events: list[tuple[str, str, str]] = []
         self.current = np.zeros(len(columns))
         self.instances: list[Instance] = []
         try:
             for name, spec in scenario.instances.items():
+                if spec.is_analysis:
+                    continue
                 feeds = [c for c in scenario.connections if c.target == name]
                 self.instances.append(BACKENDS[backend](
                     name, spec.interface, tuple(c.input for c in feeds),
@@ -137,8 +147,8 @@ class Master:
     def run_info(self, run_index: int, parameters: dict) -> RunInfo:
         s = self.scenario
         return RunInfo(s.name, run_index, s.start, s.step, s.n_steps,
-                       {n: spec.model for n, spec in s.instances.items()},
-                       parameters, self.columns, self.units)
+                       {n: spec.model for n, spec in s.instances.items() if not spec.is_analysis},
+                       parameters, self.cosim_columns, self.cosim_units)
 
     def run(self, run_index: int = 0, sinks: Sequence[Sink] = (),
             block_steps: int = DEFAULT_BLOCK_STEPS) -> Recording:
@@ -158,7 +168,7 @@ class Master:
         values = self._recording(n + 1)
         if values is None:
             failure = failure or Failure(None, t0, self._memory_message(n + 1))
-            values = np.empty((0, len(self.columns)))
+            values = np.empty((0, len(self.cosim_columns)))
         for sink in sinks:
             sink.start(self.run_info(run_index, parameters))
         self._event(sinks, t0, "info", f"run {run_index} of {s.name} started ({self.backend} backend, "
@@ -172,9 +182,10 @@ class Master:
             finally:
                 failure = self._terminate(failure, float(time[self._rows - 1]) if self._rows else t0)
         failure, rows = self._nonfinite(failure, time, values)
-        wall = _time.perf_counter() - started
         self._drain(sinks, float(time[rows - 1]) if rows else t0)
         self._block(sinks, time, values, self._emitted, rows)
+        values, failure = self._analyses(parameters, time[:rows], values[:rows], failure, sinks)
+        wall = _time.perf_counter() - started
         status = "ok" if failure is None else f"failed: {failure}"
         if failure is None:
             self._event(sinks, float(time[rows - 1]), "info", f"run finished in {wall:.3f} s")
@@ -184,6 +195,28 @@ class Master:
             sink.finish(status)
         return Recording(time[:rows], values[:rows], self.columns, self.units, run_index, status, failure,
                          parameters, drawn, s, self.backend, wall)
+
+    def _analyses(self, parameters, time: np.ndarray, values: np.ndarray, failure: Failure | None,
+                  sinks: Sequence[Sink]) -> tuple[np.ndarray, Failure | None]:
+        """The recording with the analyses' columns (:mod:`.analysis`; NaN after a failed run), the failure."""
+        extra = len(self.columns) - len(self.cosim_columns)
+        if not extra:
+            return values, failure
+        result = None
+        if failure is None:
+            t_end = float(time[-1])
+            try:
+                result = run_analyses(self.scenario, parameters, time, values, self.cosim_columns)
+            except AnalysisFailure as error:
+                failure = Failure(error.instance, t_end, error.message)
+            else:
+                for name, seconds in result.seconds.items():
+                    self._event(sinks, t_end, "info", f"{name}: analysis of the {len(time)} recorded samples "
+                                                      f"took {seconds:.2f} s")
+                for sink in sinks:
+                    if hasattr(sink, "analysis"):
+                        sink.analysis(t_end, result.columns, result.units, result.final)
+        return with_analyses(values, result, extra), failure
 
     def _steps(self, parameters, time: np.ndarray, values: np.ndarray, sinks: Sequence[Sink],
                block_steps: int) -> Failure | None:
@@ -237,7 +270,7 @@ class Master:
         if bad is None:
             return failure, self._rows
         row, column = bad
-        instance, _, variable = self.columns[column].partition(".")
+        instance, _, variable = self.cosim_columns[column].partition(".")
         where = (f"at t = {time[0]:g} s (initial outputs)" if row == 0 else
                  f"at t = {time[row]:g} s (after the step from {time[row - 1]:g} s)")
         return Failure(instance, float(time[max(row - 1, 0)]),
@@ -246,17 +279,17 @@ class Master:
     def _recording(self, n_rows: int) -> np.ndarray | None:
         """The preallocated recording, or None when it would not fit in the machine's memory."""
         memory = physical_memory()
-        if memory is not None and n_rows * len(self.columns) * 8 > memory:
+        if memory is not None and n_rows * len(self.cosim_columns) * 8 > memory:
             return None
         try:
-            return np.empty((n_rows, len(self.columns)))
+            return np.empty((n_rows, len(self.cosim_columns)))
         except MemoryError:
             return None
 
     def _memory_message(self, n_rows: int) -> str:
         memory = physical_memory()
-        return (f"the recording of {n_rows} rows x {len(self.columns)} columns needs "
-                f"{n_rows * len(self.columns) * 8 / 2**30:.1f} GiB, more than the memory available"
+        return (f"the recording of {n_rows} rows x {len(self.cosim_columns)} columns needs "
+                f"{n_rows * len(self.cosim_columns) * 8 / 2**30:.1f} GiB, more than the memory available"
                 + (f" ({memory / 2**30:.1f} GiB)" if memory else "") + "; shorten the run or lengthen the step")
 
     def _check_drawn(self, drawn: dict, run_index: int, t0: float) -> Failure | None:

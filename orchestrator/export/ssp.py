@@ -202,6 +202,7 @@ def export_ssp(scenario: Scenario, out_path: str | Path, run_index: int | None =
         The written archive does not validate (a bug: never expected).
     """
     out_path = Path(out_path)
+    scenario = scenario.cosim_only()  # analyses are not FMUs: they run on a recording, not in a host
     files = instance_fmus(scenario)
     names = _archive_names(files)
     sources = {inst: names[Path(p).resolve()] for inst, p in files.items()}

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -48,6 +48,8 @@ class BatchCurves:
     time : (T,) recorded times [s], the same for every run.
     pairs : the estimated parameters.
     errors, sigmas : (instance, parameter) → (R, T) x̂ − x and the filter's σ [SI].
+    correlations : (instance, a, b) → (R, T) the instance's correlation of its estimates of
+        parameters a and b, from its outputs ``corr_<a>__<b>`` (for the full NEES, :mod:`.nees`).
     """
 
     runs: np.ndarray
@@ -56,6 +58,7 @@ class BatchCurves:
     pairs: tuple[Pair, ...]
     errors: dict[tuple[str, str], np.ndarray]
     sigmas: dict[tuple[str, str], np.ndarray]
+    correlations: dict[tuple[str, str, str], np.ndarray] = field(default_factory=dict)
 
 
 def load_curves(out_dir: Path, scenario: Scenario, runs: int) -> BatchCurves:
@@ -66,12 +69,13 @@ def load_curves(out_dir: Path, scenario: Scenario, runs: int) -> BatchCurves:
               for k, p in sorted(on_disk.failed.items()) if k < runs}
     if not indices:
         raise BatchError(f"{out_dir}: no finished run among runs 0-{runs - 1}: nothing to summarize")
-    pairs, time, errors, sigmas = None, None, {}, {}
+    pairs, time, errors, sigmas, correlations = None, None, {}, {}, {}
     for k in indices:
         result = read_run(on_disk.finished[k], scenario)
         if pairs is None:
             pairs = _pairs(scenario, result)
             time = result.time
+            corr_columns = correlation_columns(result.columns, pairs)
         elif not np.array_equal(result.time, time):
             raise BatchError(f"{on_disk.finished[k]}: its recorded times differ from those of run {indices[0]}")
         for p in pairs:
@@ -80,8 +84,29 @@ def load_curves(out_dir: Path, scenario: Scenario, runs: int) -> BatchCurves:
                 result.column(f"{p.instance}.est_{p.parameter}") - true)
             sigmas.setdefault((p.instance, p.parameter), []).append(
                 result.column(f"{p.instance}.sigma_{p.parameter}"))
+        for key, column in corr_columns.items():
+            correlations.setdefault(key, []).append(result.column(column))
     return BatchCurves(np.array(indices), failed, time, pairs,
-                       {k: np.array(v) for k, v in errors.items()}, {k: np.array(v) for k, v in sigmas.items()})
+                       {k: np.array(v) for k, v in errors.items()}, {k: np.array(v) for k, v in sigmas.items()},
+                       {k: np.array(v) for k, v in correlations.items()})
+
+
+def correlation_columns(columns, pairs) -> dict[tuple[str, str, str], str]:
+    """(instance, a, b) → column ``instance.corr_<a>__<b>`` for the estimated parameters a, b of each instance.
+
+    Generic: any recorded output named ``corr_<a>__<b>`` of an estimating
+    instance whose a and b are two of the parameters it estimates.
+    """
+    estimated = {}
+    for p in pairs:
+        estimated.setdefault(p.instance, set()).add(p.parameter)
+    found = {}
+    for column in columns:
+        instance, _, variable = column.partition(".")
+        a, sep, b = variable.removeprefix("corr_").partition("__")
+        if variable.startswith("corr_") and sep and {a, b} <= estimated.get(instance, set()) and a != b:
+            found[instance, a, b] = column
+    return found
 
 
 def _pairs(scenario: Scenario, result: Recording) -> tuple[Pair, ...]:

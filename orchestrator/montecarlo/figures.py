@@ -3,8 +3,9 @@
 :func:`write_figures` writes ``fig_<parameter>.png`` for
 :data:`FIGURE_PARAMETERS` (the paper's Fig. 1 and 2) and
 ``fig_all_parameters.png``, each also as ``*_late.png`` over the second half
-of the run only (on the whole run's linear axis the final errors, orders of
-magnitude below the prior, are invisible).
+of the run only; the axes are logarithmic (the errors span decades). A
+post-run analysis (the batch estimator), whose values exist at the final
+time only, is drawn as markers there.
 
 The paper's Fig. 1 and Fig. 2 plot the estimation error of the north gyro
 bias and of the east accelerometer bias against time for the three filter
@@ -36,15 +37,25 @@ FIGURE_PARAMETERS = ("gyro_bias_x", "accel_bias_y")
 CASE_COLOURS = ("tab:red", "tab:blue", "tab:green", "tab:purple", "tab:orange")
 
 
+def series(ax, time_s: np.ndarray, y: np.ndarray, marker: str = "o", **style) -> None:
+    """``y`` over time as a line, or — a post-run analysis, finite at the final time only — as markers."""
+    finite = np.isfinite(y)
+    if np.count_nonzero(finite) <= 2:
+        style = {k: v for k, v in style.items() if k not in ("ls", "lw")}
+        ax.plot(time_s[finite], y[finite], ls="none", marker=marker, ms=6, **style)
+    else:
+        ax.plot(time_s, y, **style)
+
+
 def _draw(ax, time_s: np.ndarray, curves: Mapping[str, tuple[np.ndarray, np.ndarray]],
           factor: float, unit: str, title: str) -> None:
     for colour, (label, (rms_error, sigma)) in zip(CASE_COLOURS, curves.items()):
-        ax.plot(time_s, rms_error / factor, color=colour, lw=1.4, label=f"{label} RMS error")
-        ax.plot(time_s, sigma / factor, color=colour, lw=1.0, ls="--", label=f"{label} mean σ")
+        series(ax, time_s, rms_error / factor, "o", color=colour, lw=1.4, label=f"{label} RMS error")
+        series(ax, time_s, sigma / factor, "_", color=colour, lw=1.0, ls="--", label=f"{label} mean σ")
     ax.set_title(title, fontsize=9)
     ax.set_xlabel("time [s]", fontsize=8)
-    ax.set_ylabel(f"[{unit}]", fontsize=8)
-    ax.set_ylim(bottom=0)
+    ax.set_ylabel(f"[{unit}], log scale", fontsize=8)
+    ax.set_yscale("log")  # the errors span decades (docs/design.md §6)
     ax.grid(alpha=0.3)
     ax.tick_params(labelsize=7)
 
@@ -96,7 +107,8 @@ def _late(curves: BatchCurves) -> BatchCurves:
     keep = curves.time >= curves.time[0] + 0.5 * (curves.time[-1] - curves.time[0])
     return BatchCurves(curves.runs, curves.failed, curves.time[keep], curves.pairs,
                        {k: v[:, keep] for k, v in curves.errors.items()},
-                       {k: v[:, keep] for k, v in curves.sigmas.items()})
+                       {k: v[:, keep] for k, v in curves.sigmas.items()},
+                       {k: v[:, keep] for k, v in curves.correlations.items()})
 
 
 def write_figures(out_dir: Path, curves: BatchCurves) -> list[Path]:

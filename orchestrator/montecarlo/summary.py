@@ -4,7 +4,8 @@ From the final errors of the R finished runs (:mod:`.curves`),
 :func:`~ginscal.orchestrator.montecarlo.metrics.summarize_errors`
 gives the Monte Carlo mean and RMS, the mean filter σ, RMS / prior σ,
 σ / prior σ (prior σ: the instance's parameter ``prior_NAME``) and the
-average NEES with its two-sided 95 % χ²(R)/R interval. Values are in the
+average NEES with its two-sided 95 % χ²(R)/R interval, and per estimator the
+full NEES of all its parameters at once (:mod:`.nees`). Values are in the
 display unit of the true parameter's declaration.
 
 Files written into ``OUTDIR``: ``summary.csv`` (one row per instance and
@@ -28,6 +29,10 @@ from ...components.units import DISPLAY_UNITS
 from .curves import BatchCurves, Pair, load_curves
 from .figures import write_figures
 from .metrics import ErrorSummary, summarize_errors
+from .nees import FullNees, full_nees
+from .nees import csv_rows as nees_csv_rows
+from .nees import markdown_lines as nees_markdown_lines
+from .nees_figure import NEES_FIGURE, plot_nees
 
 SUMMARY_CSV = "summary.csv"
 SUMMARY_MD = "summary.md"
@@ -76,8 +81,9 @@ CSV_HEADER = ("instance", "model", "parameter", "source", "unit", "runs", "final
               "nees_lower_95", "nees_upper_95", "nees_consistent")
 
 
-def write_csv(path: Path, rows: list[SummaryRow]) -> Path:
-    """``summary.csv``: :data:`CSV_HEADER`, numbers as ``repr`` (exact)."""
+def write_csv(path: Path, rows: list[SummaryRow], full: list[FullNees] = ()) -> Path:
+    """``summary.csv``: :data:`CSV_HEADER`, numbers as ``repr`` (exact); then one row per estimator of ``full``
+    (parameter ``all``: the full NEES, :mod:`.nees`)."""
     with open(path, "w", newline="", encoding="utf-8") as f:
         writer = csv.writer(f, lineterminator="\n")
         writer.writerow(CSV_HEADER)
@@ -88,6 +94,7 @@ def write_csv(path: Path, rows: list[SummaryRow]) -> Path:
                                                  r.rms_over_prior, r.sigma_over_prior, r.nees,
                                                  *r.nees_bounds)),
                              "yes" if r.consistent else "no"])
+        writer.writerows(nees_csv_rows(list(full), rows[0].final_time if rows else math.nan))
     return path
 
 
@@ -95,7 +102,7 @@ def _g(value: float, digits: int = 3) -> str:
     return "n/a" if not math.isfinite(value) else f"{value:.{digits}g}"
 
 
-def markdown(scenario: Scenario, curves: BatchCurves, rows: list[SummaryRow]) -> str:
+def markdown(scenario: Scenario, curves: BatchCurves, rows: list[SummaryRow], full: list[FullNees] = ()) -> str:
     """The text of ``summary.md``."""
     r0 = rows[0]
     lo, hi = r0.nees_bounds
@@ -123,6 +130,7 @@ def markdown(scenario: Scenario, curves: BatchCurves, rows: list[SummaryRow]) ->
                   f"| {_g(r.mean_sigma)} | {_g(r.prior_sigma)} | {_g(r.rms_over_prior)} "
                   f"| {_g(r.sigma_over_prior)} | {_g(r.nees)} | {'yes' if r.consistent else 'no'} |"
                   for r in mine]
+    lines += nees_markdown_lines(list(full))
     if curves.failed:
         lines += ["", "## Failed runs", ""]
         lines += [f"- run {k}: {message}" for k, message in curves.failed.items()]
@@ -135,9 +143,11 @@ def write_summary(out_dir: Path, scenario: Scenario, runs: int, figures: bool = 
     out_dir = Path(out_dir)
     curves = load_curves(out_dir, scenario, runs)
     rows = summary_rows(curves)
-    paths = [write_csv(out_dir / SUMMARY_CSV, rows)]
-    (out_dir / SUMMARY_MD).write_text(markdown(scenario, curves, rows), encoding="utf-8")
+    full = full_nees(curves)
+    paths = [write_csv(out_dir / SUMMARY_CSV, rows, full)]
+    (out_dir / SUMMARY_MD).write_text(markdown(scenario, curves, rows, full), encoding="utf-8")
     paths.append(out_dir / SUMMARY_MD)
     if figures:
         paths += write_figures(out_dir, curves)
+        paths.append(plot_nees(out_dir / NEES_FIGURE, curves, full))
     return curves, rows, paths

@@ -49,6 +49,9 @@ class ModelInterface:
     ranges : variable name → (min, max) [SI], either None when not declared;
         only variables that declare a bound are listed.
     required_inputs : the inputs a scenario must connect.
+    kind : "cosim" (stepped by the master: an FMU or a built-in co-simulation model) or
+        "analysis" (a built-in post-run analysis: not stepped, not an FMU; run once after the
+        co-simulation on the recorded signals connected to its inputs, docs/design.md §4a).
     """
 
     identifier: str
@@ -59,6 +62,12 @@ class ModelInterface:
     guid: str | None = None
     ranges: Mapping[str, tuple[float | None, float | None]] = field(default_factory=dict)
     required_inputs: frozenset[str] = frozenset()
+    kind: str = "cosim"
+
+    @property
+    def is_analysis(self) -> bool:
+        """A post-run analysis (not stepped, not an FMU)."""
+        return self.kind == "analysis"
 
     @cached_property
     def by_name(self) -> dict[str, Variable]:
@@ -128,7 +137,7 @@ def builtin_interface(identifier: str) -> ModelInterface:
         if low is not None or high is not None:
             ranges[v.name] = (low, high)
     return ModelInterface(identifier, model.description, tuple(model.variables), ranges=ranges,
-                          required_inputs=_builtin_required_inputs(model))
+                          required_inputs=_builtin_required_inputs(model), kind=model.kind)
 
 
 def _fmu_range(v) -> tuple[float | None, float | None]:

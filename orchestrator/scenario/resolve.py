@@ -27,7 +27,7 @@ from ...components.variables import Variable
 from .builtin_fmus import project_fmu_dir
 from .draws import RandomSpec
 from .interfaces import ModelInterface, builtin_interface, fmu_interface
-from .quantities import QuantityError, parse_quantity, same_dimension, shown
+from .quantities import DISPLAY_UNITS, QuantityError, format_quantity, parse_quantity, same_dimension, shown
 from .schema import File, Group, Instance, MonteCarlo, Random, pydantic_message
 from .spec import Connection, InstanceSpec, MonteCarloSpec, Scenario, ScenarioError, time_grid
 from .yaml_data import field_path
@@ -83,6 +83,7 @@ class Resolver:
         connections = self.connections(raw.connections)
         random = self.random(raw.random) if raw.random is not None else None
         self.check_inputs(instances, connections)
+        self.check_shared(instances, connections)
         return Scenario(raw.name, raw.description or "", self.source, start, stop, step, n_steps,
                         instances, connections, random, tuple(self.warnings), self.monte_carlo(raw.monte_carlo))
 
@@ -231,6 +232,9 @@ class Resolver:
         inp = self.variable(c.target, c.input, "input", path)
         if c.source == c.target:
             raise self.error(path, f"{c} connects an instance to itself")
+        if self.interfaces[c.source].is_analysis:
+            raise self.error(path, f"{c}: {c.source} is an analysis ({self.interfaces[c.source].identifier}); "
+                             f"its outputs exist only after the run and cannot feed an input")
         if (out.type, inp.type) != ("Real", "Real"):
             raise self.error(path, f"{c}: only Real outputs and inputs can be connected")
         if not same_dimension(out.unit, inp.unit):
@@ -254,6 +258,32 @@ class Resolver:
             for v in loose:
                 self.warnings.append(f"{self.source}: {field_path('instances', name)}: input {v.name} is "
                                      f"not connected; it keeps its start value {v.start!r}")
+
+    def check_shared(self, instances: dict[str, InstanceSpec], connections: tuple[Connection, ...]) -> None:
+        """Warn where a target's ``shared`` parameter differs from the same-named parameter of its source.
+
+        ``shared`` (:class:`~ginscal.components.variables.Variable`) marks what
+        an estimator must have in common with the simulation feeding it — its
+        noise model and integration step (docs/design.md §4.1); the values
+        compared are the resolved ones (defaults and scenario values, not draws).
+        """
+        def value(spec: InstanceSpec, variable: Variable):
+            return spec.parameters.get(variable.name, variable.start)
+
+        for source, target in dict.fromkeys((c.source, c.target) for c in connections):
+            src, dst = instances[source], instances[target]
+            for variable in dst.interface.of_causality("parameter"):
+                theirs = src.interface.by_name.get(variable.name)
+                if not variable.shared or theirs is None or theirs.causality != "parameter":
+                    continue
+                mine, other = value(dst, variable), value(src, theirs)
+                if float(mine) != float(other):
+                    unit = variable.display_unit if variable.display_unit in DISPLAY_UNITS else None
+                    show = (lambda v: format_quantity(v, unit)) if unit else (lambda v: f"{v!r} {variable.unit}")
+                    self.warnings.append(
+                        f"{self.source}: {field_path('instances', target)}: {target}.{variable.name} = "
+                        f"{show(mine)} differs from {source}.{variable.name} = {show(other)} (the estimator's "
+                        f"noise model must be the simulation's)")
 
     def random(self, raw: Random) -> RandomSpec:
         normal = []

@@ -48,6 +48,11 @@ class InstanceSpec:
         """Model identifier."""
         return self.interface.identifier
 
+    @property
+    def is_analysis(self) -> bool:
+        """A post-run analysis: not stepped by the master, not an FMU (docs/design.md §4a)."""
+        return self.interface.is_analysis
+
 
 @dataclass(frozen=True)
 class MonteCarloSpec:
@@ -95,6 +100,13 @@ class Scenario:
         step = self.step if step is None else float(step)
         return dataclasses.replace(self, start=start, stop=stop, step=step,
                                    n_steps=time_grid(start, stop, step))
+
+    def cosim_only(self) -> "Scenario":
+        """A copy without its analysis instances and their connections (what FMI hosts can run)."""
+        analyses = {n for n, spec in self.instances.items() if spec.is_analysis}
+        return dataclasses.replace(
+            self, instances={n: spec for n, spec in self.instances.items() if n not in analyses},
+            connections=tuple(c for c in self.connections if c.target not in analyses and c.source not in analyses))
 
     def drawn(self, run_index: int = 0) -> dict[tuple[str, str], float | int]:
         """The values drawn for run ``run_index`` (empty without a ``random`` section)."""

@@ -1,0 +1,139 @@
+"""Post-run analyses: models that read a whole recorded test instead of being stepped (docs/design.md §4a).
+
+An analysis model declares its variables like a co-simulation model
+(:class:`~ginscal.components.variables.Model`, ``kind = "analysis"``) and
+has one method, ``analyse(time, inputs) -> outputs``: the orchestrator feeds
+it, after the co-simulation, the full-rate recorded signals connected to its
+inputs, and records its outputs at the final time. It is not an FMU.
+
+:class:`BatchCalibrationModel` is the batch calibration of docs/design.md
+§4a (:class:`~ginscal.components.batch.BatchCalibration`) on the record of
+one run: the same site, injection, noise and prior parameters as the
+CalibrationFilter (same names, same declarations), the same measurement
+inputs, and as outputs the MAP estimate, its posterior σ and correlations
+(the inverse of the information at the solution), the Gauss–Newton
+iteration count, convergence flag and cost.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import warnings
+from typing import Any, Mapping
+
+import numpy as np
+
+from . import ins
+from .batch import BatchCalibration, measurement_record
+from .filters import CalibrationFilterModel, check_declared
+from .kalman import correlations
+from .platform_models import INJECTION_PARAMETERS, SENSOR_PARAMETERS, SITE_PARAMETERS
+from .sensors import CORRELATION_NAMES, CORRELATION_PAIRS, SENSOR_ERROR_NAMES
+from .variables import Model, Variable, output, parameter
+
+__all__ = ["BatchCalibrationModel", "GRID_TOLERANCE"]
+
+GRID_TOLERANCE = 1e-9
+"""Relative tolerance on a uniform time grid (times t0 + k h computed, not accumulated)."""
+
+_FILTER = {v.name: v for v in CalibrationFilterModel.variables}
+_SENSOR = {v.name: v for v in SENSOR_PARAMETERS}
+_NOISE = ("velocity_quantum", "position_quantum", "gyro_random_walk", "accel_random_walk")
+_MEASUREMENT_INPUTS = tuple(f"{source}_{name}" for source in ("gins", "ref")
+                            for name in ("latitude", "longitude", "v_north", "v_east"))
+
+
+def _variables() -> tuple[Variable, ...]:
+    injection = tuple(dataclasses.replace(v, shared=True) if v.name == "max_step" else v
+                      for v in INJECTION_PARAMETERS)
+    params = (
+        *SITE_PARAMETERS, *injection,
+        *(_FILTER[name] for name in _NOISE),
+        *(_FILTER[f"prior_{n}"] for n in SENSOR_ERROR_NAMES),
+        parameter("tolerance", "1", "Gauss-Newton stops when every step component is below this fraction "
+                  "of its posterior sigma", 1e-3, min=0.0),
+        parameter("max_iterations", "1", "Largest number of Gauss-Newton / Levenberg-Marquardt steps", 20,
+                  type="Integer", min=1, max=1000),
+    )
+    inputs = tuple(_FILTER[name] for name in _MEASUREMENT_INPUTS)
+    outputs = []
+    for n in SENSOR_ERROR_NAMES:
+        v = _SENSOR[n]
+        meaning = v.description[0].lower() + v.description[1:]
+        outputs.append(_FILTER[f"est_{n}"])
+        outputs.append(output(f"sigma_{n}", v.unit, f"Posterior 1 sigma of the {meaning} at the MAP estimate "
+                              "(inverse of the information)", v.display_unit))
+    outputs += [_FILTER[name] for name in CORRELATION_NAMES]
+    outputs += [output("iterations", "1", "Gauss-Newton / Levenberg-Marquardt steps taken"),
+                output("converged", "1", "1 when the last step was below tolerance x sigma, else 0"),
+                output("cost", "1", "MAP cost at the estimate (chi-square of residuals and prior)")]
+    return (*params, *inputs, *tuple(outputs))
+
+
+def uniform_step(time: np.ndarray) -> float:
+    """The step h [s] of a uniform time grid t_k = t0 + k h (ValueError, one line, otherwise)."""
+    time = np.asarray(time, dtype=float)
+    if time.ndim != 1 or len(time) < 2:
+        raise ValueError(f"the record needs at least 2 samples, got {np.size(time)}")
+    h = (time[-1] - time[0]) / (len(time) - 1)
+    grid = time[0] + np.arange(len(time)) * h
+    if not (h > 0.0 and np.max(np.abs(time - grid)) <= GRID_TOLERANCE * max(abs(time[-1]), abs(time[0]), h)):
+        raise ValueError("the record's time grid is not uniform (the batch needs t_k = t0 + k h)")
+    return float(h)
+
+
+class BatchCalibrationModel(Model):
+    """The batch calibration of docs/design.md §4a as a post-run analysis of one recorded test."""
+
+    name = "BatchCalibration"
+    kind = "analysis"
+    description = ("Batch (MAP Gauss-Newton) calibration of the 11 sensor error coefficients over a whole "
+                   "recorded test, from GINS minus true-model position and velocity (ginscal)")
+    variables = _variables()
+
+    def __init__(self, parameters: Mapping[str, Any] | None = None):
+        self.parameters = self.with_defaults(parameters)
+        p = check_declared(self.variables, self.parameters)
+        if not p["max_step"] > 0.0:
+            raise ValueError(f"max_step must be > 0 s, got {p['max_step']}")
+        self.site = ins.Site.at(p["latitude0"], p["longitude0"], p["height0"])
+        self.schedule = ins.injection_schedule(p)
+        self.x0 = ins.apply_injections(ins.initial_state(self.site, p["v0_north"], p["v0_east"]),
+                                       self.schedule, None, 0.0)
+        self.p = p
+
+    def analyse(self, time: np.ndarray, inputs: Mapping[str, np.ndarray]) -> dict[str, float]:
+        """The outputs at the final time from the record (time (N,) [s], inputs name → (N,) SI).
+
+        Raises
+        ------
+        ValueError
+            A non-uniform time grid, a missing input, records of different
+            lengths or non-finite values (one line).
+        """
+        p = self.p
+        h = uniform_step(time)
+        missing = [n for n in _MEASUREMENT_INPUTS if n not in inputs]
+        if missing:
+            raise ValueError(f"inputs {', '.join(missing)} are missing")
+        if p["gyro_random_walk"] > 0.0 or p["accel_random_walk"] > 0.0:
+            warnings.warn("BatchCalibration with sensor white noise: the residuals are correlated in time, the "
+                          "cost is not the likelihood and its sigma only a bound (docs/design.md §4a)",
+                          RuntimeWarning, stacklevel=2)
+        z = measurement_record({n: inputs[f"gins_{n}"] for n in ("latitude", "longitude", "v_north", "v_east")},
+                               {n: inputs[f"ref_{n}"] for n in ("latitude", "longitude", "v_north", "v_east")})
+        batch = BatchCalibration(self.site, self.x0, h, len(z) - 1, ins.substep_count(h, p["max_step"]),
+                                 p["position_quantum"], p["velocity_quantum"],
+                                 [p[f"prior_{n}"] for n in SENSOR_ERROR_NAMES], p["tolerance"],
+                                 p["max_iterations"], self.schedule)
+        result = batch.estimate(z)
+        out = {}
+        for i, n in enumerate(SENSOR_ERROR_NAMES):
+            out[f"est_{n}"] = float(result.theta[i])
+            out[f"sigma_{n}"] = float(result.sigma[i])
+        out.update(zip(CORRELATION_NAMES, correlations(result.covariance, CORRELATION_PAIRS)))
+        out.update(iterations=float(result.iterations), converged=1.0 if result.converged else 0.0,
+                   cost=float(result.cost))
+        if not all(math.isfinite(v) for v in out.values()):
+            raise ValueError("the batch solution is not finite")
+        return out
