@@ -51,7 +51,7 @@ def _draw(ax, time_s: np.ndarray, curves: Mapping[str, tuple[np.ndarray, np.ndar
           factor: float, unit: str, title: str) -> None:
     for colour, (label, (rms_error, sigma)) in zip(CASE_COLOURS, curves.items()):
         series(ax, time_s, rms_error / factor, "o", color=colour, lw=1.4, label=f"{label} RMS error")
-        series(ax, time_s, sigma / factor, "_", color=colour, lw=1.0, ls="--", label=f"{label} mean σ")
+        series(ax, time_s, sigma / factor, "x", color=colour, lw=1.0, ls="--", label=f"{label} mean σ")
     ax.set_title(title, fontsize=9)
     ax.set_xlabel("time [s]", fontsize=8)
     ax.set_ylabel(f"[{unit}], log scale", fontsize=8)

@@ -36,6 +36,8 @@ MAX_TRACK_POINTS = 500
 to 7 h); each logged row holds the whole track so far."""
 TRACK_EVERY = 50
 """The map track (the whole track so far) is logged every this many rows, and at each send's last."""
+ANALYSIS_COLOR = (230, 230, 230)
+"""Colour of a post-run analysis's estimate (the batch estimator) in the filters' views."""
 _LEVELS = {"info": rr.TextLogLevel.INFO, "warning": rr.TextLogLevel.WARN, "error": rr.TextLogLevel.ERROR}
 
 
@@ -79,6 +81,29 @@ class RerunSink:
             return
         self.rec.set_time(TIMELINE, duration=np.timedelta64(int(round(float(time) * 1e9)), "ns"))
         log_row(self.rec, "/events", rr.TextLog(message, level=_LEVELS.get(level, rr.TextLogLevel.INFO)))
+
+    def analysis(self, time: float, columns: tuple[str, ...], units: tuple[str, ...], final: np.ndarray) -> None:
+        """A post-run analysis's outputs at the end ``time`` [s]: its sensor-error estimates ± σ,
+        as points in every filter's sensor-error view (``/filters/<f>/sensor/<name>/<analysis>``)."""
+        if self.rec is None or self.plan is None:
+            return
+        values = dict(zip(columns, np.asarray(final, dtype=float).tolist()))
+        self.rec.set_time(TIMELINE, duration=np.timedelta64(int(round(float(time) * 1e9)), "ns"))
+        for column, est in values.items():
+            instance, _, variable = column.partition(".")
+            name = variable.removeprefix("est_")
+            sigma = values.get(f"{instance}.sigma_{name}")
+            if not variable.startswith("est_") or sigma is None or name not in display.SENSOR_ERROR_NAMES:
+                continue
+            unit = display.sensor_display_unit(name)
+            e, s = display.to_display(est, unit), display.to_display(sigma, unit)
+            for f in self.plan.filters:
+                path = f"/filters/{display.part(f.instance)}/sensor/{name}/{display.part(instance)}"
+                log_row(self.rec, path, rr.SeriesPoints(
+                    colors=[ANALYSIS_COLOR, display.SIGMA_COLOR, display.SIGMA_COLOR],
+                    markers=["diamond", "down", "up"], marker_sizes=[6.0, 4.0, 4.0],
+                    names=[f"{instance} estimate", f"{instance} + 1σ", f"{instance} − 1σ"]), static=True)
+                log_row(self.rec, path, rr.Scalars([e, e + s, e - s]))
 
     def finish(self, status: str) -> None:
         """Send what is left, log the end and close (unless serving; see :meth:`serve_forever`)."""
