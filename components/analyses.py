@@ -90,6 +90,8 @@ class BatchCalibrationModel(Model):
     description = ("Batch (MAP Gauss-Newton) calibration of the 11 sensor error coefficients over a whole "
                    "recorded test, from GINS minus true-model position and velocity (ginscal)")
     variables = _variables()
+    sigma_meaning = ("posterior 1σ at the MAP estimate over the whole record (inverse of the information); "
+                     "its Monte Carlo consistency, the full NEES of all 11 errors, is in docs/results.md")
 
     def __init__(self, parameters: Mapping[str, Any] | None = None):
         self.parameters = self.with_defaults(parameters)

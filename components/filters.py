@@ -209,6 +209,9 @@ class CalibrationFilterModel(Model):
     description = ("Calibration Kalman filter of a gimballed INS: estimates navigation errors and the 11 "
                    "sensor error coefficients from GINS minus true-model position and velocity (ginscal)")
     variables = _variables()
+    sigma_meaning = ("the filter's own 1σ, √diag P of a linearized model (cases 1, 2: linear KF about the true "
+                     "trajectory; case 3: EKF about the estimate), not a measured accuracy; how far the actual "
+                     "errors exceed it is the Monte Carlo NEES of docs/results.md")
 
     def __init__(self, parameters: Mapping[str, Any] | None = None):
         self.parameters = self.with_defaults(parameters)

@@ -90,6 +90,9 @@ class Model:
     not stepped, run once on the recorded inputs by its ``analyse(time, inputs)`` (docs/design.md §4a)."""
     description: ClassVar[str]
     variables: ClassVar[tuple[Variable, ...]]
+    sigma_meaning: ClassVar[str | None] = None
+    """For an estimator (outputs ``est_<name>``/``sigma_<name>``): what its σ is, one sentence
+    that ``ginscal run`` prints above the estimates table."""
 
     @classmethod
     def of_causality(cls, causality: Causality) -> tuple[Variable, ...]:

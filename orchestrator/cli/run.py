@@ -53,6 +53,18 @@ def stop_on_signals(master):
             signal.signal(sig, old)
 
 
+def sigma_lines(scenario, table) -> list[str]:
+    """What the σ column of each estimator's table means (its model's ``sigma_meaning``), then a blank line."""
+    from ...components import MODELS
+
+    by_model: dict[str, list[str]] = {}
+    for instance in dict.fromkeys(row.instance for row in table):
+        by_model.setdefault(scenario.instances[instance].model, []).append(instance)
+    lines = [f"σ of {', '.join(instances)} ({model}): {meaning}." for model, instances in by_model.items()
+             if (meaning := getattr(MODELS.get(model), "sigma_meaning", None))]
+    return lines + [""] if lines else []
+
+
 def run(args) -> int:
     """Run the scenario once (run index ``--run-index``), write its files, print its estimates."""
     from ..cosim.instance import InstanceFailure
@@ -93,6 +105,8 @@ def run(args) -> int:
         return fail(f"cannot write results to {out_dir}: {error.strerror or error}", 1)
     table = estimates(result)
     if table:
+        for line in sigma_lines(result.scenario, table):
+            print(line)
         print(estimates_markdown(table))
     print(f"wrote {', '.join(sorted(p.name for p in paths.values()))} to {out_dir}/")
     simulated = result.time[-1] - result.time[0] if len(result.time) else 0.0
