@@ -217,3 +217,78 @@ def test_mc_summary_has_the_batch_rows_the_full_nees_and_its_figure(tmp_path):
     md = (out / "summary.md").read_text()
     assert "## batch (BatchCalibration)" in md and "## Full NEES" in md
     assert (out / "fig_nees.png").stat().st_size > 10_000
+
+
+# --------------------------------------------------------------------------- ginscal calibrate
+
+def _estimates(path: Path) -> list[dict]:
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def _write_csv(path: Path, header: list[str], columns: list[np.ndarray]) -> Path:
+    with open(path, "w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(header)
+        writer.writerows(zip(*(map(repr, c.tolist()) for c in columns)))
+    return path
+
+
+@pytest.fixture(scope="module")
+def recorded_run(tmp_path_factory):
+    """``ginscal run`` of the 600 s paper test: (scenario file, output folder)."""
+    tmp = tmp_path_factory.mktemp("calibrate")
+    scenario = short_paper(tmp)
+    out = tmp / "run"
+    child = ginscal("run", scenario, "--backend", "direct", "-o", out)
+    assert child.returncode == 0, child.stderr
+    return scenario, out
+
+
+def test_calibrate_a_record_of_a_run_gives_the_estimates_of_the_run(recorded_run, tmp_path):
+    from ginscal.orchestrator.results import read_signals
+
+    scenario, run_out = recorded_run
+    signals = read_signals(run_out / "signals.parquet")
+    names = ("latitude", "longitude", "v_north", "v_east")
+    si_csv = _write_csv(tmp_path / "gins.csv", ["time", *names],
+                        [signals.time, *(signals.column(f"gins.{n}") for n in names)])
+    deg = np.degrees
+    unit_csv = _write_csv(tmp_path / "gins_units.csv",
+                          ["time [s]", "latitude [deg]", "longitude [deg]", "v_north [ft/s]", "v_east [ft/s]"],
+                          [signals.time, deg(signals.column("gins.latitude")), deg(signals.column("gins.longitude")),
+                           signals.column("gins.v_north") / 0.3048, signals.column("gins.v_east") / 0.3048])
+    expected = _estimates(run_out / "estimates.csv")
+    assert {r["instance"] for r in expected} == {"case1", "case2", "case3", "batch"}
+    for record in (run_out / "signals.parquet", si_csv):
+        out = tmp_path / f"cal_{record.suffix[1:]}"
+        child = ginscal("calibrate", scenario, "--gins", record, "--backend", "direct", "-o", out)
+        assert child.returncode == 0, child.stderr
+        assert _estimates(out / "estimates.csv") == expected
+    out = tmp_path / "cal_units"
+    child = ginscal("calibrate", scenario, "--gins", unit_csv, "--backend", "direct", "-o", out)
+    assert child.returncode == 0, child.stderr
+    # deg and ft/s round trips change the inputs by an ulp; a wrong factor would move the estimates by σ's
+    for got, want in zip(_estimates(out / "estimates.csv"), expected):
+        assert abs(float(got["estimate"]) - float(want["estimate"])) <= 1e-4 * float(want["sigma"])
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda c: c.pop("v_east"), "no column 'v_east'"),
+    (lambda c: c["latitude"].__setitem__(5, np.nan), "non-finite value at row 5"),
+    (lambda c: [c.__setitem__(k, v[:-1]) for k, v in list(c.items())], "600 rows, the scenario's time grid has 601"),
+    (lambda c: c["time"].__setitem__(3, 3.5), "time 3.5 s at row 3"),
+])
+def test_calibrate_refuses_a_record_that_does_not_fit_in_one_line(recorded_run, tmp_path, edit, message):
+    from ginscal.orchestrator.results import read_signals
+
+    scenario, run_out = recorded_run
+    signals = read_signals(run_out / "signals.parquet")
+    columns = {"time": signals.time.copy(),
+               **{n: signals.column(f"gins.{n}").copy() for n in ("latitude", "longitude", "v_north", "v_east")}}
+    edit(columns)
+    record = _write_csv(tmp_path / "bad.csv", list(columns), list(columns.values()))
+    child = ginscal("calibrate", scenario, "--gins", record, "--backend", "direct", "-o", tmp_path / "out")
+    assert child.returncode == 2
+    assert len(child.stderr.splitlines()) == 1 and message in child.stderr, child.stderr
+    assert not (tmp_path / "out").exists()

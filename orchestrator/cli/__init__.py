@@ -4,12 +4,13 @@
 
     ginscal run SCENARIO.yaml [-o OUTDIR] [--backend fmu|direct] [--run-index K] [--no-build] [--rerun-*]
     ginscal validate SCENARIO.yaml
+    ginscal calibrate SCENARIO.yaml --gins RECORD.{csv,parquet} [-o OUTDIR] [--instance NAME] [--backend ...]
     ginscal mc SCENARIO.yaml --runs N [--workers W | --scheduler ADDRESS] [-o OUTDIR] [--resume] ...
     ginscal export-ssp SCENARIO.yaml -o SYSTEM.ssp [--run K]
     ginscal build-fmus [-o DIR] [NAMES...]
     ginscal host-env [--format sh|env]
 
-One module per command (:mod:`.run`, :mod:`.validate`, :mod:`.mc`,
+One module per command (:mod:`.run`, :mod:`.calibrate`, :mod:`.validate`, :mod:`.mc`,
 :mod:`.export_ssp`, :mod:`.host_env`; ``build-fmus`` is
 :func:`ginscal.fmus.build.run`), each with ``add_arguments(parser)`` and
 ``run(args) -> int``; :mod:`.main` names them all. :mod:`.common` holds what

@@ -8,13 +8,14 @@ import warnings
 from pathlib import Path
 
 from ...fmus import build as build_fmus
-from . import export_ssp, host_env, mc, run, validate
+from . import calibrate, export_ssp, host_env, mc, run, validate
 from .common import CommandError, fail, warn
 
 SUBCOMMANDS = (
     ("run", run, "run a scenario once and write its result files"),
     ("validate", validate, "check a scenario file"),
     ("mc", mc, "run a scenario's Monte Carlo batch on Dask workers and summarize it"),
+    ("calibrate", calibrate, "calibrate a recorded test: its GINS outputs against the scenario's estimators"),
     ("export-ssp", export_ssp, "export a scenario as an SSP 1.0 archive for third-party FMI masters"),
     ("build-fmus", build_fmus, "build the co-simulation FMUs"),
     ("host-env", host_env, "print the environment a non-Python FMI host needs"),

@@ -31,10 +31,11 @@ range, a recording larger than the machine's memory, or a stop request
 """
 from __future__ import annotations
 
+import functools
 import os
 import time as _time
 from pathlib import Path
-from typing import Iterable, Sequence
+from typing import Iterable, Mapping, Sequence
 
 import numpy as np
 
@@ -45,6 +46,7 @@ from .analysis import AnalysisFailure, analysis_columns, run_analyses, with_anal
 from .direct import DirectInstance
 from .fmu import FmuInstance
 from .instance import Instance, InstanceFailure
+from .recorded import Record, RecordedInstance
 from .sinks import RunInfo, Sink
 
 DEFAULT_BLOCK_STEPS = 100
@@ -77,6 +79,8 @@ class Master:
     ----------
     scenario : the validated scenario.
     backend : "fmu" (fmpy FMU2Slave) or "direct" (the component classes).
+    recorded : instance name → :class:`~.recorded.Record`: instances played back from a record
+        instead of being run (``ginscal calibrate``; the scenario from :func:`~.recorded.with_record`).
 
     Raises
     ------
@@ -91,7 +95,7 @@ class Master:
 
     stop_requested: bool = False
 
-    def __init__(self, scenario: Scenario, backend: str = "fmu"):
+    def __init__(self, scenario: Scenario, backend: str = "fmu", recorded: Mapping[str, Record] | None = None):
         if backend not in BACKENDS:
             raise ValueError(f"unknown backend {backend!r} (choose from {', '.join(BACKENDS)})")
         self.scenario = scenario
@@ -117,7 +121,9 @@ class Master:
                 if spec.is_analysis:
                     continue
                 feeds = [c for c in scenario.connections if c.target == name]
-                self.instances.append(BACKENDS[backend](
+                make = (functools.partial(RecordedInstance, recorded[name]) if name in (recorded or {})
+                        else BACKENDS[backend])
+                self.instances.append(make(
                     name, spec.interface, tuple(c.input for c in feeds),
                     tuple(index[f"{c.source}.{c.output}"] for c in feeds),
                     first_column[name], self.current, self.events))
