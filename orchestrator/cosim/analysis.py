@@ -5,7 +5,8 @@ An instance whose model has ``kind == "analysis"`` (a built-in model of
 once, after the co-simulation, on the full-rate recorded signals connected
 to its inputs (its connections, as a filter's). Its outputs become columns
 ``instance.output`` of the recording: NaN at every row except the last,
-which holds the analysis result at the final time, so that the result files,
+which holds the analysis result at the final time (a failed run keeps no
+analysis columns: every row it records is finite), so that the result files,
 the Monte Carlo summary and the viewers treat it like a filter's final
 value. The orchestrator knows only the model's ``kind``, its declarations
 and ``analyse``.
@@ -84,10 +85,10 @@ def run_analyses(scenario: Scenario, parameters: dict, time: np.ndarray, values:
     return AnalysisResult(out_columns, units, np.array(final, dtype=float), seconds)
 
 
-def with_analyses(values: np.ndarray, result: AnalysisResult | None, n_columns: int) -> np.ndarray:
+def with_analyses(values: np.ndarray, result: AnalysisResult, n_columns: int) -> np.ndarray:
     """The recording (n, c) widened by ``n_columns`` analysis columns: NaN, the last row ``result.final``."""
     full = np.full((values.shape[0], values.shape[1] + n_columns), np.nan)
     full[:, :values.shape[1]] = values
-    if result is not None and len(values):
+    if len(values):
         full[-1, values.shape[1]:] = result.final
     return full

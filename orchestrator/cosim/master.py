@@ -191,6 +191,8 @@ class Master:
         self._drain(sinks, float(time[rows - 1]) if rows else t0)
         self._block(sinks, time, values, self._emitted, rows)
         values, failure = self._analyses(parameters, time[:rows], values[:rows], failure, sinks)
+        columns, units = (self.columns, self.units) if values.shape[1] == len(self.columns) else \
+            (self.cosim_columns, self.cosim_units)
         wall = _time.perf_counter() - started
         status = "ok" if failure is None else f"failed: {failure}"
         if failure is None:
@@ -199,29 +201,29 @@ class Master:
             self._event(sinks, failure.time, "error", str(failure))
         for sink in sinks:
             sink.finish(status)
-        return Recording(time[:rows], values[:rows], self.columns, self.units, run_index, status, failure,
+        return Recording(time[:rows], values[:rows], columns, units, run_index, status, failure,
                          parameters, drawn, s, self.backend, wall)
 
     def _analyses(self, parameters, time: np.ndarray, values: np.ndarray, failure: Failure | None,
                   sinks: Sequence[Sink]) -> tuple[np.ndarray, Failure | None]:
-        """The recording with the analyses' columns (:mod:`.analysis`; NaN after a failed run), the failure."""
+        """The recording with the analyses' columns (:mod:`.analysis`), the failure.
+
+        A failed run (or analysis) keeps the co-simulation's columns only: every row it records is finite.
+        """
         extra = len(self.columns) - len(self.cosim_columns)
-        if not extra:
+        if not extra or failure is not None:
             return values, failure
-        result = None
-        if failure is None:
-            t_end = float(time[-1])
-            try:
-                result = run_analyses(self.scenario, parameters, time, values, self.cosim_columns)
-            except AnalysisFailure as error:
-                failure = Failure(error.instance, t_end, error.message)
-            else:
-                for name, seconds in result.seconds.items():
-                    self._event(sinks, t_end, "info", f"{name}: analysis of the {len(time)} recorded samples "
-                                                      f"took {seconds:.2f} s")
-                for sink in sinks:
-                    if hasattr(sink, "analysis"):
-                        sink.analysis(t_end, result.columns, result.units, result.final)
+        t_end = float(time[-1])
+        try:
+            result = run_analyses(self.scenario, parameters, time, values, self.cosim_columns)
+        except AnalysisFailure as error:
+            return values, Failure(error.instance, t_end, error.message)
+        for name, seconds in result.seconds.items():
+            self._event(sinks, t_end, "info", f"{name}: analysis of the {len(time)} recorded samples "
+                                              f"took {seconds:.2f} s")
+        for sink in sinks:
+            if hasattr(sink, "analysis"):
+                sink.analysis(t_end, result.columns, result.units, result.final)
         return with_analyses(values, result, extra), failure
 
     def _steps(self, parameters, time: np.ndarray, values: np.ndarray, sinks: Sequence[Sink],

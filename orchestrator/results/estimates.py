@@ -53,7 +53,8 @@ def estimates(result: Recording) -> list[Estimate]:
         outputs = {v.name for v in spec.interface.recorded_outputs}
         for output in spec.interface.recorded_outputs:
             parameter = output.name.removeprefix("est_")
-            if not output.name.startswith("est_") or f"sigma_{parameter}" not in outputs:
+            if not output.name.startswith("est_") or f"sigma_{parameter}" not in outputs \
+                    or f"{name}.{output.name}" not in final:  # an analysis of a failed run: not recorded
                 continue
             for source in (n for n in s.instances if n in feeders):
                 declared = s.instances[source].interface.by_name.get(parameter)
