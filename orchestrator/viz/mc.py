@@ -9,7 +9,8 @@ parameter, the view ``/mc/<case>/<parameter>`` shows
 - ``/mc/<case>/<parameter>/mean_sigma``: ± the mean filter σ over time,
 
 all in the parameter's display unit (deg/h, deg/h/g, ug, ppm for the sensor
-errors). ``<case>`` is ``case<k>`` for an integer case k, else the key given.
+errors). A post-run analysis (the batch estimator), whose values exist at the
+final time only, is shown as points there. ``<case>`` is ``case<k>`` for an integer case k, else the key given.
 
 Usage (the Monte Carlo driver)::
 
@@ -132,6 +133,7 @@ class McRecorder:
                 path = f"/mc/{case_part(case)}/{p}/run-{int(run_index):05d}"
                 log_row(self.rec, path, rr.SeriesLines(colors=[RUN_COLOR], widths=[0.8],
                                                         names=[f"run {run_index}"]), static=True)
+                self._points_if_sparse(path, e, [RUN_COLOR])
                 send_columns(self.rec, path, index, [scalar_column(display.to_display(e, parameter_unit(p)))])
         return True
 
@@ -149,11 +151,13 @@ class McRecorder:
         index = [time_column(time)]
         for case, per in rms.items():
             for p, r in per.items():
+                self._points_if_sparse(f"/mc/{case_part(case)}/{p}/rms", r, [RMS_COLOR])
                 send_columns(self.rec, f"/mc/{case_part(case)}/{p}/rms", index,
                              [scalar_column(display.to_display(r, parameter_unit(p)))])
         for case, per in mean_sigma.items():
             for p, s in per.items():
                 s = display.to_display(s, parameter_unit(p))
+                self._points_if_sparse(f"/mc/{case_part(case)}/{p}/mean_sigma", s, [SIGMA_COLOR] * 2)
                 send_columns(self.rec, f"/mc/{case_part(case)}/{p}/mean_sigma", index,
                              [scalar_column(np.column_stack([s, -s]))])
         close_recording(self.rec, keep_serving=self.options.serve)
@@ -162,6 +166,12 @@ class McRecorder:
         """Keep the servers of ``--rerun-serve`` up until Ctrl-C."""
         if self.rec is not None and self.options.serve:
             serve_forever(self.rec, self.announce)
+
+    def _points_if_sparse(self, path: str, values: np.ndarray, colors: list) -> None:
+        """A post-run analysis's series (finite at the final time only) is shown as points, not lines."""
+        if np.count_nonzero(np.isfinite(values)) <= 2:
+            log_row(self.rec, path, rr.SeriesPoints(colors=colors, markers=["diamond"] * len(colors),
+                                                    marker_sizes=[5.0] * len(colors)), static=True)
 
     @staticmethod
     def _nested(flat: dict) -> dict:
