@@ -65,8 +65,12 @@ def sigma_lines(scenario, table) -> list[str]:
     return lines + [""] if lines else []
 
 
-def run(args) -> int:
-    """Run the scenario once (run index ``--run-index``), write its files, print its estimates."""
+def run(args, prepare=None) -> int:
+    """Run the scenario once (run index ``--run-index``), write its files, print its estimates.
+
+    ``prepare(scenario) -> (scenario, recorded)``, if given, changes the scenario before the run and
+    names the instances played back from records (``ginscal calibrate``; :class:`~..cosim.master.Master`).
+    """
     from ..cosim.instance import InstanceFailure
     from ..cosim.master import Master
     from ..cosim.progress import ProgressSink
@@ -77,6 +81,7 @@ def run(args) -> int:
     scenario = load(args.scenario)
     if args.run_index < 0:
         return fail(f"--run-index must be >= 0, got {args.run_index}")
+    scenario, recorded = prepare(scenario) if prepare else (scenario, None)
     fmu_instances = [n for n, spec in scenario.instances.items() if spec.interface.fmu is not None]
     if args.backend == "direct" and fmu_instances:
         return fail(f"{scenario.source}: instances.{fmu_instances[0]}.fmu: "
@@ -93,7 +98,7 @@ def run(args) -> int:
     try:
         if args.backend == "fmu":
             ensure_fmus(scenario, build=not args.no_build)
-        with Master(scenario, args.backend) as master, stop_on_signals(master) as signals:
+        with Master(scenario, args.backend, recorded) as master, stop_on_signals(master) as signals:
             result = master.run(args.run_index, sinks)
     except FmuNotAvailable as error:
         return fail(str(error))
