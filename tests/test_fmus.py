@@ -385,7 +385,7 @@ def test_build_command(tmp_path, capsys):
 
 
 def test_every_fmu_is_built_by_default_and_an_unknown_name_is_refused():
-    assert build.select_models() == list(build.SLAVE_SCRIPTS) == list(MODELS)
+    assert build.select_models() == list(build.SLAVE_SCRIPTS) == [n for n, m in MODELS.items() if m.kind == "cosim"]
     assert build.select_models(["CalibrationFilter", "TrueModel"]) == ["TrueModel", "CalibrationFilter"]
     with pytest.raises(ValueError, match="unknown FMU 'NoSuchModel'"):
         build.select_models(["NoSuchModel"])
