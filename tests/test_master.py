@@ -70,8 +70,8 @@ def test_fmu_and_direct_backends_are_bit_identical(built_fmus, tmp_path):
 def test_backends_bit_identical_with_the_filters(built_fmus, tmp_path):
     scenario = load_scenario(SCENARIOS / "paper_east_1500.yaml").with_time(stop=300.0)
     fmu, direct = run_both(scenario, tmp_path)
-    assert np.array_equal(fmu.values, direct.values)
-    assert {c.split(".")[0] for c in fmu.columns} == {"gins", "truth", "case1", "case2", "case3"}
+    assert np.array_equal(fmu.values, direct.values, equal_nan=True)  # the batch's columns: NaN but the last row
+    assert {c.split(".")[0] for c in fmu.columns} == {"gins", "truth", "case1", "case2", "case3", "batch"}
 
 
 # --------------------------------------------------------------------------- Jacobi timing
@@ -313,7 +313,7 @@ def test_estimates_table_pairs_est_and_sigma_outputs_with_the_feeding_parameter(
     result = run_scenario(scenario, "direct", out_dir=tmp_path)
     rows = estimates(result)
     assert [(r.instance, r.parameter) for r in rows] == [
-        (case, name) for case in ("case1", "case2", "case3") for name in SENSOR_ERROR_NAMES]
+        (case, name) for case in ("case1", "case2", "case3", "batch") for name in SENSOR_ERROR_NAMES]
     drawn = scenario.drawn(0)
     for r in rows:
         declared = MODELS["GinsPlatform"].variables[[v.name for v in MODELS["GinsPlatform"].variables].index(
@@ -324,7 +324,7 @@ def test_estimates_table_pairs_est_and_sigma_outputs_with_the_feeding_parameter(
         assert r.sigma == from_si(result.column(f"{r.instance}.sigma_{r.parameter}")[-1], r.unit)
         assert r.error == pytest.approx(r.estimate - r.true, rel=1e-12, abs=1e-12 * abs(r.true))
     text = (tmp_path / "estimates.md").read_text()
-    assert text.count("### case") == 3 and "| gins.accel_bias_y | ug |" in text
+    assert text.count("### case") == 3 and text.count("### batch") == 1 and "| gins.accel_bias_y | ug |" in text
     assert len((tmp_path / "estimates.csv").read_text().splitlines()) == 1 + len(rows)
 
 

@@ -15,6 +15,7 @@ Each test runs the paper scenario, Monte Carlo run 0, shortened to 20 steps
 for the full 5000 s.
 """
 import contextlib
+import dataclasses
 import csv
 import importlib.util
 import io
@@ -54,7 +55,12 @@ def ginscal_case(tmp_path_factory, scenario_file, stop, run_index):
         assert cli_main(["run", str(yaml_file), "-o", str(root / "out"), "--run-index", str(run_index)]) == 0
         assert cli_main(["export-ssp", str(yaml_file), "-o", str(root / "system.ssp"), "--run", str(run_index)]) == 0
     scenario = load_scenario(yaml_file)
-    return SimpleNamespace(root=root, scenario=scenario, signals=read_signals(root / "out" / "signals.parquet"),
+    signals = read_signals(root / "out" / "signals.parquet")
+    keep = [i for i, c in enumerate(signals.columns)  # other hosts run the FMUs, not the post-run analyses
+            if not scenario.instances[c.partition(".")[0]].is_analysis]
+    signals = dataclasses.replace(signals, values=signals.values[:, keep], columns=tuple(signals.columns[i] for i in keep),
+                                  units=tuple(signals.units[i] for i in keep))
+    return SimpleNamespace(root=root, scenario=scenario, signals=signals,
                            ssp=root / "system.ssp", set_name=ssp.parameter_set_name(scenario, run_index))
 
 

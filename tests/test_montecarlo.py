@@ -199,7 +199,9 @@ def test_fmu_batch_on_a_local_cluster(built_fmus, reference, mc_scenario, tmp_pa
     with open(out / SUMMARY_CSV) as f:
         header, *rows = [line.rstrip("\n").split(",") for line in f]
     summary = {(r[0], r[2]): dict(zip(header, r)) for r in rows}
-    assert {c for c, _ in summary} == set(CASES) and len(summary) == 33
+    full = {c: summary.pop((c, "all")) for c in (*CASES, "batch")}  # the full NEES rows (test_analyses)
+    assert {c for c, _ in summary} == {*CASES, "batch"} and len(summary) == 44
+    assert all(float(row["nees"]) > 0 for row in full.values())
     tables = [pq.read_table(out / "runs" / run_name(k)) for k in range(runs)]
     bounds = chi2.ppf([0.025, 0.975], runs) / runs
     for (case, parameter), row in summary.items():

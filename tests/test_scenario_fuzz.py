@@ -204,8 +204,8 @@ def m_wrong_type(draw, data):
     catalogue = [(("name",), "str"), (("description",), "optional str"), (("time",), "dict"),
                  (("time", "step"), "quantity"), (("parameters",), "dict"), (("parameters", "latitude0"), "quantity"),
                  (("instances",), "dict"), (("instances", "truth"), "dict"), (("instances", "gins", "model"), "str"),
-                 (("instances", "gins", "parameters"), "dict"),
-                 (("instances", "gins", "parameters", "velocity_quantum"), "quantity"),
+                 (("instances", "case1", "parameters"), "dict"),
+                 (("parameters", "velocity_quantum"), "quantity"),
                  (("instances", "case1", "parameters", "case"), "integer"), (("connections",), "list"),
                  (("connections", g[0]), "dict"), (("connections", g[0], "from"), "str"),
                  (("connections", g[1], "to"), "to"), (("connections", g[0], "variables"), "variables"),
@@ -538,7 +538,7 @@ def v_value_in_range(draw, data):
         (("parameters", "height0"), st.floats(-100, 3000).map(lambda x: f"{x!r} m")),
         (("parameters", "v0_north"), st.floats(-3000, 3000).map(lambda x: f"{x!r} ft/s")),
         (("parameters", "v0_east"), st.floats(-3000, 3000)),
-        (("instances", "gins", "parameters", "velocity_quantum"), st.floats(0, 0.3).map(lambda x: f"{x!r} ft/s")),
+        (("parameters", "velocity_quantum"), st.floats(1e-3, 0.3).map(lambda x: f"{x!r} ft/s")),  # estimators: > 0
         (("instances", "case1", "parameters", "case"), st.sampled_from([1, 2, 3])),
         (("random", "seed"), st.integers(0, 2**40)),
         (("random", "normal", "gins.accel_bias_x"), st.floats(0, 300).map(lambda x: f"{x!r} ug")),
@@ -584,7 +584,9 @@ def test_valid_mutations_load_and_run_and_equivalent_ones_change_nothing(tmp_pat
         assert scenario.warnings == ()
         result = run_scenario(scenario, "direct")
         assert result.ok, result.status
-        assert len(result.time) == 4 and np.isfinite(result.values).all()
+        analysis = [i for i, c in enumerate(result.columns) if scenario.instances[c.partition(".")[0]].is_analysis]
+        assert len(result.time) == 4 and np.isfinite(np.delete(result.values, analysis, axis=1)).all()
+        assert np.isfinite(result.values[-1]).all()  # an analysis's result: the last row
         if equivalent:
             assert scenario.resolved_parameters(0) == base.resolved_parameters(0)
             assert by_column(result) == by_column(base_run())

@@ -21,7 +21,8 @@ RUN = 3
 
 @pytest.fixture(scope="module")
 def scenario(built_fmus):
-    return load_scenario(PAPER).with_time(stop=20.0)
+    """The paper's test as exported: without its analysis (the batch estimator is not an FMU)."""
+    return load_scenario(PAPER).with_time(stop=20.0).cosim_only()
 
 
 @pytest.fixture(scope="module")
