@@ -179,7 +179,7 @@ def run_ecos_engine(ecos, ecos_host, case):
 def test_ecos_engine_matches_ginscal_run_to_1e9(ecos, ecos_host, paper):
     """The ecos engine in a C process (no Python of its own), every output at full precision."""
     time, columns = run_ecos_engine(ecos, ecos_host, paper)
-    assert len(paper.signals.columns) == 173
+    assert len(paper.signals.columns) == 338  # GINS, truth 13 each; 3 filters x (49 + 55 correlations)
     assert assert_matches(paper, time, columns) == 0.0  # the same FMU calls give the same bits
 
 
