@@ -292,3 +292,22 @@ def test_calibrate_refuses_a_record_that_does_not_fit_in_one_line(recorded_run, 
     assert child.returncode == 2
     assert len(child.stderr.splitlines()) == 1 and message in child.stderr, child.stderr
     assert not (tmp_path / "out").exists()
+
+
+def test_rerun_shows_the_batch_estimate_and_sigma_at_the_end_in_each_filter_view(tmp_path, monkeypatch):
+    from test_rerun import read_rrd, series
+
+    from ginscal.orchestrator.viz.options import RerunOptions
+    from ginscal.orchestrator.viz.sink import RerunSink
+
+    monkeypatch.setenv("CI", "1")  # no Rerun analytics
+    path = tmp_path / "run.rrd"
+    result = run_scenario(load_scenario(PAPER).with_time(stop=60.0), "direct",
+                          sinks=[RerunSink(RerunOptions(save=path, flush_interval=0.0))])
+    rrd = read_rrd(path)
+    est, sigma = result.column("batch.est_accel_bias_y")[-1], result.column("batch.sigma_accel_bias_y")[-1]
+    ug = from_si(1.0, "ug")
+    for case in ("case1", "case2", "case3"):
+        t, values = series(rrd, f"/filters/{case}/sensor/accel_bias_y/batch")
+        assert list(t) == [60.0]
+        np.testing.assert_allclose(values[0], [est * ug, (est + sigma) * ug, (est - sigma) * ug], rtol=1e-12)
