@@ -122,11 +122,16 @@ def full_nees(curves: BatchCurves) -> list[FullNees]:
     return out
 
 
-def csv_rows(full: list[FullNees], final_time: float) -> list[list[str]]:
-    """One ``summary.csv`` row per estimator: parameter ``all``, the full NEES and its interval (other cells empty)."""
-    return [[f.instance, f.model, "all", "", "1", f.runs, repr(final_time), "", "", "", "", "", "",
-             repr(f.final), repr(f.bounds[0]), repr(f.bounds[1]), "yes" if f.consistent else "no"]
-            for f in full]
+def csv_rows(full: list[FullNees], final_time: float, header) -> list[list[str]]:
+    """One ``summary.csv`` row per estimator, in the columns of ``header``: parameter ``all``, the full
+    NEES and its interval (``nees``, ``nees_lower_95``, ``nees_upper_95``, ``nees_consistent``); other cells empty."""
+    rows = []
+    for f in full:
+        cells = {"instance": f.instance, "model": f.model, "parameter": "all", "unit": "1", "runs": f.runs,
+                 "final_time_s": repr(final_time), "nees": repr(f.final), "nees_lower_95": repr(f.bounds[0]),
+                 "nees_upper_95": repr(f.bounds[1]), "nees_consistent": "yes" if f.consistent else "no"}
+        rows.append([cells.get(name, "") for name in header])
+    return rows
 
 
 def markdown_lines(full: list[FullNees]) -> list[str]:

@@ -94,7 +94,7 @@ def write_csv(path: Path, rows: list[SummaryRow], full: list[FullNees] = ()) -> 
                                                  r.rms_over_prior, r.sigma_over_prior, r.nees,
                                                  *r.nees_bounds)),
                              "yes" if r.consistent else "no"])
-        writer.writerows(nees_csv_rows(list(full), rows[0].final_time if rows else math.nan))
+        writer.writerows(nees_csv_rows(list(full), rows[0].final_time if rows else math.nan, CSV_HEADER))
     return path
 
 
