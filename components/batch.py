@@ -9,7 +9,7 @@ and the prior θ ~ N(0, P_θ), P_θ = diag(σ_prior²):
     θ̂ = argmin  Σ_k (z_k − h_k(θ))ᵀ R⁻¹ (z_k − h_k(θ)) + θᵀ P_θ⁻¹ θ.
 
 Gauss–Newton with the exact sensitivities S_k = ∂h_k/∂θ of the current
-iterate (:func:`~ginscal.components.observability.sensitivities`); a step that
+iterate (:func:`~ginscal.components.observability.scheduled_sensitivities`); a step that
 does not decrease the cost is retried with Levenberg–Marquardt damping
 (λ diag(AᵀA) added to the normal matrix, λ = 1e-3 after the first failure,
 ×10 per further failure, ÷10 per success, dropped below 1e-6). The
@@ -35,7 +35,7 @@ from scipy.linalg import solve_triangular
 
 from . import ins
 from .ins import Site
-from .observability import N_MEAS, measurement_noise, sensitivities, whitened_sensitivities
+from .observability import N_MEAS, measurement_noise, scheduled_sensitivities, whitened_sensitivities
 from .sensors import POSITION_QUANTUM, SENSOR_ERROR_NAMES, TABLE1_SIGMA, VELOCITY_QUANTUM, SensorErrors
 
 MEASUREMENT_NAMES = ("latitude", "longitude", "v_north", "v_east")
@@ -143,19 +143,21 @@ class BatchCalibration:
     position_quantum [rad], velocity_quantum [m/s] : the GINS output quanta, R = q²/12.
     prior_sigma : (11,) prior σ (default Table 1); prior mean 0.
     tolerance : stop when every |δθ_i| < tolerance · σ_i; max_iterations : step limit.
+    injections : the velocity injections after t = 0 (:func:`ginscal.components.ins.injection_schedule`).
     """
 
     def __init__(self, site: Site, x0: np.ndarray, h: float, steps: int, substeps: int = 1,
                  position_quantum: float = POSITION_QUANTUM, velocity_quantum: float = VELOCITY_QUANTUM,
-                 prior_sigma=None, tolerance: float = 1e-3, max_iterations: int = 20):
+                 prior_sigma=None, tolerance: float = 1e-3, max_iterations: int = 20, injections: tuple = ()):
         self.site, self.h, self.steps, self.substeps = site, float(h), int(steps), int(substeps)
         self.x0 = np.asarray(x0, dtype=float)
         self.prior = TABLE1_SIGMA.as_array() if prior_sigma is None else np.asarray(prior_sigma, dtype=float)
         self.r_diag = measurement_noise(position_quantum, velocity_quantum)
         self.whiten = 1.0 / np.sqrt(self.r_diag)
         self.tolerance, self.max_iterations = float(tolerance), int(max_iterations)
-        self.truth, s0 = sensitivities(site, self.x0, self.h, self.steps, self.substeps,
-                                       np.zeros(len(SENSOR_ERROR_NAMES)))
+        self.injections = tuple(injections)
+        self.truth, s0 = scheduled_sensitivities(site, self.x0, self.h, self.steps, self.substeps,
+                                       np.zeros(len(SENSOR_ERROR_NAMES)), self.injections)
         self._at_zero = (np.zeros(len(SENSOR_ERROR_NAMES)), self.truth, s0)
 
     def predicted(self, x: np.ndarray) -> np.ndarray:
@@ -167,7 +169,7 @@ class BatchCalibration:
         if np.array_equal(theta, self._at_zero[0]):
             x, s = self._at_zero[1:]
         else:
-            x, s = sensitivities(self.site, self.x0, self.h, self.steps, self.substeps, theta)
+            x, s = scheduled_sensitivities(self.site, self.x0, self.h, self.steps, self.substeps, theta, self.injections)
         r = ((z - self.predicted(x)) * self.whiten).ravel()
         a = whitened_sensitivities(s[:, :N_MEAS], self.r_diag, self.prior).reshape(r.size, -1)
         u = theta / self.prior

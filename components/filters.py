@@ -80,7 +80,7 @@ def _gins_noise(name: str, role: str, minimum: float = 0.0) -> Variable:
     (docs/design.md §4); ``role`` says what the filter derives from it.
     """
     return dataclasses.replace(_GINS_NOISE[name], description=f"{role} (same name as the GinsPlatform's)",
-                               min=minimum)
+                               min=minimum, shared=True)
 
 
 _EULER_ONLY = " (case 1 only; 0 in cases 2 and 3)"
@@ -127,7 +127,7 @@ def _variables() -> tuple:
         _gins_noise("accel_random_walk", "Accelerometer white noise (velocity random walk) of the GINS: process "
                     "noise on the velocity errors"),
         dataclasses.replace(_MAX_STEP, description="Largest RK4 step of the case-3 prediction (same name and "
-                            "rule as the GinsPlatform's: a longer communication step is sub-stepped)"),
+                            "rule as the GinsPlatform's: a longer communication step is sub-stepped)", shared=True),
         *SITE_PARAMETERS,
     )
     inputs = []
@@ -256,6 +256,9 @@ class CalibrationFilterModel(Model):
     description = ("Calibration Kalman filter of a gimballed INS: estimates navigation errors and the 11 "
                    "sensor error coefficients from GINS minus true-model position and velocity (ginscal)")
     variables = _variables()
+    sigma_meaning = ("the filter's own 1σ, √diag P of a linearized model (cases 1, 2: linear KF about the true "
+                     "trajectory; case 3: EKF about the estimate), not a measured accuracy; how far the actual "
+                     "errors exceed it is the Monte Carlo NEES of docs/results.md")
 
     def __init__(self, parameters: Mapping[str, Any] | None = None):
         self.parameters = self.with_defaults(parameters)

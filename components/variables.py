@@ -42,6 +42,10 @@ class Variable:
     required : for an input, whether the model needs a host to set it: its start
         value is a placeholder, not data (the FMU logs a warning at its first step
         when a required input was never set; docs/guarantees.md).
+    shared : a parameter that must have the same value in this model as in
+        the model feeding it, when that one declares the same name (an
+        estimator's noise model and integration step, the simulated GINS's;
+        docs/design.md §4.1): the orchestrator warns when they differ.
     """
 
     name: str
@@ -54,6 +58,7 @@ class Variable:
     min: float | None = None
     max: float | None = None
     required: bool = False
+    shared: bool = False
 
 
 def parameter(name, unit, description, start=0.0, display_unit=None, type="Real", min=None, max=None) -> Variable:
@@ -148,11 +153,17 @@ class Model:
 
     name: ClassVar[str]
     """FMU model identifier."""
+    kind: ClassVar[str] = "cosim"
+    """``"cosim"``: an FMU-like model stepped by the master; ``"analysis"``: a post-run analysis,
+    not stepped, run once on the recorded inputs by its ``analyse(time, inputs)`` (docs/design.md §4a)."""
     description: ClassVar[str]
     variables: ClassVar[tuple[Variable, ...]]
     featured: ClassVar[Mapping[str, tuple[str, ...]]] = {}
     """Parameter name → the parameters that figures feature when that parameter is non-zero in a scenario
     (metadata for the orchestrator, which knows no physics; empty: nothing featured)."""
+    sigma_meaning: ClassVar[str | None] = None
+    """For an estimator (outputs ``est_<name>``/``sigma_<name>``): what its σ is, one sentence
+    that ``ginscal run`` prints above the estimates table."""
 
     @classmethod
     def of_causality(cls, causality: Causality) -> tuple[Variable, ...]:

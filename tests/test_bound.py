@@ -113,10 +113,10 @@ def test_injections_during_the_test_are_those_of_the_platform():
 
     def platform(values: np.ndarray) -> np.ndarray:
         model = GinsPlatformModel({**p, **dict(zip(SENSOR_ERROR_NAMES, values))})
-        rows = [model.x]
+        rows = [model.x.copy()]
         for k in range(steps):
             model.do_step(float(k), 1.0)
-            rows.append(model.x)
+            rows.append(model.x.copy())
         return np.array(rows)
 
     x, s = ob.scheduled_sensitivities(site, x0, 1.0, steps, 1, theta, schedule)

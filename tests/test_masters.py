@@ -15,6 +15,7 @@ Each test runs the paper scenario, Monte Carlo run 0, shortened to 20 steps
 for the full 5000 s.
 """
 import contextlib
+import dataclasses
 import csv
 import importlib.util
 import io
@@ -54,7 +55,12 @@ def ginscal_case(tmp_path_factory, scenario_file, stop, run_index):
         assert cli_main(["run", str(yaml_file), "-o", str(root / "out"), "--run-index", str(run_index)]) == 0
         assert cli_main(["export-ssp", str(yaml_file), "-o", str(root / "system.ssp"), "--run", str(run_index)]) == 0
     scenario = load_scenario(yaml_file)
-    return SimpleNamespace(root=root, scenario=scenario, signals=read_signals(root / "out" / "signals.parquet"),
+    signals = read_signals(root / "out" / "signals.parquet")
+    keep = [i for i, c in enumerate(signals.columns)  # other hosts run the FMUs, not the post-run analyses
+            if not scenario.instances[c.partition(".")[0]].is_analysis]
+    signals = dataclasses.replace(signals, values=signals.values[:, keep], columns=tuple(signals.columns[i] for i in keep),
+                                  units=tuple(signals.units[i] for i in keep))
+    return SimpleNamespace(root=root, scenario=scenario, signals=signals,
                            ssp=root / "system.ssp", set_name=ssp.parameter_set_name(scenario, run_index))
 
 
@@ -173,9 +179,9 @@ def run_ecos_engine(ecos, ecos_host, case):
 def test_ecos_engine_matches_ginscal_run_to_1e9(ecos, ecos_host, paper):
     """The ecos engine in a C process (no Python of its own), every output at full precision."""
     time, columns = run_ecos_engine(ecos, ecos_host, paper)
-    # every output of every instance is compared, none left out
+    # every output of every co-simulation instance is compared, none left out
     assert len(paper.signals.columns) == sum(len(spec.interface.recorded_outputs)
-                                             for spec in paper.scenario.instances.values())
+                                             for spec in paper.scenario.cosim_only().instances.values())
     assert assert_matches(paper, time, columns) == 0.0  # the same FMU calls give the same bits
 
 

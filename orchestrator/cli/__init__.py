@@ -4,6 +4,7 @@
 
     ginscal run SCENARIO.yaml [-o OUTDIR] [--backend fmu|direct] [--run-index K] [--no-build] [--rerun-*]
     ginscal validate SCENARIO.yaml
+    ginscal calibrate SCENARIO.yaml --gins RECORD.{csv,parquet} [-o OUTDIR] [--instance NAME] [--backend ...]
     ginscal mc SCENARIO.yaml --runs N [--workers W | --scheduler ADDRESS] [-o OUTDIR] [--resume] [--dry-run] ...
     ginscal mc A.yaml B.yaml ... | SWEEP.yaml [...]   (several batches: :mod:`.batches`)
     ginscal observability SCENARIO.yaml [-o OUTDIR] [--no-figures]
@@ -14,7 +15,7 @@
     ginscal info [MODEL | FILE.fmu]
     ginscal --version
 
-One module per command (:mod:`.run`, :mod:`.validate`, :mod:`.mc`,
+One module per command (:mod:`.run`, :mod:`.calibrate`, :mod:`.validate`, :mod:`.mc`,
 :mod:`.observability`, :mod:`.export_ssp`, :mod:`.host_env`, :mod:`.info`; :mod:`.batches` is ``run`` and ``mc``
 with several files or a sweep; ``build-fmus`` is
 :func:`ginscal.fmus.build.run`), each with ``add_arguments(parser)`` and

@@ -9,7 +9,7 @@ from pathlib import Path
 
 from ...fmus import build as build_fmus
 from ... import __version__
-from . import export_ssp, host_env, info, mc, observability, run, validate
+from . import calibrate, export_ssp, host_env, info, mc, observability, run, validate
 from .common import CommandError, fail, warn
 
 SUBCOMMANDS = (
@@ -17,6 +17,7 @@ SUBCOMMANDS = (
     ("validate", validate, "check a scenario file"),
     ("mc", mc, "run a scenario's Monte Carlo batch on Dask workers and summarize it"),
     ("observability", observability, "compute the Cramér-Rao bound of a scenario's test, without Monte Carlo"),
+    ("calibrate", calibrate, "calibrate a recorded test: its GINS outputs against the scenario's estimators"),
     ("export-ssp", export_ssp, "export a scenario as an SSP 1.0 archive for third-party FMI masters"),
     ("build-fmus", build_fmus, "build the co-simulation FMUs"),
     ("host-env", host_env, "print the environment a non-Python FMI host needs"),

@@ -31,8 +31,24 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_rerun_arguments(parser)
 
 
-def run(args) -> int:
-    """Run the scenario once (run index ``--run-index``), write its files, print its estimates."""
+def sigma_lines(scenario, table) -> list[str]:
+    """What the σ column of each estimator's table means (its model's ``sigma_meaning``), then a blank line."""
+    from ...components import MODELS
+
+    by_model: dict[str, list[str]] = {}
+    for instance in dict.fromkeys(row.instance for row in table):
+        by_model.setdefault(scenario.instances[instance].model, []).append(instance)
+    lines = [f"σ of {', '.join(instances)} ({model}): {meaning}." for model, instances in by_model.items()
+             if (meaning := getattr(MODELS.get(model), "sigma_meaning", None))]
+    return lines + [""] if lines else []
+
+
+def run(args, prepare=None) -> int:
+    """Run the scenario once (run index ``--run-index``), write its files, print its estimates.
+
+    ``prepare(scenario) -> (scenario, recorded)``, if given, changes the scenario before the run and
+    names the instances played back from records (``ginscal calibrate``; :class:`~..cosim.master.Master`).
+    """
     from ..cosim.instance import InstanceFailure
     from ..cosim.master import Master
     from ..cosim.progress import ProgressSink
@@ -51,6 +67,7 @@ def run(args) -> int:
         scenario = load(args.scenario, args.set)
     if args.run_index < 0:
         return fail(f"--run-index must be >= 0, got {args.run_index}")
+    scenario, recorded = prepare(scenario) if prepare else (scenario, None)
     fmu_instances = [n for n, spec in scenario.instances.items() if spec.interface.fmu is not None]
     if args.backend == "direct" and fmu_instances:
         return fail(f"{scenario.source}: instances.{fmu_instances[0]}.fmu: "
@@ -67,7 +84,7 @@ def run(args) -> int:
     try:
         if args.backend == "fmu":
             ensure_fmus(scenario, build=not args.no_build)
-        with Master(scenario, args.backend) as master, signals_received(master.request_stop) as signals:
+        with Master(scenario, args.backend, recorded) as master, signals_received(master.request_stop) as signals:
             result = master.run(args.run_index, sinks)
     except FmuNotAvailable as error:
         return fail(str(error))
@@ -79,6 +96,8 @@ def run(args) -> int:
         return fail(f"cannot write results to {out_dir}: {error.strerror or error}", 1)
     table = estimates(result)
     if table:
+        for line in sigma_lines(result.scenario, table):
+            print(line)
         print(estimates_markdown(table))
     print(f"wrote {', '.join(sorted(p.name for p in paths.values()))} to {out_dir}/")
     simulated = result.time[-1] - result.time[0] if len(result.time) else 0.0

@@ -2,9 +2,10 @@
 
 :func:`write_figures` writes ``fig_<parameter>.png`` for the featured
 parameters (:func:`featured_parameters`: for the paper's east injection its
-Fig. 1 and 2) and ``fig_all_parameters.png``, each also as ``*_late.png`` over the second half
-of the run only (on the whole run's linear axis the final errors, orders of
-magnitude below the prior, are invisible).
+Fig. 1 and 2) and ``fig_all_parameters.png``, each also as ``*_late.png`` over
+the second half of the run only; the axes are logarithmic (the errors span
+decades). A post-run analysis (the batch estimator), whose values exist at the
+final time only, is drawn as markers there.
 
 The paper's Fig. 1 and Fig. 2 plot the estimation error of the north gyro
 bias and of the east accelerometer bias against time for the three filter
@@ -70,14 +71,24 @@ def _marks(k: int, n: int, samples: int, half: bool = False) -> tuple[int, int]:
     return min(step * k // max(n, 1) + (step // 2 if half else 0), max(samples - 1, 0)), step
 
 
+def series(ax, time_s: np.ndarray, y: np.ndarray, **style) -> None:
+    """``y`` over time as a line, or — a post-run analysis, finite at the final time only — as markers."""
+    finite = np.isfinite(y)
+    if np.count_nonzero(finite) <= 2:
+        style = {k: v for k, v in style.items() if k not in ("ls", "lw", "ms", "markevery")}
+        ax.plot(time_s[finite], y[finite], ls="none", ms=7, **style)
+    else:
+        ax.plot(time_s, y, **style)
+
+
 def _draw(ax, time_s: np.ndarray, curves: Mapping[str, tuple[np.ndarray, ...]],
           factor: float, unit: str, title: str) -> None:
     for k, (label, (rms_error, sigma, *_)) in enumerate(curves.items()):
         colour, marker = CASE_COLOURS[k % len(CASE_COLOURS)], CASE_MARKERS[k % len(CASE_MARKERS)]
-        ax.plot(time_s, rms_error / factor, color=colour, lw=1.4, marker=marker, ms=4,
-                markevery=_marks(k, len(curves), len(time_s)), label=f"{label} RMS error")
-        ax.plot(time_s, sigma / factor, color=colour, lw=1.0, ls="--", marker=marker, ms=4, mfc="none",
-                markevery=_marks(k, len(curves), len(time_s), half=True), label=f"{label} mean σ")
+        series(ax, time_s, rms_error / factor, color=colour, lw=1.4, marker=marker, ms=4,
+               markevery=_marks(k, len(curves), len(time_s)), label=f"{label} RMS error")
+        series(ax, time_s, sigma / factor, color=colour, lw=1.0, ls="--", marker=marker, ms=4, mfc="none",
+               markevery=_marks(k, len(curves), len(time_s), half=True), label=f"{label} mean σ")
     bounds = {label: c[2] for label, c in curves.items() if len(c) > 2}
     shared = len(bounds) == len(curves) and all(np.array_equal(b, next(iter(bounds.values())))
                                                 for b in bounds.values())
@@ -86,8 +97,8 @@ def _draw(ax, time_s: np.ndarray, curves: Mapping[str, tuple[np.ndarray, ...]],
                 ls=":", label="Cramér–Rao bound" if shared else f"{label} Cramér–Rao bound")
     ax.set_title(textwrap.fill(title, TITLE_WIDTH["panel"]), fontsize=9)
     ax.set_xlabel("time [s]", fontsize=8)
-    ax.set_ylabel(f"[{unit}]", fontsize=8)
-    ax.set_ylim(bottom=0)
+    ax.set_ylabel(f"[{unit}], log scale", fontsize=8)
+    ax.set_yscale("log")  # the errors span decades (docs/design.md §6)
     ax.grid(alpha=0.3)
     ax.tick_params(labelsize=7)
 
@@ -153,7 +164,8 @@ def _late(curves: BatchCurves) -> BatchCurves:
     keep = curves.time >= curves.time[0] + 0.5 * (curves.time[-1] - curves.time[0])
     return BatchCurves(curves.runs, curves.failed, curves.time[keep], curves.pairs,
                        {k: v[:, keep] for k, v in curves.errors.items()},
-                       {k: v[:, keep] for k, v in curves.sigmas.items()})
+                       {k: v[:, keep] for k, v in curves.sigmas.items()},
+                       {k: v[:, keep] for k, v in curves.correlations.items()})
 
 
 def write_figures(out_dir: Path, curves: BatchCurves, scenario: Scenario, crb=None) -> list[Path]:
