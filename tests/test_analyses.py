@@ -87,7 +87,7 @@ def test_trajectory_of_the_batch_takes_the_injection_schedule_as_the_true_model_
         model.do_step(float(k), 1.0)
         recorded.append(model.x.copy())
     analysis = BatchCalibrationModel(params)
-    x, s = observability.sensitivities(analysis.site, analysis.x0, 1.0, 20, 1, np.zeros(11), analysis.schedule)
+    x, s = observability.scheduled_sensitivities(analysis.site, analysis.x0, 1.0, 20, 1, np.zeros(11), analysis.schedule)
     np.testing.assert_array_equal(x, np.array(recorded))
     assert x[7, 2] - x[6, 2] > 2.9  # the jump is there (and S ignores it: an additive constant)
     _, s_plain = observability.sensitivities(analysis.site, analysis.x0, 1.0, 6, 1, np.zeros(11))

@@ -172,7 +172,7 @@ def test_the_table_is_the_components_computation(command, scenario_file):
     assert status == 0
     data = json.loads((out / "observability.json").read_text())
     [entry] = data["bounds"]
-    assert entry["source"] == "gins" and entry["estimators"] == ["case1", "case2", "case3"]
+    assert entry["source"] == "gins" and entry["estimators"] == ["case1", "case2", "case3", "batch"]
     scenario = load_scenario(scenario_file)
     gins = scenario.resolved_parameters(0)["gins"]
     prior = {n: scenario.resolved_parameters(0)["case1"][f"prior_{n}"] for n in SENSOR_ERROR_NAMES}
@@ -242,7 +242,7 @@ def _no_estimator(data):
 
 
 def _no_position_noise(data):
-    data["instances"]["gins"]["parameters"]["position_quantum"] = "0 rad"
+    data["instances"]["gins"].setdefault("parameters", {})["position_quantum"] = "0 rad"
 
 
 @pytest.mark.parametrize("edit, message", [(_no_estimator, "no instance estimates another's parameters"),
@@ -266,8 +266,8 @@ def test_the_summary_crb_is_that_of_observability(command, scenario_file, tmp_pa
     assert result.finished == [0, 1]
     with open(batch / SUMMARY_CSV, newline="", encoding="utf-8") as f:
         rows = list(csv.DictReader(f))
-    assert {r["instance"] for r in rows} == {"case1", "case2", "case3"}
-    for r in rows:
+    assert {r["instance"] for r in rows} == {"case1", "case2", "case3", "batch"}
+    for r in (r for r in rows if r["parameter"] != "all"):  # "all": the full-NEES row of each estimator
         assert float(r["crb_sigma"]) == crb[r["parameter"]]["crb_sigma"]
         assert float(r["crb_over_prior"]) == crb[r["parameter"]]["crb_sigma"] / float(r["prior_sigma"])
         assert float(r["rms_over_crb"]) == float(r["rms_error"]) / float(r["crb_sigma"])

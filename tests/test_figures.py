@@ -47,7 +47,7 @@ def test_a_parameter_figure_keeps_its_title_and_its_coinciding_curves_visible():
     ax = fig.axes[0]
     box, frame = ax.title.get_window_extent(renderer), fig.bbox
     assert frame.x0 <= box.x0 and box.x1 <= frame.x1 and box.y1 <= frame.y1  # not clipped
-    assert ax.get_ylabel() == "[µg]"
+    assert ax.get_ylabel().startswith("[µg]")
     lines = ax.get_lines()
     assert len(lines) == 6
     styles = {(line.get_color(), line.get_marker(), line.get_linestyle()) for line in lines}

@@ -39,7 +39,8 @@ def test_one_injection_at_t0_is_the_plain_scenario_bit_for_bit():
     assert scheduled.resolved_parameters(2) == plain.resolved_parameters(2)
     a, b = run_scenario(plain, "fmu", run_index=2), run_scenario(scheduled, "fmu", run_index=2)
     assert a.ok and b.ok and a.columns == b.columns
-    assert np.array_equal(a.time, b.time) and np.array_equal(a.values, b.values)  # bit for bit
+    # bit for bit (the batch analysis columns are NaN before the final row)
+    assert np.array_equal(a.time, b.time) and np.array_equal(a.values, b.values, equal_nan=True)
 
 
 def test_later_injections_fill_the_slots_in_order_and_reach_both_models():

@@ -303,7 +303,7 @@ def test_batch_estimate_is_the_same_through_the_kernels_and_the_reference(monkey
     theta = 0.5 * ERRORS.as_array()
     z = batch.synthetic_record(site, x0, 1.0, 400, 1, theta, rng=np.random.default_rng(5))
     compiled_result = batch.BatchCalibration(site, x0, 1.0, 400).estimate(z)
-    monkeypatch.setattr(batch, "sensitivities", observability.reference_sensitivities)
+    monkeypatch.setattr(observability, "sensitivities", observability.reference_sensitivities)
     reference_result = batch.BatchCalibration(site, x0, 1.0, 400).estimate(z)
     assert compiled_result.iterations == reference_result.iterations
     np.testing.assert_allclose(compiled_result.sigma, reference_result.sigma, rtol=1e-10)

@@ -76,9 +76,9 @@ def test_a_sweep_batch_writes_each_point_the_table_and_figures(tmp_path, capsys)
     assert {r["parameters.v0_east"] for r in rows} == {"-250 ft/s", "-6000 ft/s"}
     summary = {(r["instance"], r["parameter"]): r for r in csv.DictReader(open(first / "summary.csv"))}
     for r in rows:
-        if r["label"] == "point-000":
+        if r["label"] == "point-000" and r["parameter"] != "all":  # "all": the full NEES, no RMS
             assert float(r["rms_over_prior"]) == float(summary[r["instance"], r["parameter"]]["rms_over_prior"])
-    assert {p.name for p in out.glob("sweep_*.png")} == {"sweep_case1.png", "sweep_case2.png", "sweep_case3.png"}
+    assert {p.name for p in out.glob("sweep_*.png")} == {f"sweep_{e}.png" for e in ("case1", "case2", "case3", "batch")}
     assert "| point-001 | -6000 ft/s |" in (out / "sweep.md").read_text()
 
 
@@ -108,7 +108,8 @@ def test_three_files_one_broken_the_others_complete_one_line_exit_1_and_resume(t
         assert (out / name / "summary.csv").is_file()
     assert not (out / "c").exists()
     rows = list(csv.DictReader(open(out / "comparison.csv")))
-    assert {r["label"] for r in rows} == {"a", "b"} and len(rows) == 2 * 3 * 11
+    # 2 files × 4 estimators (case1-3, batch) × (11 parameters + the full-NEES row "all")
+    assert {r["label"] for r in rows} == {"a", "b"} and len(rows) == 2 * 4 * 12
     assert "- c: " in (out / "comparison.md").read_text() and (out / "comparison.png").is_file()
 
     kept = {p: p.stat().st_mtime_ns for name in ("a", "b") for p in (out / name / RUNS_DIR).iterdir()}

@@ -245,7 +245,7 @@ def test_export_ssp_defaults_to_run_index_0_like_ginscal_run(tmp_path, built_fmu
     assert cli.main(["export-ssp", str(scenario_file), "-o", str(tmp_path / "k2.ssp"), "--run-index", "2"]) == 0
     assert cli.main(["export-ssp", str(scenario_file), "-o", str(tmp_path / "old.ssp"), "--run", "2"]) == 0
     default = ssp_check.read_parameter_sets(tmp_path / "default.ssp")[ssp.parameter_set_name(scenario, 0)]
-    flat = {(i, n): v for i, values in scenario.resolved_parameters(0).items() for n, v in values.items()}
+    flat = {(i, n): v for i, values in scenario.cosim_only().resolved_parameters(0).items() for n, v in values.items()}
     assert default == flat  # what `ginscal run` (--run-index 0 by default) uses
     drawn = scenario.drawn(0)
     assert drawn and all(default[key] == value != 0.0 for key, value in drawn.items())

@@ -71,14 +71,15 @@ def _marks(k: int, n: int, samples: int, half: bool = False) -> tuple[int, int]:
     return min(step * k // max(n, 1) + (step // 2 if half else 0), max(samples - 1, 0)), step
 
 
-def series(ax, time_s: np.ndarray, y: np.ndarray, **style) -> None:
-    """``y`` over time as a line, or — a post-run analysis, finite at the final time only — as markers."""
+def series(ax, time_s: np.ndarray, y: np.ndarray, marker: str = "o", **style) -> None:
+    """``y`` over time as a line (with ``marker`` where ``markevery`` is given), or — a post-run analysis,
+    finite at the final time only — as ``marker`` alone."""
     finite = np.isfinite(y)
     if np.count_nonzero(finite) <= 2:
         style = {k: v for k, v in style.items() if k not in ("ls", "lw", "ms", "markevery")}
-        ax.plot(time_s[finite], y[finite], ls="none", ms=7, **style)
+        ax.plot(time_s[finite], y[finite], ls="none", marker=marker, ms=7, **style)
     else:
-        ax.plot(time_s, y, **style)
+        ax.plot(time_s, y, **({"marker": marker, **style} if "markevery" in style else style))
 
 
 def _draw(ax, time_s: np.ndarray, curves: Mapping[str, tuple[np.ndarray, ...]],
