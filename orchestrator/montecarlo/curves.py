@@ -60,6 +60,13 @@ class BatchCurves:
     sigmas: dict[tuple[str, str], np.ndarray]
     correlations: dict[tuple[str, str, str], np.ndarray] = field(default_factory=dict)
 
+    def by_instance(self) -> dict[str, list[Pair]]:
+        """Estimating instance → its pairs, both in scenario order."""
+        out: dict[str, list[Pair]] = {}
+        for p in self.pairs:
+            out.setdefault(p.instance, []).append(p)
+        return out
+
 
 def load_curves(out_dir: Path, scenario: Scenario, runs: int) -> BatchCurves:
     """Read runs 0 … ``runs`` − 1 of the batch in ``out_dir`` (BatchError if none finished)."""

@@ -93,8 +93,7 @@ class FullNees:
 def full_nees(curves: BatchCurves) -> list[FullNees]:
     """The full NEES of every instance whose correlations of all its parameter pairs were recorded."""
     out = []
-    for instance in dict.fromkeys(p.instance for p in curves.pairs):
-        mine = [p for p in curves.pairs if p.instance == instance]
+    for instance, mine in curves.by_instance().items():
         names = [p.parameter for p in mine]
         n = len(names)
         runs, steps = curves.errors[instance, names[0]].shape

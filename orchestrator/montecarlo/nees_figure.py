@@ -27,7 +27,7 @@ NEES_FIGURE = "fig_nees.png"
 
 def plot_nees(path: Path, curves: BatchCurves, full: list[FullNees]) -> Path:
     """Write ``fig_nees.png`` (module docstring); returns ``path``."""
-    instances = list(dict.fromkeys(p.instance for p in curves.pairs))
+    instances = curves.by_instance()
     by_instance = {f.instance: f for f in full}
     runs = len(curves.runs)
     cols = min(2, len(instances))
@@ -36,8 +36,7 @@ def plot_nees(path: Path, curves: BatchCurves, full: list[FullNees]) -> Path:
     colours = plt.get_cmap("tab20").colors
     lo1, hi1 = nees_bounds(runs, 1)
     t = curves.time
-    for ax, instance in zip(axes.flat, instances):
-        mine = [p for p in curves.pairs if p.instance == instance]
+    for ax, (instance, mine) in zip(axes.flat, instances.items()):
         with np.errstate(divide="ignore", invalid="ignore"):
             for colour, p in zip(colours, mine):
                 series(ax, t, scalar_nees(curves.errors[instance, p.parameter], curves.sigmas[instance, p.parameter]),

@@ -68,8 +68,7 @@ class SummaryRow:
 def summary_rows(curves: BatchCurves) -> list[SummaryRow]:
     """The statistics of the final estimation errors (see the module docstring)."""
     rows = []
-    for instance in dict.fromkeys(p.instance for p in curves.pairs):
-        mine = [p for p in curves.pairs if p.instance == instance]
+    for instance, mine in curves.by_instance().items():
         factor = np.array([DISPLAY_UNITS[p.unit].factor for p in mine])
         errors = np.column_stack([curves.errors[instance, p.parameter][:, -1] for p in mine]) / factor
         sigmas = np.column_stack([curves.sigmas[instance, p.parameter][:, -1] for p in mine]) / factor
