@@ -93,12 +93,12 @@ def g(x: float | str) -> str:
     return "" if not math.isfinite(x) else f"{x:.2g}"
 
 
-def rms_table(rows: list[dict], column: str, labels: list[str], crb: dict[str, dict] | None = None) -> list[str]:
+def rms_table(rows: list[dict], column: str, labels: list[str], estimators: tuple = ESTIMATORS) -> list[str]:
     """Markdown: per estimator, a row per parameter, a column per point: RMS/prior (CRB/prior in the last rows)."""
     lines = []
     params = list(dict.fromkeys(r["parameter"] for r in rows if r["parameter"] != "all"))
     points = list(dict.fromkeys(r[column] for r in rows))
-    for est in ESTIMATORS:
+    for est in estimators:
         by = {(r[column], r["parameter"]): r for r in rows if r["instance"] == est}
         lines += [f"**{est}: final RMS / prior σ**", "", "| parameter | " + " | ".join(labels) + " |",
                   "|---|" + "---:|" * len(labels)]
@@ -198,7 +198,8 @@ def report() -> None:
     lat = sweep_rows("latitude") + [dict(r, **{"parameters.latitude0": "36.4 deg"}) for r in mag
                                     if r["parameters.v0_east"].startswith("-1500")]
     lines += ["## Latitude (east -1500 ft/s, 5000 s)", ""] + rms_table(lat, "parameters.latitude0",
-                                                                        ["0°", "70°", "36.4°"])
+                                                                        ["0°", "70°", "36.4°"],
+                                                                        ("case1", "case3", "batch"))
     lines += ["CRB / prior σ:", ""] + crb_table({f"lat{x}": f"{x}°" for x in LATITUDES_DEG})
     (OUT / "tables.md").write_text("\n".join(lines), encoding="utf-8")
     figure_magnitude()
