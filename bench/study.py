@@ -106,7 +106,7 @@ def rms_table(rows: list[dict], column: str, labels: list[str], estimators: tupl
             lines.append(f"| {p} | " + " | ".join(g(by[(pt, p)]["rms_over_prior"]) if (pt, p) in by else ""
                                                  for pt in points) + " |")
         lines.append("")
-    lines += ["**CRB / prior σ** (`ginscal observability`, the same for every estimator)", "",
+    lines += ["**CRB / prior σ** (the bound in each batch's summary, as `ginscal observability` computes it; the same for every estimator)", "",
               "| parameter | " + " | ".join(labels) + " |", "|---|" + "---:|" * len(labels)]
     first = {(r[column], r["parameter"]): r for r in rows if r["instance"] == "batch"}
     for p in params:
@@ -207,12 +207,5 @@ def report() -> None:
     print(f"wrote {OUT / 'tables.md'} and {FIGS}/")
 
 
-def run_crb_schedule_latitudes() -> None:
-    for name in ("north", "east_then_north"):
-        for lat in (0, 70):
-            observability(f"schedule-{name}-lat{lat}", "scenarios/study/schedules.yaml",
-                          f"parameters.injections={SCHEDULES[name]}", f"parameters.latitude0={lat} deg")
-
-
 if __name__ == "__main__":
-    {"mc": run_mc, "crb": run_crb, "report": report, "crb-extra": run_crb_schedule_latitudes}[sys.argv[1]]()
+    {"mc": run_mc, "crb": run_crb, "report": report}[sys.argv[1]]()
