@@ -177,6 +177,27 @@ def figure_over_time() -> None:
     fig.savefig(FIGS / "crb_over_time.png")
 
 
+def figure_latitude() -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(9, 5), dpi=70)
+    names = bound("lat0")["names"]
+    colours = plt.get_cmap("tab20").colors
+    for i, p in enumerate(names):
+        y = [next(q["crb_over_prior"] for q in bound(f"lat{x}")["parameters"] if q["parameter"] == p)
+             for x in LATITUDES_DEG]
+        ax.plot(LATITUDES_DEG, y, "o-", ms=3, lw=1, color=colours[i], label=p)
+        both = [next(q["crb_over_prior"] for q in bound(f"schedule-east_then_north-lat{x}")["parameters"]
+                     if q["parameter"] == p) for x in (0, 70)]
+        ax.plot((0, 70), both, "x", ms=7, color=colours[i])
+    ax.set_yscale("log"), ax.set_xlabel("site latitude [deg]"), ax.set_ylabel("CRB / prior σ")
+    ax.set_title("-1500 ft/s east, 5000 s (lines); east then north at 0° and 70° (crosses)")
+    ax.grid(True, which="both", lw=0.3), ax.legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    fig.savefig(FIGS / "latitude_crb.png")
+
+
 def report() -> None:
     lines = ["# Study tables (bench/study.py report)", ""]
     mag = sweep_rows("magnitude")
@@ -204,6 +225,7 @@ def report() -> None:
     (OUT / "tables.md").write_text("\n".join(lines), encoding="utf-8")
     figure_magnitude()
     figure_over_time()
+    figure_latitude()
     print(f"wrote {OUT / 'tables.md'} and {FIGS}/")
 
 
