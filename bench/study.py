@@ -1,6 +1,6 @@
 """The calibration-test study of docs/studies.md: every command, timed, and the tables and figures.
 
-    .venv/bin/python bench/study.py mc       # the Monte Carlo sweeps (scenarios/study/*.yaml), ~15 min on 2 cores
+    .venv/bin/python bench/study.py mc       # the Monte Carlo sweeps (scenarios/study/*.yaml), ~20 min on 2 shared cores
     .venv/bin/python bench/study.py crb      # the Cramér–Rao bounds (`ginscal observability`), ~2 min
     .venv/bin/python bench/study.py report   # tables (out/study/tables.md) and figures (docs/studies/)
 
