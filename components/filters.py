@@ -372,7 +372,7 @@ class CalibrationFilterModel(Model):
         correlations, in a buffer."""
         out = self._out
         out[self._est_slots] = self.x
-        out[self._sigma_slots] = np.sqrt(self.P.diagonal())
+        out[self._sigma_slots] = np.sqrt(np.maximum(self.P.diagonal(), 0.0))  # a round-off −0 variance: σ 0
         out[self._innovation_slots] = self.innovation
         out[self._nis_slot] = self.nis
         out[self._corr_slots] = correlations(self.P, self._pairs)

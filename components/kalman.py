@@ -40,6 +40,15 @@ slightly negative: on the paper's test (5000 s, cases 1–3, four Table 1
 draws and each sensor error alone, measured before case 3 became the exact
 EKF) the smallest is −3e-7. A filter gone wrong gives O(0.1 … 1).
 """
+VARIANCE_ROUND_OFF = 1e-9
+"""Most negative variance allowed, relative to the largest variance of its group (δq0 against the other δq).
+
+The δq0 variance is the round-off of a component that gets no variance at first
+order; on the paper's test at 70° latitude it reached −2.2e-25 against a group
+variance of 1.3e-13 (−1.7e-12 relative) at t = 2531 s and failed case 2 when
+any negative value was refused. Far inside :data:`PSD_TOLERANCE`, which the
+eigenvalues of the scaled covariance may already reach.
+"""
 SYMMETRY_TOLERANCE = 1e-8
 """Largest asymmetry of the scaled covariance D⁻¹ P D⁻¹ before symmetrization."""
 
@@ -232,15 +241,17 @@ COVARIANCE_HEALTHY, NEGATIVE_VARIANCE, ASYMMETRIC, INDEFINITE = 0, 1, 2, 3
 def covariance_health(p: np.ndarray, starts: np.ndarray, index: np.ndarray) -> int:
     """The test of :func:`check_covariance` as a code: :data:`COVARIANCE_HEALTHY` or the first defect found.
 
-    :data:`NEGATIVE_VARIANCE` (a diagonal entry < 0), :data:`ASYMMETRIC`
+    :data:`NEGATIVE_VARIANCE` (a diagonal entry below −:data:`VARIANCE_ROUND_OFF` times the largest
+    variance of its group: a round-off-sized negative δq0 variance is not one), :data:`ASYMMETRIC`
     (scaled asymmetry > :data:`SYMMETRY_TOLERANCE`, or not finite),
     :data:`INDEFINITE` (C + :data:`PSD_TOLERANCE` I has no Cholesky factor);
     ``starts``, ``index`` of :func:`state_groups`.
     """
     d = np.diag(p)
-    if d.min() < 0.0:
+    top = group_maxima(d, starts, index)
+    if np.any(d < -VARIANCE_ROUND_OFF * np.abs(top)) or top.min() < 0.0:
         return NEGATIVE_VARIANCE
-    inv_s = (group_maxima(d, starts, index) + 1e-300) ** -0.5
+    inv_s = (top + 1e-300) ** -0.5
     c = p * inv_s
     c *= np.expand_dims(inv_s, 1)
     if not np.abs(c - c.T).max() <= SYMMETRY_TOLERANCE:

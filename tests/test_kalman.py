@@ -204,3 +204,16 @@ def test_check_finite_names_the_quantity():
     with pytest.raises(km.FilterHealthError, match=r"state estimate is not finite \(entry 2 of 4 is nan\)"):
         km.check_finite(np.array([0.0, 1.0, np.nan, 2.0]), "state estimate")
     assert issubclass(km.FilterHealthError, ValueError)
+
+
+def test_a_round_off_sized_negative_variance_of_a_group_member_is_healthy():
+    """δq0's variance is round-off (−1.7e-12 of its group's was seen at 70° latitude): not a defect."""
+    p = random_covariance(np.random.default_rng(5), 19)
+    groups = km.state_groups(em.vector_groups(2))
+    q_group = p[4:8, 4:8].diagonal().max()
+    p[4, :] = p[:, 4] = 0.0
+    p[4, 4] = -1e-19 * q_group
+    km.check_covariance(p, "P", em.state_names(2), groups)
+    p[4, 4] = -1e-6 * q_group
+    with pytest.raises(km.FilterHealthError, match="negative variance .* of d_q0"):
+        km.check_covariance(p, "P", em.state_names(2), groups)

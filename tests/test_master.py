@@ -366,3 +366,15 @@ def test_same_scenario_and_seed_give_bit_identical_signal_files(built_fmus, tmp_
     assert [m.pop(b"ginscal.backend") for m in metadata] == [b"fmu", b"direct"]
     assert metadata[0] == metadata[1]
     assert schemas[0].remove_metadata() == schemas[1].remove_metadata()
+
+
+@pytest.mark.parametrize("latitude", ["0 deg", "70 deg"])
+def test_every_estimator_runs_the_paper_test_through_a_level_crossing_far_from_36_deg(latitude):
+    """At 0° and 70° the δq0 variance of case 2 goes to −2e-25 by round-off near t = 2531 s (the tilt's
+    first zero); that is not a filter failure (docs/design.md §4.5)."""
+    scenario = load_scenario(ROOT / "scenarios" / "paper_east_1500.yaml",
+                             sets=[f"parameters.latitude0={latitude}", "time.stop=2700 s"])
+    result = run_scenario(scenario, "direct", run_index=0)
+    assert result.ok, result.failure
+    sigma = result.values[:, result.columns.index("case2.sigma_d_q0")]
+    assert np.all(np.isfinite(sigma)) and np.all(sigma >= 0.0)

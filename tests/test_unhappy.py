@@ -188,6 +188,16 @@ def test_dry_run_estimates_time_and_disk_and_runs_nothing(mc_scenario, tmp_path,
     assert disk == pytest.approx(100000 * per_run, rel=1e-2)  # both printed to 3 digits
 
 
+def test_dry_run_of_several_files_or_a_sweep_is_refused_and_runs_nothing(mc_scenario, tmp_path, capsys):
+    out = tmp_path / "batches"
+    sweep = ["--set", "sweep.product.parameters.v0_east=[-250 ft/s, -500 ft/s]"]
+    for argv in ([str(mc_scenario), str(mc_scenario)], [str(mc_scenario), *sweep]):
+        assert cli.main(["mc", *argv, "--runs", "2", "--workers", "0", "-o", str(out), "--dry-run"]) == 2
+        errors = [line for line in capsys.readouterr().err.splitlines() if line.startswith("ginscal: error:")]
+        assert len(errors) == 1 and "--dry-run estimates one batch" in errors[0]
+        assert not out.exists()
+
+
 def test_dry_run_estimate_is_of_the_order_of_the_real_batch(mc_scenario, tmp_path, capsys):
     """The probe's estimate of a small in-process batch against the wall time of its runs."""
     out = tmp_path / "batch"

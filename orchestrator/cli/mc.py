@@ -126,6 +126,9 @@ def run(args) -> int:
     from .batches import run_mc, wants_many
 
     if wants_many(args.scenario, args.set):  # several files or a sweep: one batch each, on one cluster
+        if args.dry_run:
+            return fail("--dry-run estimates one batch: give one scenario file without a sweep "
+                        "(e.g. a sweep's point with --set)")
         return run_mc(args, _defaults)
     args.scenario = args.scenario[0]
     scenario = load(args.scenario, args.set)
