@@ -38,8 +38,10 @@ def sigma_lines(scenario, table) -> list[str]:
     by_model: dict[str, list[str]] = {}
     for instance in dict.fromkeys(row.instance for row in table):
         by_model.setdefault(scenario.instances[instance].model, []).append(instance)
-    lines = [f"σ of {', '.join(instances)} ({model}): {meaning}." for model, instances in by_model.items()
-             if (meaning := getattr(MODELS.get(model), "sigma_meaning", None))]
+    # a model loaded from an .fmu file is not in MODELS and says nothing of its σ
+    meanings = {model: MODELS[model].sigma_meaning for model in by_model if model in MODELS}
+    lines = [f"σ of {', '.join(instances)} ({model}): {meanings[model]}." for model, instances in by_model.items()
+             if meanings.get(model)]
     return lines + [""] if lines else []
 
 
