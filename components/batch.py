@@ -37,13 +37,14 @@ from . import ins
 from .ins import Site
 from .observability import N_MEAS, measurement_noise, scheduled_sensitivities, whitened_sensitivities
 from .sensors import POSITION_QUANTUM, SENSOR_ERROR_NAMES, TABLE1_SIGMA, VELOCITY_QUANTUM, SensorErrors
+from .transform import wrapped_difference
 
 MEASUREMENT_NAMES = ("latitude", "longitude", "v_north", "v_east")
 """The recorded INS outputs a measurement is made of, in row order."""
 
 
 def output_difference(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """a − b of (…, 4) rows [L, l, V_N, V_E], the longitude wrapped to (−π, π] (docs/design.md §4).
+    """a − b of (…, 4) rows [L, l, V_N, V_E], the longitude wrapped to [−π, π] (docs/design.md §4).
 
     Parameters
     ----------
@@ -54,11 +55,13 @@ def output_difference(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     (K, 4) differences.
     """
     d = np.asarray(a, dtype=float)[..., :N_MEAS] - np.asarray(b, dtype=float)[..., :N_MEAS]
-    d[..., 1] = _remainder(d[..., 1], 2.0 * math.pi)
+    longitude = d[..., 1]  # a view: NaN stays NaN, for the caller's check
+    finite = np.isfinite(longitude)
+    longitude[finite] = _wrapped(longitude[finite])
     return d
 
 
-_remainder = np.vectorize(math.remainder, otypes=[float])
+_wrapped = np.vectorize(wrapped_difference, otypes=[float])
 
 
 def _columns(signals) -> np.ndarray:

@@ -58,6 +58,7 @@ from .error_model import (N_SENSOR, NAV_NAMES_EULER, NAV_NAMES_QUATERNION, exact
                           nav_names, process_noise_density, reference_point, state_names,
                           system_matrix, vector_groups)
 from .ins import Site
+from .transform import wrapped_difference
 from .kalman import (COVARIANCE_HEALTHY, FilterHealthError, check_covariance, check_finite, correlations,
                      covariance_health, joseph_form, propagate_covariance, series_terms, state_groups, symmetrize,
                      transition_top, van_loan_process_noise)
@@ -162,11 +163,6 @@ def _variables() -> tuple:
 
 MEASUREMENT_NOT_FINITE, TRANSITION_NOT_FINITE, STATE_NOT_FINITE = 101, 102, 103
 """Results of :func:`filter_step` besides the codes of :func:`~ginscal.components.kalman.covariance_health`."""
-
-
-def wrapped_difference(d: float) -> float:
-    """An angle difference d [rad] wrapped to [−π, π]: d − 2π round(d / 2π) (d itself for |d| < π)."""
-    return d - math.tau * round(d / math.tau)
 
 
 def measurement(u: np.ndarray) -> np.ndarray:

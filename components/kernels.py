@@ -36,7 +36,7 @@ for _f in (earth.meridian_radius, earth.prime_vertical_radius,
            error_model.exact_error_map, error_model.exact_process_noise,
            kalman.expm_series, kalman.transition_top, kalman.van_loan_process_noise, kalman.propagate_covariance,
            kalman.joseph_form, kalman.group_maxima, kalman.covariance_health, kalman.symmetrize,
-           filters.wrapped_difference, filters.measurement, filters.filter_step):
+           transform.wrapped_difference, filters.measurement, filters.filter_step):
     compiled.jitable(_f)
 
 SiteTuple = namedtuple("SiteTuple", [f.name for f in fields(ins.Site)])

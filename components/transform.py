@@ -91,3 +91,11 @@ def euler_from_small_dcm(dc: np.ndarray) -> np.ndarray:
     Uses the antisymmetric part of ``dc`` (3, 3).
     """
     return 0.5 * np.array([dc[2, 1] - dc[1, 2], dc[0, 2] - dc[2, 0], dc[1, 0] - dc[0, 1]])
+
+
+def wrapped_difference(d: float) -> float:
+    """An angle difference d [rad] wrapped to [−π, π]: d − 2π round(d / 2π) (d itself for |d| < π).
+
+    The longitude difference of GINS − true (docs/design.md §4), in the filters and the batch estimator.
+    """
+    return d - math.tau * round(d / math.tau)
