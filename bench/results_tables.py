@@ -24,6 +24,14 @@ def read(path: str) -> dict:
         return {(r["instance"], r["parameter"]): r for r in csv.DictReader(f)}
 
 
+def inside_count(rows: dict, estimator: str, parameters: list[str]) -> str:
+    """"inside its interval for k of n", with the chance of as few for a consistent estimator if known."""
+    inside = sum(rows[estimator, p]["nees_consistent"] == "yes" for p in parameters)
+    chance = rows.get((estimator, "all"), {}).get("chance_of_as_few_inside", "")
+    note = f" (an exactly consistent estimator has as few with probability {float(chance):.3g})" if chance else ""
+    return f"inside its interval for {inside} of {len(parameters)}{note}"
+
+
 def table(rows: dict, estimators: list[str], parameters: list[str], column: str, title: str) -> str:
     lines = [f"#### {title}", "", "| parameter | " + " | ".join(estimators) + " |",
              "|---|" + "---:|" * len(estimators)]
@@ -57,8 +65,7 @@ def main() -> None:
                   f"| {r['nees_consistent']} |")
         print()
     for e in estimators:
-        inside = sum(rows[e, p]["nees_consistent"] == "yes" for p in parameters)
-        print(f"- {e}: per-parameter NEES inside its interval for {inside} of {len(parameters)}")
+        print(f"- {e}: per-parameter NEES {inside_count(rows, e, parameters)}")
     if args.other:
         other = read(args.other)
         print("\n#### Second, independent batch: NEES per parameter\n")
@@ -68,8 +75,7 @@ def main() -> None:
         print("| **full** | " + " | ".join(_g(other[e, "all"]["nees"]) if (e, "all") in other else "n/a"
                                         for e in estimators) + " |")
         for e in estimators:
-            inside = sum(other[e, p]["nees_consistent"] == "yes" for p in parameters)
-            print(f"- {e}: inside for {inside} of {len(parameters)}; full NEES "
+            print(f"- {e}: {inside_count(other, e, parameters)}; full NEES "
                   f"{_g(other[e, 'all']['nees']) if (e, 'all') in other else 'n/a'}")
 
 

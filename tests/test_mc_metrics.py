@@ -36,3 +36,22 @@ def test_summary_rejects_mismatched_shapes():
         mc_metrics.summarize_errors(np.zeros((3, 2)), np.ones((3, 2)), np.ones(3))
     with pytest.raises(ValueError, match="at least one run"):
         mc_metrics.nees_bounds(0)
+
+
+def test_inside_count_chances_of_independent_parameters_are_binomial():
+    from scipy.stats import binom, chi2
+    from ginscal.orchestrator.montecarlo.nees import inside_count_chances
+    runs, n = 100, 5
+    lo, hi = mc_metrics.nees_bounds(runs)
+    p_inside = chi2.cdf(hi * runs, runs) - chi2.cdf(lo * runs, runs)          # 0.95 by construction
+    chances = inside_count_chances(np.eye(n), runs, (lo, hi), draws=20000)
+    np.testing.assert_allclose(chances, binom.cdf(np.arange(n + 1), n, p_inside), atol=0.01)
+
+
+def test_inside_count_chances_of_identical_parameters_are_all_or_nothing():
+    from ginscal.orchestrator.montecarlo.nees import inside_count_chances
+    runs, n = 100, 4
+    bounds = mc_metrics.nees_bounds(runs)
+    chances = inside_count_chances(np.ones((n, n)), runs, bounds, draws=20000)   # singular C: one error
+    assert np.allclose(chances[:n], chances[0])                 # nobody inside, or everybody
+    assert abs(chances[0] - 0.05) < 0.01 and chances[n] == 1.0

@@ -11,11 +11,18 @@ Its Monte Carlo mean over R runs has the two-sided 95 % interval
 χ²(nR)/R (:func:`~.metrics.nees_bounds` with n degrees of freedom; Bar-Shalom,
 Li, Kirubarajan 2001, §5.4.2). Nothing here knows what is estimated: the
 pairs come from the output names.
+
+The per-parameter NEES of correlated parameters are not independent tests:
+when two parameters' errors are strongly correlated their run-averaged NEES
+move together, so "k of n inside their 95 % interval" is far from binomial.
+:func:`inside_count_chances` gives, for the estimator's own correlation, the
+probability that an exactly consistent estimator has at most k inside — the
+yardstick for reading a count that falls short (docs/design.md §6).
 """
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -58,6 +65,39 @@ def covariance_nees(errors: np.ndarray, sigmas: np.ndarray, correlation: np.ndar
     return out
 
 
+def inside_count_chances(correlation: np.ndarray, runs: int, bounds: tuple[float, float],
+                         draws: int = 4000, seed: int = 0) -> np.ndarray:
+    """P(at most k of the n per-parameter NEES inside ``bounds``) for an exactly consistent estimator.
+
+    Each of ``draws`` simulated batches has ``runs`` independent errors
+    e ~ N(0, C) (C the estimator's correlation, unit variances, so e_i is e/σ);
+    its per-parameter NEES is the mean over runs of e_i², inside when
+    lo ≤ NEES_i ≤ hi. Seeded: the same inputs give the same chances.
+
+    Parameters
+    ----------
+    correlation : (n, n) correlation matrix C (positive semi-definite, unit diagonal).
+    runs : R, runs per batch; bounds : (lo, hi) the per-parameter interval.
+    draws : simulated batches; seed : their generator's seed.
+
+    Returns
+    -------
+    (n + 1,) cumulative probabilities, entry k = P(count ≤ k); the last is 1.
+    """
+    c = np.asarray(correlation, dtype=float)
+    w, v = np.linalg.eigh(0.5 * (c + c.T))
+    root = v * np.sqrt(np.clip(w, 0.0, None))                 # C = root rootᵀ, also for a singular C
+    rng = np.random.default_rng(seed)
+    n = len(c)
+    counts = np.empty(draws, dtype=int)
+    for start in range(0, draws, 500):                          # 500 batches at a time: bounded memory
+        k = min(500, draws - start)
+        e = rng.standard_normal((k, runs, n)) @ root.T
+        nees = np.mean(e * e, axis=1)
+        counts[start:start + k] = np.count_nonzero((nees >= bounds[0]) & (nees <= bounds[1]), axis=1)
+    return np.cumsum(np.bincount(counts, minlength=n + 1)) / draws
+
+
 @dataclass(frozen=True)
 class FullNees:
     """The full NEES of one estimating instance over the recorded times.
@@ -70,6 +110,9 @@ class FullNees:
     per_run : (R, T) ε_r(t) (NaN where the estimator gives no value, e.g. an analysis before the end).
     mean : (T,) the Monte Carlo mean; final : its value at the last time.
     bounds : 95 % interval of the mean for n·R degrees of freedom.
+    inside : how many of the n per-parameter NEES at the final time are inside their own
+        95 % interval (``per_parameter_bounds``, 1 degree of freedom per run).
+    count_chances : (n + 1,) :func:`inside_count_chances` for the mean final correlation.
     """
 
     instance: str
@@ -80,6 +123,14 @@ class FullNees:
     per_run: np.ndarray
     mean: np.ndarray
     bounds: tuple[float, float]
+    per_parameter_bounds: tuple[float, float] = (math.nan, math.nan)
+    inside: int = 0
+    count_chances: np.ndarray = field(default_factory=lambda: np.ones(1))
+
+    @property
+    def chance_of_as_few_inside(self) -> float:
+        """P(an exactly consistent estimator has at most :attr:`inside` per-parameter NEES inside)."""
+        return float(self.count_chances[self.inside])
 
     @property
     def final(self) -> float:
@@ -116,19 +167,29 @@ def full_nees(curves: BatchCurves) -> list[FullNees]:
         per_run = covariance_nees(errors, sigmas, corr)
         with np.errstate(invalid="ignore"):
             mean = per_run.mean(axis=0)
+            final = np.mean((errors[:, -1] / sigmas[:, -1]) ** 2, axis=0)   # per parameter, at the end
+        one = nees_bounds(runs)
+        inside = int(np.count_nonzero((final >= one[0]) & (final <= one[1])))
+        final_corr = corr[:, -1]
+        usable = np.isfinite(final_corr).all(axis=(-2, -1))
+        chances = (inside_count_chances(final_corr[usable].mean(axis=0), runs, one) if usable.any()
+                   else np.full(n + 1, math.nan))
         out.append(FullNees(instance, mine[0].model, tuple(names), runs, curves.time, per_run, mean,
-                            nees_bounds(runs, n)))
+                            nees_bounds(runs, n), one, inside, chances))
     return out
 
 
 def csv_rows(full: list[FullNees], final_time: float, header) -> list[list[str]]:
     """One ``summary.csv`` row per estimator, in the columns of ``header``: parameter ``all``, the full
-    NEES and its interval (``nees``, ``nees_lower_95``, ``nees_upper_95``, ``nees_consistent``); other cells empty."""
+    NEES and its interval (``nees``, ``nees_lower_95``, ``nees_upper_95``, ``nees_consistent``), how many
+    per-parameter NEES are inside theirs and the chance of as few if consistent (``parameters_inside``,
+    ``chance_of_as_few_inside``); other cells empty."""
     rows = []
     for f in full:
         cells = {"instance": f.instance, "model": f.model, "parameter": "all", "unit": "1", "runs": f.runs,
                  "final_time_s": repr(final_time), "nees": repr(f.final), "nees_lower_95": repr(f.bounds[0]),
-                 "nees_upper_95": repr(f.bounds[1]), "nees_consistent": "yes" if f.consistent else "no"}
+                 "nees_upper_95": repr(f.bounds[1]), "nees_consistent": "yes" if f.consistent else "no",
+                 "parameters_inside": str(f.inside), "chance_of_as_few_inside": repr(f.chance_of_as_few_inside)}
         rows.append([cells.get(name, "") for name in header])
     return rows
 
@@ -139,8 +200,17 @@ def markdown_lines(full: list[FullNees]) -> list[str]:
         return []
     lines = ["", "## Full NEES: all estimated parameters at once (mean over runs of eᵀP⁻¹e; χ²(n) per run "
              "if consistent, n parameters)", "",
-             "| instance | model | parameters | runs | full NEES | 95 % interval | in 95 % |",
-             "|---|---|---:|---:|---:|---|:---:|"]
+             "The last two columns read the per-parameter NEES table above: how many parameters are inside "
+             "their interval, and the probability that an exactly consistent estimator with this "
+             "estimator's correlations has as few inside (correlated parameters pass or miss together).", "",
+             "| instance | model | parameters | runs | full NEES | 95 % interval | in 95 % "
+             "| per-parameter inside | chance of as few if consistent |",
+             "|---|---|---:|---:|---:|---|:---:|---:|---:|"]
     lines += [f"| {f.instance} | {f.model} | {len(f.parameters)} | {f.runs} | {f.final:.4g} "
-              f"| [{f.bounds[0]:.3f}, {f.bounds[1]:.3f}] | {'yes' if f.consistent else 'no'} |" for f in full]
+              f"| [{f.bounds[0]:.3f}, {f.bounds[1]:.3f}] | {'yes' if f.consistent else 'no'} "
+              f"| {f.inside} of {len(f.parameters)} | {_percent(f.chance_of_as_few_inside)} |" for f in full]
     return lines
+
+
+def _percent(p: float) -> str:
+    return "n/a" if not math.isfinite(p) else f"{100 * p:.3g} %"

@@ -83,7 +83,8 @@ def summary_rows(curves: BatchCurves) -> list[SummaryRow]:
 
 CSV_HEADER = ("instance", "model", "parameter", "source", "unit", "runs", "final_time_s", "mean_error",
               "rms_error", "mean_sigma", "prior_sigma", "rms_over_prior", "sigma_over_prior", "nees",
-              "nees_lower_95", "nees_upper_95", "nees_consistent", "crb_sigma", "crb_over_prior", "rms_over_crb")
+              "nees_lower_95", "nees_upper_95", "nees_consistent", "crb_sigma", "crb_over_prior", "rms_over_crb",
+              "parameters_inside", "chance_of_as_few_inside")
 
 
 def write_csv(path: Path, rows: list[SummaryRow], full: list[FullNees] = ()) -> Path:
