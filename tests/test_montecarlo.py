@@ -5,6 +5,7 @@ batch is run once, in this process on the direct backend, and every other
 batch — other batch sizes, worker counts, the FMU backend, crashed workers,
 a batch killed and resumed — must give byte-identical run files and summary.
 """
+import csv
 import json
 import os
 import shutil
@@ -372,3 +373,20 @@ def test_rerun_recording_of_a_batch_run_in_process(mc_scenario, tmp_path):
     assert cli.main(["mc", str(mc_scenario), "--runs", "2", "--workers", "0", "--backend", "direct",
                      "-o", str(tmp_path / "batch"), "--rerun-save", str(rrd)]) == 0
     assert rrd.stat().st_size > 10_000
+
+
+def test_mc_prints_per_estimator_whether_its_sigma_is_usable(reference, mc_scenario, tmp_path, capsys):
+    """The verdict lines are read back from summary.csv: one per estimator, with the numbers of its rows."""
+    out = tmp_path / "again"
+    assert cli.main(["mc", str(mc_scenario), "--runs", str(RUNS), "--workers", "0", "--backend", "direct",
+                     "--no-figures", "-o", str(out)]) == 0
+    printed = capsys.readouterr().out
+    with open(out / SUMMARY_CSV) as f:
+        rows = list(csv.DictReader(f))
+    for instance in (*CASES, "batch"):
+        line = next(l for l in printed.splitlines() if l.strip().startswith(f"{instance} ("))
+        full = next(r for r in rows if r["instance"] == instance and r["parameter"] == "all")
+        inside = sum(r["nees_consistent"] == "yes" for r in rows if r["instance"] == instance
+                     and r["parameter"] != "all")
+        assert f"{inside} of 11 inside" in line and f"full NEES {float(full['nees']):.3g} " in line
+        assert line.endswith("its σ is a valid uncertainty") == (full["nees_consistent"] == "yes")

@@ -121,6 +121,8 @@ def run(args) -> int:
     from ..montecarlo.batch import run_batch
     from ..montecarlo.identity import BatchError
     from ..montecarlo.runs import RUNS_DIR, scan_runs
+    from ..montecarlo.summary import SUMMARY_CSV
+    from ..montecarlo.verdict import verdict_lines
     from ..scenario.builtin_fmus import FmuNotAvailable
 
     from .batches import run_mc, wants_many
@@ -163,6 +165,8 @@ def run(args) -> int:
           f"{len(result.failed)} failed) in {result.wall_time:.1f} s wall time")
     if result.summary_paths:
         print(f"wrote {', '.join(p.name for p in result.summary_paths)} to {out_dir}/")
+        for line in verdict_lines(out_dir / SUMMARY_CSV):
+            print(f"  {line}")
     else:
         print(f"no run finished: no summary written (see {out_dir / RUNS_DIR}/*.failed.json)")
     if recorder is not None:

@@ -11,7 +11,8 @@ before it runs, ``--dry-run``); :mod:`.multi` (several batches on one
 cluster: files, a sweep's points) and :mod:`.comparison` (their
 ``comparison.*`` and ``sweep.*`` tables and figures, from the summaries);
 :mod:`.bound` (the Cramér–Rao bound of a scenario's test, for the summary
-and ``ginscal observability``) and :mod:`.bound_files` (that command's files).
+and ``ginscal observability``) and :mod:`.bound_files` (that command's files);
+:mod:`.verdict` (the lines ``ginscal mc`` prints: is each estimator's σ usable).
 
 May import: :mod:`ginscal.orchestrator.scenario`, :mod:`ginscal.orchestrator.cosim`,
 :mod:`ginscal.orchestrator.results`, ``ginscal.components.units``,

@@ -100,7 +100,7 @@ def write_csv(path: Path, rows: list[SummaryRow], full: list[FullNees] = ()) -> 
                                                  r.rms_over_prior, r.sigma_over_prior, r.nees,
                                                  *r.nees_bounds)),
                              "yes" if r.consistent else "no",
-                             *(repr(v) for v in (r.crb_sigma, r.crb_over_prior, r.rms_over_crb))])
+                             *(repr(v) for v in (r.crb_sigma, r.crb_over_prior, r.rms_over_crb)), "", ""])
         writer.writerows(nees_csv_rows(list(full), rows[0].final_time if rows else math.nan, CSV_HEADER))
     return path
 
