@@ -9,20 +9,14 @@ then the full 11-dimensional NEES eᵀ P⁻¹ e over the sensor-error block, wit
 their 95 % χ² intervals for the number of runs, and the median cost of one
 filter step per case.
 
-If the GinsPlatform has no ``position_quantum`` parameter yet, the uniform
-position quantization noise of docs/design.md §3 is added here to its
-latitude and longitude outputs (seeded per run), so that the measurement
-noise matches the filters' R.
-
-``--oracle`` adds a diagnostic case "3*": case 3 with its covariance
-propagated by the exact Jacobian at the TRUE point (GINS state, true sensor
-errors) instead of at the estimate, the prediction still from the estimate.
-It is not a filter (it reads the truth); it says how much of case 3's
-inconsistency comes from where its single pass linearizes.
+``--scale S`` scales the draws and the filters' priors by S with the same
+noise, model and Jacobian: the products of errors that a single EKF pass
+linearizes shrink by S against the linear terms (docs/results.md, "Case 3:
+which approximation").
 
 Usage::
 
-    .venv/bin/python bench/filters_accuracy.py --runs 20 [--stop 5000] [--cases 1 2 3] [--oracle]
+    .venv/bin/python bench/filters_accuracy.py --runs 20 [--stop 5000] [--cases 1 2 3] [--scale S]
 """
 from __future__ import annotations
 
@@ -32,34 +26,14 @@ import time
 import numpy as np
 from scipy.stats import chi2
 
-from ginscal.components.error_model import exact_error_step
-from ginscal.components.ins import substep_count
 from ginscal.components.filters import CalibrationFilterModel
 from ginscal.components.sensors import POSITION_QUANTUM
-from ginscal.components.kalman import propagate_covariance
 from ginscal.components.platform_models import GinsPlatformModel, TrueModelModel
 from ginscal.components.sensors import SENSOR_ERROR_NAMES, TABLE1_SIGMA, VELOCITY_QUANTUM
 
 MEASURED = ("latitude", "longitude", "v_north", "v_east")
 REFERENCE = MEASURED + ("q0", "q1", "q2", "q3", "f_x", "f_y", "f_z")
 PRIOR = np.array([getattr(TABLE1_SIGMA, n) for n in SENSOR_ERROR_NAMES])
-GINS_HAS_POSITION_NOISE = "position_quantum" in GinsPlatformModel.default_parameters()
-
-
-class OracleJacobianFilter(CalibrationFilterModel):
-    """Case 3 with Φ at the true point (diagnostic only, see the module docstring)."""
-
-    truth: tuple[np.ndarray, np.ndarray]  # (GINS − true state at t, true θ), set before each step
-
-    def _propagate_exact(self, h: float) -> None:
-        u = self.inputs
-        x_true = np.array([u["ref_latitude"], u["ref_longitude"], u["ref_v_north"], u["ref_v_east"],
-                           u["ref_q0"], u["ref_q1"], u["ref_q2"], u["ref_q3"]])
-        m = substep_count(h, self.max_step)
-        self.x[:8] = exact_error_step(x_true, self.x[:8], self.x[8:], h, m, self.site)[0]
-        _, phi_top, _ = exact_error_step(x_true, self.truth[0], self.truth[1], h, m, self.site)
-        propagate_covariance(self.P, phi_top)
-        self._check_and_symmetrize()
 
 
 def run(index: int, cases, steps: int, h: float, base_seed: int, scale: float = 1.0):
@@ -67,27 +41,18 @@ def run(index: int, cases, steps: int, h: float, base_seed: int, scale: float = 
     rng = np.random.default_rng([base_seed, index])
     theta = rng.normal(size=11) * PRIOR * scale
     gins_parameters = {**dict(zip(SENSOR_ERROR_NAMES, theta.tolist())), "seed": index,
-                       "velocity_quantum": VELOCITY_QUANTUM}
-    if GINS_HAS_POSITION_NOISE:
-        gins_parameters["position_quantum"] = POSITION_QUANTUM
-    position_noise = np.random.default_rng([base_seed, index, 1])
+                       "velocity_quantum": VELOCITY_QUANTUM, "position_quantum": POSITION_QUANTUM}
     gins, truth = GinsPlatformModel(gins_parameters), TrueModelModel()
-    filters = [(OracleJacobianFilter if c == "3*" else CalibrationFilterModel)(
-        {"case": 3 if c == "3*" else c, "velocity_quantum": VELOCITY_QUANTUM, "position_quantum": POSITION_QUANTUM,
+    filters = [CalibrationFilterModel(
+        {"case": c, "velocity_quantum": VELOCITY_QUANTUM, "position_quantum": POSITION_QUANTUM,
          **{f"prior_{n}": float(p * scale) for n, p in zip(SENSOR_ERROR_NAMES, PRIOR)}})
         for c in cases]
     cost = np.empty((len(cases), steps))
     for k in range(steps):
         t = k * h
         g, r = gins.outputs(), truth.outputs()
-        if not GINS_HAS_POSITION_NOISE:
-            u = position_noise.uniform(-0.5 * POSITION_QUANTUM, 0.5 * POSITION_QUANTUM, 2)
-            g["latitude"] += float(u[0])
-            g["longitude"] += float(u[1])
         inputs = {**{f"gins_{n}": g[n] for n in MEASURED}, **{f"ref_{n}": r[n] for n in REFERENCE}}
         for i, f in enumerate(filters):
-            if isinstance(f, OracleJacobianFilter):
-                f.truth = (gins.x - truth.x, theta)
             f.set_inputs(inputs)
             t0 = time.perf_counter()
             f.do_step(t, h)
@@ -109,12 +74,9 @@ def main(argv=None) -> None:
     parser.add_argument("--cases", type=int, nargs="+", default=[1, 2, 3])
     parser.add_argument("--scale", type=float, default=1.0,
                         help="draws and filter priors = scale × Table 1 (the ratios below are to this prior)")
-    parser.add_argument("--oracle", action="store_true", help="add the diagnostic case 3* (Φ at the truth)")
     parser.add_argument("--seed", type=int, default=2024, help="base seed of the draws")
     a = parser.parse_args(argv)
     steps = int(round(a.stop / a.step))
-    if a.oracle:
-        a.cases = [*a.cases, "3*"]
     errors = {c: [] for c in a.cases}
     covariances = {c: [] for c in a.cases}
     costs = {c: [] for c in a.cases}
@@ -130,8 +92,7 @@ def main(argv=None) -> None:
     lo1, hi1 = chi2.ppf([0.025, 0.975], n) / n
     lo11, hi11 = chi2.ppf([0.025, 0.975], 11 * n) / n
     print(f"# {n} runs, {a.stop:g} s at {a.step:g} s, {a.scale:g} x Table 1 draws (base seed {a.seed}), velocity quantum "
-          f"{VELOCITY_QUANTUM / 0.3048:g} ft/s, position quantum 2pi/2^32 rad "
-          f"({'GINS' if GINS_HAS_POSITION_NOISE else 'added by this script'}); wall {wall:.0f} s")
+          f"{VELOCITY_QUANTUM / 0.3048:g} ft/s, position quantum 2pi/2^32 rad; wall {wall:.0f} s")
     print(f"# per-parameter mean NEES 95 % interval [{lo1:.2f}, {hi1:.2f}]; "
           f"full 11-dim mean NEES interval [{lo11:.2f}, {hi11:.2f}]")
     for c in a.cases:
