@@ -16,6 +16,7 @@ iteration count, convergence flag and cost.
 """
 from __future__ import annotations
 
+import collections
 import dataclasses
 import math
 import warnings
@@ -31,10 +32,14 @@ from .platform_models import INJECTION_PARAMETERS, SENSOR_PARAMETERS, SITE_PARAM
 from .sensors import CORRELATION_NAMES, CORRELATION_PAIRS, SENSOR_ERROR_NAMES
 from .variables import Model, Variable, check_declared, output, parameter
 
-__all__ = ["BatchCalibrationModel", "GRID_TOLERANCE"]
+__all__ = ["BatchCalibrationModel", "GRID_TOLERANCE", "shared_batch"]
 
 GRID_TOLERANCE = 1e-9
 """Relative tolerance on a uniform time grid (times t0 + k h computed, not accumulated)."""
+BATCH_CACHE_SIZE = 2
+"""Most :class:`~.batch.BatchCalibration` objects :func:`shared_batch` keeps (each holds the truth and its
+sensitivities, 96 doubles per sample)."""
+_BATCHES: collections.OrderedDict = collections.OrderedDict()
 
 _FILTER = {v.name: v for v in CalibrationFilterModel.variables}
 _SENSOR = {v.name: v for v in SENSOR_PARAMETERS}
@@ -82,6 +87,36 @@ def uniform_step(time: np.ndarray) -> float:
     return float(h)
 
 
+def _bits(values) -> tuple[str, ...]:
+    """``float.hex`` of each value: equal for bit-equal floats only (0.0 and −0.0 differ)."""
+    return tuple(float(v).hex() for v in np.ravel(np.asarray(values, dtype=float)))
+
+
+def shared_batch(site: ins.Site, x0: np.ndarray, h: float, steps: int, substeps: int, position_quantum: float,
+                 velocity_quantum: float, prior_sigma, tolerance: float, max_iterations: int,
+                 injections: tuple) -> BatchCalibration:
+    """The :class:`~.batch.BatchCalibration` of these arguments, shared by the analyses of one process.
+
+    Its construction integrates the truth and its sensitivities at θ = 0
+    (docs/design.md §4a), the same for every run of a test; its
+    :meth:`~.batch.BatchCalibration.estimate` changes nothing in it, so the
+    runs of a Monte Carlo worker reuse it and get the bits a new one would
+    give. The last :data:`BATCH_CACHE_SIZE` are kept, keyed by the exact
+    bits of every argument.
+    """
+    key = (_bits(site.as_array()), _bits(x0), _bits((h, position_quantum, velocity_quantum, tolerance)),
+           int(steps), int(substeps), _bits(prior_sigma), int(max_iterations),
+           tuple(_bits(injection) for injection in injections))
+    batch = _BATCHES.pop(key, None)
+    if batch is None:
+        batch = BatchCalibration(site, x0, h, steps, substeps, position_quantum, velocity_quantum, prior_sigma,
+                                 tolerance, max_iterations, injections)
+    _BATCHES[key] = batch
+    while len(_BATCHES) > BATCH_CACHE_SIZE:
+        _BATCHES.popitem(last=False)
+    return batch
+
+
 class BatchCalibrationModel(Model):
     """The batch calibration of docs/design.md §4a as a post-run analysis of one recorded test."""
 
@@ -124,10 +159,10 @@ class BatchCalibrationModel(Model):
                           RuntimeWarning, stacklevel=2)
         z = measurement_record({n: inputs[f"gins_{n}"] for n in ("latitude", "longitude", "v_north", "v_east")},
                                {n: inputs[f"ref_{n}"] for n in ("latitude", "longitude", "v_north", "v_east")})
-        batch = BatchCalibration(self.site, self.x0, h, len(z) - 1, ins.substep_count(h, p["max_step"]),
-                                 p["position_quantum"], p["velocity_quantum"],
-                                 [p[f"prior_{n}"] for n in SENSOR_ERROR_NAMES], p["tolerance"],
-                                 p["max_iterations"], self.schedule)
+        batch = shared_batch(self.site, self.x0, h, len(z) - 1, ins.substep_count(h, p["max_step"]),
+                             p["position_quantum"], p["velocity_quantum"],
+                             [p[f"prior_{n}"] for n in SENSOR_ERROR_NAMES], p["tolerance"],
+                             p["max_iterations"], self.schedule)
         result = batch.estimate(z)
         out = {}
         for i, n in enumerate(SENSOR_ERROR_NAMES):

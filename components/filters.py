@@ -59,8 +59,8 @@ from .error_model import (N_SENSOR, NAV_NAMES_EULER, NAV_NAMES_QUATERNION, exact
                           system_matrix, vector_groups)
 from .ins import Site
 from .transform import wrapped_difference
-from .kalman import (COVARIANCE_HEALTHY, FilterHealthError, check_covariance, check_finite, correlations,
-                     covariance_health, joseph_form, propagate_covariance, series_terms, state_groups, symmetrize,
+from .kalman import (COVARIANCE_HEALTHY, FilterHealthError, check_covariance, check_finite,
+                     correlation_coefficients, covariance_health, joseph_form, propagate_covariance, series_terms, state_groups, symmetrize,
                      transition_top, van_loan_process_noise)
 from .platform_models import (INJECTION_PARAMETERS, NOISE_PARAMETERS, PAPER_LATITUDE, PAPER_LONGITUDE,
                               PAPER_V0_EAST, SENSOR_PARAMETERS, SITE_PARAMETERS)
@@ -245,6 +245,31 @@ def filter_step(case: int, u: np.ndarray, x: np.ndarray, p: np.ndarray, r: np.nd
     return 0, nis
 
 
+def filter_outputs(x: np.ndarray, p: np.ndarray, innovation: np.ndarray, nis: float, est_slots: np.ndarray,
+                   sigma_slots: np.ndarray, innovation_slots: np.ndarray, nis_slot: int, corr_slots: np.ndarray,
+                   corr_rows: np.ndarray, corr_cols: np.ndarray, out: np.ndarray) -> None:
+    """Every output of the filter written into ``out`` at its slot (docs/design.md §4.7).
+
+    A pure function over arrays, compiled as is into the filter's one output
+    call per step (:func:`ginscal.components.kernels.filter_outputs`).
+    σ = √max(diag P, 0) (a round-off negative variance gives σ 0);
+    correlations by :func:`~ginscal.components.kalman.correlation_coefficients`.
+
+    Parameters
+    ----------
+    x : (N,) state; p : (N, N) covariance; innovation : (4,) last innovation; nis : last NIS.
+    est_slots, sigma_slots : (N,) output index of est_/sigma_ of each state; innovation_slots : (4,);
+    nis_slot : index of ``nis``; corr_slots : (K,) index of each correlation output, of the pair
+    (corr_rows[k], corr_cols[k]) of states.
+    out : (n_outputs,) written at those slots; the others (the states a case lacks) are left as they are.
+    """
+    out[est_slots] = x
+    out[sigma_slots] = np.sqrt(np.maximum(np.diag(p), 0.0))
+    out[innovation_slots] = innovation
+    out[nis_slot] = nis
+    out[corr_slots] = correlation_coefficients(p, corr_rows, corr_cols)
+
+
 class CalibrationFilterModel(Model):
     """The calibration Kalman filter of docs/design.md §4, one case per instance."""
 
@@ -289,13 +314,14 @@ class CalibrationFilterModel(Model):
         self._innovation_slots = np.array([slot[f"innovation_{m[0]}"] for m in _MEASUREMENTS])
         self._nis_slot = slot["nis"]
         self._corr_slots = np.array([slot[name] for name in CORRELATION_NAMES])
-        self._pairs = [(self.n_nav + i, self.n_nav + j) for i, j in CORRELATION_PAIRS]
+        self._corr_rows = np.array([self.n_nav + i for i, _ in CORRELATION_PAIRS])
+        self._corr_cols = np.array([self.n_nav + j for _, j in CORRELATION_PAIRS])
         self._out = np.zeros(len(slot))
-        if compiled.AVAILABLE:
-            from .kernels import filter_step as step  # imported here: the kernel is compiled from this module
-            self._step, self._site_arg = step, self.site.as_array()
+        if compiled.AVAILABLE:  # imported here: the kernels are compiled from this module
+            from .kernels import filter_outputs as outputs, filter_step as step
+            self._step, self._outputs, self._site_arg = step, outputs, self.site.as_array()
         else:
-            self._step, self._site_arg = filter_step, self.site
+            self._step, self._outputs, self._site_arg = filter_step, filter_outputs, self.site
 
     # --- co-simulation ---------------------------------------------------
 
@@ -366,13 +392,10 @@ class CalibrationFilterModel(Model):
     def output_array(self) -> np.ndarray:
         """Estimates and σ of every state (0 for states the case lacks), innovations, NIS, sensor-error
         correlations, in a buffer."""
-        out = self._out
-        out[self._est_slots] = self.x
-        out[self._sigma_slots] = np.sqrt(np.maximum(self.P.diagonal(), 0.0))  # a round-off −0 variance: σ 0
-        out[self._innovation_slots] = self.innovation
-        out[self._nis_slot] = self.nis
-        out[self._corr_slots] = correlations(self.P, self._pairs)
-        return out
+        self._outputs(self.x, self.P, self.innovation, self.nis, self._est_slots, self._sigma_slots,
+                      self._innovation_slots, self._nis_slot, self._corr_slots, self._corr_rows, self._corr_cols,
+                      self._out)
+        return self._out
 
     def outputs(self) -> dict[str, float]:
         """:meth:`output_array` by name."""

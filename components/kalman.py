@@ -320,10 +320,31 @@ def symmetrize(p: np.ndarray) -> None:
     p[:] = 0.5 * (p + p.T)
 
 
-def correlations(p: np.ndarray, pairs) -> list[float]:
-    """Correlation coefficients P_ij / √(P_ii P_jj) of the index ``pairs`` of a covariance P (n, n).
+def correlation_coefficients(p: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+    """Correlation coefficients ρ_k = P_ij / (√P_ii √P_jj), (i, j) = (rows[k], cols[k]), of a covariance P.
 
-    A pair with a zero variance has correlation 0.
+    A pair with a variance that is not > 0 (zero, or negative by round-off)
+    has correlation 0. Written in the subset of numpy that numba compiles:
+    the filter's compiled outputs (:func:`ginscal.components.kernels.filter_outputs`)
+    are this function compiled.
+
+    Parameters
+    ----------
+    p : (n, n) covariance; rows, cols : (K,) integer indices of the pairs.
+
+    Returns
+    -------
+    (K,) correlations [1].
     """
-    d = np.sqrt(np.diagonal(p))
-    return [float(p[i, j] / (d[i] * d[j])) if d[i] > 0.0 and d[j] > 0.0 else 0.0 for i, j in pairs]
+    d = np.diag(p)
+    var_i, var_j = d[rows], d[cols]
+    ok = (var_i > 0.0) & (var_j > 0.0)
+    out = np.zeros(rows.size)
+    out[ok] = p.ravel()[(rows * p.shape[1] + cols)[ok]] / (np.sqrt(var_i[ok]) * np.sqrt(var_j[ok]))
+    return out
+
+
+def correlations(p: np.ndarray, pairs) -> list[float]:
+    """:func:`correlation_coefficients` of the index ``pairs`` ((i, j), ...) of a covariance P (n, n), as floats."""
+    rows, cols = np.array(pairs, dtype=np.intp).reshape(-1, 2).T
+    return correlation_coefficients(p, rows, cols).tolist()

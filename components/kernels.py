@@ -36,7 +36,8 @@ for _f in (earth.meridian_radius, earth.prime_vertical_radius,
            error_model.exact_error_map, error_model.exact_process_noise,
            kalman.expm_series, kalman.transition_top, kalman.van_loan_process_noise, kalman.propagate_covariance,
            kalman.joseph_form, kalman.group_maxima, kalman.covariance_health, kalman.symmetrize,
-           transform.wrapped_difference, filters.measurement, filters.filter_step):
+           kalman.correlation_coefficients, transform.wrapped_difference, filters.measurement,
+           filters.filter_step, filters.filter_outputs):
     compiled.jitable(_f)
 
 SiteTuple = namedtuple("SiteTuple", [f.name for f in fields(ins.Site)])
@@ -144,6 +145,14 @@ def filter_step(case, u, x, p, r, h, terms, substeps, site_values, accel_random_
                                gyro_random_walk, f, starts, index, innovation)
 
 
+@compiled.jit
+def filter_outputs(x, p, innovation, nis, est_slots, sigma_slots, innovation_slots, nis_slot, corr_slots, corr_rows,
+                   corr_cols, out):
+    """:func:`.filters.filter_outputs` compiled: the filter's one output call per step (docs/design.md §4.7)."""
+    filters.filter_outputs(x, p, innovation, nis, est_slots, sigma_slots, innovation_slots, nis_slot, corr_slots,
+                           corr_rows, corr_cols, out)
+
+
 def warm() -> dict[str, int]:
     """Compile (or load from the cache) every kernel for the types the models pass.
 
@@ -162,7 +171,8 @@ def warm() -> dict[str, int]:
     for case, noise in ((1, 0.0), (2, 0.0), (3, 0.0), (1, 1e-9), (3, 1e-9)):
         model = filters.CalibrationFilterModel({"case": case, "accel_random_walk": noise})
         model.do_step(0.0, 1.0)
-    names = ("ins_rk4", "tangent_step", "sensitivity_run", "filter_step")
+        model.output_array()
+    names = ("ins_rk4", "tangent_step", "sensitivity_run", "filter_step", "filter_outputs")
     if not compiled.AVAILABLE:
         return dict.fromkeys(names, 0)
     return {name: sum(globals()[name].stats.cache_hits.values()) for name in names}

@@ -164,6 +164,7 @@ class ModelSlave(Fmi2Slave):
         self._input_refs = tuple(refs[n] for n in m.input_names())
         self._output_refs = tuple(refs[n] for n in m.output_names())
         self._input_slice, self._output_slice = contiguous(self._input_refs), contiguous(self._output_refs)
+        self._input_list, self._output_list = list(self._input_refs), list(self._output_refs)
         self._unset_required = {refs[v.name] for v in m.of_causality("input") if v.required}
         """Required inputs (value references) not set since instantiation; warned of at the first step."""
         if any(v.type != "Real" for v in (*m.of_causality("input"), *m.of_causality("output"))):
@@ -185,11 +186,22 @@ class ModelSlave(Fmi2Slave):
         return self._guarded("doStep", self._step, current_time, step_size)
 
     def get_real(self, vrs) -> list[float]:
-        """fmi2GetReal: the Real values of the value references ``vrs``, in order."""
+        """fmi2GetReal: the Real values of the value references ``vrs``, in order.
+
+        A host's per-step read of every output, in order, is one slice of the store.
+        """
+        if self._output_slice is not None and vrs == self._output_list:
+            return self._reals[self._output_slice]
         return self._get(self._reals, vrs, "Real")
 
     def set_real(self, vrs, values) -> None:
-        """fmi2SetReal: set the Real variables ``vrs`` to ``values``."""
+        """fmi2SetReal: set the Real variables ``vrs`` to ``values``.
+
+        A host's per-step write of every input, in order, is one slice assignment.
+        """
+        if self._input_slice is not None and vrs == self._input_list and not self._unset_required:
+            self._reals[self._input_slice] = values
+            return
         self._set(self._reals, self._real_refs, vrs, values, "Real")
 
     def get_integer(self, vrs) -> list[int]:

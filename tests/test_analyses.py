@@ -311,3 +311,51 @@ def test_rerun_shows_the_batch_estimate_and_sigma_at_the_end_in_each_filter_view
         t, values = series(rrd, f"/filters/{case}/sensor/accel_bias_y/batch")
         assert list(t) == [60.0]
         np.testing.assert_allclose(values[0], [est * ug, (est + sigma) * ug, (est - sigma) * ug], rtol=1e-12)
+
+
+def test_the_batch_of_a_test_is_reused_across_runs_and_gives_the_bits_of_a_new_one(monkeypatch):
+    """Two records of one test: the second analysis reuses the first's BatchCalibration (no new truth
+    integration) and its outputs are bit for bit those of a BatchCalibration built anew for each run."""
+    from ginscal.components import analyses
+
+    monkeypatch.setattr(analyses, "_BATCHES", type(analyses._BATCHES)())
+    model = BatchCalibrationModel({"v0_east": -400.0})
+    site, steps = model.site, 300
+    time = np.arange(steps + 1, dtype=float)
+    truth = ins.integrate(model.x0, 1.0, steps, site, ins.SensorErrors(), 1)[:, :4]
+    rng = np.random.default_rng(21)
+    records = []
+    for scale in (1.0, -2.0):
+        theta = scale * np.array([getattr(batch.TABLE1_SIGMA, n) for n in SENSOR_ERROR_NAMES])
+        gins = ins.integrate(model.x0, 1.0, steps, site, ins.SensorErrors.from_array(theta), 1)[:, :4]
+        gins = gins + rng.uniform(-0.5, 0.5, gins.shape) * np.array([1e-9, 1e-9, 0.05, 0.05])
+        records.append({**{f"gins_{n}": gins[:, i] for i, n in enumerate(batch.MEASUREMENT_NAMES)},
+                        **{f"ref_{n}": truth[:, i] for i, n in enumerate(batch.MEASUREMENT_NAMES)}})
+    built = []
+    original = analyses.BatchCalibration
+    monkeypatch.setattr(analyses, "BatchCalibration", lambda *a: built.append(a) or original(*a))
+    cached = [model.analyse(time, record) for record in records]
+    assert len(built) == 1 and len(analyses._BATCHES) == 1
+    p = model.p
+    for record, out in zip(records, cached):
+        z = batch.measurement_record({n: record[f"gins_{n}"] for n in batch.MEASUREMENT_NAMES},
+                                     {n: record[f"ref_{n}"] for n in batch.MEASUREMENT_NAMES})
+        fresh = original(*built[0]).estimate(z)
+        assert [out[f"est_{n}"] for n in SENSOR_ERROR_NAMES] == fresh.theta.tolist()
+        assert [out[f"sigma_{n}"] for n in SENSOR_ERROR_NAMES] == fresh.sigma.tolist()
+        assert out["cost"] == fresh.cost and out["iterations"] == fresh.iterations
+    assert cached[0]["est_gyro_bias_z"] != cached[1]["est_gyro_bias_z"]
+    # other arguments (down to the sign of a zero) get a batch of their own; at most BATCH_CACHE_SIZE are kept
+    args = dict(site=site, x0=model.x0, h=1.0, steps=steps, substeps=1, position_quantum=p["position_quantum"],
+                velocity_quantum=p["velocity_quantum"], prior_sigma=[p[f"prior_{n}"] for n in SENSOR_ERROR_NAMES],
+                tolerance=p["tolerance"], max_iterations=p["max_iterations"], injections=())
+    first = analyses.shared_batch(**args)
+    assert analyses.shared_batch(**args) is first and len(built) == 1
+    assert model.x0[2] == 0.0  # V_N
+    x0 = model.x0.copy()
+    x0[2] = -0.0
+    other = analyses.shared_batch(**{**args, "x0": x0})
+    third = analyses.shared_batch(**{**args, "steps": steps - 1})
+    assert len({id(first), id(other), id(third)}) == 3 and len(built) == 3
+    assert len(analyses._BATCHES) == analyses.BATCH_CACHE_SIZE == 2
+    assert analyses.shared_batch(**args) is not first  # the least recently used went first

@@ -217,3 +217,22 @@ def test_a_round_off_sized_negative_variance_of_a_group_member_is_healthy():
     p[4, 4] = -1e-6 * q_group
     with pytest.raises(km.FilterHealthError, match="negative variance .* of d_q0"):
         km.check_covariance(p, "P", em.state_names(2), groups)
+
+
+def test_correlation_coefficients_recover_the_correlations_a_covariance_is_made_of():
+    """P = D C D with known C and σ: ρ_ij = C_ij; a zero or round-off-negative variance gives 0."""
+    rng = np.random.default_rng(8)
+    a = rng.standard_normal((6, 6))
+    cov = a @ a.T
+    c = cov / np.sqrt(np.outer(np.diag(cov), np.diag(cov)))
+    sigma = np.array([3e-9, 1.0, 4e-4, 2e3, 7e-7, 5e-2])
+    p = c * np.outer(sigma, sigma)
+    rows, cols = np.triu_indices(6, 1)
+    np.testing.assert_allclose(km.correlation_coefficients(p, rows, cols), c[rows, cols], rtol=1e-14, atol=0.0)
+    p[2, :] = p[:, 2] = 0.0
+    p[4, 4] = -1e-30
+    got = km.correlation_coefficients(p, rows, cols)
+    touched = np.isin(rows, (2, 4)) | np.isin(cols, (2, 4))
+    assert np.all(got[touched] == 0.0)
+    np.testing.assert_allclose(got[~touched], c[rows, cols][~touched], rtol=1e-14, atol=0.0)
+    assert km.correlations(p, list(zip(rows.tolist(), cols.tolist()))) == got.tolist()

@@ -11,7 +11,7 @@ import pytest
 
 from ginscal.components import compiled, ins, kernels
 from ginscal.components.platform_models import PAPER_LATITUDE, PAPER_LONGITUDE, PAPER_V0_EAST
-from ginscal.components.sensors import SENSOR_ERROR_NAMES, TABLE1_SIGMA, SensorErrors
+from ginscal.components.sensors import CORRELATION_NAMES, CORRELATION_PAIRS, SENSOR_ERROR_NAMES, TABLE1_SIGMA, SensorErrors
 from ginscal.components.units import DEG, FOOT
 
 ERRORS = SensorErrors(**{n: (-1.0) ** i * 3 * getattr(TABLE1_SIGMA, n) for i, n in enumerate(SENSOR_ERROR_NAMES)})
@@ -353,3 +353,35 @@ def test_without_numba_the_filter_gives_the_same_estimates(monkeypatch, case):
     assert child["available"] is False
     np.testing.assert_allclose(child["x"], model.x, rtol=1e-12, atol=0.0)
     np.testing.assert_allclose(child["P"], model.P, rtol=1e-12, atol=0.0)
+
+
+@pytest.mark.parametrize("case", [1, 2, 3])
+def test_filter_outputs_kernel_equals_the_reference_with_a_zero_variance(case):
+    """Every output after 100 steps of the paper's test, one sensor error with prior 0 (its correlations
+    are 0, its σ 0), through the compiled output call and the numpy reference."""
+    inputs = paper_inputs(100, {**{n: getattr(ERRORS, n) for n in SENSOR_ERROR_NAMES}, "seed": 2})
+    model = filters.CalibrationFilterModel({"case": case, "prior_accel_scale_x": 0.0})
+    assert model._outputs is kernels.filter_outputs
+    for k, u in enumerate(inputs):
+        model.set_input_array(u)
+        model.do_step(float(k), 1.0)
+    compiled_out = model.output_array().copy()
+    reference_out = np.full_like(compiled_out, np.nan)
+    args = (model.x, model.P, model.innovation, model.nis, model._est_slots, model._sigma_slots,
+            model._innovation_slots, model._nis_slot, model._corr_slots, model._corr_rows, model._corr_cols)
+    filters.filter_outputs(*args, reference_out)
+    written = np.concatenate([model._est_slots, model._sigma_slots, model._innovation_slots, [model._nis_slot],
+                              model._corr_slots])
+    np.testing.assert_allclose(compiled_out[written], reference_out[written], rtol=1e-12, atol=0.0)
+    names = filters.CalibrationFilterModel.output_names()
+    out = dict(zip(names, compiled_out))
+    zero = [name for name, pair in zip(CORRELATION_NAMES, CORRELATION_PAIRS)
+            if SENSOR_ERROR_NAMES.index("accel_scale_x") in pair]
+    assert len(zero) == 10 and all(out[name] == 0.0 for name in zero)
+    assert out["sigma_accel_scale_x"] == 0.0
+    assert np.count_nonzero([out[name] for name in CORRELATION_NAMES]) == 45
+    i, j = model.n_nav, model.n_nav + 1
+    assert out[CORRELATION_NAMES[0]] == pytest.approx(model.P[i, j] / math.sqrt(model.P[i, i] * model.P[j, j]),
+                                                      rel=1e-14)
+    assert [out[f"sigma_{n}"] for n in model.state_names] == np.sqrt(np.maximum(np.diag(model.P), 0.0)).tolist()
+    assert [out[f"est_{n}"] for n in model.state_names] == model.x.tolist()

@@ -1,6 +1,7 @@
 """The lean FMU slave's own value store, driven in-process as pythonfmu's C++ layer drives it."""
 import pytest
 
+from ginscal.components.filters import CalibrationFilterModel
 from ginscal.components.platform_models import GinsPlatformModel
 from ginscal.components.units import FOOT
 from ginscal.fmus.slave import ModelSlave, contiguous
@@ -49,3 +50,33 @@ def test_parameters_set_by_value_reference_build_the_model_and_steps_match_it(sl
 def test_contiguous_value_references():
     assert contiguous((4, 5, 6)) == slice(4, 7)
     assert contiguous((4, 6)) is None and contiguous((5, 4)) is None and contiguous(()) is None
+
+
+class CalibrationFilter(ModelSlave):
+    model_class = CalibrationFilterModel
+
+
+def test_the_per_step_writes_of_every_input_and_reads_of_every_output_equal_the_model_driven_alone():
+    """A filter slave given all its inputs in order each step (one slice write) and read in order (one
+    slice) against the model itself, and against reads and writes of the same values in another order."""
+    slave = CalibrationFilter(instance_name="test", resources=None)
+    refs = refs_of(slave)
+    inputs = [refs[n] for n in CalibrationFilterModel.input_names()]
+    outputs = [refs[n] for n in CalibrationFilterModel.output_names()]
+    slave.exit_initialization_mode()
+    model = CalibrationFilterModel()
+    starts = [float(v.start) for v in CalibrationFilterModel.of_causality("input")]
+    for k in range(4):
+        u = [s + (1e-8 * (k + 1) if n.startswith("gins_") else 0.0)
+             for s, n in zip(starts, CalibrationFilterModel.input_names())]
+        if k % 2:
+            slave.set_real(inputs[::-1], u[::-1])
+        else:
+            slave.set_real(inputs, u)
+        slave.do_step(float(k), 1.0)
+        model.set_input_array(u)
+        model.do_step(float(k), 1.0)
+        assert slave.get_real(outputs) == model.output_array().tolist()
+        assert slave.get_real(outputs[::-1]) == model.output_array().tolist()[::-1]
+    assert slave.get_real(inputs) == u
+    assert model.output_array()[CalibrationFilterModel.output_names().index("est_gyro_bias_x")] != 0.0

@@ -1,9 +1,14 @@
 """The direct backend: a built-in model run in-process through its :class:`~ginscal.components.variables.Model` class.
 
-It runs the same :data:`ginscal.components.MODELS` class as the FMU does:
-same floats in, same floats out, without FMI.
+It runs the same :data:`ginscal.components.MODELS` class as the FMU does,
+through the same array interface as the FMU slave (``set_input_array``
+of every input, ``output_array``; :class:`~ginscal.components.variables.Model`):
+same floats in, same floats out, without FMI. Inputs a scenario does not
+connect keep their start values, as in the FMU.
 """
 from __future__ import annotations
+
+import numpy as np
 
 from ...components import MODELS
 from .instance import Instance, InstanceFailure
@@ -19,7 +24,16 @@ class DirectInstance(Instance):
                              f"not {self.interface.fmu}")
         self.model_class = MODELS[self.interface.identifier]
         self.model = None
-        self._starts = {v.name: v.start for v in self.interface.of_causality("input")}
+        names = self.model_class.input_names()
+        self._starts = np.array([float(v.start) for v in self.model_class.of_causality("input")])
+        self._u = self._starts.copy()
+        """Every input of the model in :meth:`Model.input_names` order: start values, the connected ones set per step."""
+        self._input_slots = np.array([names.index(n) for n in self.inputs], dtype=np.intp)
+        outputs = self.model_class.output_names()
+        slots = [outputs.index(n) for n in self.outputs]
+        self._output_slots = None if slots == list(range(len(outputs))) else np.array(slots, dtype=np.intp)
+        """Position in :meth:`Model.output_array` of each recorded output; None when they are all, in order."""
+        self._recorded = self.current[self.first_column:self.first_column + len(self.outputs)]
 
     def _failure(self, what: str, error: Exception) -> InstanceFailure:
         text = " ".join(str(error).split())
@@ -28,14 +42,16 @@ class DirectInstance(Instance):
     def initialize(self, parameters, start, stop):
         try:
             self.model = self.model_class(dict(parameters))
-            self.model.set_inputs(self._starts)
+            self._u[:] = self._starts
+            self.model.set_input_array(self._u)
         except Exception as error:
             raise self._failure("initialization", error) from error
 
     def set_inputs(self):
         if self.inputs:
             try:
-                self.model.set_inputs(dict(zip(self.inputs, self.current.take(self.sources).tolist())))
+                self._u[self._input_slots] = self.current[self.sources]
+                self.model.set_input_array(self._u)
             except Exception as error:
                 raise self._failure("set_inputs", error) from error
 
@@ -47,9 +63,8 @@ class DirectInstance(Instance):
 
     def get_outputs(self):
         try:
-            out = self.model.outputs()
-            self.current[self.first_column:self.first_column + len(self.outputs)] = [
-                out[name] for name in self.outputs]
+            out = self.model.output_array()
+            self._recorded[:] = out if self._output_slots is None else out[self._output_slots]
         except Exception as error:
             raise self._failure("outputs", error) from error
 
