@@ -166,7 +166,7 @@ def load_slave_module(rev: str | None):
 def paper_instances():
     """(instance name, model class, parameters, connected input names) of the paper's scenario."""
     from ginscal.components import MODELS
-    from ginscal.orchestrator.master import Master
+    from ginscal.orchestrator.cosim.master import Master
     from ginscal.orchestrator.scenario import load_scenario
 
     scenario = load_scenario(PAPER)
@@ -277,7 +277,7 @@ def fresh_process_costs(repeats: int) -> dict[str, list[float]]:
 
 WHOLE = r'''
 import json, sys, time
-from ginscal.orchestrator.master import Master
+from ginscal.orchestrator.cosim.master import Master
 from ginscal.orchestrator.scenario import load_scenario
 scenario = load_scenario(sys.argv[1])
 scenario = scenario.with_time(stop=float(sys.argv[2]))
@@ -305,9 +305,12 @@ def build_fmu_set(folder: Path, slave_source: Path | None) -> Path:
             build.build_fmu(name, folder)
     finally:
         build._bundled_files = bundled
+    from ginscal.components import MODELS
+
     data = yaml.safe_load(PAPER.read_text(encoding="utf-8"))
     for spec in data["instances"].values():
-        spec["fmu"] = f"{spec.pop('model')}.fmu"
+        if MODELS[spec["model"]].kind == "cosim":  # a post-run analysis is no FMU
+            spec["fmu"] = f"{spec.pop('model')}.fmu"
     scenario = folder / "paper_fmus.yaml"
     scenario.write_text(yaml.safe_dump(data, sort_keys=False), encoding="utf-8")
     return scenario
