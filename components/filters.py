@@ -391,7 +391,7 @@ class CalibrationFilterModel(Model):
 
     def output_array(self) -> np.ndarray:
         """Estimates and σ of every state (0 for states the case lacks), innovations, NIS, sensor-error
-        correlations, in a buffer."""
+        correlations, in a buffer: one call of :func:`filter_outputs` (compiled where numba is available)."""
         self._outputs(self.x, self.P, self.innovation, self.nis, self._est_slots, self._sigma_slots,
                       self._innovation_slots, self._nis_slot, self._corr_slots, self._corr_rows, self._corr_cols,
                       self._out)

@@ -146,7 +146,7 @@ class Model:
     Two interfaces give the same values: by name (:meth:`set_inputs`,
     :meth:`outputs`) and by position (:meth:`set_input_array`,
     :meth:`output_array`, in :meth:`input_names` / :meth:`output_names`
-    order), which the FMU slave uses every step. The array defaults here
+    order), which the FMU slave and the direct backend use every step. The array defaults here
     go through the named ones; a model whose step writes into arrays
     overrides them to skip the dictionaries.
     """
