@@ -26,3 +26,10 @@ Typical use::
     recording = run_scenario(load_scenario("scenarios/paper_true_model.yaml"), backend="fmu",
                              out_dir="out/paper_true_model")
 """
+
+SINGLE_THREAD_BLAS = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+"""The environment of one BLAS thread per process, set before numpy loads: in the ``ginscal``
+command (as defaults a user's own setting overrides) and in every local Dask worker. The dense
+algebra here is small — 11–19 states, the batch estimator's 20000 × 12 QR — where BLAS threads
+cost more than they give (that QR: 72 ms with the default threads on 2 cores, 4 ms with one;
+docs/performance.md)."""

@@ -54,6 +54,13 @@ import: it is imported only when one of them is given.
 
 May import every other orchestrator subpackage; nothing imports it.
 """
-from .main import main
+import os as _os
+
+from .. import SINGLE_THREAD_BLAS as _SINGLE_THREAD_BLAS
+
+for _name, _value in _SINGLE_THREAD_BLAS.items():   # before anything loads numpy; a user's own value wins
+    _os.environ.setdefault(_name, _value)
+
+from .main import main  # noqa: E402  (after the environment above)
 
 __all__ = ["main"]

@@ -18,12 +18,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .. import SINGLE_THREAD_BLAS
 from ..cosim.master import Master
 from ..results.recording import Recording
 from ..scenario import Scenario
 from .runs import decimation
 
-THREAD_ENVIRONMENT = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+THREAD_ENVIRONMENT = SINGLE_THREAD_BLAS
 """Set in every local worker process before numpy loads: one BLAS thread per worker."""
 
 
