@@ -125,8 +125,10 @@ class BatchCalibrationModel(Model):
     description = ("Batch (MAP Gauss-Newton) calibration of the 11 sensor error coefficients over a whole "
                    "recorded test, from GINS minus true-model position and velocity (ginscal)")
     variables = _variables()
-    sigma_meaning = ("posterior 1σ at the MAP estimate over the whole record (inverse of the information); "
-                     "its Monte Carlo consistency, the full NEES of all 11 errors, is in docs/results.md")
+    sigma_meaning = ("posterior 1σ at the MAP estimate over the whole record (inverse of the information), a "
+                     "usable uncertainty: on the paper's test (100-run Monte Carlo, docs/results.md) the "
+                     "errors match it, RMS/σ 0.85–1.02 and full NEES of all 11 errors 10.9 (95 % interval "
+                     "[10.1, 11.9]); `ginscal mc` checks it for any scenario")
 
     def __init__(self, parameters: Mapping[str, Any] | None = None):
         self.parameters = self.with_defaults(parameters)

@@ -278,8 +278,9 @@ class CalibrationFilterModel(Model):
                    "sensor error coefficients from GINS minus true-model position and velocity (ginscal)")
     variables = _variables()
     sigma_meaning = ("the filter's own 1σ, √diag P of a linearized model (cases 1, 2: linear KF about the true "
-                     "trajectory; case 3: EKF about the estimate), not a measured accuracy; how far the actual "
-                     "errors exceed it is the Monte Carlo NEES of docs/results.md")
+                     "trajectory; case 3: EKF about the estimate), NOT an accuracy: on the paper's test "
+                     "(100-run Monte Carlo, docs/results.md) the actual errors are 2.5–24× this σ for case 3 "
+                     "and 160–1500× for cases 1 and 2; `ginscal mc` measures it for any scenario")
 
     def __init__(self, parameters: Mapping[str, Any] | None = None):
         self.parameters = self.with_defaults(parameters)
