@@ -166,7 +166,7 @@ def load_slave_module(rev: str | None):
 def paper_instances():
     """(instance name, model class, parameters, connected input names) of the paper's scenario."""
     from ginscal.components import MODELS
-    from ginscal.orchestrator.master import Master
+    from ginscal.orchestrator.cosim import Master
     from ginscal.orchestrator.scenario import load_scenario
 
     scenario = load_scenario(PAPER)
@@ -277,7 +277,7 @@ def fresh_process_costs(repeats: int) -> dict[str, list[float]]:
 
 WHOLE = r'''
 import json, sys, time
-from ginscal.orchestrator.master import Master
+from ginscal.orchestrator.cosim import Master
 from ginscal.orchestrator.scenario import load_scenario
 scenario = load_scenario(sys.argv[1])
 scenario = scenario.with_time(stop=float(sys.argv[2]))
@@ -300,14 +300,16 @@ def build_fmu_set(folder: Path, slave_source: Path | None) -> Path:
     bundled = build._bundled_files
     if slave_source is not None:
         build._bundled_files = lambda name: {**bundled(name), f"{build.PACKAGE}/slave.py": slave_source}
+    built = build.select_models()
     try:
-        for name in build.select_models():
+        for name in built:
             build.build_fmu(name, folder)
     finally:
         build._bundled_files = bundled
     data = yaml.safe_load(PAPER.read_text(encoding="utf-8"))
     for spec in data["instances"].values():
-        spec["fmu"] = f"{spec.pop('model')}.fmu"
+        if spec["model"] in built:  # not the post-run analyses (the batch estimator): no FMU
+            spec["fmu"] = f"{spec.pop('model')}.fmu"
     scenario = folder / "paper_fmus.yaml"
     scenario.write_text(yaml.safe_dump(data, sort_keys=False), encoding="utf-8")
     return scenario
