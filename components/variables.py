@@ -134,6 +134,22 @@ def check_declared(variables: tuple[Variable, ...], values: Mapping[str, Any]) -
     return out
 
 
+class SimulationFailure(RuntimeError):
+    """A call of :meth:`Model.simulate` raised at one step; the outputs before it are kept.
+
+    Attributes
+    ----------
+    step : k of the step t_k → t_{k+1} that failed; −1 for the initial outputs.
+    stage : "set_inputs", "do_step" or "outputs" (the model call that raised).
+    outputs : (k + 1, n_outputs) the outputs at t_0 … t_k, every row the model gave.
+    error : the model's exception (also ``__cause__``).
+    """
+
+    def __init__(self, step: int, stage: str, outputs: np.ndarray, error: Exception):
+        super().__init__(f"{stage} raised {type(error).__name__} at step {step}: {error}")
+        self.step, self.stage, self.outputs, self.error = step, stage, outputs, error
+
+
 class Model:
     """An FMI-free co-simulation model: what one FMU instance computes.
 
@@ -207,6 +223,50 @@ class Model:
         """
         values = self.outputs()
         return np.array([values[name] for name in self.output_names()], dtype=float)
+
+    def simulate(self, t0: float, h: float, steps: int, inputs: np.ndarray, memo: dict | None = None) -> np.ndarray:
+        """The whole record: the outputs at t_k = t0 + k h, k = 0 … steps, from the inputs at each t_k.
+
+        What a fixed-step Jacobi master records for this model when its inputs
+        are known in advance (docs/design.md §5): row 0 is :meth:`output_array`
+        now; step k sets the inputs ``inputs[k]`` (values at t_k), steps
+        t_k → t_k + h and records the outputs at t_{k+1} as row k + 1. This
+        default loops the array interface (:meth:`set_input_array`,
+        :meth:`do_step`, :meth:`output_array`), the calls a stepping master
+        makes, so it gives the same values bit for bit; a model may override it
+        with a faster equivalent, and leaves the model at t_{steps}.
+
+        Parameters
+        ----------
+        t0 : time of row 0 [s]; h : communication step [s]; steps : number of steps.
+        inputs : (≥ steps, n_inputs) float64, row k the inputs at t_k in :meth:`input_names` order.
+        memo : a dict the caller keeps between calls for this instance (its runs with the same
+            parameters): an override may keep there what does not depend on the run's data; the
+            default does not use it.
+
+        Returns
+        -------
+        (steps + 1, n_outputs) float64 in :meth:`output_names` order.
+
+        Raises
+        ------
+        SimulationFailure
+            A model call raised: the step, the call, the rows before it.
+        """
+        out = np.empty((steps + 1, len(self.output_names())))
+        k, stage = -1, "outputs"
+        try:
+            out[0] = self.output_array()
+            for k in range(steps):
+                stage = "set_inputs"
+                self.set_input_array(inputs[k])
+                stage = "do_step"
+                self.do_step(t0 + k * h, h)
+                stage = "outputs"
+                out[k + 1] = self.output_array()
+        except Exception as error:  # any exception of the model is its failure at this step
+            raise SimulationFailure(k, stage, out[:k + 1], error) from error
+        return out
 
     def set_inputs(self, inputs: Mapping[str, float]) -> None:
         """Set input values (at the current communication point)."""

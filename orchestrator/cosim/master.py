@@ -94,10 +94,12 @@ class Master:
     """
 
     stop_requested: bool = False
+    backends: tuple[str, ...] = tuple(BACKENDS)
+    """The backends this class runs (:class:`~.records.RecordMaster`: "batch")."""
 
     def __init__(self, scenario: Scenario, backend: str = "fmu", recorded: Mapping[str, Record] | None = None):
-        if backend not in BACKENDS:
-            raise ValueError(f"unknown backend {backend!r} (choose from {', '.join(BACKENDS)})")
+        if backend not in self.backends:
+            raise ValueError(f"unknown backend {backend!r} (choose from {', '.join(self.backends)})")
         self.scenario = scenario
         self.backend = backend
         first_column, columns, units = {}, [], []
@@ -116,6 +118,12 @@ class Master:
         self.events: list[tuple[str, str, str]] = []
         self.current = np.zeros(len(columns))
         self.instances: list[Instance] = []
+        self._create_instances(index, first_column, recorded)
+
+    def _create_instances(self, index: dict[str, int], first_column: dict[str, int],
+                          recorded: Mapping[str, Record] | None) -> None:
+        """Create :attr:`instances` (``index``: column of each cosim output, ``first_column``: of each instance)."""
+        scenario, backend = self.scenario, self.backend
         try:
             for name, spec in scenario.instances.items():
                 if spec.is_analysis:
@@ -344,7 +352,9 @@ def run_scenario(scenario: Scenario, backend: str = "fmu", run_index: int = 0,
 
     See :func:`ginscal.orchestrator.results.files.write_results` for the files.
     """
-    with Master(scenario, backend) as master:
+    from .records import make_master  # the batch backend's master is built on this module
+
+    with make_master(scenario, backend) as master:
         result = master.run(run_index, sinks, block_steps)
     if out_dir is not None:
         write_results(result, out_dir)
