@@ -49,6 +49,7 @@ def _folders(paths: list[str], out: Path) -> list[Path]:
 
 def _expand(args, defaults: Callable | None):
     """The batch items of every file (their problems as items), and the sweeps (folder, title, labels, paths)."""
+    from ..cosim.records import batch_problem
     from ..montecarlo.multi import BatchItem
     from ..scenario import ScenarioError
     from ..scenario.sweep import load_file_scenarios
@@ -75,6 +76,8 @@ def _expand(args, defaults: Callable | None):
             problem, runs, every = None, None, None
             if args.backend == "direct" and any(s.interface.fmu is not None for s in scenario.instances.values()):
                 problem = f"{scenario.source}: the direct backend runs built-in models only"
+            elif args.backend == "batch" and batch_problem(scenario):
+                problem = batch_problem(scenario)
             elif defaults is not None and scenario.random is None:
                 problem = f"{scenario.source}: random: a Monte Carlo batch needs a 'random' section"
             elif defaults is not None:

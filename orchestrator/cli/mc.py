@@ -3,7 +3,7 @@
 ::
 
     ginscal mc SCENARIO.yaml --runs N [--workers W | --scheduler ADDRESS] [-o OUTDIR]
-               [--resume] [--backend fmu|direct] [--retries R] [--record-every SECONDS]
+               [--resume] [--backend fmu|direct|batch] [--retries R] [--record-every SECONDS]
                [--scheduler-timeout SECONDS] [--dry-run] [--no-build] [--rerun-save PATH.rrd ...]
 
 --runs and --record-every default to a resumed batch's, else to the
@@ -50,8 +50,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("-o", "--output", metavar="OUTDIR", help="output folder (default: out/<scenario>-mc)")
     parser.add_argument("--resume", action="store_true",
                         help="continue the batch in OUTDIR: run only its missing and failed runs")
-    parser.add_argument("--backend", choices=("fmu", "direct"), default="fmu",
-                        help="fmu: the built FMUs through fmpy (default); direct: the model classes")
+    parser.add_argument("--backend", choices=("fmu", "direct", "batch"), default="fmu",
+                        help="fmu: the built FMUs through fmpy (default); direct: the model classes; batch: "
+                             "the model classes instance by instance over whole records (feed-forward scenarios)")
     parser.add_argument("--retries", type=int, default=DEFAULT_RETRIES, metavar="R",
                         help="attempts after the first for a run whose worker dies or raises (default 2)")
     parser.add_argument("--record-every", type=float, metavar="SECONDS",
@@ -118,6 +119,7 @@ def _dry_run(args, scenario, out_dir: Path, runs: int, record_every: float) -> i
 
 def run(args) -> int:
     """The ``ginscal mc`` command (see the module docstring)."""
+    from ..cosim.records import batch_problem
     from ..montecarlo.batch import run_batch
     from ..montecarlo.identity import BatchError
     from ..montecarlo.runs import RUNS_DIR, scan_runs
@@ -136,6 +138,8 @@ def run(args) -> int:
         return fail(f"{scenario.source}: random: a Monte Carlo batch needs a 'random' section")
     if args.backend == "direct" and any(s.interface.fmu is not None for s in scenario.instances.values()):
         return fail(f"{scenario.source}: the direct backend runs built-in models only")
+    if args.backend == "batch" and batch_problem(scenario):
+        return fail(batch_problem(scenario))
     out_dir = Path(args.output) if args.output else Path("out") / f"{scenario.name}-mc"
     try:
         runs, record_every = _defaults(args, scenario, out_dir)

@@ -22,8 +22,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="one or several scenario files (several, or a sweep: each once, one folder each)")
     add_set_argument(parser)
     parser.add_argument("-o", "--output", metavar="OUTDIR", help="output folder (default: out/<scenario name>)")
-    parser.add_argument("--backend", choices=("fmu", "direct"), default="fmu",
-                        help="fmu: the built FMUs through fmpy (default); direct: the model classes in-process")
+    parser.add_argument("--backend", choices=("fmu", "direct", "batch"), default="fmu",
+                        help="fmu: the built FMUs through fmpy (default); direct: the model classes in-process; "
+                             "batch: the model classes instance by instance over whole records (feed-forward "
+                             "scenarios)")
     parser.add_argument("--run-index", type=int, default=0, metavar="K",
                         help="which draw of the scenario's random parameters (default 0)")
     parser.add_argument("--no-build", action="store_true",
@@ -52,7 +54,7 @@ def run(args, prepare=None) -> int:
     names the instances played back from records (``ginscal calibrate``; :class:`~..cosim.master.Master`).
     """
     from ..cosim.instance import InstanceFailure
-    from ..cosim.master import Master
+    from ..cosim.records import batch_problem, make_master
     from ..cosim.progress import ProgressSink
     from ..results.estimates import estimates, estimates_markdown
     from ..results.files import write_results
@@ -74,6 +76,8 @@ def run(args, prepare=None) -> int:
     if args.backend == "direct" and fmu_instances:
         return fail(f"{scenario.source}: instances.{fmu_instances[0]}.fmu: "
                     f"the direct backend runs built-in models only")
+    if args.backend == "batch" and batch_problem(scenario):
+        return fail(batch_problem(scenario))
     out_dir = Path(args.output) if args.output else Path("out") / scenario.name
     problem = output_problem(out_dir)
     if problem:
@@ -86,7 +90,7 @@ def run(args, prepare=None) -> int:
     try:
         if args.backend == "fmu":
             ensure_fmus(scenario, build=not args.no_build)
-        with Master(scenario, args.backend, recorded) as master, signals_received(master.request_stop) as signals:
+        with make_master(scenario, args.backend, recorded) as master, signals_received(master.request_stop) as signals:
             result = master.run(args.run_index, sinks)
     except FmuNotAvailable as error:
         return fail(str(error))

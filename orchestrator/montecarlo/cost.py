@@ -22,7 +22,7 @@ import time as _time
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..cosim.master import Master
+from ..cosim.records import make_master
 from ..results.recording import Recording
 from ..scenario import Scenario
 from .runs import decimation, write_run
@@ -77,7 +77,7 @@ def estimate_cost(scenario: Scenario, runs: int, lanes: int, backend: str, recor
     steps = max(1, min(probe_steps, scenario.n_steps))
     probe = scenario.with_time(stop=scenario.start + steps * scenario.step)
     started = _time.perf_counter()
-    with Master(probe, backend) as master:
+    with make_master(probe, backend) as master:
         built = _time.perf_counter()
         recording = master.run(0)
         ran = _time.perf_counter()

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..cosim.master import Master
+from ..cosim.records import make_master
 from ..results.recording import Recording
 from ..scenario import Scenario
 from .runs import decimation
@@ -34,7 +35,8 @@ class BatchJob:
     Attributes
     ----------
     scenario : the validated scenario.
-    backend : "fmu" or "direct".
+    backend : "fmu", "direct" or "batch" (:mod:`~ginscal.orchestrator.cosim.records`: the batch master keeps
+        records and gain sequences between the runs of its process).
     scenario_hash : :func:`~ginscal.orchestrator.montecarlo.identity.scenario_hash` of it (the cache key).
     record_every : record interval [s] of the run files.
     """
@@ -61,7 +63,7 @@ def worker_master(job: BatchJob) -> Master:
         for old in _MASTERS.values():
             old.close()
         _MASTERS.clear()
-        master = _MASTERS[key] = Master(job.scenario, job.backend)
+        master = _MASTERS[key] = make_master(job.scenario, job.backend)
     return master
 
 
