@@ -332,6 +332,19 @@ class CalibrationFilterModel(Model):
         except FilterHealthError as e:
             raise FilterHealthError(f"CalibrationFilter case {self.case} at t = {t:.9g} s: {e}") from None
 
+    def simulate(self, t0: float, h: float, steps: int, inputs: np.ndarray, memo: dict | None = None) -> np.ndarray:
+        """:meth:`Model.simulate`; cases 1 and 2 through the gain sequence kept in ``memo``.
+
+        Their covariance, gain and transition sequence depends on the reference
+        inputs and h only: it is computed once and reused wherever those are the
+        same, bit-identical to stepping (:mod:`.gain_sequence`). Case 3 steps.
+        """
+        if self.case == 3:
+            return super().simulate(t0, h, steps, inputs, memo)
+        from . import gain_sequence  # it imports this module
+
+        return gain_sequence.simulate(self, t0, h, steps, inputs, {} if memo is None else memo)
+
     def _raise_defect(self, status: int) -> None:
         """The :class:`FilterHealthError` of a :func:`filter_step` status, naming the quantity."""
         if status == MEASUREMENT_NOT_FINITE:

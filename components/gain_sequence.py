@@ -1,0 +1,267 @@
+"""The data-independent gain sequence of the linear calibration filters, cases 1 and 2 (docs/design.md §4, §5).
+
+Cases 1 and 2 linearize about the true-model trajectory: Φ_k and Q_k (from
+the reference inputs at t_k and h), S_k = P_k[:4, :4] + R,
+K_k = P_k Hᵀ S_k⁻¹ and the covariance P_k do not depend on the GINS data,
+only on the reference inputs, the step and the parameters (prior, R, Q, the
+site). A :class:`GainSequence` computes them once, by the filter's own step
+(:func:`~.kernels.filter_step` on a zero state and a zero measurement: its
+covariance path is the one every run takes), and keeps S_k, K_k, Φ_k and the
+P-dependent outputs (σ, correlations) in preallocated arrays. :func:`simulate`
+then runs only the data-dependent part of each step,
+
+    ν_k = z_k − x[:4],  x ← x + K_k ν_k,  NIS_k = ν_kᵀ S_k⁻¹ ν_k,  x[:n] ← Φ_k x,
+
+with the operations of :func:`~.kalman.joseph_form` and
+:func:`~.filters.filter_step` in their order, compiled as they are, so the
+estimates, innovations, NIS, σ and correlations are those of the stepped
+filter bit for bit.
+
+Every use first compares, step by step, the reference inputs (every ``ref_*``
+input) and h with those the sequence was computed with; from the first step
+that differs the sequence is recomputed (from the last checkpoint of P, kept
+every :data:`CHECKPOINT` steps). Whatever the stepped filter would refuse (a
+defect of P, S not positive definite, a non-finite measurement or estimate)
+makes :func:`simulate` run the stepped filter instead, which raises as it does.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from . import compiled, kernels
+from .error_model import reference_point, system_matrix
+from .filters import MEASUREMENT_NOT_FINITE, STATE_NOT_FINITE, measurement
+from .kalman import transition_top
+from .variables import Model
+
+CHECKPOINT = 64
+"""Steps between two kept covariances P_k (the restart points of a recomputation)."""
+SEQUENCE_KEY = "gain_sequence"
+"""The key of the :class:`GainSequence` in the ``memo`` of :meth:`~.variables.Model.simulate`."""
+
+
+def covariance_step(case, u, p, r, h, terms, site_values, accel_random_walk, gyro_random_walk, f, starts, index,
+                    gain, s, phi):
+    """One step of the covariance path: S_k, K_k, Φ_k written, P ← P_{k+1} (docs/design.md §4).
+
+    Parameters
+    ----------
+    case : 1 or 2; u : (23,) inputs at t_k whose GINS inputs equal the reference ones (z = 0).
+    p : (N, N) P_k before the update at t_k, replaced by the propagated, symmetrized P_{k+1}.
+    r, h, terms, site_values, accel_random_walk, gyro_random_walk, f, starts, index :
+        as :func:`~.kernels.filter_step`.
+    gain : (N, 4) K_k; s : (4, 4) S_k; phi : (n, N) Φ_k top rows: written.
+
+    Returns
+    -------
+    The status of :func:`~.filters.filter_step` (0: healthy).
+
+    Raises
+    ------
+    numpy.linalg.LinAlgError
+        S not positive definite.
+    """
+    m = r.shape[0]
+    s[:] = p[:m, :m] + r
+    gain[:] = np.linalg.solve(s, np.ascontiguousarray(p[:m])).T
+    n = phi.shape[0]
+    site = kernels.site_tuple(site_values)
+    ref = reference_point(site, u[4], u[6], u[7], (u[8], u[9], u[10], u[11]), u[12], u[13])
+    system_matrix(f, ref, case)
+    phi[:] = transition_top(f[:n], h, terms)
+    status, _ = kernels.filter_step(case, u, np.zeros(p.shape[0]), p, r, h, terms, 1, site_values,
+                                    accel_random_walk, gyro_random_walk, f, starts, index, np.zeros(m))
+    return status
+
+
+def state_updates(u, x, gain, s, phi, est, innovation, nis):
+    """The data-dependent part of the steps k = 0 … len(nis) − 1 (module docstring).
+
+    Parameters
+    ----------
+    u : (≥ steps, 23) inputs at each t_k; x : (N,) state at t_0, advanced in place.
+    gain : (≥ steps, N, 4) K_k; s : (≥ steps, 4, 4) S_k; phi : (≥ steps, n, N) Φ_k.
+    est : (steps, N) x after step k; innovation : (steps, 4) ν_k; nis : (steps,) NIS_k: written.
+
+    Returns
+    -------
+    (status, k): 0 and the number of steps, or :data:`~.filters.MEASUREMENT_NOT_FINITE` /
+    :data:`~.filters.STATE_NOT_FINITE` and the step where it was found.
+    """
+    m = s.shape[1]
+    n = phi.shape[1]
+    for k in range(nis.shape[0]):
+        z = measurement(u[k])
+        if not math.isfinite(z.sum()):
+            return MEASUREMENT_NOT_FINITE, k
+        nu = z - x[:m]
+        x_new = x + gain[k] @ nu
+        nis[k] = nu @ np.linalg.solve(s[k], nu)
+        x[:] = x_new
+        x[:n] = phi[k] @ x
+        if not math.isfinite(x.sum()):
+            return STATE_NOT_FINITE, k
+        innovation[k] = nu
+        est[k] = x
+    return 0, nis.shape[0]
+
+
+compiled.jitable(covariance_step)
+covariance_kernel = compiled.jit(covariance_step)
+""":func:`covariance_step` compiled (the function itself without numba)."""
+update_kernel = compiled.jit(state_updates)
+""":func:`state_updates` compiled (the function itself without numba)."""
+
+
+class GainSequence:
+    """S_k, K_k, Φ_k and the P-dependent outputs of one filter configuration, for steps 0 … :attr:`length` − 1.
+
+    Parameters
+    ----------
+    model : a :class:`~.filters.CalibrationFilterModel` of case 1 or 2 as constructed (its P is P_0).
+    h : communication step [s].
+    """
+
+    def __init__(self, model, h: float):
+        self.key = sequence_key(model, h)
+        self.h, self.terms = h, model._series_terms(h)
+        self.case, self.r = model.case, model._r
+        self.noise = (model.accel_random_walk, model.gyro_random_walk)
+        self.site_values = model.site.as_array()
+        self.groups = model._groups
+        self.ref_slots = np.array([i for i, name in enumerate(model.input_names()) if name.startswith("ref_")])
+        self.gins_slots = np.array([model.input_names().index("gins" + model.input_names()[i][3:])
+                                    for i in self.ref_slots[:4]])
+        self.scratch = type(model)(model.parameters)  # its output_array gives the P-dependent outputs
+        self.size, self.n_nav = model.x.size, model.n_nav
+        self.length = 0
+        self.p_end = np.array(model.P, order="C")
+        self._allocate(0)
+
+    def _allocate(self, steps: int) -> None:
+        """Room for ``steps`` steps, the computed ones kept."""
+        n, size, outputs = self.n_nav, self.size, len(self.scratch.output_names())
+        shapes = {"gain": (size, 4), "s": (4, 4), "phi": (n, size), "ref": (len(self.ref_slots),),
+                  "base": (outputs,)}
+        for name, shape in shapes.items():
+            new = np.empty((steps + (name == "base"), *shape))
+            old = getattr(self, name, None)
+            if old is not None:
+                new[:len(old)] = old[:len(new)]
+            setattr(self, name, new)
+        old = getattr(self, "checkpoints", None)
+        self.checkpoints = np.empty((steps // CHECKPOINT + 1, size, size))
+        if old is not None:
+            self.checkpoints[:len(old)] = old[:len(self.checkpoints)]
+
+    def ensure(self, inputs: np.ndarray, steps: int) -> int:
+        """Make steps 0 … steps − 1 those of ``inputs`` (steps, 23): reuse each step whose reference inputs equal
+        the kept ones, recompute from the first that differs; the number of valid steps (< steps: the
+        covariance path fails there)."""
+        ref = inputs[:steps, self.ref_slots]
+        common = min(self.length, steps)
+        same = (self.ref[:common] == ref[:common]).all(axis=1)
+        first = common if same.all() else int(np.argmin(same))
+        if first >= steps:
+            return steps
+        if len(self.gain) < steps:
+            self._allocate(steps)
+        if first == self.length:
+            start, p = first, self.p_end
+        else:
+            start = first - first % CHECKPOINT
+            p = self.checkpoints[start // CHECKPOINT].copy()
+        if start == 0:
+            self.base[0] = self._outputs(p)
+        reached = self._run(p, inputs, start, steps, store=True)
+        if reached == steps:
+            self.length, self.p_end = steps, p
+        else:  # P is left half-way through the failed step: keep what precedes its checkpoint
+            self.length = reached - reached % CHECKPOINT
+            self.p_end = self.checkpoints[self.length // CHECKPOINT].copy()
+        return reached
+
+    def _run(self, p: np.ndarray, inputs: np.ndarray, start: int, stop: int, store: bool) -> int:
+        """Steps start … stop − 1 of the covariance path from P_start = ``p`` (advanced in place); the step
+        reached (< stop: it fails there)."""
+        u = np.empty(inputs.shape[1])
+        f = np.zeros((self.size, self.size))
+        gain, s, phi = np.empty((self.size, 4)), np.empty((4, 4)), np.empty((self.n_nav, self.size))
+        for k in range(start, stop):
+            if store:
+                if k % CHECKPOINT == 0:
+                    self.checkpoints[k // CHECKPOINT] = p
+                gain, s, phi = self.gain[k], self.s[k], self.phi[k]
+                self.ref[k] = inputs[k, self.ref_slots]
+            u[:] = inputs[k]
+            u[self.gins_slots] = u[self.ref_slots[:4]]
+            try:
+                status = covariance_kernel(self.case, u, p, self.r, self.h, self.terms, self.site_values,
+                                           *self.noise, f, self.groups.starts, self.groups.index, gain, s, phi)
+            except Exception:  # S not positive definite, math on absurd inputs: the stepped filter says so
+                return k
+            if status != 0:
+                return k
+            if store:
+                self.base[k + 1] = self._outputs(p)
+        return stop
+
+    def _outputs(self, p: np.ndarray) -> np.ndarray:
+        """The filter's outputs with covariance ``p`` (state, innovation and NIS zero)."""
+        self.scratch.P = p
+        return self.scratch.output_array()
+
+    def covariance(self, k: int, inputs: np.ndarray) -> np.ndarray:
+        """P_k (k ≤ :attr:`length`), from the checkpoint before it."""
+        if k == self.length:
+            return self.p_end.copy()
+        start = k - k % CHECKPOINT
+        p = self.checkpoints[start // CHECKPOINT].copy()
+        self._run(p, inputs, start, k, store=False)
+        return p
+
+
+def sequence_key(model, h: float) -> tuple:
+    """What a gain sequence depends on besides the reference inputs: parameters, P_0 and h."""
+    return tuple(sorted(model.parameters.items())), model.P.tobytes(), float(h)
+
+
+def simulate(model, t0: float, h: float, steps: int, inputs: np.ndarray, memo: dict) -> np.ndarray:
+    """:meth:`~.variables.Model.simulate` of a case-1 or case-2 filter through the gain sequence in ``memo``.
+
+    The sequence kept in ``memo`` (:data:`SEQUENCE_KEY`) is reused where it fits
+    (:meth:`GainSequence.ensure`), else computed and kept there. The model
+    is left at t_{steps} (x̂, P, innovation, NIS). Where the sequence or the
+    state update meets what the stepped filter refuses, the stepped filter
+    runs instead (and raises as it does).
+    """
+    h = float(h)
+    sequence = memo.get(SEQUENCE_KEY)
+    if sequence is None or sequence.key != sequence_key(model, h):
+        try:
+            if not h >= 0.0:
+                raise ValueError(h)
+            sequence = GainSequence(model, h)
+        except ValueError:  # a step the stepped filter refuses: it says why
+            return Model.simulate(model, t0, h, steps, inputs, memo)
+        memo[SEQUENCE_KEY] = sequence
+    inputs = np.ascontiguousarray(inputs[:steps], dtype=float)
+    if sequence.ensure(inputs, steps) < steps:
+        return Model.simulate(model, t0, h, steps, inputs, memo)
+    x = model.x.copy()
+    est, innovation, nis = np.empty((steps, x.size)), np.empty((steps, 4)), np.empty(steps)
+    status, _ = update_kernel(inputs, x, sequence.gain, sequence.s, sequence.phi, est, innovation, nis)
+    if status != 0:
+        return Model.simulate(model, t0, h, steps, inputs, memo)
+    out = sequence.base[:steps + 1].copy()
+    out[0] = model.output_array()
+    out[1:, model._est_slots] = est
+    out[1:, model._innovation_slots] = innovation
+    out[1:, model._nis_slot] = nis
+    if steps:
+        model.x, model.P = x, sequence.covariance(steps, inputs)
+        model.innovation, model.nis = innovation[-1].copy(), float(nis[-1])
+        model.set_input_array(inputs[steps - 1])
+    return out
