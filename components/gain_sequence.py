@@ -265,3 +265,16 @@ def simulate(model, t0: float, h: float, steps: int, inputs: np.ndarray, memo: d
         model.innovation, model.nis = innovation[-1].copy(), float(nis[-1])
         model.set_input_array(inputs[steps - 1])
     return out
+
+
+def warm() -> dict[str, int]:
+    """Compile (or load from the cache) :data:`covariance_kernel` and :data:`update_kernel`, as
+    :func:`~.kernels.warm` does the per-step kernels; kernel name → signatures loaded from the cache."""
+    from .filters import CalibrationFilterModel
+
+    for case in (1, 2):
+        model = CalibrationFilterModel({"case": case})
+        model.simulate(0.0, 1.0, 2, np.tile(model._u, (2, 1)), {})
+    if not compiled.AVAILABLE:
+        return {"covariance_kernel": 0, "update_kernel": 0}
+    return {name: sum(globals()[name].stats.cache_hits.values()) for name in ("covariance_kernel", "update_kernel")}

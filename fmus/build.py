@@ -191,9 +191,10 @@ def warm_kernels(fmu: Path) -> dict[str, dict[str, int]]:
     {"direct": ..., "fmu": ...}, each kernel name → signatures found in the
     cache (0: compiled now, or numba unavailable).
     """
-    from ..components import kernels
+    from ..components import gain_sequence, kernels
 
     direct = kernels.warm()
+    gain_sequence.warm()  # the batch backend's (ginscal.components only: the FMUs step)
     with tempfile.TemporaryDirectory(prefix="ginscal_warm_") as tmp, zipfile.ZipFile(fmu) as z:
         z.extractall(tmp, [m for m in z.namelist() if m.startswith(f"resources/{PACKAGE}/")])
         done = subprocess.run([sys.executable, "-c", _WARM_BUNDLE, str(Path(tmp) / "resources")],

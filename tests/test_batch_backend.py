@@ -1,0 +1,244 @@
+"""The batch backend (``--backend batch``): the same records as the stepped master, the gain-sequence reuse.
+
+Tolerance: none. The batch backend runs each instance over its whole record
+through :meth:`~ginscal.components.variables.Model.simulate`, whose default
+makes the direct backend's model calls, and the filter's cases 1–2 reuse
+their gain sequence with the stepped filter's operations in its order
+(compiled the same way): every column, analyses included, must equal the
+direct backend's bit for bit, as the FMU and direct backends do
+(tests/test_master.py).
+"""
+import contextlib
+import io
+import json
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+import yaml
+
+from ginscal.components import gain_sequence
+from ginscal.components.filters import CalibrationFilterModel
+from ginscal.components.variables import Model, SimulationFailure
+from ginscal.orchestrator.cli import main as cli_main
+from ginscal.orchestrator.cosim import Master, RecordMaster, make_master
+from ginscal.orchestrator.cosim.records import MEMO_ENTRIES, batch_problem
+from ginscal.orchestrator.scenario import load_scenario, scenario_from_dict
+
+ROOT = Path(__file__).resolve().parent.parent
+PAPER = ROOT / "scenarios" / "paper_east_1500.yaml"
+STOP = 200.0
+
+
+def same(a: np.ndarray, b: np.ndarray) -> bool:
+    """Equal bit for bit, NaN where the other is NaN (the analyses' columns before the last row)."""
+    return a.shape == b.shape and bool(np.all((a == b) | (np.isnan(a) & np.isnan(b))))
+
+
+@pytest.fixture(scope="module")
+def paper():
+    return load_scenario(PAPER).with_time(stop=STOP)
+
+
+@pytest.fixture(scope="module")
+def recordings(paper):
+    """Runs 0, 1, 2 of the shortened paper scenario on the direct backend and, in one master, the batch one."""
+    out = {}
+    for backend in ("direct", "batch"):
+        with make_master(paper, backend) as master:
+            out[backend] = [master.run(k) for k in range(3)]
+            if backend == "batch":
+                out["kept"] = {name: len(kept) for name, kept in master._records.items()}
+                out["truth"] = master._records["truth"][-1][2]
+    return out
+
+
+def test_batch_records_equal_the_direct_ones_bit_for_bit(recordings):
+    for direct, batch in zip(recordings["direct"], recordings["batch"]):
+        assert direct.status == batch.status == "ok"
+        assert batch.backend == "batch" and batch.columns == direct.columns and batch.units == direct.units
+        assert any(c.startswith("batch.") for c in batch.columns)  # the analysis columns are compared too
+        assert np.array_equal(batch.time, direct.time)
+        assert same(batch.values, direct.values)
+    assert not same(recordings["batch"][0].values, recordings["batch"][1].values)  # the draws differ
+
+
+def test_the_true_model_is_run_once_per_master_and_the_memo_is_bounded(recordings, paper):
+    # the truth's parameters and (empty) inputs are those of every run: one record kept, reused
+    assert recordings["kept"]["truth"] == 1
+    assert all(n <= MEMO_ENTRIES for n in recordings["kept"].values())
+    columns = [i for i, c in enumerate(recordings["batch"][2].columns) if c.startswith("truth.")]
+    assert np.array_equal(recordings["batch"][2].values[:, columns], recordings["truth"])
+
+
+def test_the_batch_backend_refuses_a_cycle(paper):
+    data = yaml.safe_load(PAPER.read_text())
+    data["instances"] = {k: v for k, v in data["instances"].items() if k in ("truth", "case1", "case2")}
+    data["connections"] = [
+        {"from": "truth", "to": ["case1", "case2"], "variables": {
+            **{v: f"ref_{v}" for v in ("latitude", "longitude", "v_north", "v_east", "q0", "q1", "q2", "q3",
+                                      "f_x", "f_y", "f_z")}}},
+        {"from": "truth", "to": ["case1", "case2"], "variables": {"longitude": "gins_longitude",
+                                                                  "v_north": "gins_v_north",
+                                                                  "v_east": "gins_v_east"}},
+        {"from": "case1", "to": "case2", "variables": {"est_d_latitude": "gins_latitude"}},
+        {"from": "case2", "to": "case1", "variables": {"est_d_latitude": "gins_latitude"}},
+    ]
+    data.pop("random")
+    scenario = scenario_from_dict(data, source="cyclic.yaml")
+    assert batch_problem(scenario) == ("cyclic.yaml: the batch backend runs feed-forward scenarios only; instances "
+                                       "case1, case2 are connected in a cycle (or fed by one; use --backend direct)")
+    with pytest.raises(ValueError, match="feed-forward"):
+        RecordMaster(scenario, "batch")
+    with Master(scenario, "direct") as master:  # the stepped master runs it
+        assert len(master.run(0).time) > 1
+
+
+def run_cli(args) -> tuple[int, str]:
+    err = io.StringIO()
+    with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(err):
+        status = cli_main(args)
+    return status, err.getvalue()
+
+
+def test_the_cli_refuses_an_fmu_file_instance_in_one_line(built_fmus, tmp_path):
+    data = yaml.safe_load(PAPER.read_text())
+    data["instances"]["truth"] = {"fmu": str(built_fmus["TrueModel"])}
+    path = tmp_path / "with_fmu.yaml"
+    path.write_text(yaml.safe_dump(data))
+    for command in (["run", str(path), "-o", str(tmp_path / "run")], ["mc", str(path), "--runs", "2", "-o",
+                                                                      str(tmp_path / "mc")]):
+        status, err = run_cli([*command, "--backend", "batch"])
+        assert status == 2
+        assert err.count("\n") == 1 and "instances.truth.fmu: the batch backend runs built-in models only" in err
+    assert not (tmp_path / "run").exists() and not (tmp_path / "mc").exists()
+
+
+def test_mc_batch_writes_the_run_files_and_summary_of_the_direct_backend(tmp_path):
+    folders = {}
+    for backend in ("direct", "batch"):
+        folders[backend] = tmp_path / backend
+        status, err = run_cli(["mc", str(PAPER), "--set", f"time.stop={STOP:g} s", "--runs", "3", "--workers", "0",
+                               "--no-figures", "--backend", backend, "-o", str(folders[backend])])
+        assert status == 0, err
+    assert json.loads((folders["batch"] / "batch.json").read_text())["last_session"]["backend"] == "batch"
+    runs = sorted(p.name for p in (folders["direct"] / "runs").iterdir())
+    assert runs == sorted(p.name for p in (folders["batch"] / "runs").iterdir()) and len(runs) == 3
+    for name in runs:
+        direct, batch = (pq.read_table(folders[b] / "runs" / name) for b in ("direct", "batch"))
+        assert direct.column_names == batch.column_names
+        assert same(np.column_stack([c.to_numpy() for c in batch.columns]),
+                    np.column_stack([c.to_numpy() for c in direct.columns]))
+    summaries = [(folders[b] / "summary.csv").read_text() for b in ("direct", "batch")]
+    assert summaries[0] == summaries[1] and summaries[0].count("\n") > 3
+
+
+# --------------------------------------------------------------------------- the gain sequence
+
+
+@pytest.fixture(scope="module")
+def filter_inputs(recordings):
+    """The inputs (steps, 23) of a filter in runs 0 and 1 (GINS of each run, the same truth)."""
+    names = CalibrationFilterModel.input_names()
+    out = []
+    for rec in recordings["direct"][:2]:
+        index = {c: i for i, c in enumerate(rec.columns)}
+        u = np.tile([v.start for v in CalibrationFilterModel.of_causality("input")], (len(rec.time) - 1, 1))
+        for j, name in enumerate(names):
+            source, _, variable = name.partition("_")
+            u[:, j] = rec.values[:-1, index[f"{'truth' if source == 'ref' else 'gins'}.{variable}"]]
+        out.append(u)
+    return out
+
+
+def stepped(case: int, inputs: np.ndarray) -> np.ndarray:
+    """The record of the stepped filter: the default :meth:`Model.simulate`, the direct backend's calls."""
+    return Model.simulate(CalibrationFilterModel({"case": case}), 0.0, 1.0, len(inputs), inputs)
+
+
+@pytest.fixture
+def counted(monkeypatch):
+    """The number of covariance-path steps computed (the kernel itself runs)."""
+    calls = []
+    kernel = gain_sequence.covariance_kernel
+
+    def counting(*args):
+        calls.append(1)
+        return kernel(*args)
+
+    monkeypatch.setattr(gain_sequence, "covariance_kernel", counting)
+    return calls
+
+
+@pytest.mark.parametrize("case", [1, 2])
+def test_the_gain_sequence_is_reused_across_runs_and_recomputed_where_the_reference_differs(case, filter_inputs,
+                                                                                            counted):
+    first, second = filter_inputs
+    steps = len(first)
+    memo = {}
+    assert same(CalibrationFilterModel({"case": case}).simulate(0.0, 1.0, steps, first, memo), stepped(case, first))
+    assert len(counted) == steps
+    sequence = memo[gain_sequence.SEQUENCE_KEY]
+    # another run (other GINS data, same truth): no covariance step computed, the stepped filter's record
+    assert same(CalibrationFilterModel({"case": case}).simulate(0.0, 1.0, steps, second, memo),
+                stepped(case, second))
+    assert len(counted) == steps and memo[gain_sequence.SEQUENCE_KEY] is sequence
+    # one reference input perturbed at step 100: recomputed from the checkpoint before it, still equal
+    perturbed = second.copy()
+    k = 100
+    perturbed[k, CalibrationFilterModel.input_names().index("ref_f_x")] += 1e-6
+    record = CalibrationFilterModel({"case": case}).simulate(0.0, 1.0, steps, perturbed, memo)
+    assert len(counted) == steps + steps - (k - k % gain_sequence.CHECKPOINT)
+    assert same(record, stepped(case, perturbed))
+    assert not same(record, stepped(case, second))
+    # another step h: another sequence
+    other = CalibrationFilterModel({"case": case}).simulate(0.0, 0.5, 50, second, memo)
+    assert memo[gain_sequence.SEQUENCE_KEY] is not sequence
+    assert same(other, Model.simulate(CalibrationFilterModel({"case": case}), 0.0, 0.5, 50, second))
+
+
+def test_the_model_is_left_where_stepping_leaves_it(filter_inputs):
+    inputs = filter_inputs[0]
+    batch, step = CalibrationFilterModel({"case": 2}), CalibrationFilterModel({"case": 2})
+    batch.simulate(0.0, 1.0, len(inputs), inputs, {})
+    Model.simulate(step, 0.0, 1.0, len(inputs), inputs)
+    assert np.array_equal(batch.x, step.x) and np.array_equal(batch.P, step.P) and batch.nis == step.nis
+    batch.do_step(float(len(inputs)), 1.0)  # and continues as the stepped one
+    step.do_step(float(len(inputs)), 1.0)
+    assert np.array_equal(batch.output_array(), step.output_array())
+
+
+def test_what_the_stepped_filter_refuses_fails_the_same_way(filter_inputs):
+    names = CalibrationFilterModel.input_names()
+    reference = filter_inputs[0].copy()
+    reference[37, names.index("ref_v_east")] = np.nan  # the covariance path fails at step 37
+    data = filter_inputs[0].copy()
+    data[60:, names.index("gins_latitude")] = np.nan  # the sequence holds, the state update fails at step 60
+    for inputs, step in ((reference, 37), (data, 60)):
+        with pytest.raises(SimulationFailure) as batch:
+            CalibrationFilterModel({"case": 1}).simulate(0.0, 1.0, len(inputs), inputs, {})
+        with pytest.raises(SimulationFailure) as stepping:
+            stepped(1, inputs)
+        assert batch.value.step == step and batch.value.stage == "do_step"
+        assert str(batch.value.error) == str(stepping.value.error) and "measurement" in str(batch.value.error)
+        assert batch.value.step == stepping.value.step and same(batch.value.outputs, stepping.value.outputs)
+
+
+def test_a_5000_step_sequence_takes_tens_of_megabytes():
+    from ginscal.components.platform_models import TrueModelModel
+
+    steps = 5000
+    ref = TrueModelModel().simulate(0.0, 1.0, steps, np.empty((steps, 0)))
+    model = CalibrationFilterModel({"case": 2})
+    names = model.input_names()
+    inputs = np.tile(model._u, (steps, 1))
+    for j, name in enumerate(names):
+        if name.startswith("ref_"):
+            inputs[:, j] = ref[:-1, TrueModelModel.output_names().index(name[4:])]
+    memo = {}
+    model.simulate(0.0, 1.0, steps, inputs, memo)
+    sequence = memo[gain_sequence.SEQUENCE_KEY]
+    assert sequence.length == steps
+    size = sum(a.nbytes for a in vars(sequence).values() if isinstance(a, np.ndarray))
+    assert 1e6 < size < 30e6, size
