@@ -22,7 +22,7 @@ from ginscal.components import gain_sequence
 from ginscal.components.filters import CalibrationFilterModel
 from ginscal.components.variables import Model, SimulationFailure
 from ginscal.orchestrator.cli import main as cli_main
-from ginscal.orchestrator.cosim import Master, RecordMaster, make_master
+from ginscal.orchestrator.cosim import Master, RecordMaster, make_master, run_scenario
 from ginscal.orchestrator.cosim.records import MEMO_ENTRIES, batch_problem
 from ginscal.orchestrator.scenario import load_scenario, scenario_from_dict
 
@@ -62,6 +62,21 @@ def test_batch_records_equal_the_direct_ones_bit_for_bit(recordings):
         assert np.array_equal(batch.time, direct.time)
         assert same(batch.values, direct.values)
     assert not same(recordings["batch"][0].values, recordings["batch"][1].values)  # the draws differ
+
+
+@pytest.mark.parametrize("gyro_bias_x, failure", [
+    ("1e5 rad/s", "instance case3 failed at t = 1 s: do_step raised FilterHealthError"),  # a model exception
+    ("1e150 rad/s", "instance gins failed at t = 0 s: output latitude is not finite"),  # a non-finite output
+])
+def test_a_failed_run_fails_as_on_the_direct_backend(gyro_bias_x, failure):
+    data = yaml.safe_load(PAPER.read_text())
+    data.pop("random")
+    data["instances"]["gins"]["parameters"] = {"gyro_bias_x": gyro_bias_x}
+    scenario = scenario_from_dict(data, source="absurd.yaml").with_time(stop=50.0)
+    direct, batch = (run_scenario(scenario, backend) for backend in ("direct", "batch"))
+    assert batch.status == direct.status and batch.status.startswith(f"failed: {failure}")
+    assert batch.failure == direct.failure and batch.columns == direct.columns
+    assert np.array_equal(batch.time, direct.time) and same(batch.values, direct.values)
 
 
 def test_the_true_model_is_run_once_per_master_and_the_memo_is_bounded(recordings, paper):
