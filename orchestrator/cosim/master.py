@@ -14,7 +14,7 @@ The recording is preallocated, (n + 1, n_columns) float64, columns
 order; the columns of the post-run analyses (:mod:`.analysis`: not
 stepped, run once on the recording when the co-simulation ends) come after
 them, NaN except in the last row. A :class:`Master` keeps its instances between runs (Monte Carlo
-resets and reuses them); :func:`run_scenario` is the one-call API.
+resets and reuses them); :func:`~.records.run_scenario` is the one-call API (every backend).
 
 When things go wrong (docs/guarantees.md) a run is neither a crash nor a
 silent NaN: :meth:`Master.run` returns a
@@ -34,12 +34,10 @@ from __future__ import annotations
 import functools
 import os
 import time as _time
-from pathlib import Path
 from typing import Iterable, Mapping, Sequence
 
 import numpy as np
 
-from ..results.files import write_results
 from ..results.recording import Failure, Recording
 from ..scenario import Scenario
 from .analysis import AnalysisFailure, analysis_columns, run_analyses, with_analyses
@@ -344,18 +342,3 @@ class Master:
                 sink.block(t_block, v_block)
         return stop
 
-
-def run_scenario(scenario: Scenario, backend: str = "fmu", run_index: int = 0,
-                 sinks: Sequence[Sink] = (), out_dir: str | Path | None = None,
-                 block_steps: int = DEFAULT_BLOCK_STEPS) -> Recording:
-    """Run one scenario once; with ``out_dir``, write the result files there.
-
-    See :func:`ginscal.orchestrator.results.files.write_results` for the files.
-    """
-    from .records import make_master  # the batch backend's master is built on this module
-
-    with make_master(scenario, backend) as master:
-        result = master.run(run_index, sinks, block_steps)
-    if out_dir is not None:
-        write_results(result, out_dir)
-    return result

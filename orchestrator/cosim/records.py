@@ -23,18 +23,22 @@ models are deterministic given their parameters; seeds are parameters), so
 the true model of a Monte Carlo batch is run once per worker. It also keeps
 one ``memo`` dict per instance for the model's ``simulate``. Scenarios with a
 cycle or an instance read from an FMU file are refused (:func:`batch_problem`).
+:func:`make_master` builds the master of any backend, :func:`run_scenario` is
+the one-call API.
 """
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Mapping, Sequence
 
 import numpy as np
 
 from ...components import MODELS
 from ...components.variables import SimulationFailure
-from ..results.recording import Failure
+from ..results.files import write_results
+from ..results.recording import Failure, Recording
 from ..scenario import Scenario
-from .master import BACKENDS, Master
+from .master import BACKENDS, DEFAULT_BLOCK_STEPS, Master
 from .recorded import Record
 from .sinks import Sink
 
@@ -85,6 +89,20 @@ def make_master(scenario: Scenario, backend: str = "fmu", recorded: Mapping[str,
 
 MASTER_BACKENDS = (*BACKENDS, "batch")
 """Every backend name :func:`make_master` takes."""
+
+
+def run_scenario(scenario: Scenario, backend: str = "fmu", run_index: int = 0,
+                 sinks: Sequence[Sink] = (), out_dir: str | Path | None = None,
+                 block_steps: int = DEFAULT_BLOCK_STEPS) -> Recording:
+    """Run one scenario once on any backend; with ``out_dir``, write the result files there.
+
+    See :func:`ginscal.orchestrator.results.files.write_results` for the files.
+    """
+    with make_master(scenario, backend) as master:
+        result = master.run(run_index, sinks, block_steps)
+    if out_dir is not None:
+        write_results(result, out_dir)
+    return result
 
 
 class RecordMaster(Master):
