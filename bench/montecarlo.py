@@ -25,7 +25,11 @@ estimator; by default 100 runs × 5000 s at 1 s), measures:
    duration (half → full, e.g. 2500 → 5000 s, set by the override
    ``time.stop`` as ``ginscal mc --set`` does, 12 runs), each as seconds
    per run-second; medians over ``--linearity-repeats`` batches. Linear
-   means the two marginals agree (within :data:`LINEARITY_TOLERANCE`).
+   means the two marginals of the time spent inside the workers (the runs'
+   cost) agree (within :data:`LINEARITY_TOLERANCE`); the same ratio of the
+   wall time is printed too, but it also holds the batch's own costs that
+   grow with the duration and not with the runs (the summary's Cramér–Rao
+   curves and figures, the batch backend's truth record per worker).
 3. **memory** — the peak resident memory (``VmHWM`` of ``/proc/PID/status``,
    sampled every 0.1 s) of every Dask worker process (the child processes
    of this one that the LocalCluster spawns) during the 12-run batch of
@@ -312,10 +316,11 @@ def section_linearity(args, stop: float, backends: list[str], root: Path) -> dic
         work_run = (med_workers["many"] - med_workers["few"]) / ((many - few) * stop)
         work_second = (med_workers["many"] - med_workers["short"]) / (many * (stop - half))
         ratio = per_run / per_second if per_second > 0 else math.inf
+        worker_ratio = work_run / work_second if work_second > 0 else math.inf
         r = result[backend] = {
             "wall_s": med, "in_workers_s": med_workers,
             "marginal_runs_us_per_run_s": 1e6 * per_run, "marginal_duration_us_per_run_s": 1e6 * per_second,
-            "ratio": ratio, "worker_marginal_runs_us_per_run_s": 1e6 * work_run,
+            "ratio": ratio, "worker_ratio": worker_ratio, "worker_marginal_runs_us_per_run_s": 1e6 * work_run,
             "worker_marginal_duration_us_per_run_s": 1e6 * work_second,
             "fixed_s": med["few"] - few * stop * per_run, "peak_mb_many": max(peaks) if peaks else None,
             "all_totals_s": {k: [w["total_s"] for w in v] for k, v in times.items()}}
@@ -325,7 +330,10 @@ def section_linearity(args, stop: float, backends: list[str], root: Path) -> dic
               f"{r['marginal_duration_us_per_run_s']:.1f} µs, ratio {ratio:.2f} (linear: within "
               f"±{100 * LINEARITY_TOLERANCE:.0f} %); fixed cost {r['fixed_s']:.1f} s")
         print(f"  inside the workers (summed over workers): runs {r['worker_marginal_runs_us_per_run_s']:.1f} µs, "
-              f"duration {r['worker_marginal_duration_us_per_run_s']:.1f} µs per run-second")
+              f"duration {r['worker_marginal_duration_us_per_run_s']:.1f} µs per run-second, ratio "
+              f"{worker_ratio:.2f} (the verdict: the wall ratio also holds the batch's own cost that grows "
+              f"with the duration but not with the runs — the summary's Cramér–Rao curves and figures over "
+              f"the recorded times, the batch backend's shared truth record per worker)")
     return result
 
 
@@ -558,8 +566,10 @@ def verdicts(args, stop: float, backends, unavailable, report: dict) -> list[dic
             add(f"batch vs fmu/direct, max relative difference of {what}", c[key], f"<= {args.batch_rtol:g}",
                 c[key] <= args.batch_rtol)
     for backend, r in report.get("linearity", {}).items():
-        add(f"linearity, {backend}: marginal per run-second, runs / duration", r["ratio"],
-            f"1 ± {LINEARITY_TOLERANCE:g}", abs(r["ratio"] - 1) <= LINEARITY_TOLERANCE)
+        add(f"linearity, {backend}: runs' cost in the workers, marginal per run-second, runs / duration",
+            r["worker_ratio"], f"1 ± {LINEARITY_TOLERANCE:g}", abs(r["worker_ratio"] - 1) <= LINEARITY_TOLERANCE)
+        add(f"linearity, {backend}: the same of the batch's wall time (summary included)", r["ratio"],
+            "reported", None)
     for backend, r in report.get("memory", {}).items():
         peak = max(v for k, v in r.items() if k.endswith("_runs_mb") and v is not None)
         add(f"peak RSS per worker, {backend}", peak, f"<= {MEMORY_TARGET_MB:g} MB", peak <= MEMORY_TARGET_MB, "MB")

@@ -2,8 +2,10 @@
 
 Time comes from a **timed probe run** in this process: the scenario cut to
 its first :data:`PROBE_STEPS` communication steps, run 0's draws, on the
-batch's backend. Its set-up (building the master: instantiating the FMUs)
-and its time per step are measured separately, and the batch's wall time is
+batch's backend, twice on one master. The second run's time per step is a
+run's steady state; the set-up is the rest — building the master
+(instantiating the FMUs) and the first run's one-off costs (first calls of
+the compiled kernels, the batch backend's shared records) — and the batch's wall time is
 set-up + ⌈runs / workers⌉ × steps × time per step — each worker process
 runs its share of the runs one after another, at the speed of the probe (a
 worker builds its master once; docs/performance.md). Disk comes from the
@@ -40,7 +42,7 @@ class BatchCost:
     runs : runs to run.
     lanes : runs that execute at once (worker processes; 1 in this process).
     probe_steps : steps of the probe run.
-    setup_seconds : building one master [s].
+    setup_seconds : building one master and its first run's excess over a later one [s].
     step_seconds : wall time per communication step of one run [s].
     run_seconds : one run, ``steps × step_seconds`` [s].
     wall_seconds : the batch, set-up + ⌈runs / lanes⌉ × run_seconds [s].
@@ -78,12 +80,14 @@ def estimate_cost(scenario: Scenario, runs: int, lanes: int, backend: str, recor
     probe = scenario.with_time(stop=scenario.start + steps * scenario.step)
     started = _time.perf_counter()
     with make_master(probe, backend) as master:
-        built = _time.perf_counter()
-        recording = master.run(0)
+        master.run(0)                  # a worker's first run: first calls, caches, shared records
+        warm = _time.perf_counter()
+        recording = master.run(1)      # a later run (other draws: what the batch backend shares, it shares)
         ran = _time.perf_counter()
-    step_seconds = (ran - built) / steps
+    step_seconds = (ran - warm) / steps
     run_seconds = step_seconds * scenario.n_steps
+    setup_seconds = max(0.0, (warm - started) - (ran - warm))
     lanes = max(1, lanes)
     per_run = run_file_bytes(scenario, recording, record_every) if recording.ok else 0
-    return BatchCost(runs, lanes, steps, built - started, step_seconds, run_seconds,
-                     (built - started) + math.ceil(runs / lanes) * run_seconds, per_run, runs * per_run)
+    return BatchCost(runs, lanes, steps, setup_seconds, step_seconds, run_seconds,
+                     setup_seconds + math.ceil(runs / lanes) * run_seconds, per_run, runs * per_run)
