@@ -29,7 +29,7 @@ import sys
 from pathlib import Path
 from typing import Callable
 
-from .common import CommandError, ensure_fmus, fail, warn
+from .common import CommandError, backend_problem, ensure_fmus, fail, warn
 
 
 def wants_many(paths: list[str], sets=()) -> bool:
@@ -49,7 +49,6 @@ def _folders(paths: list[str], out: Path) -> list[Path]:
 
 def _expand(args, defaults: Callable | None):
     """The batch items of every file (their problems as items), and the sweeps (folder, title, labels, paths)."""
-    from ..cosim.records import batch_problem
     from ..montecarlo.multi import BatchItem
     from ..scenario import ScenarioError
     from ..scenario.sweep import load_file_scenarios
@@ -73,14 +72,10 @@ def _expand(args, defaults: Callable | None):
             label = (f"{stem}/{point.label}" if len(args.scenario) > 1 else point.label) if point else stem
             labels.append(label)
             values = dict(point.values) if point else {}
-            problem, runs, every = None, None, None
-            if args.backend == "direct" and any(s.interface.fmu is not None for s in scenario.instances.values()):
-                problem = f"{scenario.source}: the direct backend runs built-in models only"
-            elif args.backend == "batch" and batch_problem(scenario):
-                problem = batch_problem(scenario)
-            elif defaults is not None and scenario.random is None:
+            problem, runs, every = backend_problem(scenario, args.backend), None, None
+            if problem is None and defaults is not None and scenario.random is None:
                 problem = f"{scenario.source}: random: a Monte Carlo batch needs a 'random' section"
-            elif defaults is not None:
+            elif problem is None and defaults is not None:
                 try:
                     runs, every = defaults(args, scenario, where)
                 except ValueError as error:  # an unreadable batch.json

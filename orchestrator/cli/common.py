@@ -53,6 +53,26 @@ def output_problem(out_dir: Path) -> str | None:
     return None
 
 
+def add_backend_argument(parser) -> None:
+    """The ``--backend`` option (the names of ``ginscal.orchestrator.cosim.records.MASTER_BACKENDS``)."""
+    parser.add_argument("--backend", choices=("fmu", "direct", "batch"), default="fmu",
+                        help="fmu: the built FMUs through fmpy (default); direct: the model classes in-process; "
+                             "batch: the model classes instance by instance over whole records (feed-forward "
+                             "scenarios)")
+
+
+def backend_problem(scenario, backend: str) -> str | None:
+    """Why ``backend`` cannot run ``scenario`` (one line), or None."""
+    if backend == "direct":
+        fmu = [n for n, spec in scenario.instances.items() if spec.interface.fmu is not None]
+        if fmu:
+            return f"{scenario.source}: instances.{fmu[0]}.fmu: the direct backend runs built-in models only"
+    elif backend == "batch":
+        from ..cosim.records import batch_problem
+        return batch_problem(scenario)
+    return None
+
+
 def add_set_argument(parser) -> None:
     """The ``--set PATH=VALUE`` option (repeatable; :func:`ginscal.orchestrator.scenario.overrides.apply_overrides`)."""
     parser.add_argument("--set", action="append", default=[], metavar="PATH=VALUE", dest="set",

@@ -24,7 +24,8 @@ import shlex
 import signal
 from pathlib import Path
 
-from .common import add_set_argument, ensure_fmus, fail, load, signals_received
+from .common import (add_backend_argument, add_set_argument, backend_problem, ensure_fmus, fail, load,
+                     signals_received)
 from .rerun_options import add_rerun_arguments, sinks_from_args
 
 
@@ -50,9 +51,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("-o", "--output", metavar="OUTDIR", help="output folder (default: out/<scenario>-mc)")
     parser.add_argument("--resume", action="store_true",
                         help="continue the batch in OUTDIR: run only its missing and failed runs")
-    parser.add_argument("--backend", choices=("fmu", "direct", "batch"), default="fmu",
-                        help="fmu: the built FMUs through fmpy (default); direct: the model classes; batch: "
-                             "the model classes instance by instance over whole records (feed-forward scenarios)")
+    add_backend_argument(parser)
     parser.add_argument("--retries", type=int, default=DEFAULT_RETRIES, metavar="R",
                         help="attempts after the first for a run whose worker dies or raises (default 2)")
     parser.add_argument("--record-every", type=float, metavar="SECONDS",
@@ -119,7 +118,6 @@ def _dry_run(args, scenario, out_dir: Path, runs: int, record_every: float) -> i
 
 def run(args) -> int:
     """The ``ginscal mc`` command (see the module docstring)."""
-    from ..cosim.records import batch_problem
     from ..montecarlo.batch import run_batch
     from ..montecarlo.identity import BatchError
     from ..montecarlo.runs import RUNS_DIR, scan_runs
@@ -138,10 +136,9 @@ def run(args) -> int:
     scenario = load(args.scenario, args.set)
     if scenario.random is None:
         return fail(f"{scenario.source}: random: a Monte Carlo batch needs a 'random' section")
-    if args.backend == "direct" and any(s.interface.fmu is not None for s in scenario.instances.values()):
-        return fail(f"{scenario.source}: the direct backend runs built-in models only")
-    if args.backend == "batch" and batch_problem(scenario):
-        return fail(batch_problem(scenario))
+    problem = backend_problem(scenario, args.backend)
+    if problem:
+        return fail(problem)
     out_dir = Path(args.output) if args.output else Path("out") / f"{scenario.name}-mc"
     try:
         runs, record_every = _defaults(args, scenario, out_dir)

@@ -11,7 +11,8 @@ import sys
 import time
 from pathlib import Path
 
-from .common import add_set_argument, ensure_fmus, fail, load, output_problem, signals_received
+from .common import (add_backend_argument, add_set_argument, backend_problem, ensure_fmus, fail, load,
+                     output_problem, signals_received)
 from .rerun_options import add_rerun_arguments, sinks_from_args
 
 
@@ -22,10 +23,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="one or several scenario files (several, or a sweep: each once, one folder each)")
     add_set_argument(parser)
     parser.add_argument("-o", "--output", metavar="OUTDIR", help="output folder (default: out/<scenario name>)")
-    parser.add_argument("--backend", choices=("fmu", "direct", "batch"), default="fmu",
-                        help="fmu: the built FMUs through fmpy (default); direct: the model classes in-process; "
-                             "batch: the model classes instance by instance over whole records (feed-forward "
-                             "scenarios)")
+    add_backend_argument(parser)
     parser.add_argument("--run-index", type=int, default=0, metavar="K",
                         help="which draw of the scenario's random parameters (default 0)")
     parser.add_argument("--no-build", action="store_true",
@@ -54,7 +52,7 @@ def run(args, prepare=None) -> int:
     names the instances played back from records (``ginscal calibrate``; :class:`~..cosim.master.Master`).
     """
     from ..cosim.instance import InstanceFailure
-    from ..cosim.records import batch_problem, make_master
+    from ..cosim.records import make_master
     from ..cosim.progress import ProgressSink
     from ..results.estimates import estimates, estimates_markdown
     from ..results.files import write_results
@@ -72,12 +70,9 @@ def run(args, prepare=None) -> int:
     if args.run_index < 0:
         return fail(f"--run-index must be >= 0, got {args.run_index}")
     scenario, recorded = prepare(scenario) if prepare else (scenario, None)
-    fmu_instances = [n for n, spec in scenario.instances.items() if spec.interface.fmu is not None]
-    if args.backend == "direct" and fmu_instances:
-        return fail(f"{scenario.source}: instances.{fmu_instances[0]}.fmu: "
-                    f"the direct backend runs built-in models only")
-    if args.backend == "batch" and batch_problem(scenario):
-        return fail(batch_problem(scenario))
+    problem = backend_problem(scenario, args.backend)
+    if problem:
+        return fail(problem)
     out_dir = Path(args.output) if args.output else Path("out") / scenario.name
     problem = output_problem(out_dir)
     if problem:

@@ -50,7 +50,8 @@ class ComparisonRow:
     nees_consistent: str
 
 
-def _number(text: str | None) -> float:
+def csv_number(text: str | None) -> float:
+    """A number cell of a summary CSV; NaN when empty or not a number."""
     try:
         return float(text) if text not in (None, "") else math.nan
     except ValueError:
@@ -63,8 +64,8 @@ def read_summary(label: str, path: Path, values: dict[str, Any] | None = None) -
         reader = csv.DictReader(f)
         crb = next((name for name in reader.fieldnames or () if CRB_COLUMN.fullmatch(name)), None)
         return [ComparisonRow(label, dict(values or {}), r["instance"], r["model"], r["parameter"],
-                              int(r["runs"]), _number(r["rms_over_prior"]), _number(r["sigma_over_prior"]),
-                              _number(r.get(crb) if crb else None), _number(r["nees"]),
+                              int(r["runs"]), csv_number(r["rms_over_prior"]), csv_number(r["sigma_over_prior"]),
+                              csv_number(r.get(crb) if crb else None), csv_number(r["nees"]),
                               r.get("nees_consistent", ""))
                 for r in reader]
 

@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .curves import BatchCurves
-from .metrics import nees_bounds
+from .metrics import nees_bounds, scalar_nees
 
 
 def covariance_nees(errors: np.ndarray, sigmas: np.ndarray, correlation: np.ndarray) -> np.ndarray:
@@ -167,7 +167,7 @@ def full_nees(curves: BatchCurves) -> list[FullNees]:
         per_run = covariance_nees(errors, sigmas, corr)
         with np.errstate(invalid="ignore"):
             mean = per_run.mean(axis=0)
-            final = np.mean((errors[:, -1] / sigmas[:, -1]) ** 2, axis=0)   # per parameter, at the end
+            final = scalar_nees(errors[:, -1], sigmas[:, -1])   # per parameter, at the end
         one = nees_bounds(runs)
         inside = int(np.count_nonzero((final >= one[0]) & (final <= one[1])))
         final_corr = corr[:, -1]

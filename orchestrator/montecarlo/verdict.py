@@ -13,12 +13,7 @@ import csv
 import math
 from pathlib import Path
 
-
-def _float(text: str | None) -> float:
-    try:
-        return float(text) if text not in (None, "") else math.nan
-    except ValueError:
-        return math.nan
+from .comparison import csv_number
 
 
 def _range(values: list[float]) -> str:
@@ -37,16 +32,17 @@ def verdict_lines(summary_csv: Path) -> list[str]:
         if not mine:
             continue
         inside = sum(r["nees_consistent"] == "yes" for r in mine)
-        lo, hi = _float(mine[0]["nees_lower_95"]), _float(mine[0]["nees_upper_95"])
-        text = (f"{instance} ({mine[0]['model']}): RMS/CRB {_range([_float(r['rms_over_crb']) for r in mine])}; "
-                f"per-parameter NEES {_range([_float(r['nees']) for r in mine])}, {inside} of {len(mine)} "
+        lo, hi = csv_number(mine[0]["nees_lower_95"]), csv_number(mine[0]["nees_upper_95"])
+        efficiency = _range([csv_number(r["rms_over_crb"]) for r in mine])
+        text = (f"{instance} ({mine[0]['model']}): RMS/CRB {efficiency}; "
+                f"per-parameter NEES {_range([csv_number(r['nees']) for r in mine])}, {inside} of {len(mine)} "
                 f"inside [{lo:.3g}, {hi:.3g}]")
-        chance = _float(full.get("chance_of_as_few_inside")) if full else math.nan
+        chance = csv_number(full.get("chance_of_as_few_inside")) if full else math.nan
         if math.isfinite(chance) and inside < len(mine):
             text += (f" (a consistent estimator has as few in {100 * chance:.2g} % of batches)" if chance >= 1e-3
                      else " (a consistent estimator almost never has as few)")
         if full is not None:
-            nees, flo, fhi = (_float(full[k]) for k in ("nees", "nees_lower_95", "nees_upper_95"))
+            nees, flo, fhi = (csv_number(full[k]) for k in ("nees", "nees_lower_95", "nees_upper_95"))
             text += f"; full NEES {nees:.3g} (95 % interval [{flo:.3g}, {fhi:.3g}])"
             usable = full["nees_consistent"] == "yes"
         else:
