@@ -270,6 +270,40 @@ def filter_outputs(x: np.ndarray, p: np.ndarray, innovation: np.ndarray, nis: fl
     out[corr_slots] = correlation_coefficients(p, corr_rows, corr_cols)
 
 
+def filter_record(case: int, inputs: np.ndarray, x: np.ndarray, p: np.ndarray, r: np.ndarray, h: float,
+                  terms: int, substeps: int, site, accel_random_walk: float, gyro_random_walk: float,
+                  f: np.ndarray, starts: np.ndarray, index: np.ndarray, innovation: np.ndarray,
+                  est_slots: np.ndarray, sigma_slots: np.ndarray, innovation_slots: np.ndarray, nis_slot: int,
+                  corr_slots: np.ndarray, corr_rows: np.ndarray, corr_cols: np.ndarray, out: np.ndarray
+                  ) -> tuple[int, int, float]:
+    """The filter over a whole record: :func:`filter_step` with ``inputs[k]``, then :func:`filter_outputs`
+    into ``out[k + 1]``, for k = 0 … steps − 1 (docs/design.md §4, §5).
+
+    The calls a stepping master makes, in one loop (compiled as
+    :func:`ginscal.components.kernels.filter_record`); it stops at the first
+    step whose status is not 0.
+
+    Parameters
+    ----------
+    inputs : (steps, 23) the inputs at t_k; out : (steps + 1, n_outputs), rows 1 … written (row 0 and the
+        slots :func:`filter_outputs` leaves are the caller's).
+    The others as :func:`filter_step` and :func:`filter_outputs`; x, p, innovation are advanced in place.
+
+    Returns
+    -------
+    steps done, the status of the last step (0 if all were done), the NIS of the last step.
+    """
+    nis = 0.0
+    for k in range(inputs.shape[0]):
+        status, nis = filter_step(case, inputs[k], x, p, r, h, terms, substeps, site, accel_random_walk,
+                                  gyro_random_walk, f, starts, index, innovation)
+        if status != 0:
+            return k, status, nis
+        filter_outputs(x, p, innovation, nis, est_slots, sigma_slots, innovation_slots, nis_slot, corr_slots,
+                       corr_rows, corr_cols, out[k + 1])
+    return inputs.shape[0], 0, nis
+
+
 class CalibrationFilterModel(Model):
     """The calibration Kalman filter of docs/design.md §4, one case per instance."""
 
@@ -367,10 +401,44 @@ class CalibrationFilterModel(Model):
         same, bit-identical to stepping (:mod:`.gain_sequence`). Case 3 steps.
         """
         if self.case == 3:
-            return super().simulate(t0, h, steps, inputs, memo)
+            return self._simulate_case3(t0, h, steps, inputs, memo)
         from . import gain_sequence  # it imports this module
 
         return gain_sequence.simulate(self, t0, h, steps, inputs, {} if memo is None else memo)
+
+    def _simulate_case3(self, t0: float, h: float, steps: int, inputs: np.ndarray, memo: dict | None) -> np.ndarray:
+        """Case 3's whole record in one compiled call (:func:`filter_record`), bit for bit the stepped one.
+
+        Where a step fails (a defect status or an exception in the kernel), the
+        filter is put back where it started and the record is stepped instead, so
+        that the failure is raised with the step, the call and the message of
+        stepping (:meth:`Model.simulate`). Steps too without numba.
+        """
+        if not compiled.AVAILABLE or steps == 0 or not h >= 0.0:
+            return super().simulate(t0, h, steps, inputs, memo)
+        from .kernels import filter_record  # imported here: the kernels are compiled from this module
+
+        start = (self.x.copy(), self.P.copy(), self.innovation.copy(), self.nis, self._u.copy())
+        out = np.empty((steps + 1, len(self._out)))
+        out[:] = self.output_array()
+        h = float(h)
+        try:
+            with np.errstate(over="ignore", invalid="ignore"):
+                done, status, nis = filter_record(
+                    self.case, np.ascontiguousarray(inputs[:steps], dtype=float), self.x, self.P, self._r, h, 0,
+                    ins.substep_count(h, self.max_step), self._site_arg, self.accel_random_walk,
+                    self.gyro_random_walk, self._F, self._groups.starts, self._groups.index, self.innovation,
+                    self._est_slots, self._sigma_slots, self._innovation_slots, self._nis_slot, self._corr_slots,
+                    self._corr_rows, self._corr_cols, out)
+        except Exception:
+            status = -1
+        if status != 0:
+            (self.x, self.P, self.innovation, self.nis, self._u) = start
+            return super().simulate(t0, h, steps, inputs, memo)
+        self.nis = float(nis)
+        self._u[:] = inputs[steps - 1]
+        self._out[:] = out[steps]
+        return out
 
     def _raise_defect(self, status: int) -> None:
         """The :class:`FilterHealthError` of a :func:`filter_step` status, naming the quantity."""

@@ -16,6 +16,7 @@ import numpy as np
 
 from . import earth
 from .sensors import SensorErrors, accelerometer_output, gyro_drift
+from .transform import azimuth_angle, tilt_angle
 
 STATE_NAMES = ("latitude", "longitude", "v_north", "v_east", "q0", "q1", "q2", "q3")
 """Names of the INS state components, in order."""
@@ -166,23 +167,54 @@ def step(x: np.ndarray, h: float, n_sub: int, site_values: np.ndarray, error_val
     return stepper()(x, float(h), int(n_sub), site_values, error_values, np.empty(8) if out is None else out)
 
 
+def _kernel_or(name: str, fallback):
+    """The compiled kernel ``name`` of :mod:`.kernels` when numba is available, else ``fallback``.
+
+    Decided at the first call in a process and then kept.
+    """
+    if name not in _KERNELS:
+        from . import compiled
+        if compiled.AVAILABLE:
+            from . import kernels  # imported here: the kernels are compiled from this module
+            _KERNELS[name] = getattr(kernels, name)
+        else:
+            _KERNELS[name] = fallback
+    return _KERNELS[name]
+
+
+_KERNELS: dict = {}
+
+
 def stepper():
     """The INS step function ``f(x, h, n_sub, site_values, error_values, out) -> out`` of :func:`step`.
 
-    The compiled kernel when numba is available, else :func:`reference_step`
-    (decided at the first call in a process).
+    The compiled kernel when numba is available, else :func:`reference_step`.
     """
-    if not _STEPPER:
-        from . import compiled
-        if compiled.AVAILABLE:
-            from .kernels import ins_rk4  # imported here: the kernel is compiled from this module
-            _STEPPER.append(ins_rk4)
-        else:
-            _STEPPER.append(reference_step)
-    return _STEPPER[0]
+    return _kernel_or("ins_rk4", reference_step)
 
 
-_STEPPER: list = []
+def output_writer():
+    """The output function ``f(x, site_values, error_values, sensed_errors, noise, out)`` of :func:`outputs_into`.
+
+    The compiled kernel when numba is available, else :func:`reference_outputs`.
+    """
+    return _kernel_or("ins_outputs", reference_outputs)
+
+
+def recorder():
+    """The compiled whole-record function of :func:`record_into`, or None without numba.
+
+    ``f(x, h, steps, n_sub, site_values, error_values, sensed_errors, noise, out)``
+    (:func:`ginscal.components.kernels.ins_record`); without numba a model
+    records step by step instead.
+    """
+    return _kernel_or("ins_record", None)
+
+
+def reference_outputs(x: np.ndarray, site_values: np.ndarray, error_values: np.ndarray, sensed_errors: bool,
+                      noise: np.ndarray, out: np.ndarray) -> np.ndarray:
+    """:func:`outputs_into` with the site and errors as arrays, in numpy (the fallback)."""
+    return outputs_into(x, float(site_values[3]), SensorErrors.from_array(error_values), sensed_errors, noise, out)
 
 
 def reference_step(x: np.ndarray, h: float, n_sub: int, site_values: np.ndarray,
@@ -195,6 +227,78 @@ def reference_step(x: np.ndarray, h: float, n_sub: int, site_values: np.ndarray,
         x = rk4_step(x, h / n_sub, site, errors)
     out[:] = x
     return out
+
+
+OUTPUT_COUNT = 13
+"""The outputs of an INS model, in order: L, l, V_N, V_E, q0…q3, f_x, f_y, f_z, tilt, azimuth."""
+
+
+def outputs_into(x: np.ndarray, gravity: float, errors, sensed_errors: bool, noise: np.ndarray,
+                 out: np.ndarray) -> np.ndarray:
+    """The outputs of an INS model at state x, written into ``out`` (docs/design.md §3).
+
+    [L + u_L, l + u_l, V_N + u_N, V_E + u_E, q0, q1, q2, q3, f_x, f_y, f_z, tilt, azimuth]:
+    the navigation outputs with their output noise u, the platform attitude,
+    the specific force in platform axes (:func:`specific_force_platform`; with
+    ``sensed_errors``, the horizontal components as the accelerometers give
+    them, :func:`~ginscal.components.sensors.accelerometer_output`), and the
+    platform's tilt and azimuth (:func:`~ginscal.components.transform.tilt_angle`,
+    :func:`~ginscal.components.transform.azimuth_angle`).
+
+    Parameters
+    ----------
+    x : (8,) INS state; gravity : g at the site [m/s²].
+    errors : the sensor errors (:class:`~ginscal.components.sensors.SensorErrors` or the kernels' tuple).
+    sensed_errors : whether the accelerometer errors apply (the GINS) or not (the true model).
+    noise : (4,) output noise on (V_N, V_E, L, l) [m/s, m/s, rad, rad].
+    out : (13,) written.
+
+    Returns
+    -------
+    ``out``.
+    """
+    q = x[4:]
+    fx, fy, fz = specific_force_platform(q, gravity)
+    if sensed_errors:
+        fx, fy = accelerometer_output(errors, fx, fy)
+    out[0] = x[0] + noise[2]
+    out[1] = x[1] + noise[3]
+    out[2] = x[2] + noise[0]
+    out[3] = x[3] + noise[1]
+    for i in range(4, 8):
+        out[i] = x[i]
+    out[8] = fx
+    out[9] = fy
+    out[10] = fz
+    out[11] = tilt_angle(q)
+    out[12] = azimuth_angle(q)
+    return out
+
+
+def record_into(x: np.ndarray, h: float, steps: int, n_sub: int, site, errors, sensed_errors: bool,
+                noise: np.ndarray, out: np.ndarray) -> None:
+    """A whole record of an INS model: ``steps`` steps of h from x, the outputs at every point.
+
+    Row k of ``out`` is :func:`outputs_into` at t_k = k h with ``noise[k]``;
+    each step is ``n_sub`` :func:`rk4_step` of h / n_sub, as the model's
+    communication step (docs/design.md §3, §5). No injection is applied
+    (the caller splits the record at the injections).
+
+    Parameters
+    ----------
+    x : (8,) state at t_0, overwritten with the state at t_steps.
+    h : step [s]; steps : number of steps; n_sub : RK4 sub-steps per step (≥ 1).
+    site : the test site (or the kernels' tuple); errors : the sensor errors (or the kernels' tuple).
+    sensed_errors : as :func:`outputs_into`; noise : (steps + 1, 4) output noise.
+    out : (steps + 1, 13) written.
+    """
+    outputs_into(x, site.gravity, errors, sensed_errors, noise[0], out[0])
+    y = x
+    for k in range(steps):
+        for _ in range(n_sub):
+            y = rk4_step(y, h / n_sub, site, errors)
+        outputs_into(y, site.gravity, errors, sensed_errors, noise[k + 1], out[k + 1])
+    x[:] = y
 
 
 def initial_state(site: Site, v_north: float, v_east: float) -> np.ndarray:

@@ -26,7 +26,8 @@ for _f in (earth.meridian_radius, earth.prime_vertical_radius,
            sensors.gyro_drift, sensors.accelerometer_output, transform.dcm_from_quat, transform.quat_rate_matrix,
            transform.half_quat_rate_matrix,
            ins.torquing_command, ins.specific_force_platform, ins.navigation_rates,
-           ins.ins_derivative, ins.rk4_step,
+           ins.ins_derivative, ins.rk4_step, transform.tilt_angle, transform.azimuth_angle,
+           ins.outputs_into, ins.record_into,
            ins_tangent.jacobians_into, ins_tangent.normalization_jacobian,
            ins_tangent._stage_derivative, ins_tangent.rk4_tangent, ins_tangent.tangent_steps,
            error_model.reference_point, error_model.rate_error_rows, error_model.navigation_rows,
@@ -37,7 +38,7 @@ for _f in (earth.meridian_radius, earth.prime_vertical_radius,
            kalman.expm_series, kalman.transition_top, kalman.van_loan_process_noise, kalman.propagate_covariance,
            kalman.joseph_form, kalman.group_maxima, kalman.covariance_health, kalman.symmetrize,
            kalman.correlation_coefficients, transform.wrapped_difference, filters.measurement,
-           filters.filter_step, filters.filter_outputs):
+           filters.filter_step, filters.filter_outputs, filters.filter_record):
     compiled.jitable(_f)
 
 SiteTuple = namedtuple("SiteTuple", [f.name for f in fields(ins.Site)])
@@ -92,6 +93,36 @@ def ins_rk4(x, h, n_sub, site_values, error_values, out):
         y = ins.rk4_step(y, h / n_sub, site, errors)
     out[:] = y
     return out
+
+
+@compiled.jit
+def ins_outputs(x, site_values, error_values, sensed_errors, noise, out):
+    """:func:`.ins.outputs_into` compiled: an INS model's 13 outputs at state x (docs/design.md §3).
+
+    Parameters
+    ----------
+    x : (8,) state; site_values : (7,) :meth:`.ins.Site.as_array`; error_values : (11,) sensor errors.
+    sensed_errors : bool, the accelerometer errors apply; noise : (4,) output noise; out : (13,) written.
+
+    Returns
+    -------
+    ``out``.
+    """
+    return ins.outputs_into(x, site_values[3], errors_tuple(error_values), sensed_errors, noise, out)
+
+
+@compiled.jit
+def ins_record(x, h, steps, n_sub, site_values, error_values, sensed_errors, noise, out):
+    """:func:`.ins.record_into` compiled: a whole record of an INS model in one call (docs/design.md §3, §5).
+
+    Parameters
+    ----------
+    x : (8,) state at t_0, overwritten with the state at t_steps; h : step [s]; steps; n_sub : sub-steps.
+    site_values : (7,); error_values : (11,); sensed_errors : bool.
+    noise : (steps + 1, 4) output noise; out : (steps + 1, 13) written.
+    """
+    ins.record_into(x, h, steps, n_sub, site_tuple(site_values), errors_tuple(error_values), sensed_errors,
+                    noise, out)
 
 
 @compiled.jit
@@ -153,6 +184,17 @@ def filter_outputs(x, p, innovation, nis, est_slots, sigma_slots, innovation_slo
                            corr_rows, corr_cols, out)
 
 
+@compiled.jit
+def filter_record(case, inputs, x, p, r, h, terms, substeps, site_values, accel_random_walk, gyro_random_walk, f,
+                  starts, index, innovation, est_slots, sigma_slots, innovation_slots, nis_slot, corr_slots,
+                  corr_rows, corr_cols, out):
+    """:func:`.filters.filter_record` compiled, the site as :meth:`.ins.Site.as_array` (7,): a whole record of
+    the calibration filter in one call (docs/design.md §4, §5)."""
+    return filters.filter_record(case, inputs, x, p, r, h, terms, substeps, site_tuple(site_values),
+                                 accel_random_walk, gyro_random_walk, f, starts, index, innovation, est_slots,
+                                 sigma_slots, innovation_slots, nis_slot, corr_slots, corr_rows, corr_cols, out)
+
+
 def warm() -> dict[str, int]:
     """Compile (or load from the cache) every kernel for the types the models pass.
 
@@ -166,13 +208,20 @@ def warm() -> dict[str, int]:
     x = ins.initial_state(site, 0.0, -450.0)
     site_values, theta = site.as_array(), sensors.SensorErrors().as_array()
     ins_rk4(x, 1.0, 1, site_values, theta, np.empty(8))
+    for sensed in (True, False):
+        ins_outputs(x, site_values, theta, sensed, np.zeros(4), np.empty(ins.OUTPUT_COUNT))
+        ins_record(x.copy(), 1.0, 2, 1, site_values, theta, sensed, np.zeros((3, 4)),
+                   np.empty((3, ins.OUTPUT_COUNT)))
     tangent_step(x, 1.0, 1, site_values, theta, np.empty(8), np.empty((8, 8)), np.empty((8, 11)))
     sensitivity_run(x, 1.0, 2, 1, site_values, theta, np.empty((3, 8)), np.empty((3, 8, 11)))
     for case, noise in ((1, 0.0), (2, 0.0), (3, 0.0), (1, 1e-9), (3, 1e-9)):
         model = filters.CalibrationFilterModel({"case": case, "accel_random_walk": noise})
         model.do_step(0.0, 1.0)
         model.output_array()
-    names = ("ins_rk4", "tangent_step", "sensitivity_run", "filter_step", "filter_outputs")
+        if case == 3:
+            model.simulate(1.0, 1.0, 1, np.array([list(model.inputs.values())]))
+    names = ("ins_rk4", "ins_outputs", "ins_record", "tangent_step", "sensitivity_run", "filter_step",
+             "filter_outputs", "filter_record")
     if not compiled.AVAILABLE:
         return dict.fromkeys(names, 0)
     return {name: sum(globals()[name].stats.cache_hits.values()) for name in names}

@@ -17,8 +17,7 @@ import numpy as np
 
 from . import ins
 from .sensors import (POSITION_QUANTUM, SENSOR_ERROR_NAMES, VELOCITY_QUANTUM, OutputQuantizer, SensorErrors,
-                      accelerometer_output, noise_generator, with_white_noise)
-from .transform import azimuth_angle, tilt_angle
+                      noise_generator, with_white_noise)
 from .units import si_value
 from .variables import POSITIVE, Model, check_declared, output, parameter
 
@@ -113,17 +112,26 @@ class InsModel(Model):
         self._site_values = self.site.as_array()
         self._error_values = self.errors.as_array()
         self._step = ins.stepper()
+        self._write_outputs = ins.output_writer()
         self._out = np.zeros(len(self.output_names()))
         x0 = ins.initial_state(self.site, p["v0_north"], p["v0_east"])
         self.x = np.array(ins.apply_injections(x0, self.schedule, None, 0.0), dtype=float)
         self.noise = self._next_noise()
 
+    sensed_errors = False
+    """Whether the accelerometer errors apply to the specific-force outputs (:func:`~ginscal.components.ins.outputs_into`)."""
+
     def _sensor_errors(self, p: Mapping[str, Any]) -> SensorErrors:
         return SensorErrors()
 
-    def _next_noise(self) -> tuple[float, float, float, float]:
-        """Output noise of the next sample on (v_north, v_east, latitude, longitude)."""
-        return (0.0, 0.0, 0.0, 0.0)
+    def _next_noise(self) -> np.ndarray:
+        """Output noise (4,) of the next sample on (v_north, v_east, latitude, longitude)."""
+        return np.zeros(4)
+
+    def _noise_block(self, samples: int) -> np.ndarray | None:
+        """The output noise (samples, 4) of the next ``samples`` samples at once, drawn as
+        :meth:`_next_noise` would draw them one by one, or None when it cannot be (draws interleave)."""
+        return np.zeros((samples, 4))
 
     def _step_error_values(self, h: float) -> np.ndarray | None:
         """The sensor errors (11,) for the next RK4 step of h, or None when they are the constant ones."""
@@ -152,36 +160,66 @@ class InsModel(Model):
             self.x = ins.apply_injections(x, self.schedule, t - self.t_start, t + h - self.t_start)
         self.noise = self._next_noise()
 
-    def _sensed_force(self) -> tuple[float, float, float]:
-        return ins.specific_force_platform(self.x[4:], self.site.gravity)
-
     def set_input_array(self, values: np.ndarray) -> None:
         """The INS models have no inputs: ``values`` must be empty."""
         if len(values):
             raise ValueError(f"{self.name} has no inputs, got {len(values)} values")
 
     def output_array(self) -> np.ndarray:
-        """The outputs (13,) in :meth:`output_names` order, in a buffer the next step overwrites."""
-        x, out, noise = self.x, self._out, self.noise
-        out[:8] = x
-        out[0] += noise[2]
-        out[1] += noise[3]
-        out[2] += noise[0]
-        out[3] += noise[1]
-        out[8:11] = self._sensed_force()
-        out[11] = tilt_angle(x[4:])
-        out[12] = azimuth_angle(x[4:])
+        """The outputs (13,) in :meth:`output_names` order (:func:`~ginscal.components.ins.outputs_into`),
+        in a buffer the next step overwrites."""
+        return self._write_outputs(self.x, self._site_values, self._error_values, self.sensed_errors, self.noise,
+                                   self._out)
+
+    def simulate(self, t0: float, h: float, steps: int, inputs: np.ndarray, memo: dict | None = None) -> np.ndarray:
+        """The whole record in one compiled call per stretch between injections (:meth:`Model.simulate`).
+
+        Bit for bit the record of the stepping master: the same compiled step and
+        output functions (:func:`~ginscal.components.ins.record_into`), the output
+        noise drawn in one block from the same stream (:meth:`_noise_block`), the
+        injections applied at the points :meth:`do_step` applies them. Falls back
+        to stepping when numba is unavailable or the noise draws interleave with
+        the steps (sensor white noise).
+        """
+        record = ins.recorder()
+        block = self._noise_block(steps) if record is not None else None
+        if block is None:
+            return super().simulate(t0, h, steps, inputs, memo)
+        if self.t_start is None:
+            self.t_start = float(t0)
+        noise = np.vstack([self.noise[None, :], block])
+        n = ins.substep_count(h, self.max_step)
+        out = np.empty((steps + 1, len(self._out)))
+        first = 0
+        for last in [*self._injection_steps(t0, h, steps), steps]:
+            record(self.x, h, last - first, n, self._site_values, self._error_values, self.sensed_errors,
+                   noise[first:last + 1], out[first:last + 1])
+            if last < steps:   # the injection due at t_last: the outputs there are post-injection
+                t = t0 + (last - 1) * h
+                self.x = ins.apply_injections(self.x, self.schedule, t - self.t_start, t + h - self.t_start)
+                self._write_outputs(self.x, self._site_values, self._error_values, self.sensed_errors,
+                                    noise[last], out[last])
+            first = last
+        self.noise = noise[-1].copy()
         return out
+
+    def _injection_steps(self, t0: float, h: float, steps: int) -> list[int]:
+        """The steps k (1 … steps) at whose end t_k an injection is due (:func:`~ginscal.components.ins.due_injections`
+        with :meth:`do_step`'s times)."""
+        if not self.schedule:
+            return []
+        return [k + 1 for k in range(steps)
+                if ins.due_injections(self.schedule, t0 + k * h - self.t_start, t0 + k * h + h - self.t_start)]
 
     def outputs(self) -> dict[str, float]:
         return dict(zip(self.output_names(), self.output_array().tolist()))
 
     def get_state(self) -> dict:
-        return {"x": [float(v) for v in self.x], "noise": list(self.noise), "t_start": self.t_start}
+        return {"x": [float(v) for v in self.x], "noise": [float(v) for v in self.noise], "t_start": self.t_start}
 
     def set_state(self, state: dict) -> None:
         self.x = np.array(state["x"], dtype=float)
-        self.noise = tuple(state["noise"])
+        self.noise = np.array(state["noise"], dtype=float)
         self.t_start = state["t_start"]
 
 
@@ -253,8 +291,15 @@ class GinsPlatformModel(InsModel):
     def _sensor_errors(self, p):
         return SensorErrors(**{name: float(p[name]) for name in SENSOR_ERROR_NAMES})
 
+    sensed_errors = True
+
     def _next_noise(self):
-        return tuple(float(u) for u in self.quantizer.sample())
+        return self.quantizer.sample()
+
+    def _noise_block(self, samples):
+        if self.gyro_random_walk > 0.0 or self.accel_random_walk > 0.0:
+            return None
+        return self.quantizer.samples(samples)
 
     def _step_error_values(self, h):
         if self.gyro_random_walk == 0.0 and self.accel_random_walk == 0.0:
@@ -263,11 +308,6 @@ class GinsPlatformModel(InsModel):
         accel = self.rng.standard_normal(2) if self.accel_random_walk > 0.0 else np.zeros(2)
         return with_white_noise(self.errors, gyro, accel, self.gyro_random_walk, self.accel_random_walk,
                                 h).as_array()
-
-    def _sensed_force(self):
-        fx, fy, fz = super()._sensed_force()
-        ax, ay = accelerometer_output(self.errors, fx, fy)
-        return ax, ay, fz
 
     def get_state(self) -> dict:
         return {**super().get_state(), "rng": self.rng.bit_generator.state}

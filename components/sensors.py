@@ -167,3 +167,14 @@ class OutputQuantizer:
         if self._half.size:
             u[self._active] = self._low + self._width * self._rng.random(self._half.size)
         return u
+
+    def samples(self, count: int) -> np.ndarray:
+        """The noise (count, k) of the next ``count`` samples: :meth:`sample` ``count`` times, draw for draw.
+
+        One ``rng.random((count, k_active))`` takes the same doubles from the
+        stream, in the same order, as ``count`` calls of ``rng.random(k_active)``.
+        """
+        u = np.zeros((count, len(self.quanta)))
+        if self._half.size:
+            u[:, self._active] = self._low + self._width * self._rng.random((count, self._half.size))
+        return u

@@ -240,6 +240,26 @@ def test_what_the_stepped_filter_refuses_fails_the_same_way(filter_inputs):
         assert batch.value.step == stepping.value.step and same(batch.value.outputs, stepping.value.outputs)
 
 
+def test_case_3_in_one_compiled_call_is_the_stepped_filter(filter_inputs):
+    """Case 3's whole record (:func:`~ginscal.components.filters.filter_record`): the stepped record bit for
+    bit, the filter left where stepping leaves it; a step that fails is raised as stepping raises it."""
+    inputs = filter_inputs[0]
+    whole, step = CalibrationFilterModel({"case": 3}), CalibrationFilterModel({"case": 3})
+    assert same(whole.simulate(0.0, 1.0, len(inputs), inputs, {}), Model.simulate(step, 0.0, 1.0, len(inputs), inputs))
+    assert whole.get_state() == step.get_state()
+    whole.do_step(float(len(inputs)), 1.0)
+    step.do_step(float(len(inputs)), 1.0)
+    assert np.array_equal(whole.output_array(), step.output_array())
+    broken = inputs.copy()
+    broken[60:, CalibrationFilterModel.input_names().index("gins_latitude")] = np.nan
+    with pytest.raises(SimulationFailure) as batch:
+        CalibrationFilterModel({"case": 3}).simulate(0.0, 1.0, len(broken), broken, {})
+    with pytest.raises(SimulationFailure) as stepping:
+        stepped(3, broken)
+    assert batch.value.step == stepping.value.step == 60 and str(batch.value.error) == str(stepping.value.error)
+    assert same(batch.value.outputs, stepping.value.outputs)
+
+
 def test_a_5000_step_sequence_takes_tens_of_megabytes():
     from ginscal.components.platform_models import TrueModelModel
 

@@ -316,7 +316,7 @@ def test_gins_model_through_the_kernel_equals_the_reference_step(monkeypatch, wa
     parameters = {**{n: getattr(ERRORS, n) for n in SENSOR_ERROR_NAMES}, "seed": 9, **walks}
     compiled_model = GinsPlatformModel(parameters)
     assert compiled_model._step is kernels.ins_rk4
-    monkeypatch.setattr(ins, "_STEPPER", [ins.reference_step])
+    monkeypatch.setattr(ins, "_KERNELS", {"ins_rk4": ins.reference_step, "ins_outputs": ins.reference_outputs})
     reference_model = GinsPlatformModel(parameters)
     for k in range(100):
         compiled_model.do_step(2.5 * k, 2.5)

@@ -309,3 +309,40 @@ def test_fmu_runs_the_schedule_and_restores_its_state_across_an_injection(built_
         fmu.terminate()
         fmu.freeInstance()
     assert again == expected[21:] and resumed == expected[21:]
+
+
+def _stepped_record(model, t0: float, h: float, steps: int) -> np.ndarray:
+    rows = [model.output_array().copy()]
+    for k in range(steps):
+        model.do_step(t0 + k * h, h)
+        rows.append(model.output_array().copy())
+    return np.array(rows)
+
+
+@pytest.mark.parametrize("model_class, parameters", [
+    (GinsPlatformModel, {"seed": 7, "gyro_bias_x": 1e-7, "accel_scale_y": 2e-4,
+                         "injection1_time": 37.0, "injection1_v_north": 3.0,
+                         "injection2_time": 38.2, "injection2_v_east": -5.0, "max_step": 0.4}),
+    (GinsPlatformModel, {"seed": 8, "position_quantum": 0.0}),
+    (TrueModelModel, {"injection1_time": 12.0, "injection1_v_east": 20.0}),
+])
+def test_the_whole_record_equals_the_stepped_record_bit_for_bit(model_class, parameters):
+    """Model.simulate of the INS models (one compiled call per stretch between injections, the output
+    noise in one block) against do_step/output_array step by step: the same values, the model left
+    in the same state (it continues the same)."""
+    t0, h, steps = 5.0, 1.0, 60
+    whole, stepped = model_class(parameters), model_class(parameters)
+    record = whole.simulate(t0, h, steps, np.empty((steps, 0)))
+    expected = _stepped_record(stepped, t0, h, steps)
+    assert np.array_equal(record, expected)
+    assert whole.get_state() == stepped.get_state()
+    whole.do_step(t0 + steps * h, h)
+    stepped.do_step(t0 + steps * h, h)
+    assert np.array_equal(whole.output_array(), stepped.output_array())
+
+
+def test_with_white_noise_the_whole_record_is_stepped():
+    """Sensor white noise draws between the steps: simulate steps, so the draws stay in their order."""
+    parameters = {"seed": 3, "gyro_random_walk": 1e-6}
+    record = GinsPlatformModel(parameters).simulate(0.0, 1.0, 20, np.empty((20, 0)))
+    assert np.array_equal(record, _stepped_record(GinsPlatformModel(parameters), 0.0, 1.0, 20))
