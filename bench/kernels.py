@@ -105,7 +105,7 @@ def kernel_costs(repeats: int) -> dict[str, list[float]]:
         """Mean over ``steps`` consecutive steps of the paper's test, from a new filter each time."""
         def run():
             m = filters.CalibrationFilterModel({"case": case})
-            terms = m._series_terms(1.0) if case != 3 else 0
+            terms = m._discretization(1.0)[0]
             start = time.thread_time_ns()
             for u in inputs[:steps]:
                 function(case, u, m.x, m.P, m._r, 1.0, terms, 1, m.site if site_arg is None else site_arg, 0.0, 0.0,

@@ -47,7 +47,9 @@ refuses exactly what the declaration excludes.
 """
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import functools
 import math
 from typing import Any, Mapping
 
@@ -342,7 +344,7 @@ class CalibrationFilterModel(Model):
         self._r_diag = np.array([qp * qp, qp * qp, qv * qv, qv * qv]) / 12.0
         self._r = np.diag(self._r_diag)
         self._groups = state_groups(vector_groups(self.case))
-        self._terms: dict[float, int] = {}
+        self._terms: dict[float, tuple[int, int]] = {}
         slot = {name: i for i, name in enumerate(self.output_names())}
         self._est_slots = np.array([slot[f"est_{n}"] for n in self.state_names])
         self._sigma_slots = np.array([slot[f"sigma_{n}"] for n in self.state_names])
@@ -355,8 +357,10 @@ class CalibrationFilterModel(Model):
         if compiled.AVAILABLE:  # imported here: the kernels are compiled from this module
             from .kernels import filter_outputs as outputs, filter_step as step
             self._step, self._outputs, self._site_arg = step, outputs, self.site.as_array()
+            self._errstate = contextlib.nullcontext  # compiled code sets no floating-point flags
         else:
             self._step, self._outputs, self._site_arg = filter_step, filter_outputs, self.site
+            self._errstate = functools.partial(np.errstate, over="ignore", invalid="ignore")  # numpy on absurd estimates
 
     # --- co-simulation ---------------------------------------------------
 
@@ -371,14 +375,11 @@ class CalibrationFilterModel(Model):
         ValueError
             A negative step, or (cases 1, 2) one too long for the discretization.
         """
-        if not h >= 0.0:
-            raise ValueError(f"communication step must be >= 0 s, got {h!r}")
+        terms, substeps = self._discretization(h)
         h = float(h)
-        terms = self._series_terms(h) if self.case != 3 else 0
-        substeps = ins.substep_count(h, self.max_step) if self.case == 3 else 1
         try:
             try:
-                with np.errstate(over="ignore", invalid="ignore"):  # the reference's math on an absurd estimate
+                with self._errstate():
                     status, nis = self._step(self.case, self._u, self.x, self.P, self._r, h, terms, substeps,
                                              self._site_arg, self.accel_random_walk, self.gyro_random_walk,
                                              self._F, self._groups.starts, self._groups.index, self.innovation)
@@ -425,8 +426,8 @@ class CalibrationFilterModel(Model):
         try:
             with np.errstate(over="ignore", invalid="ignore"):
                 done, status, nis = filter_record(
-                    self.case, np.ascontiguousarray(inputs[:steps], dtype=float), self.x, self.P, self._r, h, 0,
-                    ins.substep_count(h, self.max_step), self._site_arg, self.accel_random_walk,
+                    self.case, np.ascontiguousarray(inputs[:steps], dtype=float), self.x, self.P, self._r, h,
+                    *self._discretization(h), self._site_arg, self.accel_random_walk,
                     self.gyro_random_walk, self._F, self._groups.starts, self._groups.index, self.innovation,
                     self._est_slots, self._sigma_slots, self._innovation_slots, self._nis_slot, self._corr_slots,
                     self._corr_rows, self._corr_cols, out)
@@ -453,11 +454,19 @@ class CalibrationFilterModel(Model):
             check_covariance(self.P, "P", self.state_names, self._groups)
         raise FilterHealthError(f"step status {status}")  # not reached: each check above raises
 
-    def _series_terms(self, h: float) -> int:
-        terms = self._terms.get(h)
-        if terms is None:
-            terms = self._terms[h] = series_terms(h)
-        return terms
+    def _discretization(self, h: float) -> tuple[int, int]:
+        """(Taylor terms of cases 1–2, RK4 sub-steps of case 3) for a step h, kept per h.
+
+        Raises ValueError for a negative step, or (cases 1, 2) one too long for the discretization.
+        """
+        known = self._terms.get(h)
+        if known is None:
+            if not h >= 0.0:
+                raise ValueError(f"communication step must be >= 0 s, got {h!r}")
+            h = float(h)
+            known = self._terms[h] = ((0, ins.substep_count(h, self.max_step)) if self.case == 3
+                                      else (series_terms(h), 1))
+        return known
 
     @property
     def inputs(self) -> dict[str, float]:

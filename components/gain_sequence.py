@@ -126,7 +126,7 @@ class GainSequence:
 
     def __init__(self, model, h: float):
         self.key = sequence_key(model, h)
-        self.h, self.terms = h, model._series_terms(h)
+        self.h, self.terms = h, model._discretization(h)[0]
         self.case, self.r = model.case, model._r
         self.noise = (model.accel_random_walk, model.gyro_random_walk)
         self.site_values = model.site.as_array()

@@ -236,7 +236,7 @@ def run_filter(model, inputs, step, site):
     x, p, f, innovation = model.x.copy(), model.P.copy(), model._F.copy(), np.zeros(4)
     for k, u in enumerate(inputs):
         h = 1.0
-        terms = model._series_terms(h) if model.case != 3 else 0
+        terms = model._discretization(h)[0]
         status, _ = step(model.case, np.ascontiguousarray(u), x, p, model._r, h, terms, 2 if model.case == 3 else 1,
                          site, model.accel_random_walk, model.gyro_random_walk, f, model._groups.starts,
                          model._groups.index, innovation)
