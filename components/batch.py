@@ -8,11 +8,24 @@ and the prior θ ~ N(0, P_θ), P_θ = diag(σ_prior²):
 
     θ̂ = argmin  Σ_k (z_k − h_k(θ))ᵀ R⁻¹ (z_k − h_k(θ)) + θᵀ P_θ⁻¹ θ.
 
-Gauss–Newton with the exact sensitivities S_k = ∂h_k/∂θ of the current
-iterate (:func:`~ginscal.components.observability.scheduled_sensitivities`); a step that
-does not decrease the cost is retried with Levenberg–Marquardt damping
-(λ diag(AᵀA) added to the normal matrix, λ = 1e-3 after the first failure,
-×10 per further failure, ÷10 per success, dropped below 1e-6). The
+Gauss–Newton with the exact sensitivities S_k = ∂h_k/∂θ
+(:func:`~ginscal.components.observability.scheduled_sensitivities`, a
+*pass*), the Jacobian of a pass kept for chord steps while it serves
+(docs/design.md §4a): a Gauss–Newton step's new iterate is evaluated by its
+trajectory alone (:func:`~ginscal.components.observability.scheduled_trajectory`,
+the INS without the tangent-linear model), and the next step is the chord
+step, the same least-squares problem with the kept Jacobian and the new
+residual. A chord step larger than :data:`CHORD_CONTRACTION` × the step
+before it, or one that does not decrease the cost, sends the iterate to a
+pass instead; so does a chord step below the tolerance, or one predicted
+(by that ratio) to leave the next below it. The stopping rule is tested
+only on the exact Gauss–Newton step of a pass — the fixed point of chord
+steps alone is not the MAP, their gradient being that of the kept
+Jacobian — so the last pass is at θ̂. A Gauss–Newton step that does not
+decrease the cost is retried with Levenberg–Marquardt damping (λ diag(AᵀA)
+added to the normal matrix, λ = 1e-3 after the first failure, ×10 per
+further failure, ÷10 per success, dropped below 1e-6), each damped trial
+evaluated by a pass. The
 step is solved in prior-normalized coordinates u = θ/σ_prior by QR of the
 stacked whitened system
 
@@ -21,8 +34,9 @@ stacked whitened system
 by the triangular factor T of the augmented matrix [A | b] (its last column is
 Qᵀb). The normal matrix, whose condition number squares that of A (docs/design.md
 §4b), is never formed; the covariance (Σ S_kᵀR⁻¹S_k + P_θ⁻¹)⁻¹ = D (TᵀT)⁻¹ D
-follows from T. Iteration stops when every
-|δθ_i| < 1e-3 σ_i (σ the posterior σ at the iterate).
+follows from T. A chord step solves TᵀT δu = Aᵀr − u with the kept T
+(its accuracy only decides how fast the iteration goes). Iteration stops when every
+|δθ_i| < 1e-3 σ_i of the exact step (σ the posterior σ at the iterate).
 """
 from __future__ import annotations
 
@@ -32,15 +46,19 @@ from typing import Mapping
 
 import numpy as np
 from scipy.linalg import solve_triangular
+from scipy.linalg.lapack import dgeqrf
 
 from . import ins
 from .ins import Site
-from .observability import N_MEAS, measurement_noise, scheduled_sensitivities, whitened_sensitivities
+from .observability import (N_MEAS, measurement_noise, scheduled_sensitivities, scheduled_trajectory,
+                            whitened_sensitivities)
 from .sensors import POSITION_QUANTUM, SENSOR_ERROR_NAMES, TABLE1_SIGMA, VELOCITY_QUANTUM, SensorErrors
 from .transform import wrapped_difference
 
 MEASUREMENT_NAMES = ("latitude", "longitude", "v_north", "v_east")
 """The recorded INS outputs a measurement is made of, in row order."""
+CHORD_CONTRACTION = 1e-3
+"""A chord step is taken only while it is at most this fraction of the step before it (docs/design.md §4a)."""
 
 
 def output_difference(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -56,12 +74,10 @@ def output_difference(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """
     d = np.asarray(a, dtype=float)[..., :N_MEAS] - np.asarray(b, dtype=float)[..., :N_MEAS]
     longitude = d[..., 1]  # a view: NaN stays NaN, for the caller's check
-    finite = np.isfinite(longitude)
-    longitude[finite] = _wrapped(longitude[finite])
+    # wrapped_difference is d itself for |d| < π: only the differences across the cut are computed
+    across = np.isfinite(longitude) & (np.abs(longitude) >= math.pi)
+    longitude[across] = [wrapped_difference(v) for v in longitude[across]]
     return d
-
-
-_wrapped = np.vectorize(wrapped_difference, otypes=[float])
 
 
 def _columns(signals) -> np.ndarray:
@@ -112,10 +128,11 @@ class BatchResult:
     theta : (11,) θ̂ (SI, order of SENSOR_ERROR_NAMES).
     covariance : (11, 11) (J + P_θ⁻¹)⁻¹ at θ̂.
     sigma : (11,) √diag covariance.
-    iterations : Gauss–Newton steps taken (accepted or damped retries).
+    iterations : steps taken, Gauss–Newton and chord (accepted or damped retries).
     cost : the MAP cost at θ̂ (dimensionless, the χ² of residuals and prior).
     converged : every component of the last step was below the tolerance × σ.
     cost_history : cost at every accepted iterate, the start first.
+    passes : sensitivity passes made (the one at θ = 0 made at construction not counted).
     """
 
     theta: np.ndarray
@@ -125,6 +142,7 @@ class BatchResult:
     cost: float
     converged: bool
     cost_history: tuple[float, ...] = field(default_factory=tuple)
+    passes: int = 0
 
     def errors(self) -> SensorErrors:
         """θ̂ as :class:`~ginscal.components.sensors.SensorErrors`."""
@@ -161,22 +179,34 @@ class BatchCalibration:
         self.injections = tuple(injections)
         self.truth, s0 = scheduled_sensitivities(site, self.x0, self.h, self.steps, self.substeps,
                                        np.zeros(len(SENSOR_ERROR_NAMES)), self.injections)
-        self._at_zero = (np.zeros(len(SENSOR_ERROR_NAMES)), self.truth, s0)
+        self._at_zero = (np.zeros(len(SENSOR_ERROR_NAMES)), self.truth, self._whitened(s0))
 
     def predicted(self, x: np.ndarray) -> np.ndarray:
         """h_k(θ) = x_k(θ)[:4] − x_k(0)[:4] for a trajectory x (N+1, 8) → (N+1, 4)."""
         return output_difference(x, self.truth)
 
-    def _linearize(self, theta: np.ndarray, z: np.ndarray):
-        """Whitened residual (4(N+1),), whitened Jacobian in u (4(N+1), 11), cost at θ."""
-        if np.array_equal(theta, self._at_zero[0]):
-            x, s = self._at_zero[1:]
-        else:
-            x, s = scheduled_sensitivities(self.site, self.x0, self.h, self.steps, self.substeps, theta, self.injections)
+    def _whitened(self, s: np.ndarray) -> np.ndarray:
+        """The whitened Jacobian in u, R^{-1/2} S_k D stacked (4(N+1), 11), of sensitivities (N+1, 8, 11)."""
+        return whitened_sensitivities(s[:, :N_MEAS], self.r_diag, self.prior).reshape(-1, len(self.prior))
+
+    def _residual(self, theta: np.ndarray, z: np.ndarray, x: np.ndarray):
+        """Whitened residual (4(N+1),) and cost at θ, of the trajectory x (N+1, 8) of θ."""
         r = ((z - self.predicted(x)) * self.whiten).ravel()
-        a = whitened_sensitivities(s[:, :N_MEAS], self.r_diag, self.prior).reshape(r.size, -1)
         u = theta / self.prior
-        return r, a, float(r @ r + u @ u)
+        return r, float(r @ r + u @ u)
+
+    def _evaluate(self, theta: np.ndarray, z: np.ndarray):
+        """Whitened residual and cost at θ from the trajectory alone (no sensitivities)."""
+        x = scheduled_trajectory(self.site, self.x0, self.h, self.steps, self.substeps, theta, self.injections)
+        return self._residual(theta, z, x)
+
+    def _linearize(self, theta: np.ndarray, z: np.ndarray):
+        """Whitened residual (4(N+1),), whitened Jacobian in u (4(N+1), 11), cost at θ; whether a pass was made."""
+        if np.array_equal(theta, self._at_zero[0]):
+            x, a = self._at_zero[1:]
+            return *self._residual(theta, z, x), a, False
+        x, s = scheduled_sensitivities(self.site, self.x0, self.h, self.steps, self.substeps, theta, self.injections)
+        return *self._residual(theta, z, x), self._whitened(s), True
 
     def estimate(self, z: np.ndarray, theta0=None) -> BatchResult:
         """θ̂ and its covariance from a measurement record z (N+1, 4) (docs/design.md §4a).
@@ -197,21 +227,28 @@ class BatchCalibration:
             raise ValueError(f"record must be ({self.steps + 1}, {N_MEAS}), got {z.shape}")
         n = len(self.prior)
         theta = np.zeros(n) if theta0 is None else np.asarray(theta0, dtype=float).copy()
-        r, a, cost = self._linearize(theta, z)
+        r, cost, a, made = self._linearize(theta, z)
+        passes = int(made)
         history = [cost]
         damping, iterations, converged = 0.0, 0, False
+        fresh, previous = True, math.inf       # a from a pass at θ; size of the step that led to θ
         while True:
             u = theta / self.prior
-            # T of [A | b]: its last column is Qᵀb, so Q itself is never formed
-            tri = np.linalg.qr(np.column_stack([np.vstack([a, np.eye(n)]), np.concatenate([r, -u])]),
-                               mode="r")
-            tri, rhs = tri[:n, :n], tri[:n, n]
-            tri_inv = solve_triangular(tri, np.eye(n))
-            sigma_u = np.sqrt(np.einsum("ij,ij->i", tri_inv, tri_inv))     # √diag (TᵀT)⁻¹
-            du = solve_triangular(tri, rhs)                                 # the Gauss–Newton step
-            if np.all(np.abs(du) < self.tolerance * sigma_u):
+            if fresh:
+                tri, rhs = _factor(a, r, u)
+                tri_inv = solve_triangular(tri, np.eye(n))
+                sigma_u = np.sqrt(np.einsum("ij,ij->i", tri_inv, tri_inv))     # √diag (TᵀT)⁻¹
+                du = solve_triangular(tri, rhs)                                 # the Gauss–Newton step
+            else:                                                               # the chord step, kept T and A
+                du = solve_triangular(tri, solve_triangular(tri, a.T @ r - u, trans="T"))
+            size = float(np.max(np.abs(du) / sigma_u))
+            if fresh and size < self.tolerance:
                 converged = True
                 break
+            if not fresh and (size < self.tolerance or size > CHORD_CONTRACTION * previous):
+                r, cost, a, made = self._linearize(theta, z)
+                passes, fresh, history[-1] = passes + made, True, cost
+                continue
             if iterations == self.max_iterations:
                 break
             if damping > 0.0:     # Marquardt: rows √λ diag(‖A e_i‖) appended, zero right-hand side
@@ -221,15 +258,46 @@ class BatchCalibration:
                 du = solve_triangular(tri2[:n, :n], tri2[:n, n])
             iterations += 1
             trial = theta + du * self.prior
-            r_t, a_t, cost_t = self._linearize(trial, z)
+            # a pass where the trial is damped, or where the next chord step is predicted below the tolerance
+            if damping > 0.0 or (not fresh and size * size / previous < self.tolerance):
+                r_t, cost_t, a_t, made = self._linearize(trial, z)
+                passes, fresh_t = passes + made, True
+            else:
+                (r_t, cost_t), a_t, fresh_t = self._evaluate(trial, z), a, False
             if cost_t < cost:
-                theta, r, a, cost = trial, r_t, a_t, cost_t
+                theta, r, a, cost, fresh, previous = trial, r_t, a_t, cost_t, fresh_t, size
                 history.append(cost)
                 damping = 0.0 if damping <= 1e-6 else damping / 10.0
+            elif not fresh:       # a chord step that does not decrease the cost: a pass at θ instead
+                r, cost, a, made = self._linearize(theta, z)
+                passes, fresh, history[-1] = passes + made, True, cost
             else:
                 damping = 1e-3 if damping == 0.0 else 10.0 * damping
+        if not fresh:             # stopped by max_iterations after a chord step: the covariance at θ
+            r, cost, a, made = self._linearize(theta, z)
+            passes, history[-1] = passes + made, cost
+            tri_inv = solve_triangular(_factor(a, r, theta / self.prior)[0], np.eye(n))
         cov = self.prior[:, None] * (tri_inv @ tri_inv.T) * self.prior[None, :]
-        return BatchResult(theta, cov, np.sqrt(np.diag(cov)), iterations, cost, converged, tuple(history))
+        return BatchResult(theta, cov, np.sqrt(np.diag(cov)), iterations, cost, converged, tuple(history), passes)
+
+
+def _factor(a: np.ndarray, r: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """T (n, n) and the first n entries of Qᵀb of the QR of [A | b], A = [a; I], b = [r; −u] (docs/design.md §4a).
+
+    Householder QR by LAPACK ``dgeqrf`` (what ``numpy.linalg.qr`` calls) of
+    [A | b] written once in Fortran order; Q is never formed.
+
+    Parameters
+    ----------
+    a : (m, n) whitened Jacobian; r : (m,) whitened residual; u : (n,) the iterate in prior units.
+    """
+    m, n = a.shape
+    stacked = np.empty((m + n, n + 1), order="F")
+    stacked[:m, :n], stacked[m:, :n], stacked[:m, n], stacked[m:, n] = a, np.eye(n), r, -u
+    qr, _, _, info = dgeqrf(stacked, overwrite_a=True)
+    if info != 0:
+        raise np.linalg.LinAlgError(f"dgeqrf failed (info = {info})")
+    return np.triu(qr[:n, :n]), qr[:n, n].copy()
 
 
 def synthetic_record(site: Site, x0: np.ndarray, h: float, steps: int, substeps: int, theta: np.ndarray,

@@ -95,6 +95,26 @@ def ins_rk4(x, h, n_sub, site_values, error_values, out):
 
 
 @compiled.jit
+def ins_run(x0, h, steps, n_sub, site_values, error_values, x):
+    """A whole record of :func:`.ins.integrate` in one call: ``steps`` × ``n_sub`` :func:`.ins.rk4_step` (docs/design.md §3).
+
+    Parameters
+    ----------
+    x0 : (8,) float64 initial state; h : communication step [s]; steps : N; n_sub : RK4 sub-steps per step.
+    site_values : (7,) :meth:`.ins.Site.as_array`; error_values : (11,) :meth:`.sensors.SensorErrors.as_array`.
+    x : (N+1, 8) float64, written with the states at t = 0, h, …, N h.
+    """
+    site = site_tuple(site_values)
+    errors = errors_tuple(error_values)
+    x[0] = x0
+    y = x[0]
+    for k in range(steps):
+        for _ in range(n_sub):
+            y = ins.rk4_step(y, h / n_sub, site, errors)
+        x[k + 1] = y
+
+
+@compiled.jit
 def tangent_step(x, h, n_sub, site_values, theta, y, phi, gamma):
     """:func:`.ins_tangent.step_tangent` into preallocated arrays (docs/design.md §3, §4).
 
@@ -128,7 +148,7 @@ def sensitivity_run(x0, h, steps, n_sub, site_values, theta, x, s):
     x[0] = x0
     s[0] = 0.0
     for k in range(steps):
-        y, phi, gamma = ins_tangent.tangent_steps(x[k].copy(), h, n_sub, site, errors)
+        y, phi, gamma = ins_tangent.tangent_steps(x[k], h, n_sub, site, errors)
         x[k + 1] = y
         s[k + 1] = phi @ s[k] + gamma
 
@@ -168,11 +188,12 @@ def warm() -> dict[str, int]:
     ins_rk4(x, 1.0, 1, site_values, theta, np.empty(8))
     tangent_step(x, 1.0, 1, site_values, theta, np.empty(8), np.empty((8, 8)), np.empty((8, 11)))
     sensitivity_run(x, 1.0, 2, 1, site_values, theta, np.empty((3, 8)), np.empty((3, 8, 11)))
+    ins_run(x, 1.0, 2, 1, site_values, theta, np.empty((3, 8)))
     for case, noise in ((1, 0.0), (2, 0.0), (3, 0.0), (1, 1e-9), (3, 1e-9)):
         model = filters.CalibrationFilterModel({"case": case, "accel_random_walk": noise})
         model.do_step(0.0, 1.0)
         model.output_array()
-    names = ("ins_rk4", "tangent_step", "sensitivity_run", "filter_step", "filter_outputs")
+    names = ("ins_rk4", "ins_run", "tangent_step", "sensitivity_run", "filter_step", "filter_outputs")
     if not compiled.AVAILABLE:
         return dict.fromkeys(names, 0)
     return {name: sum(globals()[name].stats.cache_hits.values()) for name in names}

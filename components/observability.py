@@ -36,7 +36,7 @@ from scipy.linalg import solve_triangular
 from . import compiled, ins_tangent
 from .ins import Site
 from .platform_models import SENSOR_PARAMETERS
-from .sensors import POSITION_QUANTUM, SENSOR_ERROR_NAMES, TABLE1_SIGMA, VELOCITY_QUANTUM
+from .sensors import POSITION_QUANTUM, SENSOR_ERROR_NAMES, TABLE1_SIGMA, VELOCITY_QUANTUM, SensorErrors
 from .units import DISPLAY_UNITS
 
 N_MEAS = 4
@@ -444,7 +444,7 @@ def scheduled_sensitivities(site: Site, x0: np.ndarray, h: float, steps: int, su
     """
     from . import ins
 
-    later = tuple(i for i in schedule if ins.due_injections((i,), 0.0, steps * h))
+    later = _later_injections(schedule, h, steps)
     if not later:
         return sensitivities(site, x0, h, steps, substeps, theta)
     theta = np.asarray(theta, dtype=float)
@@ -456,6 +456,48 @@ def scheduled_sensitivities(site: Site, x0: np.ndarray, h: float, steps: int, su
         x[k + 1] = ins.apply_injections(y, later, k * h, (k + 1) * h)
         s[k + 1] = phi @ s[k] + gamma
     return x, s
+
+
+def _later_injections(schedule: tuple, h: float, steps: int) -> tuple:
+    """The injections of ``schedule`` due at a communication point after t = 0 (docs/design.md §3)."""
+    from . import ins
+
+    return tuple(i for i in schedule if ins.due_injections((i,), 0.0, steps * h))
+
+
+def scheduled_trajectory(site: Site, x0: np.ndarray, h: float, steps: int, substeps: int, theta: np.ndarray,
+                         schedule: tuple = ()) -> np.ndarray:
+    """x_k(θ) of :func:`scheduled_sensitivities` without the sensitivities (docs/design.md §3).
+
+    The same RK4 steps and injections, at the cost of the INS alone: one
+    compiled call (:func:`ginscal.components.kernels.ins_run`) without a
+    later injection, else :func:`ginscal.components.ins.step` per step; without
+    numba :func:`ginscal.components.ins.integrate`, the reference.
+
+    Parameters
+    ----------
+    site, x0, h, steps, substeps, theta, schedule : as for :func:`scheduled_sensitivities`.
+
+    Returns
+    -------
+    x : (N+1, 8) states at t = 0, h, …, N h, post-injection.
+    """
+    from . import ins
+
+    x0, theta = np.array(x0, dtype=float), np.array(theta, dtype=float)
+    later = _later_injections(schedule, h, steps)
+    if not later and not compiled.AVAILABLE:
+        return ins.integrate(x0, h, steps, site, SensorErrors.from_array(theta), substeps)
+    x = np.empty((steps + 1, ins_tangent.N_STATE))
+    if not later:
+        from . import kernels
+        kernels.ins_run(x0, float(h), int(steps), int(substeps), site.as_array(), theta, x)
+        return x
+    x[0], site_values = x0, site.as_array()
+    for k in range(steps):
+        y = ins.step(x[k], h, substeps, site_values, theta)
+        x[k + 1] = ins.apply_injections(y, later, k * h, (k + 1) * h)
+    return x
 
 
 def sigma_over_time(s_meas: np.ndarray, r_diag: np.ndarray, prior_sigma: np.ndarray,

@@ -66,6 +66,24 @@ def test_noise_free_record_is_recovered_up_to_the_prior_shrinkage(calibration):
     assert np.all(np.abs(res.theta - theta - shrink) < 1e-2 * res.sigma)
 
 
+def test_the_estimate_is_a_stationary_point_of_the_map_cost_with_fewer_passes_than_steps(calibration):
+    """θ̂ meets the stopping rule on sensitivities computed afresh at θ̂: the exact Gauss–Newton step
+    (J + P⁻¹)⁻¹ (Σ S_kᵀR⁻¹(z_k − h_k) − P⁻¹θ̂) is below 1e-3 σ; the chord steps spared sensitivity passes."""
+    rng = np.random.default_rng(77)
+    theta = rng.standard_normal(11) * PRIOR
+    z = batch.synthetic_record(SITE, X0, 1.0, STEPS, 1, theta, rng=rng, truth=calibration.truth)
+    res = calibration.estimate(z)
+    assert res.converged
+    x, s = ob.sensitivities(SITE, X0, 1.0, STEPS, 1, res.theta)
+    r_diag = ob.measurement_noise()
+    residual = z - batch.output_difference(x, calibration.truth)
+    gradient = np.einsum("kmi,km->i", s[:, :4], residual / r_diag) - res.theta / PRIOR**2
+    information = np.einsum("kmi,km,kmj->ij", s[:, :4], np.broadcast_to(1.0 / r_diag, residual.shape), s[:, :4])
+    step = np.linalg.solve(information + np.diag(1.0 / PRIOR**2), gradient)
+    assert np.all(np.abs(step) < 1e-3 * res.sigma), np.abs(step) / res.sigma
+    assert 1 <= res.passes < res.iterations
+
+
 def test_non_convergence_is_reported_not_raised():
     cal = batch.BatchCalibration(SITE, X0, 1.0, 100, max_iterations=1)
     theta = 3.0 * PRIOR

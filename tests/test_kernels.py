@@ -65,6 +65,18 @@ def test_ins_kernel_on_the_paper_trajectory():
     assert np.ptp(expected[:, 3]) > 900.0  # the Schuler swing of the east velocity [m/s] is in it
 
 
+@pytest.mark.parametrize("n_sub, h", [(1, 1.0), (2, 0.37)])
+def test_whole_record_kernel_equals_the_reference_integrator(n_sub, h):
+    """:func:`kernels.ins_run` over 3000 steps against :func:`ins.integrate`, Table 1 at 3σ."""
+    site = ins.Site.at(PAPER_LATITUDE, PAPER_LONGITUDE, 0.0)
+    x0 = ins.initial_state(site, 0.0, PAPER_V0_EAST)
+    x = np.empty((3001, 8))
+    kernels.ins_run(x0, h, 3000, n_sub, site.as_array(), ERRORS.as_array(), x)
+    expected = ins.integrate(x0, h, 3000, site, ERRORS, n_sub)
+    np.testing.assert_allclose(x, expected, rtol=1e-12, atol=0.0)
+    assert np.all(np.abs(expected[-1] - x0) > 0.0)  # every state component moved
+
+
 def test_step_dispatches_to_the_kernel_and_equals_the_reference_step():
     site = ins.Site.at(0.3, -1.2, 10.0)
     x = ins.initial_state(site, 5.0, -3.0)

@@ -64,6 +64,15 @@ def test_sensitivities_with_substeps_are_those_of_the_substepped_integrator(thet
     np.testing.assert_allclose(s, s1[::2], rtol=1e-12, atol=1e-12 * np.abs(s1).max())
 
 
+@pytest.mark.parametrize("schedule", [(), (ins.Injection(7.0, 3.0, 0.0), ins.Injection(12.0, 0.0, -2.0))])
+def test_scheduled_trajectory_is_that_of_the_scheduled_sensitivities(theta, schedule):
+    """The trajectory alone (the batch estimator's residual run) is the sensitivity pass's x_k, injections too."""
+    x = ob.scheduled_trajectory(SITE, X0, 1.0, 300, 2, theta, schedule)
+    x_s, _ = ob.scheduled_sensitivities(SITE, X0, 1.0, 300, 2, theta, schedule)
+    assert np.all(np.abs(x - x_s) <= 1e-15 * np.sqrt(300) * np.abs(x_s).max(axis=0))
+    assert (x[7, 2] - x[6, 2] > 2.9) == bool(schedule)  # the north injection at t = 7 s is in it
+
+
 def test_measurement_noise_is_the_uniform_quantization_variance():
     r = ob.measurement_noise(2.0 * math.pi / 2**32, VELOCITY_QUANTUM)
     qp = 2.0 * math.pi / 2**32
