@@ -1,9 +1,9 @@
 """Cost of one batch estimate (BatchCalibration.estimate) on the paper's test, against a git revision.
 
-    OPENBLAS_NUM_THREADS=1 .venv/bin/python bench/batch_cost.py [RECORDS] [--base REV]
+    OPENBLAS_NUM_THREADS=1 .venv/bin/python bench/batch_cost.py [RECORDS] [--base REV] [--scale S]
 
 Draws RECORDS (default 10) synthetic records of the paper's test (5000 s at 1 s,
-θ from Table 1, the GINS's quantization noise), estimates each with this
+θ from S × Table 1, default S = 1, the prior Table 1; the GINS's quantization noise), estimates each with this
 checkout's components/batch.py and with the one of REV (default main; loaded
 from ``git show REV:components/batch.py`` against this checkout's other
 components), three repeats alternating the two, and prints the median and
@@ -19,6 +19,7 @@ from ginscal.components.platform_models import PAPER_LATITUDE, PAPER_LONGITUDE, 
 parser = argparse.ArgumentParser()
 parser.add_argument("records", nargs="?", type=int, default=10)
 parser.add_argument("--base", default="main")
+parser.add_argument("--scale", type=float, default=1.0)
 args = parser.parse_args()
 source = subprocess.run(["git", "show", f"{args.base}:components/batch.py"], capture_output=True, text=True,
                         check=True).stdout
@@ -32,7 +33,7 @@ x0 = ins.initial_state(site, 0.0, PAPER_V0_EAST)
 steps, prior = 5000, TABLE1_SIGMA.as_array()
 new, old = batch.BatchCalibration(site, x0, 1.0, steps), base.BatchCalibration(site, x0, 1.0, steps)
 rng = np.random.default_rng(7)
-records = [batch.synthetic_record(site, x0, 1.0, steps, 1, prior * rng.standard_normal(11), rng=rng, truth=new.truth)
+records = [batch.synthetic_record(site, x0, 1.0, steps, 1, args.scale * prior * rng.standard_normal(11), rng=rng, truth=new.truth)
            for _ in range(args.records)]
 new.estimate(records[0]), old.estimate(records[0])
 times = {"base": [], "new": []}
