@@ -95,26 +95,6 @@ def ins_rk4(x, h, n_sub, site_values, error_values, out):
 
 
 @compiled.jit
-def ins_run(x0, h, steps, n_sub, site_values, error_values, x):
-    """A whole record of :func:`.ins.integrate` in one call: ``steps`` × ``n_sub`` :func:`.ins.rk4_step` (docs/design.md §3).
-
-    Parameters
-    ----------
-    x0 : (8,) float64 initial state; h : communication step [s]; steps : N; n_sub : RK4 sub-steps per step.
-    site_values : (7,) :meth:`.ins.Site.as_array`; error_values : (11,) :meth:`.sensors.SensorErrors.as_array`.
-    x : (N+1, 8) float64, written with the states at t = 0, h, …, N h.
-    """
-    site = site_tuple(site_values)
-    errors = errors_tuple(error_values)
-    x[0] = x0
-    y = x[0]
-    for k in range(steps):
-        for _ in range(n_sub):
-            y = ins.rk4_step(y, h / n_sub, site, errors)
-        x[k + 1] = y
-
-
-@compiled.jit
 def tangent_step(x, h, n_sub, site_values, theta, y, phi, gamma):
     """:func:`.ins_tangent.step_tangent` into preallocated arrays (docs/design.md §3, §4).
 
@@ -151,6 +131,26 @@ def sensitivity_run(x0, h, steps, n_sub, site_values, theta, x, s):
         y, phi, gamma = ins_tangent.tangent_steps(x[k], h, n_sub, site, errors)
         x[k + 1] = y
         s[k + 1] = phi @ s[k] + gamma
+
+
+@compiled.jit
+def ins_run(x0, h, steps, n_sub, site_values, error_values, x):
+    """A whole record of :func:`.ins.integrate` in one call: ``steps`` × ``n_sub`` :func:`.ins.rk4_step` (docs/design.md §3).
+
+    Parameters
+    ----------
+    x0 : (8,) float64 initial state; h : communication step [s]; steps : N; n_sub : RK4 sub-steps per step.
+    site_values : (7,) :meth:`.ins.Site.as_array`; error_values : (11,) :meth:`.sensors.SensorErrors.as_array`.
+    x : (N+1, 8) float64, written with the states at t = 0, h, …, N h.
+    """
+    site = site_tuple(site_values)
+    errors = errors_tuple(error_values)
+    x[0] = x0
+    y = x[0]
+    for k in range(steps):
+        for _ in range(n_sub):
+            y = ins.rk4_step(y, h / n_sub, site, errors)
+        x[k + 1] = y
 
 
 @compiled.jit
