@@ -159,9 +159,29 @@ def sensitivity_run(x0, h, steps, n_sub, site_values, theta, x, s):
     x[0] = x0
     s[0] = 0.0
     for k in range(steps):
-        y, phi, gamma = ins_tangent.tangent_steps(x[k].copy(), h, n_sub, site, errors)
+        y, phi, gamma = ins_tangent.tangent_steps(x[k], h, n_sub, site, errors)
         x[k + 1] = y
         s[k + 1] = phi @ s[k] + gamma
+
+
+@compiled.jit
+def ins_run(x0, h, steps, n_sub, site_values, error_values, x):
+    """A whole record of :func:`.ins.integrate` in one call: ``steps`` × ``n_sub`` :func:`.ins.rk4_step` (docs/design.md §3).
+
+    Parameters
+    ----------
+    x0 : (8,) float64 initial state; h : communication step [s]; steps : N; n_sub : RK4 sub-steps per step.
+    site_values : (7,) :meth:`.ins.Site.as_array`; error_values : (11,) :meth:`.sensors.SensorErrors.as_array`.
+    x : (N+1, 8) float64, written with the states at t = 0, h, …, N h.
+    """
+    site = site_tuple(site_values)
+    errors = errors_tuple(error_values)
+    x[0] = x0
+    y = x[0]
+    for k in range(steps):
+        for _ in range(n_sub):
+            y = ins.rk4_step(y, h / n_sub, site, errors)
+        x[k + 1] = y
 
 
 @compiled.jit
@@ -214,13 +234,14 @@ def warm() -> dict[str, int]:
                    np.empty((3, ins.OUTPUT_COUNT)))
     tangent_step(x, 1.0, 1, site_values, theta, np.empty(8), np.empty((8, 8)), np.empty((8, 11)))
     sensitivity_run(x, 1.0, 2, 1, site_values, theta, np.empty((3, 8)), np.empty((3, 8, 11)))
+    ins_run(x, 1.0, 2, 1, site_values, theta, np.empty((3, 8)))
     for case, noise in ((1, 0.0), (2, 0.0), (3, 0.0), (1, 1e-9), (3, 1e-9)):
         model = filters.CalibrationFilterModel({"case": case, "accel_random_walk": noise})
         model.do_step(0.0, 1.0)
         model.output_array()
         if case == 3:
             model.simulate(1.0, 1.0, 1, np.array([list(model.inputs.values())]))
-    names = ("ins_rk4", "ins_outputs", "ins_record", "tangent_step", "sensitivity_run", "filter_step",
+    names = ("ins_rk4", "ins_run", "ins_outputs", "ins_record", "tangent_step", "sensitivity_run", "filter_step",
              "filter_outputs", "filter_record")
     if not compiled.AVAILABLE:
         return dict.fromkeys(names, 0)
