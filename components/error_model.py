@@ -33,7 +33,7 @@ import numpy as np
 
 from . import earth
 from .ins import Site, rk4_step, torquing_command
-from .ins_tangent import tangent_steps
+from .ins_tangent import tangent_map
 from .sensors import SENSOR_ERROR_NAMES, errors_from_array
 from .transform import dcm_from_quat, half_quat_rate_matrix, quat_rate_matrix
 
@@ -325,12 +325,12 @@ def exact_error_step(x_true: np.ndarray, dx: np.ndarray, theta: np.ndarray, h: f
 def exact_error_map(x_true: np.ndarray, dx: np.ndarray, theta: np.ndarray, h: float, substeps: int,
                     site) -> tuple[np.ndarray, np.ndarray]:
     """(δx⁻, Φ_top) of :func:`exact_error_step` (compiled as is by the kernels; ``site`` a Site or its tuple)."""
-    y, phi, gamma = tangent_steps(x_true + dx, h, substeps, site, errors_from_array(theta))
+    y, d = tangent_map(x_true + dx, h, substeps, site, errors_from_array(theta))
     x = x_true
     no_errors = errors_from_array(np.zeros(N_SENSOR))
     for _ in range(substeps):
         x = rk4_step(x, h / substeps, site, no_errors)  # the true model's step
-    return y - x, np.hstack((phi, gamma))
+    return y - x, d
 
 
 _RANDOM_WALK_COLUMNS = np.array([SENSOR_ERROR_NAMES.index(name) for name in (

@@ -165,7 +165,7 @@ def normalization_jacobian(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """
     norm = math.sqrt(float(q @ q))
     unit = q / norm
-    return unit, (np.eye(4) - np.outer(unit, unit)) / norm
+    return unit, (np.eye(4) - np.expand_dims(unit, 1) * unit) / norm  # compiled, np.outer is slower
 
 
 def rk4_step_tangent(x: np.ndarray, h: float, site: Site,
@@ -187,35 +187,37 @@ def rk4_step_tangent(x: np.ndarray, h: float, site: Site,
     -------
     y : (8,) state at t + h; phi : (8, 8) ∂y/∂x; gamma : (8, 11) ∂y/∂θ.
     """
-    return rk4_tangent(np.asarray(x, dtype=float), float(h), site, SensorErrors.from_array(theta))
+    y, d = rk4_tangent(np.asarray(x, dtype=float), float(h), site, SensorErrors.from_array(theta))
+    return y, np.ascontiguousarray(d[:, :N_STATE]), np.ascontiguousarray(d[:, N_STATE:])
 
 
-def _stage_derivative(x: np.ndarray, dx: np.ndarray, site, errors, a: np.ndarray, b: np.ndarray):
-    """k = f(X) and Dk = A DX + [0, B] of one RK4 stage X with DX = ∂X/∂(x, θ) (8, 19)."""
-    k = jacobians_into(x, site, errors, a, b)
-    d = a @ dx
-    d[:, N_STATE:] += b
-    return k, d
+def _stage_derivative(x: np.ndarray, c: float, d_prev: np.ndarray, site, errors):
+    """k = f(X) and Dk = ∂k/∂(x, θ) (8, 19) of the RK4 stage X = x + c k_prev, DX = [I 0] + c Dk_prev.
+
+    Dk = A DX + [0, B] = [A, B] + c A Dk_prev, A and B of :func:`jacobians_into` at X
+    (``d_prev`` None: the first stage, DX = [I 0], Dk = [A, B]).
+    """
+    ab = np.empty((N_STATE, N_STATE + N_THETA))
+    k = jacobians_into(x, site, errors, ab[:, :N_STATE], ab[:, N_STATE:])
+    if d_prev is None:
+        return k, ab
+    return k, ab + c * (np.ascontiguousarray(ab[:, :N_STATE]) @ d_prev)
 
 
-def rk4_tangent(x: np.ndarray, h: float, site, errors) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """:func:`rk4_step_tangent` with the errors as an object (compiled as is by the kernels)."""
-    n = N_STATE
-    a = np.empty((n, n))
-    b = np.empty((n, N_THETA))
-    eye_x = np.zeros((n, n + N_THETA))
-    for i in range(n):
-        eye_x[i, i] = 1.0
-    k1, d1 = _stage_derivative(x, eye_x, site, errors, a, b)
-    k2, d2 = _stage_derivative(x + (0.5 * h) * k1, eye_x + (0.5 * h) * d1, site, errors, a, b)
-    k3, d3 = _stage_derivative(x + (0.5 * h) * k2, eye_x + (0.5 * h) * d2, site, errors, a, b)
-    k4, d4 = _stage_derivative(x + h * k3, eye_x + h * d3, site, errors, a, b)
+def rk4_tangent(x: np.ndarray, h: float, site, errors) -> tuple[np.ndarray, np.ndarray]:
+    """y and D = [∂y/∂x, ∂y/∂θ] (8, 19) of :func:`rk4_step_tangent`, the errors as an object (compiled as is)."""
+    k1, d1 = _stage_derivative(x, 0.0, None, site, errors)
+    k2, d2 = _stage_derivative(x + (0.5 * h) * k1, 0.5 * h, d1, site, errors)
+    k3, d3 = _stage_derivative(x + (0.5 * h) * k2, 0.5 * h, d2, site, errors)
+    k4, d4 = _stage_derivative(x + h * k3, h, d3, site, errors)
     y = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-    dy = eye_x + (h / 6.0) * (d1 + 2.0 * d2 + 2.0 * d3 + d4)
+    dy = (h / 6.0) * (d1 + 2.0 * d2 + 2.0 * d3 + d4)
+    for i in range(N_STATE):
+        dy[i, i] += 1.0  # DX₁ = [I 0]
     unit, jn = normalization_jacobian(y[4:])
     y[4:] = unit
-    dy[4:] = jn @ np.ascontiguousarray(dy[4:])
-    return y, np.ascontiguousarray(dy[:, :n]), np.ascontiguousarray(dy[:, n:])
+    dy[4:] = jn @ dy[4:]
+    return y, dy
 
 
 def step_tangent(x: np.ndarray, h: float, substeps: int, site: Site,
@@ -223,7 +225,7 @@ def step_tangent(x: np.ndarray, h: float, substeps: int, site: Site,
     """``substeps`` RK4 steps of h/substeps and their chained Jacobians.
 
     Φ = Φ_m ⋯ Φ_1, G = Σ_j Φ_m ⋯ Φ_{j+1} G_j (the chain rule through the sub-steps).
-    The equations are :func:`tangent_steps`.
+    The equations are :func:`tangent_map`.
 
     Returns
     -------
@@ -234,8 +236,16 @@ def step_tangent(x: np.ndarray, h: float, substeps: int, site: Site,
 
 def tangent_steps(x: np.ndarray, h: float, substeps: int, site, errors) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """:func:`step_tangent` with the errors as an object (compiled as is by the kernels)."""
-    y, phi, gamma = rk4_tangent(x, h / substeps, site, errors)
+    y, d = tangent_map(x, h, substeps, site, errors)
+    return y, np.ascontiguousarray(d[:, :N_STATE]), np.ascontiguousarray(d[:, N_STATE:])
+
+
+def tangent_map(x: np.ndarray, h: float, substeps: int, site, errors) -> tuple[np.ndarray, np.ndarray]:
+    """y and D = [Φ, G] (8, 19) of :func:`step_tangent`: D ← [Φ_j D_{x} , Φ_j D_θ + G_j] sub-step by sub-step."""
+    y, d = rk4_tangent(x, h / substeps, site, errors)
     for _ in range(substeps - 1):
-        y, p, g = rk4_tangent(y, h / substeps, site, errors)
-        phi, gamma = p @ phi, p @ gamma + g
-    return y, phi, gamma
+        y, e = rk4_tangent(y, h / substeps, site, errors)
+        chained = np.ascontiguousarray(e[:, :N_STATE]) @ d
+        chained[:, N_STATE:] += e[:, N_STATE:]
+        d = chained
+    return y, d

@@ -228,10 +228,15 @@ def covariance_scale(p: np.ndarray, groups: StateGroups | None = None) -> np.nda
 def group_maxima(d: np.ndarray, starts: np.ndarray, index: np.ndarray) -> np.ndarray:
     """Each d_i replaced by the largest d of its group (:class:`StateGroups` ``starts``, ``index``), shape (N,)."""
     top = np.empty(starts.size)
-    for g in range(starts.size):
+    for g in range(starts.size):  # scalar loops: compiled, a slice's max costs as much as the whole loop
         stop = starts[g + 1] if g + 1 < starts.size else d.size
-        top[g] = d[starts[g]:stop].max()
-    return top[index]
+        top[g] = d[starts[g]]
+        for i in range(starts[g] + 1, stop):
+            top[g] = max(top[g], d[i])
+    out = np.empty(d.size)
+    for i in range(d.size):
+        out[i] = top[index[i]]
+    return out
 
 
 COVARIANCE_HEALTHY, NEGATIVE_VARIANCE, ASYMMETRIC, INDEFINITE = 0, 1, 2, 3
@@ -249,13 +254,16 @@ def covariance_health(p: np.ndarray, starts: np.ndarray, index: np.ndarray) -> i
     """
     d = np.diag(p)
     top = group_maxima(d, starts, index)
-    if np.any(d < -VARIANCE_ROUND_OFF * np.abs(top)) or top.min() < 0.0:
-        return NEGATIVE_VARIANCE
-    inv_s = (top + 1e-300) ** -0.5
-    c = p * inv_s
-    c *= np.expand_dims(inv_s, 1)
-    if not np.abs(c - c.T).max() <= SYMMETRY_TOLERANCE:
-        return ASYMMETRIC
+    inv_s = np.empty(d.size)
+    for i in range(d.size):  # a scalar loop: compiled, cheaper than the four array expressions
+        if d[i] < -VARIANCE_ROUND_OFF * abs(top[i]) or top[i] < 0.0:
+            return NEGATIVE_VARIANCE
+        inv_s[i] = (top[i] + 1e-300) ** -0.5
+    c = p * inv_s * np.expand_dims(inv_s, 1)
+    for i in range(c.shape[0]):  # |C − Cᵀ| entry by entry (compiled: no Cᵀ copy); a NaN fails it
+        for j in range(i + 1):
+            if not abs(c[i, j] - c[j, i]) <= SYMMETRY_TOLERANCE:
+                return ASYMMETRIC
     for i in range(c.shape[0]):
         c[i, i] += PSD_TOLERANCE
     try:

@@ -40,11 +40,11 @@ def quat_rate(q: np.ndarray, omega_body: np.ndarray, omega_frame: np.ndarray) ->
 def dcm_from_quat(q: np.ndarray) -> np.ndarray:
     """Direction cosine matrix C(q), shape (3, 3), v^n = C v^p (docs/design.md §2)."""
     q0, q1, q2, q3 = q
-    return np.array([
-        [q0 * q0 + q1 * q1 - q2 * q2 - q3 * q3, 2 * (q1 * q2 - q0 * q3), 2 * (q1 * q3 + q0 * q2)],
-        [2 * (q1 * q2 + q0 * q3), q0 * q0 - q1 * q1 + q2 * q2 - q3 * q3, 2 * (q2 * q3 - q0 * q1)],
-        [2 * (q1 * q3 - q0 * q2), 2 * (q2 * q3 + q0 * q1), q0 * q0 - q1 * q1 - q2 * q2 + q3 * q3],
-    ])
+    return np.array((  # rows as tuples: compiled, a nested list is built as lists first (15× slower)
+        (q0 * q0 + q1 * q1 - q2 * q2 - q3 * q3, 2 * (q1 * q2 - q0 * q3), 2 * (q1 * q3 + q0 * q2)),
+        (2 * (q1 * q2 + q0 * q3), q0 * q0 - q1 * q1 + q2 * q2 - q3 * q3, 2 * (q2 * q3 - q0 * q1)),
+        (2 * (q1 * q3 - q0 * q2), 2 * (q2 * q3 + q0 * q1), q0 * q0 - q1 * q1 - q2 * q2 + q3 * q3),
+    ))
 
 
 def quat_rate_matrix(q: np.ndarray) -> np.ndarray:
@@ -54,7 +54,7 @@ def quat_rate_matrix(q: np.ndarray) -> np.ndarray:
     so that q ⊗ [0, ω] = U(q) ω.
     """
     q0, q1, q2, q3 = q
-    return np.array([[-q1, -q2, -q3], [q0, -q3, q2], [q3, q0, -q1], [-q2, q1, q0]])
+    return np.array(((-q1, -q2, -q3), (q0, -q3, q2), (q3, q0, -q1), (-q2, q1, q0)))  # tuples: see dcm_from_quat
 
 
 def half_quat_rate_matrix(q) -> np.ndarray:
