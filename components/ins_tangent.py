@@ -205,7 +205,7 @@ def _stage_derivative(x: np.ndarray, c: float, d_prev: np.ndarray, site, errors)
 
 
 def rk4_tangent(x: np.ndarray, h: float, site, errors) -> tuple[np.ndarray, np.ndarray]:
-    """y and D = [∂y/∂x, ∂y/∂θ] (8, 19) of :func:`rk4_step_tangent`, the errors as an object (compiled as is)."""
+    """y and D = [∂y/∂x, ∂y/∂θ] (8, 19) of :func:`rk4_step_tangent`, errors as an object (compiled as is)."""
     k1, d1 = _stage_derivative(x, 0.0, None, site, errors)
     k2, d2 = _stage_derivative(x + (0.5 * h) * k1, 0.5 * h, d1, site, errors)
     k3, d3 = _stage_derivative(x + (0.5 * h) * k2, 0.5 * h, d2, site, errors)
@@ -241,7 +241,7 @@ def tangent_steps(x: np.ndarray, h: float, substeps: int, site, errors) -> tuple
 
 
 def tangent_map(x: np.ndarray, h: float, substeps: int, site, errors) -> tuple[np.ndarray, np.ndarray]:
-    """y and D = [Φ, G] (8, 19) of :func:`step_tangent`: D ← [Φ_j D_{x} , Φ_j D_θ + G_j] sub-step by sub-step."""
+    """y and D = [Φ, G] (8, 19) of :func:`step_tangent`: D ← Φ_j D + [0, G_j] sub-step by sub-step."""
     y, d = rk4_tangent(x, h / substeps, site, errors)
     for _ in range(substeps - 1):
         y, e = rk4_tangent(y, h / substeps, site, errors)
