@@ -10,7 +10,9 @@ from __future__ import annotations
 
 import json
 import math
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
+from itertools import chain
 from pathlib import Path
 
 import numpy as np
@@ -68,34 +70,45 @@ class BatchCurves:
         return out
 
 
+READERS = 2
+"""Threads reading run files at once (the parquet decoding releases the GIL)."""
+
+
 def load_curves(out_dir: Path, scenario: Scenario, runs: int) -> BatchCurves:
-    """Read runs 0 … ``runs`` − 1 of the batch in ``out_dir`` (BatchError if none finished)."""
+    """Read runs 0 … ``runs`` − 1 of the batch in ``out_dir`` (BatchError if none finished).
+
+    The first finished run is read whole (it tells the pairs and correlation columns), the others
+    only those columns, :data:`READERS` at a time.
+    """
     on_disk = scan_runs(Path(out_dir) / RUNS_DIR)
     indices = [k for k in sorted(on_disk.finished) if k < runs]
     failed = {k: json.loads(p.read_text(encoding="utf-8")).get("message", "")
               for k, p in sorted(on_disk.failed.items()) if k < runs}
     if not indices:
         raise BatchError(f"{out_dir}: no finished run among runs 0-{runs - 1}: nothing to summarize")
-    pairs, time, errors, sigmas, correlations = None, None, {}, {}, {}
-    for k in indices:
-        result = read_run(on_disk.finished[k], scenario)
-        if pairs is None:
-            pairs = _pairs(scenario, result)
-            time = result.time
-            corr_columns = correlation_columns(result.columns, pairs)
-        elif not np.array_equal(result.time, time):
-            raise BatchError(f"{on_disk.finished[k]}: its recorded times differ from those of run {indices[0]}")
-        for p in pairs:
-            true = float(result.parameters[p.source][p.parameter])
-            errors.setdefault((p.instance, p.parameter), []).append(
-                result.column(f"{p.instance}.est_{p.parameter}") - true)
-            sigmas.setdefault((p.instance, p.parameter), []).append(
-                result.column(f"{p.instance}.sigma_{p.parameter}"))
-        for key, column in corr_columns.items():
-            correlations.setdefault(key, []).append(result.column(column))
-    return BatchCurves(np.array(indices), failed, time, pairs,
-                       {k: np.array(v) for k, v in errors.items()}, {k: np.array(v) for k, v in sigmas.items()},
-                       {k: np.array(v) for k, v in correlations.items()})
+    first = read_run(on_disk.finished[indices[0]], scenario)
+    pairs, time = _pairs(scenario, first), first.time
+    corr_columns = correlation_columns(first.columns, pairs)
+    columns = [c for p in pairs for c in (f"{p.instance}.est_{p.parameter}", f"{p.instance}.sigma_{p.parameter}")]
+    columns += corr_columns.values()
+    shape = (len(indices), len(time))
+    errors = {(p.instance, p.parameter): np.empty(shape) for p in pairs}
+    sigmas = {(p.instance, p.parameter): np.empty(shape) for p in pairs}
+    correlations = {key: np.empty(shape) for key in corr_columns}
+    with ThreadPoolExecutor(READERS) as pool:
+        rest = pool.map(lambda k: read_run(on_disk.finished[k], scenario, columns), indices[1:])
+        for r, result in enumerate(chain([first], rest)):
+            if not np.array_equal(result.time, time):
+                raise BatchError(f"{on_disk.finished[indices[r]]}: its recorded times differ from those of run "
+                                 f"{indices[0]}")
+            at = {c: j for j, c in enumerate(result.columns)}
+            for p in pairs:
+                true = float(result.parameters[p.source][p.parameter])
+                errors[p.instance, p.parameter][r] = result.values[:, at[f"{p.instance}.est_{p.parameter}"]] - true
+                sigmas[p.instance, p.parameter][r] = result.values[:, at[f"{p.instance}.sigma_{p.parameter}"]]
+            for key, column in corr_columns.items():
+                correlations[key][r] = result.values[:, at[column]]
+    return BatchCurves(np.array(indices), failed, time, pairs, errors, sigmas, correlations)
 
 
 def correlation_columns(columns, pairs) -> dict[tuple[str, str, str], str]:

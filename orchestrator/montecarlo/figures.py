@@ -28,6 +28,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+from matplotlib.ticker import LogLocator  # noqa: E402
 import numpy as np  # noqa: E402
 
 from ...components import MODELS  # noqa: E402
@@ -44,6 +45,27 @@ MARKS = 12
 """Markers per curve, staggered between cases so that curves lying on each other stay distinguishable."""
 TITLE_WIDTH = {"panel": 60, "figure": 80}
 """Characters per title line (wrapped, never clipped)."""
+
+
+PNG_COMPRESSION = 1
+"""zlib level of the PNG files (1: fastest)"""
+PANEL_MARGINS = (0.75, 0.15, 0.5, 0.5, 0.0, 0.0)
+GRID_MARGINS = (0.75, 0.15, 0.5, 0.9, 0.6, 0.65)
+"""(left, right, bottom, top, between columns, between rows) [inch]"""
+
+
+def fixed_layout(fig, margins) -> None:
+    """Place the figure's grid of axes with fixed margins [inch]: (left, right, bottom, top, column gap, row gap).
+
+    What ``tight_layout`` would find, without its measuring every tick label (a draw of the figure each).
+    """
+    left, right, bottom, top, wgap, hgap = margins
+    width, height = fig.get_size_inches()
+    rows, cols = fig.axes[0].get_subplotspec().get_gridspec().get_geometry()
+    w = (width - left - right - (cols - 1) * wgap) / cols
+    h = (height - bottom - top - (rows - 1) * hgap) / rows
+    fig.subplots_adjust(left=left / width, right=1 - right / width, bottom=bottom / height, top=1 - top / height,
+                        wspace=wgap / w, hspace=hgap / h)
 
 
 def featured_parameters(scenario: Scenario, pairs) -> list[str]:
@@ -63,6 +85,18 @@ def featured_parameters(scenario: Scenario, pairs) -> list[str]:
             if spec.parameters.get(trigger, spec.interface.by_name[trigger].start) != 0.0:
                 featured += [n for n in names if n in estimated and n not in featured]
     return featured
+
+
+def save(fig: plt.Figure, path: Path) -> None:
+    """Write ``fig`` as PNG (fast zlib level: the drawing's flat colours compress well anyway) and close it."""
+    fig.savefig(path, pil_kwargs={"compress_level": PNG_COMPRESSION})
+    plt.close(fig)
+
+
+def log_axis(ax) -> None:
+    """A logarithmic y axis with minor ticks at 2 and 5 of each decade only (each tick is a costly artist)."""
+    ax.set_yscale("log")
+    ax.yaxis.set_minor_locator(LogLocator(subs=(2.0, 5.0)))
 
 
 def _marks(k: int, n: int, samples: int, half: bool = False) -> tuple[int, int]:
@@ -96,10 +130,10 @@ def _draw(ax, time_s: np.ndarray, curves: Mapping[str, tuple[np.ndarray, ...]],
     for k, (label, crb) in enumerate(list(bounds.items())[:1] if shared else bounds.items()):
         ax.plot(time_s, crb / factor, color="black" if shared else CASE_COLOURS[k % len(CASE_COLOURS)], lw=1.0,
                 ls=":", label="Cramér–Rao bound" if shared else f"{label} Cramér–Rao bound")
-    ax.set_title(textwrap.fill(title, TITLE_WIDTH["panel"]), fontsize=9)
+    ax.set_title(textwrap.fill(title, TITLE_WIDTH["panel"]), fontsize=9, y=1.0)
     ax.set_xlabel("time [s]", fontsize=8)
     ax.set_ylabel(f"[{unit}], log scale", fontsize=8)
-    ax.set_yscale("log")  # the errors span decades (docs/design.md §6)
+    log_axis(ax)  # the errors span decades (docs/design.md §6)
     ax.grid(alpha=0.3)
     ax.tick_params(labelsize=7)
 
@@ -112,8 +146,7 @@ def plot_parameter(path: Path, time_s: np.ndarray,
     ``factor`` converts display unit to SI (value_SI = factor · value_display).
     """
     fig = parameter_figure(time_s, curves, factor, unit, title, runs)
-    fig.savefig(path)
-    plt.close(fig)
+    save(fig, path)
     return path
 
 
@@ -123,7 +156,7 @@ def parameter_figure(time_s: np.ndarray, curves: Mapping[str, tuple[np.ndarray, 
     fig, ax = plt.subplots(figsize=(7, 4.4), dpi=120)
     _draw(ax, time_s, curves, factor, unit, f"{title} — {runs} Monte Carlo runs")
     ax.legend(fontsize=7, ncol=2)
-    fig.tight_layout()
+    fixed_layout(fig, PANEL_MARGINS)
     return fig
 
 
@@ -142,9 +175,8 @@ def plot_grid(path: Path, time_s: np.ndarray, names: Sequence[str],
     fig.legend(handles, labels, loc="lower right", fontsize=8, ncol=2)
     fig.suptitle(textwrap.fill(f"Estimation error (solid: Monte Carlo RMS, dashed: mean filter σ, dotted: CRB), "
                                f"{runs} runs", TITLE_WIDTH["figure"]))
-    fig.tight_layout(rect=(0, 0, 1, 0.97))
-    fig.savefig(path)
-    plt.close(fig)
+    fixed_layout(fig, GRID_MARGINS)
+    save(fig, path)
     return path
 
 

@@ -21,6 +21,7 @@ yardstick for reading a count that falls short (docs/design.md §6).
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -44,25 +45,32 @@ def covariance_nees(errors: np.ndarray, sigmas: np.ndarray, correlation: np.ndar
     """
     errors, sigmas, correlation = (np.asarray(a, dtype=float) for a in (errors, sigmas, correlation))
     scaled = errors / sigmas                                      # e/σ: eᵀP⁻¹e = (e/σ)ᵀ C⁻¹ (e/σ)
-    out = np.full(scaled.shape[:-1], np.nan)
-    ok = np.isfinite(scaled).all(axis=-1) & np.isfinite(correlation).all(axis=(-2, -1))
+    shape, n = scaled.shape[:-1], scaled.shape[-1]
+    u, c = scaled.reshape(-1, n), correlation.reshape(-1, n, n)
+    ok = np.isfinite(u).all(axis=-1) & np.isfinite(c).all(axis=(-2, -1))
+    out = np.full(len(ok), np.nan)
+    if not ok.all():
+        u, c = u[ok], c[ok]
     if ok.any():
-        c, u = correlation[ok], scaled[ok]
         try:
             chol = np.linalg.cholesky(c)
-        except np.linalg.LinAlgError:  # one is not positive definite: do them one by one
-            values = []
-            for ci, ui in zip(c, u):
-                try:
-                    w = np.linalg.solve(np.linalg.cholesky(ci), ui)
-                    values.append(float(w @ w))
-                except np.linalg.LinAlgError:
-                    values.append(math.nan)
-            out[ok] = values
-            return out
-        w = np.linalg.solve(chol, u[..., None])[..., 0]
-        out[ok] = np.einsum("...i,...i->...", w, w)
-    return out
+        except np.linalg.LinAlgError:  # one is not positive definite: find which, one by one (left NaN)
+            definite = np.array([_positive_definite(ci) for ci in c], dtype=bool)
+            ok[ok] = definite
+            u, c = u[definite], c[definite]
+            chol = np.linalg.cholesky(c)
+        if ok.any():
+            w = np.linalg.solve(chol, u[..., None])[..., 0]
+            out[ok] = np.einsum("...i,...i->...", w, w)
+    return out.reshape(shape)
+
+
+def _positive_definite(c: np.ndarray) -> bool:
+    try:
+        np.linalg.cholesky(c)
+        return True
+    except np.linalg.LinAlgError:
+        return False
 
 
 def inside_count_chances(correlation: np.ndarray, runs: int, bounds: tuple[float, float],
@@ -76,26 +84,32 @@ def inside_count_chances(correlation: np.ndarray, runs: int, bounds: tuple[float
 
     Parameters
     ----------
-    correlation : (n, n) correlation matrix C (positive semi-definite, unit diagonal).
+    correlation : (..., n, n) correlation matrices C (positive semi-definite, unit diagonal); the
+        same draws serve every C of a stack.
     runs : R, runs per batch; bounds : (lo, hi) the per-parameter interval.
     draws : simulated batches; seed : their generator's seed.
 
     Returns
     -------
-    (n + 1,) cumulative probabilities, entry k = P(count ≤ k); the last is 1.
+    (..., n + 1) cumulative probabilities, entry k = P(count ≤ k); the last is 1.
     """
     c = np.asarray(correlation, dtype=float)
-    w, v = np.linalg.eigh(0.5 * (c + c.T))
-    root = v * np.sqrt(np.clip(w, 0.0, None))                 # C = root rootᵀ, also for a singular C
+    n = c.shape[-1]
+    roots = []
+    for ci in c.reshape(-1, n, n):
+        w, v = np.linalg.eigh(0.5 * (ci + ci.T))
+        roots.append(v * np.sqrt(np.clip(w, 0.0, None)))     # C = root rootᵀ, also for a singular C
     rng = np.random.default_rng(seed)
-    n = len(c)
-    counts = np.empty(draws, dtype=int)
+    counts = np.empty((len(roots), draws), dtype=int)
     for start in range(0, draws, 500):                          # 500 batches at a time: bounded memory
         k = min(500, draws - start)
-        e = rng.standard_normal((k, runs, n)) @ root.T
-        nees = np.mean(e * e, axis=1)
-        counts[start:start + k] = np.count_nonzero((nees >= bounds[0]) & (nees <= bounds[1]), axis=1)
-    return np.cumsum(np.bincount(counts, minlength=n + 1)) / draws
+        z = rng.standard_normal((k, runs, n))
+        for m, root in enumerate(roots):
+            e = z @ root.T
+            nees = np.mean(e * e, axis=1)
+            counts[m, start:start + k] = np.count_nonzero((nees >= bounds[0]) & (nees <= bounds[1]), axis=1)
+    chances = [np.cumsum(np.bincount(row, minlength=n + 1)) / draws for row in counts]
+    return np.array(chances).reshape(*c.shape[:-2], n + 1)
 
 
 @dataclass(frozen=True)
@@ -141,41 +155,75 @@ class FullNees:
         return self.bounds[0] <= self.final <= self.bounds[1]
 
 
+BLOCK = 64
+"""Recorded times per stack of correlation matrices: (R, BLOCK, n, n) stays a few MB, not the whole (R, T, n, n)."""
+
+
+def correlation_matrices(pairs: dict[tuple[int, int], np.ndarray], n: int, times: slice) -> np.ndarray:
+    """(R, t, n, n) correlation matrices C at ``times`` from (i, j) → (R, T) the correlations of
+    parameters i and j, for every pair i ≠ j (unit diagonal)."""
+    values = np.stack([c[:, times] for c in pairs.values()], axis=-1)
+    i, j = np.array(list(pairs)).T
+    out = np.empty(values.shape[:-1] + (n, n))
+    out[..., np.arange(n), np.arange(n)] = 1.0
+    out[..., i, j] = out[..., j, i] = values
+    return out
+
+
+def _pair_correlations(curves: BatchCurves, instance: str, names: list[str]
+                       ) -> dict[tuple[int, int], np.ndarray] | None:
+    """(i, j) → (R, T) the instance's correlation of parameters i < j; None unless all are recorded (n > 1)."""
+    found = {}
+    for i in range(len(names)):
+        for j in range(i + 1, len(names)):
+            c = curves.correlations.get((instance, names[i], names[j]),
+                                        curves.correlations.get((instance, names[j], names[i])))
+            if c is None:
+                return None
+            found[i, j] = c
+    return found or None
+
+
 def full_nees(curves: BatchCurves) -> list[FullNees]:
     """The full NEES of every instance whose correlations of all its parameter pairs were recorded."""
-    out = []
+    out, final_corr = [], []
     for instance, mine in curves.by_instance().items():
         names = [p.parameter for p in mine]
-        n = len(names)
-        runs, steps = curves.errors[instance, names[0]].shape
-        corr = np.broadcast_to(np.eye(n), (runs, steps, n, n)).copy()
-        complete = n > 1
-        for i in range(n):
-            for j in range(i + 1, n):
-                c = curves.correlations.get((instance, names[i], names[j]),
-                                            curves.correlations.get((instance, names[j], names[i])))
-                if c is None:
-                    complete = False
-                    break
-                corr[..., i, j] = corr[..., j, i] = c
-            if not complete:
-                break
-        if not complete:
+        pairs = _pair_correlations(curves, instance, names)
+        if pairs is None:
             continue
+        n = len(names)
         errors = np.stack([curves.errors[instance, a] for a in names], axis=-1)
         sigmas = np.stack([curves.sigmas[instance, a] for a in names], axis=-1)
-        per_run = covariance_nees(errors, sigmas, corr)
+        runs, steps = errors.shape[:2]
+        per_run = np.empty((runs, steps))
+        for start in range(0, steps, BLOCK):
+            times = slice(start, start + BLOCK)
+            per_run[:, times] = covariance_nees(errors[:, times], sigmas[:, times],
+                                                correlation_matrices(pairs, n, times))
         with np.errstate(invalid="ignore"):
             mean = per_run.mean(axis=0)
             final = scalar_nees(errors[:, -1], sigmas[:, -1])   # per parameter, at the end
         one = nees_bounds(runs)
         inside = int(np.count_nonzero((final >= one[0]) & (final <= one[1])))
-        final_corr = corr[:, -1]
-        usable = np.isfinite(final_corr).all(axis=(-2, -1))
-        chances = (inside_count_chances(final_corr[usable].mean(axis=0), runs, one) if usable.any()
-                   else np.full(n + 1, math.nan))
+        last = correlation_matrices(pairs, n, slice(steps - 1, steps))[:, 0]
+        usable = np.isfinite(last).all(axis=(-2, -1))
+        final_corr.append(last[usable].mean(axis=0) if usable.any() else None)
         out.append(FullNees(instance, mine[0].model, tuple(names), runs, curves.time, per_run, mean,
-                            nees_bounds(runs, n), one, inside, chances))
+                            nees_bounds(runs, n), one, inside, np.full(n + 1, math.nan)))
+    return _with_count_chances(out, final_corr)
+
+
+def _with_count_chances(full: list[FullNees], final_corr: list[np.ndarray | None]) -> list[FullNees]:
+    """``full`` with :func:`inside_count_chances` of each mean final correlation (one simulation per n)."""
+    out = list(full)
+    for n in dict.fromkeys(len(f.parameters) for f in full):
+        mine = [k for k, f in enumerate(full) if len(f.parameters) == n and final_corr[k] is not None]
+        if mine:
+            f = full[mine[0]]
+            chances = inside_count_chances(np.array([final_corr[k] for k in mine]), f.runs, f.per_parameter_bounds)
+            for k, c in zip(mine, chances):
+                out[k] = dataclasses.replace(full[k], count_chances=c)
     return out
 
 

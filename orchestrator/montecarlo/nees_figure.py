@@ -18,7 +18,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from .curves import BatchCurves  # noqa: E402
-from .figures import series  # noqa: E402
+from .figures import fixed_layout, log_axis, save, series  # noqa: E402
 from .metrics import nees_bounds, scalar_nees  # noqa: E402
 from .nees import FullNees  # noqa: E402
 
@@ -49,8 +49,8 @@ def plot_nees(path: Path, curves: BatchCurves, full: list[FullNees]) -> Path:
             ax.axhline(f.bounds[0], color="black", ls="--", lw=1.0,
                        label=f"full 95 % [{f.bounds[0]:.2f}, {f.bounds[1]:.2f}]")
             ax.axhline(f.bounds[1], color="black", ls="--", lw=1.0)
-        ax.set_yscale("log")
-        ax.set_title(f"{instance} ({mine[0].model}): NEES, {runs} runs", fontsize=9)
+        log_axis(ax)
+        ax.set_title(f"{instance} ({mine[0].model}): NEES, {runs} runs", fontsize=9, y=1.0)
         ax.set_xlabel("time [s]", fontsize=8)
         ax.set_ylabel("mean NEES, log scale", fontsize=8)
         ax.grid(alpha=0.3, which="both")
@@ -58,7 +58,6 @@ def plot_nees(path: Path, curves: BatchCurves, full: list[FullNees]) -> Path:
         ax.legend(fontsize=6, ncol=3)
     for ax in list(axes.flat)[len(instances):]:
         ax.axis("off")
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
+    fixed_layout(fig, (0.75, 0.15, 0.5, 0.35, 0.6, 0.65))
+    save(fig, path)
     return path

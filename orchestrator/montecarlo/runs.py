@@ -28,12 +28,13 @@ import json
 import re
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Sequence
 
 import numpy as np
 
 from ..results.atomic import write_atomically, write_json_atomically
 from ..results.recording import Recording
-from ..results.signals import read_signals, signals_metadata, write_signals
+from ..results.signals import read_signals_with_metadata, write_signals
 from ..scenario import Scenario
 
 RUNS_DIR = "runs"
@@ -95,14 +96,15 @@ def write_failure(runs_dir: Path, run_index: int, message: str, attempts: int | 
         "drawn": {k: {"value": v, "unit": u} for k, (v, u) in drawn.items()}})
 
 
-def read_run(path: Path, scenario: Scenario | None = None) -> Recording:
+def read_run(path: Path, scenario: Scenario | None = None, columns: Sequence[str] | None = None) -> Recording:
     """Read one ``run-XXXXX.parquet``: its signals, run index, status and draws.
 
     With ``scenario`` (the batch's), the recording also holds the parameters
-    the run used: the scenario's, with the file's draws.
+    the run used: the scenario's, with the file's draws. ``columns``: only
+    these recorded columns (:func:`~ginscal.orchestrator.results.signals.read_signals`); None: all.
     """
-    recording = read_signals(path)
-    drawn = {tuple(k.split(".", 1)): v["value"] for k, v in json.loads(signals_metadata(path)["drawn"]).items()}
+    recording, metadata = read_signals_with_metadata(path, columns)
+    drawn = {tuple(k.split(".", 1)): v["value"] for k, v in json.loads(metadata["drawn"]).items()}
     recording.drawn = drawn
     if scenario is not None:
         parameters = scenario.resolved_parameters(recording.run_index)

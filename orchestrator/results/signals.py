@@ -7,6 +7,7 @@ output; each field's metadata ``unit`` holds its SI unit, the schema metadata
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Sequence
 
 import numpy as np
 import pyarrow as pa
@@ -31,18 +32,27 @@ def _ginscal_metadata(raw: dict | None) -> dict[str, str]:
             if k.startswith(b"ginscal.")}
 
 
-def signals_metadata(path: str | Path) -> dict[str, str]:
-    """The ``ginscal.*`` schema metadata of a signals file, without the prefix (reads the footer only)."""
-    return _ginscal_metadata(pq.read_schema(path).metadata)
+def read_signals(path: str | Path, columns: Sequence[str] | None = None) -> Recording:
+    """Read a ``signals.parquet`` back: a :class:`Recording` of its signals (run index and status from its metadata).
+
+    ``columns``: only these distinct recorded columns and ``time``, in this order (KeyError if one is not
+    in the file); None: all of them.
+    """
+    return read_signals_with_metadata(path, columns)[0]
 
 
-def read_signals(path: str | Path) -> Recording:
-    """Read a ``signals.parquet`` back: a :class:`Recording` of its signals (run index and status from its metadata)."""
-    table = pq.read_table(path)
-    names = [name for name in table.column_names if name != "time"]
-    units = tuple(table.schema.field(name).metadata[b"unit"].decode() for name in names)
-    values = (np.column_stack([table.column(n).to_numpy() for n in names]) if names
-              else np.empty((table.num_rows, 0)))
+def read_signals_with_metadata(path: str | Path, columns: Sequence[str] | None = None
+                               ) -> tuple[Recording, dict[str, str]]:
+    """:func:`read_signals`, and the file's ``ginscal.*`` schema metadata (without the prefix)."""
+    file = pq.ParquetFile(path)
+    table = file.read(columns=None if columns is None else ["time", *columns])
+    fields = [(f, c) for f, c in zip(table.schema, table.columns) if f.name != "time"]
+    names = [f.name for f, _ in fields]
+    if columns is not None and len(names) != len(columns):
+        raise KeyError(f"{path}: no recorded column {', '.join(sorted(set(columns) - set(names)))}")
+    units = tuple(f.metadata[b"unit"].decode() for f, _ in fields)
+    data = [c.to_numpy() for _, c in fields]
+    values = np.stack(data).T if data else np.empty((table.num_rows, 0))   # (n, c), each column contiguous
     meta = _ginscal_metadata(table.schema.metadata)
     return Recording(table.column("time").to_numpy(), values, tuple(names), units,
-                     run_index=int(meta.get("run_index", 0)), status=meta.get("status", "ok"))
+                     run_index=int(meta.get("run_index", 0)), status=meta.get("status", "ok")), meta
