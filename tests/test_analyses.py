@@ -18,7 +18,7 @@ from ginscal.components.sensors import CORRELATION_NAMES, CORRELATION_PAIRS, SEN
 from ginscal.orchestrator.cosim import run_scenario
 from ginscal.orchestrator.montecarlo.curves import BatchCurves, Pair
 from ginscal.orchestrator.montecarlo.metrics import nees_bounds
-from ginscal.orchestrator.montecarlo.nees import covariance_nees, full_nees
+from ginscal.orchestrator.montecarlo.nees import BLOCK, covariance_nees, full_nees
 from ginscal.orchestrator.scenario import load_scenario, scenario_from_dict
 from ginscal.orchestrator.scenario.quantities import from_si
 
@@ -199,6 +199,30 @@ def test_full_nees_of_a_batch_equals_the_hand_computation_for_each_run():
     assert f.bounds == nees_bounds(runs, 3)
     del correlations["est", "b", "c"]  # an incomplete set of correlations: no full NEES
     assert full_nees(curves) == []
+
+
+def test_full_nees_in_blocks_of_times_equals_the_whole_stack_at_once():
+    rng = np.random.default_rng(6)
+    names = ("a", "b", "c")
+    runs, steps = 4, BLOCK + 5
+    pairs = tuple(Pair("est", "M", n, "src", "1", 1.0, n) for n in names)
+    errors = {("est", n): rng.standard_normal((runs, steps)) for n in names}
+    sigmas = {("est", n): rng.uniform(0.5, 2.0, (runs, steps)) for n in names}
+    correlations = {("est", "a", "b"): rng.uniform(-0.5, 0.5, (runs, steps)),
+                    ("est", "a", "c"): rng.uniform(-0.3, 0.3, (runs, steps)),
+                    ("est", "b", "c"): rng.uniform(-0.3, 0.3, (runs, steps))}
+    correlations["est", "a", "b"][1, BLOCK + 2] = 1.5      # not a correlation matrix: not positive definite
+    errors["est", "c"][2, 3] = np.nan                       # no estimate
+    curves = BatchCurves(np.arange(runs), {}, np.arange(steps, dtype=float), pairs, errors, sigmas, correlations)
+    (f,) = full_nees(curves)
+    c = np.broadcast_to(np.eye(3), (runs, steps, 3, 3)).copy()
+    for (i, j), key in (((0, 1), "ab"), ((0, 2), "ac"), ((1, 2), "bc")):
+        c[..., i, j] = c[..., j, i] = correlations[("est", *key)]
+    whole = covariance_nees(np.stack([errors["est", n] for n in names], axis=-1),
+                            np.stack([sigmas["est", n] for n in names], axis=-1), c)
+    assert np.array_equal(f.per_run, whole, equal_nan=True)
+    assert np.isnan(f.per_run[1, BLOCK + 2]) and np.isnan(f.per_run[2, 3])
+    assert np.count_nonzero(np.isnan(f.per_run)) == 2
 
 
 def test_mc_summary_has_the_batch_rows_the_full_nees_and_its_figure(tmp_path):

@@ -8,7 +8,8 @@ import yaml
 from ginscal.components.sensors import SENSOR_ERROR_NAMES
 from ginscal.components.units import DISPLAY_UNITS
 from ginscal.orchestrator.montecarlo.curves import Pair
-from ginscal.orchestrator.montecarlo.figures import featured_parameters, parameter_figure
+from ginscal.orchestrator.montecarlo.figures import (DecadeFormatter, featured_parameters, parameter_figure,
+                                                     replace_curves)
 from ginscal.orchestrator.scenario import scenario_from_dict
 
 PAPER = Path(__file__).resolve().parent.parent / "scenarios" / "paper_east_1500.yaml"
@@ -57,3 +58,32 @@ def test_a_parameter_figure_keeps_its_title_and_its_coinciding_curves_visible():
     assert all(len(m) >= 5 for m in marked)
     assert len({m[0] for m in marked}) == 6  # markers at different times: none hidden under another
     assert np.allclose(lines[0].get_ydata(), same[0] / DISPLAY_UNITS["µg"].factor)
+
+
+def test_a_figure_given_other_curves_equals_one_drawn_afresh_with_them():
+    time = np.arange(0.0, 5001.0, 10.0)
+    curves = {f"case{k}": (np.exp(-time / (500.0 * k)) * 1e-3 + 1e-7, np.full(time.shape, 2e-5 * k),
+                           np.exp(-time / 400.0) * 1e-3 + 1e-8) for k in (1, 2, 3)}
+    late = time >= 2500.0
+    second = {label: tuple(c[late] for c in curve) for label, curve in curves.items()}
+    reused = parameter_figure(time, curves, 1.0, "1", "x", 100)
+    replace_curves(reused.axes[0], time[late], second, 1.0)
+    fresh = parameter_figure(time[late], second, 1.0, "1", "x", 100)
+    for fig in (reused, fresh):
+        fig.canvas.draw()
+    a, b = reused.axes[0], fresh.axes[0]
+    assert a.get_xlim() == b.get_xlim() and a.get_ylim() == b.get_ylim()
+    assert len(a.get_lines()) == len(b.get_lines()) == 7
+    for x, y in zip(a.get_lines(), b.get_lines()):
+        assert np.array_equal(x.get_xdata(), y.get_xdata()) and np.array_equal(x.get_ydata(), y.get_ydata())
+        assert (x.get_label(), x.get_color(), x.get_linestyle(), x.get_marker(), x.get_markevery()) == \
+            (y.get_label(), y.get_color(), y.get_linestyle(), y.get_marker(), y.get_markevery())
+    assert [t.get_text() for t in a.get_legend().get_texts()] == [t.get_text() for t in b.get_legend().get_texts()]
+    assert [t.get_text() for t in a.get_yticklabels()] == [t.get_text() for t in b.get_yticklabels()]
+
+
+def test_log_axis_labels_decades_in_plain_text_with_superscripts():
+    from matplotlib.ticker import LogFormatterSciNotation
+    mine = DecadeFormatter()
+    assert [mine(x) for x in (1e-12, 1e-3, 1.0, 10.0, 1e10)] == ["10⁻¹²", "10⁻³", "10⁰", "10¹", "10¹⁰"]
+    assert mine(2e-3) == LogFormatterSciNotation()(2e-3)  # not a decade: as matplotlib's

@@ -55,3 +55,15 @@ def test_inside_count_chances_of_identical_parameters_are_all_or_nothing():
     chances = inside_count_chances(np.ones((n, n)), runs, bounds, draws=20000)   # singular C: one error
     assert np.allclose(chances[:n], chances[0])                 # nobody inside, or everybody
     assert abs(chances[0] - 0.05) < 0.01 and chances[n] == 1.0
+
+
+def test_inside_count_chances_of_a_stack_are_those_of_each_correlation():
+    from ginscal.orchestrator.montecarlo.nees import inside_count_chances
+    runs, n = 50, 3
+    bounds = mc_metrics.nees_bounds(runs)
+    a = np.array([[1.0, 0.9, 0.0], [0.9, 1.0, 0.3], [0.0, 0.3, 1.0]])
+    stack = np.stack([np.eye(n), a])
+    chances = inside_count_chances(stack, runs, bounds, draws=1200)
+    assert chances.shape == (2, n + 1)
+    for c, mine in zip(stack, chances):
+        assert np.array_equal(mine, inside_count_chances(c, runs, bounds, draws=1200))  # the same draws

@@ -26,8 +26,8 @@ from ginscal.components.units import DISPLAY_UNITS
 from ginscal.orchestrator import cli
 from ginscal.orchestrator.scenario.draws import draw_parameters
 from ginscal.orchestrator.montecarlo.identity import BatchError
-from ginscal.orchestrator.montecarlo.runs import (decimation, remove_temporary_files, run_name, scan_runs,
-                                          write_atomically)
+from ginscal.orchestrator.montecarlo.runs import (decimation, read_run, remove_temporary_files, run_name,
+                                                  scan_runs, write_atomically)
 from ginscal.orchestrator.montecarlo.summary import SUMMARY_CSV, SUMMARY_MD
 from ginscal.orchestrator.montecarlo import run_batch
 from ginscal.orchestrator.scenario import load_scenario
@@ -139,6 +139,21 @@ def test_run_files_hold_the_decimated_signals_and_the_draws(reference, mc_scenar
         assert drawn == {f"{i}.{p}": v for (i, p), v in draw_parameters(scenario.random, k).items()}
         assert table.num_columns == 1 + sum(len(s.interface.recorded_outputs)
                                             for s in scenario.instances.values())
+
+
+def test_a_run_file_read_for_some_columns_gives_the_same_arrays_as_read_whole(reference, mc_scenario):
+    scenario = load_scenario(mc_scenario)
+    path = reference / "runs" / run_name(3)
+    whole = read_run(path, scenario)
+    some = [whole.columns[-1], whole.columns[0], whole.columns[7]]   # any order
+    part = read_run(path, scenario, some)
+    assert part.columns == tuple(some) and part.units == tuple(whole.units[whole.columns.index(c)] for c in some)
+    assert np.array_equal(part.time, whole.time)
+    for c in some:
+        assert np.array_equal(part.column(c), whole.column(c))
+    assert part.drawn == whole.drawn and part.parameters == whole.parameters and part.run_index == 3
+    with pytest.raises(KeyError, match="case1.est_nothing"):
+        read_run(path, scenario, [some[0], "case1.est_nothing"])
 
 
 # --------------------------------------------------------------------------- resume

@@ -28,7 +28,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
-from matplotlib.ticker import LogLocator  # noqa: E402
+from matplotlib.ticker import LogFormatterSciNotation, LogLocator  # noqa: E402
 import numpy as np  # noqa: E402
 
 from ...components import MODELS  # noqa: E402
@@ -87,15 +87,34 @@ def featured_parameters(scenario: Scenario, pairs) -> list[str]:
     return featured
 
 
-def save(fig: plt.Figure, path: Path) -> None:
-    """Write ``fig`` as PNG (fast zlib level: the drawing's flat colours compress well anyway) and close it."""
+def save(fig: plt.Figure, path: Path, close: bool = True) -> Path:
+    """Write ``fig`` as PNG (fast zlib level: the drawing's flat colours compress well anyway), close it
+    unless told not to; returns ``path``."""
     fig.savefig(path, pil_kwargs={"compress_level": PNG_COMPRESSION})
-    plt.close(fig)
+    if close:
+        plt.close(fig)
+    return path
+
+
+SUPERSCRIPT = str.maketrans("-0123456789", "⁻⁰¹²³⁴⁵⁶⁷⁸⁹")
+
+
+class DecadeFormatter(LogFormatterSciNotation):
+    """Log-axis labels as matplotlib's, but a decade as plain text with superscript digits (10⁻³):
+    no mathtext to parse and lay out at every draw."""
+
+    def __call__(self, x, pos=None):
+        label = super().__call__(x, pos)
+        exponent = round(math.log10(x)) if label and x > 0 and self._base == 10 else None
+        return label if exponent is None or not math.isclose(x, 10.0 ** exponent) else \
+            f"10{str(exponent).translate(SUPERSCRIPT)}"
 
 
 def log_axis(ax) -> None:
-    """A logarithmic y axis with minor ticks at 2 and 5 of each decade only (each tick is a costly artist)."""
+    """A logarithmic y axis: decades labelled by :class:`DecadeFormatter`, minor ticks at 2 and 5 only
+    (every tick is a costly artist)."""
     ax.set_yscale("log")
+    ax.yaxis.set_major_formatter(DecadeFormatter())
     ax.yaxis.set_minor_locator(LogLocator(subs=(2.0, 5.0)))
 
 
@@ -116,8 +135,8 @@ def series(ax, time_s: np.ndarray, y: np.ndarray, marker: str = "o", **style) ->
         ax.plot(time_s, y, **({"marker": marker, **style} if "markevery" in style else style))
 
 
-def _draw(ax, time_s: np.ndarray, curves: Mapping[str, tuple[np.ndarray, ...]],
-          factor: float, unit: str, title: str) -> None:
+def _curves(ax, time_s: np.ndarray, curves: Mapping[str, tuple[np.ndarray, ...]], factor: float) -> None:
+    """The lines of one panel: per case RMS (solid) and mean σ (dashed), the CRB (dotted)."""
     for k, (label, (rms_error, sigma, *_)) in enumerate(curves.items()):
         colour, marker = CASE_COLOURS[k % len(CASE_COLOURS)], CASE_MARKERS[k % len(CASE_MARKERS)]
         series(ax, time_s, rms_error / factor, color=colour, lw=1.4, marker=marker, ms=4,
@@ -130,12 +149,31 @@ def _draw(ax, time_s: np.ndarray, curves: Mapping[str, tuple[np.ndarray, ...]],
     for k, (label, crb) in enumerate(list(bounds.items())[:1] if shared else bounds.items()):
         ax.plot(time_s, crb / factor, color="black" if shared else CASE_COLOURS[k % len(CASE_COLOURS)], lw=1.0,
                 ls=":", label="Cramér–Rao bound" if shared else f"{label} Cramér–Rao bound")
+
+
+def _title(ax, title: str) -> None:
     ax.set_title(textwrap.fill(title, TITLE_WIDTH["panel"]), fontsize=9, y=1.0)
+
+
+def _draw(ax, time_s: np.ndarray, curves: Mapping[str, tuple[np.ndarray, ...]],
+          factor: float, unit: str, title: str) -> None:
+    _curves(ax, time_s, curves, factor)
+    _title(ax, title)
     ax.set_xlabel("time [s]", fontsize=8)
     ax.set_ylabel(f"[{unit}], log scale", fontsize=8)
     log_axis(ax)  # the errors span decades (docs/design.md §6)
     ax.grid(alpha=0.3)
     ax.tick_params(labelsize=7)
+
+
+def replace_curves(ax, time_s: np.ndarray, curves: Mapping[str, tuple[np.ndarray, ...]], factor: float) -> None:
+    """A panel of :func:`parameter_figure` or :func:`grid_figure` with other curves (same cases): its lines
+    drawn anew and its limits fitted to them; axes, ticks, labels and legend kept (cheaper than a new figure)."""
+    for line in list(ax.lines):
+        line.remove()
+    _curves(ax, time_s, curves, factor)
+    ax.relim()
+    ax.autoscale_view()
 
 
 def plot_parameter(path: Path, time_s: np.ndarray,
@@ -145,8 +183,7 @@ def plot_parameter(path: Path, time_s: np.ndarray,
 
     ``factor`` converts display unit to SI (value_SI = factor · value_display).
     """
-    fig = parameter_figure(time_s, curves, factor, unit, title, runs)
-    save(fig, path)
+    save(parameter_figure(time_s, curves, factor, unit, title, runs), path)
     return path
 
 
@@ -154,16 +191,28 @@ def parameter_figure(time_s: np.ndarray, curves: Mapping[str, tuple[np.ndarray, 
                      factor: float, unit: str, title: str, runs: int) -> plt.Figure:
     """The figure :func:`plot_parameter` saves."""
     fig, ax = plt.subplots(figsize=(7, 4.4), dpi=120)
-    _draw(ax, time_s, curves, factor, unit, f"{title} — {runs} Monte Carlo runs")
+    _draw(ax, time_s, curves, factor, unit, _parameter_title(title, runs))
     ax.legend(fontsize=7, ncol=2)
     fixed_layout(fig, PANEL_MARGINS)
     return fig
+
+
+def _parameter_title(title: str, runs: int) -> str:
+    return f"{title} — {runs} Monte Carlo runs"
 
 
 def plot_grid(path: Path, time_s: np.ndarray, names: Sequence[str],
               curves: Mapping[str, Mapping[str, tuple[np.ndarray, np.ndarray]]],
               factors: Sequence[float], units: Sequence[str], runs: int) -> Path:
     """All parameters: ``curves[name][label] = (rms, mean_sigma)``, one panel each."""
+    save(grid_figure(time_s, names, curves, factors, units, runs), path)
+    return path
+
+
+def grid_figure(time_s: np.ndarray, names: Sequence[str],
+                curves: Mapping[str, Mapping[str, tuple[np.ndarray, np.ndarray]]],
+                factors: Sequence[float], units: Sequence[str], runs: int) -> plt.Figure:
+    """The figure :func:`plot_grid` saves; its first ``len(names)`` axes are the parameters' panels."""
     cols = 3
     rows = math.ceil(len(names) / cols)
     fig, axes = plt.subplots(rows, cols, figsize=(13, 3.0 * rows), dpi=110, squeeze=False)
@@ -176,8 +225,7 @@ def plot_grid(path: Path, time_s: np.ndarray, names: Sequence[str],
     fig.suptitle(textwrap.fill(f"Estimation error (solid: Monte Carlo RMS, dashed: mean filter σ, dotted: CRB), "
                                f"{runs} runs", TITLE_WIDTH["figure"]))
     fixed_layout(fig, GRID_MARGINS)
-    save(fig, path)
-    return path
+    return fig
 
 
 def mc_curves(curves: BatchCurves, pairs, crb=None) -> dict[str, tuple[np.ndarray, ...]]:
@@ -205,20 +253,28 @@ def write_figures(out_dir: Path, curves: BatchCurves, scenario: Scenario, crb=No
     """The PNG figures (see the module docstring), each also as ``*_late.png`` (second half only).
 
     ``crb`` : (instance, parameter) → Cramér–Rao bound σ at ``curves.time``, drawn dotted; None: none.
+    Each ``*_late.png`` is its figure with the curves of the second half (:func:`replace_curves`).
     """
     parameters = list(dict.fromkeys(p.parameter for p in curves.pairs))
     featured = featured_parameters(scenario, curves.pairs)
     of = {name: [p for p in curves.pairs if p.parameter == name] for name in parameters}
-    runs, paths = len(curves.runs), []
-    for part, suffix, what in ((curves, "", ""), (_late(curves), "_late", ", second half")):
-        bound = {k: v[np.isin(curves.time, part.time)] for k, v in (crb or {}).items()}
-        for name in featured:
-            first = of[name][0]
-            paths.append(plot_parameter(Path(out_dir) / f"fig_{name}{suffix}.png", part.time,
-                                        mc_curves(part, of[name], bound), DISPLAY_UNITS[first.unit].factor, first.unit,
-                                        f"{first.description} ({name}): estimation error{what}", runs))
-        paths.append(plot_grid(Path(out_dir) / GRID_FIGURE.replace(".png", f"{suffix}.png"), part.time, parameters,
-                               {n: mc_curves(part, of[n], bound) for n in parameters},
-                               [DISPLAY_UNITS[of[n][0].unit].factor for n in parameters],
-                               [of[n][0].unit for n in parameters], runs))
-    return paths
+    runs, out_dir, crb = len(curves.runs), Path(out_dir), crb or {}
+    late = _late(curves)
+    late_crb = {k: v[np.isin(curves.time, late.time)] for k, v in crb.items()}
+    paths: dict[str, Path] = {}
+    for name in featured:
+        first = of[name][0]
+        factor, title = DISPLAY_UNITS[first.unit].factor, f"{first.description} ({name}): estimation error"
+        fig = parameter_figure(curves.time, mc_curves(curves, of[name], crb), factor, first.unit, title, runs)
+        paths[name] = save(fig, out_dir / f"fig_{name}.png", close=False)
+        replace_curves(fig.axes[0], late.time, mc_curves(late, of[name], late_crb), factor)
+        _title(fig.axes[0], _parameter_title(f"{title}, second half", runs))
+        paths[f"{name}_late"] = save(fig, out_dir / f"fig_{name}_late.png")
+    factors = [DISPLAY_UNITS[of[n][0].unit].factor for n in parameters]
+    fig = grid_figure(curves.time, parameters, {n: mc_curves(curves, of[n], crb) for n in parameters},
+                      factors, [of[n][0].unit for n in parameters], runs)
+    paths["grid"] = save(fig, out_dir / GRID_FIGURE, close=False)
+    for ax, n, factor in zip(fig.axes, parameters, factors):
+        replace_curves(ax, late.time, mc_curves(late, of[n], late_crb), factor)
+    paths["grid_late"] = save(fig, out_dir / GRID_FIGURE.replace(".png", "_late.png"))
+    return [paths[k] for k in (*featured, "grid", *(f"{n}_late" for n in featured), "grid_late")]

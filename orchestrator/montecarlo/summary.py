@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import csv
 import math
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -148,16 +149,26 @@ def markdown(scenario: Scenario, curves: BatchCurves, rows: list[SummaryRow], fu
 
 def write_summary(out_dir: Path, scenario: Scenario, runs: int, figures: bool = True
                   ) -> tuple[BatchCurves, list[SummaryRow], list[Path]]:
-    """Read the run files of ``out_dir``, write ``summary.csv``, ``summary.md`` and the figures."""
+    """Read the run files of ``out_dir``, write ``summary.csv``, ``summary.md`` and the figures.
+
+    The full NEES (linear algebra that releases the GIL) is computed in a second thread while the
+    figures that do not need it are drawn; ``summary.csv`` and ``summary.md`` are written even if a
+    figure fails.
+    """
     out_dir = Path(out_dir)
     curves = load_curves(out_dir, scenario, runs)
-    crb = crb_curves(scenario, curves.time)
-    rows = with_crb(summary_rows(curves), crb)
-    full = full_nees(curves)
-    paths = [write_csv(out_dir / SUMMARY_CSV, rows, full)]
-    (out_dir / SUMMARY_MD).write_text(markdown(scenario, curves, rows, full), encoding="utf-8")
-    paths.append(out_dir / SUMMARY_MD)
+    with ThreadPoolExecutor(1) as pool:
+        pending = pool.submit(full_nees, curves)
+        crb = crb_curves(scenario, curves.time)
+        rows = with_crb(summary_rows(curves), crb)
+        try:
+            drawn = write_figures(out_dir, curves, scenario, crb) if figures else []
+        finally:
+            full = pending.result()
+            paths = [write_csv(out_dir / SUMMARY_CSV, rows, full)]
+            (out_dir / SUMMARY_MD).write_text(markdown(scenario, curves, rows, full), encoding="utf-8")
+            paths.append(out_dir / SUMMARY_MD)
     if figures:
-        paths += write_figures(out_dir, curves, scenario, crb)
+        paths += drawn
         paths.append(plot_nees(out_dir / NEES_FIGURE, curves, full))
     return curves, rows, paths
