@@ -174,17 +174,25 @@ def test_covariance_nees_is_e_transpose_p_inverse_e():
     assert both[0] == pytest.approx(e @ np.linalg.inv(p) @ e, rel=1e-12) and math.isnan(both[1])
 
 
-def test_full_nees_of_a_batch_equals_the_hand_computation_for_each_run():
-    rng = np.random.default_rng(5)
-    names = ("a", "b", "c")
-    runs, steps = 3, 4
-    pairs = tuple(Pair("est", "M", n, "src", "1", 1.0, n) for n in names)
-    errors = {("est", n): rng.standard_normal((runs, steps)) for n in names}
-    sigmas = {("est", n): rng.uniform(0.5, 2.0, (runs, steps)) for n in names}
+NAMES = ("a", "b", "c")
+
+
+def _three_parameter_curves(seed: int, runs: int, steps: int) -> BatchCurves:
+    """An estimator "est" of a, b, c with random errors, σ and correlations (one pair named in reverse order)."""
+    rng = np.random.default_rng(seed)
+    pairs = tuple(Pair("est", "M", n, "src", "1", 1.0, n) for n in NAMES)
+    errors = {("est", n): rng.standard_normal((runs, steps)) for n in NAMES}
+    sigmas = {("est", n): rng.uniform(0.5, 2.0, (runs, steps)) for n in NAMES}
     correlations = {("est", "a", "b"): rng.uniform(-0.5, 0.5, (runs, steps)),
                     ("est", "c", "a"): rng.uniform(-0.3, 0.3, (runs, steps)),
                     ("est", "b", "c"): rng.uniform(-0.3, 0.3, (runs, steps))}
-    curves = BatchCurves(np.arange(runs), {}, np.arange(steps, dtype=float), pairs, errors, sigmas, correlations)
+    return BatchCurves(np.arange(runs), {}, np.arange(steps, dtype=float), pairs, errors, sigmas, correlations)
+
+
+def test_full_nees_of_a_batch_equals_the_hand_computation_for_each_run():
+    names, runs, steps = NAMES, 3, 4
+    curves = _three_parameter_curves(5, runs, steps)
+    errors, sigmas, correlations = curves.errors, curves.sigmas, curves.correlations
     (f,) = full_nees(curves)
     for r in range(runs):
         for t in range(steps):
@@ -202,25 +210,17 @@ def test_full_nees_of_a_batch_equals_the_hand_computation_for_each_run():
 
 
 def test_full_nees_in_blocks_of_times_equals_the_whole_stack_at_once():
-    rng = np.random.default_rng(6)
-    names = ("a", "b", "c")
     runs, steps = 4, BLOCK + 5
-    pairs = tuple(Pair("est", "M", n, "src", "1", 1.0, n) for n in names)
-    errors = {("est", n): rng.standard_normal((runs, steps)) for n in names}
-    sigmas = {("est", n): rng.uniform(0.5, 2.0, (runs, steps)) for n in names}
-    correlations = {("est", "a", "b"): rng.uniform(-0.5, 0.5, (runs, steps)),
-                    ("est", "a", "c"): rng.uniform(-0.3, 0.3, (runs, steps)),
-                    ("est", "b", "c"): rng.uniform(-0.3, 0.3, (runs, steps))}
-    correlations["est", "a", "b"][1, BLOCK + 2] = 1.5      # not a correlation matrix: not positive definite
-    errors["est", "c"][2, 3] = np.nan                       # no estimate
-    curves = BatchCurves(np.arange(runs), {}, np.arange(steps, dtype=float), pairs, errors, sigmas, correlations)
+    curves = _three_parameter_curves(6, runs, steps)
+    curves.correlations["est", "a", "b"][1, BLOCK + 2] = 1.5  # not a correlation matrix: not positive definite
+    curves.errors["est", "c"][2, 3] = np.nan                 # no estimate
     (f,) = full_nees(curves)
     c = np.broadcast_to(np.eye(3), (runs, steps, 3, 3)).copy()
-    for (i, j), key in (((0, 1), "ab"), ((0, 2), "ac"), ((1, 2), "bc")):
-        c[..., i, j] = c[..., j, i] = correlations[("est", *key)]
-    whole = covariance_nees(np.stack([errors["est", n] for n in names], axis=-1),
-                            np.stack([sigmas["est", n] for n in names], axis=-1), c)
-    assert np.array_equal(f.per_run, whole, equal_nan=True)
+    for (i, j), key in (((0, 1), ("a", "b")), ((0, 2), ("c", "a")), ((1, 2), ("b", "c"))):
+        c[..., i, j] = c[..., j, i] = curves.correlations[("est", *key)]
+    whole = covariance_nees(np.stack([curves.errors["est", n] for n in NAMES], axis=-1),
+                            np.stack([curves.sigmas["est", n] for n in NAMES], axis=-1), c)
+    assert np.array_equal(f.per_run, whole, equal_nan=True)   # the same numbers, to the bit
     assert np.isnan(f.per_run[1, BLOCK + 2]) and np.isnan(f.per_run[2, 3])
     assert np.count_nonzero(np.isnan(f.per_run)) == 2
 

@@ -48,10 +48,11 @@ TITLE_WIDTH = {"panel": 60, "figure": 80}
 
 
 PNG_COMPRESSION = 1
-"""zlib level of the PNG files (1: fastest)"""
+"""zlib level of the PNG files (1: the fastest; the files are ≈ 8 % larger than at the default 6)"""
 PANEL_MARGINS = (0.75, 0.15, 0.5, 0.5, 0.0, 0.0)
-GRID_MARGINS = (0.75, 0.15, 0.5, 0.9, 0.6, 0.65)
-"""(left, right, bottom, top, between columns, between rows) [inch]"""
+"""margins of a one-panel figure (:func:`fixed_layout`) [inch]"""
+GRID_MARGINS = (0.75, 0.15, 0.5, 1.05, 0.6, 0.65)
+"""margins of the grid figure, room for its two-line title at the top (:func:`fixed_layout`) [inch]"""
 
 
 def fixed_layout(fig, margins) -> None:
@@ -152,6 +153,7 @@ def _curves(ax, time_s: np.ndarray, curves: Mapping[str, tuple[np.ndarray, ...]]
 
 
 def _title(ax, title: str) -> None:
+    """The panel's title, wrapped, at a fixed height (matplotlib's automatic one measures every tick label)."""
     ax.set_title(textwrap.fill(title, TITLE_WIDTH["panel"]), fontsize=9, y=1.0)
 
 

@@ -23,6 +23,8 @@ from .metrics import nees_bounds, scalar_nees  # noqa: E402
 from .nees import FullNees  # noqa: E402
 
 NEES_FIGURE = "fig_nees.png"
+NEES_MARGINS = (0.75, 0.15, 0.5, 0.35, 0.6, 0.65)
+"""(left, right, bottom, top, between columns, between rows) [inch] (:func:`~.figures.fixed_layout`)"""
 
 
 def plot_nees(path: Path, curves: BatchCurves, full: list[FullNees]) -> Path:
@@ -58,6 +60,6 @@ def plot_nees(path: Path, curves: BatchCurves, full: list[FullNees]) -> Path:
         ax.legend(fontsize=6, ncol=3)
     for ax in list(axes.flat)[len(instances):]:
         ax.axis("off")
-    fixed_layout(fig, (0.75, 0.15, 0.5, 0.35, 0.6, 0.65))
+    fixed_layout(fig, NEES_MARGINS)
     save(fig, path)
     return path
