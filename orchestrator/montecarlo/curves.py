@@ -95,7 +95,8 @@ def load_curves(out_dir: Path, scenario: Scenario, runs: int) -> BatchCurves:
     errors = {(p.instance, p.parameter): np.empty(shape) for p in pairs}
     sigmas = {(p.instance, p.parameter): np.empty(shape) for p in pairs}
     correlations = {key: np.empty(shape) for key in corr_columns}
-    with ThreadPoolExecutor(READERS) as pool:
+    pool = ThreadPoolExecutor(READERS)
+    try:
         rest = pool.map(lambda k: read_run(on_disk.finished[k], scenario, columns), indices[1:])
         for r, result in enumerate(chain([first], rest)):
             if not np.array_equal(result.time, time):
@@ -108,6 +109,8 @@ def load_curves(out_dir: Path, scenario: Scenario, runs: int) -> BatchCurves:
                 sigmas[p.instance, p.parameter][r] = result.values[:, at[f"{p.instance}.sigma_{p.parameter}"]]
             for key, column in corr_columns.items():
                 correlations[key][r] = result.values[:, at[column]]
+    finally:
+        pool.shutdown(cancel_futures=True)  # a bad file: the reads not started yet are dropped
     return BatchCurves(np.array(indices), failed, time, pairs, errors, sigmas, correlations)
 
 

@@ -44,8 +44,8 @@ def read_signals(path: str | Path, columns: Sequence[str] | None = None) -> Reco
 def read_signals_with_metadata(path: str | Path, columns: Sequence[str] | None = None
                                ) -> tuple[Recording, dict[str, str]]:
     """:func:`read_signals`, and the file's ``ginscal.*`` schema metadata (without the prefix)."""
-    file = pq.ParquetFile(path)
-    table = file.read(columns=None if columns is None else ["time", *columns])
+    with pq.ParquetFile(path) as file:  # one opening: the footer is parsed once
+        table = file.read(columns=None if columns is None else ["time", *columns])
     fields = [(f, c) for f, c in zip(table.schema, table.columns) if f.name != "time"]
     names = [f.name for f, _ in fields]
     if columns is not None and len(names) != len(columns):
