@@ -150,7 +150,7 @@ def test_a_run_file_read_for_some_columns_gives_the_same_arrays_as_read_whole(re
     assert part.columns == tuple(some) and part.units == tuple(whole.units[whole.columns.index(c)] for c in some)
     assert np.array_equal(part.time, whole.time)
     for c in some:
-        assert np.array_equal(part.column(c), whole.column(c))
+        assert np.array_equal(part.column(c), whole.column(c), equal_nan=True)  # an analysis: NaN before the end
     assert part.drawn == whole.drawn and part.parameters == whole.parameters and part.run_index == 3
     with pytest.raises(KeyError, match="case1.est_nothing"):
         read_run(path, scenario, [some[0], "case1.est_nothing"])
