@@ -20,9 +20,11 @@ from .sinks import RunInfo
 
 
 def clock(seconds: float) -> str:
-    """A duration as ``12.3 s``, ``4:05`` or ``1:02:03``; ``?`` when not finite."""
+    """A duration as ``0.042 s``, ``12.3 s``, ``4:05`` or ``1:02:03``; ``?`` when not finite."""
     if not math.isfinite(seconds):
         return "?"
+    if seconds < 0.95:
+        return f"{seconds:.2g} s"
     if seconds < 60:
         return f"{seconds:.1f} s"
     minutes, secs = divmod(int(round(seconds)), 60)
