@@ -67,7 +67,7 @@ from .kalman import (COVARIANCE_HEALTHY, FilterHealthError, check_covariance, ch
 from .platform_models import (INJECTION_PARAMETERS, NOISE_PARAMETERS, PAPER_LATITUDE, PAPER_LONGITUDE,
                               PAPER_V0_EAST, SENSOR_PARAMETERS, SITE_PARAMETERS)
 from .sensors import CORRELATION_NAMES, CORRELATION_PAIRS, SENSOR_ERROR_NAMES, TABLE1_SIGMA
-from .variables import POSITIVE, Model, Variable, check_declared, input_, output, parameter
+from .variables import POSITIVE, Model, Variable, check_declared, input_, output, parameter, raise_if_interrupted
 
 __all__ = ["CalibrationFilterModel", "FilterHealthError"]
 
@@ -431,7 +431,8 @@ class CalibrationFilterModel(Model):
                     self.gyro_random_walk, self._F, self._groups.starts, self._groups.index, self.innovation,
                     self._est_slots, self._sigma_slots, self._innovation_slots, self._nis_slot, self._corr_slots,
                     self._corr_rows, self._corr_cols, out)
-        except Exception:
+        except Exception as error:
+            raise_if_interrupted(error)
             status = -1
         if status != 0:
             (self.x, self.P, self.innovation, self.nis, self._u) = start

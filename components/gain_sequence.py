@@ -34,7 +34,7 @@ from . import compiled, kernels
 from .error_model import reference_point, system_matrix
 from .filters import MEASUREMENT_NOT_FINITE, STATE_NOT_FINITE, measurement
 from .kalman import transition_top
-from .variables import Model
+from .variables import Model, raise_if_interrupted
 
 CHECKPOINT = 64
 """Steps between two kept covariances P_k (the restart points of a recomputation)."""
@@ -200,7 +200,8 @@ class GainSequence:
             try:
                 status = covariance_kernel(self.case, u, p, self.r, self.h, self.terms, self.site_values,
                                            *self.noise, f, self.groups.starts, self.groups.index, gain, s, phi)
-            except Exception:  # S not positive definite, math on absurd inputs: the stepped filter says so
+            except Exception as error:  # S not positive definite, math on absurd inputs: the stepped filter says so
+                raise_if_interrupted(error)
                 return k
             if status != 0:
                 return k

@@ -134,6 +134,21 @@ def check_declared(variables: tuple[Variable, ...], values: Mapping[str, Any]) -
     return out
 
 
+def raise_if_interrupted(error: BaseException) -> None:
+    """Raise KeyboardInterrupt if ``error`` was caused by one: a stop, not a model failure.
+
+    A signal handler that raises KeyboardInterrupt (Ctrl-C, the ``ginscal``
+    command's SIGTERM) while a compiled call is returning makes Python report
+    ``SystemError: ... returned a result with an exception set``, caused by the
+    KeyboardInterrupt; a model call caught as a failure would swallow the stop.
+    """
+    cause = error
+    while cause is not None:
+        if isinstance(cause, KeyboardInterrupt):
+            raise KeyboardInterrupt from None
+        cause = cause.__cause__
+
+
 class SimulationFailure(RuntimeError):
     """A call of :meth:`Model.simulate` raised at one step; the outputs before it are kept.
 
@@ -265,6 +280,7 @@ class Model:
                 stage = "outputs"
                 out[k + 1] = self.output_array()
         except Exception as error:  # any exception of the model is its failure at this step
+            raise_if_interrupted(error)
             raise SimulationFailure(k, stage, out[:k + 1], error) from error
         return out
 

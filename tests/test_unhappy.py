@@ -326,3 +326,37 @@ def test_the_fmpy_command_line_of_docs_hosts_reproduces_ginscal_run(tmp_path, bu
     np.testing.assert_array_equal(table[:, 0], ours.time)  # 1 s steps, not fmpy's default
     for j, name in enumerate(header[1:], start=1):
         np.testing.assert_array_equal(table[:, j], ours.values[:, ours.columns.index(f"gins.{name}")], err_msg=name)
+
+
+def _interrupted_in_a_compiled_call():
+    """What Python raises when a signal handler's KeyboardInterrupt lands while a compiled call returns."""
+    try:
+        raise KeyboardInterrupt
+    except KeyboardInterrupt as stop:
+        raise SystemError("CPUDispatcher(<function ins_rk4>) returned a result with an exception set") from stop
+
+
+class _InterruptedTruth(MODELS["TrueModel"]):
+    def do_step(self, t, h):
+        if t >= 3.0:
+            _interrupted_in_a_compiled_call()
+        super().do_step(t, h)
+
+
+@pytest.mark.parametrize("path", ["simulate", "direct"])
+def test_a_stop_inside_a_compiled_call_is_a_stop_not_a_failed_run(path):
+    """A SIGTERM or Ctrl-C whose KeyboardInterrupt Python reports as a SystemError caused by it (seen in a
+    batch with --workers 0) stops the run: KeyboardInterrupt, not a model failure that the batch would
+    record and go on from."""
+    from ginscal.components.variables import Model
+    from ginscal.orchestrator.cosim.direct import DirectInstance
+
+    model = _InterruptedTruth()
+    with pytest.raises(KeyboardInterrupt):
+        if path == "simulate":
+            Model.simulate(model, 0.0, 1.0, 10, np.empty((10, 0)))
+        else:
+            instance = object.__new__(DirectInstance)
+            instance.name, instance.model = "truth", model
+            for k in range(10):
+                instance.do_step(float(k), 1.0)

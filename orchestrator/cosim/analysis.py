@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ...components import MODELS
+from ...components.variables import raise_if_interrupted
 from ..scenario import Scenario
 
 
@@ -79,6 +80,7 @@ def run_analyses(scenario: Scenario, parameters: dict, time: np.ndarray, values:
             result = model.analyse(time, inputs)
             final += [float(result[v.name]) for v in spec.interface.recorded_outputs]
         except Exception as error:  # any exception of the analysis is its failure
+            raise_if_interrupted(error)
             raise AnalysisFailure(name, f"analysis raised {type(error).__name__}: "
                                   f"{' '.join(str(error).split())}") from None
         seconds[name] = _time.perf_counter() - started

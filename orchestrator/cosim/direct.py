@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from ...components import MODELS
+from ...components.variables import raise_if_interrupted
 from .instance import Instance, InstanceFailure
 
 
@@ -36,6 +37,7 @@ class DirectInstance(Instance):
         self._recorded = self.current[self.first_column:self.first_column + len(self.outputs)]
 
     def _failure(self, what: str, error: Exception) -> InstanceFailure:
+        raise_if_interrupted(error)
         text = " ".join(str(error).split())
         return InstanceFailure(self.name, f"{what} raised {type(error).__name__}: {text}")
 

@@ -112,6 +112,17 @@ def _kill_local_workers(cluster) -> None:
                 os.kill(pid, signal.SIGKILL)
 
 
+def _silence_teardown_logs() -> None:
+    """Silence what Dask and asyncio log about a client torn down with work in flight.
+
+    After a stop (Ctrl-C, SIGTERM, a BatchError) the runs in flight are dropped on
+    purpose; the closed comms and never-retrieved futures of that teardown are not
+    news to the user, whose one line says what was saved.
+    """
+    for name in ("distributed", "asyncio", "tornado"):
+        logging.getLogger(name).setLevel(logging.CRITICAL + 1)
+
+
 def _connect(scheduler: str, timeout: float):
     """A Client of the scheduler at ``scheduler``, or BatchError when it does not answer within ``timeout`` s."""
     from distributed import Client
@@ -172,6 +183,7 @@ def run_on_dask(job: BatchJob, todo: list[int], workers: int | None, scheduler: 
                             future.release()
                 except BaseException:  # Ctrl-C, a BatchError, the consumer gone: drop what is in flight
                     interrupted = True
+                    _silence_teardown_logs()
                     if cluster is not None:
                         _kill_local_workers(cluster)
                     else:
