@@ -219,8 +219,7 @@ def report() -> None:
     lat = sweep_rows("latitude") + [dict(r, **{"parameters.latitude0": "36.4 deg"}) for r in mag
                                     if r["parameters.v0_east"].startswith("-1500")]
     lines += ["## Latitude (east -1500 ft/s, 5000 s)", ""] + rms_table(lat, "parameters.latitude0",
-                                                                        ["0°", "70°", "36.4°"],
-                                                                        ("case1", "case3", "batch"))
+                                                                        ["0°", "70°", "36.4°"])
     lines += ["CRB / prior σ:", ""] + crb_table({f"lat{x}": f"{x}°" for x in LATITUDES_DEG})
     (OUT / "tables.md").write_text("\n".join(lines), encoding="utf-8")
     figure_magnitude()

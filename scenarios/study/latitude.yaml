@@ -1,7 +1,6 @@
 # Study (docs/studies.md): the paper's test (-1500 ft/s east, 5000 s) at the equator and at 70 N
-# (36.4 N is point-004 of magnitude.yaml, the same seeds). Without case 2: at both latitudes every run of
-# case 2 stops near t = 2531-2537 s on its covariance health check (a d_q0 variance of -2e-25 .. -3e-30,
-# round-off), which stops the run for all estimators; case 1 gives the same numbers as case 2 elsewhere.
+# (36.4 N is point-004 of magnitude.yaml, the same seeds). Every estimator, case 2 included (its
+# round-off stop at these latitudes near t = 2531-2537 s is fixed: docs/studies.md, the defects).
 name: study_latitude
 description: Paper test, -1500 ft/s east, 5000 s, site latitude 0 and 70 deg
 time:
@@ -32,6 +31,9 @@ instances:
   case1:
     model: CalibrationFilter
     parameters: {case: 1}
+  case2:
+    model: CalibrationFilter
+    parameters: {case: 2}
   case3:
     model: CalibrationFilter
     parameters: {case: 3}
@@ -40,21 +42,21 @@ instances:
 
 connections:
   - from: gins
-    to: [case1, case3, batch]
+    to: [case1, case2, case3, batch]
     variables:
       latitude: gins_latitude
       longitude: gins_longitude
       v_north: gins_v_north
       v_east: gins_v_east
   - from: truth
-    to: [case1, case3, batch]
+    to: [case1, case2, case3, batch]
     variables:
       latitude: ref_latitude
       longitude: ref_longitude
       v_north: ref_v_north
       v_east: ref_v_east
   - from: truth
-    to: [case1, case3]
+    to: [case1, case2, case3]
     variables:
       q0: ref_q0
       q1: ref_q1
