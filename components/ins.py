@@ -279,10 +279,10 @@ def record_into(x: np.ndarray, h: float, steps: int, n_sub: int, site, errors, s
                 noise: np.ndarray, out: np.ndarray) -> None:
     """A whole record of an INS model: ``steps`` steps of h from x, the outputs at every point.
 
-    Row k of ``out`` is :func:`outputs_into` at t_k = k h with ``noise[k]``;
-    each step is ``n_sub`` :func:`rk4_step` of h / n_sub, as the model's
-    communication step (docs/design.md §3, §5). No injection is applied
-    (the caller splits the record at the injections).
+    Row k of ``out`` is :func:`outputs_into` at t_k = k h with ``noise[k]``
+    of the trajectory of :func:`integrate` (each step ``n_sub`` :func:`rk4_step`
+    of h / n_sub, as the model's communication step; docs/design.md §3, §5).
+    No injection is applied (the caller splits the record at the injections).
 
     Parameters
     ----------
@@ -292,13 +292,10 @@ def record_into(x: np.ndarray, h: float, steps: int, n_sub: int, site, errors, s
     sensed_errors : as :func:`outputs_into`; noise : (steps + 1, 4) output noise.
     out : (steps + 1, 13) written.
     """
-    outputs_into(x, site.gravity, errors, sensed_errors, noise[0], out[0])
-    y = x
-    for k in range(steps):
-        for _ in range(n_sub):
-            y = rk4_step(y, h / n_sub, site, errors)
-        outputs_into(y, site.gravity, errors, sensed_errors, noise[k + 1], out[k + 1])
-    x[:] = y
+    states = integrate(x, h, steps, site, errors, n_sub)
+    for k in range(steps + 1):
+        outputs_into(states[k], site.gravity, errors, sensed_errors, noise[k], out[k])
+    x[:] = states[steps]
 
 
 def initial_state(site: Site, v_north: float, v_east: float) -> np.ndarray:
@@ -320,12 +317,15 @@ def integrate(x0: np.ndarray, h: float, steps: int, site: Site, errors: SensorEr
               substeps: int = 1) -> np.ndarray:
     """The trajectory of ``steps`` RK4 steps of size h (``substeps`` each).
 
+    A pure function, compiled as is (``site`` and ``errors`` then the kernels' tuples):
+    :func:`ginscal.components.kernels.ins_run` and :func:`record_into`.
+
     Returns
     -------
     (steps + 1, 8) states at t = 0, h, …, steps·h.
     """
     out = np.empty((steps + 1, 8))
-    out[0] = x = np.asarray(x0, dtype=float)
+    out[0] = x = np.asarray(x0, dtype=np.float64)
     for k in range(steps):
         for _ in range(substeps):
             x = rk4_step(x, h / substeps, site, errors)

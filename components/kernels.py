@@ -26,7 +26,7 @@ for _f in (earth.meridian_radius, earth.prime_vertical_radius,
            sensors.gyro_drift, sensors.accelerometer_output, transform.dcm_from_quat, transform.quat_rate_matrix,
            transform.half_quat_rate_matrix,
            ins.torquing_command, ins.specific_force_platform, ins.navigation_rates,
-           ins.ins_derivative, ins.rk4_step, transform.tilt_angle, transform.azimuth_angle,
+           ins.ins_derivative, ins.rk4_step, ins.integrate, transform.tilt_angle, transform.azimuth_angle,
            ins.outputs_into, ins.record_into,
            ins_tangent.jacobians_into, ins_tangent.normalization_jacobian,
            ins_tangent._stage_derivative, ins_tangent.rk4_tangent, ins_tangent.tangent_steps, ins_tangent.tangent_map,
@@ -166,7 +166,7 @@ def sensitivity_run(x0, h, steps, n_sub, site_values, theta, x, s):
 
 @compiled.jit
 def ins_run(x0, h, steps, n_sub, site_values, error_values, x):
-    """A whole record of :func:`.ins.integrate` in one call: ``steps`` × ``n_sub`` :func:`.ins.rk4_step` (docs/design.md §3).
+    """:func:`.ins.integrate` compiled: ``steps`` × ``n_sub`` :func:`.ins.rk4_step` in one call (docs/design.md §3).
 
     Parameters
     ----------
@@ -174,14 +174,7 @@ def ins_run(x0, h, steps, n_sub, site_values, error_values, x):
     site_values : (7,) :meth:`.ins.Site.as_array`; error_values : (11,) :meth:`.sensors.SensorErrors.as_array`.
     x : (N+1, 8) float64, written with the states at t = 0, h, …, N h.
     """
-    site = site_tuple(site_values)
-    errors = errors_tuple(error_values)
-    x[0] = x0
-    y = x[0]
-    for k in range(steps):
-        for _ in range(n_sub):
-            y = ins.rk4_step(y, h / n_sub, site, errors)
-        x[k + 1] = y
+    x[:] = ins.integrate(x0, h, steps, site_tuple(site_values), errors_tuple(error_values), n_sub)
 
 
 @compiled.jit
