@@ -240,9 +240,13 @@ def crb(information: np.ndarray, prior_sigma=None) -> CramerRaoBound:
 
 
 def whitened_sensitivities(s_meas: np.ndarray, r_diag: np.ndarray, d: np.ndarray) -> np.ndarray:
-    """R^{-1/2} S_k D, shape (K, m, n), for sensitivities (K, m, n), variances (m,), scale (n,)."""
-    return (np.asarray(s_meas, dtype=float) / np.sqrt(np.asarray(r_diag, dtype=float))[None, :, None]
-            * np.asarray(d, dtype=float)[None, None, :])
+    """R^{-1/2} S_k D, shape (K, m, n), for sensitivities (K, m, n), variances (m,), scale (n,).
+
+    (S_k / √r) · d element by element, the product taken in place (one (K, m, n) array made, not two).
+    """
+    w = np.asarray(s_meas, dtype=float) / np.sqrt(np.asarray(r_diag, dtype=float))[None, :, None]
+    w *= np.asarray(d, dtype=float)[None, None, :]
+    return w
 
 
 def crb_from_sensitivities(s_meas: np.ndarray, r_diag: np.ndarray, prior_sigma=None) -> CramerRaoBound:

@@ -23,7 +23,7 @@ from ginscal.components.filters import CalibrationFilterModel
 from ginscal.components.variables import Model, SimulationFailure
 from ginscal.orchestrator.cli import main as cli_main
 from ginscal.orchestrator.cosim import Master, RecordMaster, make_master, run_scenario
-from ginscal.orchestrator.cosim.records import MEMO_ENTRIES, batch_problem
+from ginscal.orchestrator.cosim.records import MEMO_ENTRIES, batch_problem, column_runs
 from ginscal.orchestrator.scenario import load_scenario, scenario_from_dict
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -62,6 +62,22 @@ def test_batch_records_equal_the_direct_ones_bit_for_bit(recordings):
         assert np.array_equal(batch.time, direct.time)
         assert same(batch.values, direct.values)
     assert not same(recordings["batch"][0].values, recordings["batch"][1].values)  # the draws differ
+
+
+@pytest.mark.parametrize("slots, sources, runs", [
+    ([0, 1, 2, 3, 4, 5], [0, 1, 2, 3, 13, 14], 2),      # consecutive inputs from two sources
+    ([0, 1, 3, 4], [7, 8, 9, 10], 2),                  # a gap among the inputs
+    ([2, 0, 1], [5, 6, 7], 2),                         # inputs out of order
+    ([4], [9], 1), ([], [], 0),
+])
+def test_column_runs_copy_what_the_index_arrays_gather(slots, sources, runs):
+    values = np.random.default_rng(1).standard_normal((50, 16))
+    expected, got = np.full((50, 6), np.nan), np.full((50, 6), np.nan)
+    expected[:, slots] = values[:, sources]
+    found = column_runs(slots, sources)
+    for input_columns, source_columns in found:
+        got[:, input_columns] = values[:, source_columns]
+    assert len(found) == runs and same(got, expected)
 
 
 @pytest.mark.parametrize("gyro_bias_x, failure", [

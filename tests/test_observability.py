@@ -83,6 +83,16 @@ def test_measurement_noise_is_the_uniform_quantization_variance():
         ob.measurement_noise(0.0, VELOCITY_QUANTUM)
 
 
+def test_whitened_sensitivities_are_each_entry_over_its_noise_sigma_times_its_scale(tangent):
+    _, s = tangent
+    r = ob.measurement_noise()
+    w = ob.whitened_sensitivities(s[:, :ob.N_MEAS], r, PRIOR)
+    k, a, i = 700, 2, 5
+    assert w.shape == (STEPS + 1, ob.N_MEAS, 11) and w[k, a, i] != 0.0
+    assert w[k, a, i] == s[k, a, i] / math.sqrt(r[a]) * PRIOR[i]  # the same two roundings, in that order
+    assert not np.shares_memory(w, s)
+
+
 def test_fisher_information_is_the_explicit_sum():
     rng = np.random.default_rng(3)
     k = 2 * ob._CHUNK + 17                        # crosses the block boundaries

@@ -87,10 +87,12 @@ def run_analyses(scenario: Scenario, parameters: dict, time: np.ndarray, values:
     return AnalysisResult(out_columns, units, np.array(final, dtype=float), seconds)
 
 
-def with_analyses(values: np.ndarray, result: AnalysisResult, n_columns: int) -> np.ndarray:
-    """The recording (n, c) widened by ``n_columns`` analysis columns: NaN, the last row ``result.final``."""
-    full = np.full((values.shape[0], values.shape[1] + n_columns), np.nan)
-    full[:, :values.shape[1]] = values
-    if len(values):
-        full[-1, values.shape[1]:] = result.final
-    return full
+def fill_analyses(recording: np.ndarray, cosim_columns: int, result: AnalysisResult) -> None:
+    """Write the analysis columns of a recording (n, c): NaN, the last row ``result.final``.
+
+    ``recording[:, :cosim_columns]`` is the co-simulation's, left as it is;
+    the columns after it are the analyses' (:func:`analysis_columns` order).
+    """
+    recording[:, cosim_columns:] = np.nan
+    if len(recording):
+        recording[-1, cosim_columns:] = result.final

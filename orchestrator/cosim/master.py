@@ -40,7 +40,7 @@ import numpy as np
 
 from ..results.recording import Failure, Recording
 from ..scenario import Scenario
-from .analysis import AnalysisFailure, analysis_columns, run_analyses, with_analyses
+from .analysis import AnalysisFailure, analysis_columns, fill_analyses, run_analyses
 from .direct import DirectInstance
 from .fmu import FmuInstance
 from .instance import Instance, InstanceFailure
@@ -177,10 +177,11 @@ class Master:
         time = t0 + np.arange(n + 1, dtype=np.float64) * h
         started = _time.perf_counter()
         failure = self._check_drawn(drawn, run_index, t0)
-        values = self._recording(n + 1)
-        if values is None:
+        recording = self._recording(n + 1)
+        if recording is None:
             failure = failure or Failure(None, t0, self._memory_message(n + 1))
-            values = np.empty((0, len(self.cosim_columns)))
+            recording = np.empty((0, len(self.columns)))
+        values = recording[:, :len(self.cosim_columns)]  # what the co-simulation writes; the analyses' after it
         for sink in sinks:
             sink.start(self.run_info(run_index, parameters))
         self._event(sinks, t0, "info", f"run {run_index} of {s.name} started ({self.backend} backend, "
@@ -196,7 +197,7 @@ class Master:
         failure, rows = self._nonfinite(failure, time, values)
         self._drain(sinks, float(time[rows - 1]) if rows else t0)
         self._block(sinks, time, values, self._emitted, rows)
-        values, failure = self._analyses(parameters, time[:rows], values[:rows], failure, sinks)
+        values, failure = self._analyses(parameters, time[:rows], recording[:rows], failure, sinks)
         columns, units = (self.columns, self.units) if values.shape[1] == len(self.columns) else \
             (self.cosim_columns, self.cosim_units)
         wall = _time.perf_counter() - started
@@ -210,27 +211,32 @@ class Master:
         return Recording(time[:rows], values[:rows], columns, units, run_index, status, failure,
                          parameters, drawn, s, self.backend, wall)
 
-    def _analyses(self, parameters, time: np.ndarray, values: np.ndarray, failure: Failure | None,
+    def _analyses(self, parameters, time: np.ndarray, recording: np.ndarray, failure: Failure | None,
                   sinks: Sequence[Sink]) -> tuple[np.ndarray, Failure | None]:
-        """The recording with the analyses' columns (:mod:`.analysis`), the failure.
+        """The recorded values with the analyses' columns (:mod:`.analysis`), the failure.
 
-        A failed run (or analysis) keeps the co-simulation's columns only: every row it records is finite.
+        ``recording`` : (rows, every column), the co-simulation's columns
+        written, the analyses' filled here. A failed run (or analysis) keeps
+        the co-simulation's columns only (a copy): every row it records is finite.
         """
-        extra = len(self.columns) - len(self.cosim_columns)
-        if not extra or failure is not None:
-            return values, failure
+        cosim = len(self.cosim_columns)
+        if cosim == len(self.columns):
+            return recording, failure
+        if failure is not None:
+            return recording[:, :cosim].copy(), failure
         t_end = float(time[-1])
         try:
-            result = run_analyses(self.scenario, parameters, time, values, self.cosim_columns)
+            result = run_analyses(self.scenario, parameters, time, recording[:, :cosim], self.cosim_columns)
         except AnalysisFailure as error:
-            return values, Failure(error.instance, t_end, error.message)
+            return recording[:, :cosim].copy(), Failure(error.instance, t_end, error.message)
         for name, seconds in result.seconds.items():
             self._event(sinks, t_end, "info", f"{name}: analysis of the {len(time)} recorded samples "
                                               f"took {seconds:.2f} s")
         for sink in sinks:
             if hasattr(sink, "analysis"):
                 sink.analysis(t_end, result.columns, result.units, result.final)
-        return with_analyses(values, result, extra), failure
+        fill_analyses(recording, cosim, result)
+        return recording, failure
 
     def _steps(self, parameters, time: np.ndarray, values: np.ndarray, sinks: Sequence[Sink],
                block_steps: int) -> Failure | None:
@@ -291,19 +297,20 @@ class Master:
                        f"output {variable} is not finite ({float(values[row, column])!r}) {where}"), row
 
     def _recording(self, n_rows: int) -> np.ndarray | None:
-        """The preallocated recording, or None when it would not fit in the machine's memory."""
+        """The preallocated recording (n_rows, every column of :attr:`columns`), or None when it would not
+        fit in the machine's memory."""
         memory = physical_memory()
-        if memory is not None and n_rows * len(self.cosim_columns) * 8 > memory:
+        if memory is not None and n_rows * len(self.columns) * 8 > memory:
             return None
         try:
-            return np.empty((n_rows, len(self.cosim_columns)))
+            return np.empty((n_rows, len(self.columns)))
         except MemoryError:
             return None
 
     def _memory_message(self, n_rows: int) -> str:
         memory = physical_memory()
-        return (f"the recording of {n_rows} rows x {len(self.cosim_columns)} columns needs "
-                f"{n_rows * len(self.cosim_columns) * 8 / 2**30:.1f} GiB, more than the memory available"
+        return (f"the recording of {n_rows} rows x {len(self.columns)} columns needs "
+                f"{n_rows * len(self.columns) * 8 / 2**30:.1f} GiB, more than the memory available"
                 + (f" ({memory / 2**30:.1f} GiB)" if memory else "") + "; shorten the run or lengthen the step")
 
     def _check_drawn(self, drawn: dict, run_index: int, t0: float) -> Failure | None:

@@ -82,6 +82,22 @@ def batch_problem(scenario: Scenario) -> str | None:
     return None
 
 
+def column_runs(slots: Sequence[int], sources: Sequence[int]) -> tuple[tuple[slice, slice], ...]:
+    """The gather ``inputs[:, slots] = values[:, sources]`` as copies of consecutive columns on both sides.
+
+    Returns ((input columns, source columns), …) slices, one per run where
+    both ``slots`` and ``sources`` go up by one: a whole-record copy of a
+    slice of columns is about ten times faster than the same gather by index
+    arrays on a (rows, many columns) recording.
+    """
+    runs, start = [], 0
+    for i in range(1, len(slots) + 1):
+        if i == len(slots) or slots[i] != slots[i - 1] + 1 or sources[i] != sources[i - 1] + 1:
+            runs.append((slice(slots[start], slots[i - 1] + 1), slice(sources[start], sources[i - 1] + 1)))
+            start = i
+    return tuple(runs)
+
+
 def make_master(scenario: Scenario, backend: str = "fmu", recorded: Mapping[str, Record] | None = None) -> Master:
     """The master of ``backend``: :class:`RecordMaster` for "batch", else the stepped :class:`~.master.Master`."""
     return (RecordMaster if backend == "batch" else Master)(scenario, backend, recorded)
@@ -130,18 +146,19 @@ class RecordMaster(Master):
         for name in order:
             spec = s.instances[name]
             outputs = [v.name for v in spec.interface.recorded_outputs]
-            columns = np.arange(first_column[name], first_column[name] + len(outputs))
+            columns = slice(first_column[name], first_column[name] + len(outputs))
             if name in (recorded or {}):
                 table = np.column_stack([np.asarray(recorded[name].outputs[o], dtype=float) for o in outputs])
-                self._plan.append((name, position[name], None, table, columns, None, None, None))
+                self._plan.append((name, position[name], None, table, columns, None, None))
                 continue
             model = MODELS[spec.interface.identifier]
             starts = {v.name: v.start for v in spec.interface.of_causality("input")}
             feeds = [c for c in s.connections if c.target == name]
-            slots = np.array([model.input_names().index(c.input) for c in feeds], dtype=np.intp)
-            sources = np.array([index[f"{c.source}.{c.output}"] for c in feeds], dtype=np.intp)
-            picks = np.array([model.output_names().index(o) for o in outputs], dtype=np.intp)
-            self._plan.append((name, position[name], model, starts, columns, slots, sources, picks))
+            runs = column_runs([model.input_names().index(c.input) for c in feeds],
+                               [index[f"{c.source}.{c.output}"] for c in feeds])
+            picks = [model.output_names().index(o) for o in outputs]
+            picks = slice(None) if picks == list(range(len(model.output_names()))) else np.array(picks, dtype=np.intp)
+            self._plan.append((name, position[name], model, starts, columns, runs, picks))
         self._records: dict[str, list] = {name: [] for name in order}
         self._memos: dict[str, dict] = {name: {} for name in order}
 
@@ -159,7 +176,7 @@ class RecordMaster(Master):
         s = self.scenario
         t0, h, n = s.start, s.step, s.n_steps
         first = None  # (step, stage rank, instance position, failure) of the first failure in the stepped order
-        for name, position, model, data, columns, slots, sources, picks in self._plan:
+        for name, position, model, data, columns, runs, picks in self._plan:
             if self.stop_requested:
                 self._rows = 0
                 return Failure(None, t0, "stop requested")
@@ -168,7 +185,7 @@ class RecordMaster(Master):
                 values[:steps + 1, columns] = data[:steps + 1]
                 continue
             try:
-                record = self._record(name, model, parameters[name], data, slots, sources, values, t0, h, steps)
+                record = self._record(name, model, parameters[name], data, runs, values, t0, h, steps)
             except SimulationFailure as error:
                 text = " ".join(str(error.error).split())
                 where = (error.step, STAGES.index(error.stage), position)
@@ -180,11 +197,15 @@ class RecordMaster(Master):
         self._rows = n + 1 if first is None else first[0] + 1
         return None if first is None else first[3]
 
-    def _record(self, name, model, parameters, starts, slots, sources, values, t0, h, steps) -> np.ndarray:
-        """The record of one instance: a kept one with the same parameters and inputs, or a new one."""
+    def _record(self, name, model, parameters, starts, runs, values, t0, h, steps) -> np.ndarray:
+        """The record of one instance: a kept one with the same parameters and inputs, or a new one.
+
+        ``runs`` : its connected inputs, :func:`column_runs` of (input slots, source columns).
+        """
         inputs = np.empty((steps, len(model.input_names())))
         inputs[:] = [float(starts[i]) for i in model.input_names()]
-        inputs[:, slots] = values[:steps, sources]
+        for slots, sources in runs:
+            inputs[:, slots] = values[:steps, sources]
         key = (tuple(sorted(parameters.items())), t0, h, steps)
         kept = self._records[name]
         for i, (old_key, old_inputs, record) in enumerate(kept):
