@@ -86,9 +86,9 @@ def column_runs(slots: Sequence[int], sources: Sequence[int]) -> tuple[tuple[sli
     """The gather ``inputs[:, slots] = values[:, sources]`` as copies of consecutive columns on both sides.
 
     Returns ((input columns, source columns), …) slices, one per run where
-    both ``slots`` and ``sources`` go up by one: a whole-record copy of a
-    slice of columns is about ten times faster than the same gather by index
-    arrays on a (rows, many columns) recording.
+    both ``slots`` and ``sources`` go up by one: on a (rows, many columns)
+    recording a whole-record copy of a slice of columns is much cheaper than
+    the same gather by index arrays, which numpy makes element by element.
     """
     runs, start = [], 0
     for i in range(1, len(slots) + 1):
