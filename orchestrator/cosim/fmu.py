@@ -186,7 +186,7 @@ class FmuInstance(Instance):
 
     def set_inputs(self):
         if self.inputs:
-            self.current.take(self.sources, out=self._in_buffer)
+            self._in_buffer[:] = self.current[self.sources]  # cheaper than take(out=) for a few values
             status = self._set_real(self._c, self._in_refs_at, len(self.inputs), self._in_buffer_at)
             if status:
                 self._check(status, "fmi2SetReal")
