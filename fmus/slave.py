@@ -25,6 +25,7 @@ outputs at their t + h values.
 from __future__ import annotations
 
 import copy
+import ctypes
 import functools
 import importlib
 import json
@@ -130,13 +131,18 @@ class ModelSlave(Fmi2Slave):
     ``model_class.variables`` entry becomes an FMU variable (value
     references in declaration order).
 
-    Values live in two lists indexed by value reference (``None`` where the
-    variable is of the other type): ``fmi2GetReal``/``fmi2SetReal`` and the
-    Integer pair read and write them directly (:meth:`get_real`,
-    :meth:`set_real`, ...) instead of pythonfmu's per-variable getter and
-    setter calls, and a step moves the inputs and outputs between them and
-    the model as arrays (:meth:`Model.set_input_array`,
-    :meth:`Model.output_array`): no dictionary per step.
+    Parameters live in two lists indexed by value reference (``None`` where
+    the variable is of the other type or not a parameter), the Real inputs
+    and outputs in two float64 arrays of the slave's lifetime, in declaration
+    order: ``fmi2GetReal``/``fmi2SetReal`` and the Integer pair read and write
+    them directly (:meth:`get_real`, :meth:`set_real`, ...) instead of
+    pythonfmu's per-variable getter and setter calls, and a step moves the
+    inputs and outputs between them and the model as arrays
+    (:meth:`Model.set_input_array`, :meth:`Model.output_array`): no dictionary
+    per step. Inside an FMU the slave hands the two arrays to ginscal's
+    loader (:meth:`_attach_to_loader`), which then serves the host's
+    ``fmi2GetReal`` of outputs and ``fmi2SetReal`` of inputs from them
+    without calling Python (docs/hosts.md).
     """
 
     model_class: ClassVar[type]
@@ -151,27 +157,43 @@ class ModelSlave(Fmi2Slave):
         self.author = AUTHOR
         self.version = __version__
         self.default_experiment = DEFAULT_EXPERIMENT
-        self._reals: list = [float(v.start) if v.type == "Real" else None for v in m.variables]
-        self._integers: list = [int(v.start) if v.type == "Integer" else None for v in m.variables]
-        for vr, v in enumerate(m.variables):
-            store = self._reals if v.type == "Real" else self._integers
-            self.register_variable(scalar_variable(v, getter=functools.partial(store.__getitem__, vr),
-                                                   setter=functools.partial(store.__setitem__, vr)))
-        self._real_refs = frozenset(vr for vr, v in enumerate(m.variables) if v.type == "Real")
-        self._integer_refs = frozenset(vr for vr, v in enumerate(m.variables) if v.type == "Integer")
+        if any(v.type != "Real" for v in (*m.of_causality("input"), *m.of_causality("output"))):
+            raise TypeError(f"{m.name}: inputs and outputs must be Real")
         refs = {v.name: vr for vr, v in enumerate(m.variables)}
         self._parameter_refs = tuple((v.name, refs[v.name], v.type) for v in m.of_causality("parameter"))
         self._input_refs = tuple(refs[n] for n in m.input_names())
         self._output_refs = tuple(refs[n] for n in m.output_names())
+        start = {v.name: v.start for v in m.variables}
+        self._inputs = np.array([float(start[n]) for n in m.input_names()])
+        self._outputs = np.array([float(start[n]) for n in m.output_names()])
+        self._reals: list = [None] * len(m.variables)     # Real parameters
+        self._integers: list = [None] * len(m.variables)  # Integer parameters
+        getters, setters = {"Real": [None] * len(m.variables)}, {"Real": [None] * len(m.variables)}
+        getters["Integer"], setters["Integer"] = list(getters["Real"]), list(setters["Real"])
+        for values, block_refs in ((self._inputs, self._input_refs), (self._outputs, self._output_refs)):
+            for i, vr in enumerate(block_refs):
+                getters["Real"][vr] = functools.partial(values.item, i)
+                setters["Real"][vr] = functools.partial(values.__setitem__, i)
+        for name, vr, kind in self._parameter_refs:
+            store = self._reals if kind == "Real" else self._integers
+            store[vr] = float(start[name]) if kind == "Real" else int(start[name])
+            getters[kind][vr] = functools.partial(store.__getitem__, vr)
+            setters[kind][vr] = functools.partial(store.__setitem__, vr)
+        self._getters, self._setters = getters, setters
+        """Type → per value reference, the variable's getter / setter (``None``: not of that type)."""
+        for vr, v in enumerate(m.variables):
+            self.register_variable(scalar_variable(v, getter=getters[v.type][vr], setter=setters[v.type][vr]))
+        self._real_refs = frozenset(vr for vr, v in enumerate(m.variables) if v.type == "Real")
+        self._integer_refs = frozenset(vr for vr, v in enumerate(m.variables) if v.type == "Integer")
         self._input_slice, self._output_slice = contiguous(self._input_refs), contiguous(self._output_refs)
         self._input_list, self._output_list = list(self._input_refs), list(self._output_refs)
         self._unset_required = {refs[v.name] for v in m.of_causality("input") if v.required}
         """Required inputs (value references) not set since instantiation; warned of at the first step."""
-        if any(v.type != "Real" for v in (*m.of_causality("input"), *m.of_causality("output"))):
-            raise TypeError(f"{m.name}: inputs and outputs must be Real")
         self._log_fallback()
         self._guarded("instantiation", self._check_bundle)
         self._guarded("instantiation", self._build)
+        self.fast_io = self._attach_to_loader()
+        """Whether ginscal's loader serves the host's output reads and input writes from the arrays."""
 
     # --- FMI calls -------------------------------------------------------
 
@@ -188,41 +210,42 @@ class ModelSlave(Fmi2Slave):
     def get_real(self, vrs) -> list[float]:
         """fmi2GetReal: the Real values of the value references ``vrs``, in order.
 
-        A host's per-step read of every output, in order, is one slice of the store.
+        A host's per-step read of every output, in order, is one copy of the output array.
         """
-        if self._output_slice is not None and vrs == self._output_list:
-            return self._reals[self._output_slice]
-        return self._get(self._reals, vrs, "Real")
+        if vrs == self._output_list:
+            return self._outputs.tolist()
+        return self._get(vrs, "Real")
 
     def set_real(self, vrs, values) -> None:
         """fmi2SetReal: set the Real variables ``vrs`` to ``values``.
 
-        A host's per-step write of every input, in order, is one slice assignment.
+        A host's per-step write of every input, in order, is one copy into the input array.
         """
-        if self._input_slice is not None and vrs == self._input_list and not self._unset_required:
-            self._reals[self._input_slice] = values
+        if vrs == self._input_list and not self._unset_required:
+            self._inputs[:] = values
             return
-        self._set(self._reals, self._real_refs, vrs, values, "Real")
+        self._set(self._real_refs, vrs, values, "Real")
 
     def get_integer(self, vrs) -> list[int]:
         """fmi2GetInteger: the Integer values of the value references ``vrs``, in order."""
-        return self._get(self._integers, vrs, "Integer")
+        return self._get(vrs, "Integer")
 
     def set_integer(self, vrs, values) -> None:
         """fmi2SetInteger: set the Integer variables ``vrs`` to ``values``."""
-        self._set(self._integers, self._integer_refs, vrs, map(int, values), "Integer")
+        self._set(self._integer_refs, vrs, map(int, values), "Integer")
 
-    def _get(self, store: list, vrs, kind: str) -> list:
-        values = [store[vr] for vr in vrs]
-        if None in values:  # a variable of the other type
-            raise TypeError(self._type_error("fmi2Get", kind, store, vrs))
-        return values
+    def _get(self, vrs, kind: str) -> list:
+        getters = self._getters[kind]
+        if not all(vr < len(getters) and getters[vr] is not None for vr in vrs):  # a variable of another type
+            raise TypeError(self._type_error("fmi2Get", kind, getters, vrs))
+        return [getters[vr]() for vr in vrs]
 
-    def _set(self, store: list, refs: frozenset, vrs, values, kind: str) -> None:
+    def _set(self, refs: frozenset, vrs, values, kind: str) -> None:
+        setters = self._setters[kind]
         if not refs.issuperset(vrs):
-            raise TypeError(self._type_error("fmi2Set", kind, store, vrs))
+            raise TypeError(self._type_error("fmi2Set", kind, setters, vrs))
         for vr, value in zip(vrs, values):
-            store[vr] = value
+            setters[vr](value)
         if self._unset_required:
             self._unset_required.difference_update(vrs)
 
@@ -276,7 +299,7 @@ class ModelSlave(Fmi2Slave):
             if v.display_unit not in (None, v.unit):
                 real.set("displayUnit", v.display_unit)
             if real.get("start") is not None:  # pythonfmu writes 16 digits; a double needs up to 17
-                real.set("start", xml_double(self._reals[int(sv.get("valueReference"))]))
+                real.set("start", xml_double(self._getters["Real"][int(sv.get("valueReference"))]()))
         names = sorted({v.unit for v in declared.values() if v.type == "Real"})
         position = list(root).index(root.find("CoSimulation")) + 1  # FMI 2.0 element order
         root.insert(position, unit_definitions(self._units_module(), names))
@@ -297,21 +320,41 @@ class ModelSlave(Fmi2Slave):
 
     def _step(self, t: float, h: float) -> bool:
         if self._input_refs:
-            reals = self._reals
-            inputs = (reals[self._input_slice] if self._input_slice is not None
-                      else [reals[vr] for vr in self._input_refs])
-            self._model.set_input_array(np.array(inputs))
+            self._model.set_input_array(self._inputs)
         self._model.do_step(t, h)
         self._copy_outputs()
         return True
 
     def _copy_outputs(self) -> None:
-        values = self._model.output_array().tolist()
-        if self._output_slice is not None:
-            self._reals[self._output_slice] = values
-        else:
-            for vr, value in zip(self._output_refs, values):
-                self._reals[vr] = value
+        self._outputs[:] = self._model.output_array()
+
+    def _attach_to_loader(self) -> bool:
+        """Hand the input and output arrays to ginscal's loader, if this slave runs behind one.
+
+        The loader (``fmus/loader/``, docs/hosts.md) is the FMU's
+        ``binaries/linux64/<id>.so``, with pythonfmu's binary beside it as
+        ``<id>.pythonfmu.so``; its ``ginscal_loader_attach`` takes the arrays'
+        addresses and value-reference ranges for the instance being
+        instantiated or reset on this thread, and returns 0 if there is none
+        (the library was loaded another way). Only contiguous ranges are
+        handed over. Whether attached or not, the values are the same.
+        """
+        if not self.resources:
+            return False
+        name = self.model_class.name
+        binaries = Path(self.resources).parent / "binaries" / "linux64"
+        if not (binaries / f"{name}.pythonfmu.so").is_file():
+            return False
+        try:
+            attach = ctypes.CDLL(str(binaries / f"{name}.so")).ginscal_loader_attach
+        except (OSError, AttributeError):  # not loadable here, or a loader without fast I/O
+            return False
+        attach.restype = ctypes.c_int
+        attach.argtypes = (ctypes.c_void_p, ctypes.c_uint, ctypes.c_size_t) * 2
+        blocks = []
+        for values, block in ((self._inputs, self._input_slice), (self._outputs, self._output_slice)):
+            blocks += (values.ctypes.data, block.start, len(values)) if block else (None, 0, 0)
+        return bool(attach(*blocks))
 
     def _log_fallback(self) -> None:
         """Say once in this instance's FMI log when the compiled kernels are unavailable.

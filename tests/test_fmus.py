@@ -181,6 +181,19 @@ elif task["do"] == "resume":  # a default instance continues from a serialized s
         fmu.doStep(k * 1.0, 1.0)
         rows.append(fmu.getReal(outputs))
     print(json.dumps({"outputs": rows}))
+elif task["do"] == "fast io":  # a CalibrationFilter stepped on the given inputs, in order, every output read
+    import gc
+    fmu, outputs = instance(task["folder"], "probe", {})
+    names = task["input_names"]
+    vrs = [fmu.var[n].valueReference for n in names]
+    rows = [fmu.getReal(outputs)]
+    for k, inputs in enumerate(task["inputs"]):
+        fmu.setReal(vrs, [inputs[n] for n in names])
+        fmu.doStep(k * 1.0, 1.0)
+        rows.append(fmu.getReal(outputs))
+    slave, = [o for o in gc.get_objects() if type(o).__name__ == "CalibrationFilter" and o.instance_name == "probe"]
+    print(json.dumps({"outputs": rows, "inputs": fmu.getReal(vrs), "fast_io": slave.fast_io}))
+    os._exit(0)  # a plain pythonfmu binary corrupts the heap at exit (docs/hosts.md)
 elif task["do"] == "fail":  # instantiate each (folder, parameters) with logging on until one fails
     try:
         for i, (folder, parameters) in enumerate(task["instances"]):
@@ -332,6 +345,65 @@ def test_fmu_state_get_set_and_serialize(name, unzipped, tmp_path):
     out = child({"do": "resume", "folder": unzipped[name][1], "state": str(tmp_path / "state.bin"),
                  "first": 200, "inputs": [inputs_at(name, k) for k in range(200, 400)]})
     assert np.array_equal(json.loads(out)["outputs"], first)
+
+
+# --- fast I/O through the loader (docs/hosts.md) ------------------------------
+
+def live_slave(name, instance_name):
+    """The Python slave behind an FMU instance of this process (pythonfmu runs it in this interpreter)."""
+    import gc
+
+    gc.collect()
+    found = [o for o in gc.get_objects() if type(o).__name__ == name and o.instance_name == instance_name]
+    assert len(found) == 1, f"{len(found)} live slaves named {instance_name!r}"
+    return found[0]
+
+
+def test_the_loader_reads_outputs_and_writes_inputs_in_the_slave_arrays(unzipped):
+    """Every output read in order (served by the loader), a read with a parameter in it (served by the
+    slave), the inputs read back (served by the slave, written by the loader after the first step):
+    all equal to the direct model, bit for bit; after fmi2Reset the new slave is attached too."""
+    name = "CalibrationFilter"
+    fmu = Instance(unzipped, name, "fast-io", {})
+    slave = live_slave(name, "fast-io")
+    assert slave.fast_io
+    names = MODELS[name].input_names()
+    input_vrs = [fmu.var[n].valueReference for n in names]
+    parameter = fmu.var["prior_gyro_bias_x"]
+    direct = direct_run(name, {}, 30)
+    for k in range(30):
+        values = [inputs_at(name, k)[n] for n in names]
+        fmu.fmu.setReal(input_vrs, values)
+        fmu.fmu.doStep(k * H, H)
+        read = fmu.get()
+        assert read == direct[k + 1].tolist() == slave._outputs.tolist()
+        mixed = fmu.fmu.getReal([parameter.valueReference] + fmu.outputs[::-1])
+        assert mixed == [float(parameter.start)] + read[::-1]
+        assert fmu.fmu.getReal(input_vrs) == values == slave._inputs.tolist()
+    del slave
+    fmu.fmu.reset()
+    assert live_slave(name, "fast-io").fast_io
+    fmu.initialize({})
+    assert np.array_equal(np.vstack([fmu.get(), fmu.run(0, 30)]), direct)
+    fmu.free()
+
+
+def test_without_the_loader_the_slave_serves_every_call_with_the_same_values(unzipped, tmp_path):
+    """The same FMU with pythonfmu's own binary in the loader's place: not attached, the same outputs."""
+    name = "CalibrationFilter"
+    plain = tmp_path / name
+    shutil.copytree(unzipped[name][1], plain)
+    binaries = plain / "binaries" / "linux64"
+    shutil.copyfile(binaries / f"{name}.pythonfmu.so", binaries / f"{name}.so")
+    names = MODELS[name].input_names()
+    inputs = [inputs_at(name, k) for k in range(30)]
+    runs = {folder: json.loads(child({"do": "fast io", "folder": str(folder), "input_names": names,
+                                      "inputs": inputs}))
+            for folder in (unzipped[name][1], plain)}
+    assert [run["fast_io"] for run in runs.values()] == [True, False]
+    for run in runs.values():
+        assert np.array_equal(run["outputs"], direct_run(name, {}, 30))
+        assert run["inputs"] == [inputs[-1][n] for n in names]
 
 
 # --- errors ------------------------------------------------------------------

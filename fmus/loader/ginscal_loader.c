@@ -60,12 +60,26 @@ static char target_error[4096];
 
 /* What the loader hands the host: the original's instance and the host's
  * callbacks, so that errors found here reach the host's logger too. */
+/* A slave's contiguous block of Real variables, value references
+ * first … first + count − 1, held in a double array of the slave (fast I/O). */
+typedef struct {
+    double *data;
+    fmi2ValueReference first;
+    size_t count;
+} real_block;
+
 typedef struct {
     fmi2Component inner;
     const fmi2CallbackFunctions *callbacks;
     char *name;
-    int fatal; /* the original returned fmi2Fatal: never call it again */
+    int fatal;   /* the original returned fmi2Fatal: never call it again */
+    real_block inputs, outputs; /* attached by the slave (ginscal_loader_attach); data NULL: none */
+    int stepped; /* fmi2DoStep was called since the slave attached: inputs may be set here */
 } instance;
+
+/* The instance whose slave is being constructed on this thread (inside the
+ * forwarded fmi2Instantiate or fmi2Reset), for ginscal_loader_attach. */
+static __thread instance *attaching;
 
 static void log_to_host(const fmi2CallbackFunctions *cb, fmi2String name, fmi2Status status,
                         const char *category, const char *message)
@@ -173,13 +187,17 @@ FMI2_Export fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuT
         log_to_host(functions, instanceName, fmi2Error, "logStatusError", target_error);
         return NULL;
     }
-    inner = target.fmi2Instantiate(instanceName, fmuType, fmuGUID, fmuResourceLocation,
-                                   functions, visible, loggingOn);
-    if (!inner) return NULL; /* pythonfmu has logged why */
     inst = calloc(1, sizeof *inst);
     if (!inst) {
-        target.fmi2FreeInstance(inner);
         log_to_host(functions, instanceName, fmi2Error, "logStatusError", "ginscal loader: out of memory");
+        return NULL;
+    }
+    attaching = inst;
+    inner = target.fmi2Instantiate(instanceName, fmuType, fmuGUID, fmuResourceLocation,
+                                   functions, visible, loggingOn);
+    attaching = NULL;
+    if (!inner) { /* pythonfmu has logged why */
+        free(inst);
         return NULL;
     }
     inst->inner = inner;
@@ -195,6 +213,42 @@ FMI2_Export void fmi2FreeInstance(fmi2Component c)
     if (!inst->fatal) target.fmi2FreeInstance(inst->inner); /* else leaked: freeing can crash */
     free(inst->name);
     free(inst);
+}
+
+/* Called by the slave (Python, ctypes) at the end of its construction: its
+ * Real inputs and outputs live in the arrays given, so that fmi2GetReal of
+ * outputs and, after the first fmi2DoStep, fmi2SetReal of inputs copy
+ * straight between them and the host's arrays, without a call into Python
+ * (docs/hosts.md). The arrays live as long as the slave, which lives until
+ * fmi2Reset or fmi2FreeInstance, where they are detached first. Returns 1 if
+ * attached, 0 when no instance of this library is being constructed on this
+ * thread (the binary was loaded another way): the slave then serves every
+ * call itself. */
+FMI2_Export int ginscal_loader_attach(double *inputs, fmi2ValueReference first_input, size_t n_inputs,
+                                      double *outputs, fmi2ValueReference first_output, size_t n_outputs)
+{
+    instance *inst = attaching;
+    if (!inst) return 0;
+    inst->inputs = (real_block){n_inputs ? inputs : NULL, first_input, n_inputs};
+    inst->outputs = (real_block){n_outputs ? outputs : NULL, first_output, n_outputs};
+    inst->stepped = 0;
+    return 1;
+}
+
+static void detach(instance *inst)
+{
+    inst->inputs.data = inst->outputs.data = NULL;
+    inst->stepped = 0;
+}
+
+/* Every value reference of vr[0 … n−1] lies in the block. */
+static int within(const real_block *block, const fmi2ValueReference vr[], size_t n)
+{
+    size_t i;
+    if (!block->data || !vr) return 0;
+    for (i = 0; i < n; i++)
+        if (vr[i] < block->first || vr[i] - block->first >= block->count) return 0;
+    return 1;
 }
 
 static fmi2Status not_provided(fmi2Component c, const char *function)
@@ -245,12 +299,9 @@ FORWARD(fmi2SetupExperiment, (fmi2Component c, fmi2Boolean tolDef, fmi2Real tol,
 FORWARD(fmi2EnterInitializationMode, (fmi2Component c), (INNER))
 FORWARD(fmi2ExitInitializationMode, (fmi2Component c), (INNER))
 FORWARD(fmi2Terminate, (fmi2Component c), (INNER))
-FORWARD(fmi2Reset, (fmi2Component c), (INNER))
-FORWARD(fmi2GetReal, (fmi2Component c, vrs_t vr, size_t n, fmi2Real v[]), (INNER, vr, n, v))
 FORWARD(fmi2GetInteger, (fmi2Component c, vrs_t vr, size_t n, fmi2Integer v[]), (INNER, vr, n, v))
 FORWARD(fmi2GetBoolean, (fmi2Component c, vrs_t vr, size_t n, fmi2Boolean v[]), (INNER, vr, n, v))
 FORWARD(fmi2GetString, (fmi2Component c, vrs_t vr, size_t n, fmi2String v[]), (INNER, vr, n, v))
-FORWARD(fmi2SetReal, (fmi2Component c, vrs_t vr, size_t n, const fmi2Real v[]), (INNER, vr, n, v))
 FORWARD(fmi2SetInteger, (fmi2Component c, vrs_t vr, size_t n, const fmi2Integer v[]), (INNER, vr, n, v))
 FORWARD(fmi2SetBoolean, (fmi2Component c, vrs_t vr, size_t n, const fmi2Boolean v[]), (INNER, vr, n, v))
 FORWARD(fmi2SetString, (fmi2Component c, vrs_t vr, size_t n, const fmi2String v[]), (INNER, vr, n, v))
@@ -283,10 +334,60 @@ FORWARD(fmi2SetRealInputDerivatives, (fmi2Component c, vrs_t vr, size_t n, const
 FORWARD(fmi2GetRealOutputDerivatives, (fmi2Component c, vrs_t vr, size_t n, const fmi2Integer order[],
                                        fmi2Real v[]),
         (INNER, vr, n, order, v))
-FORWARD(fmi2DoStep, (fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean noSetPrior), (INNER, t, h, noSetPrior))
 FORWARD(fmi2CancelStep, (fmi2Component c), (INNER))
 FORWARD(fmi2GetStatus, (fmi2Component c, const fmi2StatusKind s, fmi2Status *v), (INNER, s, v))
 FORWARD(fmi2GetRealStatus, (fmi2Component c, const fmi2StatusKind s, fmi2Real *v), (INNER, s, v))
 FORWARD(fmi2GetIntegerStatus, (fmi2Component c, const fmi2StatusKind s, fmi2Integer *v), (INNER, s, v))
 FORWARD(fmi2GetBooleanStatus, (fmi2Component c, const fmi2StatusKind s, fmi2Boolean *v), (INNER, s, v))
 FORWARD(fmi2GetStringStatus, (fmi2Component c, const fmi2StatusKind s, fmi2String *v), (INNER, s, v))
+
+/* The forwarding functions with fast I/O (ginscal_loader_attach). */
+#define REFUSE(name)                                                 \
+    if (!c) return fmi2Error;                                        \
+    if (((instance *)c)->fatal) return after_fatal(c, #name);        \
+    if (!target.name) return not_provided(c, #name);
+
+FMI2_Export fmi2Status fmi2GetReal(fmi2Component c, vrs_t vr, size_t n, fmi2Real v[])
+{
+    instance *inst = c;
+    size_t i;
+    REFUSE(fmi2GetReal)
+    if (!within(&inst->outputs, vr, n)) return remember(c, target.fmi2GetReal(INNER, vr, n, v));
+    for (i = 0; i < n; i++) v[i] = inst->outputs.data[vr[i] - inst->outputs.first];
+    return fmi2OK;
+}
+
+/* Before the first fmi2DoStep the slave sees every fmi2SetReal itself: it
+ * keeps track of the required inputs a host has set. */
+FMI2_Export fmi2Status fmi2SetReal(fmi2Component c, vrs_t vr, size_t n, const fmi2Real v[])
+{
+    instance *inst = c;
+    size_t i;
+    REFUSE(fmi2SetReal)
+    if (!inst->stepped || !within(&inst->inputs, vr, n)) return remember(c, target.fmi2SetReal(INNER, vr, n, v));
+    for (i = 0; i < n; i++) inst->inputs.data[vr[i] - inst->inputs.first] = v[i];
+    return fmi2OK;
+}
+
+FMI2_Export fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean noSetPrior)
+{
+    instance *inst = c;
+    fmi2Status status;
+    REFUSE(fmi2DoStep)
+    status = remember(c, target.fmi2DoStep(INNER, t, h, noSetPrior));
+    inst->stepped = 1;
+    return status;
+}
+
+/* pythonfmu's fmi2Reset replaces the slave by a new one, which attaches anew. */
+FMI2_Export fmi2Status fmi2Reset(fmi2Component c)
+{
+    instance *inst = c;
+    fmi2Status status;
+    REFUSE(fmi2Reset)
+    detach(inst);
+    attaching = inst;
+    status = remember(c, target.fmi2Reset(INNER));
+    attaching = NULL;
+    return status;
+}
