@@ -335,6 +335,7 @@ class CalibrationFilterModel(Model):
         self.x = np.zeros(size)
         # P is kept in C order (the layout of the products that update it), so that a restored P
         # takes the same BLAS paths and a restored filter continues bit-identically
+        self._follower = None
         self.P = np.ascontiguousarray(np.diag(np.concatenate([np.zeros(self.n_nav), np.square(prior)])))
         self.innovation = np.zeros(4)
         self.nis = 0.0
@@ -361,11 +362,44 @@ class CalibrationFilterModel(Model):
         else:
             self._step, self._outputs, self._site_arg = filter_step, filter_outputs, self.site
             self._errstate = functools.partial(np.errstate, over="ignore", invalid="ignore")  # numpy on absurd estimates
+        from . import gain_sequence  # it imports this module
+
+        self._follower = gain_sequence.Follower(size) if self.case != 3 else None
+        """Cases 1, 2: where the filter is on the process's gain sequence; None once it steps as usual."""
+
+    @property
+    def P(self) -> np.ndarray:
+        """(N, N) covariance P (C order). Read after steps along the gain sequence, it is recomputed and the
+        filter steps as usual from then on (the caller may change it in place)."""
+        if self._follower is not None and self._follower.steps:
+            self._stop_following()
+        return self._P
+
+    @P.setter
+    def P(self, value: np.ndarray) -> None:
+        if self._follower is not None and self._follower.steps:
+            self._follower = None
+        self._P = value
+
+    def _stop_following(self) -> None:
+        """Step as usual from now on, from P recomputed after the steps made along the gain sequence."""
+        if self._follower.steps:
+            self._P = self._follower.covariance()
+        self._follower = None
+
+    @property
+    def following(self) -> bool:
+        """True while :meth:`do_step` follows the process's gain sequence (cases 1, 2; :mod:`.gain_sequence`)."""
+        return self._follower is not None and self._follower.sequence is not None
 
     # --- co-simulation ---------------------------------------------------
 
     def do_step(self, t: float, h: float) -> None:
         """Update with the measurement at t, then propagate to t + h (docs/design.md §5).
+
+        Cases 1 and 2 follow the process's gain sequence while it holds (the state update only, bit for bit
+        the full step: :class:`~.gain_sequence.Follower`); else, and where it refuses the step, the full step
+        from P recomputed.
 
         Raises
         ------
@@ -377,6 +411,10 @@ class CalibrationFilterModel(Model):
         """
         terms, substeps = self._discretization(h)
         h = float(h)
+        if self._follower is not None:
+            if self._follower.step(self, h):
+                return
+            self._stop_following()
         try:
             try:
                 with self._errstate():
@@ -483,7 +521,10 @@ class CalibrationFilterModel(Model):
 
     def output_array(self) -> np.ndarray:
         """Estimates and σ of every state (0 for states the case lacks), innovations, NIS, sensor-error
-        correlations, in a buffer: one call of :func:`filter_outputs` (compiled where numba is available)."""
+        correlations, in a buffer: one call of :func:`filter_outputs` (compiled where numba is available), or
+        along the gain sequence its kept P-dependent outputs completed (:meth:`~.gain_sequence.Follower.outputs`)."""
+        if self._follower is not None and self._follower.steps:
+            return self._follower.outputs(self)
         self._outputs(self.x, self.P, self.innovation, self.nis, self._est_slots, self._sigma_slots,
                       self._innovation_slots, self._nis_slot, self._corr_slots, self._corr_rows, self._corr_cols,
                       self._out)
@@ -499,13 +540,14 @@ class CalibrationFilterModel(Model):
                 "nis": self.nis, "inputs": dict(self.inputs)}
 
     def set_state(self, state: dict) -> None:
-        """Restore a :meth:`get_state` snapshot (of an instance with the same case)."""
+        """Restore a :meth:`get_state` snapshot (of an instance with the same case); the filter steps as usual
+        from then on."""
         x = np.array(state["x"], dtype=float)
         p = np.array(state["P"], dtype=float, order="C")
         if x.shape != self.x.shape or p.shape != self.P.shape:
             raise ValueError(f"CalibrationFilter case {self.case} state needs {self.x.size} states, "
                              f"got x of shape {x.shape} and P of shape {p.shape}")
-        self.x, self.P = x, p
+        self.x, self.P, self._follower = x, p, None
         self.innovation = np.array(state["innovation"], dtype=float)
         self.nis = float(state["nis"])
         self.set_inputs(state["inputs"])

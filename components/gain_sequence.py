@@ -23,10 +23,31 @@ that differs the sequence is recomputed (from the last checkpoint of P, kept
 every :data:`CHECKPOINT` steps). Whatever the stepped filter would refuse (a
 defect of P, S not positive definite, a non-finite measurement or estimate)
 makes :func:`simulate` run the stepped filter instead, which raises as it does.
+
+The stepped filter follows a sequence too (:class:`Follower`, used by
+:meth:`~.filters.CalibrationFilterModel.do_step`): the process keeps the
+sequences of the last :data:`REGISTRY_SIZE` configurations
+(:func:`sequence_key`) in :data:`SEQUENCES`. A filter whose configuration
+was seen before follows that sequence from its first step: while its
+reference inputs equal the kept ones bit for bit (h is in the key), a step
+is the state update above, a step past the sequence's end extends it, and
+the outputs that depend on P are the kept ones. From the first step that
+differs, or that the update refuses, P_k is recomputed from the checkpoint
+before it and the filter steps as usual from then on (so a failure is raised
+by the stepped filter itself, at the same step with the same message); the
+first step whose reference differs never changes the sequence (its steps
+are only appended, never rewritten). The first filter of a configuration
+steps as usual and only marks it as seen: the second builds the sequence,
+the third and later follow it, so that configurations seen once (per-run
+filter parameters) cost nothing extra. One lock serializes the registry and
+every extension and comparison, so filters may step from several threads.
 """
 from __future__ import annotations
 
+import contextlib
 import math
+import threading
+from collections import OrderedDict
 
 import numpy as np
 
@@ -40,6 +61,12 @@ CHECKPOINT = 64
 """Steps between two kept covariances P_k (the restart points of a recomputation)."""
 SEQUENCE_KEY = "gain_sequence"
 """The key of the :class:`GainSequence` in the ``memo`` of :meth:`~.variables.Model.simulate`."""
+REGISTRY_SIZE = 4
+"""Configurations whose sequence the process keeps for stepped filters (the least recently used is dropped)."""
+SEQUENCES: OrderedDict = OrderedDict()
+"""The process's :func:`sequence_key` → :class:`GainSequence` of stepped filters (None: seen once), oldest first."""
+_LOCK = threading.Lock()
+_FOLLOWING = [True]
 
 
 def covariance_step(case, u, p, r, h, terms, site_values, accel_random_walk, gyro_random_walk, f, starts, index,
@@ -131,6 +158,7 @@ class GainSequence:
         self.noise = (model.accel_random_walk, model.gyro_random_walk)
         self.site_values = model.site.as_array()
         self.groups = model._groups
+        self.n_inputs = len(model.input_names())
         self.ref_slots = np.array([i for i, name in enumerate(model.input_names()) if name.startswith("ref_")])
         self.gins_slots = np.array([model.input_names().index("gins" + model.input_names()[i][3:])
                                     for i in self.ref_slots[:4]])
@@ -139,6 +167,7 @@ class GainSequence:
         self.length = 0
         self.p_end = np.array(model.P, order="C")
         self._allocate(0)
+        self.base[0] = self._outputs(self.p_end)
 
     def _allocate(self, steps: int) -> None:
         """Room for ``steps`` steps, the computed ones kept."""
@@ -173,9 +202,7 @@ class GainSequence:
         else:
             start = first - first % CHECKPOINT
             p = self.checkpoints[start // CHECKPOINT].copy()
-        if start == 0:
-            self.base[0] = self._outputs(p)
-        reached = self._run(p, inputs, start, steps, store=True)
+        reached = self._run(p, inputs[start:steps], start, steps, store=True)
         if reached == steps:
             self.length, self.p_end = steps, p
         else:  # P is left half-way through the failed step: keep what precedes its checkpoint
@@ -183,9 +210,21 @@ class GainSequence:
             self.p_end = self.checkpoints[self.length // CHECKPOINT].copy()
         return reached
 
+    def extend(self, u: np.ndarray) -> bool:
+        """Compute and keep step :attr:`length` from the inputs ``u`` (n_inputs,) at it; False where the
+        covariance path fails there (nothing kept)."""
+        k = self.length
+        if len(self.gain) <= k:
+            self._allocate(max(2 * k, CHECKPOINT))
+        p = self.p_end.copy()
+        if self._run(p, u[None], k, k + 1, store=True) <= k:
+            return False
+        self.p_end, self.length = p, k + 1
+        return True
+
     def _run(self, p: np.ndarray, inputs: np.ndarray, start: int, stop: int, store: bool) -> int:
-        """Steps start … stop − 1 of the covariance path from P_start = ``p`` (advanced in place); the step
-        reached (< stop: it fails there)."""
+        """Steps start … stop − 1 of the covariance path from P_start = ``p`` (advanced in place), ``inputs``
+        (stop − start, n_inputs) their inputs; the step reached (< stop: it fails there)."""
         u = np.empty(inputs.shape[1])
         f = np.zeros((self.size, self.size))
         gain, s, phi = np.empty((self.size, 4)), np.empty((4, 4)), np.empty((self.n_nav, self.size))
@@ -194,8 +233,8 @@ class GainSequence:
                 if k % CHECKPOINT == 0:
                     self.checkpoints[k // CHECKPOINT] = p
                 gain, s, phi = self.gain[k], self.s[k], self.phi[k]
-                self.ref[k] = inputs[k, self.ref_slots]
-            u[:] = inputs[k]
+                self.ref[k] = inputs[k - start, self.ref_slots]
+            u[:] = inputs[k - start]
             u[self.gins_slots] = u[self.ref_slots[:4]]
             try:
                 status = covariance_kernel(self.case, u, p, self.r, self.h, self.terms, self.site_values,
@@ -214,19 +253,134 @@ class GainSequence:
         self.scratch.P = p
         return self.scratch.output_array()
 
-    def covariance(self, k: int, inputs: np.ndarray) -> np.ndarray:
-        """P_k (k ≤ :attr:`length`), from the checkpoint before it."""
+    def covariance(self, k: int) -> np.ndarray:
+        """P_k (k ≤ :attr:`length`), from the checkpoint before it and the kept reference inputs."""
         if k == self.length:
             return self.p_end.copy()
         start = k - k % CHECKPOINT
         p = self.checkpoints[start // CHECKPOINT].copy()
+        inputs = np.zeros((k - start, self.n_inputs))
+        inputs[:, self.ref_slots] = self.ref[start:k]  # the GINS inputs do not matter: _run replaces them
         self._run(p, inputs, start, k, store=False)
         return p
+
+    def holds(self, k: int, u: np.ndarray) -> bool:
+        """Whether step k is that of the inputs ``u`` (n_inputs,): its reference inputs are the kept ones bit
+        for bit, or k is :attr:`length` and the step is computed from them (:meth:`extend`)."""
+        ref = u[self.ref_slots]
+        with _LOCK:
+            if k < self.length:
+                return self.ref[k].tobytes() == ref.tobytes()
+            return k == self.length and self.extend(u)
 
 
 def sequence_key(model, h: float) -> tuple:
     """What a gain sequence depends on besides the reference inputs: parameters, P_0 and h."""
     return tuple(sorted(model.parameters.items())), model.P.tobytes(), float(h)
+
+
+def write_state_outputs(model, x, innovation, nis, out: np.ndarray) -> None:
+    """The outputs of the state, innovation and NIS written into P-dependent outputs of :attr:`GainSequence.base`.
+
+    Parameters
+    ----------
+    model : the filter (its output slots); x : (…, N); innovation : (…, 4); nis : (…) or a float.
+    out : (…, n_outputs) rows of :attr:`GainSequence.base`, completed in place into the filter's outputs.
+    """
+    out[..., model._est_slots] = x
+    out[..., model._innovation_slots] = innovation
+    out[..., model._nis_slot] = nis
+
+
+def registered(model, h: float) -> GainSequence | None:
+    """The process's sequence of the configuration of ``model`` (as constructed) and step h, or None.
+
+    None the first time a configuration is seen (it is marked: the next filter of it builds the sequence)
+    and within :func:`stepping_only`. Keeps :data:`REGISTRY_SIZE` configurations, the least recently used
+    dropped (a filter following a dropped sequence keeps it until it is done).
+    """
+    if not _FOLLOWING[0]:
+        return None
+    key = sequence_key(model, h)
+    with _LOCK:
+        if key not in SEQUENCES:
+            SEQUENCES[key] = None
+            while len(SEQUENCES) > REGISTRY_SIZE:
+                SEQUENCES.popitem(last=False)
+            return None
+        SEQUENCES.move_to_end(key)
+        if SEQUENCES[key] is None:
+            SEQUENCES[key] = GainSequence(model, h)
+        return SEQUENCES[key]
+
+
+def clear() -> None:
+    """Forget every sequence of :data:`SEQUENCES`."""
+    with _LOCK:
+        SEQUENCES.clear()
+
+
+@contextlib.contextmanager
+def stepping_only():
+    """Within: filters whose first step is made here step as usual (no sequence looked up, built or followed)."""
+    before, _FOLLOWING[0] = _FOLLOWING[0], False
+    try:
+        yield
+    finally:
+        _FOLLOWING[0] = before
+
+
+class Follower:
+    """Where a stepped case-1 or case-2 filter is on the process's gain sequence (module docstring).
+
+    Parameters
+    ----------
+    size : N, the number of states.
+
+    Attributes
+    ----------
+    steps : the steps made along :attr:`sequence` (all since the filter was constructed).
+    sequence : the :class:`GainSequence` followed (None before the first step).
+    """
+
+    def __init__(self, size: int):
+        self.steps, self.sequence = 0, None
+        self._x, self._est = np.empty(size), np.empty((1, size))
+        self._innovation, self._nis = np.empty((1, 4)), np.empty(1)
+
+    def step(self, model, h: float) -> bool:
+        """:meth:`~.filters.CalibrationFilterModel.do_step` by the sequence: the state update of step
+        :attr:`steps` from ``model``'s inputs, x̂, innovation and NIS updated; False (nothing changed) where
+        the sequence does not hold or the update is refused: the filter must then step as usual."""
+        k = self.steps
+        if k == 0:
+            self.sequence = registered(model, h)
+        sequence = self.sequence
+        if sequence is None or h != sequence.h or not sequence.holds(k, model._u):
+            return False
+        x = self._x
+        x[:] = model.x
+        with model._errstate():
+            status, _ = update_kernel(model._u.reshape(1, -1), x, sequence.gain[k:k + 1], sequence.s[k:k + 1],
+                                      sequence.phi[k:k + 1], self._est, self._innovation, self._nis)
+        if status != 0:
+            return False
+        model.x[:] = x
+        model.innovation[:] = self._innovation[0]
+        model.nis = float(self._nis[0])
+        self.steps = k + 1
+        return True
+
+    def covariance(self) -> np.ndarray:
+        """(N, N) P after the steps made (C order)."""
+        return self.sequence.covariance(self.steps)
+
+    def outputs(self, model) -> np.ndarray:
+        """``model``'s output buffer written: the kept P-dependent outputs, the state, innovation and NIS."""
+        out = model._out
+        out[:] = self.sequence.base[self.steps]
+        write_state_outputs(model, model.x, model.innovation, model.nis, out)
+        return out
 
 
 def simulate(model, t0: float, h: float, steps: int, inputs: np.ndarray, memo: dict) -> np.ndarray:
@@ -258,11 +412,9 @@ def simulate(model, t0: float, h: float, steps: int, inputs: np.ndarray, memo: d
         return Model.simulate(model, t0, h, steps, inputs, memo)
     out = sequence.base[:steps + 1].copy()
     out[0] = model.output_array()
-    out[1:, model._est_slots] = est
-    out[1:, model._innovation_slots] = innovation
-    out[1:, model._nis_slot] = nis
+    write_state_outputs(model, est, innovation, nis, out[1:])
     if steps:
-        model.x, model.P = x, sequence.covariance(steps, inputs)
+        model.x, model.P = x, sequence.covariance(steps)
         model.innovation, model.nis = innovation[-1].copy(), float(nis[-1])
         model.set_input_array(inputs[steps - 1])
     return out

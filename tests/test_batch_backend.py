@@ -167,9 +167,18 @@ def filter_inputs(recordings):
     return out
 
 
-def stepped(case: int, inputs: np.ndarray) -> np.ndarray:
-    """The record of the stepped filter: the default :meth:`Model.simulate`, the direct backend's calls."""
-    return Model.simulate(CalibrationFilterModel({"case": case}), 0.0, 1.0, len(inputs), inputs)
+def stepped(case: int, inputs: np.ndarray, h: float = 1.0, **parameters) -> np.ndarray:
+    """The record of the filter stepped as usual (no gain sequence followed): the default :meth:`Model.simulate`,
+    the direct backend's calls."""
+    with gain_sequence.stepping_only():
+        return Model.simulate(CalibrationFilterModel({"case": case, **parameters}), 0.0, h, len(inputs), inputs)
+
+
+def stepped_along(case: int, inputs: np.ndarray, h: float = 1.0, **parameters):
+    """(record, filter) of a filter stepped through the direct backend's calls, following the process's gain
+    sequence where it can."""
+    model = CalibrationFilterModel({"case": case, **parameters})
+    return Model.simulate(model, 0.0, h, len(inputs), inputs), model
 
 
 @pytest.fixture
@@ -277,3 +286,170 @@ def test_a_5000_step_sequence_takes_tens_of_megabytes():
     assert sequence.length == steps
     size = sum(a.nbytes for a in vars(sequence).values() if isinstance(a, np.ndarray))
     assert 1e6 < size < 30e6, size
+
+
+# --------------------------------------------------------------------------- the stepped filter along the sequence
+
+
+@pytest.mark.parametrize("case", [1, 2])
+def test_the_stepped_filter_follows_the_gain_sequence_bit_for_bit(case, filter_inputs, counted):
+    """Runs of the same configuration in one process: the first steps as usual, the second builds the sequence,
+    the later ones follow it (no covariance step); a run whose reference differs from step 100 on and one of
+    another step h give the usual records too. Every output row and the final state are the usual ones."""
+    first, second = filter_inputs
+    steps = len(first)
+    gain_sequence.clear()
+    for run, inputs in enumerate((first, second, first, second)):
+        record, model = stepped_along(case, inputs)
+        assert np.array_equal(record, stepped(case, inputs))
+        with gain_sequence.stepping_only():
+            usual = CalibrationFilterModel({"case": case})
+            Model.simulate(usual, 0.0, 1.0, steps, inputs)
+        assert model.following == (run > 0)
+        assert len(counted) == (steps if run > 0 else 0)  # the usual record computes none either
+        assert model.get_state() == usual.get_state()
+        assert not model.following  # reading P: the filter steps as usual from there on
+    sequence = next(s for s in gain_sequence.SEQUENCES.values() if s is not None and s.case == case)
+    kept = sequence.ref.copy()
+    perturbed = second.copy()
+    perturbed[100:, CalibrationFilterModel.input_names().index("ref_f_x")] += 1e-6
+    record, model = stepped_along(case, perturbed)
+    assert np.array_equal(record, stepped(case, perturbed)) and not model.following
+    assert not np.array_equal(record, stepped(case, second))
+    assert sequence.length == steps and np.array_equal(sequence.ref, kept)  # the sequence is not changed
+    assert stepped_along(case, second)[1].following
+    for run in range(3):  # another step: another configuration, the same three stages
+        record, model = stepped_along(case, second[:50], h=0.5)
+        assert np.array_equal(record, stepped(case, second[:50], h=0.5)) and model.following == (run > 0)
+    longer = np.concatenate([second, first[:30]])  # a longer run extends the sequence
+    record, model = stepped_along(case, longer)
+    assert np.array_equal(record, stepped(case, longer)) and model.following and sequence.length == len(longer)
+
+
+def test_the_state_read_and_restored_along_the_gain_sequence_is_the_usual_one(filter_inputs):
+    inputs = filter_inputs[1]
+    gain_sequence.clear()
+    for _ in range(2):
+        stepped_along(2, inputs)
+    along = CalibrationFilterModel({"case": 2})
+    with gain_sequence.stepping_only():
+        usual = CalibrationFilterModel({"case": 2})
+    records = {id(along): [], id(usual): []}
+    for k, u in enumerate(inputs):
+        for model in (along, usual):
+            model.set_input_array(u)
+            model.do_step(float(k), 1.0)
+            records[id(model)].append(model.output_array().copy())
+        assert along.outputs() == usual.outputs()
+        if k == 77:
+            assert along.following
+            state = along.get_state()
+            assert state == usual.get_state() and not along.following
+            restored = CalibrationFilterModel({"case": 2})
+            restored.set_state(state)
+            records[id(restored)] = list(records[id(usual)])
+        elif k > 77:
+            restored.set_input_array(u)
+            restored.do_step(float(k), 1.0)
+            records[id(restored)].append(restored.output_array().copy())
+    assert not restored.following
+    assert np.array_equal(records[id(along)], records[id(usual)])
+    assert np.array_equal(records[id(restored)], records[id(usual)])
+    assert along.get_state() == usual.get_state() == restored.get_state()
+
+
+def test_what_the_stepped_filter_refuses_along_the_gain_sequence_fails_the_same_way(filter_inputs):
+    """A measurement that is not finite while following (step 60), and a reference input that is not finite
+    where the sequence is being built (step 37): the usual failure, at the same step, with the same message,
+    outputs and state."""
+    names = CalibrationFilterModel.input_names()
+    data = filter_inputs[0].copy()
+    data[60:, names.index("gins_latitude")] = np.nan
+    reference = filter_inputs[0].copy()
+    reference[37, names.index("ref_v_east")] = np.nan
+    gain_sequence.clear()
+    stepped_along(1, filter_inputs[0])  # seen: the next run of the configuration builds
+    for inputs, step, runs in ((reference, 37, 1), (data, 60, 2)):
+        with gain_sequence.stepping_only():
+            usual = CalibrationFilterModel({"case": 1})
+            with pytest.raises(SimulationFailure) as stepping:
+                Model.simulate(usual, 0.0, 1.0, len(inputs), inputs)
+        for _ in range(runs):
+            model = CalibrationFilterModel({"case": 1})
+            with pytest.raises(SimulationFailure) as along:
+                Model.simulate(model, 0.0, 1.0, len(inputs), inputs)
+            assert along.value.step == stepping.value.step == step and along.value.stage == "do_step"
+            assert str(along.value.error) == str(stepping.value.error) and "measurement" in str(along.value.error)
+            assert type(along.value.error) is type(stepping.value.error)
+            assert same(along.value.outputs, stepping.value.outputs)
+            assert same(model.x, usual.x) and same(model.P, usual.P) and same(model.innovation, usual.innovation)
+    sequence = next(s for s in gain_sequence.SEQUENCES.values() if s is not None)
+    assert sequence.length == 61  # built up to step 37 (refused there), extended by the next run to step 60
+    record, model = stepped_along(1, filter_inputs[0])
+    assert np.array_equal(record, stepped(1, filter_inputs[0])) and model.following
+    assert sequence.length == len(filter_inputs[0])
+
+
+def test_filters_stepped_in_several_threads_follow_one_sequence(filter_inputs):
+    from concurrent.futures import ThreadPoolExecutor
+
+    gain_sequence.clear()
+    expected = [stepped(2, inputs) for inputs in filter_inputs]
+    with ThreadPoolExecutor(4) as pool:
+        records = list(pool.map(lambda run: stepped_along(2, filter_inputs[run % 2])[0], range(8)))
+    assert all(np.array_equal(record, expected[run % 2]) for run, record in enumerate(records))
+    assert sum(s is not None for s in gain_sequence.SEQUENCES.values()) == 1
+
+
+def test_the_process_keeps_a_bounded_number_of_sequences(filter_inputs):
+    """Many configurations (another prior each), each run three times: at most REGISTRY_SIZE kept, their
+    memory that of REGISTRY_SIZE sequences; more runs of a configuration add none."""
+    inputs = filter_inputs[0][:100]
+
+    def kept_bytes():
+        return sum(a.nbytes for s in gain_sequence.SEQUENCES.values() if s is not None
+                   for a in vars(s).values() if isinstance(a, np.ndarray))
+
+    gain_sequence.clear()
+    for prior in range(3 * gain_sequence.REGISTRY_SIZE):
+        for _ in range(3):
+            record, model = stepped_along(1, inputs, prior_gyro_bias_x=1e-7 * (1 + prior))
+        assert model.following and len(gain_sequence.SEQUENCES) <= gain_sequence.REGISTRY_SIZE
+        if prior == 0:
+            one = kept_bytes()
+            for _ in range(5):
+                stepped_along(1, inputs, prior_gyro_bias_x=1e-7)
+            assert kept_bytes() == one
+    assert np.array_equal(record, stepped(1, inputs, prior_gyro_bias_x=1e-7 * 3 * gain_sequence.REGISTRY_SIZE))
+    assert kept_bytes() <= gain_sequence.REGISTRY_SIZE * one
+
+
+ALONG_WITHOUT_NUMBA = r'''
+import json, sys
+import numpy as np
+from ginscal.components import compiled, gain_sequence
+from ginscal.components.filters import CalibrationFilterModel
+from ginscal.components.variables import Model
+inputs = np.array(json.loads(sys.argv[1]))
+with gain_sequence.stepping_only():
+    usual = Model.simulate(CalibrationFilterModel({"case": 2}), 0.0, 1.0, len(inputs), inputs)
+equal, following = [], []
+for run in range(3):
+    model = CalibrationFilterModel({"case": 2})
+    equal.append(bool(np.array_equal(Model.simulate(model, 0.0, 1.0, len(inputs), inputs), usual)))
+    following.append(model.following)
+print(json.dumps({"available": compiled.AVAILABLE, "equal": equal, "following": following}))
+'''
+
+
+def test_without_numba_the_stepped_filter_along_the_sequence_is_the_usual_one(filter_inputs, monkeypatch):
+    import subprocess
+    import sys
+
+    from ginscal.components import compiled
+
+    monkeypatch.setenv(compiled.DISABLE_VARIABLE, "1")
+    done = subprocess.run([sys.executable, "-W", "ignore", "-c", ALONG_WITHOUT_NUMBA,
+                           json.dumps(filter_inputs[1].tolist())], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert json.loads(done.stdout) == {"available": False, "equal": [True] * 3, "following": [False, True, True]}
