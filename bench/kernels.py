@@ -12,8 +12,10 @@ in this process unless said otherwise:
    ``kernels.ins_rk4``), the tangent-linear step (``ins_tangent.step_tangent``
    vs ``kernels.tangent_step``), the filter step of cases 1, 2, 3
    (``filters.filter_step`` vs ``kernels.filter_step``, on the state after
-   50 steps), the filter models' whole ``do_step`` with array I/O and the
-   GINS model's ``do_step``.
+   50 steps), the filter models' whole ``do_step`` with array I/O (cases 1,
+   2 stepped as usual, and following the process's gain sequence as the
+   third and later runs of a configuration do) and the GINS model's
+   ``do_step``.
 2. **FMU slave wrapper**, the Python side of one communication step for the
    paper's five instances (gins, truth, case1-3): ``set_real`` of the
    connected inputs + ``do_step`` + ``get_real`` of every output, called on
@@ -38,6 +40,7 @@ in this process unless said otherwise:
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib.util
 import json
 import os
@@ -74,7 +77,7 @@ def summary(values: list[float]) -> str:
 def kernel_costs(repeats: int) -> dict[str, list[float]]:
     """µs per call: (reference, kernel) of the INS step, the tangent step, and the filter step of cases
     1, 2, 3 (on the state after 50 steps of the paper's test), and the models' whole do_step."""
-    from ginscal.components import filters, ins, ins_tangent, kernels
+    from ginscal.components import filters, gain_sequence, ins, ins_tangent, kernels
     from ginscal.components.platform_models import (PAPER_LATITUDE, PAPER_LONGITUDE, PAPER_V0_EAST,
                                                     GinsPlatformModel, TrueModelModel)
     from ginscal.components.sensors import TABLE1_SIGMA
@@ -113,15 +116,20 @@ def kernel_costs(repeats: int) -> dict[str, list[float]]:
             return (time.thread_time_ns() - start) / 1e3 / steps
         return run
 
-    def model_run(case, steps):
+    def model_run(case, steps, follow=False):
+        """Mean over ``steps`` steps of a new filter model each time; cases 1, 2 with ``follow``: along the
+        process's gain sequence (built by two runs first), else stepped as usual (:func:`gain_sequence.stepping_only`)."""
         def run():
-            m = filters.CalibrationFilterModel({"case": case})
+            with contextlib.nullcontext() if follow else gain_sequence.stepping_only():
+                m = filters.CalibrationFilterModel({"case": case})
             start = time.thread_time_ns()
             for k, u in enumerate(inputs[:steps]):
                 m.set_input_array(u)
                 m.do_step(float(k), 1.0)
                 m.output_array()
             return (time.thread_time_ns() - start) / 1e3 / steps
+        if follow:
+            run(), run()
         return run
 
     runs = {}
@@ -131,6 +139,8 @@ def kernel_costs(repeats: int) -> dict[str, list[float]]:
         runs[f"filter case {case}, kernel kernels.filter_step"] = filter_run(case, kernels.filter_step,
                                                                              site_values, 2000)
         runs[f"filter case {case}, model set_input_array + do_step + output_array"] = model_run(case, 2000)
+        if case != 3:
+            runs[f"filter case {case}, model following the gain sequence (3rd run on)"] = model_run(case, 2000, True)
     calls["GINS model do_step + output_array"] = (lambda: (gins.do_step(50.0, 1.0), gins.output_array()), 20000)
     calls["TrueModel do_step + output_array"] = (lambda: (truth.do_step(50.0, 1.0), truth.output_array()), 20000)
     results = {name: [] for name in [*calls, *runs]}

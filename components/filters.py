@@ -364,7 +364,7 @@ class CalibrationFilterModel(Model):
             self._errstate = functools.partial(np.errstate, over="ignore", invalid="ignore")  # numpy on absurd estimates
         from . import gain_sequence  # it imports this module
 
-        self._follower = gain_sequence.Follower(size) if self.case != 3 else None
+        self._follower = gain_sequence.follower(size) if self.case != 3 else None
         """Cases 1, 2: where the filter is on the process's gain sequence; None once it steps as usual."""
 
     @property

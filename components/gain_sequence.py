@@ -295,12 +295,10 @@ def write_state_outputs(model, x, innovation, nis, out: np.ndarray) -> None:
 def registered(model, h: float) -> GainSequence | None:
     """The process's sequence of the configuration of ``model`` (as constructed) and step h, or None.
 
-    None the first time a configuration is seen (it is marked: the next filter of it builds the sequence)
-    and within :func:`stepping_only`. Keeps :data:`REGISTRY_SIZE` configurations, the least recently used
+    None the first time a configuration is seen (it is marked: the next filter of it builds the sequence).
+    Keeps :data:`REGISTRY_SIZE` configurations, the least recently used
     dropped (a filter following a dropped sequence keeps it until it is done).
     """
-    if not _FOLLOWING[0]:
-        return None
     key = sequence_key(model, h)
     with _LOCK:
         if key not in SEQUENCES:
@@ -320,9 +318,15 @@ def clear() -> None:
         SEQUENCES.clear()
 
 
+def follower(size: int) -> Follower | None:
+    """The :class:`Follower` of a new case-1 or case-2 filter of N = ``size`` states; None within
+    :func:`stepping_only`."""
+    return Follower(size) if _FOLLOWING[0] else None
+
+
 @contextlib.contextmanager
 def stepping_only():
-    """Within: filters whose first step is made here step as usual (no sequence looked up, built or followed)."""
+    """Within: the filters constructed here step as usual (no sequence looked up, built or followed)."""
     before, _FOLLOWING[0] = _FOLLOWING[0], False
     try:
         yield
@@ -360,9 +364,13 @@ class Follower:
             return False
         x = self._x
         x[:] = model.x
-        with model._errstate():
-            status, _ = update_kernel(model._u.reshape(1, -1), x, sequence.gain[k:k + 1], sequence.s[k:k + 1],
-                                      sequence.phi[k:k + 1], self._est, self._innovation, self._nis)
+        try:
+            with model._errstate():
+                status, _ = update_kernel(model._u.reshape(1, -1), x, sequence.gain[k:k + 1], sequence.s[k:k + 1],
+                                          sequence.phi[k:k + 1], self._est, self._innovation, self._nis)
+        except Exception as error:  # an overflowing innovation in the compiled solve: the full step says so
+            raise_if_interrupted(error)
+            return False
         if status != 0:
             return False
         model.x[:] = x
