@@ -378,7 +378,7 @@ class CalibrationFilterModel(Model):
     @P.setter
     def P(self, value: np.ndarray) -> None:
         if self._follower is not None and self._follower.steps:
-            self._follower = None
+            self._follower = None  # the caller's P: the filter steps as usual from it
         self._P = value
 
     def _stop_following(self) -> None:

@@ -34,9 +34,9 @@ is the state update above, a step past the sequence's end extends it, and
 the outputs that depend on P are the kept ones. From the first step that
 differs, or that the update refuses, P_k is recomputed from the checkpoint
 before it and the filter steps as usual from then on (so a failure is raised
-by the stepped filter itself, at the same step with the same message); the
-first step whose reference differs never changes the sequence (its steps
-are only appended, never rewritten). The first filter of a configuration
+by the stepped filter itself, at the same step with the same message); a
+filter that leaves the sequence does not change it (its steps are only
+appended, never rewritten). The first filter of a configuration
 steps as usual and only marks it as seen: the second builds the sequence,
 the third and later follow it, so that configurations seen once (per-run
 filter parameters) cost nothing extra. One lock serializes the registry and
@@ -255,8 +255,9 @@ class GainSequence:
 
     def covariance(self, k: int) -> np.ndarray:
         """P_k (k ≤ :attr:`length`), from the checkpoint before it and the kept reference inputs."""
-        if k == self.length:
-            return self.p_end.copy()
+        with _LOCK:  # P_length, not the P_length+1 of an extension in another thread
+            if k == self.length:
+                return self.p_end.copy()
         start = k - k % CHECKPOINT
         p = self.checkpoints[start // CHECKPOINT].copy()
         inputs = np.zeros((k - start, self.n_inputs))
