@@ -214,8 +214,8 @@ class GainSequence:
         """Compute and keep step :attr:`length` from the inputs ``u`` (n_inputs,) at it; False where the
         covariance path fails there (nothing kept)."""
         k = self.length
-        if len(self.gain) <= k:
-            self._allocate(max(2 * k, CHECKPOINT))
+        if len(self.gain) <= k:  # room for a quarter more: copies amortized, at most 25 % unused
+            self._allocate(max(k + k // 4, CHECKPOINT))
         p = self.p_end.copy()
         if self._run(p, u[None], k, k + 1, store=True) <= k:
             return False
