@@ -66,6 +66,8 @@ REGISTRY_SIZE = 4
 SEQUENCES: OrderedDict = OrderedDict()
 """The process's :func:`sequence_key` → :class:`GainSequence` of stepped filters (None: seen once), oldest first."""
 _LOCK = threading.Lock()
+REFERENCE_DIFFERS = -1
+"""Status of :func:`follow_step`: a reference input differs from the kept one."""
 _FOLLOWING = [True]
 
 
@@ -117,29 +119,95 @@ def state_updates(u, x, gain, s, phi, est, innovation, nis):
     (status, k): 0 and the number of steps, or :data:`~.filters.MEASUREMENT_NOT_FINITE` /
     :data:`~.filters.STATE_NOT_FINITE` and the step where it was found.
     """
-    m = s.shape[1]
-    n = phi.shape[1]
     for k in range(nis.shape[0]):
-        z = measurement(u[k])
-        if not math.isfinite(z.sum()):
-            return MEASUREMENT_NOT_FINITE, k
-        nu = z - x[:m]
-        x_new = x + gain[k] @ nu
-        nis[k] = nu @ np.linalg.solve(s[k], nu)
-        x[:] = x_new
-        x[:n] = phi[k] @ x
-        if not math.isfinite(x.sum()):
-            return STATE_NOT_FINITE, k
-        innovation[k] = nu
+        status, nis[k] = state_update(measurement(u[k]), x, gain[k], s[k], phi[k], innovation[k])
+        if status != 0:
+            return status, k
         est[k] = x
     return 0, nis.shape[0]
+
+
+def state_update(z, x, gain, s, phi, innovation):
+    """The data-dependent part of one step (module docstring): ν = z − x[:4], x ← x + Kν, x[:n] ← Φx.
+
+    Parameters
+    ----------
+    z : (4,) measurement [rad, rad, m/s, m/s]; x : (N,) state, advanced in place.
+    gain : (N, 4) K_k; s : (4, 4) S_k; phi : (n, N) Φ_k; innovation : (4,) ν written (when healthy).
+
+    Returns
+    -------
+    (status, NIS = νᵀ S⁻¹ ν): status 0, or :data:`~.filters.MEASUREMENT_NOT_FINITE` (nothing changed) /
+    :data:`~.filters.STATE_NOT_FINITE` (x left non-finite).
+    """
+    m = s.shape[0]
+    n = phi.shape[0]
+    if not math.isfinite(z.sum()):
+        return MEASUREMENT_NOT_FINITE, 0.0
+    nu = z - x[:m]
+    x_new = x + gain @ nu
+    nis = nu @ np.linalg.solve(s, nu)
+    x[:] = x_new
+    x[:n] = phi @ x
+    if not math.isfinite(x.sum()):
+        return STATE_NOT_FINITE, nis
+    innovation[:] = nu
+    return 0, nis
+
+
+def follow_step(k, u, ref_slots, ref, gain, s, phi, base, x, innovation, work, out, est_slots, innovation_slots,
+                nis_slot):
+    """Step k of a stepped filter along its sequence: the reference inputs checked, the state updated, the outputs
+    written (:class:`Follower`).
+
+    Parameters
+    ----------
+    k : the step; u : (n_inputs,) the filter's inputs at t_k; ref_slots : (n_ref,) their reference slots.
+    ref, gain, s, phi, base : :attr:`GainSequence.ref`, ``gain``, ``s``, ``phi``, ``base`` (k < their length).
+    x : (N,) x̂ and innovation : (4,) ν of the filter, advanced in place when the step is taken.
+    work : (N + 4,) scratch; out : (n_outputs,) the filter's output buffer, written when the step is taken.
+    est_slots, innovation_slots, nis_slot : where x̂, ν and NIS go in ``out``.
+
+    Returns
+    -------
+    (status, NIS): status 0 (taken), :data:`REFERENCE_DIFFERS` (a reference input is not the kept one bit
+    for bit) or that of :func:`state_update`; x, innovation and out are unchanged unless 0.
+    """
+    kept = ref[k]
+    for i in range(ref_slots.shape[0]):
+        if not same_bits(u[ref_slots[i]], kept[i]):
+            return REFERENCE_DIFFERS, 0.0
+    size = x.shape[0]
+    trial, nu = work[:size], work[size:]
+    trial[:] = x
+    status, nis = state_update(measurement(u), trial, gain[k], s[k], phi[k], nu)
+    if status != 0:
+        return status, nis
+    x[:] = trial
+    innovation[:] = nu
+    out[:] = base[k + 1]
+    for i in range(size):
+        out[est_slots[i]] = x[i]
+    for i in range(innovation.shape[0]):
+        out[innovation_slots[i]] = innovation[i]
+    out[nis_slot] = nis
+    return 0, nis
+
+
+def same_bits(a: float, b: float) -> bool:
+    """Whether two doubles are the same bits (``==`` but −0.0 ≠ 0.0 and NaN = the same NaN)."""
+    return a == b and math.copysign(1.0, a) == math.copysign(1.0, b) or (a != a and b != b)
 
 
 compiled.jitable(covariance_step)
 covariance_kernel = compiled.jit(covariance_step)
 """:func:`covariance_step` compiled (the function itself without numba)."""
+compiled.jitable(state_update)
+compiled.jitable(same_bits)
 update_kernel = compiled.jit(state_updates)
 """:func:`state_updates` compiled (the function itself without numba)."""
+follow_kernel = compiled.jit(follow_step)
+""":func:`follow_step` compiled (the function itself without numba)."""
 
 
 class GainSequence:
@@ -350,8 +418,7 @@ class Follower:
 
     def __init__(self, size: int):
         self.steps, self.sequence = 0, None
-        self._x, self._est = np.empty(size), np.empty((1, size))
-        self._innovation, self._nis = np.empty((1, 4)), np.empty(1)
+        self._work = np.empty(size + 4)
 
     def step(self, model, h: float) -> bool:
         """:meth:`~.filters.CalibrationFilterModel.do_step` by the sequence: the state update of step
@@ -361,22 +428,19 @@ class Follower:
         if k == 0:
             self.sequence = registered(model, h)
         sequence = self.sequence
-        if sequence is None or h != sequence.h or not sequence.holds(k, model._u):
+        if sequence is None or h != sequence.h or (k >= sequence.length and not sequence.holds(k, model._u)):
             return False
-        x = self._x
-        x[:] = model.x
         try:
             with model._errstate():
-                status, _ = update_kernel(model._u.reshape(1, -1), x, sequence.gain[k:k + 1], sequence.s[k:k + 1],
-                                          sequence.phi[k:k + 1], self._est, self._innovation, self._nis)
+                status, nis = follow_kernel(k, model._u, sequence.ref_slots, sequence.ref, sequence.gain, sequence.s,
+                                            sequence.phi, sequence.base, model.x, model.innovation, self._work,
+                                            model._out, model._est_slots, model._innovation_slots, model._nis_slot)
         except Exception as error:  # an overflowing innovation in the compiled solve: the full step says so
             raise_if_interrupted(error)
             return False
         if status != 0:
             return False
-        model.x[:] = x
-        model.innovation[:] = self._innovation[0]
-        model.nis = float(self._nis[0])
+        model.nis = float(nis)
         self.steps = k + 1
         return True
 
@@ -385,11 +449,9 @@ class Follower:
         return self.sequence.covariance(self.steps)
 
     def outputs(self, model) -> np.ndarray:
-        """``model``'s output buffer written: the kept P-dependent outputs, the state, innovation and NIS."""
-        out = model._out
-        out[:] = self.sequence.base[self.steps]
-        write_state_outputs(model, model.x, model.innovation, model.nis, out)
-        return out
+        """``model``'s output buffer, written by the last step (:func:`follow_step`): the kept P-dependent
+        outputs, the state, innovation and NIS."""
+        return model._out
 
 
 def simulate(model, t0: float, h: float, steps: int, inputs: np.ndarray, memo: dict) -> np.ndarray:
@@ -437,6 +499,10 @@ def warm() -> dict[str, int]:
     for case in (1, 2):
         model = CalibrationFilterModel({"case": case})
         model.simulate(0.0, 1.0, 2, np.tile(model._u, (2, 1)), {})
+        for _ in range(3):  # the first marks the configuration, the second builds its sequence, the third follows
+            model = CalibrationFilterModel({"case": case, "max_step": math.pi})  # a key of its own
+            model.do_step(0.0, 1.0)
+    names = ("covariance_kernel", "update_kernel", "follow_kernel")
     if not compiled.AVAILABLE:
-        return {"covariance_kernel": 0, "update_kernel": 0}
-    return {name: sum(globals()[name].stats.cache_hits.values()) for name in ("covariance_kernel", "update_kernel")}
+        return dict.fromkeys(names, 0)
+    return {name: sum(globals()[name].stats.cache_hits.values()) for name in names}

@@ -175,7 +175,8 @@ def build_fmu(name: str, dest: Path | None = None) -> Path:
 
 
 _WARM_BUNDLE = ("import json, sys; sys.modules['ginscal'] = None; sys.path.insert(0, sys.argv[1]); "
-                f"from {PACKAGE}.components import kernels; print(json.dumps(kernels.warm()))")
+                f"from {PACKAGE}.components import gain_sequence, kernels; "
+                "print(json.dumps({**kernels.warm(), **gain_sequence.warm()}))")
 
 
 def warm_kernels(fmu: Path) -> dict[str, dict[str, int]]:
@@ -193,8 +194,7 @@ def warm_kernels(fmu: Path) -> dict[str, dict[str, int]]:
     """
     from ..components import gain_sequence, kernels
 
-    direct = kernels.warm()
-    gain_sequence.warm()  # the batch backend's (ginscal.components only: the FMUs step)
+    direct = {**kernels.warm(), **gain_sequence.warm()}  # the stepped filters' and the batch backend's
     with tempfile.TemporaryDirectory(prefix="ginscal_warm_") as tmp, zipfile.ZipFile(fmu) as z:
         z.extractall(tmp, [m for m in z.namelist() if m.startswith(f"resources/{PACKAGE}/")])
         done = subprocess.run([sys.executable, "-c", _WARM_BUNDLE, str(Path(tmp) / "resources")],

@@ -216,11 +216,12 @@ def test_build_warms_the_cache_of_the_direct_backend_and_of_the_bundled_copy(bui
 
     build.warm_kernels(built_fmus["GinsPlatform"])  # compiles whatever is missing
     fmu = build.warm_kernels(built_fmus["GinsPlatform"])["fmu"]  # the bundled copy, in a child process
-    done = subprocess.run([sys.executable, "-c", "import json; from ginscal.components import kernels; "
-                           "print(json.dumps(kernels.warm()))"], capture_output=True, text=True, timeout=300)
+    done = subprocess.run([sys.executable, "-c", "import json; from ginscal.components import gain_sequence, "
+                           "kernels; print(json.dumps({**kernels.warm(), **gain_sequence.warm()}))"],
+                          capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
     direct = json.loads(done.stdout)
-    assert fmu.keys() == direct.keys() and "ins_rk4" in fmu
+    assert fmu.keys() == direct.keys() and {"ins_rk4", "covariance_kernel", "follow_kernel"} <= fmu.keys()
     assert all(n >= 1 for n in (*fmu.values(), *direct.values())), (fmu, direct)
 
 
