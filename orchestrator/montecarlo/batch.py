@@ -26,13 +26,17 @@ from __future__ import annotations
 import datetime as _dt
 import os
 import time as _time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TextIO
 
+import numpy as np
+
 from ..cosim.progress import ProgressLine, clock
 from ..results.atomic import write_json_atomically
 from ..scenario import Scenario
+from .drawing import figure_pool
 from .execution import DEFAULT_SCHEDULER_TIMEOUT, run_in_process, run_on_dask
 from .identity import BATCH_FILE, BatchError, check_resumable, model_sources, read_batch, scenario_hash
 from .runs import (RUNS_DIR, decimation, drawn_with_units, remove_temporary_files, scan_runs, write_failure,
@@ -132,9 +136,6 @@ def run_batch(scenario: Scenario, out_dir: str | Path, runs: int, *, workers: in
     Raises BatchError for an output folder that cannot be used, ValueError
     for a bad argument. See the module docstring for the rest.
     """
-    from .curves import record_curves
-    from .summary import write_summary
-
     if runs < 1:
         raise ValueError(f"--runs must be >= 1, got {runs}")
     if retries < 0:
@@ -164,18 +165,44 @@ def run_batch(scenario: Scenario, out_dir: str | Path, runs: int, *, workers: in
     todo = [k for k in range(runs) if k not in finished]
     progress = progress or BatchProgress(runs, runs - len(todo))
     started = _time.perf_counter()
-    job = BatchJob(scenario, backend, identity, float(record_every))
+    pool = figure_pool() if figures else None  # before any thread: its processes are forked from this one
+    try:
+        return _run_and_summarize(scenario, out_dir, runs, todo, batch, progress, started, pool, figures, recorder,
+                                  BatchJob(scenario, backend, identity, float(record_every)),
+                                  (workers, scheduler, retries, scheduler_timeout))
+    finally:
+        if pool is not None:
+            pool.shutdown(wait=False, cancel_futures=True)
+
+
+def _run_and_summarize(scenario: Scenario, out_dir: Path, runs: int, todo: list[int], batch: dict | None,
+                       progress: BatchProgress, started: float, pool, figures: bool, recorder, job: BatchJob,
+                       where: tuple) -> BatchResult:
+    """The runs of ``todo`` (files written as they finish), then the summary (:func:`run_batch`)."""
+    from .bound import crb_curves
+    from .curves import HeldRuns, record_curves
+    from .summary import write_summary
+
+    workers, scheduler, retries, scheduler_timeout = where
+    runs_dir = out_dir / RUNS_DIR
     outcomes = (run_in_process(job, todo) if workers == 0 and scheduler is None
                 else run_on_dask(job, todo, workers, scheduler, retries, scheduler_timeout))
     failed: dict[int, str] = {}
     seconds: dict[int, float] = {}
+    held = HeldRuns(scenario)
+    ahead = ThreadPoolExecutor(1)  # the Cramér–Rao curves at the recorded times, while the runs go on
+    bound = None
     try:
         for outcome in outcomes:
             record = outcome.record
             if record is not None:
                 seconds[record.run_index] = record.wall_time
             if record is not None and record.ok:
-                write_run(runs_dir, record, scenario, identity, record_every)
+                write_run(runs_dir, record, scenario, job.scenario_hash, job.record_every)
+                held.add(record)
+                if bound is None:
+                    time = np.array(record.time, dtype=np.float64)
+                    bound = time, ahead.submit(crb_curves, scenario, time)
             else:
                 k = outcome.run_index
                 message = record.status.removeprefix("failed: ") if record is not None else outcome.message
@@ -192,11 +219,13 @@ def run_batch(scenario: Scenario, out_dir: str | Path, runs: int, *, workers: in
     finally:
         outcomes.close()
         progress.close()
+        ahead.shutdown(wait=False)
     wall = _time.perf_counter() - started
     on_disk = scan_runs(runs_dir)
     paths = []
     if any(k < runs for k in on_disk.finished):
-        curves, _, paths = write_summary(out_dir, scenario, runs, figures=figures)
+        curves, _, paths = write_summary(out_dir, scenario, runs, figures=figures, held=held, pool=pool,
+                                         crb=None if bound is None else (bound[0], bound[1].result()))
         if recorder is not None:
             record_curves(recorder, curves)
     return BatchResult(out_dir, runs, todo, sorted(k for k in on_disk.finished if k < runs),

@@ -4,7 +4,9 @@ For every estimating instance (filter case) and every parameter it
 estimates — an output pair ``est_NAME`` / ``sigma_NAME`` fed by an instance
 with a parameter ``NAME``, paired by :func:`ginscal.orchestrator.results.estimates.estimates`
 — the estimation error x̂ − x of each run over the recorded times, with x the
-run's drawn (true) value read from the run file, and the filter's σ.
+run's drawn (true) value read from the run file, and the filter's σ. The runs
+of the session that just wrote their files may be taken from what the batch
+kept of them (:class:`HeldRuns`: the same numbers as the files read back).
 """
 from __future__ import annotations
 
@@ -21,7 +23,7 @@ from ..results.estimates import estimates
 from ..results.recording import Recording
 from ..scenario import Scenario
 from .identity import BatchError
-from .runs import RUNS_DIR, read_run, scan_runs
+from .runs import RUNS_DIR, as_read_back, read_run, scan_runs
 
 
 @dataclass(frozen=True)
@@ -74,11 +76,44 @@ READERS = 2
 """Threads reading run files at once (the parquet decoding releases the GIL)."""
 
 
-def load_curves(out_dir: Path, scenario: Scenario, runs: int) -> BatchCurves:
+def curve_columns(scenario: Scenario, first: Recording) -> list[str]:
+    """The recorded columns the curves read of every run, told by one finished run ``first`` (with its
+    parameters): ``est_`` and ``sigma_`` of every pair, then the correlation columns (:func:`correlation_columns`)."""
+    pairs = _pairs(scenario, first)
+    return _columns(pairs, correlation_columns(first.columns, pairs))
+
+
+def _columns(pairs, corr_columns: dict) -> list[str]:
+    columns = [c for p in pairs for c in (f"{p.instance}.est_{p.parameter}", f"{p.instance}.sigma_{p.parameter}")]
+    return columns + list(corr_columns.values())
+
+
+class HeldRuns:
+    """The finished runs of this session as :func:`load_curves` reads them back, kept as their files are written.
+
+    ``records``: run index → :func:`~.runs.as_read_back` of its recording, the columns of
+    :func:`curve_columns` only (told by the first run added), so that the summary need not read the
+    files just written again.
+    """
+
+    def __init__(self, scenario: Scenario):
+        self.scenario = scenario
+        self.columns: list[str] | None = None
+        self.records: dict[int, Recording] = {}
+
+    def add(self, record: Recording) -> None:
+        """Keep a finished (``ok``) run's curve columns."""
+        if self.columns is None:
+            self.columns = curve_columns(self.scenario, as_read_back(record, self.scenario, record.columns))
+        self.records[record.run_index] = as_read_back(record, self.scenario, self.columns)
+
+
+def load_curves(out_dir: Path, scenario: Scenario, runs: int, held: HeldRuns | None = None) -> BatchCurves:
     """Read runs 0 … ``runs`` − 1 of the batch in ``out_dir`` (BatchError if none finished).
 
     The first finished run is read whole (it tells the pairs and correlation columns), the others
-    only those columns, :data:`READERS` at a time.
+    only those columns, :data:`READERS` at a time. A run that ``held`` holds with those columns is taken
+    from it instead of its file (and dropped from it, so that the memory is not held twice).
     """
     on_disk = scan_runs(Path(out_dir) / RUNS_DIR)
     indices = [k for k in sorted(on_disk.finished) if k < runs]
@@ -86,18 +121,25 @@ def load_curves(out_dir: Path, scenario: Scenario, runs: int) -> BatchCurves:
               for k, p in sorted(on_disk.failed.items()) if k < runs}
     if not indices:
         raise BatchError(f"{out_dir}: no finished run among runs 0-{runs - 1}: nothing to summarize")
-    first = read_run(on_disk.finished[indices[0]], scenario)
+    kept = held.records if held is not None else {}
+    first = kept.pop(indices[0], None) or read_run(on_disk.finished[indices[0]], scenario)
     pairs, time = _pairs(scenario, first), first.time
     corr_columns = correlation_columns(first.columns, pairs)
-    columns = [c for p in pairs for c in (f"{p.instance}.est_{p.parameter}", f"{p.instance}.sigma_{p.parameter}")]
-    columns += corr_columns.values()
+    columns = _columns(pairs, corr_columns)
     shape = (len(indices), len(time))
     errors = {(p.instance, p.parameter): np.empty(shape) for p in pairs}
     sigmas = {(p.instance, p.parameter): np.empty(shape) for p in pairs}
     correlations = {key: np.empty(shape) for key in corr_columns}
+
+    def run(k: int) -> Recording:
+        record = kept.pop(k, None)
+        if record is not None and list(record.columns) == columns:
+            return record
+        return read_run(on_disk.finished[k], scenario, columns)
+
     pool = ThreadPoolExecutor(READERS)
     try:
-        rest = pool.map(lambda k: read_run(on_disk.finished[k], scenario, columns), indices[1:])
+        rest = pool.map(run, indices[1:])
         for r, result in enumerate(chain([first], rest)):
             if not np.array_equal(result.time, time):
                 raise BatchError(f"{on_disk.finished[indices[r]]}: its recorded times differ from those of run "

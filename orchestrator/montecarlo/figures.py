@@ -31,13 +31,11 @@ import matplotlib.pyplot as plt  # noqa: E402
 from matplotlib.ticker import LogFormatterSciNotation, LogLocator  # noqa: E402
 import numpy as np  # noqa: E402
 
-from ...components import MODELS  # noqa: E402
-from ...components.units import DISPLAY_UNITS  # noqa: E402
 from ..scenario import Scenario  # noqa: E402
 from .curves import BatchCurves  # noqa: E402
-from .metrics import rms  # noqa: E402
-
-GRID_FIGURE = "fig_all_parameters.png"
+from .drawing import draw  # noqa: E402
+from .figure_data import (GRID_FIGURE, featured_parameters, figure_jobs, figure_order,  # noqa: E402,F401
+                          mc_curves, parameter_title)
 
 CASE_COLOURS = ("tab:red", "tab:blue", "tab:green", "tab:purple", "tab:orange")
 CASE_MARKERS = ("o", "s", "^", "D", "v")
@@ -67,25 +65,6 @@ def fixed_layout(fig, margins) -> None:
     h = (height - bottom - top - (rows - 1) * hgap) / rows
     fig.subplots_adjust(left=left / width, right=1 - right / width, bottom=bottom / height, top=1 - top / height,
                         wspace=wgap / w, hspace=hgap / h)
-
-
-def featured_parameters(scenario: Scenario, pairs) -> list[str]:
-    """The estimated parameters that get a figure of their own, in first-declared order.
-
-    Those that the feeding instances' models feature for the parameters that
-    are non-zero in ``scenario`` (:attr:`~ginscal.components.variables.Model.featured`,
-    e.g. an east injection features the north gyro and east accelerometer
-    biases), among the parameters of ``pairs``.
-    """
-    estimated = {p.parameter for p in pairs}
-    featured: list[str] = []
-    for source in dict.fromkeys(p.source for p in pairs):
-        spec = scenario.instances[source]
-        model = MODELS.get(spec.interface.identifier)
-        for trigger, names in (model.featured if model is not None else {}).items():
-            if spec.parameters.get(trigger, spec.interface.by_name[trigger].start) != 0.0:
-                featured += [n for n in names if n in estimated and n not in featured]
-    return featured
 
 
 def save(fig: plt.Figure, path: Path, close: bool = True) -> Path:
@@ -193,14 +172,10 @@ def parameter_figure(time_s: np.ndarray, curves: Mapping[str, tuple[np.ndarray, 
                      factor: float, unit: str, title: str, runs: int) -> plt.Figure:
     """The figure :func:`plot_parameter` saves."""
     fig, ax = plt.subplots(figsize=(7, 4.4), dpi=120)
-    _draw(ax, time_s, curves, factor, unit, _parameter_title(title, runs))
+    _draw(ax, time_s, curves, factor, unit, parameter_title(title, runs))
     ax.legend(fontsize=7, ncol=2)
     fixed_layout(fig, PANEL_MARGINS)
     return fig
-
-
-def _parameter_title(title: str, runs: int) -> str:
-    return f"{title} — {runs} Monte Carlo runs"
 
 
 def plot_grid(path: Path, time_s: np.ndarray, names: Sequence[str],
@@ -230,53 +205,35 @@ def grid_figure(time_s: np.ndarray, names: Sequence[str],
     return fig
 
 
-def mc_curves(curves: BatchCurves, pairs, crb=None) -> dict[str, tuple[np.ndarray, ...]]:
-    """instance → (Monte Carlo RMS of the error (T,), mean filter σ (T,)[, CRB σ (T,)]) [SI], for ``pairs``.
+def parameter_files(path: Path, late_path: Path, time_s: np.ndarray, curves, late_time_s: np.ndarray, late,
+                    factor: float, unit: str, title: str, runs: int) -> tuple[Path, Path]:
+    """``fig_<parameter>.png`` of ``curves`` over ``time_s`` and, on the same figure with the curves replaced
+    (:func:`replace_curves`), its second half ``late`` over ``late_time_s`` (see :func:`parameter_figure`)."""
+    fig = parameter_figure(time_s, curves, factor, unit, title, runs)
+    save(fig, path, close=False)
+    replace_curves(fig.axes[0], late_time_s, late, factor)
+    _title(fig.axes[0], parameter_title(f"{title}, second half", runs))
+    return path, save(fig, late_path)
 
-    ``crb`` : (instance, parameter) → CRB σ at ``curves.time`` (:func:`~.bound.crb_curves`), or None.
-    """
-    crb = crb or {}
-    return {p.instance: (rms(curves.errors[p.instance, p.parameter]),
-                         curves.sigmas[p.instance, p.parameter].mean(axis=0),
-                         *((crb[p.instance, p.parameter],) if (p.instance, p.parameter) in crb else ()))
-            for p in pairs}
 
-
-def _late(curves: BatchCurves) -> BatchCurves:
-    """The second half of the recorded times (where the cases differ on a linear axis)."""
-    keep = curves.time >= curves.time[0] + 0.5 * (curves.time[-1] - curves.time[0])
-    return BatchCurves(curves.runs, curves.failed, curves.time[keep], curves.pairs,
-                       {k: v[:, keep] for k, v in curves.errors.items()},
-                       {k: v[:, keep] for k, v in curves.sigmas.items()},
-                       {k: v[:, keep] for k, v in curves.correlations.items()})
+def grid_files(path: Path, late_path: Path, time_s: np.ndarray, names: Sequence[str], curves, late_time_s: np.ndarray,
+               late, factors: Sequence[float], units: Sequence[str], runs: int) -> tuple[Path, Path]:
+    """``fig_all_parameters.png`` and, with the curves replaced, its second half (see :func:`grid_figure`)."""
+    fig = grid_figure(time_s, names, curves, factors, units, runs)
+    save(fig, path, close=False)
+    for ax, n, factor in zip(fig.axes, names, factors):
+        replace_curves(ax, late_time_s, late[n], factor)
+    return path, save(fig, late_path)
 
 
 def write_figures(out_dir: Path, curves: BatchCurves, scenario: Scenario, crb=None) -> list[Path]:
-    """The PNG figures (see the module docstring), each also as ``*_late.png`` (second half only).
+    """The PNG figures (see the module docstring), each also as ``*_late.png`` (second half only), drawn here.
 
     ``crb`` : (instance, parameter) → Cramér–Rao bound σ at ``curves.time``, drawn dotted; None: none.
-    Each ``*_late.png`` is its figure with the curves of the second half (:func:`replace_curves`).
+    Each ``*_late.png`` is its figure with the curves of the second half (:func:`replace_curves`). The same
+    jobs drawn elsewhere give the same files (:mod:`.drawing`).
     """
-    parameters = list(dict.fromkeys(p.parameter for p in curves.pairs))
-    featured = featured_parameters(scenario, curves.pairs)
-    of = {name: [p for p in curves.pairs if p.parameter == name] for name in parameters}
-    runs, out_dir, crb = len(curves.runs), Path(out_dir), crb or {}
-    late = _late(curves)
-    late_crb = {k: v[np.isin(curves.time, late.time)] for k, v in crb.items()}
     paths: dict[str, Path] = {}
-    for name in featured:
-        first = of[name][0]
-        factor, title = DISPLAY_UNITS[first.unit].factor, f"{first.description} ({name}): estimation error"
-        fig = parameter_figure(curves.time, mc_curves(curves, of[name], crb), factor, first.unit, title, runs)
-        paths[name] = save(fig, out_dir / f"fig_{name}.png", close=False)
-        replace_curves(fig.axes[0], late.time, mc_curves(late, of[name], late_crb), factor)
-        _title(fig.axes[0], _parameter_title(f"{title}, second half", runs))
-        paths[f"{name}_late"] = save(fig, out_dir / f"fig_{name}_late.png")
-    factors = [DISPLAY_UNITS[of[n][0].unit].factor for n in parameters]
-    fig = grid_figure(curves.time, parameters, {n: mc_curves(curves, of[n], crb) for n in parameters},
-                      factors, [of[n][0].unit for n in parameters], runs)
-    paths["grid"] = save(fig, out_dir / GRID_FIGURE, close=False)
-    for ax, n, factor in zip(fig.axes, parameters, factors):
-        replace_curves(ax, late.time, mc_curves(late, of[n], late_crb), factor)
-    paths["grid_late"] = save(fig, out_dir / GRID_FIGURE.replace(".png", "_late.png"))
-    return [paths[k] for k in (*featured, "grid", *(f"{n}_late" for n in featured), "grid_late")]
+    for job in figure_jobs(out_dir, curves, scenario, crb):
+        paths.update(draw(job))
+    return [paths[k] for k in figure_order(featured_parameters(scenario, curves.pairs))]

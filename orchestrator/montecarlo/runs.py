@@ -107,11 +107,30 @@ def read_run(path: Path, scenario: Scenario | None = None, columns: Sequence[str
     drawn = {tuple(k.split(".", 1)): v["value"] for k, v in json.loads(metadata["drawn"]).items()}
     recording.drawn = drawn
     if scenario is not None:
-        parameters = scenario.resolved_parameters(recording.run_index)
-        for (instance, name), value in drawn.items():
-            parameters[instance][name] = value
-        recording.parameters, recording.scenario = parameters, scenario
+        recording.parameters, recording.scenario = run_parameters(scenario, recording.run_index, drawn), scenario
     return recording
+
+
+def run_parameters(scenario: Scenario, run_index: int, drawn: dict) -> dict[str, dict[str, float | int]]:
+    """instance → parameter → value [SI] that run ``run_index`` used: the scenario's, with its draws."""
+    parameters = scenario.resolved_parameters(run_index)
+    for (instance, name), value in drawn.items():
+        parameters[instance][name] = value
+    return parameters
+
+
+def as_read_back(record: Recording, scenario: Scenario, columns: Sequence[str]) -> Recording:
+    """A finished run's recording as :func:`read_run` (with ``scenario`` and ``columns``) reads its file
+    :func:`write_run` wrote: the same arrays (float64 and JSON numbers read back exactly), the parameters."""
+    at = {c: j for j, c in enumerate(record.columns)}
+    index = [at[c] for c in columns]  # KeyError for a column the run did not record, as read_run
+    values = np.asarray(record.values, dtype=np.float64)
+    drawn = json.loads(json.dumps({f"{i}.{p}": v for (i, p), v in record.drawn.items()}))
+    drawn = {tuple(k.split(".", 1)): v for k, v in drawn.items()}
+    return Recording(np.array(record.time, dtype=np.float64), np.ascontiguousarray(values[:, index]),
+                     tuple(columns), tuple(record.units[j] for j in index), run_index=record.run_index,
+                     status=record.status, parameters=run_parameters(scenario, record.run_index, drawn),
+                     drawn=drawn, scenario=scenario)
 
 
 # --------------------------------------------------------------------------- the folder

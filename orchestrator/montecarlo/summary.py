@@ -12,7 +12,8 @@ the Cramér–Rao bound σ of the test, CRB / prior σ and the efficiency RMS / 
 Files written into ``OUTDIR``: ``summary.csv`` (one row per instance and
 parameter, every number as the shortest text that reads back exactly),
 ``summary.md`` (the same, rounded, plus an RMS / prior σ comparison of the
-instances) and the figures (:mod:`.figures`). Nothing in them depends on the
+instances) and the figures (:mod:`.figures`, drawn in processes of their own
+beside the statistics: :mod:`.drawing`). Nothing in them depends on the
 order in which the runs finished, the workers or the wall clock: the same
 run files give the same summary.
 """
@@ -20,7 +21,7 @@ from __future__ import annotations
 
 import csv
 import math
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -29,13 +30,13 @@ import numpy as np
 from ..scenario import Scenario
 from ...components.units import DISPLAY_UNITS
 from .bound import crb_curves, with_crb
-from .curves import BatchCurves, Pair, load_curves
-from .figures import write_figures
+from .curves import BatchCurves, HeldRuns, Pair, load_curves
+from .drawing import start_drawing
+from .figure_data import NEES_FIGURE, featured_parameters, figure_jobs, figure_order, nees_job
 from .metrics import ErrorSummary, summarize_errors
 from .nees import FullNees, full_nees
 from .nees import csv_rows as nees_csv_rows
 from .nees import markdown_lines as nees_markdown_lines
-from .nees_figure import NEES_FIGURE, plot_nees
 
 SUMMARY_CSV = "summary.csv"
 SUMMARY_MD = "summary.md"
@@ -147,28 +148,37 @@ def markdown(scenario: Scenario, curves: BatchCurves, rows: list[SummaryRow], fu
     return "\n".join(lines) + "\n"
 
 
-def write_summary(out_dir: Path, scenario: Scenario, runs: int, figures: bool = True
-                  ) -> tuple[BatchCurves, list[SummaryRow], list[Path]]:
+def write_summary(out_dir: Path, scenario: Scenario, runs: int, figures: bool = True, *,
+                  held: HeldRuns | None = None, crb: tuple[np.ndarray, dict] | None = None,
+                  pool: ProcessPoolExecutor | None = None) -> tuple[BatchCurves, list[SummaryRow], list[Path]]:
     """Read the run files of ``out_dir``, write ``summary.csv``, ``summary.md`` and the figures.
 
-    The full NEES (linear algebra that releases the GIL) is computed in a second thread while the
-    figures that do not need it are drawn; ``summary.csv`` and ``summary.md`` are written even if a
-    figure fails.
+    The figures are drawn in ``pool`` (:func:`~.drawing.figure_pool`) while the statistics are computed
+    here, or, with no pool, here while the full NEES (linear algebra that releases the GIL) is computed
+    in a second thread; ``summary.csv`` and ``summary.md`` are written even if a figure fails. ``held``:
+    the runs of this session as kept when their files were written (:func:`~.curves.load_curves`).
+    ``crb``: (recorded times (T,), :func:`~.bound.crb_curves` at them) computed ahead, used when the
+    times are those of the runs. The same run files give the same files whichever is given.
     """
     out_dir = Path(out_dir)
-    curves = load_curves(out_dir, scenario, runs)
-    with ThreadPoolExecutor(1) as pool:
-        pending = pool.submit(full_nees, curves)
-        crb = crb_curves(scenario, curves.time)
+    curves = load_curves(out_dir, scenario, runs, held)
+    with ThreadPoolExecutor(1) as threads:
+        pending = threads.submit(full_nees, curves)
+        crb = crb[1] if crb is not None and np.array_equal(crb[0], curves.time) else crb_curves(scenario, curves.time)
         rows = with_crb(summary_rows(curves), crb)
-        try:
-            drawn = write_figures(out_dir, curves, scenario, crb) if figures else []
-        finally:
-            full = pending.result()
-            paths = [write_csv(out_dir / SUMMARY_CSV, rows, full)]
-            (out_dir / SUMMARY_MD).write_text(markdown(scenario, curves, rows, full), encoding="utf-8")
-            paths.append(out_dir / SUMMARY_MD)
+        jobs = figure_jobs(out_dir, curves, scenario, crb) if figures else []
+        if pool is not None:
+            jobs.reverse()  # the grid's, the largest, first: the featured ones meanwhile on the other process
+        drawing = [start_drawing(pool, job) for job in jobs]
+        full = pending.result()
     if figures:
-        paths += drawn
-        paths.append(plot_nees(out_dir / NEES_FIGURE, curves, full))
+        drawing.append(start_drawing(pool, nees_job(out_dir / NEES_FIGURE, curves, full)))
+    paths = [write_csv(out_dir / SUMMARY_CSV, rows, full)]
+    (out_dir / SUMMARY_MD).write_text(markdown(scenario, curves, rows, full), encoding="utf-8")
+    paths.append(out_dir / SUMMARY_MD)
+    if figures:
+        drawn: dict[str, Path] = {}
+        for future in drawing:
+            drawn.update(future.result())
+        paths += [drawn[k] for k in (*figure_order(featured_parameters(scenario, curves.pairs)), "nees")]
     return curves, rows, paths
