@@ -166,32 +166,39 @@ def run_batch(scenario: Scenario, out_dir: str | Path, runs: int, *, workers: in
     progress = progress or BatchProgress(runs, runs - len(todo))
     started = _time.perf_counter()
     pool = figure_pool() if figures else None  # before any thread: its processes are forked from this one
+    closing: list = []  # the local cluster closing while the summary is computed
+    job = BatchJob(scenario, backend, identity, float(record_every))
     try:
-        return _run_and_summarize(scenario, out_dir, runs, todo, batch, progress, started, pool, figures, recorder,
-                                  BatchJob(scenario, backend, identity, float(record_every)),
-                                  (workers, scheduler, retries, scheduler_timeout))
+        outcomes = (run_in_process(job, todo) if workers == 0 and scheduler is None
+                    else run_on_dask(job, todo, workers, scheduler, retries, scheduler_timeout, closing))
+        return _write_and_summarize(scenario, out_dir, runs, todo, batch, progress, started, pool, figures,
+                                    recorder, job, outcomes)
     finally:
+        for thread in closing:
+            thread.join()
         if pool is not None:
             pool.shutdown(wait=False, cancel_futures=True)
 
 
-def _run_and_summarize(scenario: Scenario, out_dir: Path, runs: int, todo: list[int], batch: dict | None,
-                       progress: BatchProgress, started: float, pool, figures: bool, recorder, job: BatchJob,
-                       where: tuple) -> BatchResult:
-    """The runs of ``todo`` (files written as they finish), then the summary (:func:`run_batch`)."""
+def _write_and_summarize(scenario: Scenario, out_dir: Path, runs: int, todo: list[int], batch: dict | None,
+                         progress: BatchProgress, started: float, pool, figures: bool, recorder, job: BatchJob,
+                         outcomes) -> BatchResult:
+    """Write each run's file as ``outcomes`` yields it, then the summary (:func:`run_batch`)."""
     from .bound import crb_curves
     from .curves import HeldRuns, record_curves
+    from .nees import per_run_nees
     from .summary import write_summary
 
-    workers, scheduler, retries, scheduler_timeout = where
     runs_dir = out_dir / RUNS_DIR
-    outcomes = (run_in_process(job, todo) if workers == 0 and scheduler is None
-                else run_on_dask(job, todo, workers, scheduler, retries, scheduler_timeout))
     failed: dict[int, str] = {}
     seconds: dict[int, float] = {}
-    held = HeldRuns(scenario)
-    ahead = ThreadPoolExecutor(1)  # the Cramér–Rao curves at the recorded times, while the runs go on
+    held, nees_rows = HeldRuns(scenario), {}
+    ahead = ThreadPoolExecutor(1)  # what the summary can compute of each run while the others go on
     bound = None
+
+    def keep(record):
+        nees_rows[record.run_index] = {i: row[0] for i, row in per_run_nees(held.add(record)).items()}
+
     try:
         for outcome in outcomes:
             record = outcome.record
@@ -199,10 +206,10 @@ def _run_and_summarize(scenario: Scenario, out_dir: Path, runs: int, todo: list[
                 seconds[record.run_index] = record.wall_time
             if record is not None and record.ok:
                 write_run(runs_dir, record, scenario, job.scenario_hash, job.record_every)
-                held.add(record)
-                if bound is None:
+                if bound is None:  # the Cramér–Rao curves at the recorded times
                     time = np.array(record.time, dtype=np.float64)
                     bound = time, ahead.submit(crb_curves, scenario, time)
+                ahead.submit(keep, record)
             else:
                 k = outcome.run_index
                 message = record.status.removeprefix("failed: ") if record is not None else outcome.message
@@ -219,13 +226,13 @@ def _run_and_summarize(scenario: Scenario, out_dir: Path, runs: int, todo: list[
     finally:
         outcomes.close()
         progress.close()
-        ahead.shutdown(wait=False)
+        ahead.shutdown(wait=True)
     wall = _time.perf_counter() - started
     on_disk = scan_runs(runs_dir)
     paths = []
     if any(k < runs for k in on_disk.finished):
-        curves, _, paths = write_summary(out_dir, scenario, runs, figures=figures, held=held, pool=pool,
-                                         crb=None if bound is None else (bound[0], bound[1].result()))
+        curves, _, paths = write_summary(out_dir, scenario, runs, figures=figures, held=held, nees_rows=nees_rows,
+                                         pool=pool, crb=None if bound is None else (bound[0], bound[1].result()))
         if recorder is not None:
             record_curves(recorder, curves)
     return BatchResult(out_dir, runs, todo, sorted(k for k in on_disk.finished if k < runs),

@@ -101,11 +101,12 @@ class HeldRuns:
         self.columns: list[str] | None = None
         self.records: dict[int, Recording] = {}
 
-    def add(self, record: Recording) -> None:
-        """Keep a finished (``ok``) run's curve columns."""
+    def add(self, record: Recording) -> BatchCurves:
+        """Keep a finished (``ok``) run's curve columns; returns the curves of this run alone (R = 1)."""
         if self.columns is None:
             self.columns = curve_columns(self.scenario, as_read_back(record, self.scenario, record.columns))
-        self.records[record.run_index] = as_read_back(record, self.scenario, self.columns)
+        kept = self.records[record.run_index] = as_read_back(record, self.scenario, self.columns)
+        return curves_of_runs(self.scenario, [kept], 1)
 
 
 def load_curves(out_dir: Path, scenario: Scenario, runs: int, held: HeldRuns | None = None) -> BatchCurves:
@@ -123,13 +124,6 @@ def load_curves(out_dir: Path, scenario: Scenario, runs: int, held: HeldRuns | N
         raise BatchError(f"{out_dir}: no finished run among runs 0-{runs - 1}: nothing to summarize")
     kept = held.records if held is not None else {}
     first = kept.pop(indices[0], None) or read_run(on_disk.finished[indices[0]], scenario)
-    pairs, time = _pairs(scenario, first), first.time
-    corr_columns = correlation_columns(first.columns, pairs)
-    columns = _columns(pairs, corr_columns)
-    shape = (len(indices), len(time))
-    errors = {(p.instance, p.parameter): np.empty(shape) for p in pairs}
-    sigmas = {(p.instance, p.parameter): np.empty(shape) for p in pairs}
-    correlations = {key: np.empty(shape) for key in corr_columns}
 
     def run(k: int) -> Recording:
         record = kept.pop(k, None)
@@ -137,23 +131,43 @@ def load_curves(out_dir: Path, scenario: Scenario, runs: int, held: HeldRuns | N
             return record
         return read_run(on_disk.finished[k], scenario, columns)
 
+    columns = curve_columns(scenario, first)
     pool = ThreadPoolExecutor(READERS)
     try:
         rest = pool.map(run, indices[1:])
-        for r, result in enumerate(chain([first], rest)):
-            if not np.array_equal(result.time, time):
-                raise BatchError(f"{on_disk.finished[indices[r]]}: its recorded times differ from those of run "
-                                 f"{indices[0]}")
-            at = {c: j for j, c in enumerate(result.columns)}
-            for p in pairs:
-                true = float(result.parameters[p.source][p.parameter])
-                errors[p.instance, p.parameter][r] = result.values[:, at[f"{p.instance}.est_{p.parameter}"]] - true
-                sigmas[p.instance, p.parameter][r] = result.values[:, at[f"{p.instance}.sigma_{p.parameter}"]]
-            for key, column in corr_columns.items():
-                correlations[key][r] = result.values[:, at[column]]
+        return curves_of_runs(scenario, chain([first], rest), len(indices), failed,
+                              lambda r: f"{on_disk.finished[indices[r]]}: its recorded times differ from those of "
+                                        f"run {indices[0]}")
     finally:
         pool.shutdown(cancel_futures=True)  # a bad file: the reads not started yet are dropped
-    return BatchCurves(np.array(indices), failed, time, pairs, errors, sigmas, correlations)
+
+
+def curves_of_runs(scenario: Scenario, recordings, count: int, failed: dict[int, str] | None = None,
+                   differs=lambda r: f"run {r}: its recorded times differ from those of the first") -> BatchCurves:
+    """The curves of ``count`` finished runs given as read back (:func:`~.runs.read_run` with ``scenario``),
+    in the order given; the first tells the pairs and correlation columns. BatchError if the times of
+    one differ from the first's (``differs(r)`` its message)."""
+    recordings = iter(recordings)
+    first = next(recordings)
+    pairs, time = _pairs(scenario, first), first.time
+    corr_columns = correlation_columns(first.columns, pairs)
+    shape = (count, len(time))
+    errors = {(p.instance, p.parameter): np.empty(shape) for p in pairs}
+    sigmas = {(p.instance, p.parameter): np.empty(shape) for p in pairs}
+    correlations = {key: np.empty(shape) for key in corr_columns}
+    indices = []
+    for r, result in enumerate(chain([first], recordings)):
+        if not np.array_equal(result.time, time):
+            raise BatchError(differs(r))
+        at = {c: j for j, c in enumerate(result.columns)}
+        for p in pairs:
+            true = float(result.parameters[p.source][p.parameter])
+            errors[p.instance, p.parameter][r] = result.values[:, at[f"{p.instance}.est_{p.parameter}"]] - true
+            sigmas[p.instance, p.parameter][r] = result.values[:, at[f"{p.instance}.sigma_{p.parameter}"]]
+        for key, column in corr_columns.items():
+            correlations[key][r] = result.values[:, at[column]]
+        indices.append(result.run_index)
+    return BatchCurves(np.array(indices), failed or {}, time, pairs, errors, sigmas, correlations)
 
 
 def correlation_columns(columns, pairs) -> dict[tuple[str, str, str], str]:

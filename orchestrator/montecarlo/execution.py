@@ -135,8 +135,13 @@ def _connect(scheduler: str, timeout: float):
 
 
 def run_on_dask(job: BatchJob, todo: list[int], workers: int | None, scheduler: str | None,
-                retries: int, scheduler_timeout: float = DEFAULT_SCHEDULER_TIMEOUT) -> Iterator[Outcome]:
-    """Every run of ``todo`` as a Dask task, yielded as they finish (at most 2 per worker in flight)."""
+                retries: int, scheduler_timeout: float = DEFAULT_SCHEDULER_TIMEOUT,
+                closing: list[threading.Thread] | None = None) -> Iterator[Outcome]:
+    """Every run of ``todo`` as a Dask task, yielded as they finish (at most 2 per worker in flight).
+
+    ``closing``: after the last run, a local cluster is closed by a thread appended to it (join it), so
+    that the caller goes on meanwhile (the summary); None: closed before the generator ends.
+    """
     import dask
     from distributed import Client, LocalCluster, as_completed
     from distributed.scheduler import KilledWorker
@@ -193,5 +198,8 @@ def run_on_dask(job: BatchJob, todo: list[int], workers: int | None, scheduler: 
             if cluster is not None and interrupted:
                 with contextlib.suppress(Exception):  # the workers are dead: nothing left to wait for
                     cluster.close(timeout=1)
+            elif cluster is not None and closing is not None:
+                closing.append(threading.Thread(target=cluster.close, name="ginscal-close-cluster"))
+                closing[-1].start()
             elif cluster is not None:
                 cluster.close()

@@ -184,23 +184,55 @@ def _pair_correlations(curves: BatchCurves, instance: str, names: list[str]
     return found or None
 
 
-def full_nees(curves: BatchCurves) -> list[FullNees]:
-    """The full NEES of every instance whose correlations of all its parameter pairs were recorded."""
+def _per_run(errors: np.ndarray, sigmas: np.ndarray, pairs: dict, n: int) -> np.ndarray:
+    """(R, T) ε_r(t) from (R, T, n) errors and σ and the pair correlations, :data:`BLOCK` times at a time."""
+    runs, steps = errors.shape[:2]
+    per_run = np.empty((runs, steps))
+    for start in range(0, steps, BLOCK):
+        times = slice(start, start + BLOCK)
+        per_run[:, times] = covariance_nees(errors[:, times], sigmas[:, times], correlation_matrices(pairs, n, times))
+    return per_run
+
+
+def _stacked(curves: BatchCurves, instance: str, names: list[str]) -> tuple[np.ndarray, np.ndarray]:
+    """(R, T, n) errors and σ of the instance's parameters ``names``."""
+    return (np.stack([curves.errors[instance, a] for a in names], axis=-1),
+            np.stack([curves.sigmas[instance, a] for a in names], axis=-1))
+
+
+def per_run_nees(curves: BatchCurves) -> dict[str, np.ndarray]:
+    """instance → (R, T) ε_r(t) of every instance whose correlations of all its parameter pairs were
+    recorded. Each run's row depends on that run only (the same numbers as in :func:`full_nees`)."""
+    out = {}
+    for instance, mine in curves.by_instance().items():
+        names = [p.parameter for p in mine]
+        pairs = _pair_correlations(curves, instance, names)
+        if pairs is not None:
+            out[instance] = _per_run(*_stacked(curves, instance, names), pairs, len(names))
+    return out
+
+
+def full_nees(curves: BatchCurves, rows: dict[int, dict[str, np.ndarray]] | None = None) -> list[FullNees]:
+    """The full NEES of every instance whose correlations of all its parameter pairs were recorded.
+
+    ``rows``: run index → instance → (T,) ε(t) of that run computed ahead (:func:`per_run_nees` of the
+    run alone); an instance with a row for every run of ``curves`` takes them instead of computing them.
+    """
     out, final_corr = [], []
+    rows = rows or {}
     for instance, mine in curves.by_instance().items():
         names = [p.parameter for p in mine]
         pairs = _pair_correlations(curves, instance, names)
         if pairs is None:
             continue
         n = len(names)
-        errors = np.stack([curves.errors[instance, a] for a in names], axis=-1)
-        sigmas = np.stack([curves.sigmas[instance, a] for a in names], axis=-1)
+        errors, sigmas = _stacked(curves, instance, names)
         runs, steps = errors.shape[:2]
-        per_run = np.empty((runs, steps))
-        for start in range(0, steps, BLOCK):
-            times = slice(start, start + BLOCK)
-            per_run[:, times] = covariance_nees(errors[:, times], sigmas[:, times],
-                                                correlation_matrices(pairs, n, times))
+        ahead = [rows.get(int(k), {}).get(instance) for k in curves.runs]
+        if all(row is not None and row.shape == (steps,) for row in ahead):
+            per_run = np.stack(ahead)
+        else:
+            per_run = _per_run(errors, sigmas, pairs, n)
         with np.errstate(invalid="ignore"):
             mean = per_run.mean(axis=0)
             final = scalar_nees(errors[:, -1], sigmas[:, -1])   # per parameter, at the end

@@ -149,21 +149,23 @@ def markdown(scenario: Scenario, curves: BatchCurves, rows: list[SummaryRow], fu
 
 
 def write_summary(out_dir: Path, scenario: Scenario, runs: int, figures: bool = True, *,
-                  held: HeldRuns | None = None, crb: tuple[np.ndarray, dict] | None = None,
+                  held: HeldRuns | None = None, nees_rows: dict | None = None,
+                  crb: tuple[np.ndarray, dict] | None = None,
                   pool: ProcessPoolExecutor | None = None) -> tuple[BatchCurves, list[SummaryRow], list[Path]]:
     """Read the run files of ``out_dir``, write ``summary.csv``, ``summary.md`` and the figures.
 
     The figures are drawn in ``pool`` (:func:`~.drawing.figure_pool`) while the statistics are computed
     here, or, with no pool, here while the full NEES (linear algebra that releases the GIL) is computed
     in a second thread; ``summary.csv`` and ``summary.md`` are written even if a figure fails. ``held``:
-    the runs of this session as kept when their files were written (:func:`~.curves.load_curves`).
+    the runs of this session as kept when their files were written (:func:`~.curves.load_curves`);
+    ``nees_rows``: their full NEES per run computed then (:func:`~.nees.full_nees`).
     ``crb``: (recorded times (T,), :func:`~.bound.crb_curves` at them) computed ahead, used when the
     times are those of the runs. The same run files give the same files whichever is given.
     """
     out_dir = Path(out_dir)
     curves = load_curves(out_dir, scenario, runs, held)
     with ThreadPoolExecutor(1) as threads:
-        pending = threads.submit(full_nees, curves)
+        pending = threads.submit(full_nees, curves, nees_rows)
         crb = crb[1] if crb is not None and np.array_equal(crb[0], curves.time) else crb_curves(scenario, curves.time)
         rows = with_crb(summary_rows(curves), crb)
         jobs = figure_jobs(out_dir, curves, scenario, crb) if figures else []
