@@ -14,7 +14,13 @@ batch always finishes with every other run.
 Files (:mod:`.runs`, :mod:`.identity`, :mod:`.summary`): ``OUTDIR/batch.json``,
 ``OUTDIR/runs/run-XXXXX.parquet`` (or ``.failed.json``) written atomically as
 each run finishes, then ``summary.csv``, ``summary.md`` and the figures,
-computed from the run files only. ``--resume`` continues a batch that was
+computed from what the run files hold only. Batch layer: as each file is
+written, the batch keeps the run's curve columns as read back
+(:class:`~.curves.HeldRuns`) and computes its full NEES, and at the first
+the Cramér–Rao curves, in a second thread; the figures are drawn in
+processes started with the batch (:mod:`.drawing`); a local cluster closes
+while the summary is computed — the same files as the summary of the run
+files alone, sooner. ``--resume`` continues a batch that was
 interrupted (even by SIGKILL): it deletes stray temporary files, keeps every
 finished run and runs the missing and the failed ones; it refuses a batch
 of another scenario, of other model sources or another record interval, and
@@ -25,6 +31,7 @@ from __future__ import annotations
 
 import datetime as _dt
 import os
+import sys
 import time as _time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -196,7 +203,7 @@ def _write_and_summarize(scenario: Scenario, out_dir: Path, runs: int, todo: lis
     ahead = ThreadPoolExecutor(1)  # what the summary can compute of each run while the others go on
     bound = None
 
-    def keep(record):
+    def keep(record):  # should it fail, the summary reads that run's file and computes its NEES itself
         nees_rows[record.run_index] = {i: row[0] for i, row in per_run_nees(held.add(record)).items()}
 
     try:
@@ -226,7 +233,7 @@ def _write_and_summarize(scenario: Scenario, out_dir: Path, runs: int, todo: lis
     finally:
         outcomes.close()
         progress.close()
-        ahead.shutdown(wait=True)
+        ahead.shutdown(wait=True, cancel_futures=sys.exc_info()[0] is not None)  # stopped: drop what waits
     wall = _time.perf_counter() - started
     on_disk = scan_runs(runs_dir)
     paths = []

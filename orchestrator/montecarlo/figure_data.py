@@ -60,12 +60,12 @@ def mc_curves(curves: BatchCurves, pairs, crb=None) -> dict[str, tuple[np.ndarra
 
 
 def late_curves(curves: BatchCurves) -> BatchCurves:
-    """The second half of the recorded times (where the cases differ on a linear axis)."""
+    """The second half of the recorded times (where the cases differ on a linear axis); without the
+    correlations, which no figure draws."""
     keep = curves.time >= curves.time[0] + 0.5 * (curves.time[-1] - curves.time[0])
     return BatchCurves(curves.runs, curves.failed, curves.time[keep], curves.pairs,
                        {k: v[:, keep] for k, v in curves.errors.items()},
-                       {k: v[:, keep] for k, v in curves.sigmas.items()},
-                       {k: v[:, keep] for k, v in curves.correlations.items()})
+                       {k: v[:, keep] for k, v in curves.sigmas.items()})
 
 
 def parameter_title(title: str, runs: int) -> str:

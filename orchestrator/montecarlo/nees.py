@@ -184,12 +184,17 @@ def _pair_correlations(curves: BatchCurves, instance: str, names: list[str]
     return found or None
 
 
-def _per_run(errors: np.ndarray, sigmas: np.ndarray, pairs: dict, n: int) -> np.ndarray:
-    """(R, T) ε_r(t) from (R, T, n) errors and σ and the pair correlations, :data:`BLOCK` times at a time."""
+STACK = 100 * BLOCK
+"""Correlation matrices per stack for :func:`per_run_nees` (R · times ≤ STACK, ≈ 6 MB for n = 11): few runs, long stacks."""
+
+
+def _per_run(errors: np.ndarray, sigmas: np.ndarray, pairs: dict, n: int, block: int = BLOCK) -> np.ndarray:
+    """(R, T) ε_r(t) from (R, T, n) errors and σ and the pair correlations, ``block`` times at a time
+    (each matrix's numbers do not depend on the stack it is in)."""
     runs, steps = errors.shape[:2]
     per_run = np.empty((runs, steps))
-    for start in range(0, steps, BLOCK):
-        times = slice(start, start + BLOCK)
+    for start in range(0, steps, block):
+        times = slice(start, start + block)
         per_run[:, times] = covariance_nees(errors[:, times], sigmas[:, times], correlation_matrices(pairs, n, times))
     return per_run
 
@@ -208,7 +213,8 @@ def per_run_nees(curves: BatchCurves) -> dict[str, np.ndarray]:
         names = [p.parameter for p in mine]
         pairs = _pair_correlations(curves, instance, names)
         if pairs is not None:
-            out[instance] = _per_run(*_stacked(curves, instance, names), pairs, len(names))
+            out[instance] = _per_run(*_stacked(curves, instance, names), pairs, len(names),
+                                     max(BLOCK, STACK // max(len(curves.runs), 1)))
     return out
 
 

@@ -127,7 +127,8 @@ def as_read_back(record: Recording, scenario: Scenario, columns: Sequence[str]) 
     values = np.asarray(record.values, dtype=np.float64)
     drawn = json.loads(json.dumps({f"{i}.{p}": v for (i, p), v in record.drawn.items()}))
     drawn = {tuple(k.split(".", 1)): v for k, v in drawn.items()}
-    return Recording(np.array(record.time, dtype=np.float64), np.ascontiguousarray(values[:, index]),
+    by_column = np.ascontiguousarray(values[:, index].T).T  # each column contiguous, as read_signals gives them
+    return Recording(np.array(record.time, dtype=np.float64), by_column,
                      tuple(columns), tuple(record.units[j] for j in index), run_index=record.run_index,
                      status=record.status, parameters=run_parameters(scenario, record.run_index, drawn),
                      drawn=drawn, scenario=scenario)
