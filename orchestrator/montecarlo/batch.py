@@ -14,7 +14,13 @@ batch always finishes with every other run.
 Files (:mod:`.runs`, :mod:`.identity`, :mod:`.summary`): ``OUTDIR/batch.json``,
 ``OUTDIR/runs/run-XXXXX.parquet`` (or ``.failed.json``) written atomically as
 each run finishes, then ``summary.csv``, ``summary.md`` and the figures,
-computed from the run files only. ``--resume`` continues a batch that was
+computed from what the run files hold only. Batch layer: as each file is
+written, the batch keeps the run's curve columns as read back
+(:class:`~.curves.HeldRuns`) and computes its full NEES, and at the first
+the Cramér–Rao curves, in a second thread; the figures are drawn in
+processes started with the batch (:mod:`.drawing`); a local cluster closes
+while the summary is computed — the same files as the summary of the run
+files alone, sooner. ``--resume`` continues a batch that was
 interrupted (even by SIGKILL): it deletes stray temporary files, keeps every
 finished run and runs the missing and the failed ones; it refuses a batch
 of another scenario, of other model sources or another record interval, and
@@ -25,14 +31,19 @@ from __future__ import annotations
 
 import datetime as _dt
 import os
+import sys
 import time as _time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TextIO
 
+import numpy as np
+
 from ..cosim.progress import ProgressLine, clock
 from ..results.atomic import write_json_atomically
 from ..scenario import Scenario
+from .drawing import figure_pool
 from .execution import DEFAULT_SCHEDULER_TIMEOUT, run_in_process, run_on_dask
 from .identity import BATCH_FILE, BatchError, check_resumable, model_sources, read_batch, scenario_hash
 from .runs import (RUNS_DIR, decimation, drawn_with_units, remove_temporary_files, scan_runs, write_failure,
@@ -132,9 +143,6 @@ def run_batch(scenario: Scenario, out_dir: str | Path, runs: int, *, workers: in
     Raises BatchError for an output folder that cannot be used, ValueError
     for a bad argument. See the module docstring for the rest.
     """
-    from .curves import record_curves
-    from .summary import write_summary
-
     if runs < 1:
         raise ValueError(f"--runs must be >= 1, got {runs}")
     if retries < 0:
@@ -164,18 +172,51 @@ def run_batch(scenario: Scenario, out_dir: str | Path, runs: int, *, workers: in
     todo = [k for k in range(runs) if k not in finished]
     progress = progress or BatchProgress(runs, runs - len(todo))
     started = _time.perf_counter()
+    pool = figure_pool() if figures else None  # before any thread: its processes are forked from this one
+    closing: list = []  # the local cluster closing while the summary is computed
     job = BatchJob(scenario, backend, identity, float(record_every))
-    outcomes = (run_in_process(job, todo) if workers == 0 and scheduler is None
-                else run_on_dask(job, todo, workers, scheduler, retries, scheduler_timeout))
+    try:
+        outcomes = (run_in_process(job, todo) if workers == 0 and scheduler is None
+                    else run_on_dask(job, todo, workers, scheduler, retries, scheduler_timeout, closing))
+        return _write_and_summarize(scenario, out_dir, runs, todo, batch, progress, started, pool, figures,
+                                    recorder, job, outcomes)
+    finally:
+        for thread in closing:
+            thread.join()
+        if pool is not None:
+            pool.shutdown(wait=False, cancel_futures=True)
+
+
+def _write_and_summarize(scenario: Scenario, out_dir: Path, runs: int, todo: list[int], batch: dict | None,
+                         progress: BatchProgress, started: float, pool, figures: bool, recorder, job: BatchJob,
+                         outcomes) -> BatchResult:
+    """Write each run's file as ``outcomes`` yields it, then the summary (:func:`run_batch`)."""
+    from .bound import crb_curves
+    from .curves import HeldRuns, record_curves
+    from .nees import per_run_nees
+    from .summary import write_summary
+
+    runs_dir = out_dir / RUNS_DIR
     failed: dict[int, str] = {}
     seconds: dict[int, float] = {}
+    held, nees_rows = HeldRuns(scenario), {}
+    ahead = ThreadPoolExecutor(1)  # what the summary can compute of each run while the others go on
+    bound = None
+
+    def keep(record):  # should it fail, the summary reads that run's file and computes its NEES itself
+        nees_rows[record.run_index] = {i: row[0] for i, row in per_run_nees(held.add(record)).items()}
+
     try:
         for outcome in outcomes:
             record = outcome.record
             if record is not None:
                 seconds[record.run_index] = record.wall_time
             if record is not None and record.ok:
-                write_run(runs_dir, record, scenario, identity, record_every)
+                write_run(runs_dir, record, scenario, job.scenario_hash, job.record_every)
+                if bound is None:  # the Cramér–Rao curves at the recorded times
+                    time = np.array(record.time, dtype=np.float64)
+                    bound = time, ahead.submit(crb_curves, scenario, time)
+                ahead.submit(keep, record)
             else:
                 k = outcome.run_index
                 message = record.status.removeprefix("failed: ") if record is not None else outcome.message
@@ -192,11 +233,13 @@ def run_batch(scenario: Scenario, out_dir: str | Path, runs: int, *, workers: in
     finally:
         outcomes.close()
         progress.close()
+        ahead.shutdown(wait=True, cancel_futures=sys.exc_info()[0] is not None)  # stopped: drop what waits
     wall = _time.perf_counter() - started
     on_disk = scan_runs(runs_dir)
     paths = []
     if any(k < runs for k in on_disk.finished):
-        curves, _, paths = write_summary(out_dir, scenario, runs, figures=figures)
+        curves, _, paths = write_summary(out_dir, scenario, runs, figures=figures, held=held, nees_rows=nees_rows,
+                                         pool=pool, crb=None if bound is None else (bound[0], bound[1].result()))
         if recorder is not None:
             record_curves(recorder, curves)
     return BatchResult(out_dir, runs, todo, sorted(k for k in on_disk.finished if k < runs),

@@ -4,7 +4,9 @@ For every estimating instance (filter case) and every parameter it
 estimates — an output pair ``est_NAME`` / ``sigma_NAME`` fed by an instance
 with a parameter ``NAME``, paired by :func:`ginscal.orchestrator.results.estimates.estimates`
 — the estimation error x̂ − x of each run over the recorded times, with x the
-run's drawn (true) value read from the run file, and the filter's σ.
+run's drawn (true) value read from the run file, and the filter's σ. The runs
+of the session that just wrote their files may be taken from what the batch
+kept of them (:class:`HeldRuns`: the same numbers as the files read back).
 """
 from __future__ import annotations
 
@@ -21,7 +23,7 @@ from ..results.estimates import estimates
 from ..results.recording import Recording
 from ..scenario import Scenario
 from .identity import BatchError
-from .runs import RUNS_DIR, read_run, scan_runs
+from .runs import RUNS_DIR, as_read_back, read_run, scan_runs
 
 
 @dataclass(frozen=True)
@@ -74,11 +76,45 @@ READERS = 2
 """Threads reading run files at once (the parquet decoding releases the GIL)."""
 
 
-def load_curves(out_dir: Path, scenario: Scenario, runs: int) -> BatchCurves:
+def curve_columns(scenario: Scenario, first: Recording) -> list[str]:
+    """The recorded columns the curves read of every run, told by one finished run ``first`` (with its
+    parameters): ``est_`` and ``sigma_`` of every pair, then the correlation columns (:func:`correlation_columns`)."""
+    pairs = _pairs(scenario, first)
+    return _columns(pairs, correlation_columns(first.columns, pairs))
+
+
+def _columns(pairs, corr_columns: dict) -> list[str]:
+    columns = [c for p in pairs for c in (f"{p.instance}.est_{p.parameter}", f"{p.instance}.sigma_{p.parameter}")]
+    return columns + list(corr_columns.values())
+
+
+class HeldRuns:
+    """The finished runs of this session as :func:`load_curves` reads them back, kept as their files are written.
+
+    ``records``: run index → :func:`~.runs.as_read_back` of its recording, the columns of
+    :func:`curve_columns` only (told by the first run added), so that the summary need not read the
+    files just written again.
+    """
+
+    def __init__(self, scenario: Scenario):
+        self.scenario = scenario
+        self.columns: list[str] | None = None
+        self.records: dict[int, Recording] = {}
+
+    def add(self, record: Recording) -> BatchCurves:
+        """Keep a finished (``ok``) run's curve columns; returns the curves of this run alone (R = 1)."""
+        if self.columns is None:
+            self.columns = curve_columns(self.scenario, as_read_back(record, self.scenario, record.columns))
+        kept = self.records[record.run_index] = as_read_back(record, self.scenario, self.columns)
+        return curves_of_runs(self.scenario, [kept], 1)
+
+
+def load_curves(out_dir: Path, scenario: Scenario, runs: int, held: HeldRuns | None = None) -> BatchCurves:
     """Read runs 0 … ``runs`` − 1 of the batch in ``out_dir`` (BatchError if none finished).
 
     The first finished run is read whole (it tells the pairs and correlation columns), the others
-    only those columns, :data:`READERS` at a time.
+    only those columns, :data:`READERS` at a time. A run that ``held`` holds with those columns is taken
+    from it instead of its file (and dropped from it, so that the memory is not held twice).
     """
     on_disk = scan_runs(Path(out_dir) / RUNS_DIR)
     indices = [k for k in sorted(on_disk.finished) if k < runs]
@@ -86,32 +122,52 @@ def load_curves(out_dir: Path, scenario: Scenario, runs: int) -> BatchCurves:
               for k, p in sorted(on_disk.failed.items()) if k < runs}
     if not indices:
         raise BatchError(f"{out_dir}: no finished run among runs 0-{runs - 1}: nothing to summarize")
-    first = read_run(on_disk.finished[indices[0]], scenario)
+    kept = held.records if held is not None else {}
+    first = kept.pop(indices[0], None) or read_run(on_disk.finished[indices[0]], scenario)
+
+    def run(k: int) -> Recording:
+        record = kept.pop(k, None)
+        if record is not None and list(record.columns) == columns:
+            return record
+        return read_run(on_disk.finished[k], scenario, columns)
+
+    columns = curve_columns(scenario, first)
+    pool = ThreadPoolExecutor(READERS)
+    try:
+        rest = pool.map(run, indices[1:])
+        return curves_of_runs(scenario, chain([first], rest), len(indices), failed,
+                              lambda r: f"{on_disk.finished[indices[r]]}: its recorded times differ from those of "
+                                        f"run {indices[0]}")
+    finally:
+        pool.shutdown(cancel_futures=True)  # a bad file: the reads not started yet are dropped
+
+
+def curves_of_runs(scenario: Scenario, recordings, count: int, failed: dict[int, str] | None = None,
+                   differs=lambda r: f"run {r}: its recorded times differ from those of the first") -> BatchCurves:
+    """The curves of ``count`` finished runs given as read back (:func:`~.runs.read_run` with ``scenario``),
+    in the order given; the first tells the pairs and correlation columns. BatchError if the times of
+    one differ from the first's (``differs(r)`` its message)."""
+    recordings = iter(recordings)
+    first = next(recordings)
     pairs, time = _pairs(scenario, first), first.time
     corr_columns = correlation_columns(first.columns, pairs)
-    columns = [c for p in pairs for c in (f"{p.instance}.est_{p.parameter}", f"{p.instance}.sigma_{p.parameter}")]
-    columns += corr_columns.values()
-    shape = (len(indices), len(time))
+    shape = (count, len(time))
     errors = {(p.instance, p.parameter): np.empty(shape) for p in pairs}
     sigmas = {(p.instance, p.parameter): np.empty(shape) for p in pairs}
     correlations = {key: np.empty(shape) for key in corr_columns}
-    pool = ThreadPoolExecutor(READERS)
-    try:
-        rest = pool.map(lambda k: read_run(on_disk.finished[k], scenario, columns), indices[1:])
-        for r, result in enumerate(chain([first], rest)):
-            if not np.array_equal(result.time, time):
-                raise BatchError(f"{on_disk.finished[indices[r]]}: its recorded times differ from those of run "
-                                 f"{indices[0]}")
-            at = {c: j for j, c in enumerate(result.columns)}
-            for p in pairs:
-                true = float(result.parameters[p.source][p.parameter])
-                errors[p.instance, p.parameter][r] = result.values[:, at[f"{p.instance}.est_{p.parameter}"]] - true
-                sigmas[p.instance, p.parameter][r] = result.values[:, at[f"{p.instance}.sigma_{p.parameter}"]]
-            for key, column in corr_columns.items():
-                correlations[key][r] = result.values[:, at[column]]
-    finally:
-        pool.shutdown(cancel_futures=True)  # a bad file: the reads not started yet are dropped
-    return BatchCurves(np.array(indices), failed, time, pairs, errors, sigmas, correlations)
+    indices = []
+    for r, result in enumerate(chain([first], recordings)):
+        if not np.array_equal(result.time, time):
+            raise BatchError(differs(r))
+        at = {c: j for j, c in enumerate(result.columns)}
+        for p in pairs:
+            true = float(result.parameters[p.source][p.parameter])
+            errors[p.instance, p.parameter][r] = result.values[:, at[f"{p.instance}.est_{p.parameter}"]] - true
+            sigmas[p.instance, p.parameter][r] = result.values[:, at[f"{p.instance}.sigma_{p.parameter}"]]
+        for key, column in corr_columns.items():
+            correlations[key][r] = result.values[:, at[column]]
+        indices.append(result.run_index)
+    return BatchCurves(np.array(indices), failed or {}, time, pairs, errors, sigmas, correlations)
 
 
 def correlation_columns(columns, pairs) -> dict[tuple[str, str, str], str]:
