@@ -35,7 +35,8 @@ in this process unless said otherwise:
    by ``ginscal build-fmus``); numba's import time is listed apart.
 4. **Whole steps**: the paper's scenario run by the Master on the FMUs
    (lean slave) and on the direct backend, each run in a process of its own, alternately; thread CPU time
-   per step, master included.
+   per step, master included, of the third run of the process (the first two load the kernels and build
+   the gain sequences of cases 1–2, which the later runs follow).
 """
 from __future__ import annotations
 
@@ -292,9 +293,10 @@ from ginscal.orchestrator.scenario import load_scenario
 scenario = load_scenario(sys.argv[1])
 scenario = scenario.with_time(stop=float(sys.argv[2]))
 with Master(scenario, sys.argv[3]) as master:
-    master.run(0)  # warm-up
+    master.run(0)  # warm-up; the filters of cases 1-2 mark their configuration (docs/design.md §5)
+    master.run(1)  # and build its gain sequence: from run 2 on they follow it
     cpu = time.thread_time()
-    master.run(1)
+    master.run(2)
     cpu = time.thread_time() - cpu
 print(json.dumps({"us_per_step": 1e6 * cpu / scenario.n_steps}))
 '''
