@@ -492,8 +492,8 @@ def simulate(model, t0: float, h: float, steps: int, inputs: np.ndarray, memo: d
 
 
 def warm() -> dict[str, int]:
-    """Compile (or load from the cache) :data:`covariance_kernel` and :data:`update_kernel`, as
-    :func:`~.kernels.warm` does the per-step kernels; kernel name → signatures loaded from the cache."""
+    """Compile (or load from the cache) :data:`covariance_kernel`, :data:`update_kernel` and :data:`follow_kernel`,
+    as :func:`~.kernels.warm` does the per-step kernels; kernel name → signatures loaded from the cache."""
     from .filters import CalibrationFilterModel
 
     for case in (1, 2):
