@@ -143,6 +143,31 @@ def test_ctrl_c_on_a_huge_batch_stops_at_once_and_says_how_to_resume(mc_scenario
     assert not group_alive(child.pid), "worker processes outlived the stopped batch"
 
 
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
+def test_a_stop_whose_keyboard_interrupt_python_drops_is_still_seen_by_the_batch_loop():
+    """A Ctrl-C handled inside a garbage-collection callback (the Dask scheduler in the client process has
+    one) raises its KeyboardInterrupt there, where Python only prints it: the batch loop still sees it."""
+    import gc
+
+    from ginscal.orchestrator.montecarlo.execution import _stops_remembered
+
+    def callback(phase, info):
+        if phase == "start":
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.05)  # the handler runs here: its KeyboardInterrupt is printed and dropped
+
+    with _stops_remembered() as stopped:
+        assert not stopped()
+        gc.callbacks.append(callback)
+        try:
+            gc.collect()
+        except KeyboardInterrupt:  # not dropped after all: still a stop, and pytest must not end
+            pass
+        finally:
+            gc.callbacks.remove(callback)
+        assert stopped()
+
+
 def test_submission_is_bounded_whatever_the_batch_size(mc_scenario):
     """100 000 runs on one worker: while the first is handed back, at most a window of tasks exists."""
     from distributed import default_client

@@ -101,6 +101,35 @@ def _sigint_ignored_in_children():
         signal.signal(signal.SIGINT, previous)
 
 
+@contextlib.contextmanager
+def _stops_remembered():
+    """SIGINT and SIGTERM also remembered here, beside this process's own (Python) handlers, which still run.
+
+    Python raises a handler's KeyboardInterrupt wherever the main thread is. Where that is code whose
+    exceptions Python only prints ("Exception ignored in …": a garbage-collection callback, such as the
+    one of the Dask scheduler that runs in this process, or a ``__del__``), the stop is lost. Yields
+    ``stopped()``, which the batch loop asks before each finished run, to raise it itself.
+    """
+    seen: list[int] = []
+    if threading.current_thread() is not threading.main_thread():
+        yield lambda: False
+        return
+    previous = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+
+    def handler(signum, frame):
+        seen.append(signum)
+        previous[signum](signum, frame)
+
+    wrapped = [sig for sig, old in previous.items() if callable(old)]
+    for sig in wrapped:
+        signal.signal(sig, handler)
+    try:
+        yield lambda: bool(seen)
+    finally:
+        for sig in wrapped:
+            signal.signal(sig, previous[sig])
+
+
 def _kill_local_workers(cluster) -> None:
     """SIGKILL the worker processes of a LocalCluster (on Ctrl-C: their runs are lost anyway)."""
     for nanny in list(cluster.workers.values()):
@@ -155,7 +184,8 @@ def run_on_dask(job: BatchJob, todo: list[int], workers: int | None, scheduler: 
                     env=THREAD_ENVIRONMENT, silence_logs=logging.CRITICAL)
         interrupted = False
         try:
-            with (_connect(scheduler, scheduler_timeout) if scheduler else Client(cluster)) as client:
+            with (_connect(scheduler, scheduler_timeout) if scheduler else Client(cluster)) as client, \
+                    _stops_remembered() as stopped:
                 client.run_on_scheduler(_configure_scheduler, retries=retries)
                 slots = workers if cluster is not None else sum(client.nthreads().values())
                 pending = iter(todo)
@@ -171,6 +201,8 @@ def run_on_dask(job: BatchJob, todo: list[int], workers: int | None, scheduler: 
                 finished = as_completed([submit(k) for k in itertools.islice(pending, window)])
                 try:
                     for future in finished:
+                        if stopped():  # a stop whose KeyboardInterrupt was lost (_stops_remembered)
+                            raise KeyboardInterrupt
                         k = futures.pop(future)
                         following = next(pending, None)
                         if following is not None:
