@@ -143,10 +143,10 @@ def test_ctrl_c_on_a_huge_batch_stops_at_once_and_says_how_to_resume(mc_scenario
     assert not group_alive(child.pid), "worker processes outlived the stopped batch"
 
 
-@pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
-def test_a_stop_whose_keyboard_interrupt_python_drops_is_still_seen_by_the_batch_loop():
+def test_a_stop_whose_keyboard_interrupt_python_drops_is_still_seen_by_the_batch_loop(capfd):
     """A Ctrl-C handled inside a garbage-collection callback (the Dask scheduler in the client process has
-    one) raises its KeyboardInterrupt there, where Python only prints it: the batch loop still sees it."""
+    one) raises its KeyboardInterrupt there, where Python drops it: the batch loop still sees it, and
+    nothing is printed of it (the batch prints its one line)."""
     import gc
 
     from ginscal.orchestrator.montecarlo.execution import _stops_remembered
@@ -166,6 +166,7 @@ def test_a_stop_whose_keyboard_interrupt_python_drops_is_still_seen_by_the_batch
         finally:
             gc.callbacks.remove(callback)
         assert stopped()
+    assert "KeyboardInterrupt" not in capfd.readouterr().err
 
 
 def test_submission_is_bounded_whatever_the_batch_size(mc_scenario):

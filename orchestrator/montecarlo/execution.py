@@ -29,6 +29,7 @@ import itertools
 import logging
 import os
 import signal
+import sys
 import threading
 import time as _time
 from dataclasses import dataclass
@@ -108,24 +109,32 @@ def _stops_remembered():
     Python raises a handler's KeyboardInterrupt wherever the main thread is. Where that is code whose
     exceptions Python only prints ("Exception ignored in …": a garbage-collection callback, such as the
     one of the Dask scheduler that runs in this process, or a ``__del__``), the stop is lost. Yields
-    ``stopped()``, which the batch loop asks before each finished run, to raise it itself.
+    ``stopped()``, which the batch loop asks before each finished run, to raise it itself; the
+    KeyboardInterrupt Python drops is then not printed either (``sys.unraisablehook``).
     """
     seen: list[int] = []
     if threading.current_thread() is not threading.main_thread():
         yield lambda: False
         return
     previous = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    unraisable = sys.unraisablehook
 
     def handler(signum, frame):
         seen.append(signum)
         previous[signum](signum, frame)
 
+    def hook(info):
+        if not (seen and isinstance(info.exc_value, KeyboardInterrupt)):
+            unraisable(info)
+
     wrapped = [sig for sig, old in previous.items() if callable(old)]
     for sig in wrapped:
         signal.signal(sig, handler)
+    sys.unraisablehook = hook
     try:
         yield lambda: bool(seen)
     finally:
+        sys.unraisablehook = unraisable
         for sig in wrapped:
             signal.signal(sig, previous[sig])
 
