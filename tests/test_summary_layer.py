@@ -81,6 +81,31 @@ def test_figures_drawn_in_other_processes_are_the_files_drawn_here(batch, scenar
         assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and p.stat().st_size > 10_000
 
 
+def test_in_a_process_with_threads_the_pool_starts_beside_the_caller_and_draws_the_same_files(batch, scenario,
+                                                                                              tmp_path):
+    """With another thread (a notebook, a host application) the drawing processes come from a fork server,
+    whose imports take about a second: figure_pool returns before any of them exists, and they draw the
+    files drawn here."""
+    import threading
+
+    here, there = _copy_runs(batch, tmp_path / "here"), _copy_runs(batch, tmp_path / "there")
+    release = threading.Event()
+    other = threading.Thread(target=release.wait)
+    other.start()
+    try:
+        pool = figure_pool(2)
+        assert pool._mp_context.get_start_method() != "fork" and not pool._processes
+    finally:
+        release.set()
+        other.join()
+    try:
+        _, _, drawn_there = write_summary(there, scenario, RUNS, pool=pool)
+    finally:
+        pool.shutdown()
+    _, _, drawn_here = write_summary(here, scenario, RUNS)
+    assert _files(there, drawn_there) == _files(here, drawn_here)
+
+
 def test_a_run_kept_as_read_back_is_its_file_read_back(scenario, tmp_path):
     job = BatchJob(scenario, "direct", "h", 10.0)
     record = run_one(job, 1)

@@ -6,9 +6,11 @@ batch's backend, twice on one master. The second run's time per step is a
 run's steady state; the set-up is the rest — building the master
 (instantiating the FMUs) and the first run's one-off costs (first calls of
 the compiled kernels, the batch backend's shared records) — and the batch's wall time is
-set-up + ⌈runs / workers⌉ × steps × time per step — each worker process
-runs its share of the runs one after another, at the speed of the probe (a
-worker builds its master once; docs/performance.md). Disk comes from the
+set-up + ⌈runs / workers⌉ × (steps × time per step + the writing of a run
+file) — each worker process runs its share of the runs one after another,
+at the speed of the probe (a worker builds its master once;
+docs/performance.md), and every run file is written by the batch's process,
+on the same cores (timed on the probe's file). Disk comes from the
 same probe: its recording is written as a run file twice, with its first row
 only and with all its rows, which gives a run file's fixed size (Parquet's
 schema and metadata of every column) and its size per row; a run file of
@@ -44,7 +46,8 @@ class BatchCost:
     probe_steps : steps of the probe run.
     setup_seconds : building one master and its first run's excess over a later one [s].
     step_seconds : wall time per communication step of one run [s].
-    run_seconds : one run, ``steps × step_seconds`` [s].
+    write_seconds : writing one run file [s].
+    run_seconds : one run, ``steps × step_seconds + write_seconds`` [s].
     wall_seconds : the batch, set-up + ⌈runs / lanes⌉ × run_seconds [s].
     bytes_per_run : one run file [B].
     disk_bytes : ``runs × bytes_per_run`` [B].
@@ -55,22 +58,26 @@ class BatchCost:
     probe_steps: int
     setup_seconds: float
     step_seconds: float
+    write_seconds: float
     run_seconds: float
     wall_seconds: float
     bytes_per_run: int
     disk_bytes: int
 
 
-def run_file_bytes(scenario: Scenario, probe: Recording, record_every: float) -> int:
-    """Bytes of one run file of ``scenario``, from the probe's recording written with 1 and all its rows."""
+def run_file_cost(scenario: Scenario, probe: Recording, record_every: float) -> tuple[int, float]:
+    """Bytes of one run file of ``scenario``, from the probe's recording written with 1 and all its rows,
+    and the seconds the writing of the latter took."""
     rows = len(decimation(scenario.n_steps + 1, scenario.step, record_every))
     sizes = []
     with tempfile.TemporaryDirectory(prefix="ginscal-cost-") as tmp:
         for n in (1, len(probe.time)):
             part = dataclasses.replace(probe, time=probe.time[:n], values=probe.values[:n])
+            started = _time.perf_counter()
             sizes.append(write_run(Path(tmp), part, scenario, "probe", record_every).stat().st_size)
+            seconds = _time.perf_counter() - started
     per_row = (sizes[1] - sizes[0]) / max(1, len(probe.time) - 1)
-    return int(round(sizes[0] + (rows - 1) * per_row))
+    return int(round(sizes[0] + (rows - 1) * per_row)), seconds
 
 
 def estimate_cost(scenario: Scenario, runs: int, lanes: int, backend: str, record_every: float,
@@ -85,9 +92,9 @@ def estimate_cost(scenario: Scenario, runs: int, lanes: int, backend: str, recor
         recording = master.run(1)      # a later run (other draws: what the batch backend shares, it shares)
         ran = _time.perf_counter()
     step_seconds = (ran - warm) / steps
-    run_seconds = step_seconds * scenario.n_steps
     setup_seconds = max(0.0, (warm - started) - (ran - warm))
     lanes = max(1, lanes)
-    per_run = run_file_bytes(scenario, recording, record_every) if recording.ok else 0
-    return BatchCost(runs, lanes, steps, setup_seconds, step_seconds, run_seconds,
+    per_run, write_seconds = run_file_cost(scenario, recording, record_every) if recording.ok else (0, 0.0)
+    run_seconds = step_seconds * scenario.n_steps + write_seconds
+    return BatchCost(runs, lanes, steps, setup_seconds, step_seconds, write_seconds, run_seconds,
                      setup_seconds + math.ceil(runs / lanes) * run_seconds, per_run, runs * per_run)

@@ -79,7 +79,8 @@ def figure_pool(processes: int | None = None) -> ProcessPoolExecutor | None:
 
     Forked when this process has a single thread (fork copies what it has imported), else from a fork
     server that imports the drawing modules once (a fork server ends with this process, and its children
-with it). Shut it down with ``shutdown()``.
+    with it), started from a thread of its own so that the caller does not wait for those imports. Shut it
+    down with ``shutdown()``.
     """
     processes = min(PROCESSES, os.cpu_count() or 1) if processes is None else processes
     if processes < 2:
@@ -93,8 +94,15 @@ with it). Shut it down with ``shutdown()``.
     else:
         context = multiprocessing.get_context("spawn")
     pool = ProcessPoolExecutor(processes, mp_context=context, initializer=_start_drawing_process)
-    for _ in range(processes):  # start them all now: they import while the runs go on
-        pool.submit(_ready)
+
+    def start():  # start them all now: they import while the runs go on
+        for _ in range(processes):
+            pool.submit(_ready)
+
+    if context.get_start_method() == "fork":
+        start()
+    else:  # a fork server or spawn imports before the first process exists: not in the batch's way
+        threading.Thread(target=start, name="ginscal-figure-pool", daemon=True).start()
     return pool
 
 
