@@ -326,13 +326,13 @@ def test_the_stepped_filter_follows_the_gain_sequence_bit_for_bit(case, filter_i
         assert model.get_state() == usual.get_state()
         assert not model.following  # reading P: the filter steps as usual from there on
     sequence = next(s for s in gain_sequence.SEQUENCES.values() if s is not None and s.case == case)
-    kept = sequence.ref.copy()
+    kept = sequence.ref[:sequence.length].copy()  # the rows after length are room, never written
     perturbed = second.copy()
     perturbed[100:, CalibrationFilterModel.input_names().index("ref_f_x")] += 1e-6
     record, model = stepped_along(case, perturbed)
     assert np.array_equal(record, stepped(case, perturbed)) and not model.following
     assert not np.array_equal(record, stepped(case, second))
-    assert sequence.length == steps and np.array_equal(sequence.ref, kept)  # the sequence is not changed
+    assert sequence.length == steps and np.array_equal(sequence.ref[:steps], kept)  # the sequence is not changed
     assert stepped_along(case, second)[1].following
     for run in range(3):  # another step: another configuration, the same three stages
         record, model = stepped_along(case, second[:50], h=0.5)
