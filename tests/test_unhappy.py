@@ -148,13 +148,14 @@ def test_a_stop_whose_keyboard_interrupt_python_drops_is_still_seen_by_the_batch
     one) raises its KeyboardInterrupt there, where Python drops it: the batch loop still sees it, and
     nothing is printed of it (the batch prints its one line)."""
     import gc
+    import threading
 
     from ginscal.orchestrator.montecarlo.execution import _stops_remembered
 
     def callback(phase, info):
-        if phase == "start":
-            os.kill(os.getpid(), signal.SIGINT)
-            time.sleep(0.05)  # the handler runs here: its KeyboardInterrupt is printed and dropped
+        if phase == "start":  # to this thread itself: its sleep is interrupted and the handler runs here, at once
+            signal.pthread_kill(threading.main_thread().ident, signal.SIGINT)
+            time.sleep(0.05)  # its KeyboardInterrupt is raised here, and dropped
 
     with _stops_remembered() as stopped:
         assert not stopped()
