@@ -143,31 +143,37 @@ def test_ctrl_c_on_a_huge_batch_stops_at_once_and_says_how_to_resume(mc_scenario
     assert not group_alive(child.pid), "worker processes outlived the stopped batch"
 
 
-def test_a_stop_whose_keyboard_interrupt_python_drops_is_still_seen_by_the_batch_loop(capfd):
+DROPPED_STOP = r"""
+import gc, signal, threading, time
+from ginscal.orchestrator.montecarlo.execution import _stops_remembered
+
+def callback(phase, info):
+    if phase == "start":  # to this thread itself: its sleep is interrupted and the handler runs here, at once
+        signal.pthread_kill(threading.main_thread().ident, signal.SIGINT)
+        time.sleep(0.05)  # its KeyboardInterrupt is raised here, and dropped
+
+with _stops_remembered() as stopped:
+    before = stopped()
+    gc.callbacks.append(callback)
+    try:
+        gc.collect()
+        escaped = False
+    except KeyboardInterrupt:
+        escaped = True
+    finally:
+        gc.callbacks.remove(callback)
+    print(before, escaped, stopped())
+"""
+
+
+def test_a_stop_whose_keyboard_interrupt_python_drops_is_still_seen_by_the_batch_loop():
     """A Ctrl-C handled inside a garbage-collection callback (the Dask scheduler in the client process has
     one) raises its KeyboardInterrupt there, where Python drops it: the batch loop still sees it, and
-    nothing is printed of it (the batch prints its one line)."""
-    import gc
-    import threading
-
-    from ginscal.orchestrator.montecarlo.execution import _stops_remembered
-
-    def callback(phase, info):
-        if phase == "start":  # to this thread itself: its sleep is interrupted and the handler runs here, at once
-            signal.pthread_kill(threading.main_thread().ident, signal.SIGINT)
-            time.sleep(0.05)  # its KeyboardInterrupt is raised here, and dropped
-
-    with _stops_remembered() as stopped:
-        assert not stopped()
-        gc.callbacks.append(callback)
-        try:
-            gc.collect()
-        except KeyboardInterrupt:  # not dropped after all: still a stop, and pytest must not end
-            pass
-        finally:
-            gc.callbacks.remove(callback)
-        assert stopped()
-    assert "KeyboardInterrupt" not in capfd.readouterr().err
+    nothing is printed of it (the batch prints its one line). In a fresh process, as `ginscal mc` is."""
+    done = subprocess.run([sys.executable, "-c", DROPPED_STOP], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.split() == ["False", "False", "True"], done.stdout  # not stopped, dropped, seen
+    assert "KeyboardInterrupt" not in done.stderr, done.stderr
 
 
 def test_submission_is_bounded_whatever_the_batch_size(mc_scenario):
