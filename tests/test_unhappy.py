@@ -147,6 +147,9 @@ DROPPED_STOP = r"""
 import gc, signal, threading, time
 from ginscal.orchestrator.montecarlo.execution import _stops_remembered
 
+signal.signal(signal.SIGINT, signal.default_int_handler)  # a Python handler, as `ginscal mc` installs one
+# (a shell starts a background job with SIGINT ignored, and this process would inherit that)
+
 def callback(phase, info):
     if phase == "start":  # to this thread itself: its sleep is interrupted and the handler runs here, at once
         signal.pthread_kill(threading.main_thread().ident, signal.SIGINT)
