@@ -522,9 +522,9 @@ class CalibrationFilterModel(Model):
     def output_array(self) -> np.ndarray:
         """Estimates and σ of every state (0 for states the case lacks), innovations, NIS, sensor-error
         correlations, in a buffer: one call of :func:`filter_outputs` (compiled where numba is available), or
-        along the gain sequence its kept P-dependent outputs completed (:meth:`~.gain_sequence.Follower.outputs`)."""
+        along the gain sequence the buffer its last step wrote (:func:`~.gain_sequence.follow_step`)."""
         if self._follower is not None and self._follower.steps:
-            return self._follower.outputs(self)
+            return self._out
         self._outputs(self.x, self.P, self.innovation, self.nis, self._est_slots, self._sigma_slots,
                       self._innovation_slots, self._nis_slot, self._corr_slots, self._corr_rows, self._corr_cols,
                       self._out)

@@ -40,7 +40,8 @@ appended, never rewritten). The first filter of a configuration
 steps as usual and only marks it as seen: the second builds the sequence,
 the third and later follow it, so that configurations seen once (per-run
 filter parameters) cost nothing extra. One lock serializes the registry and
-every extension and comparison, so filters may step from several threads.
+every extension; the steps below a sequence's length never change, so
+filters may step from several threads.
 """
 from __future__ import annotations
 
@@ -333,14 +334,11 @@ class GainSequence:
         self._run(p, inputs, start, k, store=False)
         return p
 
-    def holds(self, k: int, u: np.ndarray) -> bool:
-        """Whether step k is that of the inputs ``u`` (n_inputs,): its reference inputs are the kept ones bit
-        for bit, or k is :attr:`length` and the step is computed from them (:meth:`extend`)."""
-        ref = u[self.ref_slots]
+    def reaches(self, k: int, u: np.ndarray) -> bool:
+        """Whether the sequence holds step k, extended by it from the inputs ``u`` (n_inputs,) at it if k is
+        :attr:`length` (:meth:`extend`); whether its reference inputs are ``u``'s is for the caller to check."""
         with _LOCK:
-            if k < self.length:
-                return self.ref[k].tobytes() == ref.tobytes()
-            return k == self.length and self.extend(u)
+            return k < self.length or (k == self.length and self.extend(u))
 
 
 def sequence_key(model, h: float) -> tuple:
@@ -428,7 +426,7 @@ class Follower:
         if k == 0:
             self.sequence = registered(model, h)
         sequence = self.sequence
-        if sequence is None or h != sequence.h or (k >= sequence.length and not sequence.holds(k, model._u)):
+        if sequence is None or h != sequence.h or (k >= sequence.length and not sequence.reaches(k, model._u)):
             return False
         try:
             with model._errstate():
@@ -447,11 +445,6 @@ class Follower:
     def covariance(self) -> np.ndarray:
         """(N, N) P after the steps made (C order)."""
         return self.sequence.covariance(self.steps)
-
-    def outputs(self, model) -> np.ndarray:
-        """``model``'s output buffer, written by the last step (:func:`follow_step`): the kept P-dependent
-        outputs, the state, innovation and NIS."""
-        return model._out
 
 
 def simulate(model, t0: float, h: float, steps: int, inputs: np.ndarray, memo: dict) -> np.ndarray:
