@@ -7,6 +7,8 @@ bundle it under a name of their own.
 """
 from .analyses import BatchCalibrationModel
 from .filters import CalibrationFilterModel
+from . import gain_sequence  # noqa: F401  with the package: the filters import it at construction, and an FMU's
+# copy of this package must be whole while its folder exists (fmpy's simulate_fmu deletes it after the run)
 from .platform_models import GinsPlatformModel, TrueModelModel
 
 MODELS = {m.name: m for m in (GinsPlatformModel, TrueModelModel, CalibrationFilterModel, BatchCalibrationModel)}

@@ -359,6 +359,19 @@ def live_slave(name, instance_name):
     return found[0]
 
 
+def test_a_filter_after_another_fmu_whose_folder_is_gone_instantiates(built_fmus):
+    """pythonfmu shares the bundled package between FMUs of a process: after a GINS run by fmpy's simulate_fmu,
+    which deletes the folder it unpacked, a CalibrationFilter must find every module it needs loaded."""
+    script = ("import sys; sys.modules['ginscal'] = None\n"  # the FMUs alone, as a host runs them
+              "from fmpy import simulate_fmu\n"
+              "for path in sys.argv[1:]:\n"
+              "    print(len(simulate_fmu(path, stop_time=5.0, step_size=1.0, output_interval=1.0)))")
+    fmus = [str(built_fmus[name]) for name in ("GinsPlatform", "CalibrationFilter")]
+    done = subprocess.run([sys.executable, "-c", script, *fmus], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert done.stdout.split() == ["6", "6"]
+
+
 def test_the_loader_reads_outputs_and_writes_inputs_in_the_slave_arrays(unzipped):
     """Every output read in order (served by the loader), a read with a parameter in it (served by the
     slave), the inputs read back (served by the slave, written by the loader after the first step):
