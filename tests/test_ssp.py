@@ -84,6 +84,73 @@ def test_default_experiment(scenario, archives):
     assert float(step.get("baseStepSize")) == scenario.step
 
 
+OMS_URI = "https://raw.githubusercontent.com/OpenModelica/OMSimulator/master/schema/oms.xsd"
+
+
+def qualified(element):
+    """``prefix:name``, the only name OMSimulator's pugixml reader sees."""
+    return f"{element.prefix}:{etree.QName(element).localname}"
+
+
+def child(element, name):
+    """The first child named ``name`` (qualified), as pugixml's ``node.child(name)``: None if none."""
+    return next((c for c in element if isinstance(c.tag, str) and qualified(c) == name), None)
+
+
+def omsimulator_reading(root):
+    """What OMSimulator makes of the root system: (system type, master, step [s], relative tolerance).
+
+    Mirrors Model::getSystemType/getSystemTypeHelper and
+    SystemWC::importFromSSD_SimulationInformation (OpenModelica/OMSimulator,
+    src/OMSimulatorLib/Model.cpp, SystemWC.cpp): first ``ssc:Annotation`` of the
+    system's ``ssd:Annotations``, of type org.openmodelica, then
+    ``oms:Annotations/oms:SimulationInformation``; a FixedStepMaster makes "wc",
+    a VariableStepSolver "sc", neither "none" (the import then fails).
+    """
+    system = child(root, "ssd:System")
+    annotations = child(system, "ssd:Annotations")
+    annotation = child(annotations, "ssc:Annotation") if annotations is not None else None
+    if annotation is None or annotation.get("type") != "org.openmodelica":
+        return ("none", None, None, None)
+    information = child(child(annotation, "oms:Annotations"), "oms:SimulationInformation")
+    if child(information, "oms:VariableStepSolver") is not None:
+        return ("sc", None, None, None)
+    master = child(information, "oms:FixedStepMaster")
+    if master is None or not master.get("description"):
+        return ("none", None, None, None)
+    return ("wc", master.get("description"), float(master.get("stepSize")), float(master.get("relativeTolerance")))
+
+
+def test_the_omsimulator_annotation_makes_a_weakly_coupled_system_at_the_scenario_step(scenario, archives):
+    for path in archives.values():
+        root = ssp_check.read_ssd(path)
+        assert root.nsmap["oms"] == ssp.OMS == OMS_URI  # declared on the root, under the prefix "oms"
+        master = root.find(f"{{{ssp_check.SSD}}}System/{{{ssp_check.SSD}}}Annotations//{{{OMS_URI}}}FixedStepMaster")
+        assert master is not None and master.prefix == "oms"
+        assert omsimulator_reading(root) == ("wc", "oms-ma", scenario.step, 1e-4)
+        assert scenario.step == 1.0
+        # the DefaultExperiment keeps the OSP annotation only: an org.openmodelica one there is optional
+        # and, without a resultFile attribute, would switch OMSimulator's result file off
+        experiment = root.find(f"{{{ssp_check.SSD}}}DefaultExperiment")
+        assert [a.get("type") for a in experiment.iter(f"{{{ssp.SSC}}}Annotation")] == ["com.opensimulationplatform"]
+
+
+def test_another_step_goes_into_the_omsimulator_annotation(scenario, tmp_path):
+    other = scenario.with_time(step=0.5)
+    path = ssp.export_ssp(other, tmp_path / "half.ssp")  # validates against the SSP 1.0 schemas
+    root = ssp_check.read_ssd(path)
+    assert omsimulator_reading(root) == ("wc", "oms-ma", 0.5, 1e-4)
+    assert float(root.find(f".//{{{ssp.OSP}}}FixedStepAlgorithm").get("baseStepSize")) == 0.5
+
+
+def test_the_omsimulator_step_is_written_without_an_exponent():
+    for step in (1e-5, 0.1, 2 / 3, 1e20):
+        system = etree.Element(f"{{{ssp_check.SSD}}}System", nsmap=ssp.NSMAP)
+        ssp.omsimulator_annotation(system, step)
+        written = system.find(f".//{{{OMS_URI}}}FixedStepMaster").get("stepSize")
+        assert "e" not in written.lower() and float(written) == step, written
+
+
 def flat(values):
     return {(i, p): v for i, params in values.items() for p, v in params.items()}
 

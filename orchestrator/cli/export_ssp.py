@@ -15,7 +15,7 @@ from .common import add_set_argument, ensure_fmus, fail, load
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the ``export-ssp`` arguments to ``parser``."""
     parser.description = ("Export a scenario as an SSP 1.0 archive (SystemStructure.ssd, one parameter "
-                          "set in SI, the FMUs with their native loader) for ecos, libcosim and other masters.")
+                          "set in SI, the FMUs with their native loader) for ecos, libcosim, OMSimulator and other masters.")
     parser.add_argument("scenario", metavar="SCENARIO.yaml")
     add_set_argument(parser)
     parser.add_argument("-o", "--output", metavar="SYSTEM.ssp", required=True, type=Path,

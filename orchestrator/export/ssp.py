@@ -1,4 +1,4 @@
-"""A scenario as an SSP 1.0 archive for third-party FMI masters (ecos, libcosim).
+"""A scenario as an SSP 1.0 archive for third-party FMI masters (ecos, libcosim, OMSimulator).
 
 ``export_ssp(scenario, "system.ssp", run_index=None)`` writes a zip holding
 
@@ -7,7 +7,10 @@
   SI unit), the scenario's connections, the SI units (``Units``) and a
   ``DefaultExperiment`` (start, stop; the communication step in the
   ``com.opensimulationplatform`` FixedStepAlgorithm annotation that libcosim
-  reads);
+  reads). The ``System`` carries the ``org.openmodelica`` annotation that
+  OMSimulator needs to import the archive at all: a weakly coupled system
+  with its fixed-step master ``oms-ma`` at the same step
+  (:func:`omsimulator_annotation`);
 - one parameter set, named by :func:`parameter_set_name`, with the value of
   every parameter of every instance (SI): the scenario's values, or with
   ``run_index=k`` those of Monte Carlo run k (its draws, as
@@ -25,6 +28,7 @@ The SSD and each parameter set are validated against fmpy's copy of the SSP
 from __future__ import annotations
 
 import dataclasses
+import decimal
 import shutil
 import tempfile
 import warnings
@@ -41,9 +45,20 @@ from .ssp_check import SSD, SSD_NAME, SSV, q as _q, validate_ssp
 
 SSC = "http://ssp-standard.org/SSP1/SystemStructureCommon"
 OSP = "http://opensimulationplatform.com/SSP/OSPAnnotations"
-NSMAP = {"ssd": SSD, "ssc": SSC, "ssv": SSV, "osp": OSP}
+OMS = "https://raw.githubusercontent.com/OpenModelica/OMSimulator/master/schema/oms.xsd"
+"""OMSimulator's namespace: the URI its own SSDs declare as ``xmlns:oms``."""
+NSMAP = {"ssd": SSD, "ssc": SSC, "ssv": SSV, "osp": OSP, "oms": OMS}
 """Namespace prefixes, all declared on the root (libcosim reads an attribute on
-``osp:Algorithm``, even ``xmlns:osp``, as an unknown algorithm)."""
+``osp:Algorithm``, even ``xmlns:osp``, as an unknown algorithm). OMSimulator
+reads its SSD with pugixml, which is not namespace-aware: it looks elements
+up by their qualified names (``ssd:Annotations``, ``ssc:Annotation``,
+``oms:FixedStepMaster``), so the prefixes ``ssd``, ``ssc`` and ``oms`` are part of the format."""
+OMS_ANNOTATION = "org.openmodelica"
+OMS_MASTER = "oms-ma"
+"""OMSimulator's fixed-step master of a weakly coupled ("wc") system, Jacobi like ginscal's."""
+OMS_RELATIVE_TOLERANCE = "0.0001"
+"""OMSimulator's own default (``System.h``, ``--tolerance``); its importer reads
+an absent attribute as 0. Used by its loop solver and variable-step masters only."""
 FMU_TYPE = "application/x-fmu-sharedlibrary"
 
 
@@ -117,6 +132,73 @@ def _units(root, units: set[str]) -> None:
         etree.SubElement(unit, _q(SSC, "BaseUnit"), base_unit_exponents(name))
 
 
+def _decimal(value: float) -> str:
+    """``value`` in positional notation (no exponent: the older oms.xsd types stepSize as xs:decimal).
+
+    The digits are those of ``repr``, so the string reads back as the same double.
+    """
+    return format(decimal.Decimal(repr(float(value))), "f")
+
+
+def omsimulator_annotation(system, step: float) -> None:
+    """Append to ``ssd:System`` the annotation OMSimulator reads its system type and master from.
+
+    It writes::
+
+        <ssd:Annotations>
+          <ssc:Annotation type="org.openmodelica">
+            <oms:Annotations>
+              <oms:SimulationInformation>
+                <oms:FixedStepMaster description="oms-ma" stepSize="1.0" relativeTolerance="0.0001"/>
+              </oms:SimulationInformation>
+            </oms:Annotations>
+          </ssc:Annotation>
+        </ssd:Annotations>
+
+    Written from OMSimulator's source (repository OpenModelica/OMSimulator):
+
+    - ``src/OMSimulatorLib/Model.cpp``: ``Model::getSystemType`` finds, among
+      the children of the root ``ssd:System``, ``ssd:Annotations``, takes its
+      *first* ``ssc:Annotation``, requires ``type="org.openmodelica"``, enters
+      ``oms:Annotations`` and hands ``oms:SimulationInformation`` to
+      ``getSystemTypeHelper``: a ``oms:FixedStepMaster`` with a non-empty
+      ``description`` makes a weakly coupled system (``oms_system_wc``).
+      Without it the type stays ``oms_system_none`` and the import stops at
+      ``[NewSystem] internal error`` / ``Unable to add System``.
+      ``Model::importFromSnapshot`` reads ``startTime``/``stopTime`` from the
+      ``DefaultExperiment``; its own ``org.openmodelica`` annotation there is
+      optional (it only holds ``resultFile``, ``loggingInterval``,
+      ``bufferSize``, ``signalFilter``, and one without ``resultFile`` would
+      switch the result file off), so none is written.
+    - ``src/OMSimulatorLib/System.cpp``: ``System::importFromSnapshot`` reads
+      the same node again (SSD version "1.0") and calls
+      ``importFromSSD_SimulationInformation``.
+    - ``src/OMSimulatorLib/SystemWC.cpp``:
+      ``SystemWC::importFromSSD_SimulationInformation`` takes the master from
+      ``description`` (``setSolverMethod``: "oms-ma", "oms-mav", "oms-mav2",
+      anything else fails) and sets the initial, minimum and maximum step to
+      ``stepSize`` and the tolerance to ``relativeTolerance``;
+      ``exportToSSD_SimulationInformation`` writes the same three attributes.
+    - ``src/OMSimulatorLib/ssd/Tags.cpp``: the qualified names
+      (``oms:Annotations``, ``oms:SimulationInformation``,
+      ``oms:FixedStepMaster``, ``ssc:Annotation``, ``org.openmodelica``).
+    - ``schema/oms.xsd``: ``SimulationInformation`` / ``FixedStepMaster`` with
+      ``description``, ``stepSize``, ``relativeTolerance`` (and, in its current
+      version, ``absoluteTolerance``, which the importer does not read).
+    - ``src/OMSimulatorLib/Snapshot.cpp``, ``src/OMSimulatorPython/namespace.py``:
+      ``xmlns:oms`` = :data:`OMS`.
+
+    The ``System`` must have no other ``ssc:Annotation`` before this one.
+    """
+    annotations = etree.SubElement(system, _q(SSD, "Annotations"))  # last child of a TSystem
+    annotation = etree.SubElement(annotations, _q(SSC, "Annotation"), {"type": OMS_ANNOTATION})
+    information = etree.SubElement(etree.SubElement(annotation, _q(OMS, "Annotations")),
+                                   _q(OMS, "SimulationInformation"))
+    etree.SubElement(information, _q(OMS, "FixedStepMaster"),
+                     {"description": OMS_MASTER, "stepSize": _decimal(step),
+                      "relativeTolerance": OMS_RELATIVE_TOLERANCE})
+
+
 def system_structure(scenario: Scenario, sources: dict[str, str],
                      parameters: dict[str, dict[str, float | int]], set_name: str):
     """The ``SystemStructureDescription`` element.
@@ -154,6 +236,7 @@ def system_structure(scenario: Scenario, sources: dict[str, str],
             etree.SubElement(connections, _q(SSD, "Connection"),
                              {"startElement": c.source, "startConnector": c.output,
                               "endElement": c.target, "endConnector": c.input})
+    omsimulator_annotation(system, scenario.step)
     if used_units:
         _units(root, used_units)
     experiment = etree.SubElement(root, _q(SSD, "DefaultExperiment"),
