@@ -160,3 +160,34 @@ def test_usage_errors_exit_2_and_build_fmus_is_passed_through():
     assert child.returncode == 2 and "Traceback" not in child.stderr
     child = ginscal("build-fmus", "--help")
     assert child.returncode == 0 and "ginscal build-fmus" in child.stdout
+
+
+@pytest.mark.parametrize("stop", ["600s", "600 s", "10min", "1e1 min"])
+def test_set_takes_a_quantity_with_or_without_the_space(stop):
+    child = ginscal("validate", ROOT / "scenarios" / "paper_east_1500.yaml", "--set", f"time.stop={stop}")
+    assert child.returncode == 0, child.stderr
+    assert "600 steps of 1 s" in child.stdout
+
+
+def test_set_with_an_unknown_unit_exits_2_with_one_line():
+    child = ginscal("validate", ROOT / "scenarios" / "paper_east_1500.yaml", "--set", "time.stop=600sec")
+    assert child.returncode == 2 and "Traceback" not in child.stderr
+    assert child.stderr.splitlines() == [f"ginscal: error: {ROOT / 'scenarios' / 'paper_east_1500.yaml'}: "
+                                         f"time.stop: unknown unit 'sec' in '600sec' (did you mean 'arcsec'?)"]
+
+
+@pytest.mark.parametrize("every, seconds", [("5 s", 5.0), ("5s", 5.0), ("5", 5.0), ("2.5e1 s", 25.0),
+                                            ("1 min", 60.0), ("1min", 60.0)])
+def test_record_every_takes_a_duration_or_seconds(every, seconds):
+    from ginscal.orchestrator.cli.main import build_parser  # the parser of the command, in this process
+    args = build_parser().parse_args(["mc", "x.yaml", "--record-every", every])
+    assert args.record_every == seconds and type(args.record_every) is float
+
+
+@pytest.mark.parametrize("every, words", [("5 ft", "unit 'ft' converts to 'm'"),
+                                          ("5 sec", "unknown unit 'sec'"), ("five", "is not '<number> [<unit>]'")])
+def test_record_every_that_is_no_duration_is_a_usage_error(every, words):
+    child = ginscal("mc", "x.yaml", "--record-every", every)
+    assert child.returncode == 2 and "Traceback" not in child.stderr
+    error = child.stderr.splitlines()[-1]
+    assert error.startswith("ginscal mc: error: argument --record-every: ") and words in error

@@ -96,3 +96,30 @@ def test_setting_a_schedule_replaces_the_injection_parameters_of_its_mapping():
         p = s.instances[name].parameters
         assert p["v0_east"] == 0.0 and p["v0_north"] == parse_quantity("-500 ft/s", "m/s")
         assert (p["injection1_time"], p["injection1_v_east"]) == (100.0, parse_quantity("200 ft/s", "m/s"))
+
+
+def test_set_values_without_a_space_are_the_spaced_ones():
+    tight = load_scenario(PAPER, sets=["time.stop=600s", "gins.v0_east=-500ft/s", "parameters.latitude0=10deg",
+                                       "random.normal.gins.gyro_bias_x=0.02deg/h",
+                                       "gins.gyro_random_walk=1e-3deg/sqrt(h)",
+                                       "gins.accel_random_walk=10\u00b5g/sqrt(Hz)"])
+    spaced = load_scenario(PAPER, sets=["time.stop=600 s", "gins.v0_east=-500 ft/s", "parameters.latitude0=10 deg",
+                                        "random.normal.gins.gyro_bias_x=0.02 deg/h",
+                                        "gins.gyro_random_walk=1e-3 deg/sqrt(h)",
+                                        "gins.accel_random_walk=10 ug/sqrt(Hz)"])
+    assert tight.stop == spaced.stop == 600.0 and tight.n_steps == 600
+    for name, spec in spaced.instances.items():
+        assert tight.instances[name].parameters == spec.parameters, name
+    assert tight.random == spaced.random
+    assert tight.instances["gins"].parameters["v0_east"] == parse_quantity("-500 ft/s", "m/s")
+
+
+@pytest.mark.parametrize("unit", ["sec", "furlong"])
+def test_a_set_unknown_unit_is_refused_alike_with_or_without_the_space(unit):
+    def refusal(value):
+        with pytest.raises(ScenarioError) as error:
+            load_scenario(PAPER, sets=[f"time.stop={value}"])
+        return str(error.value)
+    spaced = refusal(f"600 {unit}")
+    assert f"time.stop: unknown unit '{unit}'" in spaced and "\n" not in spaced
+    assert refusal(f"600{unit}") == spaced.replace(f"'600 {unit}'", f"'600{unit}'")

@@ -16,11 +16,11 @@ from scipy import stats
 
 from ginscal.components import MODELS
 from ginscal.components.sensors import SENSOR_ERROR_NAMES, TABLE1_SIGMA
-from ginscal.components.units import DISPLAY_UNITS, FOOT
+from ginscal.components.units import DISPLAY_UNITS, FOOT, si_value
 from ginscal.components.variables import Model, ParameterError, Variable, output, parameter
 from ginscal.orchestrator.scenario.draws import SEED_BOUND, RandomSpec, draw_parameters
 from ginscal.orchestrator.scenario.interfaces import builtin_interface
-from ginscal.orchestrator.scenario.quantities import QuantityError, format_quantity, parse_quantity
+from ginscal.orchestrator.scenario.quantities import QuantityError, format_quantity, parse_quantity, shown
 from ginscal.orchestrator.scenario import ScenarioError, load_scenario, scenario_from_dict
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -265,6 +265,88 @@ def test_quantity_refusals():
     with pytest.raises(QuantityError, match="32-bit"):
         parse_quantity(2**31, "1", "Integer")
     assert parse_quantity("1e-3", "m") == 0.001 and parse_quantity(7, "1", "Integer") == 7
+
+
+MICRO_SIGN, GREEK_MU = "\u00b5", "\u03bc"  # µ and μ: two characters that look alike
+
+SPACED = [  # (value with a space, SI unit, exact SI value)
+    ("600 s", "s", 600.0), ("0.01 deg/h", "rad/s", None), ("10 ug/sqrt(Hz)", "m/s1.5", None),
+    ("-1500 ft/s", "m/s", -457.2), ("1e-3 deg/sqrt(h)", "rad/s0.5", None), ("2.5e-3 s", "s", 0.0025),
+    ("1e5 m", "m", 1e5), ("-1.5E+2 arcsec", "rad", None), ("+.5 min", "s", 30.0), ("1. h", "s", 3600.0),
+    ("5 %", "1", 0.05), ("0.15 ft/s", "m/s", 0.04572), ("1_000 s", "s", 1000.0), ("2 m/s^2", "m/s2", 2.0),
+]
+
+
+@pytest.mark.parametrize("spaced, si, exact", SPACED)
+def test_the_space_between_number_and_unit_is_optional(spaced, si, exact):
+    value = parse_quantity(spaced, si)
+    assert parse_quantity(spaced.replace(" ", ""), si) == value  # the same double, not merely close
+    assert parse_quantity(spaced.replace(" ", "   "), si) == value
+    if exact is not None:
+        assert value == exact
+
+
+@pytest.mark.parametrize("unit", [u for u in DISPLAY_UNITS if not u[0].isdigit()])  # "51" is 51, not 5 of unit "1"
+def test_every_display_unit_reads_without_a_space(unit):
+    si = DISPLAY_UNITS[unit].si
+    for number in ("2", "-0.01", "2.5e-3", "1E+5", "7e0"):
+        assert parse_quantity(f"{number}{unit}", si) == parse_quantity(f"{number} {unit}", si)
+
+
+@pytest.mark.parametrize("text, value", [
+    ("1e5", 1e5), ("1e-3", 1e-3), ("-2.5E-3", -2.5e-3), ("1e5s", 1e5), ("2.5e-3s", 2.5e-3), ("1e+2 s", 100.0),
+    ("1e-3h", 3.6),
+])
+def test_an_exponent_belongs_to_the_number(text, value):
+    assert parse_quantity(text, "s") == value
+
+
+def test_the_unit_table_spells_micro_u_or_the_micro_sign():
+    assert sorted(u for u in DISPLAY_UNITS if u[:1] in ("u", MICRO_SIGN, GREEK_MU)) == \
+        ["ug", "ug/sqrt(Hz)", f"{MICRO_SIGN}g", f"{MICRO_SIGN}g/√Hz"]
+
+
+@pytest.mark.parametrize("rest, si", [("g", "m/s2"), ("g/sqrt(Hz)", "m/s1.5"), ("g/√Hz", "m/s1.5")])
+@pytest.mark.parametrize("micro", ["u", MICRO_SIGN, GREEK_MU])
+@pytest.mark.parametrize("space", ["", " "])
+def test_micro_is_u_the_micro_sign_or_greek_mu(rest, si, micro, space):
+    assert parse_quantity(f"10{space}{micro}{rest}", si) == si_value("10", "ug") == si_value("10", "ug/sqrt(Hz)")
+
+
+def test_micro_spellings_of_an_unknown_unit_stay_unknown():
+    for micro in ("u", MICRO_SIGN, GREEK_MU):
+        with pytest.raises(QuantityError, match="unknown unit"):
+            parse_quantity(f"1 {micro}furlong", "m")
+        with pytest.raises(QuantityError, match="unknown unit"):
+            parse_quantity(f"1 {micro}s", "s")  # no microsecond in the table
+
+
+def _refusal(text, si):
+    with pytest.raises(QuantityError) as error:
+        parse_quantity(text, si)
+    return str(error.value)
+
+
+@pytest.mark.parametrize("unit, si, words", [
+    ("furlong", "m", "unknown unit 'furlong'"), ("sec", "s", "did you mean 'arcsec'?"),
+    ("ft/sec", "m/s", "unknown unit"), ("deg/hr", "rad/s", "unknown unit"), ("mug", "m/s2", "unknown unit"),
+    ("deg/h", "rad", "'deg/h' converts to 'rad/s'"), (f"{MICRO_SIGN}g/sqrt(Hz)", "m/s2", "converts to 'm/s1.5'"),
+])
+def test_refusals_read_the_same_with_or_without_the_space(unit, si, words):
+    spaced = _refusal(f"1 {unit}", si)
+    assert words in spaced
+    assert _refusal(f"1{unit}", si) == spaced.replace(f"'1 {unit}'", f"'1{unit}'")
+
+
+@pytest.mark.parametrize("text", ["north", "", "  ", "-", "s 5", "1.5.3 s", "5-3 s", "1e s", "1e", "1e-", "1e5e3",
+                                  "1__0 s", "--5 s"])
+def test_what_is_no_number_is_refused_saying_the_form(text):
+    assert _refusal(text, "s") == f"{shown(text)} is not '<number> [<unit>]'"
+
+
+@pytest.mark.parametrize("text", ["inf s", "nan deg", "-Infinity", "infs"])
+def test_non_finite_numbers_are_refused_with_or_without_unit(text):
+    assert _refusal(text, "s" if "deg" not in text else "rad") == f"{text!r} is not finite"
 
 
 # --------------------------------------------------------------------------- draws

@@ -1,6 +1,7 @@
 """What the commands share: one-line errors and warnings, the FMU build step, the output check."""
 from __future__ import annotations
 
+import argparse
 import contextlib
 import os
 import signal
@@ -71,6 +72,20 @@ def backend_problem(scenario, backend: str) -> str | None:
         from ..cosim.records import batch_problem
         return batch_problem(scenario)
     return None
+
+
+def seconds(text: str) -> float:
+    """An argparse ``type``: a duration ``"5 s"``, ``"5s"``, ``"2 min"`` or a bare number of seconds, in s.
+
+    The scenario files' parser (:func:`ginscal.orchestrator.scenario.quantities.parse_quantity`):
+    the same units and the same one-line refusals.
+    """
+    from ..scenario.quantities import QuantityError, parse_quantity
+
+    try:
+        return parse_quantity(text, "s")
+    except QuantityError as error:
+        raise argparse.ArgumentTypeError(str(error)) from None
 
 
 def add_set_argument(parser) -> None:

@@ -3,7 +3,7 @@
 ::
 
     ginscal mc SCENARIO.yaml --runs N [--workers W | --scheduler ADDRESS] [-o OUTDIR]
-               [--resume] [--backend fmu|direct|batch] [--retries R] [--record-every SECONDS]
+               [--resume] [--backend fmu|direct|batch] [--retries R] [--record-every DURATION]
                [--scheduler-timeout SECONDS] [--dry-run] [--no-build] [--rerun-save PATH.rrd ...]
 
 --runs and --record-every default to a resumed batch's, else to the
@@ -24,7 +24,7 @@ import shlex
 import signal
 from pathlib import Path
 
-from .common import (add_backend_argument, add_set_argument, backend_problem, ensure_fmus, fail, load,
+from .common import (add_backend_argument, add_set_argument, backend_problem, ensure_fmus, fail, load, seconds,
                      signals_received)
 from .rerun_options import add_rerun_arguments, sinks_from_args
 
@@ -54,8 +54,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_backend_argument(parser)
     parser.add_argument("--retries", type=int, default=DEFAULT_RETRIES, metavar="R",
                         help="attempts after the first for a run whose worker dies or raises (default 2)")
-    parser.add_argument("--record-every", type=float, metavar="SECONDS",
-                        help=f"record interval of the run files, a whole number of steps "
+    parser.add_argument("--record-every", type=seconds, metavar="DURATION",
+                        help=f"record interval of the run files, a whole number of steps: a time such as "
+                             f"'5 s' or '1 min', or a number of seconds "
                              f"(default {DEFAULT_RECORD_EVERY:g} s; the final step is always kept)")
     parser.add_argument("--dry-run", action="store_true",
                         help="print the estimated wall time and disk of the batch (from a timed probe run) "

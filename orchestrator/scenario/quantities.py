@@ -1,7 +1,7 @@
 """Unit-bearing values in scenario files: ``-1500 ft/s``, ``0.01 deg/h``, ``5000 s``.
 
 A value is either a number, taken as SI (or dimensionless), or a string
-``"<number> <unit>"`` whose unit is a key of
+``"<number> [<unit>]"`` (the space is optional: ``600s`` is ``600 s``) whose unit is a key of
 :data:`ginscal.components.units.DISPLAY_UNITS`. The unit's SI dimension must
 equal the declared unit of the variable it is written to (docs/design.md §2:
 SI inside the code).
@@ -17,6 +17,7 @@ from __future__ import annotations
 import decimal
 import difflib
 import math
+import re
 import reprlib
 from decimal import Decimal
 from numbers import Integral, Real
@@ -67,20 +68,59 @@ def _factor(unit: str) -> Decimal:
     return Decimal(repr(DISPLAY_UNITS[unit].factor))
 
 
+_DIGITS = r"\d(?:_?\d)*"
+_NUMBER = re.compile(rf"""\s*(?P<number>[+-]?(?:
+        (?:{_DIGITS}(?:\.(?:{_DIGITS})?)?|\.{_DIGITS})(?:[eE][+-]?{_DIGITS})?  # 600, -1.5, .5, 2.5e-3, 1_000
+        |(?i:inf(?:inity)?|s?nan(?:{_DIGITS})?)                                 # refused below: not finite
+    ))(?=\s|$|[^\d._+-])(?![eE][+-]?(?:[\d_]|\s|$))""", re.VERBOSE)
+"""The number at the start of ``"<number> [<unit>]"`` (Python's decimal syntax).
+
+The unit may follow with or without a space (``600 s``, ``600s``). The
+exponent is part of the number whenever it has digits (``1e-3deg`` is
+1e-3 deg, never 1 of a unit ``e-3deg``), and the number must end where the
+unit (or a space) begins: ``1.5.3 s``, ``5-3 s`` or ``1e s`` (a broken
+exponent, not a unit ``e``) is no number.
+"""
+
+_MICRO = ("u", "\u00b5", "\u03bc")
+"""The spellings of the micro prefix: ``u``, the micro sign µ and the Greek mu μ."""
+
+
+def _unit_name(unit: str) -> str | None:
+    """The key of :data:`DISPLAY_UNITS` that ``unit`` names, or None.
+
+    A micro prefix may be spelled u, µ (U+00B5) or μ (U+03BC) whichever
+    spelling the table holds (``µg/sqrt(Hz)`` is ``ug/sqrt(Hz)``, ``ug/√Hz``
+    is ``µg/√Hz``).
+    """
+    if unit in DISPLAY_UNITS:
+        return unit
+    if unit[:1] in _MICRO:
+        for prefix in _MICRO:
+            if prefix + unit[1:] in DISPLAY_UNITS:
+                return prefix + unit[1:]
+    return None
+
+
 def parse_number_with_unit(text: str) -> tuple[Decimal, str | None]:
-    """Split ``"<number> [unit]"`` into the decimal number and the unit (or None)."""
-    number, _, unit = text.strip().partition(" ")
-    try:
-        value = Decimal(number)
-    except decimal.InvalidOperation:
-        raise QuantityError(f"{shown(text)} is not '<number> <unit>'") from None
+    """Split ``"<number> [unit]"`` into the decimal number and the unit's table key (or None).
+
+    The space between number and unit is optional: ``"600s"`` is ``"600 s"``.
+    """
+    match = _NUMBER.match(text)
+    if match is None:
+        raise QuantityError(f"{shown(text)} is not '<number> [<unit>]'")
+    value = Decimal(match["number"])
     if not value.is_finite():
         raise QuantityError(f"{shown(text)} is not finite")
-    unit = unit.strip() or None
-    if unit is not None and unit not in DISPLAY_UNITS:
-        hint = difflib.get_close_matches(unit, DISPLAY_UNITS, 1)
-        known = f"did you mean {hint[0]!r}?" if hint else f"known: {', '.join(DISPLAY_UNITS)}"
-        raise QuantityError(f"unknown unit {shown(unit)} in {shown(text)} ({known})")
+    unit = text[match.end():].strip() or None
+    if unit is not None:
+        name = _unit_name(unit)
+        if name is None:
+            hint = difflib.get_close_matches(unit, DISPLAY_UNITS, 1)
+            known = f"did you mean {hint[0]!r}?" if hint else f"known: {', '.join(DISPLAY_UNITS)}"
+            raise QuantityError(f"unknown unit {shown(unit)} in {shown(text)} ({known})")
+        unit = name
     return value, unit
 
 
@@ -90,7 +130,7 @@ def parse_quantity(value, unit: str, type: str = "Real") -> float | int:
     Parameters
     ----------
     value : int, float or str
-        A number (SI) or ``"<number> <display unit>"``. A string holding only a
+        A number (SI) or ``"<number> [<display unit>]"`` (space optional). A string holding only a
         number is a number (YAML reads ``1e-3`` as a string).
     unit : str
         The variable's declared SI unit.
@@ -109,7 +149,7 @@ def parse_quantity(value, unit: str, type: str = "Real") -> float | int:
             raise QuantityError(f"{value} is outside the 32-bit integer range")
         return int(value)
     if isinstance(value, bool) or not isinstance(value, (Real, str)):
-        raise QuantityError(f"expected a number or '<number> <unit>', got {shown(value)}")
+        raise QuantityError(f"expected a number or '<number> [<unit>]', got {shown(value)}")
     if isinstance(value, Real):
         try:
             result = float(value)
