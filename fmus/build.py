@@ -46,6 +46,8 @@ SLAVE_SCRIPTS = {
     "CalibrationFilter": "ginscal_calibration_filter",
 }
 """Model identifier → slave script module in ``fmus/slaves/``."""
+BUNDLED_MODULES = (f"{PACKAGE}.slave", f"{PACKAGE}.components")
+"""What every slave script imports from the bundle: the loader checks them before pythonfmu runs the script."""
 BUILD_OPTIONS = {"canGetAndSetFMUstate": True, "canSerializeFMUstate": True}
 """pythonfmu model options (``--handle-state --serialize-state``)."""
 
@@ -164,7 +166,7 @@ def build_fmu(name: str, dest: Path | None = None) -> Path:
                 FmuBuilder.build_FMU(stage / f"{SLAVE_SCRIPTS[name]}.py", dest=partial,
                                      project_files=[stage / PACKAGE, stage / BUILD_INFO], **BUILD_OPTIONS)
             try:  # hosts without Python of their own need the native loader (docs/hosts.md)
-                native.install_loader(partial)
+                native.install_loader(partial, bundled_modules=BUNDLED_MODULES)
             except native.NativeLoaderError as exc:
                 warnings.warn(f"{name}: FMU built without the native loader, so it needs a Python "
                               f"host or `ginscal host-env` ({exc})", stacklevel=2)

@@ -12,11 +12,15 @@ loads and starts that Python itself (no ``LD_PRELOAD``, ``PYTHONHOME`` or
 variables ``GINSCAL_LIBPYTHON`` (a libpython3.X.so.1.0) and
 ``GINSCAL_PYTHON`` (a python executable, venv or not) override the recording.
 
-In every host the loader also guards against two pythonfmu 0.7.0 crashes: it
-never calls an instance again after it returned fmi2Fatal, and it releases
-pythonfmu's interpreter guard before that library's own exit-time clean-up
-writes into the freed guard (heap corruption at process exit, seen under
-valgrind in fmpy too). See docs/hosts.md.
+In every host the loader also checks at each instantiation that the
+interpreter can import numpy and the FMU's bundled package (``bundled_modules``
+of the record): a Python host without numpy gets NULL and one message. It
+guards against pythonfmu 0.7.0 crashes: it never calls an instance again
+after it returned fmi2Fatal, it gives pythonfmu a logger of its own that never
+passes the host a NULL category or message, and it releases pythonfmu's
+interpreter guard before that library's own exit-time clean-up writes into
+the freed guard (heap corruption at process exit, seen under valgrind in
+fmpy too). See docs/hosts.md.
 """
 from __future__ import annotations
 
@@ -205,7 +209,7 @@ def is_foreign_binary(name: str) -> bool:
 
 
 def install_loader(fmu_path: str | Path, required_modules: Iterable[str] = DEFAULT_REQUIRED_MODULES,
-                   cc: str | None = None) -> Path:
+                   cc: str | None = None, bundled_modules: Iterable[str] = ()) -> Path:
     """Put the loader into a built pythonfmu FMU, in place.
 
     ``binaries/linux64/<id>.so`` becomes the loader, the pythonfmu binary is
@@ -219,13 +223,19 @@ def install_loader(fmu_path: str | Path, required_modules: Iterable[str] = DEFAU
     fmu_path : the .fmu file.
     required_modules : modules the loader checks once before instantiating.
     cc : C compiler (see :func:`compile_loader`).
+    bundled_modules : modules of the FMU's own package under ``resources/``,
+        which the loader imports as a check at every ``fmi2Instantiate``
+        (after ``required_modules``), so that an interpreter that cannot run
+        the FMU (a Python host without numpy) gets one clear message and a
+        NULL instance, never pythonfmu's own failure.
 
     Returns
     -------
     ``fmu_path``.
     """
     fmu_path = Path(fmu_path)
-    config = json.dumps(python_environment(required_modules), indent=1, ensure_ascii=False)
+    config = json.dumps({**python_environment(required_modules), "bundled_modules": list(bundled_modules)},
+                        indent=1, ensure_ascii=False)
     loader = loader_library(cc)
     with tempfile.TemporaryDirectory(prefix="ginscal-loader-") as tmp:
         rebuilt = Path(tmp) / fmu_path.name

@@ -7,11 +7,15 @@
  * fmi2Instantiate it makes sure Python runs in the process (python_runtime.c:
  * nothing to do in a Python host; otherwise libpython is loaded globally and
  * started with the home and site-packages recorded at build time), then loads
- * the original and forwards every FMI 2.0 function to it. When Python or
- * numpy cannot be found, fmi2Instantiate logs what is missing through the
- * host's logger and returns NULL; every other function returns fmi2Error on
- * a NULL instance, and fmi2Fatal without calling the original once that
- * instance has returned fmi2Fatal, instead of crashing.
+ * the original and forwards every FMI 2.0 function to it. Every
+ * fmi2Instantiate first checks that the interpreter can import numpy and the
+ * FMU's bundled package (in a Python host it is the host's own interpreter).
+ * When Python, numpy or the package cannot be found, fmi2Instantiate logs
+ * what is missing through the host's logger and returns NULL; every other
+ * function returns fmi2Error on a NULL instance, and fmi2Fatal without
+ * calling the original once that instance has returned fmi2Fatal, instead of
+ * crashing. The original gets the loader's own logger (forward_log), which
+ * never passes the host a NULL category or message.
  *
  * Build (ginscal.fmus.native.compile_loader does this):
  *   gcc -std=c11 -O2 -fPIC -shared -fvisibility=hidden -I<fmpy>/c-code \
@@ -70,7 +74,8 @@ typedef struct {
 
 typedef struct {
     fmi2Component inner;
-    const fmi2CallbackFunctions *callbacks;
+    const fmi2CallbackFunctions *callbacks; /* the host's */
+    fmi2CallbackFunctions to_inner; /* what the original gets: forward_log, and this instance as environment */
     char *name;
     int fatal;   /* the original returned fmi2Fatal: never call it again */
     real_block inputs, outputs; /* attached by the slave (ginscal_loader_attach); data NULL: none */
@@ -86,6 +91,62 @@ static void log_to_host(const fmi2CallbackFunctions *cb, fmi2String name, fmi2St
 {
     if (cb && cb->logger) cb->logger(cb->componentEnvironment, name ? name : "", status, category, "%s", message);
     else fprintf(stderr, "[%s] %s\n", name ? name : "ginscal loader", message);
+}
+
+/* The status's log category, as the model description declares them
+ * (pythonfmu writes these LogCategories). */
+static const char *status_category(fmi2Status status)
+{
+    switch (status) {
+    case fmi2Warning: return "logStatusWarning";
+    case fmi2Discard: return "logStatusDiscard";
+    case fmi2Error: return "logStatusError";
+    case fmi2Fatal: return "logStatusFatal";
+    default: return "logAll";
+    }
+}
+
+/* The logger the original binary gets: forwards to the host's, with the
+ * host's componentEnvironment. pythonfmu 0.7.0 passes a NULL category for
+ * every message without one (its import errors among them), which some hosts
+ * (OMSimulator) abort on: the status's category takes its place, and "" that
+ * of a NULL message. pythonfmu passes its text as the format, with no
+ * arguments (Python's text may hold a '%'): it is forwarded as text, each '%'
+ * doubled, so that a host formatting it prints it unchanged. */
+static void forward_log(fmi2ComponentEnvironment env, fmi2String name, fmi2Status status,
+                        fmi2String category, fmi2String message, ...)
+{
+    const instance *inst = env;
+    const fmi2CallbackFunctions *cb = inst ? inst->callbacks : NULL;
+    const char *text = message ? message : "";
+    char *escaped = NULL;
+    if (!category) category = status_category(status);
+    if (!name) name = inst && inst->name ? inst->name : "";
+    if (!cb || !cb->logger) {
+        fprintf(stderr, "[%s] %s\n", name, text);
+        return;
+    }
+    if (strchr(text, '%') && (escaped = malloc(2 * strlen(text) + 1))) {
+        char *out = escaped;
+        for (const char *p = text; *p; p++) {
+            if (*p == '%') *out++ = '%';
+            *out++ = *p;
+        }
+        *out = '\0';
+        cb->logger(cb->componentEnvironment, name, status, category, escaped);
+        free(escaped);
+    } else if (strchr(text, '%')) {
+        cb->logger(cb->componentEnvironment, name, status, category, "%s", text);
+    } else {
+        cb->logger(cb->componentEnvironment, name, status, category, text);
+    }
+}
+
+static void forward_step_finished(fmi2ComponentEnvironment env, fmi2Status status)
+{
+    const instance *inst = env;
+    if (inst && inst->callbacks && inst->callbacks->stepFinished)
+        inst->callbacks->stepFinished(inst->callbacks->componentEnvironment, status);
 }
 
 /* This library's own file name, as the dynamic loader knows it. */
@@ -183,26 +244,44 @@ FMI2_Export fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuT
 {
     instance *inst;
     fmi2Component inner;
+    char self[PATH_MAX], resources[PATH_MAX], why[4096];
     if (load_target(fmuResourceLocation) != 0) {
         log_to_host(functions, instanceName, fmi2Error, "logStatusError", target_error);
         return NULL;
     }
+    /* numpy and the bundled package, before pythonfmu fails on them (it would log with a NULL
+     * category, and some hosts go on calling the NULL instance) */
+    if (own_path(self, sizeof self) == 0) {
+        resources_dir(fmuResourceLocation, self, resources, sizeof resources);
+        if (ginscal_python_check(resources, why, sizeof why) != 0) {
+            log_to_host(functions, instanceName, fmi2Error, "logStatusError", why);
+            return NULL;
+        }
+    }
     inst = calloc(1, sizeof *inst);
-    if (!inst) {
+    if (!inst || !(inst->name = strdup(instanceName ? instanceName : ""))) {
+        free(inst);
         log_to_host(functions, instanceName, fmi2Error, "logStatusError", "ginscal loader: out of memory");
         return NULL;
     }
+    inst->callbacks = functions;
+    {
+        const fmi2CallbackFunctions to_inner = {
+            forward_log, functions ? functions->allocateMemory : NULL,
+            functions ? functions->freeMemory : NULL,
+            functions && functions->stepFinished ? forward_step_finished : NULL, inst};
+        memcpy(&inst->to_inner, &to_inner, sizeof to_inner); /* its members are const */
+    }
     attaching = inst;
     inner = target.fmi2Instantiate(instanceName, fmuType, fmuGUID, fmuResourceLocation,
-                                   functions, visible, loggingOn);
+                                   &inst->to_inner, visible, loggingOn);
     attaching = NULL;
     if (!inner) { /* pythonfmu has logged why */
+        free(inst->name);
         free(inst);
         return NULL;
     }
     inst->inner = inner;
-    inst->callbacks = functions;
-    inst->name = strdup(instanceName ? instanceName : "");
     return inst;
 }
 
@@ -210,7 +289,8 @@ FMI2_Export void fmi2FreeInstance(fmi2Component c)
 {
     instance *inst = c;
     if (!inst) return;
-    if (!inst->fatal) target.fmi2FreeInstance(inst->inner); /* else leaked: freeing can crash */
+    if (inst->fatal) return; /* leaked, with what the original points to: freeing can crash */
+    target.fmi2FreeInstance(inst->inner);
     free(inst->name);
     free(inst);
 }

@@ -106,6 +106,9 @@ static int read_value(cursor *c, const char *key, ginscal_config *cfg)
     if (strcmp(key, "required_modules") == 0)
         return read_string_array(c, &cfg->required_modules[0][0], GINSCAL_MAX_MODULE,
                                  GINSCAL_MAX_LIST, &cfg->n_required_modules);
+    if (strcmp(key, "bundled_modules") == 0)
+        return read_string_array(c, &cfg->bundled_modules[0][0], GINSCAL_MAX_MODULE,
+                                 GINSCAL_MAX_LIST, &cfg->n_bundled_modules);
     if (strcmp(key, "libpython") == 0) return read_string(c, cfg->libpython, PATH_MAX);
     if (strcmp(key, "python") == 0) return read_string(c, cfg->python, PATH_MAX);
     if (strcmp(key, "home") == 0) return read_string(c, cfg->home, PATH_MAX);

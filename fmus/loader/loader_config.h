@@ -10,6 +10,8 @@
  *   stdlib           its standard-library folder (contains os.py)
  *   site_packages    folders to add as site directories (PYTHONPATH equivalent)
  *   required_modules modules imported once as a check before instantiating
+ *   bundled_modules  modules of the FMU's own package in resources/ (optional),
+ *                    imported as a check at every fmi2Instantiate
  */
 #ifndef GINSCAL_LOADER_CONFIG_H
 #define GINSCAL_LOADER_CONFIG_H
@@ -29,6 +31,8 @@ typedef struct {
     int n_site_packages;
     char required_modules[GINSCAL_MAX_LIST][GINSCAL_MAX_MODULE];
     int n_required_modules;
+    char bundled_modules[GINSCAL_MAX_LIST][GINSCAL_MAX_MODULE];
+    int n_bundled_modules;
 } ginscal_config;
 
 /* Read PATH into CONFIG. Returns 0, or -1 with a message in ERR. */

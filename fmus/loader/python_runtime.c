@@ -41,6 +41,9 @@ static pthread_mutex_t lock = PTHREAD_MUTEX_INITIALIZER;
 static int decided;           /* 1 once the first call has finished */
 static int ready;             /* its result */
 static char first_error[4096];
+static int in_python_host;    /* the interpreter ran before the loader (not started by it) */
+static python_api check_api;  /* what ginscal_python_check calls; valid when have_check_api */
+static int have_check_api;
 
 static int file_exists(const char *path)
 {
@@ -64,6 +67,26 @@ static wchar_t *widen(const char *s)
         w[i++] = (wchar_t)cp;
     }
     return w;
+}
+
+/* The functions ginscal_python_check calls; 0 when LIB has them all. */
+static int resolve_check_api(void *lib, python_api *api)
+{
+#define SYM(field, name) \
+    if (!(*(void **)(&api->field) = dlsym(lib, name))) return -1;
+    SYM(GetVersion, "Py_GetVersion");
+    SYM(GILEnsure, "PyGILState_Ensure");
+    SYM(GILRelease, "PyGILState_Release");
+    SYM(ImportModule, "PyImport_ImportModule");
+    SYM(CallMethod, "PyObject_CallMethod");
+    SYM(GetAttrString, "PyObject_GetAttrString");
+    SYM(SysGetObject, "PySys_GetObject");
+    SYM(ErrFetch, "PyErr_Fetch");
+    SYM(Str, "PyObject_Str");
+    SYM(AsUTF8, "PyUnicode_AsUTF8");
+    SYM(DecRef, "Py_DecRef");
+#undef SYM
+    return 0;
 }
 
 static int resolve_api(void *lib, python_api *api, char *err, size_t err_size)
@@ -166,7 +189,11 @@ static int start_python(const char *resources_dir, char *err, size_t err_size)
     int (*host_initialized)(void);
 
     *(void **)(&host_initialized) = dlsym(RTLD_DEFAULT, "Py_IsInitialized");
-    if (host_initialized && host_initialized()) return 0; /* a Python host: just forward */
+    if (host_initialized && host_initialized()) { /* a Python host: check, then forward */
+        in_python_host = 1;
+        have_check_api = resolve_check_api(RTLD_DEFAULT, &check_api) == 0;
+        return 0;
+    }
 
     snprintf(cfg_path, sizeof cfg_path, "%s/ginscal_python.json", resources_dir);
     if (ginscal_read_config(cfg_path, &cfg, err, err_size) != 0) return -1;
@@ -182,7 +209,12 @@ static int start_python(const char *resources_dir, char *err, size_t err_size)
         return -1;
     }
     if (resolve_api(lib, &api, err, err_size) != 0) return -1;
-    if (api.IsInitialized()) return 0; /* a host that had loaded it privately */
+    check_api = api;
+    have_check_api = 1;
+    if (api.IsInitialized()) { /* a host that had loaded it privately */
+        in_python_host = 1;
+        return 0;
+    }
 
     snprintf(version, sizeof version, "%s", api.GetVersion());
     version[strspn(version, "0123456789.")] = '\0';
@@ -225,4 +257,77 @@ int ginscal_python_ready(const char *resources_dir, char *err, size_t err_size)
     pthread_mutex_unlock(&lock);
     if (!ready) snprintf(err, err_size, "%s", first_error);
     return ready ? 0 : -1;
+}
+
+/* The interpreter's executable and version, as "PATH, Python X.Y.Z". */
+static void describe_python(const python_api *api, char *out, size_t size)
+{
+    char executable[PATH_MAX];
+    const char *version = api->GetVersion();
+    str_of(api, api->SysGetObject("executable"), executable, sizeof executable);
+    snprintf(out, size, "%s, Python %.*s", executable, (int)strcspn(version, " "), version);
+}
+
+int ginscal_python_check(const char *resources_dir, char *err, size_t err_size)
+{
+    char cfg_path[PATH_MAX + 32], what[1200], python[PATH_MAX + 64], path[2048];
+    ginscal_config *cfg;
+    PyObj sys_path, r;
+    int gil, i, ok = 0;
+    if (!have_check_api) return 0; /* nothing to call: leave it to pythonfmu */
+    cfg = malloc(sizeof *cfg);     /* large: keep it off the host's stack */
+    if (!cfg) return 0;
+    snprintf(cfg_path, sizeof cfg_path, "%s/ginscal_python.json", resources_dir);
+    if (ginscal_read_config(cfg_path, cfg, what, sizeof what) != 0) { /* check numpy at least */
+        memset(cfg, 0, sizeof *cfg);
+        snprintf(cfg->required_modules[0], GINSCAL_MAX_MODULE, "numpy");
+        cfg->n_required_modules = 1;
+    }
+
+    gil = check_api.GILEnsure(); /* the host's interpreter may run other threads */
+    describe_python(&check_api, python, sizeof python);
+    for (i = 0; ok == 0 && i < cfg->n_required_modules; i++) {
+        PyObj m = check_api.ImportModule(cfg->required_modules[i]);
+        if (m) { check_api.DecRef(m); continue; }
+        fetch_error(&check_api, what, sizeof what);
+        str_of(&check_api, check_api.SysGetObject("path"), path, sizeof path);
+        if (in_python_host)
+            snprintf(err, err_size, "ginscal FMU: %s cannot be imported in this Python (%s): %s; "
+                     "the FMU's code runs in the host's own interpreter, so install %s in that "
+                     "Python's environment (ginscal's FMUs need numpy >= 2), or run the host from "
+                     "the environment the FMU was built with (%s). sys.path = %s",
+                     cfg->required_modules[i], python, what,
+                     cfg->required_modules[i], *cfg->python ? cfg->python : "?", path);
+        else
+            snprintf(err, err_size, "ginscal FMU: %s cannot be imported in the Python the loader "
+                     "started (%s): %s; set GINSCAL_PYTHON to the python of the environment ginscal "
+                     "is installed in. sys.path = %s", cfg->required_modules[i], python, what, path);
+        ok = -1;
+    }
+    /* The bundled package, from resources/ as pythonfmu will import it: put first on sys.path
+     * for the check (pythonfmu inserts it there itself next), then removed again. */
+    sys_path = ok == 0 && cfg->n_bundled_modules ? check_api.SysGetObject("path") : NULL;
+    r = sys_path ? check_api.CallMethod(sys_path, "insert", "is", 0, resources_dir) : NULL;
+    if (r) {
+        check_api.DecRef(r);
+        for (i = 0; ok == 0 && i < cfg->n_bundled_modules; i++) {
+            PyObj m = check_api.ImportModule(cfg->bundled_modules[i]);
+            if (m) { check_api.DecRef(m); continue; }
+            fetch_error(&check_api, what, sizeof what);
+            snprintf(err, err_size, "ginscal FMU: its bundled package %s (in %s) cannot be imported "
+                     "in %s Python (%s): %s; the FMU was built with %s and needs the same Python "
+                     "version with numpy >= 2", cfg->bundled_modules[i], resources_dir,
+                     in_python_host ? "this" : "the loader's", python, what,
+                     *cfg->python ? cfg->python : "?");
+            ok = -1;
+        }
+        r = check_api.CallMethod(sys_path, "remove", "s", resources_dir);
+        if (r) check_api.DecRef(r);
+        else fetch_error(&check_api, what, sizeof what); /* clears it */
+    } else if (sys_path) {
+        fetch_error(&check_api, what, sizeof what); /* no check: leave it to pythonfmu */
+    }
+    check_api.GILRelease(gil);
+    free(cfg);
+    return ok;
 }

@@ -24,4 +24,17 @@
  */
 int ginscal_python_ready(const char *resources_dir, char *err, size_t err_size);
 
+/* Once ginscal_python_ready has succeeded, at every fmi2Instantiate: check,
+ * with the GIL, that the interpreter running in the process can import the
+ * required modules (numpy) and the FMU's bundled package (bundled_modules of
+ * RESOURCES/ginscal_python.json, imported with RESOURCES first on sys.path,
+ * which is restored afterwards) before pythonfmu tries to.
+ *
+ * This matters in a Python host (fmpy, ecospy, any ctypes code), where the
+ * FMU's code runs in the host's own interpreter, whose environment may lack
+ * numpy. Returns 0 when everything imports (or when the check cannot run),
+ * -1 with one message in ERR naming what is missing and in which Python.
+ */
+int ginscal_python_check(const char *resources_dir, char *err, size_t err_size);
+
 #endif
