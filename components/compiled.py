@@ -158,6 +158,28 @@ def jitable(func):
     return func
 
 
+def compiled_as(reference, loops_by_ndim: dict):
+    """Make compiled code run hand-written loops where it calls ``reference``.
+
+    ``reference`` stays what every Python caller runs (numpy, BLAS and
+    LAPACK); a compiled caller gets ``loops_by_ndim[(a.ndim, b.ndim, ...)]``
+    for its arguments' dimensions, a plain Python function compiled with the
+    caller (and callable from the other loops). That is how the kernels make their small products and
+    factorizations without BLAS (:mod:`.linalg`). Returns ``reference``.
+    """
+    if AVAILABLE:
+        from numba.extending import overload, register_jitable
+
+        for loops in loops_by_ndim.values():
+            register_jitable(loops)
+
+        def typer(*args):
+            return loops_by_ndim.get(tuple(getattr(a, "ndim", 0) for a in args))
+
+        overload(reference, strict=False)(typer)
+    return reference
+
+
 _warned = False
 
 

@@ -34,6 +34,7 @@ import numpy as np
 from . import earth
 from .ins import Site, rk4_step, torquing_command
 from .ins_tangent import tangent_map
+from .linalg import matmul
 from .sensors import SENSOR_ERROR_NAMES, errors_from_array
 from .transform import dcm_from_quat, half_quat_rate_matrix, quat_rate_matrix
 
@@ -281,7 +282,7 @@ def process_noise_density(ref: Reference, case: int, accel_random_walk: float,
         qc[4:7, 4:7] = gyro_random_walk ** 2 * np.eye(3)
     else:
         u = quat_rate_matrix(ref.q)
-        qc[4:8, 4:8] = 0.25 * gyro_random_walk ** 2 * (u @ u.T)
+        qc[4:8, 4:8] = 0.25 * gyro_random_walk ** 2 * matmul(u, u.T)
     return qc
 
 
@@ -352,5 +353,5 @@ def exact_process_noise(gamma: np.ndarray, h: float, accel_random_walk: float,
     gb = np.ascontiguousarray(gamma[:, _RANDOM_WALK_COLUMNS])
     d = np.array([accel_random_walk, accel_random_walk, gyro_random_walk, gyro_random_walk,
                   gyro_random_walk]) ** 2 / h
-    q = (gb * d) @ np.ascontiguousarray(gb.T)
+    q = matmul(gb * d, np.ascontiguousarray(gb.T))
     return 0.5 * (q + q.T)

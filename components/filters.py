@@ -60,6 +60,7 @@ from .error_model import (N_SENSOR, NAV_NAMES_EULER, NAV_NAMES_QUATERNION, exact
                           nav_names, process_noise_density, reference_point, state_names,
                           system_matrix, vector_groups)
 from .ins import Site
+from .linalg import matmul
 from .transform import wrapped_difference
 from .kalman import (COVARIANCE_HEALTHY, FilterHealthError, check_covariance, check_finite,
                      correlation_coefficients, covariance_health, joseph_form, propagate_covariance, series_terms, state_groups, symmetrize,
@@ -231,7 +232,7 @@ def filter_step(case: int, u: np.ndarray, x: np.ndarray, p: np.ndarray, r: np.nd
         ref = reference_point(site, u[4], u[6], u[7], (u[8], u[9], u[10], u[11]), u[12], u[13])
         system_matrix(f, ref, case)
         phi_top = transition_top(f[:n], h, terms)
-        x[:n] = phi_top @ x
+        x[:n] = matmul(phi_top, x)
         if noise:
             qc = process_noise_density(ref, case, accel_random_walk, gyro_random_walk)
             qd = van_loan_process_noise(np.ascontiguousarray(f[:n, :n]), qc, h, terms)

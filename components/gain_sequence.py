@@ -56,6 +56,7 @@ from . import compiled, kernels
 from .error_model import reference_point, system_matrix
 from .filters import MEASUREMENT_NOT_FINITE, STATE_NOT_FINITE, measurement
 from .kalman import transition_top
+from .linalg import matmul, spd_solve
 from .variables import Model, raise_if_interrupted
 
 CHECKPOINT = 64
@@ -95,7 +96,7 @@ def covariance_step(case, u, p, r, h, terms, site_values, accel_random_walk, gyr
     """
     m = r.shape[0]
     s[:] = p[:m, :m] + r
-    gain[:] = np.linalg.solve(s, np.ascontiguousarray(p[:m])).T
+    gain[:] = spd_solve(s, np.ascontiguousarray(p[:m])).T
     n = phi.shape[0]
     site = kernels.site_tuple(site_values)
     ref = reference_point(site, u[4], u[6], u[7], (u[8], u[9], u[10], u[11]), u[12], u[13])
@@ -146,10 +147,10 @@ def state_update(z, x, gain, s, phi, innovation):
     if not math.isfinite(z.sum()):
         return MEASUREMENT_NOT_FINITE, 0.0
     nu = z - x[:m]
-    x_new = x + gain @ nu
-    nis = nu @ np.linalg.solve(s, nu)
+    x_new = x + matmul(gain, nu)
+    nis = matmul(nu, spd_solve(s, nu))
     x[:] = x_new
-    x[:n] = phi @ x
+    x[:n] = matmul(phi, x)
     if not math.isfinite(x.sum()):
         return STATE_NOT_FINITE, nis
     innovation[:] = nu

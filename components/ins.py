@@ -15,6 +15,7 @@ from typing import Mapping, NamedTuple
 import numpy as np
 
 from . import earth
+from .linalg import matmul
 from .sensors import SensorErrors, accelerometer_output, gyro_drift
 from .transform import azimuth_angle, tilt_angle
 
@@ -139,7 +140,7 @@ def rk4_step(x: np.ndarray, h: float, site: Site, errors: SensorErrors) -> np.nd
     k3 = ins_derivative(x + (0.5 * h) * k2, site, errors)
     k4 = ins_derivative(x + h * k3, site, errors)
     y = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-    y[4:] /= math.sqrt(float(y[4:] @ y[4:]))
+    y[4:] /= math.sqrt(float(matmul(y[4:], y[4:])))
     return y
 
 

@@ -26,6 +26,7 @@ import numpy as np
 
 from . import earth, ins, sensors
 from .ins import Site
+from .linalg import matmul
 from .sensors import SensorErrors
 from .transform import half_quat_rate_matrix
 
@@ -163,7 +164,7 @@ def normalization_jacobian(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     The renormalization after each RK4 step projects a perturbation of q onto
     the tangent space of the unit sphere at q̂ (docs/design.md §4).
     """
-    norm = math.sqrt(float(q @ q))
+    norm = math.sqrt(float(matmul(q, q)))
     unit = q / norm
     return unit, (np.eye(4) - np.expand_dims(unit, 1) * unit) / norm  # compiled, np.outer is slower
 
@@ -201,7 +202,7 @@ def _stage_derivative(x: np.ndarray, c: float, d_prev: np.ndarray, site, errors)
     k = jacobians_into(x, site, errors, ab[:, :N_STATE], ab[:, N_STATE:])
     if d_prev is None:
         return k, ab
-    return k, ab + c * (np.ascontiguousarray(ab[:, :N_STATE]) @ d_prev)
+    return k, ab + c * matmul(np.ascontiguousarray(ab[:, :N_STATE]), d_prev)
 
 
 def rk4_tangent(x: np.ndarray, h: float, site, errors) -> tuple[np.ndarray, np.ndarray]:
@@ -216,7 +217,7 @@ def rk4_tangent(x: np.ndarray, h: float, site, errors) -> tuple[np.ndarray, np.n
         dy[i, i] += 1.0  # DX₁ = [I 0]
     unit, jn = normalization_jacobian(y[4:])
     y[4:] = unit
-    dy[4:] = jn @ dy[4:]
+    dy[4:] = matmul(jn, dy[4:])
     return y, dy
 
 
@@ -245,7 +246,7 @@ def tangent_map(x: np.ndarray, h: float, substeps: int, site, errors) -> tuple[n
     y, d = rk4_tangent(x, h / substeps, site, errors)
     for _ in range(substeps - 1):
         y, e = rk4_tangent(y, h / substeps, site, errors)
-        chained = np.ascontiguousarray(e[:, :N_STATE]) @ d
+        chained = matmul(np.ascontiguousarray(e[:, :N_STATE]), d)
         chained[:, N_STATE:] += e[:, N_STATE:]
         d = chained
     return y, d

@@ -15,7 +15,8 @@ entries. :func:`series_terms` picks N for :data:`SERIES_TOLERANCE` (h = 1 s:
 N = 4, 3e-16) and refuses steps longer than MAX_SERIES_ARGUMENT / RATE_BOUND.
 
 The per-step functions are pure functions over arrays written in the subset
-of numpy that numba compiles (``@``, ``np.linalg.cholesky``/``solve``, loops):
+of numpy that numba compiles (loops, and the products and factorizations of
+:mod:`.linalg`, which compiled code runs without BLAS):
 the filter's compiled step (:mod:`ginscal.components.kernels`) is these same
 functions compiled, and in numpy they are the documented reference.
 """
@@ -25,6 +26,8 @@ import math
 from typing import NamedTuple
 
 import numpy as np
+
+from .linalg import cholesky, matmul, spd_solve
 
 RATE_BOUND = 2e-3
 """Bound on the scaled ∞-norm of A11 [rad/s] (tests check it along the paper's test)."""
@@ -83,7 +86,7 @@ def expm_series(m: np.ndarray, terms: int) -> np.ndarray:
     eye = np.eye(m.shape[0])
     y = eye.copy()
     for k in range(terms, 0, -1):
-        y = (m @ y) * (1.0 / k) + eye
+        y = matmul(m, y) * (1.0 / k) + eye
     return y
 
 
@@ -104,7 +107,7 @@ def transition_top(f_top: np.ndarray, h: float, terms: int) -> np.ndarray:
     b = np.ascontiguousarray(y1[:, :n])
     y = y1.copy()
     for k in range(terms, 1, -1):
-        y = (b @ y) * (1.0 / k) + y1
+        y = matmul(b, y) * (1.0 / k) + y1
     for i in range(n):
         y[i, i] += 1.0
     return y
@@ -125,7 +128,7 @@ def van_loan_process_noise(a11: np.ndarray, qc: np.ndarray, h: float, terms: int
     m[:n, n:] = qc
     m[n:, n:] = a11.T
     e = expm_series(m * h, terms + 1)
-    qd = np.ascontiguousarray(e[n:, n:].T) @ np.ascontiguousarray(e[:n, n:])
+    qd = matmul(np.ascontiguousarray(e[n:, n:].T), np.ascontiguousarray(e[:n, n:]))
     return 0.5 * (qd + qd.T)
 
 
@@ -136,10 +139,10 @@ def propagate_covariance(p: np.ndarray, phi_top: np.ndarray) -> None:
     to round-off in the P11 block (the caller symmetrizes).
     """
     n = phi_top.shape[0]
-    t = phi_top @ p
+    t = matmul(phi_top, p)
     p[:n, n:] = t[:, n:]
     p[n:, :n] = t[:, n:].T
-    p[:n, :n] = t @ phi_top.T
+    p[:n, :n] = matmul(t, phi_top.T)
 
 
 def joseph_update(x: np.ndarray, p: np.ndarray, z: np.ndarray, r: np.ndarray):
@@ -176,13 +179,12 @@ def joseph_form(x: np.ndarray, p: np.ndarray, z: np.ndarray, r: np.ndarray):
     m, size = z.shape[0], x.shape[0]
     nu = z - x[:m]
     s = p[:m, :m] + r
-    np.linalg.cholesky(s)  # the test of positive definiteness (LinAlgError)
-    kt = np.linalg.solve(s, np.ascontiguousarray(p[:m]))
+    kt = spd_solve(s, np.ascontiguousarray(p[:m]))  # LinAlgError: S not positive definite
     k = np.ascontiguousarray(kt.T)
     i_kh = np.eye(size)
     i_kh[:, :m] -= k
-    p_new = (i_kh @ p) @ np.ascontiguousarray(i_kh.T) + k @ (r @ kt)
-    return x + k @ nu, p_new, nu, nu @ np.linalg.solve(s, nu)
+    p_new = matmul(matmul(i_kh, p), np.ascontiguousarray(i_kh.T)) + matmul(k, matmul(r, kt))
+    return x + matmul(k, nu), p_new, nu, matmul(nu, spd_solve(s, nu))
 
 
 def check_finite(a: np.ndarray, name: str) -> None:
@@ -267,7 +269,7 @@ def covariance_health(p: np.ndarray, starts: np.ndarray, index: np.ndarray) -> i
     for i in range(c.shape[0]):
         c[i, i] += PSD_TOLERANCE
     try:
-        np.linalg.cholesky(c)
+        cholesky(c)
     except Exception:  # numpy.linalg.LinAlgError (the only exception numba's cholesky raises)
         return INDEFINITE
     return COVARIANCE_HEALTHY

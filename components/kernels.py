@@ -20,6 +20,7 @@ from dataclasses import fields
 import numpy as np
 
 from . import compiled, earth, error_model, filters, ins, ins_tangent, kalman, sensors, transform
+from .linalg import matmul
 
 for _f in (earth.meridian_radius, earth.prime_vertical_radius,
            earth.meridian_radius_derivative, earth.prime_vertical_radius_derivative,
@@ -143,25 +144,23 @@ def tangent_step(x, h, n_sub, site_values, theta, y, phi, gamma):
 
 
 @compiled.jit
-def sensitivity_run(x0, h, steps, n_sub, site_values, theta, x, s):
+def sensitivity_run(h, steps, n_sub, site_values, theta, x, s):
     """The trajectory and sensitivities of :func:`.observability.sensitivities` in one call.
 
     x_{k+1}, Φ_k, G_k = :func:`.ins_tangent.step_tangent` (x_k), S_{k+1} = Φ_k S_k + G_k,
-    S_0 = 0 (docs/design.md §4a, §4b).
+    from x_0 = x[0] and S_0 = s[0] as given (docs/design.md §4a, §4b).
 
     Parameters
     ----------
-    x0 : (8,) float64; h : step [s]; steps : N; n_sub : RK4 sub-steps per step.
+    h : step [s]; steps : N; n_sub : RK4 sub-steps per step.
     site_values : (7,); theta : (11,).
-    x : (N+1, 8), s : (N+1, 8, 11) float64, written.
+    x : (N+1, 8), s : (N+1, 8, 11) float64: rows 1 … N written from row 0.
     """
     site, errors = site_tuple(site_values), errors_tuple(theta)
-    x[0] = x0
-    s[0] = 0.0
     for k in range(steps):
         y, phi, gamma = ins_tangent.tangent_steps(x[k], h, n_sub, site, errors)
         x[k + 1] = y
-        s[k + 1] = phi @ s[k] + gamma
+        s[k + 1] = matmul(phi, s[k]) + gamma
 
 
 @compiled.jit
@@ -226,7 +225,7 @@ def warm() -> dict[str, int]:
         ins_record(x.copy(), 1.0, 2, 1, site_values, theta, sensed, np.zeros((3, 4)),
                    np.empty((3, ins.OUTPUT_COUNT)))
     tangent_step(x, 1.0, 1, site_values, theta, np.empty(8), np.empty((8, 8)), np.empty((8, 11)))
-    sensitivity_run(x, 1.0, 2, 1, site_values, theta, np.empty((3, 8)), np.empty((3, 8, 11)))
+    sensitivity_run(1.0, 2, 1, site_values, theta, np.array([x, x, x]), np.zeros((3, 8, 11)))
     ins_run(x, 1.0, 2, 1, site_values, theta, np.empty((3, 8)))
     for case, noise in ((1, 0.0), (2, 0.0), (3, 0.0), (1, 1e-9), (3, 1e-9)):
         model = filters.CalibrationFilterModel({"case": case, "accel_random_walk": noise})

@@ -35,6 +35,7 @@ from scipy.linalg import solve_triangular
 
 from . import compiled, ins_tangent
 from .ins import Site
+from .linalg import matmul
 from .platform_models import SENSOR_PARAMETERS
 from .sensors import POSITION_QUANTUM, SENSOR_ERROR_NAMES, TABLE1_SIGMA, VELOCITY_QUANTUM, SensorErrors
 from .units import DISPLAY_UNITS
@@ -76,7 +77,8 @@ def sensitivities(site: Site, x0: np.ndarray, h: float, steps: int, substeps: in
     :func:`~ginscal.components.ins_tangent.step_tangent`; x_k equals
     :func:`ginscal.components.ins.integrate` with the same θ to round-off.
     One compiled call (:func:`ginscal.components.kernels.sensitivity_run`)
-    where numba is available, else :func:`reference_sensitivities`.
+    where numba is available, else the same recursion in numpy
+    (:func:`reference_sensitivities`), both by :func:`_sensitivity_steps`.
 
     Parameters
     ----------
@@ -89,28 +91,37 @@ def sensitivities(site: Site, x0: np.ndarray, h: float, steps: int, substeps: in
     x : (N+1, 8) states at t = 0, h, …, N h.
     S : (N+1, 8, 11) ∂x_k/∂θ; the measurement sensitivities are S[:, :4].
     """
-    if not compiled.AVAILABLE:
-        return reference_sensitivities(site, x0, h, steps, substeps, theta)
-    from . import kernels
+    x, s = _start(x0, steps)
+    _sensitivity_steps(site, h, substeps, np.asarray(theta, dtype=float), x, s, compiled.AVAILABLE)
+    return x, s
+
+
+def _start(x0: np.ndarray, steps: int) -> tuple[np.ndarray, np.ndarray]:
+    """x (N+1, 8) with x[0] = x0 and S (N+1, 8, 11) with S[0] = 0, the rest to be written."""
     x = np.empty((steps + 1, ins_tangent.N_STATE))
     s = np.empty((steps + 1, ins_tangent.N_STATE, ins_tangent.N_THETA))
-    kernels.sensitivity_run(np.array(x0, dtype=float), float(h), int(steps), int(substeps), site.as_array(),
-                            np.array(theta, dtype=float), x, s)
+    x[0], s[0] = np.asarray(x0, dtype=float), 0.0
     return x, s
+
+
+def _sensitivity_steps(site: Site, h: float, substeps: int, theta: np.ndarray, x: np.ndarray, s: np.ndarray,
+                       use_kernel: bool) -> None:
+    """Rows 1 … N of x and S from row 0: the compiled call, or its numpy reference step by step."""
+    if use_kernel:
+        from . import kernels
+        kernels.sensitivity_run(float(h), x.shape[0] - 1, int(substeps), site.as_array(), theta, x, s)
+        return
+    for k in range(x.shape[0] - 1):
+        x[k + 1], phi, gamma = ins_tangent.step_tangent(x[k], h, substeps, site, theta)
+        s[k + 1] = matmul(phi, s[k]) + gamma
 
 
 def reference_sensitivities(site: Site, x0: np.ndarray, h: float, steps: int, substeps: int,
                             theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """:func:`sensitivities` step by step in numpy (the documented reference and the fallback)."""
     compiled.warn_fallback()
-    theta = np.asarray(theta, dtype=float)
-    x = np.empty((steps + 1, ins_tangent.N_STATE))
-    s = np.empty((steps + 1, ins_tangent.N_STATE, ins_tangent.N_THETA))
-    x[0] = np.asarray(x0, dtype=float)
-    s[0] = 0.0
-    for k in range(steps):
-        x[k + 1], phi, gamma = ins_tangent.step_tangent(x[k], h, substeps, site, theta)
-        s[k + 1] = phi @ s[k] + gamma
+    x, s = _start(x0, steps)
+    _sensitivity_steps(site, h, substeps, np.asarray(theta, dtype=float), x, s, False)
     return x, s
 
 
@@ -452,13 +463,14 @@ def scheduled_sensitivities(site: Site, x0: np.ndarray, h: float, steps: int, su
     if not later:
         return sensitivities(site, x0, h, steps, substeps, theta)
     theta = np.asarray(theta, dtype=float)
-    x = np.empty((steps + 1, ins_tangent.N_STATE))
-    s = np.empty((steps + 1, ins_tangent.N_STATE, ins_tangent.N_THETA))
-    x[0], s[0] = np.asarray(x0, dtype=float), 0.0
-    for k in range(steps):
-        y, phi, gamma = ins_tangent.step_tangent(x[k], h, substeps, site, theta)
-        x[k + 1] = ins.apply_injections(y, later, k * h, (k + 1) * h)
-        s[k + 1] = phi @ s[k] + gamma
+    x, s = _start(x0, steps)
+    start = 0
+    for k in range(steps):  # the run between injections by the same steps as sensitivities(), then the jump
+        if ins.due_injections(later, k * h, (k + 1) * h):
+            _sensitivity_steps(site, h, substeps, theta, x[start:k + 2], s[start:k + 2], compiled.AVAILABLE)
+            x[k + 1] = ins.apply_injections(x[k + 1], later, k * h, (k + 1) * h)
+            start = k + 1
+    _sensitivity_steps(site, h, substeps, theta, x[start:], s[start:], compiled.AVAILABLE)
     return x, s
 
 

@@ -11,6 +11,8 @@ import math
 
 import numpy as np
 
+from .linalg import matmul
+
 
 def quat_product(p: np.ndarray, q: np.ndarray) -> np.ndarray:
     """Hamilton product p ⊗ q, both shape (4,), scalar first."""
@@ -64,7 +66,7 @@ def half_quat_rate_matrix(q) -> np.ndarray:
 
 def normalize(q: np.ndarray) -> np.ndarray:
     """q / |q|."""
-    return q / math.sqrt(float(q @ q))
+    return q / math.sqrt(float(matmul(q, q)))
 
 
 def tilt_angle(q: np.ndarray) -> float:

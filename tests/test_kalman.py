@@ -6,6 +6,7 @@ import pytest
 import scipy.linalg
 
 from ginscal.components import earth, error_model as em, ins, kalman as km
+from rounding import gamma
 from ginscal.components.platform_models import PAPER_LATITUDE, PAPER_LONGITUDE, PAPER_V0_EAST
 from ginscal.components.sensors import TABLE1_SIGMA, SensorErrors
 
@@ -162,9 +163,15 @@ def test_propagate_covariance_equals_full_product(system_matrices):
     rng = np.random.default_rng(2)
     p = random_covariance(rng, 19)
     phi = scipy.linalg.expm(f)
+    phi[8:] = np.eye(19)[8:]  # exactly [0 I], as propagate_covariance takes it (expm leaves 1e-16 there)
     p_struct = p.copy()
     km.propagate_covariance(p_struct, phi[:8])
-    np.testing.assert_allclose(p_struct, phi @ p @ phi.T, rtol=1e-12, atol=1e-20)
+    full = phi @ p @ phi.T
+    # Two orders of the same sums: each triple product is within 2 γ_N |Φ||P||Φᵀ| of the exact one
+    # (N = 19 terms a sum, γ_N = N u / (1 − N u); Higham, Accuracy and Stability of Numerical
+    # Algorithms, 2nd ed., §3.5), whatever order BLAS or the loops of linalg.matmul take.
+    bound = 4.0 * gamma(19) * (np.abs(phi) @ np.abs(p) @ np.abs(phi).T)
+    assert np.all(np.abs(p_struct - full) <= bound)
     np.testing.assert_array_equal(p_struct[8:, 8:], p[8:, 8:])  # random constants untouched
 
 

@@ -1,4 +1,14 @@
-"""The compiled kernels against their numpy reference, the fallback, and the content-keyed cache."""
+"""The compiled kernels against their numpy reference, the fallback, and the content-keyed cache.
+
+A kernel is the reference functions compiled, except that its small
+products and factorizations are the loops of components/linalg.py where the
+reference calls BLAS and LAPACK. So each comparison runs the reference with
+those same loops (the ``same_products`` fixture) and asserts the same bits:
+the kernel does the reference's IEEE operations in the reference's order.
+How the loops differ from BLAS, product by product, is tests/test_linalg.py.
+The no-numba paths (a child process, an FMU without numba) run the plain
+numpy reference, and are compared with it, in the same BLAS environment.
+"""
 import json
 import math
 import shutil
@@ -9,7 +19,7 @@ import zipfile
 import numpy as np
 import pytest
 
-from ginscal.components import compiled, ins, kernels
+from ginscal.components import compiled, ins, kernels, linalg
 from ginscal.components.platform_models import PAPER_LATITUDE, PAPER_LONGITUDE, PAPER_V0_EAST
 from ginscal.components.sensors import CORRELATION_NAMES, CORRELATION_PAIRS, SENSOR_ERROR_NAMES, TABLE1_SIGMA, SensorErrors
 from ginscal.components.units import DEG, FOOT
@@ -38,12 +48,41 @@ def kernel_run(x, h, n_sub, site, errors, steps, step=kernels.ins_rk4):
     return np.array(rows)
 
 
+@pytest.fixture
+def same_products(monkeypatch):
+    """Every Python caller of :mod:`linalg`'s references gets the loops that compiled code runs.
+
+    Patched in every module of ``ginscal.components`` that holds a reference
+    (``from .linalg import matmul`` binds it there), for this test only.
+    """
+    if not compiled.AVAILABLE:
+        pytest.skip(compiled.UNAVAILABLE_REASON)
+    import numba
+
+    kernels.warm()  # compiled (or loaded) before the patch: compiled code must not see the Python stand-ins
+    products = {(2, 2): linalg.matmul_mm, (2, 1): linalg.matmul_mv, (1, 2): linalg.matmul_vm, (1, 1): linalg.matmul_vv}
+    products = {key: numba.njit(f) for key, f in products.items()}
+    solves = {2: numba.njit(linalg.spd_solve_matrix), 1: numba.njit(linalg.spd_solve_vector)}
+    loops = {id(linalg.matmul): lambda a, b: products[a.ndim, b.ndim](a, b),
+             id(linalg.cholesky): numba.njit(linalg.cholesky_loops),
+             id(linalg.spd_solve): lambda a, b: solves[b.ndim](a, b)}
+    patched = 0
+    for module in [m for name, m in sys.modules.items()
+                   if name.startswith("ginscal.components") and name != linalg.__name__ and m]:
+        for name, value in list(vars(module).items()):
+            if id(value) in loops and name in {"matmul", "cholesky", "spd_solve"}:
+                monkeypatch.setattr(module, name, loops[id(value)])
+                patched += 1
+    assert patched >= 8  # kalman, filters, error_model, ins, ins_tangent, transform, ... hold them
+
+
 def test_the_kernels_run_compiled_here():
     """The test environment has numba: the comparisons below are with compiled code."""
     assert compiled.AVAILABLE, compiled.UNAVAILABLE_REASON
     assert hasattr(kernels.ins_rk4, "signatures")
 
 
+@pytest.mark.usefixtures("same_products")
 @pytest.mark.parametrize("n_sub, h", [(1, 1.0), (3, 1.0), (2, 0.37)])
 def test_ins_kernel_matches_the_reference_after_100_steps(n_sub, h):
     site = ins.Site.at(-48.1 * DEG, 11.0 * DEG, 812.0)
@@ -51,20 +90,22 @@ def test_ins_kernel_matches_the_reference_after_100_steps(n_sub, h):
     x0[4:] = np.array([0.999, 0.02, -0.03, 0.01]) / np.linalg.norm([0.999, 0.02, -0.03, 0.01])
     expected = reference_run(x0, h, n_sub, site, ERRORS, 100)
     got = kernel_run(x0, h, n_sub, site, ERRORS, 100)
-    np.testing.assert_allclose(got, expected, rtol=1e-12, atol=0.0)
+    np.testing.assert_array_equal(got, expected)
     assert np.all(np.abs(expected[-1] - x0) > 0.0)  # every state component moved
 
 
+@pytest.mark.usefixtures("same_products")
 def test_ins_kernel_on_the_paper_trajectory():
     """The paper's 5000-s test (−1500 ft/s east, Table 1 errors) through the kernel and the reference."""
     site = ins.Site.at(PAPER_LATITUDE, PAPER_LONGITUDE, 0.0)
     x0 = ins.initial_state(site, 0.0, PAPER_V0_EAST)
     expected = ins.integrate(x0, 1.0, 5000, site, TABLE1_SIGMA)[1:]
     got = kernel_run(x0, 1.0, 1, site, TABLE1_SIGMA, 5000)
-    np.testing.assert_allclose(got, expected, rtol=1e-12, atol=0.0)
+    np.testing.assert_array_equal(got, expected)
     assert np.ptp(expected[:, 3]) > 900.0  # the Schuler swing of the east velocity [m/s] is in it
 
 
+@pytest.mark.usefixtures("same_products")
 @pytest.mark.parametrize("n_sub, h", [(1, 1.0), (2, 0.37)])
 def test_whole_record_kernel_equals_the_reference_integrator(n_sub, h):
     """:func:`kernels.ins_run` over 3000 steps against :func:`ins.integrate`, Table 1 at 3σ."""
@@ -73,17 +114,18 @@ def test_whole_record_kernel_equals_the_reference_integrator(n_sub, h):
     x = np.empty((3001, 8))
     kernels.ins_run(x0, h, 3000, n_sub, site.as_array(), ERRORS.as_array(), x)
     expected = ins.integrate(x0, h, 3000, site, ERRORS, n_sub)
-    np.testing.assert_allclose(x, expected, rtol=1e-12, atol=0.0)
+    np.testing.assert_array_equal(x, expected)
     assert np.all(np.abs(expected[-1] - x0) > 0.0)  # every state component moved
 
 
+@pytest.mark.usefixtures("same_products")
 def test_step_dispatches_to_the_kernel_and_equals_the_reference_step():
     site = ins.Site.at(0.3, -1.2, 10.0)
     x = ins.initial_state(site, 5.0, -3.0)
     assert ins.stepper() is kernels.ins_rk4
     compiled_state = ins.step(x, 1.0, 2, site.as_array(), ERRORS.as_array())
     reference = ins.reference_step(x, 1.0, 2, site.as_array(), ERRORS.as_array(), np.empty(8))
-    np.testing.assert_allclose(compiled_state, reference, rtol=1e-12, atol=0.0)
+    np.testing.assert_array_equal(compiled_state, reference)
     np.testing.assert_array_equal(x, ins.initial_state(site, 5.0, -3.0))  # the input is not changed
 
 
@@ -118,9 +160,9 @@ def test_without_numba_the_reference_runs_and_says_so_once(monkeypatch):
     assert child["available"] is False and child["stepper"] == "reference_step"
     assert not child["numba_loaded"]
     assert len(child["warnings"]) == 1 and f"{compiled.DISABLE_VARIABLE}=1" in child["warnings"][0]
-    expected = ins.step(ins.step(x, 1.0, 2, site.as_array(), ERRORS.as_array()), 1.0, 2,
-                        site.as_array(), ERRORS.as_array())
-    np.testing.assert_allclose(child["state"], expected, rtol=1e-12, atol=0.0)
+    first = ins.reference_step(x, 1.0, 2, site.as_array(), ERRORS.as_array(), np.empty(8))
+    expected = ins.reference_step(first, 1.0, 2, site.as_array(), ERRORS.as_array(), np.empty(8))
+    np.testing.assert_array_equal(child["state"], expected)  # the same numpy, the same BLAS environment
 
 
 FRESH = r'''
@@ -189,6 +231,7 @@ print(json.dumps({"outputs": rows, "numba_loaded": "numba" in sys.modules}))
 
 
 def test_an_fmu_without_numba_runs_the_reference_and_logs_it_once_per_instance(built_fmus, tmp_path, monkeypatch):
+    """The FMU's numpy reference against the same reference here (the same numpy, the same BLAS environment)."""
     from fmpy import extract
 
     from ginscal.components import MODELS
@@ -203,11 +246,12 @@ def test_an_fmu_without_numba_runs_the_reference_and_logs_it_once_per_instance(b
     notices = [line for line in log if "compiled kernels unavailable" in line]
     assert len(notices) == 2 and all(line.startswith("[OK] GinsPlatform: ") for line in notices), log
     assert "FallbackWarning" not in done.stderr and not child["numba_loaded"]
+    monkeypatch.setattr(ins, "_KERNELS", {"ins_rk4": ins.reference_step, "ins_outputs": ins.reference_outputs})
     model = MODELS["GinsPlatform"]()
     for k in range(50):
         model.do_step(k * 1.0, 1.0)
     for row in child["outputs"]:
-        np.testing.assert_allclose(row, model.output_array(), rtol=1e-12, atol=0.0)
+        np.testing.assert_array_equal(row, model.output_array())
 
 
 def test_build_warms_the_cache_of_the_direct_backend_and_of_the_bundled_copy(built_fmus):
@@ -249,14 +293,15 @@ def run_filter(model, inputs, step, site):
     x, p, f, innovation = model.x.copy(), model.P.copy(), model._F.copy(), np.zeros(4)
     for k, u in enumerate(inputs):
         h = 1.0
-        terms = model._discretization(h)[0]
-        status, _ = step(model.case, np.ascontiguousarray(u), x, p, model._r, h, terms, 2 if model.case == 3 else 1,
+        terms, substeps = model._discretization(h)
+        status, _ = step(model.case, np.ascontiguousarray(u), x, p, model._r, h, terms, substeps,
                          site, model.accel_random_walk, model.gyro_random_walk, f, model._groups.starts,
                          model._groups.index, innovation)
         assert status == 0, (k, status)
     return x, p
 
 
+@pytest.mark.usefixtures("same_products")
 @pytest.mark.parametrize("case", [1, 2, 3])
 @pytest.mark.parametrize("noise", [0.0, 1.0])
 def test_filter_kernel_matches_the_reference_after_100_steps(case, noise):
@@ -268,8 +313,8 @@ def test_filter_kernel_matches_the_reference_after_100_steps(case, noise):
     model = filters.CalibrationFilterModel({"case": case, **walks})
     x_ref, p_ref = run_filter(model, inputs, filters.filter_step, model.site)
     x_k, p_k = run_filter(model, inputs, kernels.filter_step, model.site.as_array())
-    np.testing.assert_allclose(x_k, x_ref, rtol=1e-12, atol=0.0)
-    np.testing.assert_allclose(p_k, p_ref, rtol=1e-12, atol=0.0)
+    np.testing.assert_array_equal(x_k, x_ref)
+    np.testing.assert_array_equal(p_k, p_ref)
     n = model.n_nav
     assert np.all(np.diag(p_ref)[n:] < np.diag(model.P)[n:])  # the filter learned something on every state
     assert np.count_nonzero(x_ref[n:]) == 11
@@ -279,6 +324,7 @@ def test_filter_model_runs_the_kernel():
     assert filters.CalibrationFilterModel({"case": 2})._step is kernels.filter_step
 
 
+@pytest.mark.usefixtures("same_products")
 def test_tangent_kernel_matches_the_reference_after_100_steps():
     """y, Φ, Γ of each of 100 steps (2 sub-steps) along a perturbed paper trajectory."""
     site = ins.Site.at(PAPER_LATITUDE, PAPER_LONGITUDE, 0.0)
@@ -289,27 +335,29 @@ def test_tangent_kernel_matches_the_reference_after_100_steps():
         expected = ins_tangent.step_tangent(x, 1.0, 2, site, theta)
         kernels.tangent_step(x, 1.0, 2, site.as_array(), theta, y, phi, gamma)
         for got, want in zip((y, phi, gamma), expected):
-            np.testing.assert_allclose(got, want, rtol=1e-12, atol=0.0)
+            np.testing.assert_array_equal(got, want)
         x = expected[0]
     assert np.count_nonzero(gamma[4:, :7]) == 28  # every gyro coefficient acts on every δq row
 
 
-def test_sensitivity_kernel_and_the_bound_equal_the_reference(monkeypatch):
-    """x_k, S_k of 300 steps, and the Cramér–Rao σ from them, compiled vs numpy (σ to 1e-10)."""
+@pytest.mark.usefixtures("same_products")
+def test_sensitivity_kernel_and_the_bound_equal_the_reference():
+    """x_k, S_k of 300 steps, and the Cramér–Rao σ from them, compiled vs numpy."""
     site = ins.Site.at(PAPER_LATITUDE, PAPER_LONGITUDE, 0.0)
     x0 = ins.initial_state(site, 0.0, PAPER_V0_EAST)
     theta = ERRORS.as_array()
     x_k, s_k = observability.sensitivities(site, x0, 1.0, 300, 1, theta)
     x_r, s_r = observability.reference_sensitivities(site, x0, 1.0, 300, 1, theta)
-    np.testing.assert_allclose(x_k, x_r, rtol=1e-12, atol=0.0)
-    np.testing.assert_allclose(s_k, s_r, rtol=1e-12, atol=1e-300)
+    np.testing.assert_array_equal(x_k, x_r)
+    np.testing.assert_array_equal(s_k, s_r)
     r_diag = observability.measurement_noise()
     bound_k = observability.crb_from_sensitivities(s_k[:, :4], r_diag, TABLE1_SIGMA.as_array())
     bound_r = observability.crb_from_sensitivities(s_r[:, :4], r_diag, TABLE1_SIGMA.as_array())
-    np.testing.assert_allclose(bound_k.sigma_bayes, bound_r.sigma_bayes, rtol=1e-10)
+    np.testing.assert_array_equal(bound_k.sigma_bayes, bound_r.sigma_bayes)
     assert np.all(bound_r.sigma_bayes < TABLE1_SIGMA.as_array())
 
 
+@pytest.mark.usefixtures("same_products")
 def test_batch_estimate_is_the_same_through_the_kernels_and_the_reference(monkeypatch):
     site = ins.Site.at(PAPER_LATITUDE, PAPER_LONGITUDE, 0.0)
     x0 = ins.initial_state(site, 0.0, PAPER_V0_EAST)
@@ -319,10 +367,11 @@ def test_batch_estimate_is_the_same_through_the_kernels_and_the_reference(monkey
     monkeypatch.setattr(observability, "sensitivities", observability.reference_sensitivities)
     reference_result = batch.BatchCalibration(site, x0, 1.0, 400).estimate(z)
     assert compiled_result.iterations == reference_result.iterations
-    np.testing.assert_allclose(compiled_result.sigma, reference_result.sigma, rtol=1e-10)
-    assert np.all(np.abs(compiled_result.theta - reference_result.theta) <= 1e-10 * reference_result.sigma)
+    np.testing.assert_array_equal(compiled_result.sigma, reference_result.sigma)
+    np.testing.assert_array_equal(compiled_result.theta, reference_result.theta)
 
 
+@pytest.mark.usefixtures("same_products")
 @pytest.mark.parametrize("walks", [{}, {"gyro_random_walk": 1e-5, "accel_random_walk": 1e-4}])
 def test_gins_model_through_the_kernel_equals_the_reference_step(monkeypatch, walks):
     """GinsPlatform outputs after 100 steps of 2.5 s (3 sub-steps, white noise drawn per sub-step)."""
@@ -334,7 +383,7 @@ def test_gins_model_through_the_kernel_equals_the_reference_step(monkeypatch, wa
     for k in range(100):
         compiled_model.do_step(2.5 * k, 2.5)
         reference_model.do_step(2.5 * k, 2.5)
-    np.testing.assert_allclose(compiled_model.output_array(), reference_model.output_array(), rtol=1e-12, atol=0.0)
+    np.testing.assert_array_equal(compiled_model.output_array(), reference_model.output_array())
     assert compiled_model.outputs() == dict(zip(GinsPlatformModel.output_names(),
                                                 compiled_model.output_array().tolist()))
 
@@ -353,19 +402,18 @@ print(json.dumps({"available": compiled.AVAILABLE, "x": model.x.tolist(), "P": m
 
 @pytest.mark.parametrize("case", [1, 3])
 def test_without_numba_the_filter_gives_the_same_estimates(monkeypatch, case):
+    """The model without numba (a child process) steps the numpy reference: here, the same reference."""
     inputs = paper_inputs(30, {**{n: getattr(ERRORS, n) for n in SENSOR_ERROR_NAMES}, "seed": 4})
     model = filters.CalibrationFilterModel({"case": case})
-    for k, u in enumerate(inputs):
-        model.set_input_array(u)
-        model.do_step(float(k), 1.0)
+    x, p = run_filter(model, inputs, filters.filter_step, model.site)
     monkeypatch.setenv(compiled.DISABLE_VARIABLE, "1")
     done = subprocess.run([sys.executable, "-c", FILTER_FALLBACK, json.dumps(inputs.tolist()), str(case)],
                           capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
     child = json.loads(done.stdout)
     assert child["available"] is False
-    np.testing.assert_allclose(child["x"], model.x, rtol=1e-12, atol=0.0)
-    np.testing.assert_allclose(child["P"], model.P, rtol=1e-12, atol=0.0)
+    np.testing.assert_array_equal(child["x"], x)
+    np.testing.assert_array_equal(child["P"], p)
 
 
 @pytest.mark.parametrize("case", [1, 2, 3])
@@ -385,7 +433,7 @@ def test_filter_outputs_kernel_equals_the_reference_with_a_zero_variance(case):
     filters.filter_outputs(*args, reference_out)
     written = np.concatenate([model._est_slots, model._sigma_slots, model._innovation_slots, [model._nis_slot],
                               model._corr_slots])
-    np.testing.assert_allclose(compiled_out[written], reference_out[written], rtol=1e-12, atol=0.0)
+    np.testing.assert_array_equal(compiled_out[written], reference_out[written])
     names = filters.CalibrationFilterModel.output_names()
     out = dict(zip(names, compiled_out))
     zero = [name for name, pair in zip(CORRELATION_NAMES, CORRELATION_PAIRS)

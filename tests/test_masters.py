@@ -36,7 +36,7 @@ from ginscal.orchestrator.results import read_signals
 from ginscal.orchestrator.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
-BARE_ENV = {"PATH": "/usr/bin:/bin"}
+from environment import BARE_ENV  # PATH and the numerics variables (tests/environment.py)
 RTOL = 1e-9
 CSV_ATOL = 0.5e-6 + 1e-12
 """ecos writes CSV values with std::to_string (printf "%f", 6 decimals): the

@@ -34,7 +34,7 @@ H = 1.0
 GINS_PARAMETERS = {**{n: (-1.0) ** i * getattr(TABLE1_SIGMA, n) for i, n in enumerate(SENSOR_ERROR_NAMES)},
                    "seed": 11, "v0_north": 40 * FOOT}
 """Every sensor error at its Table 1 σ (alternating signs), quantization on, both channels injected."""
-BARE_ENV = {"PATH": "/usr/bin:/bin"}
+from environment import BARE_ENV  # PATH and the numerics variables (tests/environment.py)
 
 
 @pytest.fixture(scope="module")
