@@ -52,6 +52,21 @@ def errors_from_array(values: np.ndarray) -> SensorErrors:
 SENSOR_ERROR_NAMES: tuple[str, ...] = tuple(f.name for f in fields(SensorErrors))
 """The 11 coefficient names, in state order."""
 
+SHORT_PREFIXES: dict[str, str] = {"gyro_bias_": "b_g", "mass_unbalance_": "m_", "accel_bias_": "b_a",
+                                  "accel_scale_": "K_a"}
+"""Short symbol of each kind of coefficient: name prefix -> symbol prefix (the axis suffix is kept):
+gyro_bias_x -> b_gx, mass_unbalance_ix -> m_ix, accel_bias_x -> b_ax, accel_scale_x -> K_ax."""
+
+
+def short_name(name: str) -> str:
+    """The short symbol of sensor error ``name`` (:data:`SHORT_PREFIXES`), e.g. ``b_gx``; other names unchanged."""
+    prefix = next((p for p in SHORT_PREFIXES if name.startswith(p)), None)
+    return name if prefix is None else SHORT_PREFIXES[prefix] + name.removeprefix(prefix)
+
+
+SENSOR_ERROR_SHORT_NAMES: tuple[str, ...] = tuple(short_name(n) for n in SENSOR_ERROR_NAMES)
+"""The short symbols of the 11 coefficients, in state order (plot titles)."""
+
 CORRELATION_PAIRS: tuple[tuple[int, int], ...] = tuple(
     (i, j) for i in range(len(SENSOR_ERROR_NAMES)) for j in range(i + 1, len(SENSOR_ERROR_NAMES)))
 """Index pairs (i < j) of the 55 correlations between the 11 sensor errors, row by row."""

@@ -204,7 +204,7 @@ def check_run_recorded(run: DirectRun, rrd: dict, tilt_exaggeration: float = DEF
     for s in plan.series:
         t, vals = series(rrd, s.path)
         assert np.array_equal(t, run.time), s.path  # exactly one sample per recorded row
-        assert np.array_equal(np.array(vals), s.compute(run.values)), s.path
+        assert np.array_equal(np.array(vals), s.compute(run.values), equal_nan=True), s.path
     for p in plan.platforms:
         t, q = series(rrd, f"/platform3d/{p.instance}/body", "Transform3D:quaternion")
         assert len(t) == run.info.n_steps + 1
@@ -480,15 +480,16 @@ def test_screenshot_of_the_default_blueprint(tmp_path):
     image = np.asarray(Image.open(png).convert("RGB"))
     h, w, _ = image.shape
     assert (w, h) == (1280, 720)
-    plots = image[int(0.1 * h):int(0.95 * h), int(0.34 * w):]
-    platforms = image[int(0.06 * h):int(0.4 * h), :int(0.33 * w)]
-    bins, counts = np.unique((plots // 32).reshape(-1, 3), axis=0, return_counts=True)
+    top = image[int(0.07 * h):int(0.22 * h), :]                 # tilt and GINS − true row
+    tilt = image[int(0.07 * h):int(0.22 * h), :int(0.24 * w)]
+    logs = image[int(0.28 * h):, :int(0.74 * w)]                  # the log-magnitude grid (first tab)
+    bins, counts = np.unique((logs // 32).reshape(-1, 3), axis=0, return_counts=True)
     assert (counts >= 50).sum() >= 12, "the plot area is nearly uniform"
-    assert _color_pixels(platforms, display.INS_COLORS["GinsPlatform"]) > 300, "no GINS platform box"
-    assert _color_pixels(platforms, display.INS_COLORS["TrueModel"]) > 300, "no true-model platform box"
-    if HAS_FILTER:  # the first tab: case 1 sensor-error estimates against their true values
-        assert _color_pixels(plots, display.CASE_COLORS[1]) > 300, "no case-1 estimate lines"
-        assert _color_pixels(plots, display.TRUE_COLOR) > 300, "no true-value lines"
+    assert _color_pixels(tilt, display.INS_COLORS["GinsPlatform"]) > 150, "no GINS tilt line"
+    assert _color_pixels(top[:, int(0.25 * w):], display.DIFFERENCE_COLOR) > 150, "no GINS − true lines"
+    if HAS_FILTER:  # the first tab: case 3 (the trusted filter here) log10 |x̂ − x| and the bound
+        assert _color_pixels(logs, display.CASE_COLORS[3]) > 300, "no case-3 lines"
+        assert _color_pixels(logs, display.BOUND_COLOR) > 300, "no Cramér–Rao bound lines"
 
 
 def test_sent_columns_do_not_hold_numpy_memory_and_carry_the_same_data(tmp_path):
@@ -551,20 +552,31 @@ def test_the_3d_view_labels_north_east_down(saved):
     assert np.array_equal(np.sign(np.array(vectors)), np.eye(3))  # along the view's x, y, z
 
 
-def test_run_and_mc_plot_titles_are_the_declared_names_and_display_units(tmp_path):
+def test_run_and_mc_plot_titles_are_the_short_names_and_display_units(tmp_path):
+    from ginscal.components.sensors import SENSOR_ERROR_SHORT_NAMES
     from ginscal.orchestrator.viz.mc import mc_blueprint, parameter_unit
 
     declared = {v.name: v for v in MODELS["GinsPlatform"].of_causality("parameter")}
-    grid = mc_blueprint({1: {n: None for n in SENSOR_ERROR_NAMES}}).root_container.contents[0]
-    titles = [v.name for v in grid.contents if type(v).__name__ == "TimeSeriesView"]
-    assert titles == [f"{n} error [{declared[n].display_unit}]" for n in SENSOR_ERROR_NAMES]
+    assert SENSOR_ERROR_SHORT_NAMES == ("b_gx", "b_gy", "b_gz", "m_ix", "m_sx", "m_iy", "m_sy",
+                                        "b_ax", "b_ay", "K_ax", "K_ay")
+    short = dict(zip(SENSOR_ERROR_NAMES, SENSOR_ERROR_SHORT_NAMES))
+    tabs = mc_blueprint({1: {n: None for n in SENSOR_ERROR_NAMES}}).root_container
+    logs, linear = tabs.contents[0], tabs.contents[1]
+    titles = [v.name for v in logs.contents if type(v).__name__ == "TimeSeriesView"]
+    assert titles == [f"log10 RMS δ{short[n]} [{declared[n].display_unit}]" for n in SENSOR_ERROR_NAMES]
+    assert [v.origin for v in logs.contents][:2] == ["/mc_log/gyro_bias_x", "/mc_log/gyro_bias_y"]
+    titles = [v.name for v in linear.contents if type(v).__name__ == "TimeSeriesView"]
+    assert titles == [f"δ{short[n]} [{declared[n].display_unit}]" for n in SENSOR_ERROR_NAMES]
     assert parameter_unit("accel_bias_y") == "µg"
-    legends = [v for v in grid.contents if type(v).__name__ == "TextDocumentView"]
+    legends = [v for v in linear.contents if type(v).__name__ == "TextDocumentView"]
     assert [v.origin for v in legends] == ["/mc/case1/legend"]
     plan = plan_run(drive(3).info)
     sensor = [s for s in plan.series if "/sensor/" in s.path]
-    assert sensor and all(s.title == f"{s.path.rsplit('/', 1)[1]} [{declared[s.path.rsplit('/', 1)[1]].display_unit}]"
-                          for s in sensor)
+    assert len(sensor) == 3 * 11 and all(
+        s.title == f"{short[s.path.rsplit('/', 1)[1]]} [{declared[s.path.rsplit('/', 1)[1]].display_unit}]"
+        for s in sensor)
+    assert [v.title for v in plan.error_views] == [
+        f"log10 |δ{short[n]}| [{declared[n].display_unit}]" for n in SENSOR_ERROR_NAMES]
 
 
 def test_the_mc_recording_has_a_legend(tmp_path):
@@ -574,3 +586,235 @@ def test_the_mc_recording_has_a_legend(tmp_path):
     rec.finish()
     [(_, [[text]])] = read_rrd(tmp_path / "mc.rrd")["/mc/case1/legend"]["TextDocument:text"]
     assert "one run each (the first 4)" in text and "Monte Carlo RMS" in text and "mean filter σ" in text
+
+
+# --- the default layout: what an engineer looks for first (issue 24) ------------------------------
+
+KINDS = {1: "Tabs", 2: "Horizontal", 3: "Vertical", 4: "Grid"}
+"""Rerun's ContainerKind enum, as stored in a blueprint."""
+
+
+@dataclass
+class Node:
+    """A container or view of a blueprint read back from an .rrd."""
+    path: str
+    kind: str                  # Tabs, Horizontal, Vertical, Grid, or the view class (TimeSeries, ...)
+    name: str | None
+    origin: str | None = None
+    children: list = None
+    shares: list | None = None
+    columns: int | None = None
+    active: str | None = None
+    y_range: list | None = None
+
+
+def read_blueprint(path: Path) -> Node:
+    """The default blueprint of a saved recording, as a tree of containers and views."""
+    import uuid
+
+    reader = RrdReader(path)
+    (store,) = reader.blueprints()
+    comps: dict[str, dict] = defaultdict(dict)
+    for chunk in reader.stream(store=store).to_chunks():
+        rb = chunk.to_record_batch()
+        for name in rb.schema.names:
+            if ":" in name:
+                values = [x for x in rb.column(name).to_pylist() if x is not None]
+                if values:
+                    comps[chunk.entity_path.lstrip("/")][name.split(":", 1)[1]] = values[-1]
+
+    def node(p: str) -> Node:
+        c = comps[p]
+        if p.startswith("container/"):
+            return Node(p, KINDS[c["container_kind"][0]], (c.get("display_name") or [None])[0],
+                        children=[node(k) for k in c.get("contents", [])], shares=c.get("col_shares"),
+                        columns=(c.get("grid_columns") or [None])[0], active=(c.get("active_tab") or [None])[0])
+        return Node(p, c["class_identifier"][0], (c.get("display_name") or [None])[0], c["space_origin"][0],
+                    y_range=(comps.get(p + "/ScalarAxis", {}).get("range") or [None])[0])
+
+    root = comps["viewport"]["root_container"][0]
+    return node(f"container/{uuid.UUID(bytes=bytes(root))}")
+
+
+def shown(n: Node) -> list[Node]:
+    """The views visible when the blueprint opens: every child of a split, the active tab of a Tabs."""
+    if n.children is None:
+        return [n]
+    if n.kind == "Tabs":
+        active = next((k for k in n.children if k.path == n.active), n.children[0])
+        return shown(active)
+    return [v for k in n.children for v in shown(k)]
+
+
+def widths(n: Node, width: float) -> list[tuple[Node, float]]:
+    """(view, width [logical px]) of every view, as the viewer lays them out (splits by shares, grids by columns)."""
+    if n.children is None:
+        return [(n, width)]
+    out = []
+    if n.kind == "Horizontal":
+        shares = n.shares or [1.0] * len(n.children)
+        for k, s in zip(n.children, shares):
+            out += widths(k, width * s / sum(shares))
+    else:
+        per = width / n.columns if n.kind == "Grid" else width
+        for k in n.children:
+            out += widths(k, per)
+    return out
+
+
+def first_tab(n: Node) -> Node:
+    """The Tabs container of the default view and its active (first) tab."""
+    tabs = n if n.kind == "Tabs" else next(k for k in n.children if k.kind == "Tabs")
+    return next(k for k in tabs.children if k.path == tabs.active) if tabs.active else tabs.children[0]
+
+
+class WithBatch(RerunSink):
+    """A RerunSink told that the run has a batch estimator, whose (synthetic) final estimates come at the end."""
+
+    finals = {n: (0.5 if i % 2 else -0.25) * getattr(TABLE1_SIGMA, n) for i, n in enumerate(SENSOR_ERROR_NAMES)}
+
+    def start(self, info):
+        import dataclasses
+        super().start(dataclasses.replace(info, analyses={"batch": "BatchCalibration"}))
+
+    def finish(self, status):
+        columns, final = [], []
+        for n in SENSOR_ERROR_NAMES:  # estimate = x + error, σ = 2 |error|
+            columns += [f"batch.est_{n}", f"batch.sigma_{n}"]
+            final += [SENSOR_ERRORS[n] + self.finals[n], 2 * abs(self.finals[n])]
+        self._send()  # the rows still pending: the analysis comes at the run's end time
+        self.analysis(self._last_time, tuple(columns), ("1",) * len(columns), np.array(final))
+        super().finish(status)
+
+
+@pytest.fixture(scope="module")
+def saved_batch(tmp_path_factory):
+    path = tmp_path_factory.mktemp("rrd") / "batch.rrd"
+    run = drive(200, [WithBatch(RerunOptions(save=path, flush_interval=0.0))])
+    return run, path, read_rrd(path)
+
+
+@pytest.mark.skipif(not HAS_FILTER, reason="needs the CalibrationFilter")
+def test_the_first_view_is_the_trusted_estimator(saved, saved_batch):
+    """No batch estimator: case 3 first (not case 1, the least trustworthy); with one: the batch estimator."""
+    for (run, path, rrd), trusted in ((saved, "case 3"), (saved_batch, "batch")):
+        bp = read_blueprint(path)
+        tab = first_tab(bp)
+        assert tab.name.startswith(f"{trusted} and filters"), tab.name
+        plots = [v for v in shown(tab) if v.kind == "TimeSeries"]
+        assert [v.origin for v in plots] == [f"/errors/{n}" for n in SENSOR_ERROR_NAMES]
+        for v in plots:  # every estimator is in each plot, the trusted one drawn widest
+            inside = {e.rsplit("/", 1)[1] for e in rrd if e.startswith(v.origin + "/")}
+            assert {"case1", "case2", "case3", "crb"} <= inside, (v.origin, inside)
+            assert ("batch" in inside) == (trusted == "batch")
+        [(_, [w3])] = rrd["/errors/gyro_bias_x/case3"]["SeriesLines:widths"]
+        [(_, [w1])] = rrd["/errors/gyro_bias_x/case1"]["SeriesLines:widths"]
+        assert (w3[0] > w1[0]) == (trusted == "case 3")
+    _, _, rrd = saved
+    [(_, [legend])] = rrd["/errors/legend"]["TextDocument:text"]
+    assert "case 3 (to trust)" in legend[0] and "case 1 (to trust)" not in legend[0]
+
+
+def test_every_plot_title_has_a_unit_and_fits_its_view(saved, tmp_path):
+    """Each time-series title ends with ``[unit]`` and is at most blueprint.title_budget(width) characters
+    for the view's width at 1280 and 1920 px: (width − 135 px of icon and buttons) / 7 px per character,
+    measured on the 1280 × 720 screenshot (a 213 px plot showed 10 characters). At 1280 px the log
+    plots are 320 px wide: 26 characters; the top row's 242 px plots: 15."""
+    from ginscal.orchestrator.viz.blueprint import TITLE_CHAR_PX, TITLE_CHROME_PX, WINDOW_WIDTHS, title_budget
+
+    assert title_budget(213) == 11 and title_budget(320) == 26  # the stated rule: (w - 135) // 7
+    assert (TITLE_CHAR_PX, TITLE_CHROME_PX) == (7.0, 135.0)
+    t = np.arange(0.0, 11.0)
+    mc = McRecorder(RerunOptions(save=tmp_path / "mc.rrd"))
+    mc.add_run(0, t, {c: {n: np.ones(11) * 1e-8 for n in SENSOR_ERROR_NAMES} for c in ("batch", "case1", "case3")},
+               {c: {n: np.ones(11) * 1e-8 for n in SENSOR_ERROR_NAMES} for c in ("batch", "case1", "case3")})
+    mc.finish()
+    for path in (saved[1], tmp_path / "mc.rrd"):
+        bp = read_blueprint(path)
+        for window in WINDOW_WIDTHS:
+            laid = [(v, w) for v, w in widths(bp, window) if v.kind == "TimeSeries"]
+            assert len(laid) >= 11 * 2, path
+            for v, w in laid:
+                assert re.fullmatch(r".*\S \[[^\[\]]+\]", v.name), v.name
+                assert len(v.name) <= title_budget(w), (v.name, round(w), title_budget(w))
+    long = max((v for v, _ in widths(read_blueprint(saved[1]), 1280)), key=lambda v: len(v.name or ""))
+    assert len(long.name) > 20  # the check bites on real titles (the old 'mass_unbalance_ix error [deg/h/g]' would fail)
+    assert len("mass_unbalance_ix [deg/h/g]") > title_budget(1280 / 4)
+
+
+@pytest.mark.skipif(not HAS_FILTER, reason="needs the CalibrationFilter")
+def test_log_magnitude_series_are_log10_of_the_error_and_sigma(saved_batch):
+    """/errors/<sensor>/<filter> = [log10 |x̂ − x|, log10 σ] in the display unit, finite where x̂ ≠ x."""
+    from ginscal.components.units import DEG_PER_HOUR
+    run, _, rrd = saved_batch
+    k = 137  # a sampled time
+    for name in SENSOR_ERROR_NAMES:
+        unit = DISPLAY_UNITS[display.sensor_display_unit(name)].factor
+        for f in ("case1", "case2", "case3"):
+            t, v = series(rrd, f"/errors/{name}/{f}")
+            v = np.array(v)
+            assert np.array_equal(t, run.time) and v.shape == (len(t), 2)
+            error = run.column(f"{f}.est_{name}") - SENSOR_ERRORS[name]
+            sigma = run.column(f"{f}.sigma_{name}")
+            assert np.all(np.isfinite(v[error != 0, 0])) and np.all(np.isfinite(v[:, 1]))
+            assert v[k, 0] == pytest.approx(np.log10(abs(error[k]) / unit), abs=1e-12)
+            assert v[k, 1] == pytest.approx(np.log10(sigma[k] / unit), abs=1e-12)
+            _, lin = series(rrd, f"/filters/{f}/sensor/{name}")  # the same as the linear plot's, logged there
+            lin = np.array(lin)
+            assert 10 ** v[k, 0] == pytest.approx(abs(lin[k, 0] - lin[k, 3]), rel=1e-9)
+            assert 10 ** v[k, 1] == pytest.approx(lin[k, 1] - lin[k, 0], rel=1e-9)
+        tb, (vb,) = series(rrd, f"/errors/{name}/batch")  # the batch estimator: points at the final time
+        assert tb[-1] == run.time[-1]
+        e = WithBatch.finals[name] / unit
+        assert vb == pytest.approx([np.log10(abs(e)), np.log10(2 * abs(e))], abs=1e-9)
+        tc, c = series(rrd, f"/errors/{name}/crb")  # the Cramér–Rao bound, decreasing from the prior
+        c = np.array(c)[:, 0]
+        assert np.array_equal(tc, run.time) and np.all(np.isfinite(c)) and np.all(np.diff(c) <= 1e-12)
+    assert DEG_PER_HOUR > 0
+
+
+def test_the_default_view_shows_the_tilt_and_gins_minus_true(saved):
+    run, path, rrd = saved
+    views = shown(read_blueprint(path))
+    origins = [v.origin for v in views if v.kind == "TimeSeries"]
+    assert origins[:5] == ["/attitude/tilt", "/nav_error/latitude", "/nav_error/longitude",
+                           "/nav_error/v_north", "/nav_error/v_east"]
+    assert "Schuler tilt [deg]" in [v.name for v in views]
+    _, tilt = series(rrd, "/attitude/tilt")
+    assert np.array(tilt).max() > 0.01  # the Schuler tilt has grown: the view is not empty
+    assert "/platform3d" not in origins  # the 3-D view is one tab further
+
+
+@pytest.mark.skipif(not HAS_FILTER, reason="components/filters.py (CalibrationFilter) does not exist yet")
+def test_the_mc_blueprint_shows_log10_rms_sigma_and_bound(tmp_path):
+    rng = np.random.default_rng(4)
+    t = np.arange(0.0, 101.0)
+    cases = ("case1", "case3")
+    path = tmp_path / "mc.rrd"
+    rec = McRecorder(RerunOptions(save=path))
+    errors = []
+    for k in range(4):
+        e = {c: {n: rng.normal(size=t.size) * 1e-6 * np.exp(-t / 30) for n in SENSOR_ERROR_NAMES} for c in cases}
+        errors.append(e)
+        rec.add_run(k, t, e, {c: {n: np.full(t.size, 1e-6) * np.exp(-t / 30) for n in SENSOR_ERROR_NAMES}
+                              for c in cases})
+    bound = {"case3": {n: np.full(t.size, 5e-7) for n in SENSOR_ERROR_NAMES}}
+    rec.finish(bound=bound)
+    rrd = read_rrd(path)
+    bp = read_blueprint(path)
+    tab = first_tab(bp)
+    plots = [v for v in shown(tab) if v.kind == "TimeSeries"]
+    assert [v.origin for v in plots] == [f"/mc_log/{n}" for n in SENSOR_ERROR_NAMES]
+    assert all(v.name.startswith("log10 RMS δ") for v in plots)
+    name = "mass_unbalance_iy"
+    unit = DISPLAY_UNITS["deg/h/g"].factor
+    rms = np.sqrt(sum(x["case3"][name] ** 2 for x in errors) / 4)
+    _, v = series(rrd, f"/mc_log/{name}/case3")
+    v = np.array(v)
+    assert np.allclose(v[:, 0], np.log10(rms / unit), rtol=0, atol=1e-12)
+    assert np.allclose(v[:, 1], np.log10(1e-6 * np.exp(-t / 30) / unit), rtol=0, atol=1e-12)
+    assert v[0, 1] - v[-1, 1] == pytest.approx(100 / 30 / np.log(10))  # decays over decades, not flat
+    _, b = series(rrd, f"/mc_log/{name}/bound")
+    assert np.allclose(np.array(b)[:, 0], np.log10(5e-7 / unit), rtol=0, atol=1e-12)
+    assert [x[1][0][0] for x in rrd[f"/mc_log/{name}/bound"]["SeriesLines:names"]] == ["CRB σ (case3)"]
+    assert first_tab(bp).name.startswith("all cases")

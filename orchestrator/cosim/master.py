@@ -160,7 +160,8 @@ class Master:
         s = self.scenario
         return RunInfo(s.name, run_index, s.start, s.step, s.n_steps,
                        {n: spec.model for n, spec in s.instances.items() if not spec.is_analysis},
-                       parameters, self.cosim_columns, self.cosim_units)
+                       parameters, self.cosim_columns, self.cosim_units,
+                       {n: spec.model for n, spec in s.instances.items() if spec.is_analysis})
 
     def run(self, run_index: int = 0, sinks: Sequence[Sink] = (),
             block_steps: int = DEFAULT_BLOCK_STEPS) -> Recording:

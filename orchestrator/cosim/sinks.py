@@ -10,7 +10,7 @@ views of the recording: copy what must outlive the call only if it must.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
@@ -33,6 +33,8 @@ class RunInfo:
     """"instance.variable", recording order (no time)"""
     units: tuple[str, ...]
     """SI unit of each column"""
+    analyses: dict[str, str] = field(default_factory=dict)
+    """post-run analysis instance name -> model identifier (their outputs come at the end, ``Sink.analysis``)"""
 
 
 class Sink(Protocol):

@@ -238,9 +238,11 @@ def _write_and_summarize(scenario: Scenario, out_dir: Path, runs: int, todo: lis
     on_disk = scan_runs(runs_dir)
     paths = []
     if any(k < runs for k in on_disk.finished):
+        crb = None if bound is None else (bound[0], bound[1].result())
         curves, _, paths = write_summary(out_dir, scenario, runs, figures=figures, held=held, nees_rows=nees_rows,
-                                         pool=pool, crb=None if bound is None else (bound[0], bound[1].result()))
-        if recorder is not None:
-            record_curves(recorder, curves)
+                                         pool=pool, crb=crb)
+        if recorder is not None:  # the bound at the curves' times (computed here when no run of this session had it)
+            record_curves(recorder, curves, crb[1] if crb is not None and np.array_equal(crb[0], curves.time)
+                          else crb_curves(scenario, curves.time))
     return BatchResult(out_dir, runs, todo, sorted(k for k in on_disk.finished if k < runs),
                        failed, wall, paths, seconds)

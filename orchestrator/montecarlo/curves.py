@@ -198,12 +198,16 @@ def _pairs(scenario: Scenario, result: Recording) -> tuple[Pair, ...]:
     return tuple(pairs)
 
 
-def record_curves(recorder, curves: BatchCurves) -> None:
-    """Send every run to a Rerun :class:`~ginscal.orchestrator.viz.mc.McRecorder`, then finish it."""
+def record_curves(recorder, curves: BatchCurves, crb: dict[tuple[str, str], np.ndarray] | None = None) -> None:
+    """Send every run to a Rerun :class:`~ginscal.orchestrator.viz.mc.McRecorder`, then finish it
+    with the Cramér–Rao bound σ ``crb`` ((instance, parameter) → (T,) [SI] at ``curves.time``), if given."""
     for i, k in enumerate(curves.runs):
         errors, sigmas = {}, {}
         for (instance, parameter), e in curves.errors.items():
             errors.setdefault(instance, {})[parameter] = e[i]
             sigmas.setdefault(instance, {})[parameter] = curves.sigmas[instance, parameter][i]
         recorder.add_run(int(k), curves.time, errors, sigmas)
-    recorder.finish()
+    bound: dict = {}
+    for (instance, parameter), sigma in (crb or {}).items():
+        bound.setdefault(instance, {})[parameter] = sigma
+    recorder.finish(bound=bound)

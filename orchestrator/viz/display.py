@@ -17,8 +17,14 @@ from ...components.units import DISPLAY_UNITS
 TIMELINE = "time"
 """The one timeline: simulation time, as durations in seconds."""
 GINS_MODEL, TRUE_MODEL, FILTER_MODEL = "GinsPlatform", "TrueModel", "CalibrationFilter"
+BATCH_MODEL, BATCH_INSTANCE = "BatchCalibration", "batch"
+"""The batch estimator (a post-run analysis): the estimator to trust where a scenario has it."""
+TRUSTED_CASE = 3
+"""The filter case to trust when there is no batch estimator (case 1 is the least trustworthy)."""
 NAV_VARIABLES = ("latitude", "longitude", "v_north", "v_east")
 """The measured navigation outputs (docs/design.md §4): GINS − true is the filter's z."""
+NAV_SHORT_NAMES = {"latitude": "lat", "longitude": "lon", "v_north": "v_N", "v_east": "v_E"}
+"""Short names of the navigation outputs in plot titles (``δlat [arcsec]``)."""
 EULER_ERRORS = ("d_phi", "d_theta", "d_psi")
 QUATERNION_ERRORS = ("d_q0", "d_q1", "d_q2", "d_q3")
 ERROR_DISPLAY_UNITS = {"rad": "arcsec", "m/s": "ft/s"}
@@ -34,6 +40,46 @@ CASE_COLORS: dict[int, Color] = {1: (230, 70, 70), 2: (180, 110, 240), 3: (70, 2
 TRUE_COLOR: Color = (250, 220, 60)
 SIGMA_COLOR: Color = (150, 150, 150)
 DIFFERENCE_COLOR: Color = (235, 235, 235)
+ANALYSIS_COLOR: Color = (235, 235, 235)
+"""A post-run analysis (the batch estimator): its values exist at the final time only (points)."""
+BOUND_COLOR: Color = TRUE_COLOR
+"""The Cramér–Rao bound σ."""
+
+
+def case_color(case) -> Color:
+    """Colour of a filter case: an int k, or an instance name ``case<k>``; grey otherwise."""
+    if isinstance(case, str) and case.startswith("case") and case[4:].isdigit():
+        case = int(case[4:])
+    return CASE_COLORS.get(case, SIGMA_COLOR) if isinstance(case, int) else SIGMA_COLOR
+
+
+def sigma_tint(color: Color) -> Color:
+    """The lighter tint of an estimator's colour for its σ line (half way to white)."""
+    return tuple(int(round(c + (255 - c) * 0.55)) for c in color)
+
+
+def trust_rank(name: str, case: int | None = None, model: str | None = None) -> tuple:
+    """Sort key of the estimators, the one to trust first: the batch estimator, then the filters
+    from case :data:`TRUSTED_CASE` down (case 1, the least trustworthy, last), then the others by name.
+
+    ``case`` is the filter's case (None: read ``case<k>`` from the name).
+    """
+    if model == BATCH_MODEL or (model is None and name == BATCH_INSTANCE):
+        return (0, 0, name)
+    if case is None and name.startswith("case") and name[4:].isdigit():
+        case = int(name[4:])
+    if case is not None:
+        return (1, abs(TRUSTED_CASE - case) + (0 if case <= TRUSTED_CASE else 0.5), name)
+    return (2, 0, name)
+
+
+def log_magnitude(values: np.ndarray) -> np.ndarray:
+    """log10 |values|, NaN where a value is 0 or not finite (a gap in the plot, not −inf)."""
+    a = np.abs(np.asarray(values, dtype=float))
+    out = np.full(a.shape, np.nan)
+    ok = np.isfinite(a) & (a > 0)
+    out[ok] = np.log10(a[ok])
+    return out
 
 
 def to_display(values_si: np.ndarray, unit: str) -> np.ndarray:

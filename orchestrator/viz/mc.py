@@ -10,7 +10,14 @@ parameter, the view ``/mc/<case>/<parameter>`` shows
 - ``/mc/<case>/legend``: what the lines are (the grid's spare cell),
 
 all in the parameter's display unit (deg/h, deg/h/g, µg, ppm for the sensor
-errors). A post-run analysis (the batch estimator), whose values exist at the
+errors). Magnitudes on log axes (Rerun 0.41's plots have none: log10 series),
+the blueprint's first tab, one plot per parameter with every case:
+
+- ``/mc_log/<parameter>/<case>``: log10 of the RMS of x̂ − x and of the mean σ;
+- ``/mc_log/<parameter>/bound``: log10 of the Cramér–Rao bound σ (when given to :meth:`McRecorder.finish`);
+- ``/mc_log/legend``: what the lines are.
+
+A post-run analysis (the batch estimator), whose values exist at the
 final time only, is shown as points there. ``<case>`` is ``case<k>`` for an integer case k, else the key given.
 
 Usage (the Monte Carlo driver)::
@@ -18,10 +25,10 @@ Usage (the Monte Carlo driver)::
     rec = McRecorder(RerunOptions(save=Path("mc.rrd")), max_runs=20)
     for result in results:          # in any order
         rec.add_run(result.run_index, time, errors, sigmas)
-    rec.finish(rms, mean_sigma)     # or finish() to use the runs added
+    rec.finish(rms, mean_sigma, bound=crb)  # or finish() to use the runs added, without a bound
 
 ``errors[case][parameter]`` and ``sigmas[case][parameter]`` are (n,) arrays
-in SI on the ``time`` grid (n,) [s]; ``rms`` and ``mean_sigma`` likewise.
+in SI on the ``time`` grid (n,) [s]; ``rms``, ``mean_sigma`` and ``bound`` likewise.
 """
 from __future__ import annotations
 
@@ -31,6 +38,7 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
+from ...components.sensors import short_name
 from . import display
 from .arrow import log_row, scalar_column, send_columns, time_column
 from .blueprint import whole_run_axis
@@ -43,6 +51,8 @@ Curves = Mapping[object, Mapping[str, np.ndarray]]
 RUN_COLOR = (140, 140, 140)
 RMS_COLOR = (255, 140, 30)
 SIGMA_COLOR = (60, 150, 230)
+LOG_ROOT = "/mc_log"
+"""The log-magnitude plots: ``/mc_log/<parameter>/<case>``, ``/mc_log/<parameter>/bound``."""
 
 
 def case_part(case) -> str:
@@ -70,17 +80,56 @@ def mc_legend_markdown(case, max_runs: int) -> str:
             "Plot titles are the GinsPlatform parameter names, in their display units.")
 
 
+def trusted_first(cases) -> list:
+    """The cases, the one to trust first (the batch estimator, then case 3, ..., case 1 last)."""
+    return sorted(cases, key=lambda c: display.trust_rank(case_part(c)))
+
+
+def case_color(case) -> tuple[int, int, int]:
+    """Colour of a case in the log-magnitude plots (that of the run's views)."""
+    name = case_part(case)
+    return display.ANALYSIS_COLOR if display.trust_rank(name)[0] == 0 else display.case_color(name)
+
+
+def log_title(parameter: str) -> str:
+    """``log10 RMS δb_gx [deg/h]``: the title of a parameter's log-magnitude plot."""
+    return f"log10 RMS δ{short_name(parameter)} [{parameter_unit(parameter)}]"
+
+
+def parameters_of(curves: Curves) -> list[str]:
+    """Every parameter of any case, in first-seen order."""
+    return list(dict.fromkeys(p for per in curves.values() for p in per))
+
+
+def mc_log_legend_markdown(curves: Curves) -> str:
+    """What the lines of the log-magnitude plots are."""
+    names = {(230, 70, 70): "red", (180, 110, 240): "purple", (70, 200, 90): "green", (235, 235, 235): "white"}
+    lines = ["**log10 of the Monte Carlo RMS of x̂ − x** (−2 = 0.01 of the unit in the title)", ""]
+    for i, case in enumerate(trusted_first(curves)):
+        lines.append(f"- {names.get(case_color(case), _hex(case_color(case)))}: {case_part(case)}"
+                     f"{' (to trust)' if i == 0 else ''}")
+    lines += ["- lighter, wider: log10 of that case's mean σ (RMS ≈ mean σ: σ is honest)",
+              f"- yellow ({_hex(display.BOUND_COLOR)}): log10 of the Cramér–Rao bound σ, where computed",
+              "", "A batch estimator's values exist at the end only: points there."]
+    return "\n".join(lines)
+
+
 def mc_blueprint(curves: Curves) -> rrb.Blueprint:
-    """One tab per case, one plot per parameter (its runs, RMS and ± mean σ)."""
-    tabs = []
-    for case, per in curves.items():
+    """First tab: log10 RMS, mean σ and bound of every parameter, every case in each plot;
+    then one tab per case, one plot per parameter (its runs, RMS and ± mean σ)."""
+    logs = [rrb.TimeSeriesView(origin=f"{LOG_ROOT}/{p}", name=log_title(p), axis_x=whole_run_axis(),
+                               plot_legend=rrb.PlotLegend(visible=False)) for p in parameters_of(curves)]
+    tabs = [rrb.Grid(*logs, rrb.TextDocumentView(origin=f"{LOG_ROOT}/legend", name="legend"),
+                     name="all cases: log10 RMS, σ, bound", grid_columns=4)]
+    for case in trusted_first(curves):
+        per = curves[case]
         plots = [rrb.TimeSeriesView(origin=f"/mc/{case_part(case)}/{p}",
-                                    name=f"{p} error [{parameter_unit(p)}]",
+                                    name=f"δ{short_name(p)} [{parameter_unit(p)}]",
                                     axis_x=whole_run_axis(),
                                     plot_legend=rrb.PlotLegend(visible=False)) for p in per]
         legend = rrb.TextDocumentView(origin=f"/mc/{case_part(case)}/legend", name="legend")
         tabs.append(rrb.Grid(*plots, legend, name=case_part(case), grid_columns=4))
-    return rrb.Blueprint(rrb.Tabs(*tabs), rrb.TimePanel(timeline=display.TIMELINE, state="collapsed", play_state="following"),
+    return rrb.Blueprint(rrb.Tabs(*tabs, active_tab=0), rrb.TimePanel(timeline=display.TIMELINE, state="collapsed", play_state="following"),
                          rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"))
 
 
@@ -111,6 +160,8 @@ class McRecorder:
     def _open(self, curves: Curves) -> None:
         if self.rec is None:
             self.rec = open_recording(self.options, self.name, mc_blueprint(curves), self.announce)
+            log_row(self.rec, f"{LOG_ROOT}/legend", rr.TextDocument(mc_log_legend_markdown(curves),
+                                                                   media_type="text/markdown"), static=True)
             for case, per in curves.items():
                 log_row(self.rec, f"/mc/{case_part(case)}/legend", rr.TextDocument(
                     mc_legend_markdown(case, self.max_runs), media_type="text/markdown"), static=True)
@@ -155,8 +206,9 @@ class McRecorder:
         return True
 
     def finish(self, rms: Curves | None = None, mean_sigma: Curves | None = None,
-               time: np.ndarray | None = None) -> None:
-        """Log the RMS and mean σ curves (computed over the runs added when not given) and close."""
+               time: np.ndarray | None = None, bound: Curves | None = None) -> None:
+        """Log the RMS and mean σ curves (computed over the runs added when not given), their log10
+        and that of the Cramér–Rao bound σ ``bound`` (case -> parameter -> (n,) SI, optional), and close."""
         time = self._time if time is None else np.asarray(time, dtype=float)
         if time is None:
             raise ValueError("McRecorder.finish needs the time grid when no run was added")
@@ -177,7 +229,37 @@ class McRecorder:
                 self._points_if_sparse(f"/mc/{case_part(case)}/{p}/mean_sigma", s, [SIGMA_COLOR] * 2)
                 send_columns(self.rec, f"/mc/{case_part(case)}/{p}/mean_sigma", index,
                              [scalar_column(np.column_stack([s, -s]))])
+        self._log_magnitudes(index, rms, mean_sigma, bound or {})
         close_recording(self.rec, keep_serving=self.options.serve)
+
+    def _log_magnitudes(self, index, rms: Curves, mean_sigma: Curves, bound: Curves) -> None:
+        """``/mc_log/<p>/<case>`` = [log10 RMS, log10 mean σ], ``/mc_log/<p>/bound`` = log10 CRB σ (display units)."""
+        cases = trusted_first(dict.fromkeys([*rms, *mean_sigma]))
+        for case in cases:
+            color = case_color(case)
+            for p in dict.fromkeys([*rms.get(case, {}), *mean_sigma.get(case, {})]):
+                unit = parameter_unit(p)
+                r, s = rms.get(case, {}).get(p), mean_sigma.get(case, {}).get(p)
+                size = len(r if r is not None else s)
+                cols = [display.log_magnitude(display.to_display(x, unit)) if x is not None else np.full(size, np.nan)
+                        for x in (r, s)]
+                path = f"{LOG_ROOT}/{p}/{case_part(case)}"
+                label = case_part(case)
+                log_row(self.rec, path, rr.SeriesLines(colors=[color, display.sigma_tint(color)], widths=[2.0, 2.8],
+                                                        names=[f"{label} RMS", f"{label} mean σ"]), static=True)
+                self._points_if_sparse(path, cols[0], [color, display.sigma_tint(color)])
+                send_columns(self.rec, path, index, [scalar_column(np.column_stack(cols))])
+        done = set()
+        for case in trusted_first(bound):  # one bound per parameter: that of the most trusted case given
+            for p, b in bound[case].items():
+                if p in done:
+                    continue
+                done.add(p)
+                path = f"{LOG_ROOT}/{p}/bound"
+                log_row(self.rec, path, rr.SeriesLines(colors=[display.BOUND_COLOR], widths=[1.5],
+                                                        names=[f"CRB σ ({case_part(case)})"]), static=True)
+                send_columns(self.rec, path, index, [scalar_column(
+                    display.log_magnitude(display.to_display(np.asarray(b, float), parameter_unit(p))))])
 
     def serve_forever(self) -> None:
         """Keep the servers of ``--rerun-serve`` up until Ctrl-C."""

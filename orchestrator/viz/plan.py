@@ -12,12 +12,13 @@ from typing import TYPE_CHECKING, Callable
 import numpy as np
 import rerun as rr
 
+from ...components.sensors import short_name
 from ...components.units import DISPLAY_UNITS
 from .attitude import actual_attitude_error
-from .display import (CASE_COLORS, DIFFERENCE_COLOR, EULER_ERRORS, FILTER_MODEL, GINS_MODEL, INS_COLORS,
-                      NAV_VARIABLES, QUATERNION_ERRORS, SENSOR_ERROR_NAMES, SIGMA_COLOR,
-                      TRUE_COLOR, TRUE_MODEL, Color, declared_display_unit, error_display_unit, part,
-                      sensor_display_unit, to_display)
+from .display import (ANALYSIS_COLOR, DIFFERENCE_COLOR, EULER_ERRORS, FILTER_MODEL, GINS_MODEL, INS_COLORS,
+                      NAV_SHORT_NAMES, NAV_VARIABLES, QUATERNION_ERRORS, SENSOR_ERROR_NAMES, SIGMA_COLOR,
+                      TRUE_COLOR, TRUE_MODEL, Color, case_color, declared_display_unit, error_display_unit,
+                      log_magnitude, part, sensor_display_unit, sigma_tint, to_display, trust_rank)
 from .options import DEFAULT_TILT_EXAGGERATION
 
 if TYPE_CHECKING:  # the master's interface; duck-typed at run time
@@ -68,6 +69,33 @@ class FilterInfo:
     def label(self) -> str:
         return f"case {self.case}" if self.case is not None else self.instance
 
+    @property
+    def color(self) -> Color:
+        return case_color(self.case)
+
+
+@dataclass(frozen=True)
+class Estimator:
+    """A sensor-error estimator of the run: a filter (curves) or a post-run analysis (final values)."""
+
+    instance: str
+    label: str
+    color: Color
+    analysis: bool
+
+
+@dataclass(frozen=True)
+class ErrorView:
+    """The log-magnitude view of one sensor error: every estimator's log10 |x̂ − x| and log10 σ."""
+
+    sensor: str
+    origin: str
+    title: str
+    unit: str
+    range: tuple[float, float] | None = None
+    """the y range [log10 of the unit]: from the prior σ (or |x|, if larger) down to the Cramér–Rao bound's
+    lowest σ, so that the |x̂ − x| dips where the error crosses zero do not squeeze the plot; None: automatic"""
+
 
 @dataclass
 class RunPlan:
@@ -75,9 +103,25 @@ class RunPlan:
 
     platforms: list[Platform]
     filters: list[FilterInfo]
+    """the filters, the one to trust first (:func:`~.display.trust_rank`)"""
     series: list[Series]
     site: tuple[float, float] | None  # deg
     tilt_exaggeration: float
+    estimators: list[Estimator] = field(default_factory=list)
+    """every sensor-error estimator (filters and the batch estimator), the one to trust first"""
+    error_views: list[ErrorView] = field(default_factory=list)
+    truth: dict[str, float] = field(default_factory=dict)
+    """sensor error -> its true value [SI] (the GinsPlatform parameter), where known"""
+    bound: dict[str, np.ndarray] = field(default_factory=dict)
+    """sensor error -> Cramér–Rao bound σ [SI] at the n_steps + 1 times of the run (with the trusted
+    filter's priors), where it can be computed"""
+    bound_of: str | None = None
+    """the estimator whose priors the bound uses"""
+
+    @property
+    def trusted(self) -> Estimator | None:
+        """The estimator to trust: the batch estimator where the run has one, else case 3."""
+        return self.estimators[0] if self.estimators else None
 
 
 def _band(est: int, sigma: int | None, scale: float, reference) -> Callable[[np.ndarray], np.ndarray]:
@@ -151,7 +195,7 @@ def _attitude_series(platforms: list[Platform]) -> list[Series]:
         idx = [getattr(p, var) for p in shown]
         unit = declared_display_unit(shown[0].model, var, "rad")
         out.append(Series(
-            f"/attitude/{var}", f"{var} [{unit}]", unit, tuple(p.label for p in shown),
+            f"/attitude/{var}", f"{'Schuler tilt' if var == 'tilt' else var} [{unit}]", unit, tuple(p.label for p in shown),
             tuple(p.color for p in shown), (2.0,) * len(shown),
             lambda v, idx=idx, unit=unit: to_display(v[:, idx], unit)))
     return out
@@ -178,10 +222,10 @@ def _nav_error_series(pair, filters: list[FilterInfo], cols: _Columns) -> list[S
         ests = [(f, cols.get(f.instance, f"est_d_{var}")) for f in filters]
         ests = [(f, e) for f, e in ests if e is not None]
         out.append(Series(
-            f"/nav_error/{var}", f"δ{var} = GINS − true [{unit}]", unit,
+            f"/nav_error/{var}", f"δ{NAV_SHORT_NAMES.get(var, var)} [{unit}]", unit,
             ("GINS − true", *(f"{f.label} estimate" for f, _ in ests)),
-            (DIFFERENCE_COLOR, *(CASE_COLORS.get(f.case, SIGMA_COLOR) for f, _ in ests)),
-            (2.0,) + (1.5,) * len(ests),
+            (DIFFERENCE_COLOR, *(f.color for f, _ in ests)),
+            (3.5,) + (1.0,) * len(ests),
             lambda v, gi=gi, ti=ti, e=[e for _, e in ests], unit=unit: np.column_stack(
                 [to_display(v[:, gi] - v[:, ti], unit), *(to_display(v[:, k], unit) for k in e)])))
     return out
@@ -206,18 +250,17 @@ def _estimate_series(f: FilterInfo, cols: _Columns, name: str, path: str, title:
     sig = cols.get(f.instance, f"sigma_{name}")
     scale = DISPLAY_UNITS[unit].factor
     ref = reference(scale)
-    return [Series(path, f"{title} [{unit}]", unit, *_band_style(CASE_COLORS.get(f.case, SIGMA_COLOR),
+    return [Series(path, f"{title} [{unit}]", unit, *_band_style(f.color,
                    sig is not None, reference_name if ref is not None else None), _band(est, sig, scale, ref))]
 
 
 def _filter_series(f: FilterInfo, pair, info: RunInfo, cols: _Columns) -> list[Series]:
     base = f"/filters/{part(f.instance)}"
-    color = CASE_COLORS.get(f.case, SIGMA_COLOR)
-    gins = pair[0].instance if pair else next((n for n, m in info.instances.items() if m == GINS_MODEL), None)
-    truth = info.parameters.get(gins, {}) if gins else {}
+    color = f.color
+    truth = _truth(info, pair)
     out = []
     for name in SENSOR_ERROR_NAMES:  # the true value is the GinsPlatform parameter of that name
-        out += _estimate_series(f, cols, name, f"{base}/sensor/{name}", name,
+        out += _estimate_series(f, cols, name, f"{base}/sensor/{name}", short_name(name),
                                 sensor_display_unit(name),
                                 lambda scale, name=name: truth[name] / scale if name in truth else None,
                                 "true value")
@@ -248,6 +291,94 @@ def _filter_series(f: FilterInfo, pair, info: RunInfo, cols: _Columns) -> list[S
     return out
 
 
+def _truth(info: RunInfo, pair) -> dict[str, float]:
+    """Sensor error -> true value [SI]: the parameters of the GINS (the one of the pair, else the first)."""
+    gins = pair[0].instance if pair else next((n for n, m in info.instances.items() if m == GINS_MODEL), None)
+    prm = info.parameters.get(gins, {}) if gins else {}
+    return {n: float(prm[n]) for n in SENSOR_ERROR_NAMES if n in prm}
+
+
+def error_view_title(name: str, unit: str) -> str:
+    """Title of the log-magnitude view of sensor error ``name``: ``log10 |δb_gx| [deg/h]`` (δ = x̂ − x)."""
+    return f"log10 |δ{short_name(name)}| [{unit}]"
+
+
+def error_path(name: str, instance: str) -> str:
+    """Entity of an estimator's log10 |x̂ − x| and log10 σ of sensor error ``name``."""
+    return f"/errors/{name}/{part(instance)}"
+
+
+def log_error_style(e: Estimator, trusted: bool) -> tuple[tuple[str, str], tuple[Color, Color], tuple[float, float]]:
+    """Names, colours and widths of [log10 |x̂ − x|, log10 σ] of estimator ``e`` (the trusted one wider)."""
+    w = 2.0 if trusted else 1.2
+    return ((f"{e.label} |x̂ − x|", f"{e.label} σ"), (e.color, sigma_tint(e.color)), (w, w + 0.8))
+
+
+def _log_error_series(f: FilterInfo, e: Estimator, trusted: bool, cols: _Columns,
+                      truth: dict[str, float]) -> list[Series]:
+    """[log10 |x̂ − x|, log10 σ] of each sensor error of filter f, in its display unit (NaN where x̂ = x)."""
+    out = []
+    for name in SENSOR_ERROR_NAMES:
+        est, sig = cols.get(f.instance, f"est_{name}"), cols.get(f.instance, f"sigma_{name}")
+        if est is None or sig is None or name not in truth:
+            continue
+        unit = sensor_display_unit(name)
+        scale = DISPLAY_UNITS[unit].factor
+        out.append(Series(error_path(name, f.instance), error_view_title(name, unit), unit,
+                          *log_error_style(e, trusted),
+                          lambda v, est=est, sig=sig, x=truth[name], scale=scale: np.column_stack(
+                              [log_magnitude((v[:, est] - x) / scale), log_magnitude(v[:, sig] / scale)])))
+    return out
+
+
+BOUND_TOP_MARGIN, BOUND_BOTTOM_MARGIN = 0.15, 0.3
+"""Decades above the prior σ (or |x|) and below the bound's lowest σ in a log-magnitude plot's y range."""
+
+
+def _bound(info: RunInfo, pair, filters: list[FilterInfo]) -> tuple[dict[str, np.ndarray], str | None]:
+    """The Cramér–Rao bound σ(t) of the run's test (docs/design.md §4b), with the priors of the most
+    trusted filter: about 1 s for the paper's 5000 steps. Empty when it cannot be computed."""
+    from ...components.calibration_bound import report_for
+
+    gins = pair[0].instance if pair else None
+    if gins is None or not filters or info.n_steps < 1:
+        return {}, None
+    f = filters[0]
+    prior = {k.removeprefix("prior_"): float(v) for k, v in info.parameters.get(f.instance, {}).items()
+             if k.startswith("prior_")}
+    try:
+        report = report_for(info.parameters[gins], info.t0, info.t0 + info.n_steps * info.step, info.step,
+                            prior).report
+    except (ValueError, KeyError, ArithmeticError, np.linalg.LinAlgError):
+        return {}, None
+    if report.sigma_t.shape[0] != info.n_steps + 1:
+        return {}, None
+    return {n: report.sigma_t[:, k] for k, n in enumerate(report.names)}, f.label
+
+
+def _error_range(name: str, unit: str, info: RunInfo, filters: list[FilterInfo], truth: dict[str, float],
+                 bound: dict[str, np.ndarray]) -> tuple[float, float] | None:
+    """y range [log10 of unit] of the log-magnitude plot of ``name`` (see :attr:`ErrorView.range`)."""
+    if name not in bound or not filters:
+        return None
+    scale = DISPLAY_UNITS[unit].factor
+    prior = info.parameters.get(filters[0].instance, {}).get(f"prior_{name}", 0.0)
+    top = max(float(prior), abs(truth.get(name, 0.0)))
+    low = float(np.nanmin(bound[name]))
+    if not (top > 0 and low > 0 and np.isfinite(top) and np.isfinite(low)):
+        return None
+    return (float(np.log10(low / scale)) - BOUND_BOTTOM_MARGIN, float(np.log10(top / scale)) + BOUND_TOP_MARGIN)
+
+
+def _estimators(info: RunInfo, filters: list[FilterInfo]) -> list[Estimator]:
+    """Filters and post-run analyses that estimate the sensor errors, the one to trust first."""
+    found = [(trust_rank(f.instance, f.case, FILTER_MODEL), Estimator(f.instance, f.label, f.color, False))
+             for f in filters]
+    analyses = getattr(info, "analyses", {}) or {}
+    found += [(trust_rank(n, None, m), Estimator(n, n, ANALYSIS_COLOR, True)) for n, m in analyses.items()]
+    return [e for _, e in sorted(found, key=lambda x: x[0])]
+
+
 def plan_run(info: RunInfo, tilt_exaggeration: float = DEFAULT_TILT_EXAGGERATION) -> RunPlan:
     """Decide what a run shows, from its RunInfo (instances, parameters, columns)."""
     cols = _Columns(info)
@@ -255,15 +386,26 @@ def plan_run(info: RunInfo, tilt_exaggeration: float = DEFAULT_TILT_EXAGGERATION
     filters = sorted((FilterInfo(n, int(info.parameters.get(n, {})["case"])
                                  if "case" in info.parameters.get(n, {}) else None)
                       for n, m in info.instances.items() if m == FILTER_MODEL),
-                     key=lambda f: (f.case is None, f.case or 0, f.instance))
+                     key=lambda f: trust_rank(f.instance, f.case, FILTER_MODEL))
     pair = _pair(platforms)
+    truth = _truth(info, pair)
+    estimators = _estimators(info, filters)
     series = _attitude_series(platforms) + _nav_error_series(pair, filters, cols)
     for f in filters:
+        e = next(e for e in estimators if e.instance == f.instance)
+        series += _log_error_series(f, e, e is estimators[0], cols, truth)
+    for f in filters:
         series += _filter_series(f, pair, info, cols)
+    logged = {s.path.rsplit("/", 2)[1] for s in series if s.path.startswith("/errors/")}
+    bound, bound_of = _bound(info, pair, filters) if logged else ({}, None)
+    views = [ErrorView(n, f"/errors/{n}", error_view_title(n, sensor_display_unit(n)), sensor_display_unit(n),
+                       _error_range(n, sensor_display_unit(n), info, filters, truth, bound))
+             for n in SENSOR_ERROR_NAMES if n in logged]
     site = None
     ins = next((p for p in platforms), None)
     if ins is not None:
         prm = info.parameters.get(ins.instance, {})
         if "latitude0" in prm and "longitude0" in prm:
             site = (float(np.degrees(prm["latitude0"])), float(np.degrees(prm["longitude0"])))
-    return RunPlan(platforms, filters, series, site, float(tilt_exaggeration))
+    return RunPlan(platforms, filters, series, site, float(tilt_exaggeration), estimators, views, truth,
+                   {n: b for n, b in bound.items() if n in logged}, bound_of)

@@ -20,10 +20,10 @@ import rerun as rr
 
 from . import attitude, display
 from .arrow import log_row, scalar_column, send_columns, time_column
-from .blueprint import legend_markdown, run_blueprint, scenario_markdown
+from .blueprint import ERRORS_LEGEND, errors_legend_markdown, legend_markdown, run_blueprint, scenario_markdown
 from .display import TIMELINE
 from .options import RerunOptions
-from .plan import RunPlan, plan_run
+from .plan import RunPlan, error_path, log_error_style, plan_run
 from .stream import announce_on_stderr, close_recording, open_recording, serve_forever
 
 if TYPE_CHECKING:  # the master's interface; duck-typed at run time
@@ -41,7 +41,7 @@ NED_ORIGIN = (-2.6, 0.0, 0.0)
 NED_LENGTH = 1.2
 NED_COLORS = [(230, 70, 70), (70, 200, 90), (60, 150, 230)]
 """north, east, down: the colours Rerun gives x, y, z."""
-ANALYSIS_COLOR = (230, 230, 230)
+ANALYSIS_COLOR = display.ANALYSIS_COLOR
 """Colour of a post-run analysis's estimate (the batch estimator) in the filters' views."""
 _LEVELS = {"info": rr.TextLogLevel.INFO, "warning": rr.TextLogLevel.WARN, "error": rr.TextLogLevel.ERROR}
 
@@ -89,7 +89,8 @@ class RerunSink:
 
     def analysis(self, time: float, columns: tuple[str, ...], units: tuple[str, ...], final: np.ndarray) -> None:
         """A post-run analysis's outputs at the end ``time`` [s]: its sensor-error estimates ± σ,
-        as points in every filter's sensor-error view (``/filters/<f>/sensor/<name>/<analysis>``)."""
+        as points in every filter's sensor-error view (``/filters/<f>/sensor/<name>/<analysis>``), and
+        its log10 |x̂ − x| and log10 σ in the log-magnitude view (``/errors/<name>/<analysis>``)."""
         if self.rec is None or self.plan is None:
             return
         values = dict(zip(columns, np.asarray(final, dtype=float).tolist()))
@@ -102,6 +103,16 @@ class RerunSink:
                 continue
             unit = display.sensor_display_unit(name)
             e, s = display.to_display(est, unit), display.to_display(sigma, unit)
+            if name in self.plan.truth:
+                mine = next((x for x in self.plan.estimators if x.instance == instance), None)
+                if mine is None:  # an analysis the run's info did not announce
+                    mine = plan_estimator(instance)
+                names, colors, _ = log_error_style(mine, mine is self.plan.trusted)
+                path = error_path(name, instance)
+                log_row(self.rec, path, rr.SeriesPoints(colors=list(colors), markers=["diamond", "circle"],
+                                                        marker_sizes=[6.0, 4.0], names=list(names)), static=True)
+                x = display.to_display(self.plan.truth[name], unit)
+                log_row(self.rec, path, rr.Scalars(display.log_magnitude(np.array([e - x, s]))))
             for f in self.plan.filters:
                 path = f"/filters/{display.part(f.instance)}/sensor/{name}/{display.part(instance)}"
                 log_row(self.rec, path, rr.SeriesPoints(
@@ -166,6 +177,17 @@ class RerunSink:
         for f in plan.filters:
             log_row(rec, f"/filters/{display.part(f.instance)}/legend", rr.TextDocument(
                 legend_markdown(f), media_type="text/markdown"), static=True)
+        if plan.bound:  # known before the run: the whole curve at once
+            index = [time_column(info.t0 + info.step * np.arange(info.n_steps + 1))]
+            for name, sigma in plan.bound.items():
+                path = f"/errors/{name}/crb"
+                log_row(rec, path, rr.SeriesLines(colors=[display.BOUND_COLOR], widths=[1.0],
+                                                  names=[f"CRB σ ({plan.bound_of} priors)"]), static=True)
+                send_columns(rec, path, index, [scalar_column(display.log_magnitude(
+                    display.to_display(sigma, display.sensor_display_unit(name))))])
+        if plan.error_views:
+            log_row(rec, ERRORS_LEGEND, rr.TextDocument(errors_legend_markdown(plan), media_type="text/markdown"),
+                    static=True)
 
     def _send(self) -> None:
         """Forward the pending rows to Rerun: one send_columns per entity.
@@ -209,6 +231,12 @@ class RerunSink:
                 ends = _track_rows(first, len(track))
                 send_columns(rec, f"/map/{name}/track", [time_column(t[ends - first])], rr.GeoLineStrings.columns(
                     line_strings=[_thin(track[:e + 1]) for e in ends]))
+
+
+def plan_estimator(instance: str):
+    """The Estimator of a post-run analysis the run's info did not list."""
+    from .plan import Estimator
+    return Estimator(instance, instance, display.ANALYSIS_COLOR, True)
 
 
 def _track_rows(first: int, stop: int) -> np.ndarray:
