@@ -388,6 +388,12 @@ def test_rerun_recording_of_a_batch_run_in_process(mc_scenario, tmp_path):
     assert cli.main(["mc", str(mc_scenario), "--runs", "2", "--workers", "0", "--backend", "direct",
                      "-o", str(tmp_path / "batch"), "--rerun-save", str(rrd)]) == 0
     assert rrd.stat().st_size > 10_000
+    from test_rerun import read_rrd, series
+    recorded = read_rrd(rrd)  # the log-magnitude plots, with the summary's Cramér–Rao bound
+    logs = {e.rsplit("/", 1)[1] for e in recorded if e.startswith("/mc_log/gyro_bias_x/")}
+    assert "crb" in logs and len(logs) >= 2, logs
+    _, bound = series(recorded, "/mc_log/gyro_bias_x/crb")
+    assert np.all(np.isfinite(np.array(bound)))
 
 
 def test_mc_prints_per_estimator_whether_its_sigma_is_usable(reference, mc_scenario, tmp_path, capsys):

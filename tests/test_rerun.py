@@ -737,15 +737,13 @@ def test_every_plot_title_has_a_unit_and_fits_its_view(saved, tmp_path):
             for v, w in laid:
                 assert re.fullmatch(r".*\S \[[^\[\]]+\]", v.name), v.name
                 assert len(v.name) <= title_budget(w), (v.name, round(w), title_budget(w))
-    long = max((v for v, _ in widths(read_blueprint(saved[1]), 1280)), key=lambda v: len(v.name or ""))
-    assert len(long.name) > 20  # the check bites on real titles (the old 'mass_unbalance_ix error [deg/h/g]' would fail)
-    assert len("mass_unbalance_ix [deg/h/g]") > title_budget(1280 / 4)
+    longest = max(len(v.name) for v, _ in widths(read_blueprint(saved[1]), 1280) if v.kind == "TimeSeries")
+    assert longest == len("innovation, position [arcsec]")  # the titles checked are the real, long ones
 
 
 @pytest.mark.skipif(not HAS_FILTER, reason="needs the CalibrationFilter")
 def test_log_magnitude_series_are_log10_of_the_error_and_sigma(saved_batch):
     """/errors/<sensor>/<filter> = [log10 |x̂ − x|, log10 σ] in the display unit, finite where x̂ ≠ x."""
-    from ginscal.components.units import DEG_PER_HOUR
     run, _, rrd = saved_batch
     k = 137  # a sampled time
     for name in SENSOR_ERROR_NAMES:
@@ -770,7 +768,6 @@ def test_log_magnitude_series_are_log10_of_the_error_and_sigma(saved_batch):
         tc, c = series(rrd, f"/errors/{name}/crb")  # the Cramér–Rao bound, decreasing from the prior
         c = np.array(c)[:, 0]
         assert np.array_equal(tc, run.time) and np.all(np.isfinite(c)) and np.all(np.diff(c) <= 1e-12)
-    assert DEG_PER_HOUR > 0
 
 
 def test_the_default_view_shows_the_tilt_and_gins_minus_true(saved):
@@ -814,7 +811,7 @@ def test_the_mc_blueprint_shows_log10_rms_sigma_and_bound(tmp_path):
     assert np.allclose(v[:, 0], np.log10(rms / unit), rtol=0, atol=1e-12)
     assert np.allclose(v[:, 1], np.log10(1e-6 * np.exp(-t / 30) / unit), rtol=0, atol=1e-12)
     assert v[0, 1] - v[-1, 1] == pytest.approx(100 / 30 / np.log(10))  # decays over decades, not flat
-    _, b = series(rrd, f"/mc_log/{name}/bound")
+    _, b = series(rrd, f"/mc_log/{name}/crb")
     assert np.allclose(np.array(b)[:, 0], np.log10(5e-7 / unit), rtol=0, atol=1e-12)
-    assert [x[1][0][0] for x in rrd[f"/mc_log/{name}/bound"]["SeriesLines:names"]] == ["CRB σ (case3)"]
+    assert [x[1][0][0] for x in rrd[f"/mc_log/{name}/crb"]["SeriesLines:names"]] == ["CRB σ (case3)"]
     assert first_tab(bp).name.startswith("all cases")

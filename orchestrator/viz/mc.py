@@ -14,7 +14,7 @@ errors). Magnitudes on log axes (Rerun 0.41's plots have none: log10 series),
 the blueprint's first tab, one plot per parameter with every case:
 
 - ``/mc_log/<parameter>/<case>``: log10 of the RMS of x̂ − x and of the mean σ;
-- ``/mc_log/<parameter>/bound``: log10 of the Cramér–Rao bound σ (when given to :meth:`McRecorder.finish`);
+- ``/mc_log/<parameter>/crb``: log10 of the Cramér–Rao bound σ (when given to :meth:`McRecorder.finish`);
 - ``/mc_log/legend``: what the lines are.
 
 A post-run analysis (the batch estimator), whose values exist at the
@@ -52,7 +52,7 @@ RUN_COLOR = (140, 140, 140)
 RMS_COLOR = (255, 140, 30)
 SIGMA_COLOR = (60, 150, 230)
 LOG_ROOT = "/mc_log"
-"""The log-magnitude plots: ``/mc_log/<parameter>/<case>``, ``/mc_log/<parameter>/bound``."""
+"""The log-magnitude plots: ``/mc_log/<parameter>/<case>``, ``/mc_log/<parameter>/crb``."""
 
 
 def case_part(case) -> str:
@@ -104,13 +104,13 @@ def parameters_of(curves: Curves) -> list[str]:
 def mc_log_legend_markdown(curves: Curves) -> str:
     """What the lines of the log-magnitude plots are."""
     names = {(230, 70, 70): "red", (180, 110, 240): "purple", (70, 200, 90): "green", (235, 235, 235): "white"}
-    lines = ["**log10 of the Monte Carlo RMS of x̂ − x** (−2 = 0.01 of the unit in the title)", ""]
+    lines = ["**log10 RMS of x̂ − x, log10 mean σ** (−2: 0.01 of the unit)", ""]
     for i, case in enumerate(trusted_first(curves)):
-        lines.append(f"- {names.get(case_color(case), _hex(case_color(case)))}: {case_part(case)}"
+        mark = " ◆ at the end" if display.trust_rank(case_part(case))[0] == 0 else ""
+        lines.append(f"- {names.get(case_color(case), _hex(case_color(case)))}{mark}: {case_part(case)}"
                      f"{' (to trust)' if i == 0 else ''}")
-    lines += ["- lighter, wider: log10 of that case's mean σ (RMS ≈ mean σ: σ is honest)",
-              f"- yellow ({_hex(display.BOUND_COLOR)}): log10 of the Cramér–Rao bound σ, where computed",
-              "", "A batch estimator's values exist at the end only: points there."]
+    lines.append("- lighter, wider: its mean σ (≈ RMS: σ is honest)")
+    lines.append("- yellow: Cramér–Rao bound σ")
     return "\n".join(lines)
 
 
@@ -129,7 +129,8 @@ def mc_blueprint(curves: Curves) -> rrb.Blueprint:
                                     plot_legend=rrb.PlotLegend(visible=False)) for p in per]
         legend = rrb.TextDocumentView(origin=f"/mc/{case_part(case)}/legend", name="legend")
         tabs.append(rrb.Grid(*plots, legend, name=case_part(case), grid_columns=4))
-    return rrb.Blueprint(rrb.Tabs(*tabs, active_tab=0), rrb.TimePanel(timeline=display.TIMELINE, state="collapsed", play_state="following"),
+    return rrb.Blueprint(rrb.Tabs(*tabs, active_tab=0),
+                         rrb.TimePanel(timeline=display.TIMELINE, state="hidden", play_state="following"),
                          rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"))
 
 
@@ -233,7 +234,7 @@ class McRecorder:
         close_recording(self.rec, keep_serving=self.options.serve)
 
     def _log_magnitudes(self, index, rms: Curves, mean_sigma: Curves, bound: Curves) -> None:
-        """``/mc_log/<p>/<case>`` = [log10 RMS, log10 mean σ], ``/mc_log/<p>/bound`` = log10 CRB σ (display units)."""
+        """``/mc_log/<p>/<case>`` = [log10 RMS, log10 mean σ], ``/mc_log/<p>/crb`` = log10 CRB σ (display units)."""
         cases = trusted_first(dict.fromkeys([*rms, *mean_sigma]))
         for case in cases:
             color = case_color(case)
@@ -255,8 +256,8 @@ class McRecorder:
                 if p in done:
                     continue
                 done.add(p)
-                path = f"{LOG_ROOT}/{p}/bound"
-                log_row(self.rec, path, rr.SeriesLines(colors=[display.BOUND_COLOR], widths=[1.5],
+                path = f"{LOG_ROOT}/{p}/crb"  # after the cases: drawn on top
+                log_row(self.rec, path, rr.SeriesLines(colors=[display.BOUND_COLOR], widths=[1.0],
                                                         names=[f"CRB σ ({case_part(case)})"]), static=True)
                 send_columns(self.rec, path, index, [scalar_column(
                     display.log_magnitude(display.to_display(np.asarray(b, float), parameter_unit(p))))])
