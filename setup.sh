@@ -57,7 +57,9 @@ PYTHONWARNINGS="ignore:Editable installation.:UserWarning" \
   .venv/bin/python -m pip install -q -e ".${extras}"
 
 # --- FMUs ------------------------------------------------------------------------
-# builds the FMUs, then compiles the numba kernels into ~/.cache/ginscal/numba (or
-# $GINSCAL_NUMBA_CACHE), so that no run and no freshly unpacked FMU compiles
-.venv/bin/ginscal build-fmus
+# builds the FMUs that are missing or stale (built from other sources), then compiles the numba
+# kernels into ~/.cache/ginscal/numba (or $GINSCAL_NUMBA_CACHE), so that no run and no freshly
+# unpacked FMU compiles; FMUs that are up to date are only checked (`ginscal build-fmus` alone
+# rebuilds them all)
+.venv/bin/ginscal build-fmus --if-stale
 echo "setup: done (.venv ready, FMUs in fmus/build/)"

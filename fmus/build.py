@@ -261,6 +261,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"FMUs to build (default: all of {', '.join(SLAVE_SCRIPTS)})")
     parser.add_argument("-o", "--output", type=Path, default=DEFAULT_BUILD_DIR,
                         help=f"output folder (default: {DEFAULT_BUILD_DIR})")
+    parser.add_argument("--if-stale", action="store_true",
+                        help="build only the FMUs that are missing or were built from other sources, and "
+                             "compile the kernels only then (what setup.sh runs: a second run only checks)")
 
 
 def run(args) -> int:
@@ -270,6 +273,11 @@ def run(args) -> int:
     except ValueError as e:  # a misspelled name: a usage error
         print(f"ginscal build-fmus: error: {e}", file=sys.stderr)
         return 2
+    if getattr(args, "if_stale", False):
+        fresh = [name for name in selected if not is_stale(name, args.output)]
+        for name in fresh:
+            print(f"up to date: {fmu_path(name, args.output)}")
+        selected = [name for name in selected if name not in fresh]
     for name in selected:
         start = time.perf_counter()
         path = build_fmu(name, args.output)

@@ -6,6 +6,7 @@ import contextlib
 import os
 import signal
 import sys
+import tempfile
 from pathlib import Path
 from typing import Callable
 
@@ -42,16 +43,45 @@ def ensure_fmus(scenario, build: bool) -> None:
         builtin_fmu(model)  # raises FmuNotAvailable when still unusable
 
 
-def output_problem(out_dir: Path) -> str | None:
-    """Why results cannot be written to ``out_dir`` (checked before a run), or None."""
-    existing = out_dir
+def output_problem(out_dir: Path, kind: str = "folder") -> str | None:
+    """Why ``out_dir`` (a folder, or with ``kind="file"`` a file to write) cannot be written, or None.
+
+    Checked before anything runs, by trying: the missing folders on the way are created and a probe file is
+    written in the folder, then both are removed, so the check leaves nothing behind (``--dry-run`` writes
+    nothing) and sees what permission bits cannot (``/proc``, a read-only mount, root's access rights).
+    The message is ``cannot write OUT_DIR: reason``.
+    """
+    out_dir = Path(out_dir)
+    folder = out_dir.parent if kind == "file" else out_dir
+    if kind == "file" and out_dir.is_dir():
+        return f"cannot write {out_dir}: it is a folder"
+    existing = folder
     while not existing.exists() and existing != existing.parent:
         existing = existing.parent
     if not existing.is_dir():
-        return f"cannot write results to {out_dir}: {existing} is not a folder"
-    if not os.access(existing, os.W_OK | os.X_OK):
-        return f"cannot write results to {out_dir}: {existing} is not writable"
+        return f"cannot write {out_dir}: {existing} is not a folder"
+    made: list[Path] = []
+    try:
+        for part in reversed([folder, *folder.parents][:len(folder.parts) - len(existing.parts)]):
+            part.mkdir()
+            made.append(part)
+        descriptor, probe = tempfile.mkstemp(prefix=".ginscal-probe-", dir=folder)
+        os.close(descriptor)
+        os.unlink(probe)
+    except OSError as error:
+        return f"cannot write {out_dir}: {error.strerror or error}"
+    finally:
+        for part in reversed(made):
+            with contextlib.suppress(OSError):
+                part.rmdir()
     return None
+
+
+def check_output(out_dir, kind: str = "folder") -> None:
+    """:func:`output_problem` as a :class:`CommandError` (exit 2)."""
+    problem = output_problem(Path(out_dir), kind)
+    if problem:
+        raise CommandError(problem)
 
 
 def add_backend_argument(parser) -> None:

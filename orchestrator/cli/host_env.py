@@ -6,8 +6,9 @@ import sys
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.description = ("Print LD_PRELOAD, PYTHONHOME and PYTHONPATH for hosts that load a plain "
-                          "pythonfmu binary (ginscal's FMUs carry a loader that makes them unnecessary).")
+    parser.description = ("Print LD_PRELOAD, PYTHONHOME and PYTHONPATH for FMI hosts that load a plain "
+                          "pythonfmu binary. ginscal's own FMUs need none of them: their loader starts this "
+                          "machine's Python by itself (override: GINSCAL_PYTHON, GINSCAL_LIBPYTHON; docs/hosts.md).")
     parser.add_argument("--format", choices=("sh", "env"), default="sh",
                         help="sh: `export NAME=value` lines with a comment, for eval (default); "
                              "env: bare NAME=value lines, for env files")

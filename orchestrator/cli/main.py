@@ -10,7 +10,7 @@ from pathlib import Path
 from ...fmus import build as build_fmus
 from ... import __version__
 from . import calibrate, export_ssp, host_env, info, mc, observability, run, validate
-from .common import CommandError, fail, warn
+from .common import CommandError, check_output, fail, warn
 
 SUBCOMMANDS = (
     ("run", run, "run a scenario once and write its result files"),
@@ -20,10 +20,22 @@ SUBCOMMANDS = (
     ("calibrate", calibrate, "calibrate a recorded test: its GINS outputs against the scenario's estimators"),
     ("export-ssp", export_ssp, "export a scenario as an SSP 1.0 archive for third-party FMI masters"),
     ("build-fmus", build_fmus, "build the co-simulation FMUs"),
-    ("host-env", host_env, "print the environment a non-Python FMI host needs"),
+    ("host-env", host_env, "print the environment (LD_PRELOAD, PYTHONHOME, PYTHONPATH) a host loading a plain "
+                           "pythonfmu binary needs; ginscal's own FMUs need none"),
     ("info", info, "list the models, or one model's variables with units, defaults and ranges"),
 )
 """Name, module (with ``add_arguments(parser)`` and ``run(args) -> int``) and help of each subcommand."""
+FILE_OUTPUT = {"export-ssp"}
+"""The commands whose ``-o`` names a file (the others': a folder)."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with ginscal's one-line errors: ``ginscal: error: COMMAND: what is wrong (see --help)``."""
+
+    def error(self, message: str):
+        command = self.prog.removeprefix("ginscal").strip()
+        help_ = f"{self.prog} --help"
+        raise CommandError(f"{command + ': ' if command else ''}{message} (see {help_})")
 
 
 def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
@@ -33,7 +45,7 @@ def _show_warning(message, category, filename, lineno, file=None, line=None) -> 
 
 def build_parser() -> argparse.ArgumentParser:
     """The ``ginscal`` argument parser."""
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="ginscal", description="System-level calibration of a gimballed INS by co-simulation.")
     parser.add_argument("--version", action="version", version=f"ginscal {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
@@ -53,8 +65,10 @@ def main(argv: list[str] | None = None) -> int:
         try:
             try:
                 args = build_parser().parse_args(argv)
-            except SystemExit as exit_:  # argparse: --help (0) or a usage error (2), already printed
+            except SystemExit as exit_:  # argparse: --help or --version (0), already printed
                 return int(exit_.code or 0)
+            if getattr(args, "output", None) is not None:  # every -o, before anything runs (exit 2)
+                check_output(args.output, "file" if args.command in FILE_OUTPUT else "folder")
             return args.handler(args)
         except CommandError as error:
             return fail(str(error), error.status)

@@ -37,7 +37,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.description = ("Run the Monte Carlo batch of a scenario on Dask worker processes; write one "
                           "file per run and the summary (summary.csv, summary.md, figures).")
     parser.add_argument("scenario", metavar="SCENARIO.yaml", nargs="+",
-                        help="one or several scenario files (several, or a sweep: see ginscal.orchestrator.cli.batches)")
+                        help="one or several scenario files (several, or a file with a sweep: one batch each; see README.md, 'Other commands')")
     add_set_argument(parser)
     parser.add_argument("--runs", type=int, metavar="N", help="number of runs (run indices 0 … N-1)")
     where = parser.add_mutually_exclusive_group()
@@ -90,6 +90,9 @@ def _defaults(args, scenario, out_dir: Path) -> tuple[int | None, float]:
 def _resume_command(args, out_dir: Path) -> str:
     """The command line that continues this batch."""
     words = ["ginscal", "mc", args.scenario, "-o", str(out_dir), "--resume"]
+    for override in args.set:  # the batch's identity: without them the resume is refused
+        words += ["--set", override]
+    words += ["--scheduler", args.scheduler] if args.scheduler else []
     words += ["--backend", args.backend] if args.backend != "fmu" else []
     return " ".join(shlex.quote(w) for w in words)
 
@@ -102,7 +105,7 @@ def _dry_run(args, scenario, out_dir: Path, runs: int, record_every: float) -> i
     from ..montecarlo.batch import pending_runs
     from ..montecarlo.cost import estimate_cost
 
-    todo = pending_runs(scenario, out_dir, runs, args.resume, record_every)
+    todo = pending_runs(scenario, out_dir, runs, args.resume, record_every, sets=args.set)
     lanes = (1 if args.workers == 0 else args.workers) if args.scheduler is None else None
     cost = estimate_cost(scenario, len(todo), lanes or os.cpu_count() or 1, args.backend, record_every)
     where = (f"on {cost.lanes} worker process{'es' if cost.lanes > 1 else ''}" if lanes is not None
@@ -155,7 +158,7 @@ def run(args) -> int:
                 result = run_batch(scenario, out_dir, runs, workers=args.workers, scheduler=args.scheduler,
                                    scheduler_timeout=args.scheduler_timeout, backend=args.backend,
                                    retries=args.retries, record_every=record_every, resume=args.resume,
-                                   recorder=recorder, figures=not args.no_figures)
+                                   recorder=recorder, figures=not args.no_figures, sets=args.set)
             except KeyboardInterrupt:
                 saved = sum(1 for k in scan_runs(out_dir / RUNS_DIR).finished if k < runs)
                 return fail(f"batch stopped by {'SIGTERM' if signals[-1:] == [signal.SIGTERM] else 'Ctrl-C'}: "

@@ -105,14 +105,14 @@ class BatchResult:
 
 
 def _new_or_resumed(out_dir: Path, resume: bool, identity: str, sources: dict, record_every: float,
-                    runs: int) -> dict | None:
+                    runs: int, sets=None) -> dict | None:
     batch = read_batch(out_dir)
     on_disk = scan_runs(out_dir / RUNS_DIR)
     if not resume and (batch is not None or on_disk.finished or on_disk.failed):
         raise BatchError(f"{out_dir} already holds a Monte Carlo batch: add --resume to continue it, "
                          f"or choose another -o OUTDIR")
     if resume and batch is not None:
-        check_resumable(batch, out_dir, identity, sources, record_every)
+        check_resumable(batch, out_dir, identity, sources, record_every, sets)
         if runs < batch.get("runs", 0):  # the summary would silently drop the runs from `runs` on
             raise BatchError(f"{out_dir} holds a batch of {batch['runs']} runs: --runs {runs} would replace its "
                              f"summary by one of runs 0-{runs - 1} only; resume with --runs {batch['runs']} "
@@ -124,10 +124,10 @@ def _new_or_resumed(out_dir: Path, resume: bool, identity: str, sources: dict, r
 
 
 def pending_runs(scenario: Scenario, out_dir: str | Path, runs: int, resume: bool = False,
-                 record_every: float = DEFAULT_RECORD_EVERY) -> list[int]:
+                 record_every: float = DEFAULT_RECORD_EVERY, sets=None) -> list[int]:
     """The run indices :func:`run_batch` would run now, after the same checks; writes nothing."""
     out_dir = Path(out_dir)
-    _new_or_resumed(out_dir, resume, scenario_hash(scenario), model_sources(scenario), record_every, runs)
+    _new_or_resumed(out_dir, resume, scenario_hash(scenario), model_sources(scenario), record_every, runs, sets)
     finished = scan_runs(out_dir / RUNS_DIR).finished
     return [k for k in range(runs) if k not in finished]
 
@@ -136,12 +136,15 @@ def run_batch(scenario: Scenario, out_dir: str | Path, runs: int, *, workers: in
               scheduler: str | None = None, scheduler_timeout: float = DEFAULT_SCHEDULER_TIMEOUT,
               backend: str = "fmu", retries: int = DEFAULT_RETRIES,
               record_every: float = DEFAULT_RECORD_EVERY, resume: bool = False,
-              progress: BatchProgress | None = None, figures: bool = True, recorder=None) -> BatchResult:
+              progress: BatchProgress | None = None, figures: bool = True, recorder=None,
+              sets=None) -> BatchResult:
     """Run the runs 0 … ``runs`` − 1 of ``scenario`` that ``out_dir`` lacks, then summarize.
 
     ``workers=0`` runs in this process; ``workers=None`` means one per core.
     Raises BatchError for an output folder that cannot be used, ValueError
-    for a bad argument. See the module docstring for the rest.
+    for a bad argument. ``sets``: the ``--set`` overrides the scenario was loaded with, recorded in
+    ``batch.json`` so that a refused ``--resume`` can say which one differs (None: not known).
+    See the module docstring for the rest.
     """
     if runs < 1:
         raise ValueError(f"--runs must be >= 1, got {runs}")
@@ -157,12 +160,13 @@ def run_batch(scenario: Scenario, out_dir: str | Path, runs: int, *, workers: in
     out_dir = Path(out_dir)
     runs_dir = out_dir / RUNS_DIR
     identity, sources = scenario_hash(scenario), model_sources(scenario)
-    batch = _new_or_resumed(out_dir, resume, identity, sources, record_every, runs)
+    batch = _new_or_resumed(out_dir, resume, identity, sources, record_every, runs, sets)
     runs_dir.mkdir(parents=True, exist_ok=True)
     remove_temporary_files(runs_dir)
     remove_temporary_files(out_dir)
     write_json_atomically(out_dir / BATCH_FILE, {
         "scenario": scenario.name, "scenario_source": scenario.source, "scenario_hash": identity,
+        **({} if sets is None else {"sets": list(sets)}),
         "model_sources": sources, "seed": scenario.random.seed if scenario.random else None,
         "runs": max(runs, (batch or {}).get("runs", 0)), "record_every_s": record_every,
         "started": (batch or {}).get("started", _now()), "last_session": {

@@ -94,13 +94,33 @@ def read_batch(out_dir: Path) -> dict | None:
 
 
 def check_resumable(batch: dict, out_dir: Path, identity_hash: str, sources: dict[str, str],
-                    record_every: float) -> None:
-    """Refuse (BatchError) to resume ``out_dir`` with another scenario, model sources or record interval."""
+                    record_every: float, sets=None) -> None:
+    """Refuse (BatchError) to resume ``out_dir`` with another scenario, model sources or record interval.
+
+    ``sets``: the ``--set`` overrides of this command; when ``batch.json`` records the batch's own, a
+    scenario that differs by them is refused naming them (add the missing ones, drop the extra ones).
+    """
+    import shlex
+
     where = Path(out_dir) / BATCH_FILE
     if batch.get("scenario_hash") != identity_hash:
+        recorded = batch.get("sets")
+        if sets is not None and recorded is not None and list(recorded) != list(sets):
+            missing = [s for s in recorded if s not in sets]
+            extra = [s for s in sets if s not in recorded]
+            words = lambda overrides: " ".join(f"--set {shlex.quote(s)}" for s in overrides)  # noqa: E731
+            said = ([f"this batch was run with {words(missing)}; add {'it' if len(missing) == 1 else 'them'} "
+                     f"to resume"] if missing else []) + \
+                   ([f"it was run without {words(extra)}; drop {'it' if len(extra) == 1 else 'them'} to resume"]
+                    if extra else [])
+            if not said:  # the same overrides in another order: a later one wins where two set one value
+                said = [f"this batch was run with {words(recorded)} in this order; give them so to resume"]
+            raise BatchError(f"{where}: {'; '.join(said)}, or use another -o OUTDIR")
+        why = ("its --set overrides are not recorded" if recorded is None or sets is None
+               else "with the same --set overrides: the scenario file changed since")
         raise BatchError(f"{where}: this batch was run with another scenario ({batch.get('scenario_source')}, "
-                         f"hash {str(batch.get('scenario_hash'))[:12]}); cannot --resume it with this one "
-                         f"(hash {identity_hash[:12]}): use another -o OUTDIR")
+                         f"hash {str(batch.get('scenario_hash'))[:12]}; {why}); cannot --resume it with this "
+                         f"one (hash {identity_hash[:12]}): use another -o OUTDIR")
     changed = sorted(m for m in set(sources) | set(batch.get("model_sources", {}))
                      if sources.get(m) != batch.get("model_sources", {}).get(m))
     if changed:
