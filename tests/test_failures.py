@@ -391,7 +391,7 @@ def test_unwritable_output_folder_is_refused_before_the_run(tmp_path):
                             "-o", str(blocker / "out"), "--backend", "direct"],
                            capture_output=True, text=True, timeout=60)
     assert child.returncode == 2
-    assert child.stderr.splitlines() == [f"ginscal: error: cannot write results to {blocker / 'out'}: "
+    assert child.stderr.splitlines() == [f"ginscal: error: cannot write {blocker / 'out'}: "
                                          f"{blocker} is not a folder"]
 
 

@@ -396,3 +396,234 @@ def test_a_stop_inside_a_compiled_call_is_a_stop_not_a_failed_run(path):
             instance.name, instance.model = "truth", model
             for k in range(10):
                 instance.do_step(float(k), 1.0)
+
+
+# --------------------------------------------------------------------------- issue 24: resume, -o, estimators, small ones
+
+V0 = "parameters.v0_east=-1000 ft/s"
+
+
+def test_the_resume_hint_repeats_set_and_backend_and_following_it_completes_the_batch(mc_scenario, tmp_path):
+    """SIGTERM on `mc … --set 'parameters.v0_east=-1000 ft/s'`: the hint repeats --set (shell-quoted) and
+    --backend, and the command it gives, run as printed, resumes the batch (exit 0)."""
+    import shlex
+
+    out = tmp_path / "batch"
+    child = subprocess.Popen([sys.executable, "-m", "ginscal", "mc", str(mc_scenario), "--runs", "3", "--set", V0,
+                              "--workers", "0", "--backend", "direct", "-o", str(out)],
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    while not scan_runs(out / RUNS_DIR).finished and time.monotonic() < deadline and child.poll() is None:
+        time.sleep(0.02)
+    child.send_signal(signal.SIGTERM)
+    _, stderr = child.communicate(timeout=60)
+    assert child.returncode == 143, stderr
+    hint = f"ginscal mc {mc_scenario} -o {out} --resume --set 'parameters.v0_east=-1000 ft/s' --backend direct"
+    line, = error_lines(stderr)
+    assert line.endswith(f"`{hint}` continues the batch"), line
+    resumed = ginscal(*shlex.split(hint)[1:], "--workers", "0")
+    assert resumed.returncode == 0, resumed.stderr
+    assert sorted(scan_runs(out / RUNS_DIR).finished) == [0, 1, 2]
+
+
+def test_the_resume_hint_repeats_the_scheduler():
+    import argparse
+
+    from ginscal.orchestrator.cli.mc import _resume_command
+
+    args = argparse.Namespace(scenario="s.yaml", set=[V0, "time.stop=600 s"], scheduler="tcp://10.0.0.1:8786",
+                              backend="batch")
+    assert _resume_command(args, Path("out dir")) == (
+        "ginscal mc s.yaml -o 'out dir' --resume --set 'parameters.v0_east=-1000 ft/s' --set 'time.stop=600 s' "
+        "--scheduler tcp://10.0.0.1:8786 --backend batch")
+
+
+def test_a_resume_that_differs_by_an_override_is_refused_naming_it(mc_scenario, tmp_path, capsys):
+    out = tmp_path / "batch"
+    base = ["mc", str(mc_scenario), "--runs", "1", "--workers", "0", "--backend", "direct", "-o", str(out)]
+    assert cli.main([*base, "--set", V0]) == 0
+    capsys.readouterr()
+    assert cli.main([*base, "--resume"]) == 2
+    assert capsys.readouterr().err == (
+        f"ginscal: error: {out / 'batch.json'}: this batch was run with --set 'parameters.v0_east=-1000 ft/s'; "
+        f"add it to resume, or use another -o OUTDIR\n")
+    assert cli.main([*base, "--resume", "--set", V0, "--set", "time.stop=50 s"]) == 2
+    assert capsys.readouterr().err == (
+        f"ginscal: error: {out / 'batch.json'}: it was run without --set 'time.stop=50 s'; drop it to resume, "
+        f"or use another -o OUTDIR\n")
+    assert cli.main([*base, "--resume", "--set", V0]) == 0
+
+
+OUTPUT_COMMANDS = {
+    "run": ["run", str(TRUE_MODEL), "--backend", "direct"],
+    "mc": ["mc", str(PAPER), "--runs", "2", "--workers", "0", "--backend", "direct"],
+    "calibrate": ["calibrate", str(PAPER), "--gins", "record.csv", "--backend", "direct"],
+    "observability": ["observability", str(PAPER)],
+    "export-ssp": ["export-ssp", str(PAPER)],
+    "build-fmus": ["build-fmus"],
+}
+
+
+@pytest.mark.parametrize("command", list(OUTPUT_COMMANDS))
+def test_an_unwritable_output_is_refused_before_anything_runs(command, tmp_path):
+    """-o in /proc (which even root cannot write): exit 2 at once, one line, nothing run or printed."""
+    target = "/proc/ginscal-out.ssp" if command == "export-ssp" else "/proc/ginscal-out"
+    started = time.monotonic()
+    child = ginscal(*OUTPUT_COMMANDS[command], "-o", target, cwd=tmp_path)
+    assert child.returncode == 2, child.stderr
+    assert child.stderr == f"ginscal: error: cannot write {target}: No such file or directory\n"
+    assert child.stdout == ""
+    assert time.monotonic() - started < 15
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_the_output_check_leaves_nothing_behind(tmp_path):
+    from ginscal.orchestrator.cli.common import output_problem
+
+    assert output_problem(tmp_path / "a" / "b") is None and list(tmp_path.iterdir()) == []
+    assert output_problem(tmp_path / "x.ssp", "file") is None and list(tmp_path.iterdir()) == []
+    assert output_problem(tmp_path, "file") == f"cannot write {tmp_path}: it is a folder"
+
+
+def test_a_missing_required_option_is_one_line(tmp_path):
+    child = ginscal("export-ssp", PAPER)
+    assert child.returncode == 2
+    assert child.stderr == ("ginscal: error: export-ssp: the following arguments are required: -o/--output "
+                            "(see ginscal export-ssp --help)\n")
+    child = ginscal()
+    assert child.returncode == 2
+    assert child.stderr == "ginscal: error: the following arguments are required: COMMAND (see ginscal --help)\n"
+    child = ginscal("run", PAPER, "--backend", "fpga")
+    assert child.returncode == 2 and len(child.stderr.splitlines()) == 1, child.stderr
+
+
+def test_validate_echoes_each_override_in_si(capsys):
+    assert cli.main(["validate", str(PAPER), "--set", V0, "--set", "time.stop=600s",
+                     "--set", "gins.gyro_bias_x=0.01 deg/h", "--set", "monte_carlo.runs=3"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[:4] == [
+        "--set parameters.v0_east=-1000 ft/s: gins.v0_east = -304.8 m/s; truth.v0_east = -304.8 m/s; "
+        "batch.v0_east = -304.8 m/s",
+        "--set time.stop=600s: time.stop = 600.0 s (600 steps)",
+        f"--set gins.gyro_bias_x=0.01 deg/h: gins.gyro_bias_x = {0.01 * np.pi / 180 / 3600!r} rad/s",
+        "--set monte_carlo.runs=3: monte_carlo.runs = 3"]
+    assert lines[4].startswith(f"{PAPER}: valid: paper_east_1500, 6 instances")
+
+
+def test_readme_lists_every_command_that_takes_set():
+    from ginscal.orchestrator.cli.main import build_parser
+
+    parser = build_parser()
+    commands = parser._subparsers._group_actions[0].choices
+    takes = sorted(name for name, sub in commands.items()
+                   if any("--set" in a.option_strings for a in sub._actions))
+    assert takes == ["calibrate", "export-ssp", "mc", "observability", "run", "validate"]
+    readme = (ROOT / "README.md").read_text()
+    sentence = readme.split("`--set PATH=VALUE` (repeatable, on ")[1].split(")")[0]
+    assert sorted(w.strip("` ,") for w in sentence.split(", ")) == takes
+
+
+def test_no_help_cites_a_python_module_and_host_env_help_agrees_with_its_output():
+    from ginscal.orchestrator.cli.main import build_parser
+
+    parser = build_parser()
+    commands = parser._subparsers._group_actions[0].choices
+    for name, sub in commands.items():
+        assert "ginscal.orchestrator" not in sub.format_help(), name
+    listing = parser.format_help()
+    assert "ginscal's own FMUs need none" in " ".join(listing.split())
+    assert "ginscal's own FMUs need none of them" in " ".join(commands["host-env"].format_help().split())
+    out = ginscal("host-env").stdout
+    assert "ginscal's FMUs do not need these" in " ".join(out.split())
+
+
+def test_a_second_setup_only_checks_the_fmus(built_fmus):
+    """setup.sh runs `ginscal build-fmus --if-stale`: with the FMUs up to date it builds nothing."""
+    assert ".venv/bin/ginscal build-fmus --if-stale" in (ROOT / "setup.sh").read_text()
+    before = {name: path.stat().st_mtime_ns for name, path in built_fmus.items()}
+    child = ginscal("build-fmus", "--if-stale")
+    assert child.returncode == 0, child.stderr
+    assert child.stdout.splitlines() == [f"up to date: {built_fmus[n]}" for n in ("GinsPlatform", "TrueModel",
+                                                                                   "CalibrationFilter")]
+    assert {name: path.stat().st_mtime_ns for name, path in built_fmus.items()} == before
+
+
+def test_readme_and_hosts_say_first_that_the_fmus_run_on_linux_x86_64_only():
+    readme = (ROOT / "README.md").read_text()
+    hosts = (ROOT / "docs" / "hosts.md").read_text()
+    first = " ".join(readme.split("## Using the FMUs in other tools")[1].split("\n\n")[1].split())
+    for text in (first, " ".join(hosts.split("\n\n", 2)[1].split())):
+        assert "Linux x86-64 only" in text and "win64" in text and "WSL2" in text, text
+        assert "GINSCAL_PYTHON" in text and "Simulink" in text, text
+    intro = " ".join(readme.split("## Set-up")[0].split())
+    assert "drop into any FMI master" not in intro and "Linux x86-64" in intro
+
+
+# estimators: a filter that fails while the others run on
+
+def _without(source: Path, folder: Path, instance: str, stop: float) -> Path:
+    """The scenario ``source`` shortened, without ``instance`` and its connections."""
+    data = yaml.safe_load(source.read_text())
+    data["time"]["stop"] = f"{stop:g} s"
+    del data["instances"][instance]
+    for connection in data["connections"]:
+        connection["to"] = [t for t in connection["to"] if t != instance]
+    path = folder / f"without_{instance}.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return path
+
+
+ABSURD_PRIOR = "case1.prior_gyro_bias_x=1e30 deg/h"
+"""A real way to make case 1 fail early: S = H P H' + R loses positive definiteness at t = 1 s."""
+
+
+@pytest.mark.parametrize("backend", ["direct", "batch", "fmu"])
+def test_a_failed_estimator_is_marked_and_the_others_run_on_bit_for_bit(backend, tmp_path, built_fmus):
+    scenario = shortened(PAPER, tmp_path, 60.0)
+    child = ginscal("run", scenario, "--set", ABSURD_PRIOR, "--backend", backend, "-o", tmp_path / "failing")
+    assert child.returncode == 1, child.stderr
+    line, = error_lines(child.stderr)
+    assert line.startswith("ginscal: error: instance case1 failed at t = 1 s: ") and \
+        "innovation covariance S is not positive definite" in line and \
+        line.endswith("; the other instances ran to the end (estimates.md, summary.json)"), line
+    reference = ginscal("run", _without(PAPER, tmp_path, "case1", 60.0), "--backend", backend,
+                        "-o", tmp_path / "reference")
+    assert reference.returncode == 0, reference.stderr
+    failing, ref = read_signals(tmp_path / "failing" / SIGNALS), read_signals(tmp_path / "reference" / SIGNALS)
+    np.testing.assert_array_equal(failing.time, ref.time)
+    for column in ref.columns:
+        np.testing.assert_array_equal(failing.column(column), ref.column(column), err_msg=column)
+    own = [c for c in failing.columns if c.startswith("case1.")]
+    assert own and set(failing.columns) == set(ref.columns) | set(own)
+    case1 = np.column_stack([failing.column(c) for c in own])
+    assert np.isfinite(case1[:2]).all() and np.isnan(case1[2:]).all()  # NaN from the row after t = 1 s
+    summary = json.loads((tmp_path / "failing" / "summary.json").read_text())
+    assert summary["status"].startswith("partial: instance case1 failed at t = 1 s: ")
+    assert summary["failure"] is None and summary["final_time_s"] == 60.0
+    record, = summary["failed_instances"]
+    assert record["instance"] == "case1" and record["time_s"] == 1.0
+    assert "S is not positive definite" in record["message"]
+    estimates_md = (tmp_path / "failing" / "estimates.md").read_text()
+    assert estimates_md.startswith("### case1: FAILED at t = 1 s: ")
+    assert "### case2 (CalibrationFilter): estimates at t = 60 s" in estimates_md
+    assert "### batch (BatchCalibration)" in estimates_md and "### case1 (" not in estimates_md
+
+
+def test_a_failed_estimator_in_a_batch_keeps_the_run_for_the_others(mc_scenario, tmp_path):
+    from ginscal.orchestrator.montecarlo.runs import read_run
+
+    out, ref = tmp_path / "failing", tmp_path / "reference"
+    child = ginscal("mc", mc_scenario, "--set", ABSURD_PRIOR, "--runs", "2", "--workers", "0", "--backend",
+                    "direct", "--no-figures", "-o", out)
+    assert child.returncode == 0, child.stderr
+    for k in (0, 1):
+        assert f"run {k} finished with a failed estimator (the others ran on): instance case1 failed at t = 1 s" \
+               in child.stderr
+    assert sorted(scan_runs(out / RUNS_DIR).finished) == [0, 1] and not scan_runs(out / RUNS_DIR).failed
+    assert read_run(out / RUNS_DIR / "run-00000.parquet").status.startswith("partial: instance case1 failed")
+    assert ginscal("mc", _without(mc_scenario, tmp_path, "case1", 100.0), "--runs", "2", "--workers", "0",
+                   "--backend", "direct", "--no-figures", "-o", ref).returncode == 0
+    with open(out / SUMMARY_CSV) as f, open(ref / SUMMARY_CSV) as g:
+        ours = [r for r in csv.DictReader(f) if r["instance"] != "case1"]
+        theirs = list(csv.DictReader(g))
+    assert ours == theirs  # the others' statistics are those of the batch without the failing filter

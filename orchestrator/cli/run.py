@@ -96,16 +96,20 @@ def run(args, prepare=None) -> int:
     except OSError as error:
         return fail(f"cannot write results to {out_dir}: {error.strerror or error}", 1)
     table = estimates(result)
-    if table:
+    if table or result.failures:
         for line in sigma_lines(result.scenario, table):
             print(line)
-        print(estimates_markdown(table))
+        print(estimates_markdown(table, result.failures))
     print(f"wrote {', '.join(sorted(p.name for p in paths.values()))} to {out_dir}/")
     simulated = result.time[-1] - result.time[0] if len(result.time) else 0.0
     print(f"simulated {simulated:g} s in {result.wall_time:.2f} s wall time "
           f"({args.backend} backend; {time.perf_counter() - started:.2f} s with setup and files)")
     if not result.ok:
         return fail(str(result.failure), 128 + signals[0] if signals else 1)
+    if result.failures:  # estimators that failed while the others ran on: one line each, exit 1
+        for failure in result.failures:
+            fail(f"{failure}; the other instances ran to the end (estimates.md, summary.json)", 1)
+        return 1
     for sink in sinks[1:]:  # --rerun-serve: keep the servers up for late viewers until Ctrl-C
         sink.serve_forever()
     return 0

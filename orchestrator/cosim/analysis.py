@@ -13,6 +13,7 @@ and ``analyse``.
 """
 from __future__ import annotations
 
+import dataclasses
 import time as _time
 from dataclasses import dataclass
 
@@ -40,6 +41,8 @@ class AnalysisResult:
     units: tuple[str, ...]
     final: np.ndarray
     seconds: dict[str, float]
+    failed: dict[str, str] = dataclasses.field(default_factory=dict)
+    """analysis → why it failed, for those of ``go_on`` that failed (their ``final`` values NaN)."""
 
 
 def analysis_columns(scenario: Scenario) -> tuple[tuple[str, ...], tuple[str, ...]]:
@@ -54,21 +57,22 @@ def analysis_columns(scenario: Scenario) -> tuple[tuple[str, ...], tuple[str, ..
 
 
 def run_analyses(scenario: Scenario, parameters: dict, time: np.ndarray, values: np.ndarray,
-                 columns: tuple[str, ...]) -> AnalysisResult:
+                 columns: tuple[str, ...], go_on=frozenset()) -> AnalysisResult:
     """Run every analysis of ``scenario`` on the recorded signals (time (n,), values (n, c) in ``columns``).
 
     Parameters
     ----------
     parameters : instance → parameter → value [SI] of the run.
+    go_on : the analyses whose failure the others survive (estimators): recorded in ``failed``.
 
     Raises
     ------
     AnalysisFailure
-        An analysis raised (its message, one line).
+        An analysis not in ``go_on`` raised (its message, one line).
     """
     index = {c: i for i, c in enumerate(columns)}
     out_columns, units = analysis_columns(scenario)
-    final, seconds = [], {}
+    final, seconds, failed = [], {}, {}
     for name, spec in scenario.instances.items():
         if not spec.is_analysis:
             continue
@@ -81,10 +85,14 @@ def run_analyses(scenario: Scenario, parameters: dict, time: np.ndarray, values:
             final += [float(result[v.name]) for v in spec.interface.recorded_outputs]
         except Exception as error:  # any exception of the analysis is its failure
             raise_if_interrupted(error)
-            raise AnalysisFailure(name, f"analysis raised {type(error).__name__}: "
-                                  f"{' '.join(str(error).split())}") from None
+            message = f"analysis raised {type(error).__name__}: {' '.join(str(error).split())}"
+            if name not in go_on:
+                raise AnalysisFailure(name, message) from None
+            failed[name] = message
+            final += [np.nan] * len(spec.interface.recorded_outputs)
+            continue
         seconds[name] = _time.perf_counter() - started
-    return AnalysisResult(out_columns, units, np.array(final, dtype=float), seconds)
+    return AnalysisResult(out_columns, units, np.array(final, dtype=float), seconds, failed)
 
 
 def fill_analyses(recording: np.ndarray, cosim_columns: int, result: AnalysisResult) -> None:

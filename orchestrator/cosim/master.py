@@ -70,6 +70,20 @@ def first_nonfinite(values: np.ndarray, start: int, stop: int) -> tuple[int, int
     return start + int(row), int(column)
 
 
+def estimators(scenario: Scenario) -> frozenset[str]:
+    """The scenario's estimators: instances fed by others (a connected input) whose outputs no instance reads.
+
+    Derived from the connections: a filter or a post-run analysis that only reads the GINS and the true
+    model. An estimator that fails is marked failed (its time and reason) and the run goes on without it:
+    its outputs are NaN from the row after its failure (every row, for an analysis), the others' are
+    what they would be without it. Any other instance that fails (the GINS, the true model, an instance
+    whose outputs feed another) stops the run.
+    """
+    read = {c.source for c in scenario.connections}
+    fed = {c.target for c in scenario.connections}
+    return frozenset(name for name in scenario.instances if name in fed and name not in read)
+
+
 class Master:
     """A Jacobi master over one scenario's instances, reusable across runs.
 
@@ -113,6 +127,12 @@ class Master:
         self.columns, self.units = self.cosim_columns + extra_columns, self.cosim_units + extra_units
         """Every recorded column: the co-simulation's, then the analyses' (:mod:`.analysis`)."""
         index = {c: i for i, c in enumerate(columns)}
+        self.estimators = estimators(scenario)
+        """The instances whose failure does not stop the run (:func:`estimators`)."""
+        self._own_columns = {name: slice(first, first + len(scenario.instances[name].interface.recorded_outputs))
+                             for name, first in first_column.items()}
+        self._failed: dict[str, tuple[Failure, int]] = {}
+        """Estimators failed in the current run: name → (failure, first row of their NaN columns)."""
         self.events: list[tuple[str, str, str]] = []
         self.current = np.zeros(len(columns))
         self.instances: list[Instance] = []
@@ -187,6 +207,7 @@ class Master:
         self._event(sinks, t0, "info", f"run {run_index} of {s.name} started ({self.backend} backend, "
                                        f"{n} steps of {h:g} s)")
         self._t, self._rows, self._emitted = t0, 0, 0
+        self._failed = {}
         if failure is None:
             try:
                 failure = self._steps(parameters, time, values, sinks, block_steps)
@@ -201,7 +222,12 @@ class Master:
         columns, units = (self.columns, self.units) if values.shape[1] == len(self.columns) else \
             (self.cosim_columns, self.cosim_units)
         wall = _time.perf_counter() - started
-        status = "ok" if failure is None else f"failed: {failure}"
+        failures = tuple(sorted((f for f, _ in self._failed.values()),
+                                key=lambda f: (f.time, list(s.instances).index(f.instance))))
+        for estimator in failures:
+            self._event(sinks, estimator.time, "error", f"{estimator} (the others ran on)")
+        status = (f"failed: {failure}" if failure is not None else
+                  "partial: " + "; ".join(str(f) for f in failures) if failures else "ok")
         if failure is None:
             self._event(sinks, float(time[rows - 1]), "info", f"run finished in {wall:.3f} s")
         else:
@@ -209,7 +235,7 @@ class Master:
         for sink in sinks:
             sink.finish(status)
         return Recording(time[:rows], values[:rows], columns, units, run_index, status, failure,
-                         parameters, drawn, s, self.backend, wall)
+                         parameters, drawn, s, self.backend, wall, failures=failures)
 
     def _analyses(self, parameters, time: np.ndarray, recording: np.ndarray, failure: Failure | None,
                   sinks: Sequence[Sink]) -> tuple[np.ndarray, Failure | None]:
@@ -226,9 +252,12 @@ class Master:
             return recording[:, :cosim].copy(), failure
         t_end = float(time[-1])
         try:
-            result = run_analyses(self.scenario, parameters, time, recording[:, :cosim], self.cosim_columns)
+            result = run_analyses(self.scenario, parameters, time, recording[:, :cosim], self.cosim_columns,
+                                  go_on=self.estimators)
         except AnalysisFailure as error:
             return recording[:, :cosim].copy(), Failure(error.instance, t_end, error.message)
+        for name, message in result.failed.items():  # an estimator: its columns NaN, the others kept
+            self._failed[name] = (Failure(name, t_end, message), 0)
         for name, seconds in result.seconds.items():
             self._event(sinks, t_end, "info", f"{name}: analysis of the {len(time)} recorded samples "
                                               f"took {seconds:.2f} s")
@@ -250,34 +279,104 @@ class Master:
         current = self.current
         current[:] = np.nan
         for instance in self.instances:
-            instance.initialize(parameters[instance.name], t0, s.stop)
-        for instance in self.instances:
-            instance.get_outputs()
+            try:
+                instance.initialize(parameters[instance.name], t0, s.stop)
+            except InstanceFailure as error:
+                self._isolate(error, t0, 0)
+        self._rest_of_step(t0, 0.0, 2, None, 0)  # the initial outputs
         values[0] = current
         self._rows = 1
-        setters = [i.set_inputs for i in self.instances if i.inputs]
-        steppers = [i.do_step for i in self.instances]
-        getters = [i.get_outputs for i in self.instances]
+        setters, steppers, getters = self._calls()
         events = self.events
         for k in range(n):
             if self.stop_requested:  # at the communication point t_k, the last row recorded
                 return Failure(None, t0 + k * h, "stop requested")
             self._t = t = t0 + k * h
-            for set_inputs in setters:
-                set_inputs()
-            for do_step in steppers:
-                do_step(t, h)
-            for get_outputs in getters:
-                get_outputs()
+            phase = 0
+            try:
+                for set_inputs in setters:
+                    set_inputs()
+                phase = 1
+                for do_step in steppers:
+                    do_step(t, h)
+                phase = 2
+                for get_outputs in getters:
+                    get_outputs()
+            except InstanceFailure as error:  # an estimator's (else raised again): the others' calls go on
+                self._isolate(error, t, k + 1)
+                self._rest_of_step(t, h, phase, error.instance, k + 1)
+                setters, steppers, getters = self._calls()
             values[k + 1] = current
             self._rows = rows = k + 2
             if events:
                 self._drain(sinks, t + h)
             if rows - self._emitted >= block_steps:
-                if first_nonfinite(values, self._emitted, rows) is not None:
+                failed = len(self._failed)
+                if self._first_bad(time, values, self._emitted, rows) is not None:
                     return None  # no sink sees the block; _nonfinite reports it
+                if len(self._failed) != failed:  # an estimator's output went non-finite: it is dropped
+                    setters, steppers, getters = self._calls()
                 self._emitted = self._block(sinks, time, values, self._emitted, rows)
         return None
+
+    def _calls(self) -> tuple[list, list, list]:
+        """The bound set_inputs, do_step and get_outputs of the instances that have not failed."""
+        live = [i for i in self.instances if i.name not in self._failed]
+        return [i.set_inputs for i in live if i.inputs], [i.do_step for i in live], [i.get_outputs for i in live]
+
+    def _isolate(self, error: InstanceFailure, t: float, row: int) -> None:
+        """Mark the estimator ``error.instance`` failed at ``t``, its outputs NaN from ``row``; else raise it."""
+        name = error.instance
+        if name not in self.estimators or name in self._failed:
+            raise error
+        self._failed[name] = (Failure(name, t, error.message), row)
+        self.current[self._own_columns[name]] = np.nan
+
+    def _rest_of_step(self, t: float, h: float, phase: int, after: str | None, row: int) -> None:
+        """The calls of a step after an estimator ``after`` failed in ``phase`` (0 set_inputs, 1 do_step,
+        2 get_outputs): the later instances' calls of that phase, then every live instance's of the next ones."""
+        position = {i.name: p for p, i in enumerate(self.instances)}
+        start = -1 if after is None else position[after]
+        for p in range(phase, 3):
+            for instance in self.instances:
+                if instance.name in self._failed or (p == phase and position[instance.name] <= start) \
+                        or (p == 0 and not instance.inputs):
+                    continue
+                try:
+                    if p == 0:
+                        instance.set_inputs()
+                    elif p == 1:
+                        instance.do_step(t, h)
+                    else:
+                        instance.get_outputs()
+                except InstanceFailure as error:
+                    self._isolate(error, t, row)
+
+    def _first_bad(self, time: np.ndarray, values: np.ndarray, start: int, stop: int) -> tuple[int, int] | None:
+        """(row, column) of the first non-finite entry of ``values[start:stop]`` that stops the run, or None.
+
+        The columns of a failed estimator are NaN from its failure on, by design; an estimator's output that
+        goes non-finite makes that estimator fail there (:meth:`_isolate`: its columns NaN from that row,
+        in the recording and in the current outputs), and the search goes on.
+        """
+        while True:
+            finite = np.isfinite(values[start:stop])
+            for name, (_, row) in self._failed.items():
+                finite[max(row - start, 0):, self._own_columns.get(name, slice(0, 0))] = True
+            if finite.all():
+                return None
+            row, column = (int(x) for x in np.argwhere(~finite)[0])
+            row += start
+            name, _, variable = self.cosim_columns[column].partition(".")
+            if name not in self.estimators:
+                return row, column
+            where = (f"at t = {time[0]:g} s (initial outputs)" if row == 0 else
+                     f"at t = {time[row]:g} s (after the step from {time[row - 1]:g} s)")
+            failure = Failure(name, float(time[max(row - 1, 0)]),
+                              f"output {variable} is not finite ({float(values[row, column])!r}) {where}")
+            self._failed[name] = (failure, row)  # also one that failed later: this came first and caused it
+            values[row:stop, self._own_columns[name]] = np.nan
+            self.current[self._own_columns[name]] = np.nan
 
     def _nonfinite(self, failure: Failure | None, time: np.ndarray,
                    values: np.ndarray) -> tuple[Failure | None, int]:
@@ -286,7 +385,7 @@ class Master:
         That output is then the failure; an instance failure reported later
         in the run is its consequence (the value fed it) and gives way.
         """
-        bad = first_nonfinite(values, self._emitted, self._rows)
+        bad = self._first_bad(time, values, self._emitted, self._rows)
         if bad is None:
             return failure, self._rows
         row, column = bad

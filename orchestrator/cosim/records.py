@@ -189,6 +189,13 @@ class RecordMaster(Master):
             except SimulationFailure as error:
                 text = " ".join(str(error.error).split())
                 where = (error.step, STAGES.index(error.stage), position)
+                if name in self.estimators:  # the run goes on without it: NaN from the row it did not give
+                    self._failed[name] = (Failure(name, t0 + max(error.step, 0) * h,
+                                                  f"{error.stage} raised {type(error.error).__name__}: {text}"),
+                                          len(error.outputs))
+                    values[:len(error.outputs), columns] = error.outputs[:, picks]
+                    values[len(error.outputs):, columns] = np.nan
+                    continue
                 if first is None or where < first[:3]:
                     first = (*where, Failure(name, t0 + max(error.step, 0) * h,
                                              f"{error.stage} raised {type(error.error).__name__}: {text}"))

@@ -221,6 +221,9 @@ def _write_and_summarize(scenario: Scenario, out_dir: Path, runs: int, todo: lis
                     time = np.array(record.time, dtype=np.float64)
                     bound = time, ahead.submit(crb_curves, scenario, time)
                 ahead.submit(keep, record)
+                if record.partial:  # an estimator failed, the run went on: its file is kept, and says which
+                    progress.note(f"run {record.run_index} finished with a failed estimator (the others ran on): "
+                                  f"{record.status.removeprefix('partial: ')}")
             else:
                 k = outcome.run_index
                 message = record.status.removeprefix("failed: ") if record is not None else outcome.message

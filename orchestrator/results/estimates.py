@@ -48,7 +48,10 @@ def estimates(result: Recording) -> list[Estimate]:
         return []
     rows = []
     final = dict(zip(result.columns, result.values[-1]))
+    failed = {f.instance for f in result.failures}
     for name, spec in s.instances.items():
+        if name in failed:  # its outputs are NaN from its failure on: a FAILED banner instead (estimates_markdown)
+            continue
         feeders = {c.source for c in s.connections if c.target == name}
         outputs = {v.name for v in spec.interface.recorded_outputs}
         for output in spec.interface.recorded_outputs:
@@ -71,9 +74,17 @@ def estimates(result: Recording) -> list[Estimate]:
     return rows
 
 
-def estimates_markdown(rows: list[Estimate]) -> str:
-    """One markdown table per estimating instance."""
+def failed_banner(failure) -> str:
+    """The FAILED line of an estimator that failed while the run went on."""
+    return (f"### {failure.instance}: FAILED at t = {failure.time:g} s: {failure.message} "
+            f"(no estimates: its outputs are NaN from then on; the other instances ran on)")
+
+
+def estimates_markdown(rows: list[Estimate], failures=()) -> str:
+    """One markdown table per estimating instance, after a FAILED banner line per failed estimator."""
     parts = []
+    for failure in failures:
+        parts += [failed_banner(failure), ""]
     for instance in dict.fromkeys(r.instance for r in rows):
         mine = [r for r in rows if r.instance == instance]
         parts += [f"### {instance} ({mine[0].model}): estimates at t = {mine[0].time:g} s", "",
@@ -87,9 +98,9 @@ def estimates_markdown(rows: list[Estimate]) -> str:
     return "\n".join(parts)
 
 
-def write_estimates(out_dir: Path, rows: list[Estimate]) -> list[Path]:
-    """Write ``estimates.csv`` and ``estimates.md`` (nothing when there are no rows)."""
-    if not rows:
+def write_estimates(out_dir: Path, rows: list[Estimate], failures=()) -> list[Path]:
+    """Write ``estimates.csv`` and ``estimates.md`` (nothing when there are no rows and no failed estimator)."""
+    if not rows and not failures:
         return []
     with open(out_dir / ESTIMATES_CSV, "w", newline="", encoding="utf-8") as f:
         writer = csv.writer(f)
@@ -98,5 +109,5 @@ def write_estimates(out_dir: Path, rows: list[Estimate]) -> list[Path]:
         for r in rows:
             writer.writerow([r.instance, r.model, r.parameter, r.source, r.unit, repr(r.time),
                              repr(r.true), repr(r.estimate), repr(r.error), repr(r.sigma)])
-    (out_dir / ESTIMATES_MD).write_text(estimates_markdown(rows), encoding="utf-8")
+    (out_dir / ESTIMATES_MD).write_text(estimates_markdown(rows, failures), encoding="utf-8")
     return [out_dir / ESTIMATES_CSV, out_dir / ESTIMATES_MD]

@@ -40,7 +40,7 @@ def _write_files(result: Recording, folder: Path) -> dict[str, Path]:
     (folder / SUMMARY).write_text(json.dumps(summary(result), indent=2, ensure_ascii=False) + "\n",
                                   encoding="utf-8")
     paths = {SIGNALS: folder / SIGNALS, RESOLVED: folder / RESOLVED, SUMMARY: folder / SUMMARY}
-    paths.update({p.name: p for p in write_estimates(folder, estimates(result))})
+    paths.update({p.name: p for p in write_estimates(folder, estimates(result), result.failures)})
     return paths
 
 

@@ -47,7 +47,7 @@ class Recording:
     values : (n, c) recorded outputs [SI].
     columns, units : "instance.variable" and SI unit of each column.
     run_index : which draw of the scenario's random parameters.
-    status : "ok" or "failed: <why>".
+    status : "ok", "partial: <which estimators failed>" or "failed: <why>".
     failure : the :class:`Failure`, or None.
     parameters : instance → parameter → value used [SI] (empty when not known).
     drawn : (instance, parameter) → drawn value [SI].
@@ -70,10 +70,18 @@ class Recording:
     backend: str | None = None
     wall_time: float = 0.0
     out_dir: Path | None = field(default=None, repr=False)
+    failures: tuple[Failure, ...] = ()
+    """The estimators that failed while the run went on (status "partial: …"; their outputs NaN from then)."""
 
     @property
     def ok(self) -> bool:
-        return self.status == "ok"
+        """The run went to its end: every instance, or all but failed estimators (status "partial: …")."""
+        return self.status == "ok" or self.status.startswith("partial")
+
+    @property
+    def partial(self) -> bool:
+        """Some estimators failed, the run went on without them (:attr:`failures`)."""
+        return self.status.startswith("partial")
 
     def column(self, name: str) -> np.ndarray:
         """The recorded values of ``"instance.variable"``, shape (n,)."""

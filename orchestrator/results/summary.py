@@ -24,6 +24,9 @@ def summary(result: Recording) -> dict:
         "wall_time_s": result.wall_time, "status": result.status,
         "failure": None if failure is None else {
             "instance": failure.instance, "time_s": failure.time, "message": failure.message},
+        "failed_instances": [{"instance": f.instance, "time_s": f.time, "message": f.message,
+                              "outputs": "NaN from the row after time_s on (every row, for an analysis)"}
+                             for f in result.failures],
         "drawn": {f"{i}.{p}": {"value": v, "unit": units[f"{i}.{p}"]}
                   for (i, p), v in result.drawn.items()},
         "final_time_s": float(result.time[-1]) if len(result.time) else None,
