@@ -121,7 +121,9 @@ def test_model_refusing_a_parameter_is_an_invalid_scenario(tmp_path):
 @pytest.mark.skipif("CalibrationFilter" not in MODELS, reason="components/filters.py missing")
 @pytest.mark.parametrize("backend", ["fmu", "direct"])
 def test_failed_run_exits_1_naming_instance_time_and_reason(backend, built_fmus, tmp_path):
-    """A step the filter cannot discretize fails at its first step: exit 1, files written and marked."""
+    """A step the linear filters cannot discretize fails them at their first step: exit 1, one line each,
+    files written and marked; they are estimators, so the others (GINS, truth, case 3, batch) run to the end
+    (docs/guarantees.md)."""
     data = yaml.safe_load((ROOT / "scenarios" / "paper_east_1500.yaml").read_text())
     data["time"].update(step="300 s", stop="600 s")
     bad = tmp_path / "fails.yaml"
@@ -130,14 +132,21 @@ def test_failed_run_exits_1_naming_instance_time_and_reason(backend, built_fmus,
     assert child.returncode == 1, child.stderr
     assert "Traceback" not in child.stderr
     errors = [line for line in child.stderr.splitlines() if line.startswith("ginscal: error:")]
-    assert len(errors) == 1
-    assert errors[0].startswith("ginscal: error: instance case1 failed at t = 0 s: ")
-    assert "step 300 s is too long" in errors[0]
+    assert len(errors) == 2
+    for case, line in zip(("case1", "case2"), errors):
+        assert line.startswith(f"ginscal: error: instance {case} failed at t = 0 s: ")
+        assert "step 300 s is too long" in line
+        assert line.endswith("; the other instances ran to the end (estimates.md, summary.json)")
     summary = json.loads((tmp_path / "out" / SUMMARY).read_text())
-    assert summary["status"] == "failed: " + errors[0].removeprefix("ginscal: error: ")
-    assert summary["failure"]["instance"] == "case1" and summary["failure"]["time_s"] == 0.0
-    assert summary["rows"] == 1  # the outputs at t0, nothing after
-    assert read_signals(tmp_path / "out" / SIGNALS).values.shape[0] == 1
+    assert summary["status"] == "partial: " + "; ".join(
+        line.removeprefix("ginscal: error: ").removesuffix("; the other instances ran to the end "
+                                                           "(estimates.md, summary.json)") for line in errors)
+    assert summary["failure"] is None
+    assert [(f["instance"], f["time_s"]) for f in summary["failed_instances"]] == [("case1", 0.0), ("case2", 0.0)]
+    assert summary["rows"] == 3  # every row: the others ran on
+    signals = read_signals(tmp_path / "out" / SIGNALS)
+    assert np.isnan(signals.column("case1.est_gyro_bias_x")[1:]).all()
+    assert np.isfinite(signals.column("case3.est_gyro_bias_x")).all()
 
 
 def test_run_index_changes_the_draws(tmp_path):

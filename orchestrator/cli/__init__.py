@@ -8,7 +8,7 @@
     ginscal mc SCENARIO.yaml --runs N [--workers W | --scheduler ADDRESS] [-o OUTDIR] [--resume] [--dry-run] ...
     ginscal mc A.yaml B.yaml ... | SWEEP.yaml [...]   (several batches: :mod:`.batches`)
     ginscal observability SCENARIO.yaml [-o OUTDIR] [--no-figures]
-    (run, mc, validate, observability, export-ssp: --set PATH=VALUE, repeatable)
+    (run, mc, validate, calibrate, observability, export-ssp: --set PATH=VALUE, repeatable)
     ginscal export-ssp SCENARIO.yaml -o SYSTEM.ssp [--run-index K]
     ginscal build-fmus [-o DIR] [NAMES...]
     ginscal host-env [--format sh|env]
@@ -24,8 +24,11 @@ they share, :mod:`.rerun_options` the ``--rerun-*`` options.
 
 Exit status (docs/guarantees.md): 0 success; 1 a run that failed (one
 line on stderr: which instance failed at which time and why; the result
-files are written and say so) or result files that could not be written;
-2 an invalid scenario, command line, output folder, or FMUs that are not
+files are written and say so), a run in which an estimator failed while the
+others ran to the end (:func:`ginscal.orchestrator.cosim.master.estimators`;
+one line per failed estimator), or result files that could not be written;
+2 an invalid scenario, command line (argparse's errors too, in one line),
+an output (every ``-o`` is tried before anything runs), or FMUs that are not
 built (one line on stderr); 3 an internal error, i.e. a bug (one line; set
 ``GINSCAL_TRACEBACK=1`` to see the traceback); 128 + N a run stopped by
 signal N (130: Ctrl-C, 143: SIGTERM) — the run stops at the next

@@ -6,7 +6,8 @@ once, after the co-simulation, on the full-rate recorded signals connected
 to its inputs (its connections, as a filter's). Its outputs become columns
 ``instance.output`` of the recording: NaN at every row except the last,
 which holds the analysis result at the final time (a failed run keeps no
-analysis columns: every row it records is finite), so that the result files,
+analysis columns: every row it records is finite; an analysis that fails in a run that went on
+has NaN columns, an estimator's failure, see ..master), so that the result files,
 the Monte Carlo summary and the viewers treat it like a filter's final
 value. The orchestrator knows only the model's ``kind``, its declarations
 and ``analyse``.

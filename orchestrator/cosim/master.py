@@ -27,7 +27,11 @@ the recording, so every recorded row is finite; rows are checked before the
 sinks see them and at the end), a drawn parameter outside its declared
 range, a recording larger than the machine's memory, or a stop request
 (:meth:`Master.request_stop`, e.g. Ctrl-C in the CLI); see
-:class:`Failure` for its time.
+:class:`Failure` for its time. An *estimator* that fails (:func:`estimators`:
+an instance whose outputs nothing reads) does not stop the run: it is not
+called again, its columns are NaN from the row after its failure on, the
+others run on, and the recording says "partial: …" with the failure in
+``Recording.failures``.
 """
 from __future__ import annotations
 
