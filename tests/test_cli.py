@@ -198,5 +198,6 @@ def test_record_every_takes_a_duration_or_seconds(every, seconds):
 def test_record_every_that_is_no_duration_is_a_usage_error(every, words):
     child = ginscal("mc", "x.yaml", "--record-every", every)
     assert child.returncode == 2 and "Traceback" not in child.stderr
-    error = child.stderr.splitlines()[-1]
-    assert error.startswith("ginscal mc: error: argument --record-every: ") and words in error
+    error, = child.stderr.splitlines()  # one line, not argparse's usage text (docs/guarantees.md)
+    assert error.startswith("ginscal: error: mc: argument --record-every: ") and words in error
+    assert error.endswith("(see ginscal mc --help)")

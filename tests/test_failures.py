@@ -292,18 +292,28 @@ def check_failed_files(out: Path, instance: str, words: list[str]) -> dict:
 @pytest.mark.filterwarnings("ignore::RuntimeWarning")  # numpy's overflow warnings on the way to the failure
 @pytest.mark.parametrize("backend", ["direct", "fmu"])
 def test_filter_divergence_fails_the_run_naming_case_time_and_quantity(backend, built_fmus, tmp_path):
-    """Sensor errors 1e6 x Table 1: the case-3 filter's estimate goes bad; the run says so.
+    """Sensor errors 1e6 x Table 1: the case-3 filter's estimate goes bad; the run says so. Case 3 is an
+    estimator (nothing reads it): it is marked failed, its outputs NaN from then, and the others run to
+    the end (docs/guarantees.md).
 
     (At 1e4 x Table 1 the filters stay finite and positive semi-definite over
     5000 s, only grossly inconsistent: NIS ~ 1e6 ... 1e13 against a chi-square(4)
     99.9 % bound of 18.5. That is the filter's call, not the master's.)
     """
     scenario = scenario_from_dict(absurd_paper(1e6, 700.0), source="absurd")
-    run_scenario(scenario, backend, out_dir=tmp_path)
-    summary = check_failed_files(tmp_path, "case3", ["CalibrationFilter case 3 at t = "])
-    t = summary["failure"]["time_s"]
-    assert f"CalibrationFilter case 3 at t = {t:g} s" in summary["failure"]["message"]
-    assert summary["rows"] == int(t) + 1  # rows up to the start of the failing step
+    result = run_scenario(scenario, backend, out_dir=tmp_path)
+    summary = json.loads((tmp_path / SUMMARY).read_text())
+    assert result.ok and summary["failure"] is None and summary["rows"] == 701  # the others ran to the end
+    failure, = summary["failed_instances"]
+    t = failure["time_s"]
+    assert failure["instance"] == "case3" and f"CalibrationFilter case 3 at t = {t:g} s" in failure["message"]
+    assert summary["status"] == f"partial: instance case3 failed at t = {t:g} s: {failure['message']}"
+    signals = read_signals(tmp_path / SIGNALS)
+    own = np.array([c.startswith("case3.") for c in signals.columns])
+    analysis = np.array([c.startswith("batch.") for c in signals.columns])  # NaN but in the last row, by design
+    assert np.isfinite(signals.values[:, ~own & ~analysis]).all() and np.isfinite(signals.values[-1, analysis]).all()
+    assert np.isfinite(signals.values[:int(t) + 1, own]).all() and np.isnan(signals.values[int(t) + 1:, own]).all()
+    assert pq.read_schema(tmp_path / SIGNALS).metadata[b"ginscal.status"].decode() == summary["status"]
 
 
 @needs_filter
