@@ -81,8 +81,10 @@ def test_column_runs_copy_what_the_index_arrays_gather(slots, sources, runs):
 
 
 @pytest.mark.parametrize("gyro_bias_x, failure", [
-    ("1e5 rad/s", "instance case3 failed at t = 1 s: do_step raised FilterHealthError"),  # a model exception
-    ("1e150 rad/s", "instance gins failed at t = 0 s: output latitude is not finite"),  # a non-finite output
+    # a model exception of an estimator (case 3 at t = 1 s): it fails, the others run on until the GINS's
+    # own output goes non-finite (docs/guarantees.md); case 2's failure on that NaN gives way to it
+    ("1e5 rad/s", "failed: instance gins failed at t = 2 s: output latitude is not finite"),
+    ("1e150 rad/s", "failed: instance gins failed at t = 0 s: output latitude is not finite"),  # a non-finite output
 ])
 def test_a_failed_run_fails_as_on_the_direct_backend(gyro_bias_x, failure):
     data = yaml.safe_load(PAPER.read_text())
@@ -90,8 +92,9 @@ def test_a_failed_run_fails_as_on_the_direct_backend(gyro_bias_x, failure):
     data["instances"]["gins"]["parameters"] = {"gyro_bias_x": gyro_bias_x}
     scenario = scenario_from_dict(data, source="absurd.yaml").with_time(stop=50.0)
     direct, batch = (run_scenario(scenario, backend) for backend in ("direct", "batch"))
-    assert batch.status == direct.status and batch.status.startswith(f"failed: {failure}")
-    assert batch.failure == direct.failure and batch.columns == direct.columns
+    assert batch.status == direct.status and batch.status.startswith(failure)
+    assert batch.failure == direct.failure and batch.failures == direct.failures and batch.columns == direct.columns
+    assert [(f.instance, f.time) for f in direct.failures] == ([("case3", 1.0)] if gyro_bias_x == "1e5 rad/s" else [])
     assert np.array_equal(batch.time, direct.time) and same(batch.values, direct.values)
 
 

@@ -220,6 +220,8 @@ class Master:
             finally:
                 failure = self._terminate(failure, float(time[self._rows - 1]) if self._rows else t0)
         failure, rows = self._nonfinite(failure, time, values)
+        if failure is not None:  # an estimator's failure past the rows kept was the run's failure's doing
+            self._failed = {name: (f, row) for name, (f, row) in self._failed.items() if row < rows}
         self._drain(sinks, float(time[rows - 1]) if rows else t0)
         self._block(sinks, time, values, self._emitted, rows)
         values, failure = self._analyses(parameters, time[:rows], recording[:rows], failure, sinks)
