@@ -65,7 +65,17 @@ def test_a_sweep_batch_writes_each_point_the_table_and_figures(tmp_path, capsys)
     out = tmp_path / "out"
     status = cli.main(["mc", str(PAPER), *SHORT, "--set", "sweep.product.parameters.v0_east=[-250 ft/s, -6000 ft/s]",
                        "--runs", "2", "--workers", "0", "--backend", "direct", "--no-figures", "-o", str(out)])
-    assert status == 0, capsys.readouterr().err
+    printed = capsys.readouterr()
+    assert status == 0, printed.err
+    # the progress labels show each point's values; each point's verdict lines as one batch prints them
+    assert "[1/2] point-000 (v0_east=-250 ft/s): 2 runs -> " in printed.err
+    assert "[2/2] point-001 (v0_east=-6000 ft/s): 2 runs finished" in printed.err
+    lines = printed.out.splitlines()
+    for label in ("point-000 (v0_east=-250 ft/s)", "point-001 (v0_east=-6000 ft/s)"):
+        at = lines.index(next(line for line in lines if line.startswith(f"{label}: 2 of 2 runs finished in ")))
+        verdicts = lines[at + 1:at + 5]
+        assert [v.split(" (")[0].strip() for v in verdicts] == ["case1", "case2", "case3", "batch"], lines
+        assert all(v.startswith("  ") and "full NEES" in v and "valid uncertainty" in v for v in verdicts)
     first, second = out / "point-000", out / "point-001"
     for k in (0, 1):  # the run files of both points hold the same drawn sensor errors
         a = read_run(first / RUNS_DIR / f"run-{k:05d}.parquet").drawn
@@ -134,3 +144,47 @@ def test_two_files_of_one_stem_are_refused(tmp_path, capsys):
     a, b = _file(tmp_path, "a"), _file(tmp_path / "x", "a")
     assert cli.main(["mc", str(a), str(b), "--runs", "1", "-o", str(tmp_path / "o")]) == 2
     assert "two scenario files are named 'a'" in capsys.readouterr().err
+
+
+def _drawn(monkeypatch):
+    """The figures comparison.py draws, kept open for their axes (closed by the test)."""
+    from ginscal.orchestrator.montecarlo import comparison
+
+    figures = []
+    real = comparison._plt()
+
+    class Kept:
+        def __getattr__(self, name):
+            return getattr(real, name)
+
+        def close(self, fig):
+            figures.append(fig)
+
+    monkeypatch.setattr(comparison, "_plt", lambda: Kept())
+    return figures
+
+
+def _rows(labels, values=None):
+    from ginscal.orchestrator.montecarlo.comparison import ComparisonRow
+
+    nan = float("nan")
+    return [ComparisonRow(label, {"p.v": v} if values else {}, "case1", "CalibrationFilter", parameter, 2,
+                          nan if parameter == "all" else 0.5, nan if parameter == "all" else 0.6, nan,
+                          1.0, "yes")
+            for label, v in zip(labels, values or labels) for parameter in ("bias_x", "bias_y", "all")]
+
+
+def test_the_figures_have_no_column_or_legend_entry_for_the_full_nees_row(tmp_path, monkeypatch):
+    """"all" (the full NEES) has no RMS: no empty bar group in comparison.png, no line-less legend entry."""
+    import matplotlib.pyplot as plt
+
+    from ginscal.orchestrator.montecarlo.comparison import comparison_figure, sweep_figures
+
+    figures = _drawn(monkeypatch)
+    comparison_figure(tmp_path / "comparison.png", _rows(["a", "b"]))
+    sweep_figures(tmp_path, _rows(["point-000", "point-001"], ["1 s", "2 s"]), ["p.v"])
+    comparison, sweep = figures
+    assert [t.get_text() for t in comparison.axes[0].get_xticklabels()] == ["bias_x", "bias_y"]
+    assert [t.get_text() for t in sweep.axes[0].get_legend().get_texts()] == ["bias_x", "bias_y"]
+    for fig in figures:
+        plt.close(fig)

@@ -2,6 +2,7 @@
 import csv
 import json
 import os
+import shlex
 import signal
 import socket
 import subprocess
@@ -143,6 +144,81 @@ def test_ctrl_c_on_a_huge_batch_stops_at_once_and_says_how_to_resume(mc_scenario
     assert not group_alive(child.pid), "worker processes outlived the stopped batch"
 
 
+def interrupt_when(argv: list[str], ready, timeout: float = 120) -> tuple[subprocess.Popen, str, str, float]:
+    """`ginscal ARGV` in a session of its own, Ctrl-C to its whole process group (as a terminal's) once
+    ``ready()``; (the ended child, stdout, stderr, seconds from the Ctrl-C to its end)."""
+    started = time.monotonic()
+    child = subprocess.Popen([sys.executable, "-m", "ginscal", *map(str, argv)], stdout=subprocess.PIPE,
+                             stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        while not ready():
+            assert child.poll() is None, child.communicate()[1]
+            assert time.monotonic() - started < timeout, f"not ready within {timeout} s"
+            time.sleep(0.02)
+        os.killpg(child.pid, signal.SIGINT)
+        interrupted = time.monotonic()
+        stdout, stderr = child.communicate(timeout=60)
+        stopped = time.monotonic() - interrupted
+    finally:
+        if child.poll() is None:
+            os.killpg(child.pid, signal.SIGKILL)
+            child.wait()
+    deadline = time.monotonic() + 10
+    while group_alive(child.pid) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not group_alive(child.pid), "worker or drawing processes outlived the stopped batches"
+    return child, stdout, stderr, stopped
+
+
+def saved_in(*folders: Path) -> int:
+    return sum(len(scan_runs(folder / RUNS_DIR).finished) for folder in folders)
+
+
+def assert_stopped_cleanly(child, stderr: str, stopped: float, line: str) -> None:
+    assert child.returncode == 130, stderr
+    assert "Traceback" not in stderr and "KeyboardInterrupt" not in stderr, stderr
+    assert "Exception ignored" not in stderr and "Dask Worker process" not in stderr, stderr
+    other = [x for x in stderr.replace("\r", "\n").splitlines()
+             if x and not x.startswith(("runs ", "ginscal: ", "[", "2 batches"))]
+    assert other == [], f"lines that are neither progress nor ginscal's: {other}"
+    assert error_lines(stderr) == [line], stderr
+    assert stopped < CTRL_C_PROMISE, f"Ctrl-C took {stopped:.2f} s"
+
+
+SWEEP = "sweep.product.parameters.v0_east=[-250 ft/s, -1000 ft/s]"
+
+
+def test_ctrl_c_on_a_sweep_stops_at_once_and_says_how_to_resume(mc_scenario, tmp_path):
+    """A 2-point sweep on one local cluster, Ctrl-C while the second point runs (the first's batch, summary
+    and figures done): exit 130 within 2 s, no worker traceback, one line with the runs saved over both
+    points and the command that continues them (with its --set)."""
+    out = tmp_path / "sweep"
+    child, _, stderr, stopped = interrupt_when(
+        ["mc", mc_scenario, "--set", SWEEP, "--runs", "60", "--workers", "2", "--backend", "direct", "-o", out],
+        lambda: len(scan_runs(out / "point-001" / RUNS_DIR).finished) >= 3)
+    saved = saved_in(out / "point-000", out / "point-001")
+    assert len(scan_runs(out / "point-000" / RUNS_DIR).finished) == 60
+    command = shlex.join(["ginscal", "mc", str(mc_scenario), "-o", str(out), "--resume", "--runs", "60",
+                          "--backend", "direct", "--set", SWEEP])
+    assert_stopped_cleanly(child, stderr, stopped, f"ginscal: error: batch stopped by Ctrl-C: {saved} of 120 "
+                                                   f"runs saved over 2 batches; `{command}` continues the batch")
+    assert "[2/2] point-001 (v0_east=-1000 ft/s): 60 runs" in stderr, stderr
+
+
+def test_ctrl_c_on_several_files_stops_at_once_and_says_how_to_resume(mc_scenario, tmp_path):
+    """Two scenario files, Ctrl-C while the first runs: the same line, naming the runs of both files."""
+    a, b = (shortened(mc_scenario, tmp_path, 100.0, name) for name in ("a", "b"))
+    out = tmp_path / "files"
+    child, _, stderr, stopped = interrupt_when(
+        ["mc", a, b, "--runs", "1000", "--workers", "2", "--backend", "direct", "-o", out],
+        lambda: len(scan_runs(out / "a" / RUNS_DIR).finished) >= 3)
+    saved = saved_in(out / "a", out / "b")
+    command = shlex.join(["ginscal", "mc", str(a), str(b), "-o", str(out), "--resume", "--runs", "1000",
+                          "--backend", "direct"])
+    assert_stopped_cleanly(child, stderr, stopped, f"ginscal: error: batch stopped by Ctrl-C: {saved} of 2000 "
+                                                   f"runs saved over 2 batches; `{command}` continues the batch")
+
+
 DROPPED_STOP = r"""
 import gc, signal, threading, time
 from ginscal.orchestrator.montecarlo.execution import _stops_remembered
@@ -218,33 +294,58 @@ def test_dry_run_estimates_time_and_disk_and_runs_nothing(mc_scenario, tmp_path,
     text = capsys.readouterr().out
     assert not out.exists()
     assert text.startswith("dry run: 100000 of 100000 runs to run (0 already in")
-    assert "on 4 worker processes" in text and "timed probe of 100 steps" in text
+    assert "on 4 worker processes" in text and "timed probe runs of 100 steps" in text and "None" not in text
     per_run = float(text.split("MB of run files")[1].split("(")[1].split(" kB per run")[0]) * 1e3
     disk = float(text.split("disk: about ")[1].split(" MB")[0]) * 1e6
     assert disk == pytest.approx(100000 * per_run, rel=1e-2)  # both printed to 3 digits
 
 
-def test_dry_run_of_several_files_or_a_sweep_is_refused_and_runs_nothing(mc_scenario, tmp_path, capsys):
+def test_dry_run_of_several_files_or_a_sweep_prints_each_batch_and_the_sum(mc_scenario, tmp_path, capsys):
     out = tmp_path / "batches"
+    a, b = (shortened(mc_scenario, tmp_path, 100.0, name) for name in ("a", "b"))
     sweep = ["--set", "sweep.product.parameters.v0_east=[-250 ft/s, -500 ft/s]"]
-    for argv in ([str(mc_scenario), str(mc_scenario)], [str(mc_scenario), *sweep]):
-        assert cli.main(["mc", *argv, "--runs", "2", "--workers", "0", "-o", str(out), "--dry-run"]) == 2
-        errors = [line for line in capsys.readouterr().err.splitlines() if line.startswith("ginscal: error:")]
-        assert len(errors) == 1 and "--dry-run estimates one batch" in errors[0]
-        assert not out.exists()
+    for argv, labels in (([str(a), str(b)], ["a", "b"]),
+                         ([str(mc_scenario), *sweep], ["point-000 (v0_east=-250 ft/s)", "point-001 (v0_east=-500 ft/s)"])):
+        assert cli.main(["mc", *argv, "--runs", "3", "--backend", "direct", "-o", str(out), "--dry-run"]) == 0
+        captured = capsys.readouterr()
+        lines = captured.out.splitlines()
+        assert not out.exists() and "None" not in captured.out + captured.err
+        assert lines[0].startswith("dry run: 2 batches (2 runnable)")
+        assert [line.split(":")[0].strip() for line in lines[1:3]] == labels
+        assert all(": 3 of 3 runs to run, 100 steps; about " in line for line in lines[1:3]), lines
+        walls = [float(line.split("about ")[1].split(" s wall")[0]) for line in lines[1:3]]
+        disks = [float(line.split("wall")[1].split("), ")[1].split(" MB")[0]) for line in lines[1:3]]
+        assert lines[3].startswith("total: 6 of 6 runs to run, about ") and len(lines) == 4, lines
+        assert " wall on " in lines[3] and "worker process" in lines[3]
+        total_wall = float(lines[3].split("about ")[1].split(" s wall")[0])
+        total_disk = float(lines[3].split("wall")[1].split("about ")[1].split(" MB")[0])
+        assert total_wall == pytest.approx(sum(walls), abs=0.15)  # printed to 0.1 s
+        assert total_disk == pytest.approx(sum(disks), rel=0.01)
 
 
-def test_dry_run_estimate_is_of_the_order_of_the_real_batch(mc_scenario, tmp_path, capsys):
-    """The probe's estimate of a small in-process batch against the wall time of its runs."""
+def test_dry_run_without_workers_or_scheduler_names_the_local_workers_not_none(mc_scenario, tmp_path, capsys):
+    assert cli.main(["mc", str(mc_scenario), "--runs", "10", "--backend", "direct", "-o", str(tmp_path / "b"),
+                     "--dry-run"]) == 0
+    text = capsys.readouterr().out
+    assert "None" not in text
+    cores = os.cpu_count() or 1
+    assert f"on {cores} worker process{'es' if cores > 1 else ''} (" in text
+
+
+def test_dry_run_estimate_is_within_a_factor_2_of_the_real_batch(tmp_path, capsys):
+    """The probes' estimate of a small in-process batch against the wall time of its runs (both measured
+    here: a ratio). 2000 steps: the probes (1000 steps) are scaled, and the batch holds a first, a second
+    (gain sequences built) and steady runs, as a worker's."""
+    scenario = shortened(PAPER, tmp_path, 2000.0, "dry_2000")
     out = tmp_path / "batch"
-    assert cli.main(["mc", str(mc_scenario), "--runs", "4", "--workers", "0", "--backend", "direct",
-                     "-o", str(out), "--dry-run"]) == 0
+    argv = ["mc", str(scenario), "--runs", "5", "--workers", "0", "--backend", "direct", "-o", str(out)]
+    assert cli.main([*argv, "--dry-run"]) == 0
     estimate = capsys.readouterr().out
-    assert cli.main(["mc", str(mc_scenario), "--runs", "4", "--workers", "0", "--backend", "direct",
-                     "-o", str(out)]) == 0
+    assert "None" not in estimate and "in this process" in estimate
+    assert cli.main([*argv, "--no-figures"]) == 0
     measured = float(capsys.readouterr().out.split(" s wall time")[0].rsplit(" in ", 1)[1])  # the runs, no summary
     seconds = float(estimate.split("time: about ")[1].split(" s wall")[0])
-    assert measured / 5 < seconds < measured * 5, (seconds, measured)  # an order of magnitude, not a benchmark
+    assert measured / 2 < seconds < measured * 2, (seconds, measured)
     size = sum(p.stat().st_size for p in (out / RUNS_DIR).iterdir())
     disk = float(estimate.split("disk: about ")[1].split(" MB")[0]) * 1e6
     assert abs(size - disk) < 0.1 * size, (size, disk)  # the probe's file sizes scaled to the rows kept
@@ -280,6 +381,83 @@ def test_an_unreachable_scheduler_is_exit_2_within_the_timeout(mc_scenario, tmp_
     assert "Traceback" not in child.stderr
     assert elapsed < 15, f"{elapsed:.1f} s (1 s timeout, the rest is start-up)"
     assert not (out / "batch.json").exists(), "a batch that never started must not need --resume"
+
+
+class Lines:
+    """The lines a child writes to a pipe, gathered by a thread, waited for by content."""
+
+    def __init__(self, stream):
+        import threading
+
+        self.lines: list[str] = []
+        self.thread = threading.Thread(target=self._read, args=(stream,), daemon=True)
+        self.thread.start()
+
+    def _read(self, stream) -> None:
+        for line in stream:
+            self.lines.append(line.rstrip("\n"))
+
+    def wait_for(self, text: str, child, timeout: float = 120, count: int = 1) -> float:
+        """Seconds until ``count`` lines holding ``text`` came (AssertionError if the child ends first)."""
+        started = time.monotonic()
+        while sum(text in line for line in self.lines) < count:
+            assert child.poll() is None or self.thread.is_alive(), "\n".join(self.lines)
+            assert time.monotonic() - started < timeout, f"no {text!r} within {timeout} s: " + "\n".join(self.lines)
+            time.sleep(0.02)
+        return time.monotonic() - started
+
+
+def dask_process(*args: str) -> subprocess.Popen:
+    """`dask ARGS` (the scheduler or a worker of this environment), loopback only."""
+    return subprocess.Popen([str(Path(sys.executable).with_name("dask")), *args], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL, start_new_session=True)
+
+
+def test_a_scheduler_without_workers_is_said_at_once_and_a_dying_worker_too(mc_scenario, tmp_path):
+    """A real `dask scheduler` with no worker: the batch says so within seconds and waits; a worker started
+    then runs it; that worker killed mid-batch is one line naming its runs re-queued; the batch waits again,
+    a second worker joins (one line) and finishes it, exit 0, every run saved."""
+    address = f"tcp://127.0.0.1:{free_port()}"
+    port = address.rsplit(":", 1)[1]
+    out = tmp_path / "batch"
+    processes = [dask_process("scheduler", "--host", "127.0.0.1", "--port", port, "--no-dashboard")]
+    worker = ["worker", address, "--host", "127.0.0.1", "--nthreads", "1", "--no-nanny", "--no-dashboard"]
+    try:
+        started = time.monotonic()
+        child = subprocess.Popen([sys.executable, "-m", "ginscal", "mc", str(mc_scenario), "--runs", "12",
+                                  "--scheduler", address, "--scheduler-timeout", "30", "--backend", "direct",
+                                  "-o", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                 start_new_session=True)
+        processes.append(child)
+        err = Lines(child.stderr)
+        waiting = f"ginscal: waiting for workers: the scheduler at {address} has none (start one with: dask worker {address})"
+        err.wait_for(waiting, child)
+        said = time.monotonic() - started
+        processes.append(dask_process(*worker))
+        first = processes[-1]
+        while len(scan_runs(out / RUNS_DIR).finished) < 2:
+            assert child.poll() is None, "\n".join(err.lines)
+            time.sleep(0.02)
+        first.kill()  # SIGKILL mid-batch: its runs in flight are Dask's to reschedule
+        err.wait_for(f"ginscal: warning: worker ", child)
+        died = next(line for line in err.lines if line.startswith("ginscal: warning: worker "))
+        assert " died mid-batch with run" in died and "re-queued (attempt 2 of 3), once a worker joins" in died, died
+        err.wait_for(waiting, child, count=2)  # no worker left: said again
+        processes.append(dask_process(*worker))
+        err.wait_for(f"joined the scheduler at {address}: running", child, count=2)
+        stdout = child.stdout.read()
+        assert child.wait(timeout=120) == 0, "\n".join(err.lines)
+    finally:
+        for process in reversed(processes):
+            if process.poll() is None:
+                os.killpg(process.pid, signal.SIGKILL)
+                process.wait()
+    assert sorted(scan_runs(out / RUNS_DIR).finished) == list(range(12))
+    assert "12 of 12 runs finished" in stdout
+    assert said < 15, f"the missing workers were said {said:.1f} s after the start (import, connect, 1 s grace)"
+    ours = [line for line in err.lines if line.startswith("ginscal: ")]
+    assert [line.split(" ")[1] for line in ours] == ["waiting", "worker", "warning:", "waiting", "worker"], ours
+    assert "Traceback" not in "\n".join(err.lines)
 
 
 # --------------------------------------------------------------------------- export-ssp

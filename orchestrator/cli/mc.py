@@ -9,7 +9,8 @@
 --runs and --record-every default to a resumed batch's, else to the
 scenario's ``monte_carlo`` section. ``--dry-run`` prints the estimated wall
 time and disk of the batch (:mod:`ginscal.orchestrator.montecarlo.cost`: a
-timed probe run) and exits without running it or writing anything. Exit
+timed probe runs; several files or a sweep: a line per batch and their
+sum) and exits without running it or writing anything. Exit
 status: 0 every run finished (or a dry run), 1 some run failed (the summary
 covers the others), 2 an invalid scenario, command line or output folder, or
 a ``--scheduler`` that does not answer within ``--scheduler-timeout``;
@@ -20,8 +21,6 @@ command that continues the batch (``--resume``).
 from __future__ import annotations
 
 import argparse
-import shlex
-import signal
 from pathlib import Path
 
 from .common import (add_backend_argument, add_set_argument, backend_problem, ensure_fmus, fail, load, seconds,
@@ -89,29 +88,51 @@ def _defaults(args, scenario, out_dir: Path) -> tuple[int | None, float]:
 
 def _resume_command(args, out_dir: Path) -> str:
     """The command line that continues this batch."""
-    words = ["ginscal", "mc", args.scenario, "-o", str(out_dir), "--resume"]
-    words += ["--backend", args.backend] if args.backend != "fmu" else []
-    return " ".join(shlex.quote(w) for w in words)
+    from .batches import resume_command
+
+    return resume_command(args, out_dir)
 
 
-def _dry_run(args, scenario, out_dir: Path, runs: int, record_every: float) -> int:
-    """Print the estimated cost of the batch (what would run, wall time, disk); write nothing."""
+def _lanes(args) -> tuple[int, str]:
+    """Runs at once and how the dry run says where: the local workers, or the --scheduler's threads now."""
     import os
 
-    from ..cosim.progress import clock
+    if args.scheduler is None:
+        lanes = 1 if args.workers == 0 else (args.workers or os.cpu_count() or 1)
+        return lanes, ("in this process" if args.workers == 0
+                       else f"on {lanes} worker process{'es' if lanes > 1 else ''}")
+    from ..montecarlo.execution import _connect
+
+    with _connect(args.scheduler, args.scheduler_timeout) as client:  # BatchError when it does not answer
+        threads = sum(client.nthreads().values())
+    if threads:
+        return threads, f"on the {threads} worker thread{'s' if threads > 1 else ''} of the cluster of {args.scheduler}"
+    cores = os.cpu_count() or 1
+    return cores, (f"if the cluster of {args.scheduler} (no worker now) runs {cores} at once "
+                   f"(this machine's cores)")
+
+
+def estimate(args, scenario, out_dir: Path, runs: int, record_every: float, lanes: tuple[int, str] | None = None):
+    """(the runs to run, their :class:`~ginscal.orchestrator.montecarlo.cost.BatchCost`, where they run)."""
     from ..montecarlo.batch import pending_runs
     from ..montecarlo.cost import estimate_cost
 
     todo = pending_runs(scenario, out_dir, runs, args.resume, record_every)
-    lanes = (1 if args.workers == 0 else args.workers) if args.scheduler is None else None
-    cost = estimate_cost(scenario, len(todo), lanes or os.cpu_count() or 1, args.backend, record_every)
-    where = (f"on {cost.lanes} worker process{'es' if cost.lanes > 1 else ''}" if lanes is not None
-             else f"if the cluster of {args.scheduler} runs {cost.lanes} at once (this machine's cores)")
+    count, where = lanes or _lanes(args)
+    return todo, estimate_cost(scenario, len(todo), count, args.backend, record_every), where
+
+
+def _dry_run(args, scenario, out_dir: Path, runs: int, record_every: float) -> int:
+    """Print the estimated cost of the batch (what would run, wall time, disk); write nothing."""
+    from ..cosim.progress import clock
+
+    todo, cost, where = estimate(args, scenario, out_dir, runs, record_every)
     print(f"dry run: {len(todo)} of {runs} runs to run ({runs - len(todo)} already in {out_dir}), "
           f"{scenario.n_steps} steps of {scenario.step:g} s each, {args.backend} backend")
-    print(f"time: about {clock(cost.wall_seconds)} wall {where} ({clock(cost.run_seconds)} per run, "
-          f"{cost.step_seconds * 1e3:.3g} ms per step, from a timed probe of {cost.probe_steps} steps "
-          f"in this process; {cost.setup_seconds:.2g} s set-up)")
+    first = ", ".join(clock(t) for t in cost.first_seconds)
+    print(f"time: about {clock(cost.wall_seconds)} wall {where} ({clock(cost.run_seconds)} per run once "
+          f"warm, {cost.step_seconds * 1e3:.3g} ms per step; a worker's first two runs {first}; from timed "
+          f"probe runs of {cost.probe_steps} steps in this process; {cost.setup_seconds:.2g} s set-up)")
     print(f"disk: about {cost.disk_bytes / 1e6:.3g} MB of run files in {out_dir / 'runs'} "
           f"({cost.bytes_per_run / 1e3:.3g} kB per run, recorded every {record_every:g} s), plus the summary")
     return 0
@@ -126,12 +147,15 @@ def run(args) -> int:
     from ..montecarlo.verdict import verdict_lines
     from ..scenario.builtin_fmus import FmuNotAvailable
 
-    from .batches import run_mc, wants_many
+    from .batches import dry_run_mc, run_mc, stop_line, wants_many
 
     if wants_many(args.scenario, args.set):  # several files or a sweep: one batch each, on one cluster
         if args.dry_run:
-            return fail("--dry-run estimates one batch: give one scenario file without a sweep "
-                        "(e.g. a sweep's point with --set)")
+            try:
+                lanes = _lanes(args)
+            except BatchError as error:
+                return fail(str(error))
+            return dry_run_mc(args, _defaults, lambda *a: estimate(*a, lanes=lanes))
         return run_mc(args, _defaults)
     args.scenario = args.scenario[0]
     scenario = load(args.scenario, args.set)
@@ -158,9 +182,7 @@ def run(args) -> int:
                                    recorder=recorder, figures=not args.no_figures)
             except KeyboardInterrupt:
                 saved = sum(1 for k in scan_runs(out_dir / RUNS_DIR).finished if k < runs)
-                return fail(f"batch stopped by {'SIGTERM' if signals[-1:] == [signal.SIGTERM] else 'Ctrl-C'}: "
-                            f"{saved} of {runs} runs saved; `{_resume_command(args, out_dir)}` continues the batch",
-                            128 + (signals[-1] if signals else signal.SIGINT))
+                return fail(*stop_line(signals, saved, runs, _resume_command(args, out_dir)))
     except (BatchError, ValueError, FmuNotAvailable) as error:
         return fail(str(error))
     print(f"{len(result.finished)} of {runs} runs finished ({len(result.ran)} run now, "

@@ -43,7 +43,7 @@ import numpy as np
 from ..cosim.progress import ProgressLine, clock
 from ..results.atomic import write_json_atomically
 from ..scenario import Scenario
-from .drawing import figure_pool
+from .drawing import close_pool, figure_pool
 from .execution import DEFAULT_SCHEDULER_TIMEOUT, run_in_process, run_on_dask
 from .identity import BATCH_FILE, BatchError, check_resumable, model_sources, read_batch, scenario_hash
 from .runs import (RUNS_DIR, decimation, drawn_with_units, remove_temporary_files, scan_runs, write_failure,
@@ -136,12 +136,17 @@ def run_batch(scenario: Scenario, out_dir: str | Path, runs: int, *, workers: in
               scheduler: str | None = None, scheduler_timeout: float = DEFAULT_SCHEDULER_TIMEOUT,
               backend: str = "fmu", retries: int = DEFAULT_RETRIES,
               record_every: float = DEFAULT_RECORD_EVERY, resume: bool = False,
-              progress: BatchProgress | None = None, figures: bool = True, recorder=None) -> BatchResult:
+              progress: BatchProgress | None = None, figures: bool = True, recorder=None,
+              cluster=None, drawing=None) -> BatchResult:
     """Run the runs 0 … ``runs`` − 1 of ``scenario`` that ``out_dir`` lacks, then summarize.
 
     ``workers=0`` runs in this process; ``workers=None`` means one per core.
     Raises BatchError for an output folder that cannot be used, ValueError
     for a bad argument. See the module docstring for the rest.
+
+    ``cluster``: the LocalCluster of ``scheduler`` when this process started it for several batches
+    (:mod:`.multi`; its workers are killed on a stop). ``drawing``: their figure pool
+    (:func:`~.drawing.figure_pool`), used and left open; None: the batch starts its own and closes it.
     """
     if runs < 1:
         raise ValueError(f"--runs must be >= 1, got {runs}")
@@ -172,19 +177,21 @@ def run_batch(scenario: Scenario, out_dir: str | Path, runs: int, *, workers: in
     todo = [k for k in range(runs) if k not in finished]
     progress = progress or BatchProgress(runs, runs - len(todo))
     started = _time.perf_counter()
-    pool = figure_pool() if figures else None  # before any thread: its processes are forked from this one
+    own_pool = drawing is None and figures
+    pool = figure_pool() if own_pool else (drawing if figures else None)  # before any thread: forked
     closing: list = []  # the local cluster closing while the summary is computed
     job = BatchJob(scenario, backend, identity, float(record_every))
     try:
         outcomes = (run_in_process(job, todo) if workers == 0 and scheduler is None
-                    else run_on_dask(job, todo, workers, scheduler, retries, scheduler_timeout, closing))
+                    else run_on_dask(job, todo, workers, scheduler, retries, scheduler_timeout, closing,
+                                     note=progress.note, shared=cluster))
         return _write_and_summarize(scenario, out_dir, runs, todo, batch, progress, started, pool, figures,
                                     recorder, job, outcomes)
     finally:
         for thread in closing:
             thread.join()
-        if pool is not None:
-            pool.shutdown(wait=False, cancel_futures=True)
+        if own_pool:  # joined here, not left to the interpreter's exit (whose hook would race its pipes)
+            close_pool(pool, stopped=sys.exc_info()[0] is not None)
 
 
 def _write_and_summarize(scenario: Scenario, out_dir: Path, runs: int, todo: list[int], batch: dict | None,

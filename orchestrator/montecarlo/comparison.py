@@ -146,9 +146,14 @@ def _plt():
     return plt
 
 
+FULL_NEES = "all"
+"""The parameter of a summary's full-NEES row: a NEES, no RMS — not a bar or a line of the figures."""
+
+
 def comparison_figure(path: Path, rows: list[ComparisonRow]) -> Path:
     """RMS / prior σ per parameter, one bar per batch, one panel per estimator (log axis)."""
     plt = _plt()
+    rows = [r for r in rows if r.parameter != FULL_NEES]
     instances = list(dict.fromkeys(r.instance for r in rows))
     labels = list(dict.fromkeys(r.label for r in rows))
     fig, axes = plt.subplots(len(instances), 1, figsize=(10, 2.8 * len(instances)), dpi=110, squeeze=False)
@@ -205,6 +210,7 @@ def sweep_figures(folder: Path, rows: list[ComparisonRow], paths: Sequence[str])
     (``sweep_<instance>_<j>.png``), its values in the title.
     """
     plt = _plt()
+    rows = [r for r in rows if r.parameter != FULL_NEES]
     first, others = paths[0], list(paths[1:])
     written = []
     for instance in dict.fromkeys(r.instance for r in rows):

@@ -1,21 +1,36 @@
 """What a batch will cost before it runs (``ginscal mc --dry-run``): wall time and disk.
 
-Time comes from a **timed probe run** in this process: the scenario cut to
-its first :data:`PROBE_STEPS` communication steps, run 0's draws, on the
-batch's backend, twice on one master. The second run's time per step is a
-run's steady state; the set-up is the rest — building the master
-(instantiating the FMUs) and the first run's one-off costs (first calls of
-the compiled kernels, the batch backend's shared records) — and the batch's wall time is
-set-up + ⌈runs / workers⌉ × (steps × time per step + the writing of a run
-file) — each worker process runs its share of the runs one after another,
-at the speed of the probe (a worker builds its master once;
-docs/performance.md), and every run file is written by the batch's process,
-on the same cores (timed on the probe's file). Disk comes from the
-same probe: its recording is written as a run file twice, with its first row
-only and with all its rows, which gives a run file's fixed size (Parquet's
-schema and metadata of every column) and its size per row; a run file of
-the batch is the fixed size plus its rows kept (every ``record_every``)
-times the size per row. The summary and its figures come on top.
+Time comes from **timed probe runs** in this process: the scenario cut to
+its first :data:`PROBE_STEPS` communication steps (all of them when it has
+fewer), run 0's to 3's draws, on the batch's backend, four times on one
+master, as a worker process runs its first four runs. They differ: the
+first pays the first calls of the compiled kernels; the second of a
+configuration builds the filters' gain sequences (docs/design.md §5,
+≈ 3 × a later run per step); from the third on, a run follows them (the
+steady state of a batch). The steady run (the faster of the third and
+fourth probes) is scaled to the scenario's steps; the excess of the first
+and second over it is taken as one-off (first calls and loading of
+kernels, which dominate it on a short probe; the building of the gain
+sequences per step is ≈ 0.1 ms more, so on a long test the second run is
+underestimated by that, once per worker); building the master
+(instantiating the FMUs) is the set-up. A worker's share of
+⌈runs / workers⌉ runs then costs set-up + first + second + the rest × the
+steady run, each plus the writing of a run file (timed on the probe's file): each
+worker process runs its share of the runs one after another, at the speed
+of the probe (a worker builds its master once; docs/performance.md), and
+every run file is written by the batch's process, on the same cores.
+
+(Before, one probe of 100 steps was timed on its *second* run — the one
+that builds the gain sequences and loads their kernels — and that time per
+step was scaled to every run: on the paper's 5000 s test, five to twenty
+times a steady run.)
+
+Disk comes from the same probe: its recording is written as a run file
+twice, with its first row only and with all its rows, which gives a run
+file's fixed size (Parquet's schema and metadata of every column) and its
+size per row; a run file of the batch is the fixed size plus its rows kept
+(every ``record_every``) times the size per row. The summary and its
+figures come on top.
 """
 from __future__ import annotations
 
@@ -31,8 +46,10 @@ from ..results.recording import Recording
 from ..scenario import Scenario
 from .runs import decimation, write_run
 
-PROBE_STEPS = 100
-"""Communication steps of the timed probe run (fewer when the scenario has fewer)."""
+PROBE_STEPS = 1000
+"""Communication steps of the timed probe runs (fewer when the scenario has fewer)."""
+PROBE_RUNS = 4
+"""Probe runs on one master: the first, the second (builds the gain sequences), two steady ones."""
 
 
 @dataclass(frozen=True)
@@ -44,11 +61,11 @@ class BatchCost:
     runs : runs to run.
     lanes : runs that execute at once (worker processes; 1 in this process).
     probe_steps : steps of the probe run.
-    setup_seconds : building one master and its first run's excess over a later one [s].
-    step_seconds : wall time per communication step of one run [s].
+    setup_seconds : building one master [s].
+    step_seconds : wall time per communication step of a steady run (the third of a worker on) [s].
     write_seconds : writing one run file [s].
-    run_seconds : one run, ``steps × step_seconds + write_seconds`` [s].
-    wall_seconds : the batch, set-up + ⌈runs / lanes⌉ × run_seconds [s].
+    run_seconds : one steady run, ``steps × step_seconds + write_seconds`` [s].
+    wall_seconds : the batch: per worker, set-up + its first runs + the rest × run_seconds [s].
     bytes_per_run : one run file [B].
     disk_bytes : ``runs × bytes_per_run`` [B].
     """
@@ -63,6 +80,8 @@ class BatchCost:
     wall_seconds: float
     bytes_per_run: int
     disk_bytes: int
+    first_seconds: tuple[float, ...] = ()
+    """the first and second run of a worker, scaled to the scenario, each with its file's writing [s]"""
 
 
 def run_file_cost(scenario: Scenario, probe: Recording, record_every: float) -> tuple[int, float]:
@@ -82,19 +101,26 @@ def run_file_cost(scenario: Scenario, probe: Recording, record_every: float) -> 
 
 def estimate_cost(scenario: Scenario, runs: int, lanes: int, backend: str, record_every: float,
                   probe_steps: int = PROBE_STEPS) -> BatchCost:
-    """Time a probe run of ``probe_steps`` steps on ``backend`` and scale it to ``runs`` runs on ``lanes``."""
+    """Time :data:`PROBE_RUNS` probe runs of ``probe_steps`` steps on ``backend``; scale them to ``runs`` on ``lanes``."""
     steps = max(1, min(probe_steps, scenario.n_steps))
-    probe = scenario.with_time(stop=scenario.start + steps * scenario.step)
+    probe = scenario.with_time(stop=scenario.start + steps * scenario.step) if steps < scenario.n_steps else scenario
     started = _time.perf_counter()
+    seconds = []
     with make_master(probe, backend) as master:
-        master.run(0)                  # a worker's first run: first calls, caches, shared records
-        warm = _time.perf_counter()
-        recording = master.run(1)      # a later run (other draws: what the batch backend shares, it shares)
-        ran = _time.perf_counter()
-    step_seconds = (ran - warm) / steps
-    setup_seconds = max(0.0, (warm - started) - (ran - warm))
+        built = _time.perf_counter()
+        for k in range(PROBE_RUNS):  # as a worker process runs its first runs (see the module docstring)
+            before = _time.perf_counter()
+            recording = master.run(k)
+            seconds.append(_time.perf_counter() - before)
+    setup_seconds = built - started
+    scale = scenario.n_steps / steps
+    steady = min(seconds[2:])
+    step_seconds = steady / steps
     lanes = max(1, lanes)
     per_run, write_seconds = run_file_cost(scenario, recording, record_every) if recording.ok else (0, 0.0)
-    run_seconds = step_seconds * scenario.n_steps + write_seconds
+    run_seconds = steady * scale + write_seconds
+    first = tuple(max(0.0, t - steady) + run_seconds for t in seconds[:2])  # their excess: one-off costs
+    share = math.ceil(runs / lanes) if runs else 0
+    wall = setup_seconds + sum(first[:share]) + max(0, share - len(first)) * run_seconds if share else 0.0
     return BatchCost(runs, lanes, steps, setup_seconds, step_seconds, write_seconds, run_seconds,
-                     setup_seconds + math.ceil(runs / lanes) * run_seconds, per_run, runs * per_run)
+                     wall, per_run, runs * per_run, first)

@@ -13,6 +13,7 @@ end when their parent is gone.
 """
 from __future__ import annotations
 
+import contextlib
 import importlib
 import multiprocessing
 import os
@@ -97,13 +98,39 @@ def figure_pool(processes: int | None = None) -> ProcessPoolExecutor | None:
 
     def start():  # start them all now: they import while the runs go on
         for _ in range(processes):
-            pool.submit(_ready)
+            try:
+                pool.submit(_ready)
+            except RuntimeError:  # shut down meanwhile (a stop): nothing to start
+                return
 
     if context.get_start_method() == "fork":
         start()
     else:  # a fork server or spawn imports before the first process exists: not in the batch's way
-        threading.Thread(target=start, name="ginscal-figure-pool", daemon=True).start()
+        pool._ginscal_starter = threading.Thread(target=start, name="ginscal-figure-pool", daemon=True)
+        pool._ginscal_starter.start()
     return pool
+
+
+def close_pool(pool: ProcessPoolExecutor | None, stopped: bool = False) -> None:
+    """Shut ``pool`` down now, its processes ended and its manager thread joined; ``stopped``: kill them first.
+
+    Not left to the interpreter's exit: a pool shut down without waiting has a manager thread that closes its
+    wake-up pipe while ``concurrent.futures``' exit hook writes to it ("Exception ignored in: <module
+    'threading'>", ``OSError: [Errno 9] Bad file descriptor``). After a stop (Ctrl-C) the drawing processes
+    are killed first (their figures are not wanted), so that a figure being drawn is not waited for; the
+    manager thread then sees them gone and ends; joined, its pipes are closed before the exit hook runs,
+    which then writes nothing.
+    """
+    if pool is None:
+        return
+    starter = getattr(pool, "_ginscal_starter", None)
+    if stopped:
+        for process in list((getattr(pool, "_processes", None) or {}).values()):
+            with contextlib.suppress(OSError, ValueError, AttributeError):
+                process.kill()
+    pool.shutdown(wait=True, cancel_futures=True)
+    if starter is not None:
+        starter.join(timeout=5)  # its next submit fails at once (shut down); one under way was waited for
 
 
 def start_drawing(pool: ProcessPoolExecutor | None, job: FigureJob) -> Future:

@@ -21,6 +21,15 @@ flight and kills the local worker processes at once; the local workers
 ignore SIGINT themselves (a terminal sends it to the whole process group),
 so that only this process reacts to it. A ``--scheduler`` that does not
 answer within ``scheduler_timeout`` seconds is a BatchError.
+
+The batch loop polls (every :data:`POLL` s) instead of blocking in Dask:
+the results are gathered by the client's event loop (a result lost with
+its worker is computed again there), and the loop meanwhile says what the
+scheduler's ``all`` events tell (:class:`_ClusterWatch`): a scheduler
+without workers (``ginscal: waiting for workers: …``, after
+:data:`NO_WORKER_GRACE` s), a worker that joins after that, a worker that
+dies or leaves mid-batch with the runs it had and whether they are
+re-queued. Each is one line, through ``note`` (the batch's progress line).
 """
 from __future__ import annotations
 
@@ -172,18 +181,111 @@ def _connect(scheduler: str, timeout: float):
                          f"(--scheduler-timeout): {' '.join(str(error).split()) or type(error).__name__}") from None
 
 
+class _ClusterWatch:
+    """What the scheduler says about its workers, as lines for the user (from the client's event loop thread).
+
+    Subscribed to the scheduler's ``all`` events: a worker that joins or leaves. :meth:`lines` (the batch
+    loop's thread) gives the lines to print: the scheduler has no worker (once it has had none for
+    :data:`NO_WORKER_GRACE` s; again after each time one joined), a worker that joined after that, a worker
+    that died or left mid-batch with the runs it had and whether they are re-queued.
+    """
+
+    def __init__(self, client, address: str, run_of_key: dict, retries: int):
+        import collections
+
+        self.client, self.address, self.run_of_key, self.retries = client, address, run_of_key, retries
+        self.events: collections.deque = collections.deque()
+        self.deaths: dict[int, int] = {}
+        self.workers = set(client.nthreads())
+        self.threads = sum(client.nthreads().values())
+        self.empty_since = None if self.workers else _time.monotonic()
+        self.waiting = False  # the "waiting for workers" line is out, no worker since
+        client.subscribe_topic("all", self.events.append)
+
+    def close(self) -> None:
+        """Unsubscribe (else the scheduler logs a CRITICAL line when it sends this client's own leaving to it)."""
+        with contextlib.suppress(Exception):
+            self.client.unsubscribe_topic("all")
+
+    def refresh(self) -> None:
+        self.threads = sum(self.client.nthreads().values())
+
+    def lines(self) -> list[str]:
+        out = []
+        while self.events:
+            _, event = self.events.popleft()
+            action, worker = event.get("action"), event.get("worker")
+            if action == "add-worker" and worker not in self.workers:
+                self.workers.add(worker)
+                self.refresh()
+                if self.waiting:
+                    out.append(f"ginscal: worker {worker} joined the scheduler at {self.address}: running")
+                    self.waiting = False
+                self.empty_since = None
+            elif action == "remove-worker" and worker in self.workers:
+                self.workers.discard(worker)
+                self.refresh()
+                out.append(self._removed(worker, event))
+                if not self.workers:
+                    self.empty_since = _time.monotonic()
+        if (self.empty_since is not None and not self.waiting
+                and _time.monotonic() - self.empty_since >= NO_WORKER_GRACE):
+            out.append(f"ginscal: waiting for workers: the scheduler at {self.address} has none "
+                       f"(start one with: dask worker {self.address})")
+            self.waiting = True
+        return out
+
+    def _removed(self, worker: str, event: dict) -> str:
+        runs = sorted(self.run_of_key[k] for k in event.get("processing-tasks", ()) if k in self.run_of_key)
+        how = "left the cluster" if event.get("expected") else "died"
+        if not runs:
+            return f"ginscal: warning: worker {worker} {how} mid-batch (no run of this batch on it)"
+        again, lost = [], []
+        for k in runs:
+            if not event.get("expected"):
+                self.deaths[k] = self.deaths.get(k, 0) + 1
+            (again if self.deaths.get(k, 0) <= self.retries else lost).append(k)
+        text = f"ginscal: warning: worker {worker} {how} mid-batch with {_runs(runs)}"
+        if again:
+            attempts = sorted({self.deaths.get(k, 0) + 1 for k in again})
+            text += (f": {_runs(again)} re-queued (attempt {'/'.join(map(str, attempts))} of {self.retries + 1})"
+                     + ("" if self.workers else ", once a worker joins"))
+        if lost:
+            text += f"{';' if again else ':'} {_runs(lost)} not re-queued (its worker died {self.retries + 1} times)"
+        return text
+
+
+def _runs(indices: list[int]) -> str:
+    return ("run " if len(indices) == 1 else "runs ") + ", ".join(map(str, indices))
+
+
+NO_WORKER_GRACE = 1.0
+"""Seconds a scheduler may have no worker before the batch says that it waits for one."""
+POLL = 0.02
+"""Seconds between the batch loop's looks at its runs, a stop and the cluster's news while none finishes."""
+
+
 def run_on_dask(job: BatchJob, todo: list[int], workers: int | None, scheduler: str | None,
                 retries: int, scheduler_timeout: float = DEFAULT_SCHEDULER_TIMEOUT,
-                closing: list[threading.Thread] | None = None) -> Iterator[Outcome]:
+                closing: list[threading.Thread] | None = None, note=None, shared=None) -> Iterator[Outcome]:
     """Every run of ``todo`` as a Dask task, yielded as they finish (at most 2 per worker in flight).
 
     ``closing``: after the last run, a local cluster is closed by a thread appended to it (join it), so
     that the caller goes on meanwhile (the summary); None: closed before the generator ends.
+    ``note(line)``: the cluster's news (no worker, a worker that died and the runs re-queued), one line each;
+    None: printed to stderr. ``shared``: the LocalCluster of ``scheduler`` when it is one of this process
+    (several batches on one cluster, :mod:`.multi`): its workers are killed on a stop, as this function's own.
     """
     import dask
     from distributed import Client, LocalCluster, as_completed
     from distributed.scheduler import KilledWorker
 
+    if note is None:
+        def note(line: str) -> None:
+            print(line, file=sys.stderr, flush=True)
+
+    # "Couldn't gather 1 keys, rescheduling": a worker that died with a result; the batch says so itself
+    logging.getLogger("distributed.client").setLevel(logging.ERROR)
     with dask.config.set({**WORKER_CONFIG, "distributed.scheduler.allowed-failures": retries}):
         cluster = None
         if not scheduler:
@@ -191,33 +293,61 @@ def run_on_dask(job: BatchJob, todo: list[int], workers: int | None, scheduler: 
                 cluster = LocalCluster(
                     n_workers=workers, processes=True, threads_per_worker=1, dashboard_address="127.0.0.1:0",
                     env=THREAD_ENVIRONMENT, silence_logs=logging.CRITICAL)
+        local = cluster if cluster is not None else shared
         interrupted = False
         try:
             with (_connect(scheduler, scheduler_timeout) if scheduler else Client(cluster)) as client, \
                     _stops_remembered() as stopped:
                 client.run_on_scheduler(_configure_scheduler, retries=retries)
-                slots = workers if cluster is not None else sum(client.nthreads().values())
                 pending = iter(todo)
-                futures = {}
+                futures, run_of_key = {}, {}
+                watch = _ClusterWatch(client, scheduler or cluster.scheduler_address, run_of_key, retries)
 
                 def submit(k: int):
-                    future = client.submit(run_one, job, k, key=f"ginscal-run-{k:05d}-{os.getpid()}-{_time.time_ns()}",
-                                           pure=False, retries=retries)
-                    futures[future] = k
+                    key = f"ginscal-run-{k:05d}-{os.getpid()}-{_time.time_ns()}"
+                    future = client.submit(run_one, job, k, key=key, pure=False, retries=retries)
+                    futures[future], run_of_key[key] = k, k
                     return future
 
-                window = IN_FLIGHT_PER_WORKER * max(1, slots)
-                finished = as_completed([submit(k) for k in itertools.islice(pending, window)])
+                def window() -> int:
+                    slots = workers if cluster is not None else watch.threads
+                    return IN_FLIGHT_PER_WORKER * max(1, slots)
+
+                # results gathered by the client's loop, not in this thread: a result lost with its worker is
+                # computed again there while this loop goes on saying so (Future.result() would block)
+                finished = as_completed([submit(k) for k in itertools.islice(pending, window())],
+                                        with_results=True, raise_errors=False)
+                exhausted = False
+
+                def top_up() -> None:
+                    nonlocal exhausted
+                    while not exhausted and len(futures) < window():
+                        following = next(pending, None)
+                        if following is None:
+                            exhausted = True
+                        else:
+                            finished.add(submit(following))
+
                 try:
-                    for future in finished:
+                    while not finished.is_empty():
                         if stopped():  # a stop whose KeyboardInterrupt was lost (_stops_remembered)
                             raise KeyboardInterrupt
+                        for line in watch.lines():
+                            note(line)
+                        if not finished.has_ready():
+                            top_up()  # a worker that joined widens the window
+                            _time.sleep(POLL)
+                            continue
+                        future, result = next(finished)
                         k = futures.pop(future)
-                        following = next(pending, None)
-                        if following is not None:
-                            finished.add(submit(following))
+                        run_of_key.pop(future.key, None)
+                        top_up()
                         try:
-                            yield Outcome(k, future.result())
+                            if future.status == "error":  # (type, exception, traceback)
+                                raise result[1]
+                            if isinstance(result, BaseException):  # cancelled
+                                raise result
+                            yield Outcome(k, result)
                         except WorkerSetupError as error:
                             raise BatchError(f"cannot set up the co-simulation in a worker: {error}") from None
                         except KilledWorker:
@@ -227,11 +357,12 @@ def run_on_dask(job: BatchJob, todo: list[int], workers: int | None, scheduler: 
                             yield Outcome(k, None, f"{type(error).__name__}: {error}", retries + 1)
                         finally:
                             future.release()
+                    watch.close()
                 except BaseException:  # Ctrl-C, a BatchError, the consumer gone: drop what is in flight
                     interrupted = True
                     _silence_teardown_logs()
-                    if cluster is not None:
-                        _kill_local_workers(cluster)
+                    if local is not None:
+                        _kill_local_workers(local)
                     else:
                         client.cancel(list(futures), force=True)
                     raise
