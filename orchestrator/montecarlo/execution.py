@@ -366,6 +366,12 @@ def run_on_dask(job: BatchJob, todo: list[int], workers: int | None, scheduler: 
                     else:
                         client.cancel(list(futures), force=True)
                     raise
+        except BaseException:
+            if not interrupted and cluster is not None:  # a stop before the runs' loop (connecting, configuring)
+                interrupted = True
+                _silence_teardown_logs()
+                _kill_local_workers(cluster)
+            raise
         finally:
             if cluster is not None and interrupted:
                 with contextlib.suppress(Exception):  # the workers are dead: nothing left to wait for
