@@ -7,7 +7,7 @@
 On the paper's test (36.4° N, 127.4° E, −1500 ft/s east, 1 s steps, Table 1
 prior, q_v = 0.15 ft/s, q_p = 2π/2³² rad; docs/design.md §1, §3):
 
-1. the bound (docs/design.md §4b) — :func:`~ginscal.components.observability.observability_report`:
+1. the bound (docs/design.md §4b) — :func:`~ginscal.components.estimation.observability.observability_report`:
    CRB σ/prior per parameter at the end, time to 10 % and 1 % of the prior, the
    condition number of D J D, the weakest direction, the largest correlation,
    and the wall time of the computation;
@@ -32,9 +32,10 @@ import time
 import numpy as np
 from scipy.stats import chi2
 
-from ginscal.components import batch, ins, observability as ob
-from ginscal.components.platform_models import PAPER_LATITUDE, PAPER_LONGITUDE, PAPER_V0_EAST
-from ginscal.components.sensors import SENSOR_ERROR_NAMES, TABLE1_SIGMA, SensorErrors
+from ginscal.components.estimation import batch, observability as ob
+from ginscal.components.physics import ins
+from ginscal.components.physics.parameters import PAPER_LATITUDE, PAPER_LONGITUDE, PAPER_V0_EAST
+from ginscal.components.physics.sensors import SENSOR_ERROR_NAMES, TABLE1_SIGMA, SensorErrors
 
 SITE = ins.Site.at(PAPER_LATITUDE, PAPER_LONGITUDE, 0.0)
 X0 = ins.initial_state(SITE, 0.0, PAPER_V0_EAST)

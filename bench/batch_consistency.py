@@ -8,9 +8,10 @@ of the same variance with ``gauss``), estimates with BatchCalibration and
 prints the per-parameter NEES and the full NEES over RUNS runs (docs/results.md).
 """
 import sys, numpy as np, time
-from ginscal.components import ins, batch
-from ginscal.components.sensors import TABLE1_SIGMA
-from ginscal.components.platform_models import PAPER_LATITUDE, PAPER_LONGITUDE, PAPER_V0_EAST
+from ginscal.components.physics import ins
+from ginscal.components.estimation import batch
+from ginscal.components.physics.sensors import TABLE1_SIGMA
+from ginscal.components.physics.parameters import PAPER_LATITUDE, PAPER_LONGITUDE, PAPER_V0_EAST
 scale=float(sys.argv[1]); runs=int(sys.argv[2]); gauss = len(sys.argv)>3 and sys.argv[3]=="gauss"
 site=ins.Site.at(PAPER_LATITUDE, PAPER_LONGITUDE, 0.0)
 x0=ins.initial_state(site, 0.0, PAPER_V0_EAST)
@@ -23,7 +24,7 @@ for k in range(runs):
     th=prior*rng.standard_normal(11)
     if gauss:
         z=batch.synthetic_record(site,x0,1.0,5000,1,th,rng=None,truth=est.truth)
-        from ginscal.components.sensors import POSITION_QUANTUM, VELOCITY_QUANTUM
+        from ginscal.components.physics.sensors import POSITION_QUANTUM, VELOCITY_QUANTUM
         w=np.array([POSITION_QUANTUM]*2+[VELOCITY_QUANTUM]*2)/np.sqrt(12)
         z=z+rng.standard_normal(z.shape)*w
     else:

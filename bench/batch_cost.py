@@ -4,29 +4,30 @@
 
 Draws RECORDS (default 10) synthetic records of the paper's test (5000 s at 1 s,
 θ from S × Table 1, default S = 1, the prior Table 1; the GINS's quantization noise), estimates each with this
-checkout's components/batch.py and with the one of REV (default main; loaded
-from ``git show REV:components/batch.py`` against this checkout's other
+checkout's components/estimation/batch.py and with the one of REV (default main; loaded
+from ``git show REV:components/estimation/batch.py`` against this checkout's other
 components), three repeats alternating the two, and prints the median and
 minimum thread CPU time per estimate, the iterations, the sensitivity passes
 and max_i |θ̂_i − θ̂_i(REV)| / σ_i per record (docs/performance.md).
 """
 import argparse, subprocess, sys, time, types
 import numpy as np
-from ginscal.components import batch, ins
-from ginscal.components.sensors import TABLE1_SIGMA
-from ginscal.components.platform_models import PAPER_LATITUDE, PAPER_LONGITUDE, PAPER_V0_EAST
+from ginscal.components.estimation import batch
+from ginscal.components.physics import ins
+from ginscal.components.physics.sensors import TABLE1_SIGMA
+from ginscal.components.physics.parameters import PAPER_LATITUDE, PAPER_LONGITUDE, PAPER_V0_EAST
 
 parser = argparse.ArgumentParser()
 parser.add_argument("records", nargs="?", type=int, default=10)
 parser.add_argument("--base", default="main")
 parser.add_argument("--scale", type=float, default=1.0)
 args = parser.parse_args()
-source = subprocess.run(["git", "show", f"{args.base}:components/batch.py"], capture_output=True, text=True,
+source = subprocess.run(["git", "show", f"{args.base}:components/estimation/batch.py"], capture_output=True, text=True,
                         check=True).stdout
 base = types.ModuleType("ginscal.components._batch_base")
 base.__package__ = "ginscal.components"
 sys.modules[base.__name__] = base
-exec(compile(source, f"{args.base}:components/batch.py", "exec"), base.__dict__)
+exec(compile(source, f"{args.base}:components/estimation/batch.py", "exec"), base.__dict__)
 
 site = ins.Site.at(PAPER_LATITUDE, PAPER_LONGITUDE, 0.0)
 x0 = ins.initial_state(site, 0.0, PAPER_V0_EAST)

@@ -26,10 +26,10 @@ import time
 import numpy as np
 from scipy.stats import chi2
 
-from ginscal.components.filters import CalibrationFilterModel
-from ginscal.components.sensors import POSITION_QUANTUM
-from ginscal.components.platform_models import GinsPlatformModel, TrueModelModel
-from ginscal.components.sensors import SENSOR_ERROR_NAMES, TABLE1_SIGMA, VELOCITY_QUANTUM
+from ginscal.components.models.calibration_filter import CalibrationFilterModel
+from ginscal.components.physics.sensors import POSITION_QUANTUM
+from ginscal.components.models.platform import GinsPlatformModel, TrueModelModel
+from ginscal.components.physics.sensors import SENSOR_ERROR_NAMES, TABLE1_SIGMA, VELOCITY_QUANTUM
 
 MEASURED = ("latitude", "longitude", "v_north", "v_east")
 REFERENCE = MEASURED + ("q0", "q1", "q2", "q3", "f_x", "f_y", "f_z")

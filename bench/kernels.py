@@ -9,9 +9,9 @@ in this process unless said otherwise:
 
 1. **Per-step cost of each kernel** against its numpy reference, in µs per
    1-s step of the paper's test: the INS step (``ins.reference_step`` vs
-   ``kernels.ins_rk4``), the tangent-linear step (``ins_tangent.step_tangent``
-   vs ``kernels.tangent_step``), the filter step of cases 1, 2, 3
-   (``filters.filter_step`` vs ``kernels.filter_step``, on the state after
+   ``ins.ins_rk4``), the tangent-linear step (``ins_tangent.step_tangent``
+   vs ``ins_tangent.tangent_step``), the filter step of cases 1, 2, 3
+   (``filters.filter_step`` vs ``filters.filter_step_kernel``, on the state after
    50 steps), the filter models' whole ``do_step`` with array I/O (cases 1,
    2 stepped as usual, and following the process's gain sequence as the
    third and later runs of a configuration do) and the GINS model's
@@ -78,10 +78,12 @@ def summary(values: list[float]) -> str:
 def kernel_costs(repeats: int) -> dict[str, list[float]]:
     """µs per call: (reference, kernel) of the INS step, the tangent step, and the filter step of cases
     1, 2, 3 (on the state after 50 steps of the paper's test), and the models' whole do_step."""
-    from ginscal.components import filters, gain_sequence, ins, ins_tangent, kernels
-    from ginscal.components.platform_models import (PAPER_LATITUDE, PAPER_LONGITUDE, PAPER_V0_EAST,
-                                                    GinsPlatformModel, TrueModelModel)
-    from ginscal.components.sensors import TABLE1_SIGMA
+    from ginscal.components.estimation import filters, gain_sequence
+    from ginscal.components.physics import ins, ins_tangent
+    from ginscal.components.models import warm as kernels
+    from ginscal.components.physics.parameters import PAPER_LATITUDE, PAPER_LONGITUDE, PAPER_V0_EAST
+    from ginscal.components.models.platform import GinsPlatformModel, TrueModelModel
+    from ginscal.components.physics.sensors import TABLE1_SIGMA
 
     kernels.warm()
     site = ins.Site.at(PAPER_LATITUDE, PAPER_LONGITUDE, 0.0)
@@ -91,11 +93,11 @@ def kernel_costs(repeats: int) -> dict[str, list[float]]:
     calls = {
         "INS step, numpy reference (ins.reference_step)": (
             lambda: ins.reference_step(x, 1.0, 1, site_values, theta, out), 2000),
-        "INS step, kernel kernels.ins_rk4": (lambda: kernels.ins_rk4(x, 1.0, 1, site_values, theta, out), 50000),
+        "INS step, kernel ins.ins_rk4": (lambda: ins.ins_rk4(x, 1.0, 1, site_values, theta, out), 50000),
         "tangent step, numpy reference (step_tangent)": (
             lambda: ins_tangent.step_tangent(x, 1.0, 1, site, theta), 500),
-        "tangent step, kernel kernels.tangent_step": (
-            lambda: kernels.tangent_step(x, 1.0, 1, site_values, theta, y, phi, gamma), 20000),
+        "tangent step, kernel ins_tangent.tangent_step": (
+            lambda: ins_tangent.tangent_step(x, 1.0, 1, site_values, theta, y, phi, gamma), 20000),
     }
     gins, truth = GinsPlatformModel({n: float(v) for n, v in zip(TABLE1_SIGMA.__dataclass_fields__, theta)}), \
         TrueModelModel()
@@ -137,7 +139,7 @@ def kernel_costs(repeats: int) -> dict[str, list[float]]:
     for case in (1, 2, 3):
         runs[f"filter case {case}, numpy reference (filters.filter_step)"] = filter_run(case, filters.filter_step,
                                                                                         None, 200)
-        runs[f"filter case {case}, kernel kernels.filter_step"] = filter_run(case, kernels.filter_step,
+        runs[f"filter case {case}, kernel filters.filter_step_kernel"] = filter_run(case, filters.filter_step_kernel,
                                                                              site_values, 2000)
         runs[f"filter case {case}, model set_input_array + do_step + output_array"] = model_run(case, 2000)
         if case != 3:
@@ -257,7 +259,7 @@ import numba
 t1 = time.perf_counter()
 sys.modules["ginscal"] = None
 sys.path.insert(0, sys.argv[1])
-from ginscal_fmu.components import kernels
+from ginscal_fmu.components.models import warm as kernels
 t2 = time.perf_counter()
 hits = kernels.warm()
 t3 = time.perf_counter()

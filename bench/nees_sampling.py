@@ -26,9 +26,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ginscal.components import batch, ins
-from ginscal.components.observability import N_MEAS, scheduled_sensitivities, whitened_sensitivities
-from ginscal.components.sensors import SENSOR_ERROR_NAMES, OutputQuantizer, noise_generator
+from ginscal.components.estimation import batch
+from ginscal.components.physics import ins
+from ginscal.components.estimation.observability import N_MEAS, scheduled_sensitivities, whitened_sensitivities
+from ginscal.components.physics.sensors import SENSOR_ERROR_NAMES, OutputQuantizer, noise_generator
 from ginscal.orchestrator.cosim.master import Master
 from ginscal.orchestrator.montecarlo.metrics import nees_bounds
 from ginscal.orchestrator.montecarlo.nees import inside_count_chances

@@ -1,15 +1,23 @@
-"""FMI-free model code: Earth model, INS run, sensor errors, calibration filters.
+"""FMI-free model code, in layers (docs/design.md §7; ``python -m ginscal.components._layout``):
 
-Nothing here imports an FMI library; the FMU slaves and the direct backend
-both drive the :class:`~ginscal.components.variables.Model` classes listed in
-:data:`MODELS`. Imports inside this package are relative, so that the FMUs can
-bundle it under a name of their own.
+- the base, this folder's modules: :mod:`.compiled` (numba, a leaf), :mod:`.units`,
+  :mod:`.variables` (the declarations of models' variables), :mod:`.linalg`;
+- :mod:`.physics`: the Earth, rotations, sensor errors, the INS and its
+  tangent-linear model, the error model, the platform's declared parameters;
+- :mod:`.estimation`: the Kalman numerics and filter steps, the batch
+  estimator, the Cramér–Rao bound;
+- :mod:`.models`: the :class:`~ginscal.components.variables.Model` classes of
+  the FMUs and analyses, listed in :data:`MODELS`.
+
+A layer imports only the layers before it, never one after it, not even
+inside a function (``tests/test_layout.py``). Nothing here imports an FMI
+library; the FMU slaves and the direct backend both drive the models.
+Imports inside this package are relative, so that the FMUs can bundle it
+under a name of their own.
 """
-from .analyses import BatchCalibrationModel
-from .filters import CalibrationFilterModel
-from . import gain_sequence  # noqa: F401  with the package: the filters import it at construction, and an FMU's
-# copy of this package must be whole while its folder exists (fmpy's simulate_fmu deletes it after the run)
-from .platform_models import GinsPlatformModel, TrueModelModel
+from .models.analyses import BatchCalibrationModel
+from .models.calibration_filter import CalibrationFilterModel
+from .models.platform import GinsPlatformModel, TrueModelModel
 
 MODELS = {m.name: m for m in (GinsPlatformModel, TrueModelModel, CalibrationFilterModel, BatchCalibrationModel)}
 """Model identifier → model class: the co-simulation models the project ships as FMUs

@@ -7,14 +7,21 @@ package compiled by numba; where numba cannot be imported, or
 message an FMU instance writes to its FMI log, :func:`warn_fallback` the
 ``warnings.warn`` of the first fallback step of a process.
 
-Compiled code is cached on disk, keyed by the content of this package's
-sources, not by the folder they sit in: an FMU unpacked into a fresh
+Compiled code is cached on disk, keyed by the content of the defining
+module and of the modules it imports (:func:`source_digest`), not by the
+folder they sit in: an FMU unpacked into a fresh
 temporary folder per process finds the code compiled by ``ginscal
 build-fmus`` (numba's own locators key the cache by the source file's path,
 so every FMU worker would recompile, ≈ 5 s each). The cache folder is
 ``$GINSCAL_NUMBA_CACHE``, else ``$XDG_CACHE_HOME/ginscal/numba``, else
 ``~/.cache/ginscal/numba``, with one subfolder per (package name, numba
-version, source digest).
+version) and in it one per (module, source digest).
+
+This module is a leaf of the package: it imports none of its modules. A
+function is marked where it is defined: :func:`jit` for a kernel (an entry
+point called from Python), :func:`jitable` for a function that compiled
+code calls, :func:`compiled_as` for a reference whose compiled version is
+other code.
 """
 from __future__ import annotations
 
@@ -61,29 +68,67 @@ def cache_root() -> Path:
     return Path(base) / "ginscal" / "numba"
 
 
-@functools.lru_cache(maxsize=None)
-def source_digest(directory: Path = PACKAGE_DIR) -> str:
-    """SHA-256 of every ``*.py`` file of ``directory`` (names and contents, sorted by name).
+def _module_file(directory: Path, dotted: str) -> Path | None:
+    """The file of module ``dotted`` (relative to ``directory``), or None if it is not a module of this package."""
+    base = directory.joinpath(*dotted.split(".")) if dotted else directory
+    for candidate in (base.with_suffix(".py"), base / "__init__.py"):
+        if candidate.is_file():
+            return candidate.resolve()
+    return None
 
-    A kernel compiles functions of several modules of the package (and
-    freezes their module constants), so the whole package is its source.
+
+@functools.lru_cache(maxsize=None)
+def imported_files(path: Path) -> tuple[Path, ...]:
+    """The files of this package that the module at ``path`` imports (relative imports, wherever they stand)."""
+    import ast
+
+    found = set()
+    for node in ast.walk(ast.parse(Path(path).read_text(encoding="utf-8"))):
+        if isinstance(node, ast.ImportFrom) and node.level:
+            directory = Path(path).parent
+            for _ in range(node.level - 1):
+                directory = directory.parent
+            module = node.module or ""
+            for name in [module] + [f"{module}.{a.name}".lstrip(".") for a in node.names]:
+                target = _module_file(directory, name) if name else None
+                if target is not None and target.is_relative_to(PACKAGE_DIR):
+                    found.add(target)
+    found.discard(Path(path).resolve())
+    return tuple(sorted(found))
+
+
+@functools.lru_cache(maxsize=None)
+def source_digest(path: Path) -> str:
+    """SHA-256 of the module at ``path`` and of every module of this package it imports, transitively.
+
+    A compiled function compiles the functions it calls from the modules it
+    imports (and freezes their module constants), so those are its source:
+    editing one module recompiles the kernels of the modules that import it,
+    directly or not, and no other.
     """
+    todo, seen = [Path(path).resolve()], set()
+    while todo:
+        f = todo.pop()
+        if f not in seen:
+            seen.add(f)
+            todo.extend(imported_files(f))
     h = hashlib.sha256()
-    for f in sorted(Path(directory).glob("*.py")):
-        h.update(f.name.encode() + b"\0" + f.read_bytes() + b"\0")
+    for f in sorted(seen):
+        h.update(f.relative_to(PACKAGE_DIR).as_posix().encode() + b"\0" + f.read_bytes() + b"\0")
     return h.hexdigest()
 
 
 def cache_dir(package: str) -> Path:
-    """The cache subfolder of the package named ``package`` (e.g. ``ginscal.components``).
+    """The cache folder of the package named ``package`` (e.g. ``ginscal.components``), all its subpackages in it.
 
     The package name is part of the key because numba's cached data refers
     to the package's classes by module name: ``ginscal.components`` (the
     direct backend) and ``ginscal_fmu.components`` (inside an FMU) keep
-    separate entries for the same sources.
+    separate entries for the same sources. Below it, one folder per
+    :func:`source_digest` of a module.
     """
     version = numba.__version__ if AVAILABLE else "none"
-    return cache_root() / f"{package}-numba{version}-{source_digest()[:16]}"
+    return cache_root() / f"{package}-numba{version}"
 
 
 def _content_locator():
@@ -95,21 +140,24 @@ def _content_locator():
 
         def __init__(self, py_func, py_file):
             self._lineno = py_func.__code__.co_firstlineno
-            self._path = cache_dir(py_func.__module__.rpartition(".")[0])
+            module = py_func.__module__
+            root = module[:module.index(".components") + len(".components")]  # ginscal(_fmu).components
+            self._stamp = source_digest(Path(py_file).resolve())
+            self._path = cache_dir(root) / f"{module.removeprefix(root + '.')}-{self._stamp[:16]}"
 
         def get_cache_path(self) -> str:
             return str(self._path)
 
         def get_source_stamp(self) -> str:
-            return source_digest()
+            return self._stamp
 
         def get_disambiguator(self) -> str:
             return str(self._lineno)
 
         @classmethod
         def from_function(cls, py_func, py_file):
-            """A locator for functions defined in this package's folder; None for any other."""
-            if Path(py_file).resolve().parent != PACKAGE_DIR:
+            """A locator for functions defined in this package's folders; None for any other."""
+            if not Path(py_file).resolve().is_relative_to(PACKAGE_DIR) or ".components" not in py_func.__module__:
                 return None
             self = cls(py_func, py_file)
             try:

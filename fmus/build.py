@@ -177,8 +177,8 @@ def build_fmu(name: str, dest: Path | None = None) -> Path:
 
 
 _WARM_BUNDLE = ("import json, sys; sys.modules['ginscal'] = None; sys.path.insert(0, sys.argv[1]); "
-                f"from {PACKAGE}.components import gain_sequence, kernels; "
-                "print(json.dumps({**kernels.warm(), **gain_sequence.warm()}))")
+                f"from {PACKAGE}.components.models.warm import warm; "
+                "print(json.dumps(warm()))")
 
 
 def warm_kernels(fmu: Path) -> dict[str, dict[str, int]]:
@@ -194,9 +194,9 @@ def warm_kernels(fmu: Path) -> dict[str, dict[str, int]]:
     {"direct": ..., "fmu": ...}, each kernel name → signatures found in the
     cache (0: compiled now, or numba unavailable).
     """
-    from ..components import gain_sequence, kernels
+    from ..components.models.warm import warm
 
-    direct = {**kernels.warm(), **gain_sequence.warm()}  # the stepped filters' and the batch backend's
+    direct = warm()
     with tempfile.TemporaryDirectory(prefix="ginscal_warm_") as tmp, zipfile.ZipFile(fmu) as z:
         z.extractall(tmp, [m for m in z.namelist() if m.startswith(f"resources/{PACKAGE}/")])
         done = subprocess.run([sys.executable, "-c", _WARM_BUNDLE, str(Path(tmp) / "resources")],

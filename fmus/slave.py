@@ -367,8 +367,8 @@ class ModelSlave(Fmi2Slave):
         key = (self.model_class.name, self.instance_name)
         if key in _FALLBACK_LOGGED:
             return
-        package = self.model_class.__module__.rpartition(".")[0]
-        notice = importlib.import_module(".compiled", package).fallback_notice(logged=True)
+        notice = importlib.import_module(".compiled", _components_package(self.model_class)).fallback_notice(
+            logged=True)
         if notice:
             self.log(f"{self.model_class.name}: {notice}", Fmi2Status.ok)
         _FALLBACK_LOGGED.add(key)
@@ -387,7 +387,7 @@ class ModelSlave(Fmi2Slave):
 
     def _units_module(self):
         """The ``units`` module of the components package ``model_class`` comes from."""
-        return importlib.import_module(".units", self.model_class.__module__.rpartition(".")[0])
+        return importlib.import_module(".units", _components_package(self.model_class))
 
     def _check_bundle(self) -> None:
         """Refuse to run with another FMU's ``ginscal_fmu`` of different sources.
@@ -418,3 +418,9 @@ class ModelSlave(Fmi2Slave):
         except Exception as e:
             self.log(f"{self.model_class.name} {what}: {type(e).__name__}: {e}", Fmi2Status.error)
             raise
+
+
+def _components_package(model_class) -> str:
+    """``ginscal.components`` or the FMU's bundled ``ginscal_fmu.components``: where ``model_class`` comes from."""
+    module = model_class.__module__
+    return module[:module.index(".components") + len(".components")]

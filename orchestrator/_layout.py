@@ -16,15 +16,19 @@ import ast
 import sys
 from pathlib import Path
 
+from ..components._layout import cycles  # the same cycle finder as the components' layout
+
 ROOT = Path(__file__).resolve().parent
 PACKAGE = "ginscal.orchestrator"
 LAYERS = ("scenario", "results", "cosim", "montecarlo", "viz", "export", "cli")
 """The subpackages, lowest first: each may import only those before it."""
 COMPONENTS_ALLOWED = ("ginscal.components", "ginscal.components.variables", "ginscal.components.units",
-                      "ginscal.components.transform", "ginscal.components.calibration_bound")
+                      "ginscal.components.physics.transform", "ginscal.components.physics.sensors",
+                      "ginscal.components.estimation.calibration_bound", "ginscal.components._layout")
 """What the orchestrator may import of ``ginscal.components``: the model declarations (``MODELS``,
-variables, units), rotation math and the Cramér–Rao bound of a test given by model parameters
-(``calibration_bound``, docs/design.md §4b); never the INS, its error model or the filters directly."""
+variables, units, the sensor errors' names), rotation math, the Cramér–Rao bound of a test given by
+model parameters (``calibration_bound``, docs/design.md §4b) and the layout tool's cycle finder; never
+the INS, its error model or the filters directly."""
 
 
 def module_name(path: Path) -> str:
@@ -91,41 +95,6 @@ def subpackage_graph() -> dict[str, set[str]]:
         graph.setdefault(source, set()).update(
             t for t in map(subpackage, targets) if t is not None and t != source)
     return graph
-
-
-def cycles(graph: dict[str, set[str]]) -> list[list[str]]:
-    """Every strongly connected set of more than one node (Tarjan), each as a sorted list."""
-    index: dict[str, int] = {}
-    low: dict[str, int] = {}
-    stack: list[str] = []
-    on_stack: set[str] = set()
-    found: list[list[str]] = []
-
-    def visit(node: str) -> None:
-        index[node] = low[node] = len(index)
-        stack.append(node)
-        on_stack.add(node)
-        for target in sorted(graph.get(node, ())):
-            if target not in index:
-                visit(target)
-                low[node] = min(low[node], low[target])
-            elif target in on_stack:
-                low[node] = min(low[node], index[target])
-        if low[node] == index[node]:
-            component = []
-            while True:
-                member = stack.pop()
-                on_stack.discard(member)
-                component.append(member)
-                if member == node:
-                    break
-            if len(component) > 1:
-                found.append(sorted(component))
-
-    for node in sorted(graph):
-        if node not in index:
-            visit(node)
-    return found
 
 
 def external_imports(prefix: str) -> dict[str, set[str]]:

@@ -11,10 +11,12 @@ import numpy as np
 import pytest
 import yaml
 
-from ginscal.components import MODELS, batch, ins, observability
-from ginscal.components.analyses import BatchCalibrationModel, uniform_step
-from ginscal.components.platform_models import TrueModelModel
-from ginscal.components.sensors import CORRELATION_NAMES, CORRELATION_PAIRS, SENSOR_ERROR_NAMES
+from ginscal.components import MODELS
+from ginscal.components.estimation import batch, observability
+from ginscal.components.physics import ins
+from ginscal.components.models.analyses import BatchCalibrationModel, uniform_step
+from ginscal.components.models.platform import TrueModelModel
+from ginscal.components.physics.sensors import CORRELATION_NAMES, CORRELATION_PAIRS, SENSOR_ERROR_NAMES
 from ginscal.orchestrator.cosim import run_scenario
 from ginscal.orchestrator.montecarlo.curves import BatchCurves, Pair
 from ginscal.orchestrator.montecarlo.metrics import nees_bounds
@@ -340,7 +342,7 @@ def test_rerun_shows_the_batch_estimate_and_sigma_at_the_end_in_each_filter_view
 def test_the_batch_of_a_test_is_reused_across_runs_and_gives_the_bits_of_a_new_one(monkeypatch):
     """Two records of one test: the second analysis reuses the first's BatchCalibration (no new truth
     integration) and its outputs are bit for bit those of a BatchCalibration built anew for each run."""
-    from ginscal.components import analyses
+    from ginscal.components.models import analyses
 
     monkeypatch.setattr(analyses, "_BATCHES", type(analyses._BATCHES)())
     model = BatchCalibrationModel({"v0_east": -400.0})

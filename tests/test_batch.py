@@ -5,9 +5,10 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
-from ginscal.components import batch, ins, observability as ob
-from ginscal.components.platform_models import PAPER_LATITUDE, PAPER_LONGITUDE, PAPER_V0_EAST
-from ginscal.components.sensors import TABLE1_SIGMA
+from ginscal.components.estimation import batch, observability as ob
+from ginscal.components.physics import ins
+from ginscal.components.physics.parameters import PAPER_LATITUDE, PAPER_LONGITUDE, PAPER_V0_EAST
+from ginscal.components.physics.sensors import TABLE1_SIGMA
 
 SITE = ins.Site.at(PAPER_LATITUDE, PAPER_LONGITUDE, 0.0)
 X0 = ins.initial_state(SITE, 0.0, PAPER_V0_EAST)

@@ -18,8 +18,8 @@ import pyarrow.parquet as pq
 import pytest
 import yaml
 
-from ginscal.components import gain_sequence
-from ginscal.components.filters import CalibrationFilterModel
+from ginscal.components.estimation import gain_sequence
+from ginscal.components.models.calibration_filter import CalibrationFilterModel
 from ginscal.components.variables import Model, SimulationFailure
 from ginscal.orchestrator.cli import main as cli_main
 from ginscal.orchestrator.cosim import Master, RecordMaster, make_master, run_scenario
@@ -269,7 +269,7 @@ def test_what_the_stepped_filter_refuses_fails_the_same_way(filter_inputs):
 
 
 def test_case_3_in_one_compiled_call_is_the_stepped_filter(filter_inputs):
-    """Case 3's whole record (:func:`~ginscal.components.filters.filter_record`): the stepped record bit for
+    """Case 3's whole record (:func:`~ginscal.components.estimation.filters.filter_record`): the stepped record bit for
     bit, the filter left where stepping leaves it; a step that fails is raised as stepping raises it."""
     inputs = filter_inputs[0]
     whole, step = CalibrationFilterModel({"case": 3}), CalibrationFilterModel({"case": 3})
@@ -289,7 +289,7 @@ def test_case_3_in_one_compiled_call_is_the_stepped_filter(filter_inputs):
 
 
 def test_a_5000_step_sequence_takes_tens_of_megabytes():
-    from ginscal.components.platform_models import TrueModelModel
+    from ginscal.components.models.platform import TrueModelModel
 
     steps = 5000
     ref = TrueModelModel().simulate(0.0, 1.0, steps, np.empty((steps, 0)))
@@ -446,8 +446,9 @@ def test_the_process_keeps_a_bounded_number_of_sequences(filter_inputs):
 ALONG_WITHOUT_NUMBA = r'''
 import json, sys
 import numpy as np
-from ginscal.components import compiled, gain_sequence
-from ginscal.components.filters import CalibrationFilterModel
+from ginscal.components import compiled
+from ginscal.components.estimation import gain_sequence
+from ginscal.components.models.calibration_filter import CalibrationFilterModel
 from ginscal.components.variables import Model
 inputs = np.array(json.loads(sys.argv[1]))
 with gain_sequence.stepping_only():

@@ -13,9 +13,10 @@ import numpy as np
 import pytest
 import yaml
 
-from ginscal.components import calibration_bound as cb, ins, observability as ob
-from ginscal.components.platform_models import GinsPlatformModel
-from ginscal.components.sensors import SENSOR_ERROR_NAMES, TABLE1_SIGMA
+from ginscal.components.estimation import calibration_bound as cb, observability as ob
+from ginscal.components.physics import ins
+from ginscal.components.models.platform import GinsPlatformModel
+from ginscal.components.physics.sensors import SENSOR_ERROR_NAMES, TABLE1_SIGMA
 from ginscal.components.units import DISPLAY_UNITS, FOOT
 from ginscal.orchestrator import cli
 from ginscal.orchestrator.montecarlo import run_batch

@@ -118,7 +118,6 @@ def test_model_refusing_a_parameter_is_an_invalid_scenario(tmp_path):
     assert not (tmp_path / "out").exists()
 
 
-@pytest.mark.skipif("CalibrationFilter" not in MODELS, reason="components/filters.py missing")
 @pytest.mark.parametrize("backend", ["fmu", "direct"])
 def test_failed_run_exits_1_naming_instance_time_and_reason(backend, built_fmus, tmp_path):
     """A step the linear filters cannot discretize fails them at their first step: exit 1, one line each,

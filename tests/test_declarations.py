@@ -8,7 +8,7 @@ import yaml
 from fmpy import read_model_description
 
 from ginscal.components import MODELS
-from ginscal.components.sensors import SENSOR_ERROR_NAMES, TABLE1_SIGMA
+from ginscal.components.physics.sensors import SENSOR_ERROR_NAMES, TABLE1_SIGMA
 from ginscal.components.units import DISPLAY_UNITS, si_value
 from ginscal.components.variables import POSITIVE, ParameterError
 from ginscal.orchestrator.scenario.interfaces import builtin_interface, fmu_interface

@@ -1,9 +1,9 @@
-"""WGS-84 radii, their derivatives and normal gravity (components/earth.py)."""
+"""WGS-84 radii, their derivatives and normal gravity (components/physics/earth.py)."""
 import math
 
 import pytest
 
-from ginscal.components import earth
+from ginscal.components.physics import earth
 
 
 @pytest.mark.parametrize("lat_deg", [0.0, 36.4, 60.0, -45.0])

@@ -1,7 +1,7 @@
 """Error-state model of the calibration filter against the nonlinear INS (docs/design.md §3, §4).
 
 The analytic F is compared with central-difference Jacobians of the exact
-difference "GINS rate − true rate" of :func:`ginscal.components.ins.ins_derivative`
+difference "GINS rate − true rate" of :func:`ginscal.components.physics.ins.ins_derivative`
 along the paper's trajectory (36.4° N, 127.4° E, −1500 ft/s east).
 
 Tolerances. Each FD entry is (f(x + h e_j) − f(x − h e_j)) / 2h. Truncation:
@@ -18,9 +18,9 @@ import math
 import numpy as np
 import pytest
 
-from ginscal.components import earth, error_model as em, ins, transform as tf
-from ginscal.components.platform_models import PAPER_LATITUDE, PAPER_LONGITUDE, PAPER_V0_EAST
-from ginscal.components.sensors import SENSOR_ERROR_NAMES, TABLE1_SIGMA, SensorErrors, gyro_drift
+from ginscal.components.physics import earth, error_model as em, ins, transform as tf
+from ginscal.components.physics.parameters import PAPER_LATITUDE, PAPER_LONGITUDE, PAPER_V0_EAST
+from ginscal.components.physics.sensors import SENSOR_ERROR_NAMES, TABLE1_SIGMA, SensorErrors, gyro_drift
 
 EPS = np.finfo(float).eps
 SITE = ins.Site.at(PAPER_LATITUDE, PAPER_LONGITUDE, 0.0)
@@ -221,7 +221,7 @@ def test_exact_step_from_the_truth_with_no_errors_is_zero(trajectory):
     """Ψ(x_T, 0) − Ψ(x_T, 0) = 0 to the resolution of the states.
 
     Not bit for bit: the tangent-linear step forms tan L as sin L / cos L,
-    :func:`ginscal.components.ins.rk4_step` calls tan (measured: 1.7e-18 m/s
+    :func:`ginscal.components.physics.ins.rk4_step` calls tan (measured: 1.7e-18 m/s
     in V_N at t = 0, 3e-5 of the resolution of V).
     """
     for t in TIMES:

@@ -30,7 +30,6 @@ from ginscal.orchestrator.scenario.quantities import format_quantity
 
 ROOT = Path(__file__).resolve().parent.parent
 PAPER = ROOT / "scenarios" / "paper_east_1500.yaml"
-needs_filter = pytest.mark.skipif("CalibrationFilter" not in MODELS, reason="components/filters.py missing")
 
 
 @pytest.fixture(scope="session")
@@ -288,7 +287,6 @@ def check_failed_files(out: Path, instance: str, words: list[str]) -> dict:
     return summary
 
 
-@needs_filter
 @pytest.mark.filterwarnings("ignore::RuntimeWarning")  # numpy's overflow warnings on the way to the failure
 @pytest.mark.parametrize("backend", ["direct", "fmu"])
 def test_filter_divergence_fails_the_run_naming_case_time_and_quantity(backend, built_fmus, tmp_path):
@@ -316,7 +314,6 @@ def test_filter_divergence_fails_the_run_naming_case_time_and_quantity(backend, 
     assert pq.read_schema(tmp_path / SIGNALS).metadata[b"ginscal.status"].decode() == summary["status"]
 
 
-@needs_filter
 @pytest.mark.filterwarnings("ignore::RuntimeWarning")
 def test_ins_overflow_is_caught_as_a_non_finite_output(built_fmus, tmp_path):
     """Sensor errors 1e8 x Table 1: the GINS itself overflows; the first non-finite output is the failure.
@@ -370,7 +367,6 @@ def short_true_model(stop: float):
     return scenario_from_dict(data, source="short")
 
 
-@needs_filter
 def test_result_files_are_replaced_as_a_set(tmp_path, monkeypatch):
     out = tmp_path / "out"
     paper = run_scenario(load_scenario(PAPER).with_time(stop=5.0), "direct")

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import yaml
 
-from ginscal.components.sensors import SENSOR_ERROR_NAMES
+from ginscal.components.physics.sensors import SENSOR_ERROR_NAMES
 from ginscal.components.units import DISPLAY_UNITS
 from ginscal.orchestrator.montecarlo.curves import Pair
 from ginscal.orchestrator.montecarlo.figures import (DecadeFormatter, featured_parameters, parameter_figure,

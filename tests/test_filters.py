@@ -10,12 +10,14 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
-from ginscal.components import MODELS, error_model as em
-from ginscal.components.filters import CalibrationFilterModel
-from ginscal.components.sensors import POSITION_QUANTUM
-from ginscal.components.kalman import FilterHealthError
-from ginscal.components.platform_models import PAPER_V0_EAST, GinsPlatformModel, TrueModelModel
-from ginscal.components.sensors import SENSOR_ERROR_NAMES, TABLE1_SIGMA, VELOCITY_QUANTUM
+from ginscal.components import MODELS
+from ginscal.components.physics import error_model as em
+from ginscal.components.models.calibration_filter import CalibrationFilterModel
+from ginscal.components.physics.sensors import POSITION_QUANTUM
+from ginscal.components.estimation.kalman import FilterHealthError
+from ginscal.components.physics.parameters import PAPER_V0_EAST
+from ginscal.components.models.platform import GinsPlatformModel, TrueModelModel
+from ginscal.components.physics.sensors import SENSOR_ERROR_NAMES, TABLE1_SIGMA, VELOCITY_QUANTUM
 from ginscal.components.units import DISPLAY_UNITS, SI_UNITS
 
 MEASURED = ("latitude", "longitude", "v_north", "v_east")
@@ -332,7 +334,7 @@ def test_step_validation():
 @pytest.mark.parametrize("case", [1, 3])
 def test_sigma_and_correlation_outputs_give_the_sensor_covariance(case):
     """σ_a, σ_b and corr_a__b rebuild the filter's 11 × 11 sensor-error covariance (for the full NEES)."""
-    from ginscal.components.sensors import CORRELATION_NAMES, CORRELATION_PAIRS
+    from ginscal.components.physics.sensors import CORRELATION_NAMES, CORRELATION_PAIRS
 
     f = CalibrationFilterModel({"case": case})
     history, _ = drive({"accel_bias_y": TABLE1_SIGMA.accel_bias_y, "seed": 3}, [f], 300)

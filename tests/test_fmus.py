@@ -21,7 +21,7 @@ from fmpy.validation import validate_fmu
 
 import ginscal
 from ginscal.components import MODELS
-from ginscal.components.sensors import SENSOR_ERROR_NAMES, TABLE1_SIGMA
+from ginscal.components.physics.sensors import SENSOR_ERROR_NAMES, TABLE1_SIGMA
 from ginscal.components.units import DISPLAY_UNITS, FOOT, SI_UNITS, base_unit_exponents
 from ginscal.fmus import build
 
@@ -443,7 +443,7 @@ def test_build_records_sources_and_bundles_the_package(built_fmus, tmp_path):
     assert not build.is_stale("TrueModel")
     with zipfile.ZipFile(path) as z:
         names = z.namelist()
-    assert "resources/ginscal_fmu/components/platform_models.py" in names
+    assert "resources/ginscal_fmu/components/models/platform.py" in names
     assert "resources/ginscal_fmu/slave.py" in names and "resources/ginscal_true_model.py" in names
     assert not any("__pycache__" in n or n.endswith(".pyc") for n in names)
     assert build.build_record(path)["source_hash"] == build.source_hash("TrueModel")

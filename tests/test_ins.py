@@ -4,9 +4,9 @@ import math
 import numpy as np
 import pytest
 
-from ginscal.components import earth, ins, transform
-from ginscal.components.platform_models import GinsPlatformModel, TrueModelModel
-from ginscal.components.sensors import SENSOR_ERROR_NAMES, SensorErrors
+from ginscal.components.physics import earth, ins, transform
+from ginscal.components.models.platform import GinsPlatformModel, TrueModelModel
+from ginscal.components.physics.sensors import SENSOR_ERROR_NAMES, SensorErrors
 from ginscal.components.units import DEG, DEG_PER_HOUR, FOOT, STANDARD_GRAVITY
 
 SITE = ins.Site.at(36.4 * DEG, 127.4 * DEG, 0.0)

@@ -4,8 +4,8 @@ import math
 import numpy as np
 import pytest
 
-from ginscal.components import earth, ins, ins_tangent
-from ginscal.components.sensors import TABLE1_SIGMA, SensorErrors
+from ginscal.components.physics import earth, ins, ins_tangent
+from ginscal.components.physics.sensors import TABLE1_SIGMA, SensorErrors
 from ginscal.components.units import DEG, FOOT
 
 SITE = ins.Site.at(36.4 * DEG, 127.4 * DEG, 0.0)

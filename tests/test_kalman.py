@@ -5,10 +5,11 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from ginscal.components import earth, error_model as em, ins, kalman as km
+from ginscal.components.physics import earth, error_model as em, ins
+from ginscal.components.estimation import kalman as km
 from rounding import gamma
-from ginscal.components.platform_models import PAPER_LATITUDE, PAPER_LONGITUDE, PAPER_V0_EAST
-from ginscal.components.sensors import TABLE1_SIGMA, SensorErrors
+from ginscal.components.physics.parameters import PAPER_LATITUDE, PAPER_LONGITUDE, PAPER_V0_EAST
+from ginscal.components.physics.sensors import TABLE1_SIGMA, SensorErrors
 
 SITE = ins.Site.at(PAPER_LATITUDE, PAPER_LONGITUDE, 0.0)
 OMEGA_S = earth.schuler_frequency(PAPER_LATITUDE)

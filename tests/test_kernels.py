@@ -19,9 +19,11 @@ import zipfile
 import numpy as np
 import pytest
 
-from ginscal.components import compiled, ins, kernels, linalg
-from ginscal.components.platform_models import PAPER_LATITUDE, PAPER_LONGITUDE, PAPER_V0_EAST
-from ginscal.components.sensors import CORRELATION_NAMES, CORRELATION_PAIRS, SENSOR_ERROR_NAMES, TABLE1_SIGMA, SensorErrors
+from ginscal.components import compiled, linalg
+from ginscal.components.physics import ins
+from ginscal.components.models.warm import warm
+from ginscal.components.physics.parameters import PAPER_LATITUDE, PAPER_LONGITUDE, PAPER_V0_EAST
+from ginscal.components.physics.sensors import (CORRELATION_NAMES, CORRELATION_PAIRS, SENSOR_ERROR_NAMES, TABLE1_SIGMA, SensorErrors)
 from ginscal.components.units import DEG, FOOT
 
 ERRORS = SensorErrors(**{n: (-1.0) ** i * 3 * getattr(TABLE1_SIGMA, n) for i, n in enumerate(SENSOR_ERROR_NAMES)})
@@ -38,7 +40,7 @@ def reference_run(x, h, n_sub, site, errors, steps):
     return np.array(rows)
 
 
-def kernel_run(x, h, n_sub, site, errors, steps, step=kernels.ins_rk4):
+def kernel_run(x, h, n_sub, site, errors, steps, step=ins.ins_rk4):
     """The same run through the kernel, each step written into one preallocated buffer."""
     out, rows = np.array(x, dtype=float), []
     site_values, error_values = site.as_array(), errors.as_array()
@@ -59,7 +61,7 @@ def same_products(monkeypatch):
         pytest.skip(compiled.UNAVAILABLE_REASON)
     import numba
 
-    kernels.warm()  # compiled (or loaded) before the patch: compiled code must not see the Python stand-ins
+    warm()  # compiled (or loaded) before the patch: compiled code must not see the Python stand-ins
     products = {(2, 2): linalg.matmul_mm, (2, 1): linalg.matmul_mv, (1, 2): linalg.matmul_vm, (1, 1): linalg.matmul_vv}
     products = {key: numba.njit(f) for key, f in products.items()}
     solves = {2: numba.njit(linalg.spd_solve_matrix), 1: numba.njit(linalg.spd_solve_vector)}
@@ -79,7 +81,7 @@ def same_products(monkeypatch):
 def test_the_kernels_run_compiled_here():
     """The test environment has numba: the comparisons below are with compiled code."""
     assert compiled.AVAILABLE, compiled.UNAVAILABLE_REASON
-    assert hasattr(kernels.ins_rk4, "signatures")
+    assert hasattr(ins.ins_rk4, "signatures")
 
 
 @pytest.mark.usefixtures("same_products")
@@ -108,11 +110,11 @@ def test_ins_kernel_on_the_paper_trajectory():
 @pytest.mark.usefixtures("same_products")
 @pytest.mark.parametrize("n_sub, h", [(1, 1.0), (2, 0.37)])
 def test_whole_record_kernel_equals_the_reference_integrator(n_sub, h):
-    """:func:`kernels.ins_run` over 3000 steps against :func:`ins.integrate`, Table 1 at 3σ."""
+    """:func:`ins.ins_run` over 3000 steps against :func:`ins.integrate`, Table 1 at 3σ."""
     site = ins.Site.at(PAPER_LATITUDE, PAPER_LONGITUDE, 0.0)
     x0 = ins.initial_state(site, 0.0, PAPER_V0_EAST)
     x = np.empty((3001, 8))
-    kernels.ins_run(x0, h, 3000, n_sub, site.as_array(), ERRORS.as_array(), x)
+    ins.ins_run(x0, h, 3000, n_sub, site.as_array(), ERRORS.as_array(), x)
     expected = ins.integrate(x0, h, 3000, site, ERRORS, n_sub)
     np.testing.assert_array_equal(x, expected)
     assert np.all(np.abs(expected[-1] - x0) > 0.0)  # every state component moved
@@ -122,7 +124,7 @@ def test_whole_record_kernel_equals_the_reference_integrator(n_sub, h):
 def test_step_dispatches_to_the_kernel_and_equals_the_reference_step():
     site = ins.Site.at(0.3, -1.2, 10.0)
     x = ins.initial_state(site, 5.0, -3.0)
-    assert ins.stepper() is kernels.ins_rk4
+    assert ins.stepper() is ins.ins_rk4
     compiled_state = ins.step(x, 1.0, 2, site.as_array(), ERRORS.as_array())
     reference = ins.reference_step(x, 1.0, 2, site.as_array(), ERRORS.as_array(), np.empty(8))
     np.testing.assert_array_equal(compiled_state, reference)
@@ -137,7 +139,8 @@ def test_site_array_round_trip():
 FALLBACK = r'''
 import json, sys, warnings
 import numpy as np
-from ginscal.components import compiled, ins
+from ginscal.components import compiled
+from ginscal.components.physics import ins
 site_values, error_values, x = (np.array(v) for v in json.loads(sys.argv[1]))
 with warnings.catch_warnings(record=True) as caught:
     warnings.simplefilter("always")
@@ -169,10 +172,11 @@ FRESH = r'''
 import json, os, sys, time
 sys.modules["ginscal"] = None  # as inside an FMU: only the bundled copy
 sys.path.insert(0, sys.argv[1])
-from ginscal_fmu.components import compiled, kernels
+from ginscal_fmu.components import compiled
+from ginscal_fmu.components.models import warm as kernels
 cache = compiled.cache_dir("ginscal_fmu.components")
 def listing():
-    return sorted([f.name, f.stat().st_size, f.stat().st_mtime_ns] for f in cache.glob("*")) if cache.is_dir() else []
+    return sorted([f.name, f.stat().st_size, f.stat().st_mtime_ns] for f in cache.rglob("*") if f.is_file()) if cache.is_dir() else []
 before = listing()
 started = time.perf_counter()
 hits = kernels.warm()
@@ -246,7 +250,8 @@ def test_an_fmu_without_numba_runs_the_reference_and_logs_it_once_per_instance(b
     notices = [line for line in log if "compiled kernels unavailable" in line]
     assert len(notices) == 2 and all(line.startswith("[OK] GinsPlatform: ") for line in notices), log
     assert "FallbackWarning" not in done.stderr and not child["numba_loaded"]
-    monkeypatch.setattr(ins, "_KERNELS", {"ins_rk4": ins.reference_step, "ins_outputs": ins.reference_outputs})
+    monkeypatch.setattr(ins, "stepper", lambda: ins.reference_step)
+    monkeypatch.setattr(ins, "output_writer", lambda: ins.reference_outputs)
     model = MODELS["GinsPlatform"]()
     for k in range(50):
         model.do_step(k * 1.0, 1.0)
@@ -260,8 +265,8 @@ def test_build_warms_the_cache_of_the_direct_backend_and_of_the_bundled_copy(bui
 
     build.warm_kernels(built_fmus["GinsPlatform"])  # compiles whatever is missing
     fmu = build.warm_kernels(built_fmus["GinsPlatform"])["fmu"]  # the bundled copy, in a child process
-    done = subprocess.run([sys.executable, "-c", "import json; from ginscal.components import gain_sequence, "
-                           "kernels; print(json.dumps({**kernels.warm(), **gain_sequence.warm()}))"],
+    done = subprocess.run([sys.executable, "-c", "import json; from ginscal.components.models.warm import warm; "
+                           "print(json.dumps(warm()))"],
                           capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
     direct = json.loads(done.stdout)
@@ -271,14 +276,16 @@ def test_build_warms_the_cache_of_the_direct_backend_and_of_the_bundled_copy(bui
 
 # --- the estimators' kernels against their numpy reference ------------------------------------------
 
-from ginscal.components import batch, filters, ins_tangent, observability  # noqa: E402
-from ginscal.components.platform_models import GinsPlatformModel, TrueModelModel  # noqa: E402
+from ginscal.components.estimation import batch, filters, observability
+from ginscal.components.physics import ins_tangent
+from ginscal.components.models.calibration_filter import CalibrationFilterModel  # noqa: E402
+from ginscal.components.models.platform import GinsPlatformModel, TrueModelModel
 
 
 def paper_inputs(steps, gins_parameters):
     """The filter's input arrays (steps, 23) along the paper's test: GINS and true-model outputs at t_k."""
     gins, truth = GinsPlatformModel(gins_parameters), TrueModelModel()
-    names = filters.CalibrationFilterModel.input_names()
+    names = CalibrationFilterModel.input_names()
     rows = []
     for k in range(steps):
         g, r = gins.outputs(), truth.outputs()
@@ -289,7 +296,7 @@ def paper_inputs(steps, gins_parameters):
 
 
 def run_filter(model, inputs, step, site):
-    """``step`` (the reference filters.filter_step or kernels.filter_step) over the inputs; (x, P) after."""
+    """``step`` (the reference filters.filter_step or filters.filter_step_kernel) over the inputs; (x, P) after."""
     x, p, f, innovation = model.x.copy(), model.P.copy(), model._F.copy(), np.zeros(4)
     for k, u in enumerate(inputs):
         h = 1.0
@@ -310,9 +317,9 @@ def test_filter_kernel_matches_the_reference_after_100_steps(case, noise):
     walks = {"gyro_random_walk": noise * 1e-3 * DEG / 60.0, "accel_random_walk": noise * 3e-5}
     gins_parameters = {**{n: getattr(ERRORS, n) for n in SENSOR_ERROR_NAMES}, "seed": 3, **walks}
     inputs = paper_inputs(100, gins_parameters)
-    model = filters.CalibrationFilterModel({"case": case, **walks})
+    model = CalibrationFilterModel({"case": case, **walks})
     x_ref, p_ref = run_filter(model, inputs, filters.filter_step, model.site)
-    x_k, p_k = run_filter(model, inputs, kernels.filter_step, model.site.as_array())
+    x_k, p_k = run_filter(model, inputs, filters.filter_step_kernel, model.site.as_array())
     np.testing.assert_array_equal(x_k, x_ref)
     np.testing.assert_array_equal(p_k, p_ref)
     n = model.n_nav
@@ -321,7 +328,7 @@ def test_filter_kernel_matches_the_reference_after_100_steps(case, noise):
 
 
 def test_filter_model_runs_the_kernel():
-    assert filters.CalibrationFilterModel({"case": 2})._step is kernels.filter_step
+    assert CalibrationFilterModel({"case": 2})._step is filters.filter_step_kernel
 
 
 @pytest.mark.usefixtures("same_products")
@@ -333,7 +340,7 @@ def test_tangent_kernel_matches_the_reference_after_100_steps():
     y, phi, gamma = np.empty(8), np.empty((8, 8)), np.empty((8, 11))
     for _ in range(100):
         expected = ins_tangent.step_tangent(x, 1.0, 2, site, theta)
-        kernels.tangent_step(x, 1.0, 2, site.as_array(), theta, y, phi, gamma)
+        ins_tangent.tangent_step(x, 1.0, 2, site.as_array(), theta, y, phi, gamma)
         for got, want in zip((y, phi, gamma), expected):
             np.testing.assert_array_equal(got, want)
         x = expected[0]
@@ -377,8 +384,9 @@ def test_gins_model_through_the_kernel_equals_the_reference_step(monkeypatch, wa
     """GinsPlatform outputs after 100 steps of 2.5 s (3 sub-steps, white noise drawn per sub-step)."""
     parameters = {**{n: getattr(ERRORS, n) for n in SENSOR_ERROR_NAMES}, "seed": 9, **walks}
     compiled_model = GinsPlatformModel(parameters)
-    assert compiled_model._step is kernels.ins_rk4
-    monkeypatch.setattr(ins, "_KERNELS", {"ins_rk4": ins.reference_step, "ins_outputs": ins.reference_outputs})
+    assert compiled_model._step is ins.ins_rk4
+    monkeypatch.setattr(ins, "stepper", lambda: ins.reference_step)
+    monkeypatch.setattr(ins, "output_writer", lambda: ins.reference_outputs)
     reference_model = GinsPlatformModel(parameters)
     for k in range(100):
         compiled_model.do_step(2.5 * k, 2.5)
@@ -390,9 +398,10 @@ def test_gins_model_through_the_kernel_equals_the_reference_step(monkeypatch, wa
 
 FILTER_FALLBACK = r'''
 import json, sys
-from ginscal.components import compiled, filters
+from ginscal.components import compiled
+from ginscal.components.estimation import filters
 inputs = json.loads(sys.argv[1])
-model = filters.CalibrationFilterModel({"case": int(sys.argv[2])})
+model = CalibrationFilterModel({"case": int(sys.argv[2])})
 for k, u in enumerate(inputs):
     model.set_input_array(u)
     model.do_step(float(k), 1.0)
@@ -404,7 +413,7 @@ print(json.dumps({"available": compiled.AVAILABLE, "x": model.x.tolist(), "P": m
 def test_without_numba_the_filter_gives_the_same_estimates(monkeypatch, case):
     """The model without numba (a child process) steps the numpy reference: here, the same reference."""
     inputs = paper_inputs(30, {**{n: getattr(ERRORS, n) for n in SENSOR_ERROR_NAMES}, "seed": 4})
-    model = filters.CalibrationFilterModel({"case": case})
+    model = CalibrationFilterModel({"case": case})
     x, p = run_filter(model, inputs, filters.filter_step, model.site)
     monkeypatch.setenv(compiled.DISABLE_VARIABLE, "1")
     done = subprocess.run([sys.executable, "-c", FILTER_FALLBACK, json.dumps(inputs.tolist()), str(case)],
@@ -421,8 +430,8 @@ def test_filter_outputs_kernel_equals_the_reference_with_a_zero_variance(case):
     """Every output after 100 steps of the paper's test, one sensor error with prior 0 (its correlations
     are 0, its σ 0), through the compiled output call and the numpy reference."""
     inputs = paper_inputs(100, {**{n: getattr(ERRORS, n) for n in SENSOR_ERROR_NAMES}, "seed": 2})
-    model = filters.CalibrationFilterModel({"case": case, "prior_accel_scale_x": 0.0})
-    assert model._outputs is kernels.filter_outputs
+    model = CalibrationFilterModel({"case": case, "prior_accel_scale_x": 0.0})
+    assert model._outputs is filters.filter_outputs_kernel
     for k, u in enumerate(inputs):
         model.set_input_array(u)
         model.do_step(float(k), 1.0)
@@ -434,7 +443,7 @@ def test_filter_outputs_kernel_equals_the_reference_with_a_zero_variance(case):
     written = np.concatenate([model._est_slots, model._sigma_slots, model._innovation_slots, [model._nis_slot],
                               model._corr_slots])
     np.testing.assert_array_equal(compiled_out[written], reference_out[written])
-    names = filters.CalibrationFilterModel.output_names()
+    names = CalibrationFilterModel.output_names()
     out = dict(zip(names, compiled_out))
     zero = [name for name, pair in zip(CORRELATION_NAMES, CORRELATION_PAIRS)
             if SENSOR_ERROR_NAMES.index("accel_scale_x") in pair]

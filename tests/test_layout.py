@@ -1,10 +1,11 @@
-"""The orchestrator's layout: layered subpackages, no import cycles, no physics but the declarations.
+"""The layouts of the orchestrator and of the components: layers, no cycles, no function-level imports.
 
-The graph is read from the source by :mod:`ginscal.orchestrator._layout`
-(``python -m ginscal.orchestrator._layout --modules`` prints it).
+The graphs are read from the source by :mod:`ginscal.orchestrator._layout`
+and :mod:`ginscal.components._layout` (``python -m ... --modules`` prints them).
 """
 import ast
 
+from ginscal.components import _layout as components_layout
 from ginscal.orchestrator import _layout
 
 
@@ -50,3 +51,36 @@ def test_every_subpackage_says_what_it_owns_and_may_import():
     for layer in _layout.LAYERS:
         docstring = ast.get_docstring(ast.parse((_layout.ROOT / layer / "__init__.py").read_text()))
         assert docstring and "May import" in docstring, layer
+
+
+# --- the components ------------------------------------------------------------------------------------
+
+def test_function_level_imports_are_found(tmp_path):
+    (tmp_path / "m.py").write_text("from .a import b\ndef f():\n    from ..physics import ins\n"
+                                    "g = lambda: __import__('x')\nclass C:\n    def h(self):\n        import os\n")
+    found = components_layout.import_edges("ginscal.components.estimation.m", tmp_path / "m.py",
+                                           {"ginscal.components.physics.ins"})
+    assert found == [components_layout.Edge("ginscal.components.estimation.m", "ginscal.components.estimation.a", False),
+                     components_layout.Edge("ginscal.components.estimation.m", "ginscal.components.physics.ins", True),
+                     components_layout.Edge("ginscal.components.estimation.m", "os", True)]
+
+
+def test_components_layers_import_only_downwards_and_never_inside_a_function():
+    edges = components_layout.edges()
+    assert len(edges) > 50  # the graph is read: every module imports something
+    assert {components_layout.layer(e.source) for e in edges} == {None, *components_layout.LAYERS}
+    bad = [e for e in edges if components_layout.upward(e) or e.in_function]
+    assert not bad, bad
+
+
+def test_components_have_no_cycle_and_compiled_is_a_leaf():
+    assert components_layout.cycles(components_layout.module_graph()) == []
+    for leaf in components_layout.LEAVES:
+        assert components_layout.module_graph()[leaf] == set(), leaf
+
+
+def test_every_kernel_is_defined_where_its_reference_is():
+    """No central registry: each @compiled.jit / @compiled.jitable stands at its function's definition."""
+    for name, path in components_layout.module_files().items():
+        text = path.read_text()
+        assert "compiled.jitable(" not in text.replace("@compiled.jitable", ""), name

@@ -17,7 +17,7 @@ import pytest
 import yaml
 
 from ginscal.components import MODELS
-from ginscal.components.sensors import SENSOR_ERROR_NAMES
+from ginscal.components.physics.sensors import SENSOR_ERROR_NAMES
 from ginscal.components.variables import Model, input_, output, parameter
 from ginscal.orchestrator.cosim import Master, run_scenario
 from ginscal.orchestrator.scenario.quantities import from_si
@@ -66,7 +66,6 @@ def test_fmu_and_direct_backends_are_bit_identical(built_fmus, tmp_path):
     assert dv.max() > 10 * scenario.instances["gins"].parameters["velocity_quantum"]
 
 
-@pytest.mark.skipif("CalibrationFilter" not in MODELS, reason="components/filters.py missing")
 def test_backends_bit_identical_with_the_filters(built_fmus, tmp_path):
     scenario = load_scenario(SCENARIOS / "paper_east_1500.yaml").with_time(stop=300.0)
     fmu, direct = run_both(scenario, tmp_path)
@@ -307,7 +306,6 @@ def test_result_files_read_back_and_the_resolved_scenario_repeats_the_run(tmp_pa
     assert "# drawn" in (tmp_path / "a" / RESOLVED).read_text()
 
 
-@pytest.mark.skipif("CalibrationFilter" not in MODELS, reason="components/filters.py missing")
 def test_estimates_table_pairs_est_and_sigma_outputs_with_the_feeding_parameter(tmp_path):
     scenario = load_scenario(SCENARIOS / "paper_east_1500.yaml").with_time(stop=60.0)
     result = run_scenario(scenario, "direct", out_dir=tmp_path)
@@ -335,7 +333,6 @@ def bits(signals) -> np.ndarray:
     return np.ascontiguousarray(signals.values).view(np.uint64)
 
 
-@pytest.mark.skipif("CalibrationFilter" not in MODELS, reason="components/filters.py missing")
 def test_same_scenario_and_seed_give_bit_identical_signal_files(built_fmus, tmp_path):
     """Reruns (in other processes) give the same bytes; the two backends the same bits in every column.
 

@@ -22,7 +22,7 @@ from fmpy.validation import validate_fmu
 
 import pythonfmu
 from ginscal.components import MODELS
-from ginscal.components.sensors import SENSOR_ERROR_NAMES, TABLE1_SIGMA
+from ginscal.components.physics.sensors import SENSOR_ERROR_NAMES, TABLE1_SIGMA
 from ginscal.components.units import FOOT
 from ginscal.fmus import native
 from ginscal.orchestrator.cli import main as cli_main

@@ -4,9 +4,10 @@ import math
 import numpy as np
 import pytest
 
-from ginscal.components import earth, ins, observability as ob
-from ginscal.components.platform_models import PAPER_LATITUDE, PAPER_LONGITUDE, PAPER_V0_EAST
-from ginscal.components.sensors import SENSOR_ERROR_NAMES, TABLE1_SIGMA, VELOCITY_QUANTUM, SensorErrors
+from ginscal.components.physics import earth, ins
+from ginscal.components.estimation import observability as ob
+from ginscal.components.physics.parameters import PAPER_LATITUDE, PAPER_LONGITUDE, PAPER_V0_EAST
+from ginscal.components.physics.sensors import SENSOR_ERROR_NAMES, TABLE1_SIGMA, VELOCITY_QUANTUM, SensorErrors
 
 SITE = ins.Site.at(PAPER_LATITUDE, PAPER_LONGITUDE, 0.0)
 X0 = ins.initial_state(SITE, 0.0, PAPER_V0_EAST)

@@ -1,15 +1,15 @@
-"""The GINS's noise (components/platform_models.py, docs/design.md §3): output quantization
+"""The GINS's noise (components/models/platform.py, docs/design.md §3): output quantization
 of velocity and position, gyro and accelerometer white noise, one seeded generator; and the
-velocity-error injection schedule of GinsPlatform and TrueModel (components/ins.py)."""
+velocity-error injection schedule of GinsPlatform and TrueModel (components/physics/ins.py)."""
 import json
 import math
 
 import numpy as np
 import pytest
 
-from ginscal.components import earth, ins
-from ginscal.components.platform_models import GinsPlatformModel, TrueModelModel
-from ginscal.components.sensors import SENSOR_ERROR_NAMES, TABLE1_SIGMA, VELOCITY_QUANTUM, SensorErrors
+from ginscal.components.physics import earth, ins
+from ginscal.components.models.platform import GinsPlatformModel, TrueModelModel
+from ginscal.components.physics.sensors import SENSOR_ERROR_NAMES, TABLE1_SIGMA, VELOCITY_QUANTUM, SensorErrors
 from ginscal.components.units import DEG, DEG_PER_ROOT_HOUR, FOOT, STANDARD_GRAVITY
 from ginscal.components.variables import ParameterError
 from ginscal.orchestrator.scenario.quantities import parse_quantity

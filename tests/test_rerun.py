@@ -27,8 +27,8 @@ import rerun as rr
 from rerun.chunk import RrdReader
 
 from ginscal.components import MODELS
-from ginscal.components.sensors import SENSOR_ERROR_NAMES, TABLE1_SIGMA
-from ginscal.components.transform import tilt_angle
+from ginscal.components.physics.sensors import SENSOR_ERROR_NAMES, TABLE1_SIGMA
+from ginscal.components.physics.transform import tilt_angle
 from ginscal.components.units import DISPLAY_UNITS
 from ginscal.orchestrator.viz import attitude, display
 from ginscal.orchestrator.viz.options import DEFAULT_TILT_EXAGGERATION
@@ -294,7 +294,7 @@ def test_long_tracks_are_thinned_keeping_both_ends():
 
 def test_actual_attitude_error_recovers_a_small_rotation():
     """C(q_G) = (I + [ε×]) C(q_T) for q_G = [1, ε/2] ⊗ q_T: ε comes back to second order."""
-    from ginscal.components.transform import normalize, quat_product
+    from ginscal.components.physics.transform import normalize, quat_product
     eps = np.array([2e-5, -3e-5, 5e-5])
     qt = normalize(np.array([0.99, 0.05, -0.03, 0.1]))
     qg = normalize(quat_product(np.array([1.0, *(eps / 2)]), qt))
@@ -416,7 +416,7 @@ def test_serve_hosts_grpc_and_web_viewer_on_localhost(tmp_path):
         sink.close()
 
 
-@pytest.mark.skipif(not HAS_FILTER, reason="components/filters.py (CalibrationFilter) does not exist yet")
+@pytest.mark.skipif(not HAS_FILTER, reason="components/estimation/filters.py (CalibrationFilter) does not exist yet")
 def test_monte_carlo_recording(tmp_path):
     from ginscal.components.units import DEG_PER_HOUR
     rng = np.random.default_rng(11)
@@ -553,7 +553,7 @@ def test_the_3d_view_labels_north_east_down(saved):
 
 
 def test_run_and_mc_plot_titles_are_the_short_names_and_display_units(tmp_path):
-    from ginscal.components.sensors import SENSOR_ERROR_SHORT_NAMES
+    from ginscal.components.physics.sensors import SENSOR_ERROR_SHORT_NAMES
     from ginscal.orchestrator.viz.mc import mc_blueprint, parameter_unit
 
     declared = {v.name: v for v in MODELS["GinsPlatform"].of_causality("parameter")}
@@ -782,7 +782,7 @@ def test_the_default_view_shows_the_tilt_and_gins_minus_true(saved):
     assert "/platform3d" not in origins  # the 3-D view is one tab further
 
 
-@pytest.mark.skipif(not HAS_FILTER, reason="components/filters.py (CalibrationFilter) does not exist yet")
+@pytest.mark.skipif(not HAS_FILTER, reason="components/estimation/filters.py (CalibrationFilter) does not exist yet")
 def test_the_mc_blueprint_shows_log10_rms_sigma_and_bound(tmp_path):
     rng = np.random.default_rng(4)
     t = np.arange(0.0, 101.0)

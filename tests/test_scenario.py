@@ -15,7 +15,7 @@ import yaml
 from scipy import stats
 
 from ginscal.components import MODELS
-from ginscal.components.sensors import SENSOR_ERROR_NAMES, TABLE1_SIGMA
+from ginscal.components.physics.sensors import SENSOR_ERROR_NAMES, TABLE1_SIGMA
 from ginscal.components.units import DISPLAY_UNITS, FOOT, si_value
 from ginscal.components.variables import Model, ParameterError, Variable, output, parameter
 from ginscal.orchestrator.scenario.draws import SEED_BOUND, RandomSpec, draw_parameters
@@ -25,7 +25,6 @@ from ginscal.orchestrator.scenario import ScenarioError, load_scenario, scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIOS = ROOT / "scenarios"
-needs_filter = pytest.mark.skipif("CalibrationFilter" not in MODELS, reason="components/filters.py missing")
 
 BASE = {
     "name": "small",
@@ -143,7 +142,6 @@ MALFORMED = [
 ]
 
 
-@needs_filter
 @pytest.mark.parametrize("what, data, field, words", MALFORMED, ids=[m[0] for m in MALFORMED])
 def test_malformed_scenario_is_one_error_naming_the_field(what, data, field, words):
     with pytest.raises(ScenarioError) as info:
@@ -154,7 +152,6 @@ def test_malformed_scenario_is_one_error_naming_the_field(what, data, field, wor
     assert words in message, message
 
 
-@needs_filter
 def test_base_scenario_resolves_globals_overrides_and_connections():
     s = scenario_from_dict(BASE, source="base.yaml")
     assert s.n_steps == 10 and (s.start, s.stop, s.step) == (0.0, 10.0, 1.0)
@@ -209,7 +206,7 @@ def test_invalid_yaml_names_the_line(tmp_path):
         load_scenario(path)
 
 
-@pytest.mark.parametrize("name", ["paper_true_model", pytest.param("paper_east_1500", marks=needs_filter)])
+@pytest.mark.parametrize("name", ["paper_true_model", "paper_east_1500"])
 def test_shipped_scenarios_load(name):
     s = load_scenario(SCENARIOS / f"{name}.yaml")
     assert s.name == name and s.n_steps == 5000 and s.step == 1.0
@@ -217,7 +214,6 @@ def test_shipped_scenarios_load(name):
     assert s.instances["truth"].parameters["latitude0"] == parse_quantity("36.4 deg", "rad")
 
 
-@needs_filter
 def test_paper_scenario_draws_table1_and_wires_three_cases():
     s = load_scenario(SCENARIOS / "paper_east_1500.yaml")
     sigma = dict(s.random.normal)
@@ -525,7 +521,6 @@ def test_files_that_are_not_usable_fmus(faulty, tmp_path):
 
 # --------------------------------------------------------------------------- model checks
 
-@needs_filter
 @pytest.mark.parametrize("where, value, path, words", [
     (("instances", "kf", "parameters", "max_step"), "0 s", "instances.kf.parameters.max_step",
      "'0 s' is out of range: max_step must be > 0 s (CalibrationFilter declares it)"),

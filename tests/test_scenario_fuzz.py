@@ -38,7 +38,6 @@ from ginscal.orchestrator.scenario.quantities import format_quantity, parse_quan
 from ginscal.orchestrator.scenario import ScenarioError, load_scenario, scenario_from_dict
 from ginscal.orchestrator.scenario.yaml_data import field_path
 
-pytestmark = pytest.mark.skipif("CalibrationFilter" not in MODELS, reason="components/filters.py missing")
 
 ROOT = Path(__file__).resolve().parent.parent
 BASE = yaml.safe_load((ROOT / "scenarios" / "paper_east_1500.yaml").read_text())

@@ -1,9 +1,9 @@
-"""Sensor error model, sensor white noise and output quantization (components/sensors.py)."""
+"""Sensor error model, sensor white noise and output quantization (components/physics/sensors.py)."""
 import numpy as np
 import pytest
 
-from ginscal.components import earth, sensors
-from ginscal.components.platform_models import GinsPlatformModel
+from ginscal.components.physics import earth, sensors
+from ginscal.components.models.platform import GinsPlatformModel
 from ginscal.components.units import DEG, DEG_PER_HOUR, FOOT, STANDARD_GRAVITY
 
 
@@ -107,7 +107,7 @@ def test_white_noise_is_a_held_rate_added_to_the_biases():
 
 def test_quantizer_draws_are_numpys_uniform_draw_for_draw():
     """The quantizer's −q/2 + q r is ``Generator.uniform(−q/2, q/2)`` bit for bit (the draws of earlier runs)."""
-    from ginscal.components.sensors import OutputQuantizer
+    from ginscal.components.physics.sensors import OutputQuantizer
 
     quanta = np.array([0.15 * 0.3048, 0.0, 2 * np.pi / 2**32, 0.01])
     quantizer = OutputQuantizer(quanta, np.random.Generator(np.random.PCG64(11)))

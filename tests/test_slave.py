@@ -1,8 +1,8 @@
 """The lean FMU slave's own value store, driven in-process as pythonfmu's C++ layer drives it."""
 import pytest
 
-from ginscal.components.filters import CalibrationFilterModel
-from ginscal.components.platform_models import GinsPlatformModel
+from ginscal.components.models.calibration_filter import CalibrationFilterModel
+from ginscal.components.models.platform import GinsPlatformModel
 from ginscal.components.units import FOOT
 from ginscal.fmus.slave import ModelSlave, contiguous
 

@@ -1,10 +1,10 @@
-"""Quaternion algebra and attitude angles (components/transform.py)."""
+"""Quaternion algebra and attitude angles (components/physics/transform.py)."""
 import math
 
 import numpy as np
 import pytest
 
-from ginscal.components import transform as tf
+from ginscal.components.physics import transform as tf
 
 
 def _axis_angle(axis, angle):

@@ -1,5 +1,5 @@
 """FMU ``CalibrationFilter``: the calibration Kalman filter (docs/design.md §4, §5)."""
-from ginscal_fmu.components.filters import CalibrationFilterModel
+from ginscal_fmu.components.models.calibration_filter import CalibrationFilterModel
 from ginscal_fmu.slave import ModelSlave, keep_alive
 
 

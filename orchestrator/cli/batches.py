@@ -114,10 +114,10 @@ def resume_command(args: argparse.Namespace, out: Path, many: bool = False) -> s
     paths = [args.scenario] if isinstance(args.scenario, str) else list(args.scenario)
     words = ["ginscal", "mc", *paths, "-o", str(out), "--resume"]
     words += ["--runs", str(args.runs)] if many and getattr(args, "runs", None) is not None else []
+    for assignment in getattr(args, "set", None) or ():  # the batch's identity: without them the resume is refused
+        words += ["--set", assignment]
     words += ["--scheduler", args.scheduler] if getattr(args, "scheduler", None) else []
     words += ["--backend", args.backend] if args.backend != "fmu" else []
-    for assignment in getattr(args, "set", None) or ():
-        words += ["--set", assignment]
     return " ".join(shlex.quote(w) for w in words)
 
 

@@ -16,7 +16,7 @@ and ``ginscal observability``) and :mod:`.bound_files` (that command's files);
 
 May import: :mod:`ginscal.orchestrator.scenario`, :mod:`ginscal.orchestrator.cosim`,
 :mod:`ginscal.orchestrator.results`, ``ginscal.components.units``,
-``ginscal.components.calibration_bound`` (the bound from model parameters) and
+``ginscal.components.estimation.calibration_bound`` (the bound from model parameters) and
 ``ginscal.fmus.build`` (the model sources' hash); not :mod:`ginscal.orchestrator.viz`
 (a Rerun recorder is handed in) nor the CLI.
 """

@@ -6,7 +6,7 @@ them (:func:`ginscal.orchestrator.results.estimates.estimates`): an instance
 output pair ``est_NAME`` / ``sigma_NAME`` and is fed by the source, which has
 a parameter ``NAME``. For each distinct source and set of priors (the
 estimator's parameters ``prior_NAME``), the source's resolved parameters go
-once to :func:`ginscal.components.calibration_bound.report_for`, which
+once to :func:`ginscal.components.estimation.calibration_bound.report_for`, which
 rebuilds the test from them (docs/design.md §4b); nothing here knows what the
 parameters mean. The parameters are those of run 0: the bound is taken at
 θ = 0, so the drawn sensor errors do not enter it.
@@ -28,7 +28,7 @@ from typing import Callable
 
 import numpy as np
 
-from ...components.calibration_bound import CalibrationBound, report_for
+from ...components.estimation.calibration_bound import CalibrationBound, report_for
 from ...components.units import DISPLAY_UNITS
 from ..scenario import Scenario
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ...components.transform import dcm_from_quat, euler_from_small_dcm, quat_product
+from ...components.physics.transform import dcm_from_quat, euler_from_small_dcm, quat_product
 from .display import EULER_ERRORS
 
 

@@ -38,7 +38,7 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from ...components.sensors import short_name
+from ...components.physics.sensors import short_name
 from . import display
 from .arrow import log_row, scalar_column, send_columns, time_column
 from .blueprint import whole_run_axis

@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING, Callable
 import numpy as np
 import rerun as rr
 
-from ...components.sensors import short_name
+from ...components.physics.sensors import short_name
 from ...components.units import DISPLAY_UNITS
 from .attitude import actual_attitude_error
 from .display import (ANALYSIS_COLOR, DIFFERENCE_COLOR, EULER_ERRORS, FILTER_MODEL, GINS_MODEL, INS_COLORS,
@@ -338,7 +338,7 @@ BOUND_TOP_MARGIN, BOUND_BOTTOM_MARGIN = 0.15, 0.3
 def _bound(info: RunInfo, pair, filters: list[FilterInfo]) -> tuple[dict[str, np.ndarray], str | None]:
     """The Cramér–Rao bound σ(t) of the run's test (docs/design.md §4b), with the priors of the most
     trusted filter: about 1 s for the paper's 5000 steps. Empty when it cannot be computed."""
-    from ...components.calibration_bound import report_for
+    from ...components.estimation.calibration_bound import report_for
 
     gins = pair[0].instance if pair else None
     if gins is None or not filters or info.n_steps < 1:

@@ -4,9 +4,9 @@ The GINS − true measurements of docs/design.md §4 are z_k = h_k(θ) + v_k wit
 h_k(θ) = H (x_k(θ) − x_k(0)), H = [I_4 0] (rows L, l, V_N, V_E) and v_k the
 quantization noise, R = diag(q_p², q_p², q_v², q_v²)/12. Their sensitivities to
 the 11 sensor errors θ (order of
-:data:`~ginscal.components.sensors.SENSOR_ERROR_NAMES`) are S_k = ∂x_k/∂θ,
+:data:`~ginscal.components.physics.sensors.SENSOR_ERROR_NAMES`) are S_k = ∂x_k/∂θ,
 integrated along the trajectory with the exact tangent-linear model of the INS
-step (:mod:`~ginscal.components.ins_tangent`):
+step (:mod:`~ginscal.components.physics.ins_tangent`):
 
     S_0 = 0,   S_{k+1} = Φ_k S_k + G_k.
 
@@ -33,12 +33,13 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import solve_triangular
 
-from . import compiled, ins_tangent
-from .ins import Site
-from .linalg import matmul
-from .platform_models import SENSOR_PARAMETERS
-from .sensors import POSITION_QUANTUM, SENSOR_ERROR_NAMES, TABLE1_SIGMA, VELOCITY_QUANTUM, SensorErrors
-from .units import DISPLAY_UNITS
+from .. import compiled
+from ..linalg import matmul
+from ..physics import ins, ins_tangent
+from ..physics.ins import Site
+from ..physics.parameters import SENSOR_PARAMETERS
+from ..physics.sensors import POSITION_QUANTUM, SENSOR_ERROR_NAMES, TABLE1_SIGMA, VELOCITY_QUANTUM, SensorErrors
+from ..units import DISPLAY_UNITS
 
 N_MEAS = 4
 """Measured rows of the INS state: latitude, longitude, v_north, v_east (H = [I_4 0])."""
@@ -74,9 +75,9 @@ def sensitivities(site: Site, x0: np.ndarray, h: float, steps: int, substeps: in
     """Trajectory x_k(θ) and its sensitivities S_k = ∂x_k/∂θ (docs/design.md §4a, §4b).
 
     S_0 = 0, S_{k+1} = Φ_k S_k + G_k with (x_{k+1}, Φ_k, G_k) from
-    :func:`~ginscal.components.ins_tangent.step_tangent`; x_k equals
-    :func:`ginscal.components.ins.integrate` with the same θ to round-off.
-    One compiled call (:func:`ginscal.components.kernels.sensitivity_run`)
+    :func:`~ginscal.components.physics.ins_tangent.step_tangent`; x_k equals
+    :func:`ginscal.components.physics.ins.integrate` with the same θ to round-off.
+    One compiled call (:func:`~ginscal.components.physics.ins_tangent.sensitivity_run`)
     where numba is available, else the same recursion in numpy
     (:func:`reference_sensitivities`), both by :func:`_sensitivity_steps`.
 
@@ -108,8 +109,7 @@ def _sensitivity_steps(site: Site, h: float, substeps: int, theta: np.ndarray, x
                        use_kernel: bool) -> None:
     """Rows 1 … N of x and S from row 0: the compiled call, or its numpy reference step by step."""
     if use_kernel:
-        from . import kernels
-        kernels.sensitivity_run(float(h), x.shape[0] - 1, int(substeps), site.as_array(), theta, x, s)
+        ins_tangent.sensitivity_run(float(h), x.shape[0] - 1, int(substeps), site.as_array(), theta, x, s)
         return
     for k in range(x.shape[0] - 1):
         x[k + 1], phi, gamma = ins_tangent.step_tangent(x[k], h, substeps, site, theta)
@@ -442,7 +442,7 @@ def scheduled_sensitivities(site: Site, x0: np.ndarray, h: float, steps: int, su
     """:func:`sensitivities` of a test with velocity injections during the run (docs/design.md §3, §4b).
 
     At each communication point the injections due there
-    (:func:`~ginscal.components.ins.apply_injections`, times from the start)
+    (:func:`~ginscal.components.physics.ins.apply_injections`, times from the start)
     are added to x_k, as the GinsPlatform and the TrueModel do; an injection
     adds the same θ-free increment to both runs, so S_k is unchanged by it.
     Injections at t = 0 are the caller's x0. Without a later injection this
@@ -451,14 +451,12 @@ def scheduled_sensitivities(site: Site, x0: np.ndarray, h: float, steps: int, su
     Parameters
     ----------
     site, x0, h, steps, substeps, theta : as for :func:`sensitivities`.
-    schedule : :class:`~ginscal.components.ins.Injection` tuple (:func:`~ginscal.components.ins.injection_schedule`).
+    schedule : :class:`~ginscal.components.physics.ins.Injection` tuple (:func:`~ginscal.components.physics.ins.injection_schedule`).
 
     Returns
     -------
     x : (N+1, 8) states, post-injection; S : (N+1, 8, 11) ∂x_k/∂θ.
     """
-    from . import ins
-
     later = _later_injections(schedule, h, steps)
     if not later:
         return sensitivities(site, x0, h, steps, substeps, theta)
@@ -476,8 +474,6 @@ def scheduled_sensitivities(site: Site, x0: np.ndarray, h: float, steps: int, su
 
 def _later_injections(schedule: tuple, h: float, steps: int) -> tuple:
     """The injections of ``schedule`` due at a communication point after t = 0 (docs/design.md §3)."""
-    from . import ins
-
     return tuple(i for i in schedule if ins.due_injections((i,), 0.0, steps * h))
 
 
@@ -486,9 +482,9 @@ def scheduled_trajectory(site: Site, x0: np.ndarray, h: float, steps: int, subst
     """x_k(θ) of :func:`scheduled_sensitivities` without the sensitivities (docs/design.md §3).
 
     The same RK4 steps and injections, at the cost of the INS alone: one
-    compiled call (:func:`ginscal.components.kernels.ins_run`) without a
-    later injection, else :func:`ginscal.components.ins.step` per step; without
-    numba :func:`ginscal.components.ins.integrate`, the reference.
+    compiled call (:func:`~ginscal.components.physics.ins.ins_run`) without a
+    later injection, else :func:`ginscal.components.physics.ins.step` per step; without
+    numba :func:`ginscal.components.physics.ins.integrate`, the reference.
 
     Parameters
     ----------
@@ -498,16 +494,13 @@ def scheduled_trajectory(site: Site, x0: np.ndarray, h: float, steps: int, subst
     -------
     x : (N+1, 8) states at t = 0, h, …, N h, post-injection.
     """
-    from . import ins
-
     x0, theta = np.array(x0, dtype=float), np.array(theta, dtype=float)
     later = _later_injections(schedule, h, steps)
     if not later and not compiled.AVAILABLE:
         return ins.integrate(x0, h, steps, site, SensorErrors.from_array(theta), substeps)
     x = np.empty((steps + 1, ins_tangent.N_STATE))
     if not later:
-        from . import kernels
-        kernels.ins_run(x0, float(h), int(steps), int(substeps), site.as_array(), theta, x)
+        ins.ins_run(x0, float(h), int(steps), int(substeps), site.as_array(), theta, x)
         return x
     x[0], site_values = x0, site.as_array()
     for k in range(steps):

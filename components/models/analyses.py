@@ -7,7 +7,7 @@ it, after the co-simulation, the full-rate recorded signals connected to its
 inputs, and records its outputs at the final time. It is not an FMU.
 
 :class:`BatchCalibrationModel` is the batch calibration of docs/design.md
-§4a (:class:`~ginscal.components.batch.BatchCalibration`) on the record of
+§4a (:class:`~ginscal.components.estimation.batch.BatchCalibration`) on the record of
 one run: the same site, injection, noise and prior parameters as the
 CalibrationFilter (same names, same declarations), the same measurement
 inputs, and as outputs the MAP estimate, its posterior σ and correlations
@@ -24,13 +24,13 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from . import ins
-from .batch import BatchCalibration, measurement_record
-from .filters import CalibrationFilterModel
-from .kalman import correlations
-from .platform_models import INJECTION_PARAMETERS, SENSOR_PARAMETERS, SITE_PARAMETERS
-from .sensors import CORRELATION_NAMES, CORRELATION_PAIRS, SENSOR_ERROR_NAMES
-from .variables import Model, Variable, check_declared, output, parameter
+from ..estimation.batch import BatchCalibration, measurement_record
+from ..estimation.kalman import correlations
+from ..physics import ins
+from ..physics.parameters import INJECTION_PARAMETERS, SENSOR_PARAMETERS, SITE_PARAMETERS
+from ..physics.sensors import CORRELATION_NAMES, CORRELATION_PAIRS, SENSOR_ERROR_NAMES
+from ..variables import Model, Variable, check_declared, output, parameter
+from .calibration_filter import CalibrationFilterModel
 
 __all__ = ["BatchCalibrationModel", "GRID_TOLERANCE", "shared_batch"]
 

@@ -1,9 +1,9 @@
 """Tangent-linear model of the INS step: exact Jacobians of the one-step map (docs/design.md §3, §4).
 
 The GINS and the true model advance the state ``x = [L, l, V_N, V_E, q0, q1,
-q2, q3]`` (8,) with :func:`ginscal.components.ins.rk4_step` (RK4, then q
+q2, q3]`` (8,) with :func:`ginscal.components.physics.ins.rk4_step` (RK4, then q
 renormalized) for sensor errors θ (11,) in the order of
-:data:`~ginscal.components.sensors.SENSOR_ERROR_NAMES`. This module gives the
+:data:`~ginscal.components.physics.sensors.SENSOR_ERROR_NAMES`. This module gives the
 derivatives of that map, exact to round-off (no finite differences, no held
 coefficients):
 
@@ -11,7 +11,7 @@ coefficients):
 - :func:`rk4_step_tangent`: y = Ψ_h(x, θ) and Φ = ∂y/∂x (8, 8), G = ∂y/∂θ (8, 11)
   of one RK4 step including the renormalization;
 - :func:`step_tangent`: the same over a communication step split in equal sub-steps,
-  as :class:`~ginscal.components.platform_models.InsModel` steps.
+  as :class:`~ginscal.components.models.platform.InsModel` steps.
 
 They serve the case-3 extended Kalman filter (prediction and covariance by the
 exact discrete Jacobian, docs/design.md §4), and the sensitivities S_k = ∂x_k/∂θ
@@ -24,10 +24,11 @@ import math
 
 import numpy as np
 
+from .. import compiled
+from ..linalg import matmul
 from . import earth, ins, sensors
-from .ins import Site
-from .linalg import matmul
-from .sensors import SensorErrors
+from .ins import Site, site_tuple
+from .sensors import SensorErrors, errors_tuple
 from .transform import half_quat_rate_matrix
 
 N_STATE = 8
@@ -37,7 +38,7 @@ N_THETA = 11
 
 
 def derivative_jacobians(x: np.ndarray, site: Site, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """ẋ = f(x, θ) of :func:`ginscal.components.ins.ins_derivative` and its exact Jacobians.
+    """ẋ = f(x, θ) of :func:`ginscal.components.physics.ins.ins_derivative` and its exact Jacobians.
 
     With f^p = [−g C31(q), −g C32(q)], f̃ = (1 + K) f + B, c = 2Ω sinL + V_E tanL/R_N,
     ω = ω_cmd(L, V) + δω(θ, f^p) and q̇ = ½ q ⊗ [0, ω] − ½ [0, ω_in^n] ⊗ q
@@ -68,12 +69,13 @@ def derivative_jacobians(x: np.ndarray, site: Site, theta: np.ndarray) -> tuple[
     return f, a, b
 
 
+@compiled.jitable
 def jacobians_into(x: np.ndarray, site, errors, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """:func:`derivative_jacobians` with the errors as an object, A and B written into ``a``, ``b``.
 
     A pure function over arrays and scalars, compiled as is by
-    :mod:`ginscal.components.kernels` (``site`` and ``errors`` may be
-    :class:`~ginscal.components.ins.Site` / :class:`~ginscal.components.sensors.SensorErrors`
+    :mod:`ginscal.components.models.warm` (``site`` and ``errors`` may be
+    :class:`~ginscal.components.physics.ins.Site` / :class:`~ginscal.components.physics.sensors.SensorErrors`
     or the kernels' tuples with the same attribute names).
 
     Parameters
@@ -83,7 +85,7 @@ def jacobians_into(x: np.ndarray, site, errors, a: np.ndarray, b: np.ndarray) ->
 
     Returns
     -------
-    f : (8,) ẋ, from :func:`ginscal.components.ins.ins_derivative` itself (so that the
+    f : (8,) ẋ, from :func:`ginscal.components.physics.ins.ins_derivative` itself (so that the
     tangent step's y is the integrator's bit for bit).
     """
     lat, vn, ve, q0, q1, q2, q3 = x[0], x[2], x[3], x[4], x[5], x[6], x[7]
@@ -158,6 +160,7 @@ def jacobians_into(x: np.ndarray, site, errors, a: np.ndarray, b: np.ndarray) ->
     return ins.ins_derivative(x, site, errors)
 
 
+@compiled.jitable
 def normalization_jacobian(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """q/|q| and its Jacobian (I − q̂ q̂ᵀ)/|q|, shapes (4,) and (4, 4).
 
@@ -177,7 +180,7 @@ def rk4_step_tangent(x: np.ndarray, h: float, site: Site,
     are differentiated along: with D = ∂/∂(x, θ), Dk_i = A_i DX_i + [0, B_i],
     Dy' = DX₁ + h/6 (Dk₁ + 2Dk₂ + 2Dk₃ + Dk₄), then the q rows of Dy' are
     mapped by :func:`normalization_jacobian`. y agrees with
-    :func:`ginscal.components.ins.rk4_step` to round-off. The equations are
+    :func:`ginscal.components.physics.ins.rk4_step` to round-off. The equations are
     :func:`rk4_tangent`.
 
     Parameters
@@ -192,6 +195,7 @@ def rk4_step_tangent(x: np.ndarray, h: float, site: Site,
     return y, np.ascontiguousarray(d[:, :N_STATE]), np.ascontiguousarray(d[:, N_STATE:])
 
 
+@compiled.jitable
 def _stage_derivative(x: np.ndarray, c: float, d_prev: np.ndarray, site, errors):
     """k = f(X) and Dk = ∂k/∂(x, θ) (8, 19) of the RK4 stage X = x + c k_prev, DX = [I 0] + c Dk_prev.
 
@@ -205,6 +209,7 @@ def _stage_derivative(x: np.ndarray, c: float, d_prev: np.ndarray, site, errors)
     return k, ab + c * matmul(np.ascontiguousarray(ab[:, :N_STATE]), d_prev)
 
 
+@compiled.jitable
 def rk4_tangent(x: np.ndarray, h: float, site, errors) -> tuple[np.ndarray, np.ndarray]:
     """y and D = [∂y/∂x, ∂y/∂θ] (8, 19) of :func:`rk4_step_tangent`, errors as an object (compiled as is)."""
     k1, d1 = _stage_derivative(x, 0.0, None, site, errors)
@@ -235,12 +240,14 @@ def step_tangent(x: np.ndarray, h: float, substeps: int, site: Site,
     return tangent_steps(np.asarray(x, dtype=float), float(h), int(substeps), site, SensorErrors.from_array(theta))
 
 
+@compiled.jitable
 def tangent_steps(x: np.ndarray, h: float, substeps: int, site, errors) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """:func:`step_tangent` with the errors as an object (compiled as is by the kernels)."""
     y, d = tangent_map(x, h, substeps, site, errors)
     return y, np.ascontiguousarray(d[:, :N_STATE]), np.ascontiguousarray(d[:, N_STATE:])
 
 
+@compiled.jitable
 def tangent_map(x: np.ndarray, h: float, substeps: int, site, errors) -> tuple[np.ndarray, np.ndarray]:
     """y and D = [Φ, G] (8, 19) of :func:`step_tangent`: D ← Φ_j D + [0, G_j] sub-step by sub-step."""
     y, d = rk4_tangent(x, h / substeps, site, errors)
@@ -250,3 +257,43 @@ def tangent_map(x: np.ndarray, h: float, substeps: int, site, errors) -> tuple[n
         chained[:, N_STATE:] += e[:, N_STATE:]
         d = chained
     return y, d
+
+
+# --- compiled kernels (docs/design.md §4a, §4b) ---------------------------------------------------------
+
+@compiled.jit
+def tangent_step(x, h, n_sub, site_values, theta, y, phi, gamma):
+    """:func:`step_tangent` into preallocated arrays, compiled (docs/design.md §3, §4).
+
+    Parameters
+    ----------
+    x : (8,) float64 state at t; h : communication step [s]; n_sub : RK4 sub-steps (≥ 1).
+    site_values : (7,) :meth:`~.ins.Site.as_array`; theta : (11,) sensor errors (SI).
+    y : (8,), phi : (8, 8), gamma : (8, 11) float64, written with the state at t + h,
+        ∂y/∂x and ∂y/∂θ.
+    """
+    yy, p, g = tangent_steps(x, h, n_sub, site_tuple(site_values), errors_tuple(theta))
+    y[:] = yy
+    phi[:] = p
+    gamma[:] = g
+
+
+@compiled.jit
+def sensitivity_run(h, steps, n_sub, site_values, theta, x, s):
+    """The trajectory and sensitivities of :func:`~ginscal.components.estimation.observability.sensitivities`
+    in one call.
+
+    x_{k+1}, Φ_k, G_k = :func:`step_tangent` (x_k), S_{k+1} = Φ_k S_k + G_k,
+    from x_0 = x[0] and S_0 = s[0] as given (docs/design.md §4a, §4b).
+
+    Parameters
+    ----------
+    h : step [s]; steps : N; n_sub : RK4 sub-steps per step.
+    site_values : (7,); theta : (11,).
+    x : (N+1, 8), s : (N+1, 8, 11) float64: rows 1 … N written from row 0.
+    """
+    site, errors = site_tuple(site_values), errors_tuple(theta)
+    for k in range(steps):
+        y, phi, gamma = tangent_steps(x[k], h, n_sub, site, errors)
+        x[k + 1] = y
+        s[k + 1] = matmul(phi, s[k]) + gamma

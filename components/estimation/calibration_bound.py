@@ -5,10 +5,10 @@ instances and their parameters, not the INS. :func:`report_for` takes the
 parameters of the instance whose sensor errors are estimated (a GinsPlatform
 parameter set: site, initial velocity, injection slots, ``max_step``, output
 quanta) and the priors of an estimator, rebuilds the test — the initial state
-and the injection schedule as :class:`~ginscal.components.platform_models.InsModel`
-does (:func:`~ginscal.components.ins.injection_schedule`,
-:func:`~ginscal.components.ins.apply_injections`), the RK4 sub-steps of
-:func:`~ginscal.components.ins.substep_count` — and returns the bound at
+and the injection schedule as :class:`~ginscal.components.models.platform.InsModel`
+does (:func:`~ginscal.components.physics.ins.injection_schedule`,
+:func:`~ginscal.components.physics.ins.apply_injections`), the RK4 sub-steps of
+:func:`~ginscal.components.physics.ins.substep_count` — and returns the bound at
 θ = 0 over time: with the prior (Bayesian, J + P_θ⁻¹, the one every ginscal
 estimator is compared with) and without it (J⁻¹).
 
@@ -26,10 +26,17 @@ from typing import Callable, Mapping
 
 import numpy as np
 
-from . import ins
-from .observability import (N_MEAS, ObservabilityReport, crb_from_sensitivities, measurement_noise,
-                            scheduled_sensitivities, sigma_over_time, time_to_fraction)
-from .sensors import SENSOR_ERROR_NAMES, TABLE1_SIGMA
+from ..physics import ins
+from ..physics.sensors import SENSOR_ERROR_NAMES, TABLE1_SIGMA
+from .observability import (
+    N_MEAS,
+    ObservabilityReport,
+    crb_from_sensitivities,
+    measurement_noise,
+    scheduled_sensitivities,
+    sigma_over_time,
+    time_to_fraction,
+)
 
 REQUIRED_PARAMETERS = ("latitude0", "longitude0", "height0", "v0_north", "v0_east", "max_step",
                        "velocity_quantum", "position_quantum")
@@ -44,7 +51,7 @@ class CalibrationBound:
 
     Attributes
     ----------
-    report : :class:`~ginscal.components.observability.ObservabilityReport`, its ``times``
+    report : :class:`~ginscal.components.estimation.observability.ObservabilityReport`, its ``times``
         the durations t − t0 [s] of the samples k = 0 … N, ``sigma_t`` the Bayesian σ(t).
     unbiased_sigma_t : (N+1, 11) √(J(t)⁻¹)_ii (SI), inf while J(t) is singular.
     substeps : RK4 sub-steps per communication step.

@@ -9,14 +9,16 @@ the vertical channel is not mechanized. The same equations serve the GINS
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from collections import namedtuple
+from dataclasses import dataclass, fields
 from typing import Mapping, NamedTuple
 
 import numpy as np
 
+from .. import compiled
+from ..linalg import matmul
 from . import earth
-from .linalg import matmul
-from .sensors import SensorErrors, accelerometer_output, gyro_drift
+from .sensors import SensorErrors, accelerometer_output, errors_tuple, gyro_drift
 from .transform import azimuth_angle, tilt_angle
 
 STATE_NAMES = ("latitude", "longitude", "v_north", "v_east", "q0", "q1", "q2", "q3")
@@ -58,6 +60,7 @@ class Site:
         return cls(v[0], v[1], v[2], v[3], (v[4], v[5], v[6]))
 
 
+@compiled.jitable
 def torquing_command(lat: float, v_north: float, v_east: float, height: float) -> tuple[float, float, float]:
     """Platform torquing command ω_cmd in platform axes [rad/s] (docs/design.md §3).
 
@@ -70,6 +73,7 @@ def torquing_command(lat: float, v_north: float, v_east: float, height: float) -
             -earth.RATE * math.sin(lat) - v_east * math.tan(lat) / rn)
 
 
+@compiled.jitable
 def specific_force_platform(q: np.ndarray, gravity: float) -> tuple[float, float, float]:
     """Specific force at rest sensed in platform axes f^p = C(q)ᵀ [0, 0, −g] [m/s²].
 
@@ -81,6 +85,7 @@ def specific_force_platform(q: np.ndarray, gravity: float) -> tuple[float, float
             -gravity * (q0 * q0 - q1 * q1 - q2 * q2 + q3 * q3))
 
 
+@compiled.jitable
 def navigation_rates(lat: float, v_north: float, v_east: float, fx: float, fy: float,
                      height: float) -> tuple[float, float, float, float]:
     """Navigation computer rates (L̇, l̇, V̇_N, V̇_E) (docs/design.md §3).
@@ -99,6 +104,7 @@ def navigation_rates(lat: float, v_north: float, v_east: float, fx: float, fy: f
             fy + coriolis * v_north)
 
 
+@compiled.jitable
 def ins_derivative(x: np.ndarray, site: Site, errors: SensorErrors) -> np.ndarray:
     """ẋ of the INS state (8,) at rest on ``site`` with ``errors`` (docs/design.md §3).
 
@@ -123,6 +129,7 @@ def ins_derivative(x: np.ndarray, site: Site, errors: SensorErrors) -> np.ndarra
     ])
 
 
+@compiled.jitable
 def rk4_step(x: np.ndarray, h: float, site: Site, errors: SensorErrors) -> np.ndarray:
     """One classical Runge–Kutta step of :func:`ins_derivative`, then q renormalized.
 
@@ -148,7 +155,7 @@ def step(x: np.ndarray, h: float, n_sub: int, site_values: np.ndarray, error_val
          out: np.ndarray | None = None) -> np.ndarray:
     """``n_sub`` :func:`rk4_step` steps of size h / n_sub, compiled where available.
 
-    Runs :func:`ginscal.components.kernels.ins_rk4` when numba is available,
+    Runs :func:`ins_rk4` when numba is available,
     else :func:`reference_step` (see :func:`stepper`; a model can keep
     ``stepper()`` to skip this look-up every step).
 
@@ -168,48 +175,29 @@ def step(x: np.ndarray, h: float, n_sub: int, site_values: np.ndarray, error_val
     return stepper()(x, float(h), int(n_sub), site_values, error_values, np.empty(8) if out is None else out)
 
 
-def _kernel_or(name: str, fallback):
-    """The compiled kernel ``name`` of :mod:`.kernels` when numba is available, else ``fallback``.
-
-    Decided at the first call in a process and then kept.
-    """
-    if name not in _KERNELS:
-        from . import compiled
-        if compiled.AVAILABLE:
-            from . import kernels  # imported here: the kernels are compiled from this module
-            _KERNELS[name] = getattr(kernels, name)
-        else:
-            _KERNELS[name] = fallback
-    return _KERNELS[name]
-
-
-_KERNELS: dict = {}
-
-
 def stepper():
     """The INS step function ``f(x, h, n_sub, site_values, error_values, out) -> out`` of :func:`step`.
 
-    The compiled kernel when numba is available, else :func:`reference_step`.
+    The compiled kernel :func:`ins_rk4` when numba is available, else :func:`reference_step`.
     """
-    return _kernel_or("ins_rk4", reference_step)
+    return ins_rk4 if compiled.AVAILABLE else reference_step
 
 
 def output_writer():
     """The output function ``f(x, site_values, error_values, sensed_errors, noise, out)`` of :func:`outputs_into`.
 
-    The compiled kernel when numba is available, else :func:`reference_outputs`.
+    The compiled kernel :func:`ins_outputs` when numba is available, else :func:`reference_outputs`.
     """
-    return _kernel_or("ins_outputs", reference_outputs)
+    return ins_outputs if compiled.AVAILABLE else reference_outputs
 
 
 def recorder():
-    """The compiled whole-record function of :func:`record_into`, or None without numba.
+    """The compiled whole-record function :func:`ins_record` of :func:`record_into`, or None without numba.
 
-    ``f(x, h, steps, n_sub, site_values, error_values, sensed_errors, noise, out)``
-    (:func:`ginscal.components.kernels.ins_record`); without numba a model
-    records step by step instead.
+    ``f(x, h, steps, n_sub, site_values, error_values, sensed_errors, noise, out)``; without numba a
+    model records step by step instead.
     """
-    return _kernel_or("ins_record", None)
+    return ins_record if compiled.AVAILABLE else None
 
 
 def reference_outputs(x: np.ndarray, site_values: np.ndarray, error_values: np.ndarray, sensed_errors: bool,
@@ -221,7 +209,6 @@ def reference_outputs(x: np.ndarray, site_values: np.ndarray, error_values: np.n
 def reference_step(x: np.ndarray, h: float, n_sub: int, site_values: np.ndarray,
                    error_values: np.ndarray, out: np.ndarray) -> np.ndarray:
     """:func:`step` through :func:`rk4_step` in numpy (the fallback); warns once per process."""
-    from . import compiled
     compiled.warn_fallback()
     site, errors = Site.from_array(site_values), SensorErrors.from_array(error_values)
     for _ in range(n_sub):
@@ -234,6 +221,7 @@ OUTPUT_COUNT = 13
 """The outputs of an INS model, in order: L, l, V_N, V_E, q0…q3, f_x, f_y, f_z, tilt, azimuth."""
 
 
+@compiled.jitable
 def outputs_into(x: np.ndarray, gravity: float, errors, sensed_errors: bool, noise: np.ndarray,
                  out: np.ndarray) -> np.ndarray:
     """The outputs of an INS model at state x, written into ``out`` (docs/design.md §3).
@@ -242,14 +230,14 @@ def outputs_into(x: np.ndarray, gravity: float, errors, sensed_errors: bool, noi
     the navigation outputs with their output noise u, the platform attitude,
     the specific force in platform axes (:func:`specific_force_platform`; with
     ``sensed_errors``, the horizontal components as the accelerometers give
-    them, :func:`~ginscal.components.sensors.accelerometer_output`), and the
-    platform's tilt and azimuth (:func:`~ginscal.components.transform.tilt_angle`,
-    :func:`~ginscal.components.transform.azimuth_angle`).
+    them, :func:`~ginscal.components.physics.sensors.accelerometer_output`), and the
+    platform's tilt and azimuth (:func:`~ginscal.components.physics.transform.tilt_angle`,
+    :func:`~ginscal.components.physics.transform.azimuth_angle`).
 
     Parameters
     ----------
     x : (8,) INS state; gravity : g at the site [m/s²].
-    errors : the sensor errors (:class:`~ginscal.components.sensors.SensorErrors` or the kernels' tuple).
+    errors : the sensor errors (:class:`~ginscal.components.physics.sensors.SensorErrors` or the kernels' tuple).
     sensed_errors : whether the accelerometer errors apply (the GINS) or not (the true model).
     noise : (4,) output noise on (V_N, V_E, L, l) [m/s, m/s, rad, rad].
     out : (13,) written.
@@ -276,6 +264,7 @@ def outputs_into(x: np.ndarray, gravity: float, errors, sensed_errors: bool, noi
     return out
 
 
+@compiled.jitable
 def record_into(x: np.ndarray, h: float, steps: int, n_sub: int, site, errors, sensed_errors: bool,
                 noise: np.ndarray, out: np.ndarray) -> None:
     """A whole record of an INS model: ``steps`` steps of h from x, the outputs at every point.
@@ -308,18 +297,19 @@ def substep_count(h: float, max_step: float) -> int:
     """Number of equal RK4 sub-steps of a communication step h [s] with none longer than ``max_step`` [s].
 
     max(1, ⌈h/max_step − 1e-9⌉), the rule of
-    :class:`~ginscal.components.platform_models.InsModel` and of the case-3 filter (the 1e-9 keeps
+    :class:`~ginscal.components.models.platform.InsModel` and of the case-3 filter (the 1e-9 keeps
     h = k·max_step at k sub-steps despite round-off).
     """
     return max(1, math.ceil(h / max_step - 1e-9))
 
 
+@compiled.jitable
 def integrate(x0: np.ndarray, h: float, steps: int, site: Site, errors: SensorErrors,
               substeps: int = 1) -> np.ndarray:
     """The trajectory of ``steps`` RK4 steps of size h (``substeps`` each).
 
     A pure function, compiled as is (``site`` and ``errors`` then the kernels' tuples):
-    :func:`ginscal.components.kernels.ins_run` and :func:`record_into`.
+    :func:`ginscal.components.physics.ins.ins_run` and :func:`record_into`.
 
     Returns
     -------
@@ -414,3 +404,83 @@ def apply_injections(x: np.ndarray, schedule: tuple[Injection, ...], t_previous:
         y[2] += injection.v_north
         y[3] += injection.v_east
     return y
+
+
+# --- compiled kernels: one call per step or per record (docs/design.md §3, §5) -----------------------
+
+SiteTuple = namedtuple("SiteTuple", [f.name for f in fields(Site)])
+""":class:`Site` as compiled code reads it (same attribute names)."""
+
+
+@compiled.jitable
+def site_tuple(values):
+    """The :class:`SiteTuple` of ``values`` (7,) = :meth:`Site.as_array`."""
+    return SiteTuple(values[0], values[1], values[2], values[3], (values[4], values[5], values[6]))
+
+
+@compiled.jit
+def ins_rk4(x, h, n_sub, site_values, error_values, out):
+    """``n_sub`` steps of :func:`rk4_step` of size h / n_sub, compiled (docs/design.md §3).
+
+    Parameters
+    ----------
+    x : (8,) float64 INS state at t.
+    h : communication step [s] (float).
+    n_sub : number of RK4 sub-steps (int ≥ 1).
+    site_values : (7,) float64, :meth:`Site.as_array`.
+    error_values : (11,) float64, :meth:`~.sensors.SensorErrors.as_array`.
+    out : (8,) float64, written with the state at t + h (may be ``x`` itself).
+
+    Returns
+    -------
+    ``out``.
+    """
+    site = site_tuple(site_values)
+    errors = errors_tuple(error_values)
+    y = x
+    for _ in range(n_sub):
+        y = rk4_step(y, h / n_sub, site, errors)
+    out[:] = y
+    return out
+
+
+@compiled.jit
+def ins_outputs(x, site_values, error_values, sensed_errors, noise, out):
+    """:func:`outputs_into` compiled: an INS model's 13 outputs at state x (docs/design.md §3).
+
+    Parameters
+    ----------
+    x : (8,) state; site_values : (7,) :meth:`Site.as_array`; error_values : (11,) sensor errors.
+    sensed_errors : bool, the accelerometer errors apply; noise : (4,) output noise; out : (13,) written.
+
+    Returns
+    -------
+    ``out``.
+    """
+    return outputs_into(x, site_values[3], errors_tuple(error_values), sensed_errors, noise, out)
+
+
+@compiled.jit
+def ins_record(x, h, steps, n_sub, site_values, error_values, sensed_errors, noise, out):
+    """:func:`record_into` compiled: a whole record of an INS model in one call (docs/design.md §3, §5).
+
+    Parameters
+    ----------
+    x : (8,) state at t_0, overwritten with the state at t_steps; h : step [s]; steps; n_sub : sub-steps.
+    site_values : (7,); error_values : (11,); sensed_errors : bool.
+    noise : (steps + 1, 4) output noise; out : (steps + 1, 13) written.
+    """
+    record_into(x, h, steps, n_sub, site_tuple(site_values), errors_tuple(error_values), sensed_errors, noise, out)
+
+
+@compiled.jit
+def ins_run(x0, h, steps, n_sub, site_values, error_values, x):
+    """:func:`integrate` compiled: ``steps`` × ``n_sub`` :func:`rk4_step` in one call (docs/design.md §3).
+
+    Parameters
+    ----------
+    x0 : (8,) float64 initial state; h : communication step [s]; steps : N; n_sub : RK4 sub-steps per step.
+    site_values : (7,) :meth:`Site.as_array`; error_values : (11,) :meth:`~.sensors.SensorErrors.as_array`.
+    x : (N+1, 8) float64, written with the states at t = 0, h, …, N h.
+    """
+    x[:] = integrate(x0, h, steps, site_tuple(site_values), errors_tuple(error_values), n_sub)

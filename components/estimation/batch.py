@@ -9,10 +9,10 @@ and the prior θ ~ N(0, P_θ), P_θ = diag(σ_prior²):
     θ̂ = argmin  Σ_k (z_k − h_k(θ))ᵀ R⁻¹ (z_k − h_k(θ)) + θᵀ P_θ⁻¹ θ.
 
 Gauss–Newton with the exact sensitivities S_k = ∂h_k/∂θ
-(:func:`~ginscal.components.observability.scheduled_sensitivities`, a
+(:func:`~ginscal.components.estimation.observability.scheduled_sensitivities`, a
 *pass*), the Jacobian of a pass kept for chord steps while it serves
 (docs/design.md §4a): a Gauss–Newton step's new iterate is evaluated by its
-trajectory alone (:func:`~ginscal.components.observability.scheduled_trajectory`,
+trajectory alone (:func:`~ginscal.components.estimation.observability.scheduled_trajectory`,
 the INS without the tangent-linear model), and the next step is the chord
 step, the same least-squares problem with the kept Jacobian and the new
 residual. A chord step larger than :data:`CHORD_CONTRACTION` × the step
@@ -48,12 +48,17 @@ import numpy as np
 from scipy.linalg import solve_triangular
 from scipy.linalg.lapack import dgeqrf
 
-from . import ins
-from .ins import Site
-from .observability import (N_MEAS, measurement_noise, scheduled_sensitivities, scheduled_trajectory,
-                            whitened_sensitivities)
-from .sensors import POSITION_QUANTUM, SENSOR_ERROR_NAMES, TABLE1_SIGMA, VELOCITY_QUANTUM, SensorErrors
-from .transform import wrapped_difference
+from ..physics import ins
+from ..physics.ins import Site
+from ..physics.sensors import POSITION_QUANTUM, SENSOR_ERROR_NAMES, TABLE1_SIGMA, VELOCITY_QUANTUM, SensorErrors
+from ..physics.transform import wrapped_difference
+from .observability import (
+    N_MEAS,
+    measurement_noise,
+    scheduled_sensitivities,
+    scheduled_trajectory,
+    whitened_sensitivities,
+)
 
 MEASUREMENT_NAMES = ("latitude", "longitude", "v_north", "v_east")
 """The recorded INS outputs a measurement is made of, in row order."""
@@ -145,7 +150,7 @@ class BatchResult:
     passes: int = 0
 
     def errors(self) -> SensorErrors:
-        """θ̂ as :class:`~ginscal.components.sensors.SensorErrors`."""
+        """θ̂ as :class:`~ginscal.components.physics.sensors.SensorErrors`."""
         return SensorErrors.from_array(self.theta)
 
 
@@ -159,12 +164,12 @@ class BatchCalibration:
     Parameters
     ----------
     site : the test site; x0 : (8,) injection, the initial state of GINS and truth
-        (:func:`ginscal.components.ins.initial_state`).
+        (:func:`ginscal.components.physics.ins.initial_state`).
     h : communication step [s]; steps : N (the record has N + 1 samples); substeps : RK4 steps per h.
     position_quantum [rad], velocity_quantum [m/s] : the GINS output quanta, R = q²/12.
     prior_sigma : (11,) prior σ (default Table 1); prior mean 0.
     tolerance : stop when every |δθ_i| < tolerance · σ_i; max_iterations : step limit.
-    injections : the velocity injections after t = 0 (:func:`ginscal.components.ins.injection_schedule`).
+    injections : the velocity injections after t = 0 (:func:`ginscal.components.physics.ins.injection_schedule`).
     """
 
     def __init__(self, site: Site, x0: np.ndarray, h: float, steps: int, substeps: int = 1,
@@ -305,7 +310,7 @@ def synthetic_record(site: Site, x0: np.ndarray, h: float, steps: int, substeps:
                      rng: np.random.Generator | None = None, truth: np.ndarray | None = None) -> np.ndarray:
     """A measurement record of a simulated test: GINS with θ plus quantization noise, minus truth.
 
-    The GINS run is :func:`ginscal.components.ins.integrate` with sensor errors θ;
+    The GINS run is :func:`ginscal.components.physics.ins.integrate` with sensor errors θ;
     its outputs [L, l, V_N, V_E] carry independent uniform noise of width
     (q_p, q_p, q_v, q_v) (docs/design.md §3); the truth is the same run with θ = 0.
 

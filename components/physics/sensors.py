@@ -8,11 +8,13 @@ in rad/√s and m/s/√s, quanta in the unit of their output.
 from __future__ import annotations
 
 import math
+from collections import namedtuple
 from dataclasses import astuple, dataclass, fields, replace
 
 import numpy as np
 
-from .units import si_value
+from .. import compiled
+from ..units import si_value
 
 
 @dataclass(frozen=True)
@@ -51,6 +53,24 @@ def errors_from_array(values: np.ndarray) -> SensorErrors:
 
 SENSOR_ERROR_NAMES: tuple[str, ...] = tuple(f.name for f in fields(SensorErrors))
 """The 11 coefficient names, in state order."""
+
+ErrorsTuple = namedtuple("ErrorsTuple", SENSOR_ERROR_NAMES)
+""":class:`SensorErrors` as compiled code reads it (same attribute names)."""
+
+
+@compiled.jitable
+def errors_tuple(values):
+    """The :class:`ErrorsTuple` of ``values`` (11,) = :meth:`SensorErrors.as_array`."""
+    return ErrorsTuple(values[0], values[1], values[2], values[3], values[4], values[5],
+                       values[6], values[7], values[8], values[9], values[10])
+
+
+def _errors_of_values(values):
+    """What compiled code runs for :func:`errors_from_array`: the :class:`ErrorsTuple`."""
+    return errors_tuple(values)
+
+
+compiled.compiled_as(errors_from_array, {(1,): _errors_of_values})
 
 SHORT_PREFIXES: dict[str, str] = {"gyro_bias_": "b_g", "mass_unbalance_": "m_", "accel_bias_": "b_a",
                                   "accel_scale_": "K_a"}
@@ -99,6 +119,7 @@ POSITION_QUANTUM = 2.0 * math.pi / 2**32
 """Position output quantum of the GINS: a 32-bit binary angle, 2π/2³² [rad] (docs/design.md §3)."""
 
 
+@compiled.jitable
 def gyro_drift(e: SensorErrors, fx: float, fy: float) -> tuple[float, float, float]:
     """Gyro drift δω in platform axes [rad/s] (docs/design.md §3).
 
@@ -112,6 +133,7 @@ def gyro_drift(e: SensorErrors, fx: float, fy: float) -> tuple[float, float, flo
             e.gyro_bias_z)
 
 
+@compiled.jitable
 def accelerometer_output(e: SensorErrors, fx: float, fy: float) -> tuple[float, float]:
     """Horizontal accelerometer outputs f̃ = f + B + K f [m/s²] (docs/design.md §3)."""
     return (fx + e.accel_bias_x + e.accel_scale_x * fx,

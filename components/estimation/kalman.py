@@ -17,7 +17,7 @@ N = 4, 3e-16) and refuses steps longer than MAX_SERIES_ARGUMENT / RATE_BOUND.
 The per-step functions are pure functions over arrays written in the subset
 of numpy that numba compiles (loops, and the products and factorizations of
 :mod:`.linalg`, which compiled code runs without BLAS):
-the filter's compiled step (:mod:`ginscal.components.kernels`) is these same
+the filter's compiled step (:mod:`ginscal.components.models.warm`) is these same
 functions compiled, and in numpy they are the documented reference.
 """
 from __future__ import annotations
@@ -27,7 +27,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .linalg import cholesky, matmul, spd_solve
+from .. import compiled
+from ..linalg import cholesky, matmul, spd_solve
 
 RATE_BOUND = 2e-3
 """Bound on the scaled ∞-norm of A11 [rad/s] (tests check it along the paper's test)."""
@@ -81,6 +82,7 @@ def series_terms(h: float, rate: float = RATE_BOUND, tolerance: float = SERIES_T
     return n
 
 
+@compiled.jitable
 def expm_series(m: np.ndarray, terms: int) -> np.ndarray:
     """e^M by its Taylor series to M^terms/terms! (Horner), any square M (already times h)."""
     eye = np.eye(m.shape[0])
@@ -90,6 +92,7 @@ def expm_series(m: np.ndarray, terms: int) -> np.ndarray:
     return y
 
 
+@compiled.jitable
 def transition_top(f_top: np.ndarray, h: float, terms: int) -> np.ndarray:
     """Φ_top, the first n rows of expm(F h) for F = [[f_top], [0]] (docs/design.md §4).
 
@@ -113,6 +116,7 @@ def transition_top(f_top: np.ndarray, h: float, terms: int) -> np.ndarray:
     return y
 
 
+@compiled.jitable
 def van_loan_process_noise(a11: np.ndarray, qc: np.ndarray, h: float, terms: int) -> np.ndarray:
     """Q_d = ∫₀ʰ e^{A11 τ} Qc e^{A11ᵀ τ} dτ by Van Loan's method, shape (n, n).
 
@@ -132,6 +136,7 @@ def van_loan_process_noise(a11: np.ndarray, qc: np.ndarray, h: float, terms: int
     return 0.5 * (qd + qd.T)
 
 
+@compiled.jitable
 def propagate_covariance(p: np.ndarray, phi_top: np.ndarray) -> None:
     """P ← Φ P Φᵀ in place, for Φ = [[phi_top], [0 I]] (n navigation rows).
 
@@ -174,6 +179,7 @@ def joseph_update(x: np.ndarray, p: np.ndarray, z: np.ndarray, r: np.ndarray):
     return x_new, p_new, nu, float(nis)
 
 
+@compiled.jitable
 def joseph_form(x: np.ndarray, p: np.ndarray, z: np.ndarray, r: np.ndarray):
     """:func:`joseph_update`; raises ``numpy.linalg.LinAlgError`` if S is not positive definite."""
     m, size = z.shape[0], x.shape[0]
@@ -227,6 +233,7 @@ def covariance_scale(p: np.ndarray, groups: StateGroups | None = None) -> np.nda
     return group_maxima(np.ascontiguousarray(p.diagonal()), groups.starts, groups.index)
 
 
+@compiled.jitable
 def group_maxima(d: np.ndarray, starts: np.ndarray, index: np.ndarray) -> np.ndarray:
     """Each d_i replaced by the largest d of its group (:class:`StateGroups` ``starts``, ``index``), shape (N,)."""
     top = np.empty(starts.size)
@@ -245,6 +252,7 @@ COVARIANCE_HEALTHY, NEGATIVE_VARIANCE, ASYMMETRIC, INDEFINITE = 0, 1, 2, 3
 """Results of :func:`covariance_health`."""
 
 
+@compiled.jitable
 def covariance_health(p: np.ndarray, starts: np.ndarray, index: np.ndarray) -> int:
     """The test of :func:`check_covariance` as a code: :data:`COVARIANCE_HEALTHY` or the first defect found.
 
@@ -325,17 +333,19 @@ def covariance_defect(p: np.ndarray, status: int, name: str, names, groups: Stat
             f"has eigenvalue {w[0]:.3g} (direction mostly {label(i)})")
 
 
+@compiled.jitable
 def symmetrize(p: np.ndarray) -> None:
     """P ← ½ (P + Pᵀ) in place (through a new array: compiled code does not see that Pᵀ overlaps P)."""
     p[:] = 0.5 * (p + p.T)
 
 
+@compiled.jitable
 def correlation_coefficients(p: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
     """Correlation coefficients ρ_k = P_ij / (√P_ii √P_jj), (i, j) = (rows[k], cols[k]), of a covariance P.
 
     A pair with a variance that is not > 0 (zero, or negative by round-off)
     has correlation 0. Written in the subset of numpy that numba compiles:
-    the filter's compiled outputs (:func:`ginscal.components.kernels.filter_outputs`)
+    the filter's compiled outputs (:func:`ginscal.components.estimation.filters.filter_outputs_kernel`)
     are this function compiled.
 
     Parameters

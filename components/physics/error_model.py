@@ -3,12 +3,12 @@
 δ means GINS minus true model. Cases 1 and 2: the dynamics linearized about
 the true-model trajectory (L, V_N, V_E, q, f^p of the true model, held for
 one communication step) at the fixed site of
-:class:`~ginscal.components.ins.Site` (:func:`system_matrix`). Case 3: the
+:class:`~ginscal.components.physics.ins.Site` (:func:`system_matrix`). Case 3: the
 exact one-step map of the INS equations and its exact Jacobian
-(:func:`exact_error_step`, by :mod:`ginscal.components.ins_tangent`).
+(:func:`exact_error_step`, by :mod:`ginscal.components.physics.ins_tangent`).
 
 State layouts (SI: δL, δl in rad, δV in m/s, sensor errors as in
-:mod:`ginscal.components.sensors`, in the order of ``SENSOR_ERROR_NAMES``):
+:mod:`ginscal.components.physics.sensors`, in the order of ``SENSOR_ERROR_NAMES``):
 
 - case 1 (18): ``[δL, δl, δV_N, δV_E, δφ, δθ, δψ, 11 sensor errors]``, ε = [δφ, δθ, δψ]
   the small-angle platform error in n axes, C(q_G) = (I + [ε×]) C(q_T);
@@ -21,7 +21,7 @@ a preallocated F whose sensor rows stay zero, so F can be reused step after
 step.
 
 Radii R_M, R_N are those at the reference latitude plus the site height
-(the computer's radii, :func:`ginscal.components.ins.navigation_rates`);
+(the computer's radii, :func:`ginscal.components.physics.ins.navigation_rates`);
 their latitude derivatives are kept (docs/design.md §4).
 """
 from __future__ import annotations
@@ -31,10 +31,11 @@ from typing import NamedTuple
 
 import numpy as np
 
+from .. import compiled
+from ..linalg import matmul
 from . import earth
 from .ins import Site, rk4_step, torquing_command
 from .ins_tangent import tangent_map
-from .linalg import matmul
 from .sensors import SENSOR_ERROR_NAMES, errors_from_array
 from .transform import dcm_from_quat, half_quat_rate_matrix, quat_rate_matrix
 
@@ -68,7 +69,7 @@ def vector_groups(case: int) -> np.ndarray:
 
     Position (δL, δl), velocity (δV_N, δV_E), attitude (ε or δq); each sensor
     error alone. Used to scale the covariance for its health check
-    (:func:`ginscal.components.kalman.check_covariance`).
+    (:func:`ginscal.components.estimation.kalman.check_covariance`).
     """
     n = len(nav_names(case))
     return np.array([0, 0, 1, 1] + [2] * (n - 4) + list(range(3, 3 + N_SENSOR)))
@@ -111,6 +112,7 @@ class Reference(NamedTuple):
     dw_dlat: tuple[float, float, float]
 
 
+@compiled.jitable
 def reference_point(site: Site, lat: float, vn: float, ve: float, q, fx: float, fy: float) -> Reference:
     """The linearization point from the true model's outputs at one instant.
 
@@ -139,12 +141,13 @@ def reference_point(site: Site, lat: float, vn: float, ve: float, q, fx: float, 
                      torquing_command(lat, vn, ve, h), dw_dlat)
 
 
+@compiled.jitable
 def rate_error_rows(m, ref: Reference, att) -> list[tuple]:
     """Rows of M ∂δω/∂x: the platform rate error δω mapped by a (k, 3) matrix M (docs/design.md §4).
 
     δω = δω_cmd + δω_sensor: δω_cmd = ∂ω_cmd/∂L δL + [0, −1/R_M, 0] δV_N
     + [1/R_N, 0, −tanL/R_N] δV_E; δω_sensor = the coefficients of
-    :func:`ginscal.components.sensors.gyro_drift` at the true f^p
+    :func:`ginscal.components.physics.sensors.gyro_drift` at the true f^p
     (w_dx, w_dy, w_dz, m_ix f_x, m_sx f_y, m_iy f_y, m_sy f_x).
 
     Parameters
@@ -167,6 +170,7 @@ def rate_error_rows(m, ref: Reference, att) -> list[tuple]:
             for i in range(len(att))]
 
 
+@compiled.jitable
 def navigation_rows(ref: Reference, att_vn, att_ve) -> list[tuple]:
     """The position and velocity rows of F (docs/design.md §4, with the radius-derivative terms)::
 
@@ -197,6 +201,7 @@ def navigation_rows(ref: Reference, att_vn, att_ve) -> list[tuple]:
             (ref.dc_dlat * vn, 0.0, ref.coriolis, ref.dc_dve * vn, *att_ve, *zg, 0.0, 1.0, 0.0, ref.fy)]
 
 
+@compiled.jitable
 def system_matrix_euler(F: np.ndarray, ref: Reference) -> np.ndarray:
     """Case 1 system matrix (18, 18), written into F and returned (docs/design.md §4).
 
@@ -211,6 +216,7 @@ def system_matrix_euler(F: np.ndarray, ref: Reference) -> np.ndarray:
     return F
 
 
+@compiled.jitable
 def quaternion_kinematics_matrix(w, n) -> tuple:
     """∂q̇/∂q of q̇ = ½ q ⊗ [0, w] − ½ [0, n] ⊗ q, as 4 row tuples (docs/design.md §3).
 
@@ -223,6 +229,7 @@ def quaternion_kinematics_matrix(w, n) -> tuple:
     return ((0.0, -ax, -ay, -az), (ax, 0.0, bz, -by), (ay, -bz, 0.0, bx), (az, by, -bx, 0.0))
 
 
+@compiled.jitable
 def tilt_coupling(q, g: float) -> tuple:
     """∂(−g C31(q))/∂q and ∂(−g C32(q))/∂q, two 4-tuples [m/s²] (docs/design.md §4).
 
@@ -235,11 +242,13 @@ def tilt_coupling(q, g: float) -> tuple:
     return (k * q2, -k * q3, k * q0, -k * q1), (-k * q1, -k * q0, -k * q3, -k * q2)
 
 
+@compiled.jitable
 def tuple_zeros(like):
     """A tuple of zeros as long as the tuple ``like`` (3 or 4)."""
     return (0.0, 0.0, 0.0) if len(like) == 3 else (0.0, 0.0, 0.0, 0.0)
 
 
+@compiled.jitable
 def write_rows(F: np.ndarray, rows) -> None:
     """F[i, j] = rows[i][j] for each row tuple of ``rows`` (the leading rows of F)."""
     for i in range(len(rows)):
@@ -248,6 +257,7 @@ def write_rows(F: np.ndarray, rows) -> None:
             F[i, j] = row[j]
 
 
+@compiled.jitable
 def system_matrix_quaternion(F: np.ndarray, ref: Reference) -> np.ndarray:
     """Cases 2/3 system matrix (19, 19), written into F and returned (docs/design.md §4).
 
@@ -260,11 +270,13 @@ def system_matrix_quaternion(F: np.ndarray, ref: Reference) -> np.ndarray:
     return F
 
 
+@compiled.jitable
 def system_matrix(F: np.ndarray, ref: Reference, case: int) -> np.ndarray:
     """The system matrix of ``case`` (1: Euler, 2 and 3: quaternion) into F (only its first rows are written)."""
     return system_matrix_euler(F, ref) if case == 1 else system_matrix_quaternion(F, ref)
 
 
+@compiled.jitable
 def process_noise_density(ref: Reference, case: int, accel_random_walk: float,
                           gyro_random_walk: float) -> np.ndarray:
     """Continuous process-noise density of the navigation states, shape (n_nav, n_nav) (docs/design.md §4).
@@ -291,7 +303,7 @@ def exact_error_step(x_true: np.ndarray, dx: np.ndarray, theta: np.ndarray, h: f
     """Case-3 prediction: the exact one-step map of the error and its Jacobian (docs/design.md §4).
 
     With Ψ the GINS's own integrator over one communication step
-    (:func:`ginscal.components.ins_tangent.step_tangent`: ``substeps`` RK4
+    (:func:`ginscal.components.physics.ins_tangent.step_tangent`: ``substeps`` RK4
     steps, q renormalized after each)::
 
         δx⁻(t+h) = Ψ(x_T + δx, θ) − Ψ(x_T, 0),   Φ_top = [∂Ψ/∂x, ∂Ψ/∂θ] at (x_T + δx, θ)
@@ -310,7 +322,7 @@ def exact_error_step(x_true: np.ndarray, dx: np.ndarray, theta: np.ndarray, h: f
     x_true : (8,) true-model state x_T at t [L, l, V_N, V_E, q0..q3].
     dx : (8,) navigation error estimate δx̂ at t (same layout, GINS minus true).
     theta : (11,) sensor error estimate θ̂ (SI, order of ``SENSOR_ERROR_NAMES``).
-    h : communication step [s]; substeps : RK4 sub-steps (:func:`ginscal.components.ins.substep_count`).
+    h : communication step [s]; substeps : RK4 sub-steps (:func:`ginscal.components.physics.ins.substep_count`).
 
     Returns
     -------
@@ -323,6 +335,7 @@ def exact_error_step(x_true: np.ndarray, dx: np.ndarray, theta: np.ndarray, h: f
     return dx_next, phi_top, phi_top[:, 8:]
 
 
+@compiled.jitable
 def exact_error_map(x_true: np.ndarray, dx: np.ndarray, theta: np.ndarray, h: float, substeps: int,
                     site) -> tuple[np.ndarray, np.ndarray]:
     """(δx⁻, Φ_top) of :func:`exact_error_step` (compiled as is by the kernels; ``site`` a Site or its tuple)."""
@@ -338,6 +351,7 @@ _RANDOM_WALK_COLUMNS = np.array([SENSOR_ERROR_NAMES.index(name) for name in (
     "accel_bias_x", "accel_bias_y", "gyro_bias_x", "gyro_bias_y", "gyro_bias_z")])
 
 
+@compiled.jitable
 def exact_process_noise(gamma: np.ndarray, h: float, accel_random_walk: float,
                         gyro_random_walk: float) -> np.ndarray:
     """Case-3 Q_d (8, 8) of the GINS's sensor white noise over one communication step (docs/design.md §3, §4).

@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import math
 
+from .. import compiled
+
 A = 6378137.0
 """Semi-major axis [m]."""
 E2 = 6.69437999014e-3
@@ -28,6 +30,7 @@ M_RATIO = 0.00344978650684
 """m = Ω² a² b / GM [1]."""
 
 
+@compiled.jitable
 def meridian_radius(lat: float) -> float:
     """Meridian radius of curvature R_M(L) [m].
 
@@ -37,6 +40,7 @@ def meridian_radius(lat: float) -> float:
     return A * (1.0 - E2) / (1.0 - E2 * s * s) ** 1.5
 
 
+@compiled.jitable
 def prime_vertical_radius(lat: float) -> float:
     """Prime-vertical radius of curvature R_N(L) [m].
 
@@ -46,12 +50,14 @@ def prime_vertical_radius(lat: float) -> float:
     return A / math.sqrt(1.0 - E2 * s * s)
 
 
+@compiled.jitable
 def meridian_radius_derivative(lat: float) -> float:
     """dR_M/dL [m/rad] = 3 a (1 - e²) e² sinL cosL / (1 - e² sin²L)^(5/2)."""
     s, c = math.sin(lat), math.cos(lat)
     return 3.0 * A * (1.0 - E2) * E2 * s * c / (1.0 - E2 * s * s) ** 2.5
 
 
+@compiled.jitable
 def prime_vertical_radius_derivative(lat: float) -> float:
     """dR_N/dL [m/rad] = a e² sinL cosL / (1 - e² sin²L)^(3/2)."""
     s, c = math.sin(lat), math.cos(lat)

@@ -5,7 +5,7 @@ the reference inputs at t_k and h), S_k = P_k[:4, :4] + R,
 K_k = P_k Hᵀ S_k⁻¹ and the covariance P_k do not depend on the GINS data,
 only on the reference inputs, the step and the parameters (prior, R, Q, the
 site). A :class:`GainSequence` computes them once, by the filter's own step
-(:func:`~.kernels.filter_step` on a zero state and a zero measurement: its
+(:func:`~.filters.filter_step_kernel` on a zero state and a zero measurement: its
 covariance path is the one every run takes), and keeps S_k, K_k, Φ_k and the
 P-dependent outputs (σ, correlations) in preallocated arrays. :func:`simulate`
 then runs only the data-dependent part of each step,
@@ -52,12 +52,13 @@ from collections import OrderedDict
 
 import numpy as np
 
-from . import compiled, kernels
-from .error_model import reference_point, system_matrix
-from .filters import MEASUREMENT_NOT_FINITE, STATE_NOT_FINITE, measurement
+from .. import compiled
+from ..linalg import matmul, spd_solve
+from ..physics.error_model import reference_point, system_matrix
+from ..physics.ins import site_tuple
+from ..variables import Model, raise_if_interrupted
+from .filters import MEASUREMENT_NOT_FINITE, STATE_NOT_FINITE, filter_step_kernel, measurement
 from .kalman import transition_top
-from .linalg import matmul, spd_solve
-from .variables import Model, raise_if_interrupted
 
 CHECKPOINT = 64
 """Steps between two kept covariances P_k (the restart points of a recomputation)."""
@@ -73,6 +74,7 @@ REFERENCE_DIFFERS = -1
 _FOLLOWING = [True]
 
 
+@compiled.jitable
 def covariance_step(case, u, p, r, h, terms, site_values, accel_random_walk, gyro_random_walk, f, starts, index,
                     gain, s, phi):
     """One step of the covariance path: S_k, K_k, Φ_k written, P ← P_{k+1} (docs/design.md §4).
@@ -82,7 +84,7 @@ def covariance_step(case, u, p, r, h, terms, site_values, accel_random_walk, gyr
     case : 1 or 2; u : (23,) inputs at t_k whose GINS inputs equal the reference ones (z = 0).
     p : (N, N) P_k before the update at t_k, replaced by the propagated, symmetrized P_{k+1}.
     r, h, terms, site_values, accel_random_walk, gyro_random_walk, f, starts, index :
-        as :func:`~.kernels.filter_step`.
+        as :func:`~.filters.filter_step_kernel`.
     gain : (N, 4) K_k; s : (4, 4) S_k; phi : (n, N) Φ_k top rows: written.
 
     Returns
@@ -98,11 +100,11 @@ def covariance_step(case, u, p, r, h, terms, site_values, accel_random_walk, gyr
     s[:] = p[:m, :m] + r
     gain[:] = spd_solve(s, np.ascontiguousarray(p[:m])).T
     n = phi.shape[0]
-    site = kernels.site_tuple(site_values)
+    site = site_tuple(site_values)
     ref = reference_point(site, u[4], u[6], u[7], (u[8], u[9], u[10], u[11]), u[12], u[13])
     system_matrix(f, ref, case)
     phi[:] = transition_top(f[:n], h, terms)
-    status, _ = kernels.filter_step(case, u, np.zeros(p.shape[0]), p, r, h, terms, 1, site_values,
+    status, _ = filter_step_kernel(case, u, np.zeros(p.shape[0]), p, r, h, terms, 1, site_values,
                                     accel_random_walk, gyro_random_walk, f, starts, index, np.zeros(m))
     return status
 
@@ -129,6 +131,7 @@ def state_updates(u, x, gain, s, phi, est, innovation, nis):
     return 0, nis.shape[0]
 
 
+@compiled.jitable
 def state_update(z, x, gain, s, phi, innovation):
     """The data-dependent part of one step (module docstring): ν = z − x[:4], x ← x + Kν, x[:n] ← Φx.
 
@@ -196,16 +199,14 @@ def follow_step(k, u, ref_slots, ref, gain, s, phi, base, x, innovation, work, o
     return 0, nis
 
 
+@compiled.jitable
 def same_bits(a: float, b: float) -> bool:
     """Whether two doubles are the same bits (``==`` but −0.0 ≠ 0.0 and NaN = the same NaN)."""
     return a == b and math.copysign(1.0, a) == math.copysign(1.0, b) or (a != a and b != b)
 
 
-compiled.jitable(covariance_step)
 covariance_kernel = compiled.jit(covariance_step)
 """:func:`covariance_step` compiled (the function itself without numba)."""
-compiled.jitable(state_update)
-compiled.jitable(same_bits)
 update_kernel = compiled.jit(state_updates)
 """:func:`state_updates` compiled (the function itself without numba)."""
 follow_kernel = compiled.jit(follow_step)
@@ -483,20 +484,3 @@ def simulate(model, t0: float, h: float, steps: int, inputs: np.ndarray, memo: d
         model.innovation, model.nis = innovation[-1].copy(), float(nis[-1])
         model.set_input_array(inputs[steps - 1])
     return out
-
-
-def warm() -> dict[str, int]:
-    """Compile (or load from the cache) :data:`covariance_kernel`, :data:`update_kernel` and :data:`follow_kernel`,
-    as :func:`~.kernels.warm` does the per-step kernels; kernel name → signatures loaded from the cache."""
-    from .filters import CalibrationFilterModel
-
-    for case in (1, 2):
-        model = CalibrationFilterModel({"case": case})
-        model.simulate(0.0, 1.0, 2, np.tile(model._u, (2, 1)), {})
-        for _ in range(3):  # the first marks the configuration, the second builds its sequence, the third follows
-            model = CalibrationFilterModel({"case": case, "max_step": math.pi})  # a key of its own
-            model.do_step(0.0, 1.0)
-    names = ("covariance_kernel", "update_kernel", "follow_kernel")
-    if not compiled.AVAILABLE:
-        return dict.fromkeys(names, 0)
-    return {name: sum(globals()[name].stats.cache_hits.values()) for name in names}

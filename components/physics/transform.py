@@ -11,7 +11,8 @@ import math
 
 import numpy as np
 
-from .linalg import matmul
+from .. import compiled
+from ..linalg import matmul
 
 
 def quat_product(p: np.ndarray, q: np.ndarray) -> np.ndarray:
@@ -39,6 +40,7 @@ def quat_rate(q: np.ndarray, omega_body: np.ndarray, omega_frame: np.ndarray) ->
                   - quat_product(np.array([0.0, *omega_frame]), q))
 
 
+@compiled.jitable
 def dcm_from_quat(q: np.ndarray) -> np.ndarray:
     """Direction cosine matrix C(q), shape (3, 3), v^n = C v^p (docs/design.md §2)."""
     q0, q1, q2, q3 = q
@@ -49,6 +51,7 @@ def dcm_from_quat(q: np.ndarray) -> np.ndarray:
     ))
 
 
+@compiled.jitable
 def quat_rate_matrix(q: np.ndarray) -> np.ndarray:
     """U(q), shape (4, 3): ½ U(q) δω is the change of q̇ for a body-rate change δω.
 
@@ -59,6 +62,7 @@ def quat_rate_matrix(q: np.ndarray) -> np.ndarray:
     return np.array(((-q1, -q2, -q3), (q0, -q3, q2), (q3, q0, -q1), (-q2, q1, q0)))  # tuples: see dcm_from_quat
 
 
+@compiled.jitable
 def half_quat_rate_matrix(q) -> np.ndarray:
     """½ U(q) = U(q/2), shape (4, 3) (:func:`quat_rate_matrix` is linear): q̇ = ½ U(q) ω."""
     return quat_rate_matrix((0.5 * q[0], 0.5 * q[1], 0.5 * q[2], 0.5 * q[3]))
@@ -69,6 +73,7 @@ def normalize(q: np.ndarray) -> np.ndarray:
     return q / math.sqrt(float(matmul(q, q)))
 
 
+@compiled.jitable
 def tilt_angle(q: np.ndarray) -> float:
     """Angle between the platform z axis and the true down direction [rad].
 
@@ -81,6 +86,7 @@ def tilt_angle(q: np.ndarray) -> float:
     return math.atan2(math.hypot(c13, c23), q0 * q0 - q1 * q1 - q2 * q2 + q3 * q3)
 
 
+@compiled.jitable
 def azimuth_angle(q: np.ndarray) -> float:
     """Heading of the platform x axis from true north about down [rad], atan2(C21, C11)."""
     q0, q1, q2, q3 = q
@@ -95,6 +101,7 @@ def euler_from_small_dcm(dc: np.ndarray) -> np.ndarray:
     return 0.5 * np.array([dc[2, 1] - dc[1, 2], dc[0, 2] - dc[2, 0], dc[1, 0] - dc[0, 1]])
 
 
+@compiled.jitable
 def wrapped_difference(d: float) -> float:
     """An angle difference d [rad] wrapped to [−π, π]: d − 2π round(d / 2π) (d itself for |d| < π).
 

@@ -1,6 +1,6 @@
 """The GINS platform and the true model as co-simulation models (docs/design.md §3).
 
-Both run :mod:`ginscal.components.ins`; the GINS with its 11 sensor errors,
+Both run :mod:`ginscal.components.physics.ins`; the GINS with its 11 sensor errors,
 optional sensor white noise and quantized velocity and position outputs, the
 true model error-free. Both take the same velocity-error injections: the
 initial ``v0_north``/``v0_east`` and a schedule of up to four more
@@ -10,62 +10,21 @@ channel.
 """
 from __future__ import annotations
 
-import math
 from typing import Any, Mapping
 
 import numpy as np
 
-from . import ins
-from .sensors import (POSITION_QUANTUM, SENSOR_ERROR_NAMES, VELOCITY_QUANTUM, OutputQuantizer, SensorErrors,
-                      noise_generator, with_white_noise)
-from .units import si_value
-from .variables import POSITIVE, Model, check_declared, output, parameter
-
-PAPER_LATITUDE = si_value("36.4", "deg")
-PAPER_LONGITUDE = si_value("127.4", "deg")
-PAPER_V0_EAST = si_value("-1500", "ft/s")
-
-SITE_PARAMETERS = (
-    parameter("latitude0", "rad", "Latitude of the test site (geodetic, WGS-84)", PAPER_LATITUDE, "deg",
-              min=-math.pi / 2, max=math.pi / 2),
-    parameter("longitude0", "rad", "Longitude of the test site", PAPER_LONGITUDE, "deg",
-              min=-math.pi, max=2 * math.pi),
-    parameter("height0", "m", "Height of the test site above the ellipsoid", 0.0, "ft"),
+from ..physics import ins
+from ..physics.parameters import (FEATURED_BY_INJECTION, INJECTION_PARAMETERS, NOISE_PARAMETERS, SENSOR_PARAMETERS,
+                                  SITE_PARAMETERS)
+from ..physics.sensors import (
+    SENSOR_ERROR_NAMES,
+    OutputQuantizer,
+    SensorErrors,
+    noise_generator,
+    with_white_noise,
 )
-INJECTION_PARAMETERS = (
-    parameter("v0_north", "m/s", "Velocity error injected into the north channel at t = 0", 0.0, "ft/s"),
-    parameter("v0_east", "m/s", "Velocity error injected into the east channel at t = 0", PAPER_V0_EAST, "ft/s"),
-    *(declaration
-      for k, (time, north, east) in enumerate(ins.INJECTION_SLOT_NAMES, start=1)
-      for declaration in (
-          parameter(time, "s", f"Time of velocity-error injection {k} after the start of the run; "
-                    "applied at the first communication point at or after it", 0.0, min=0.0),
-          parameter(north, "m/s", f"North velocity error added at injection {k} (0: slot unused)", 0.0, "ft/s"),
-          parameter(east, "m/s", f"East velocity error added at injection {k} (0: slot unused)", 0.0, "ft/s"))),
-    parameter("max_step", "s", "Largest RK4 step; a longer communication step is sub-stepped", 1.0, min=POSITIVE),
-)
-"""The velocity-error injections (v0 and the slots of :data:`~ginscal.components.ins.INJECTION_SLOT_NAMES`)
-and the integration step, the same on GinsPlatform and TrueModel so that one scenario value sets both
-(docs/design.md §3)."""
-
-_SENSOR_DOC = {
-    "gyro_bias_x": ("rad/s", "deg/h", "Bias of the x (north) gyro"),
-    "gyro_bias_y": ("rad/s", "deg/h", "Bias of the y (east) gyro"),
-    "gyro_bias_z": ("rad/s", "deg/h", "Bias of the z (vertical) gyro"),
-    "mass_unbalance_ix": ("rad.s/m", "deg/h/g", "x gyro drift per specific force along its input axis (f_x)"),
-    "mass_unbalance_sx": ("rad.s/m", "deg/h/g", "x gyro drift per specific force along its spin axis (f_y)"),
-    "mass_unbalance_iy": ("rad.s/m", "deg/h/g", "y gyro drift per specific force along its input axis (f_y)"),
-    "mass_unbalance_sy": ("rad.s/m", "deg/h/g", "y gyro drift per specific force along its spin axis (f_x)"),
-    "accel_bias_x": ("m/s2", "µg", "Bias of the x (north) accelerometer"),
-    "accel_bias_y": ("m/s2", "µg", "Bias of the y (east) accelerometer"),
-    "accel_scale_x": ("1", "ppm", "Scale-factor error of the x accelerometer"),
-    "accel_scale_y": ("1", "ppm", "Scale-factor error of the y accelerometer"),
-}
-"""SI unit, display unit and meaning of each sensor error coefficient."""
-
-SENSOR_PARAMETERS = tuple(
-    parameter(name, _SENSOR_DOC[name][0], _SENSOR_DOC[name][2], 0.0, _SENSOR_DOC[name][1])
-    for name in SENSOR_ERROR_NAMES)
+from ..variables import Model, check_declared, output, parameter
 
 
 def _ins_outputs(accel_doc: str) -> tuple:
@@ -97,7 +56,7 @@ class InsModel(Model):
     the first :meth:`do_step`), before the outputs at that point: the
     outputs there are post-injection. A slot at time 0 is added to the
     initial state (so v0_east = Δ and a slot (0, 0, Δ) give the same run
-    bit for bit). The rule is :func:`~ginscal.components.ins.apply_injections`.
+    bit for bit). The rule is :func:`~ginscal.components.physics.ins.apply_injections`.
     """
 
     def __init__(self, parameters: Mapping[str, Any] | None = None):
@@ -119,7 +78,7 @@ class InsModel(Model):
         self.noise = self._next_noise()
 
     sensed_errors = False
-    """Whether the accelerometer errors apply to the specific-force outputs (:func:`~ginscal.components.ins.outputs_into`)."""
+    """Whether the accelerometer errors apply to the specific-force outputs (:func:`~ginscal.components.physics.ins.outputs_into`)."""
 
     def _sensor_errors(self, p: Mapping[str, Any]) -> SensorErrors:
         return SensorErrors()
@@ -140,7 +99,7 @@ class InsModel(Model):
     def do_step(self, t: float, h: float) -> None:
         """Advance the INS state from t to t + h (RK4, sub-stepped to ``max_step``), then inject what is due at t + h.
 
-        One call of the compiled INS step (:func:`~ginscal.components.ins.stepper`) per
+        One call of the compiled INS step (:func:`~ginscal.components.physics.ins.stepper`) per
         communication step, or one per sub-step when the errors change per sub-step
         (sensor white noise); the state is advanced in place.
         """
@@ -166,7 +125,7 @@ class InsModel(Model):
             raise ValueError(f"{self.name} has no inputs, got {len(values)} values")
 
     def output_array(self) -> np.ndarray:
-        """The outputs (13,) in :meth:`output_names` order (:func:`~ginscal.components.ins.outputs_into`),
+        """The outputs (13,) in :meth:`output_names` order (:func:`~ginscal.components.physics.ins.outputs_into`),
         in a buffer the next step overwrites."""
         return self._write_outputs(self.x, self._site_values, self._error_values, self.sensed_errors, self.noise,
                                    self._out)
@@ -175,7 +134,7 @@ class InsModel(Model):
         """The whole record in one compiled call per stretch between injections (:meth:`Model.simulate`).
 
         Bit for bit the record of the stepping master: the same compiled step and
-        output functions (:func:`~ginscal.components.ins.record_into`), the output
+        output functions (:func:`~ginscal.components.physics.ins.record_into`), the output
         noise drawn in one block from the same stream (:meth:`_noise_block`), the
         injections applied at the points :meth:`do_step` applies them. Falls back
         to stepping when numba is unavailable or the noise draws interleave with
@@ -204,7 +163,7 @@ class InsModel(Model):
         return out
 
     def _injection_steps(self, t0: float, h: float, steps: int) -> list[int]:
-        """The steps k (1 … steps) at whose end t_k an injection is due (:func:`~ginscal.components.ins.due_injections`
+        """The steps k (1 … steps) at whose end t_k an injection is due (:func:`~ginscal.components.physics.ins.due_injections`
         with :meth:`do_step`'s times)."""
         if not self.schedule:
             return []
@@ -223,34 +182,6 @@ class InsModel(Model):
         self.t_start = state["t_start"]
 
 
-NOISE_PARAMETERS = (
-    parameter("velocity_quantum", "m/s",
-              "Velocity output quantum; v_north and v_east carry uniform noise of this width (0 disables)",
-              VELOCITY_QUANTUM, "ft/s", min=0.0),
-    parameter("position_quantum", "rad",
-              "Position output quantum; latitude and longitude carry uniform noise of this width (0 disables)",
-              POSITION_QUANTUM, "arcsec", min=0.0),
-    parameter("gyro_random_walk", "rad/s0.5",
-              "Gyro white noise (angle random walk) on each of the x, y, z gyro rates (0 disables)",
-              0.0, "deg/√h", min=0.0),
-    parameter("accel_random_walk", "m/s1.5",
-              "Accelerometer white noise (velocity random walk) on the x and y accelerometers (0 disables)",
-              0.0, "µg/√Hz", min=0.0),
-)
-"""The GINS's noise: output quantization and sensor white noise (docs/design.md §3)."""
-
-
-FEATURED_BY_INJECTION = {
-    **{name: ("gyro_bias_x", "accel_bias_y")
-       for name in ("v0_east", *(east for _, _, east in ins.INJECTION_SLOT_NAMES))},
-    **{name: ("gyro_bias_y", "accel_bias_x")
-       for name in ("v0_north", *(north for _, north, _ in ins.INJECTION_SLOT_NAMES))},
-}
-"""Injection parameter → the sensor errors an injection on that axis features (the paper's Fig. 1 and 2
-for the east axis: the north gyro bias and the east accelerometer bias; for the north axis the
-analogous east gyro and north accelerometer biases), for :attr:`Model.featured`."""
-
-
 class GinsPlatformModel(InsModel):
     """The gimballed INS under test: sensor errors, sensor white noise, quantized outputs.
 
@@ -259,7 +190,7 @@ class GinsPlatformModel(InsModel):
     communication step, for each RK4 sub-step of h, the gyro noise (x, y, z;
     only if ``gyro_random_walk`` > 0) and the accelerometer noise (x, y; only
     if ``accel_random_walk`` > 0), each a standard normal
-    (:func:`~ginscal.components.sensors.with_white_noise`), and after the
+    (:func:`~ginscal.components.physics.sensors.with_white_noise`), and after the
     step the output noise of t + h: v_north, v_east (only if
     ``velocity_quantum`` > 0), then latitude, longitude (only if
     ``position_quantum`` > 0), each uniform over its quantum. A noise that is

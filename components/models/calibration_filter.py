@@ -50,25 +50,51 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import functools
-import math
 from typing import Any, Mapping
 
 import numpy as np
 
-from . import compiled, earth, ins
-from .error_model import (N_SENSOR, NAV_NAMES_EULER, NAV_NAMES_QUATERNION, exact_error_map, exact_process_noise,
-                          nav_names, process_noise_density, reference_point, state_names,
-                          system_matrix, vector_groups)
-from .ins import Site
-from .linalg import matmul
-from .transform import wrapped_difference
-from .kalman import (COVARIANCE_HEALTHY, FilterHealthError, check_covariance, check_finite,
-                     correlation_coefficients, covariance_health, joseph_form, propagate_covariance, series_terms, state_groups, symmetrize,
-                     transition_top, van_loan_process_noise)
-from .platform_models import (INJECTION_PARAMETERS, NOISE_PARAMETERS, PAPER_LATITUDE, PAPER_LONGITUDE,
-                              PAPER_V0_EAST, SENSOR_PARAMETERS, SITE_PARAMETERS)
-from .sensors import CORRELATION_NAMES, CORRELATION_PAIRS, SENSOR_ERROR_NAMES, TABLE1_SIGMA
-from .variables import POSITIVE, Model, Variable, check_declared, input_, output, parameter, raise_if_interrupted
+from .. import compiled
+from ..estimation import gain_sequence
+from ..estimation.filters import (
+    MEASUREMENT_NOT_FINITE,
+    STATE_NOT_FINITE,
+    TRANSITION_NOT_FINITE,
+    filter_outputs,
+    filter_outputs_kernel,
+    filter_record_kernel,
+    filter_step,
+    filter_step_kernel,
+    measurement,
+)
+from ..estimation.kalman import (
+    FilterHealthError,
+    check_covariance,
+    check_finite,
+    series_terms,
+    state_groups,
+)
+from ..physics import earth, ins
+from ..physics.error_model import (
+    N_SENSOR,
+    NAV_NAMES_EULER,
+    NAV_NAMES_QUATERNION,
+    nav_names,
+    state_names,
+    vector_groups,
+)
+from ..physics.ins import Site
+from ..physics.parameters import (
+    INJECTION_PARAMETERS,
+    NOISE_PARAMETERS,
+    PAPER_LATITUDE,
+    PAPER_LONGITUDE,
+    PAPER_V0_EAST,
+    SENSOR_PARAMETERS,
+    SITE_PARAMETERS,
+)
+from ..physics.sensors import CORRELATION_NAMES, CORRELATION_PAIRS, SENSOR_ERROR_NAMES, TABLE1_SIGMA
+from ..variables import POSITIVE, Model, Variable, check_declared, input_, output, parameter, raise_if_interrupted
 
 __all__ = ["CalibrationFilterModel", "FilterHealthError"]
 
@@ -164,149 +190,6 @@ def _variables() -> tuple:
     return (*params, *inputs, *outputs)
 
 
-MEASUREMENT_NOT_FINITE, TRANSITION_NOT_FINITE, STATE_NOT_FINITE = 101, 102, 103
-"""Results of :func:`filter_step` besides the codes of :func:`~ginscal.components.kalman.covariance_health`."""
-
-
-def measurement(u: np.ndarray) -> np.ndarray:
-    """z(t) = GINS − true (latitude, longitude, V_N, V_E) from the inputs (23,) in input order (docs/design.md §4)."""
-    return np.array([u[0] - u[4], wrapped_difference(u[1] - u[5]), u[2] - u[6], u[3] - u[7]])
-
-
-def filter_step(case: int, u: np.ndarray, x: np.ndarray, p: np.ndarray, r: np.ndarray, h: float, terms: int,
-                substeps: int, site, accel_random_walk: float, gyro_random_walk: float, f: np.ndarray,
-                starts: np.ndarray, index: np.ndarray, innovation: np.ndarray) -> tuple[int, float]:
-    """One step of the calibration filter: update with z(t), propagate to t + h (docs/design.md §4, §5).
-
-    A pure function over arrays, compiled as is into the filter's one call per
-    step (:func:`ginscal.components.kernels.filter_step`). Update: Joseph
-    form (:func:`~ginscal.components.kalman.joseph_form`). Propagation, cases
-    1 and 2: Φ = expm(F h) by :func:`~ginscal.components.kalman.transition_top`
-    with F at the true-model inputs at t, Q_d by van Loan; case 3: the exact
-    step (:func:`~ginscal.components.error_model.exact_error_map`) and
-    :func:`~ginscal.components.error_model.exact_process_noise`. Then the
-    health test of P (:func:`~ginscal.components.kalman.covariance_health`)
-    and P ← ½ (P + Pᵀ).
-
-    Parameters
-    ----------
-    case : 1, 2 or 3; u : (23,) inputs at t in :meth:`CalibrationFilterModel.input_names` order.
-    x : (N,) state, p : (N, N) covariance (C order), innovation : (4,): updated in place.
-    r : (4, 4) R; h : step [s]; terms : Taylor terms (:func:`~ginscal.components.kalman.series_terms`);
-    substeps : RK4 sub-steps of case 3; site : the test site (or the kernels' tuple of it).
-    accel_random_walk, gyro_random_walk : N_a [m/s/√s], N_g [rad/√s].
-    f : (N, N) work array of F (cases 1, 2; its sensor rows stay zero).
-    starts, index : :func:`~ginscal.components.kalman.state_groups` of the state.
-
-    Returns
-    -------
-    status : 0, or the first defect found (:data:`MEASUREMENT_NOT_FINITE`, :data:`TRANSITION_NOT_FINITE`,
-        :data:`STATE_NOT_FINITE`, a :func:`~ginscal.components.kalman.covariance_health` code); the
-        quantities are left as they were when it was found.
-    nis : νᵀ S⁻¹ ν of the update (0 if it was not reached).
-
-    Raises
-    ------
-    numpy.linalg.LinAlgError
-        S not positive definite.
-    """
-    z = measurement(u)
-    if not math.isfinite(z.sum()):
-        return MEASUREMENT_NOT_FINITE, 0.0
-    x_new, p_new, nu, nis = joseph_form(x, p, z, r)
-    x[:] = x_new
-    p[:] = p_new
-    innovation[:] = nu
-    n = 7 if case == 1 else 8
-    noise = accel_random_walk > 0.0 or gyro_random_walk > 0.0
-    qd = np.zeros((n, n))
-    if case == 3:
-        dx, phi_top = exact_error_map(np.ascontiguousarray(u[4:12]), x[:n].copy(), x[n:].copy(), h, substeps,
-                                      site)
-        if not math.isfinite(phi_top.sum()):
-            return TRANSITION_NOT_FINITE, nis
-        x[:n] = dx
-        if noise and h > 0.0:
-            qd = exact_process_noise(phi_top[:, n:], h, accel_random_walk, gyro_random_walk)
-    else:
-        ref = reference_point(site, u[4], u[6], u[7], (u[8], u[9], u[10], u[11]), u[12], u[13])
-        system_matrix(f, ref, case)
-        phi_top = transition_top(f[:n], h, terms)
-        x[:n] = matmul(phi_top, x)
-        if noise:
-            qc = process_noise_density(ref, case, accel_random_walk, gyro_random_walk)
-            qd = van_loan_process_noise(np.ascontiguousarray(f[:n, :n]), qc, h, terms)
-    if not math.isfinite(x.sum()):
-        return STATE_NOT_FINITE, nis
-    propagate_covariance(p, phi_top)
-    if noise:
-        p[:n, :n] += qd
-    status = covariance_health(p, starts, index)
-    if status != COVARIANCE_HEALTHY:
-        return status, nis
-    symmetrize(p)
-    return 0, nis
-
-
-def filter_outputs(x: np.ndarray, p: np.ndarray, innovation: np.ndarray, nis: float, est_slots: np.ndarray,
-                   sigma_slots: np.ndarray, innovation_slots: np.ndarray, nis_slot: int, corr_slots: np.ndarray,
-                   corr_rows: np.ndarray, corr_cols: np.ndarray, out: np.ndarray) -> None:
-    """Every output of the filter written into ``out`` at its slot (docs/design.md §4.7).
-
-    A pure function over arrays, compiled as is into the filter's one output
-    call per step (:func:`ginscal.components.kernels.filter_outputs`).
-    σ = √max(diag P, 0) (a round-off negative variance gives σ 0);
-    correlations by :func:`~ginscal.components.kalman.correlation_coefficients`.
-
-    Parameters
-    ----------
-    x : (N,) state; p : (N, N) covariance; innovation : (4,) last innovation; nis : last NIS.
-    est_slots, sigma_slots : (N,) output index of est_/sigma_ of each state; innovation_slots : (4,);
-    nis_slot : index of ``nis``; corr_slots : (K,) index of each correlation output, of the pair
-    (corr_rows[k], corr_cols[k]) of states.
-    out : (n_outputs,) written at those slots; the others (the states a case lacks) are left as they are.
-    """
-    out[est_slots] = x
-    out[sigma_slots] = np.sqrt(np.maximum(np.diag(p), 0.0))
-    out[innovation_slots] = innovation
-    out[nis_slot] = nis
-    out[corr_slots] = correlation_coefficients(p, corr_rows, corr_cols)
-
-
-def filter_record(case: int, inputs: np.ndarray, x: np.ndarray, p: np.ndarray, r: np.ndarray, h: float,
-                  terms: int, substeps: int, site, accel_random_walk: float, gyro_random_walk: float,
-                  f: np.ndarray, starts: np.ndarray, index: np.ndarray, innovation: np.ndarray,
-                  est_slots: np.ndarray, sigma_slots: np.ndarray, innovation_slots: np.ndarray, nis_slot: int,
-                  corr_slots: np.ndarray, corr_rows: np.ndarray, corr_cols: np.ndarray, out: np.ndarray
-                  ) -> tuple[int, int, float]:
-    """The filter over a whole record: :func:`filter_step` with ``inputs[k]``, then :func:`filter_outputs`
-    into ``out[k + 1]``, for k = 0 … steps − 1 (docs/design.md §4, §5).
-
-    The calls a stepping master makes, in one loop (compiled as
-    :func:`ginscal.components.kernels.filter_record`); it stops at the first
-    step whose status is not 0.
-
-    Parameters
-    ----------
-    inputs : (steps, 23) the inputs at t_k; out : (steps + 1, n_outputs), rows 1 … written (row 0 and the
-        slots :func:`filter_outputs` leaves are the caller's).
-    The others as :func:`filter_step` and :func:`filter_outputs`; x, p, innovation are advanced in place.
-
-    Returns
-    -------
-    steps done, the status of the last step (0 if all were done), the NIS of the last step.
-    """
-    nis = 0.0
-    for k in range(inputs.shape[0]):
-        status, nis = filter_step(case, inputs[k], x, p, r, h, terms, substeps, site, accel_random_walk,
-                                  gyro_random_walk, f, starts, index, innovation)
-        if status != 0:
-            return k, status, nis
-        filter_outputs(x, p, innovation, nis, est_slots, sigma_slots, innovation_slots, nis_slot, corr_slots,
-                       corr_rows, corr_cols, out[k + 1])
-    return inputs.shape[0], 0, nis
-
-
 class CalibrationFilterModel(Model):
     """The calibration Kalman filter of docs/design.md §4, one case per instance."""
 
@@ -356,15 +239,12 @@ class CalibrationFilterModel(Model):
         self._corr_rows = np.array([self.n_nav + i for i, _ in CORRELATION_PAIRS])
         self._corr_cols = np.array([self.n_nav + j for _, j in CORRELATION_PAIRS])
         self._out = np.zeros(len(slot))
-        if compiled.AVAILABLE:  # imported here: the kernels are compiled from this module
-            from .kernels import filter_outputs as outputs, filter_step as step
-            self._step, self._outputs, self._site_arg = step, outputs, self.site.as_array()
+        if compiled.AVAILABLE:
+            self._step, self._outputs, self._site_arg = filter_step_kernel, filter_outputs_kernel, self.site.as_array()
             self._errstate = contextlib.nullcontext  # compiled code sets no floating-point flags
         else:
             self._step, self._outputs, self._site_arg = filter_step, filter_outputs, self.site
             self._errstate = functools.partial(np.errstate, over="ignore", invalid="ignore")  # numpy on absurd estimates
-        from . import gain_sequence  # it imports this module
-
         self._follower = gain_sequence.follower(size) if self.case != 3 else None
         """Cases 1, 2: where the filter is on the process's gain sequence; None once it steps as usual."""
 
@@ -442,8 +322,6 @@ class CalibrationFilterModel(Model):
         """
         if self.case == 3:
             return self._simulate_case3(t0, h, steps, inputs, memo)
-        from . import gain_sequence  # it imports this module
-
         return gain_sequence.simulate(self, t0, h, steps, inputs, {} if memo is None else memo)
 
     def _simulate_case3(self, t0: float, h: float, steps: int, inputs: np.ndarray, memo: dict | None) -> np.ndarray:
@@ -456,15 +334,13 @@ class CalibrationFilterModel(Model):
         """
         if not compiled.AVAILABLE or steps == 0 or not h >= 0.0:
             return super().simulate(t0, h, steps, inputs, memo)
-        from .kernels import filter_record  # imported here: the kernels are compiled from this module
-
         start = (self.x.copy(), self.P.copy(), self.innovation.copy(), self.nis, self._u.copy())
         out = np.empty((steps + 1, len(self._out)))
         out[:] = self.output_array()
         h = float(h)
         try:
             with np.errstate(over="ignore", invalid="ignore"):
-                done, status, nis = filter_record(
+                done, status, nis = filter_record_kernel(
                     self.case, np.ascontiguousarray(inputs[:steps], dtype=float), self.x, self.P, self._r, h,
                     *self._discretization(h), self._site_arg, self.accel_random_walk,
                     self.gyro_random_walk, self._F, self._groups.starts, self._groups.index, self.innovation,
