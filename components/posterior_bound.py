@@ -502,3 +502,38 @@ def bound_table(bounds: dict[str, PosteriorBound]) -> str:
         cells += [f"{bounds[k].sigma[-1, i] / bounds[k].prior[i]:.3g}" for k in labels]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+def paper_report(steps: int = 5000, substeps: int = 1) -> str:
+    """The PCRB of the paper's test (36.4° N, 127.4° E, v0_east = −1500 ft/s, h = 1 s) at three noise levels
+    (:data:`QUANTIZATION_ONLY`, :data:`NAVIGATION_GRADE`, :data:`NAVIGATION_GRADE_BIAS_INSTABILITY`), the
+    error budget at navigation grade and with bias instability, with run times (``python -m
+    ginscal.components.posterior_bound [steps]``)."""
+    import time
+
+    from .ins import initial_state
+
+    site = Site.at(si_value("36.4", "deg"), si_value("127.4", "deg"), 0.0)
+    x0 = initial_state(site, 0.0, si_value("-1500", "ft/s"))
+    lines = []
+    start = time.perf_counter()
+    lin = linearize(site, x0, 1.0, steps, substeps)
+    lines.append(f"linearization ({steps} steps, {substeps} sub-step(s)): {time.perf_counter() - start:.2f} s")
+    bounds = {}
+    for label, noise in (("none", QUANTIZATION_ONLY), ("nav", NAVIGATION_GRADE),
+                         ("nav+BI", NAVIGATION_GRADE_BIAS_INSTABILITY)):
+        start = time.perf_counter()
+        bounds[label] = bound_of_linearization(lin, noise, record_every=100)
+        lines.append(f"recursion '{label}': {time.perf_counter() - start:.2f} s")
+    lines += ["", f"PCRB σ at {steps} s (display units) and σ/prior", "", bound_table(bounds)]
+    for noise in (NAVIGATION_GRADE, NAVIGATION_GRADE_BIAS_INSTABILITY):
+        start = time.perf_counter()
+        budget = error_budget(site, x0, 1.0, steps, substeps, noise)
+        lines += ["", budget.table(), f"(error budget incl. its linearization: {time.perf_counter() - start:.2f} s)"]
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    import sys
+
+    print(paper_report(int(sys.argv[1]) if len(sys.argv) > 1 else 5000))
