@@ -64,11 +64,12 @@ Pure functions over numpy arrays; :func:`posterior_bound` and
 from __future__ import annotations
 
 import math
+import time
 from typing import NamedTuple
 
 import numpy as np
 
-from .ins import Site
+from .ins import Site, initial_state
 from .ins_tangent import step_tangent
 from .platform_models import SENSOR_PARAMETERS
 from .sensors import POSITION_QUANTUM, SENSOR_ERROR_NAMES, TABLE1_SIGMA, VELOCITY_QUANTUM
@@ -509,10 +510,6 @@ def paper_report(steps: int = 5000, substeps: int = 1) -> str:
     (:data:`QUANTIZATION_ONLY`, :data:`NAVIGATION_GRADE`, :data:`NAVIGATION_GRADE_BIAS_INSTABILITY`), the
     error budget at navigation grade and with bias instability, with run times (``python -m
     ginscal.components.posterior_bound [steps]``)."""
-    import time
-
-    from .ins import initial_state
-
     site = Site.at(si_value("36.4", "deg"), si_value("127.4", "deg"), 0.0)
     x0 = initial_state(site, 0.0, si_value("-1500", "ft/s"))
     lines = []
