@@ -8,9 +8,10 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from ginscal.components import ins, ins_tangent, observability as ob, posterior_bound as pb
-from ginscal.components.platform_models import PAPER_LATITUDE, PAPER_LONGITUDE, PAPER_V0_EAST
-from ginscal.components.sensors import TABLE1_SIGMA
+from ginscal.components.estimation import observability as ob, posterior_bound as pb
+from ginscal.components.physics import ins, ins_tangent
+from ginscal.components.physics.parameters import PAPER_LATITUDE, PAPER_LONGITUDE, PAPER_V0_EAST
+from ginscal.components.physics.sensors import TABLE1_SIGMA
 from ginscal.components.units import si_value
 
 SITE = ins.Site.at(PAPER_LATITUDE, PAPER_LONGITUDE, 0.0)

@@ -69,11 +69,11 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .ins import Site, initial_state
-from .ins_tangent import step_tangent
-from .platform_models import SENSOR_PARAMETERS
-from .sensors import POSITION_QUANTUM, SENSOR_ERROR_NAMES, TABLE1_SIGMA, VELOCITY_QUANTUM
-from .units import DISPLAY_UNITS, si_value
+from ..physics.ins import Site, initial_state
+from ..physics.ins_tangent import step_tangent
+from ..physics.parameters import SENSOR_PARAMETERS
+from ..physics.sensors import POSITION_QUANTUM, SENSOR_ERROR_NAMES, TABLE1_SIGMA, VELOCITY_QUANTUM
+from ..units import DISPLAY_UNITS, si_value
 
 N_STATE = 8
 """Size of the INS error state δx."""
