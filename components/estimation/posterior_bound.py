@@ -3,7 +3,7 @@
 Design reference §4c (the posterior bound and the error budget; the shared
 DESIGN.md), built on docs/design.md §3 (the INS, its sensor white noise and
 quantized outputs), §4.1 (measurement, R), §4.2 (process noise) and §4b (the
-quantization-only bound of :mod:`~ginscal.components.observability`).
+quantization-only bound of :mod:`~ginscal.components.estimation.observability`).
 
 Method (P. Tichavský, C. Muravchik, A. Nehorai, "Posterior Cramér–Rao bounds
 for discrete-time nonlinear filtering", IEEE TSP 46(5), 1998). For a model
@@ -20,18 +20,18 @@ per RK4 sub-step j of length h_s = h/m (m = ``substeps``):
     (E5)  z_k = H δx_{km} + v_k,  H = [I_4 0],  R = diag(q_p², q_p², q_v², q_v²)/12   (k = 1 … N)
 
 with δx the 8-state INS error [δL, δl, δV_N, δV_E, δq0…δq3] (GINS − true, the
-state of :mod:`~ginscal.components.ins`), Φ_j = ∂y/∂x and Γ_j = ∂y/∂θ of one RK4
-sub-step (:func:`~ginscal.components.ins_tangent.step_tangent` with one
+state of :mod:`~ginscal.components.physics.ins`), Φ_j = ∂y/∂x and Γ_j = ∂y/∂θ of one RK4
+sub-step (:func:`~ginscal.components.physics.ins_tangent.step_tangent` with one
 sub-step along the true trajectory), c = :data:`BIAS_COLUMNS` the five bias
 columns of Γ (gyro x, y, z, accelerometer x, y), b the bias-instability
 Gauss–Markov states (only those with σ_b > 0 are carried) and w the sensor
 white noise. (E1)+(E3) is how the GINS draws its white noise
-(:func:`~ginscal.components.sensors.with_white_noise`: a rate N n/√h_s held
+(:func:`~ginscal.components.physics.sensors.with_white_noise`: a rate N n/√h_s held
 over each RK4 sub-step, added to the biases), so the noise enters exactly
 through the bias columns of the sub-step Jacobian; chaining per sub-step makes
 the bound exact for m > 1 too (no O(h²/m) approximation). (E2) is the bias
 instability of the design reference §4c: the GINS of
-:mod:`~ginscal.components.platform_models` has none, so it is a property of the
+:mod:`~ginscal.components.physics.parameters` has none, so it is a property of the
 bound's model only (the value a future GINS would use). Measurements exist at
 the communication points t_k = k h; z_0 carries no information (δx_0 = 0).
 
@@ -176,7 +176,7 @@ def linearize(site: Site, x0: np.ndarray, h: float, steps: int, substeps: int = 
     """Φ_j, Γ_j of every RK4 sub-step along the trajectory at θ (E1).
 
     Each communication step is ``substeps`` calls of
-    :func:`~ginscal.components.ins_tangent.step_tangent` with one sub-step of
+    :func:`~ginscal.components.physics.ins_tangent.step_tangent` with one sub-step of
     h/m, so the chained product is that of ``step_tangent(x, h, m)`` (the same
     RK4 stages, the same order) and the sub-step Jacobians are available for
     the white noise drawn per sub-step.
@@ -509,7 +509,7 @@ def paper_report(steps: int = 5000, substeps: int = 1) -> str:
     """The PCRB of the paper's test (36.4° N, 127.4° E, v0_east = −1500 ft/s, h = 1 s) at three noise levels
     (:data:`QUANTIZATION_ONLY`, :data:`NAVIGATION_GRADE`, :data:`NAVIGATION_GRADE_BIAS_INSTABILITY`), the
     error budget at navigation grade and with bias instability, with run times (``python -m
-    ginscal.components.posterior_bound [steps]``)."""
+    ginscal.components.estimation.posterior_bound [steps]``)."""
     site = Site.at(si_value("36.4", "deg"), si_value("127.4", "deg"), 0.0)
     x0 = initial_state(site, 0.0, si_value("-1500", "ft/s"))
     lines = []
