@@ -399,7 +399,7 @@ def test_gins_model_through_the_kernel_equals_the_reference_step(monkeypatch, wa
 FILTER_FALLBACK = r'''
 import json, sys
 from ginscal.components import compiled
-from ginscal.components.estimation import filters
+from ginscal.components.models.calibration_filter import CalibrationFilterModel
 inputs = json.loads(sys.argv[1])
 model = CalibrationFilterModel({"case": int(sys.argv[2])})
 for k, u in enumerate(inputs):

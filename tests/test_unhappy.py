@@ -199,7 +199,7 @@ def test_ctrl_c_on_a_sweep_stops_at_once_and_says_how_to_resume(mc_scenario, tmp
     saved = saved_in(out / "point-000", out / "point-001")
     assert len(scan_runs(out / "point-000" / RUNS_DIR).finished) == 60
     command = shlex.join(["ginscal", "mc", str(mc_scenario), "-o", str(out), "--resume", "--runs", "60",
-                          "--backend", "direct", "--set", SWEEP])
+                          "--set", SWEEP, "--backend", "direct"])
     assert_stopped_cleanly(child, stderr, stopped, f"ginscal: error: batch stopped by Ctrl-C: {saved} of 120 "
                                                    f"runs saved over 2 batches; `{command}` continues the batch")
     assert "[2/2] point-001 (v0_east=-1000 ft/s): 60 runs" in stderr, stderr
