@@ -28,7 +28,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="which draw of the scenario's random parameters (default 0)")
     parser.add_argument("--no-build", action="store_true",
                         help="refuse missing or out-of-date built-in FMUs instead of building them")
+    parser.add_argument("--report", action="store_true",
+                        help="also write report.md and its figures (estimates, fit, residuals, weakest "
+                             "directions; docs/design.md §4a)")
     add_rerun_arguments(parser)
+
+
+MISFIT_STATUS = 4
+"""Exit status of a run or record that does not fit the scenario's model (docs/guarantees.md)."""
 
 
 def sigma_lines(scenario, table) -> list[str]:
@@ -56,6 +63,7 @@ def run(args, prepare=None) -> int:
     from ..cosim.progress import ProgressSink
     from ..results.estimates import estimates, estimates_markdown
     from ..results.files import write_results
+    from ..results.fit import judge
     from ..scenario.builtin_fmus import FmuNotAvailable
 
     from .batches import run_each, wants_many
@@ -69,6 +77,7 @@ def run(args, prepare=None) -> int:
         scenario = load(args.scenario, args.set)
     if args.run_index < 0:
         return fail(f"--run-index must be >= 0, got {args.run_index}")
+    model_scenario = scenario  # before a record replaces an instance: the report's replay and bound
     scenario, recorded = prepare(scenario) if prepare else (scenario, None)
     problem = backend_problem(scenario, args.backend)
     if problem:
@@ -91,11 +100,20 @@ def run(args, prepare=None) -> int:
         return fail(str(error))
     except InstanceFailure as error:
         return fail(f"instance {error.instance} failed at instantiation: {error.message}", 1)
+    source = getattr(args, "record_source", None) or f"run {args.run_index} of {scenario.source}"
+    bad = judge(result, source) if result.ok else None
+    truth = getattr(args, "truth_values", None)
     try:
-        paths = write_results(result, out_dir)
+        paths = write_results(result, out_dir, truth=truth)
+        if (getattr(args, "report", False) or getattr(args, "always_report", False)) and len(result.time) > 1 \
+                and (result.ok or result.misfit):
+            from ..results.report import write_report
+            from .report_inputs import report_inputs
+            paths.update(write_report(result, out_dir, report_inputs(result, model_scenario, args.backend),
+                                      truth=truth))
     except OSError as error:
         return fail(f"cannot write results to {out_dir}: {error.strerror or error}", 1)
-    table = estimates(result)
+    table = estimates(result, truth)
     if table or result.failures:
         for line in sigma_lines(result.scenario, table):
             print(line)
@@ -104,6 +122,8 @@ def run(args, prepare=None) -> int:
     simulated = result.time[-1] - result.time[0] if len(result.time) else 0.0
     print(f"simulated {simulated:g} s in {result.wall_time:.2f} s wall time "
           f"({args.backend} backend; {time.perf_counter() - started:.2f} s with setup and files)")
+    if bad is not None:  # the whole run, its files written (status misfit): one line, exit 4
+        return fail(result.failure.message, MISFIT_STATUS)
     if not result.ok:
         return fail(str(result.failure), 128 + signals[0] if signals else 1)
     if result.failures:  # estimators that failed while the others ran on: one line each, exit 1

@@ -3,7 +3,9 @@
 An instance "estimates" a parameter ``NAME`` of another when it has the
 output pair ``est_NAME`` / ``sigma_NAME`` and is fed by an instance with a
 parameter ``NAME`` (see :func:`estimates`). Written as ``estimates.csv`` and
-``estimates.md``.
+``estimates.md``. The true values are the run's parameters (``ginscal run``),
+or only those given (``ginscal calibrate``: ``--truth`` or a record that
+carries them): a table without any has no true, error and error/σ columns.
 """
 from __future__ import annotations
 
@@ -11,6 +13,7 @@ import csv
 import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Mapping
 
 from ..scenario.quantities import from_si
 from .recording import Recording
@@ -33,14 +36,21 @@ class Estimate:
     estimate: float
     error: float
     sigma: float
+    """``true`` and ``error`` are NaN when the true value is not known (:func:`estimates` ``truth``)."""
+
+    @property
+    def known(self) -> bool:
+        """The true value is known."""
+        return math.isfinite(self.true)
 
 
-def estimates(result: Recording) -> list[Estimate]:
+def estimates(result: Recording, truth: Mapping[str, Mapping[str, float]] | None = None) -> list[Estimate]:
     """The final estimates of every instance output pair ``est_NAME`` / ``sigma_NAME``.
 
     A pair counts when its instance is fed (connected) by an instance that has
     a parameter ``NAME``: that parameter's value used in the run is the true
-    value. Values are given in the parameter's display unit (its SI unit if
+    value — or, with ``truth`` (instance → parameter → true value [SI]), the
+    value given there, NaN where none is (a recorded test: no invented truth). Values are given in the parameter's display unit (its SI unit if
     it declares none). With several such feeders the first in scenario order is used.
     """
     s = result.scenario
@@ -64,7 +74,8 @@ def estimates(result: Recording) -> list[Estimate]:
                 if declared is None or declared.causality != "parameter":
                     continue
                 unit = declared.display_unit or declared.unit
-                true = float(result.parameters[source][parameter])
+                true = (float(result.parameters[source][parameter]) if truth is None
+                        else float(truth.get(source, {}).get(parameter, math.nan)))
                 est = float(final[f"{name}.{output.name}"])
                 sig = float(final[f"{name}.sigma_{parameter}"])
                 rows.append(Estimate(name, spec.model, parameter, source, unit, float(result.time[-1]),
@@ -87,13 +98,20 @@ def estimates_markdown(rows: list[Estimate], failures=()) -> str:
         parts += [failed_banner(failure), ""]
     for instance in dict.fromkeys(r.instance for r in rows):
         mine = [r for r in rows if r.instance == instance]
-        parts += [f"### {instance} ({mine[0].model}): estimates at t = {mine[0].time:g} s", "",
-                  "| parameter | unit | true | estimate | error | σ | error/σ |",
-                  "|---|---|---:|---:|---:|---:|---:|"]
-        for r in mine:
-            ratio = r.error / r.sigma if r.sigma > 0 else math.nan
-            parts.append(f"| {r.source}.{r.parameter} | {r.unit} | {r.true:.4g} | {r.estimate:.4g} "
-                         f"| {r.error:.3g} | {r.sigma:.3g} | {ratio:.2f} |")
+        parts += [f"### {instance} ({mine[0].model}): estimates at t = {mine[0].time:g} s", ""]
+        if any(r.known for r in mine):
+            parts += ["| parameter | unit | true | estimate | error | σ | error/σ |",
+                      "|---|---|---:|---:|---:|---:|---:|"]
+            for r in mine:
+                ratio = r.error / r.sigma if r.sigma > 0 else math.nan
+                true, error, ratio = ((f"{r.true:.4g}", f"{r.error:.3g}", f"{ratio:.2f}") if r.known
+                                      else ("—", "—", "—"))
+                parts.append(f"| {r.source}.{r.parameter} | {r.unit} | {true} | {r.estimate:.4g} "
+                             f"| {error} | {r.sigma:.3g} | {ratio} |")
+        else:  # a recorded test without its true values: nothing to compare with
+            parts += ["| parameter | unit | estimate | σ |", "|---|---|---:|---:|"]
+            for r in mine:
+                parts.append(f"| {r.source}.{r.parameter} | {r.unit} | {r.estimate:.4g} | {r.sigma:.3g} |")
         parts.append("")
     return "\n".join(parts)
 
@@ -102,12 +120,14 @@ def write_estimates(out_dir: Path, rows: list[Estimate], failures=()) -> list[Pa
     """Write ``estimates.csv`` and ``estimates.md`` (nothing when there are no rows and no failed estimator)."""
     if not rows and not failures:
         return []
+    known = any(r.known for r in rows)  # none: a recorded test without its true values, no true/error columns
     with open(out_dir / ESTIMATES_CSV, "w", newline="", encoding="utf-8") as f:
         writer = csv.writer(f)
         writer.writerow(["instance", "model", "parameter", "source", "unit", "time_s",
-                         "true", "estimate", "error", "sigma"])
+                         *(["true"] if known else []), "estimate", *(["error"] if known else []), "sigma"])
         for r in rows:
             writer.writerow([r.instance, r.model, r.parameter, r.source, r.unit, repr(r.time),
-                             repr(r.true), repr(r.estimate), repr(r.error), repr(r.sigma)])
+                             *([repr(r.true)] if known else []), repr(r.estimate),
+                             *([repr(r.error)] if known else []), repr(r.sigma)])
     (out_dir / ESTIMATES_MD).write_text(estimates_markdown(rows, failures), encoding="utf-8")
     return [out_dir / ESTIMATES_CSV, out_dir / ESTIMATES_MD]

@@ -30,7 +30,7 @@ RESOLVED = "scenario.resolved.yaml"
 SUMMARY = "summary.json"
 
 
-def _write_files(result: Recording, folder: Path) -> dict[str, Path]:
+def _write_files(result: Recording, folder: Path, truth=None) -> dict[str, Path]:
     """Write the run's files into ``folder``; returns name → path."""
     s = result.scenario
     write_signals(folder / SIGNALS, result.time, result.values, result.columns, result.units,
@@ -40,23 +40,24 @@ def _write_files(result: Recording, folder: Path) -> dict[str, Path]:
     (folder / SUMMARY).write_text(json.dumps(summary(result), indent=2, ensure_ascii=False) + "\n",
                                   encoding="utf-8")
     paths = {SIGNALS: folder / SIGNALS, RESOLVED: folder / RESOLVED, SUMMARY: folder / SUMMARY}
-    paths.update({p.name: p for p in write_estimates(folder, estimates(result), result.failures)})
+    paths.update({p.name: p for p in write_estimates(folder, estimates(result, truth), result.failures)})
     return paths
 
 
-def write_results(result: Recording, out_dir: str | Path) -> dict[str, Path]:
+def write_results(result: Recording, out_dir: str | Path, truth=None) -> dict[str, Path]:
     """Write the run's files into ``out_dir`` so that no reader ever sees a half-written set.
 
     The files are written into a hidden staging folder in ``out_dir``;
     ``summary.json`` is removed, result files of an earlier run that this one
     does not write are removed, the new files are moved in (``os.replace``:
-    each appears whole), and ``summary.json`` comes last. Returns name → path.
+    each appears whole), and ``summary.json`` comes last. ``truth``: the true values of the
+    estimates table (:func:`~.estimates.estimates`). Returns name → path.
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     stage = Path(tempfile.mkdtemp(prefix=".ginscal-partial-", dir=out_dir))
     try:
-        staged = _write_files(result, stage)
+        staged = _write_files(result, stage, truth)
         (out_dir / SUMMARY).unlink(missing_ok=True)
         for name in (SIGNALS, RESOLVED, ESTIMATES_CSV, ESTIMATES_MD):
             if name not in staged:

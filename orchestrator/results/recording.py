@@ -47,7 +47,8 @@ class Recording:
     values : (n, c) recorded outputs [SI].
     columns, units : "instance.variable" and SI unit of each column.
     run_index : which draw of the scenario's random parameters.
-    status : "ok", "partial: <which estimators failed>" or "failed: <why>".
+    status : "ok", "partial: <which estimators failed>", "failed: <why>", or "misfit" (the run went to its
+        end but the record does not fit the scenario's model, :func:`~.fit.judge`; ``failure`` says how).
     failure : the :class:`Failure`, or None.
     parameters : instance → parameter → value used [SI] (empty when not known).
     drawn : (instance, parameter) → drawn value [SI].
@@ -72,11 +73,19 @@ class Recording:
     out_dir: Path | None = field(default=None, repr=False)
     failures: tuple[Failure, ...] = ()
     """The estimators that failed while the run went on (status "partial: …"; their outputs NaN from then)."""
+    fits: tuple = ()
+    """The goodness of fit of each estimator (:class:`~.fit.Fit`), once :func:`~.fit.judge` has tested it."""
 
     @property
     def ok(self) -> bool:
-        """The run went to its end: every instance, or all but failed estimators (status "partial: …")."""
+        """The run went to its end: every instance, or all but failed estimators (status "partial: …"); and
+        was not found not to fit (status "misfit")."""
         return self.status == "ok" or self.status.startswith("partial")
+
+    @property
+    def misfit(self) -> bool:
+        """The run went to its end but its record does not fit the scenario's model (:func:`~.fit.judge`)."""
+        return self.status == "misfit"
 
     @property
     def partial(self) -> bool:

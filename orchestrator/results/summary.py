@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import math
 
+from .fit import fit_rows
 from .recording import Recording
 
 
@@ -27,6 +28,7 @@ def summary(result: Recording) -> dict:
         "failed_instances": [{"instance": f.instance, "time_s": f.time, "message": f.message,
                               "outputs": "NaN from the row after time_s on (every row, for an analysis)"}
                              for f in result.failures],
+        "fit": fit_rows(list(result.fits)),
         "drawn": {f"{i}.{p}": {"value": v, "unit": units[f"{i}.{p}"]}
                   for (i, p), v in result.drawn.items()},
         "final_time_s": float(result.time[-1]) if len(result.time) else None,
