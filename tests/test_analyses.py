@@ -288,7 +288,10 @@ def test_calibrate_a_record_of_a_run_gives_the_estimates_of_the_run(recorded_run
         out = tmp_path / f"cal_{record.suffix[1:]}"
         child = ginscal("calibrate", scenario, "--gins", record, "--backend", "direct", "-o", out)
         assert child.returncode == 0, child.stderr
-        assert _estimates(out / "estimates.csv") == expected
+        got = _estimates(out / "estimates.csv")  # no true values given: no true, error columns (nothing invented)
+        assert "true" not in got[0] and "error" not in got[0]
+        keep = ("instance", "parameter", "unit", "estimate", "sigma")
+        assert [{k: r[k] for k in keep} for r in got] == [{k: r[k] for k in keep} for r in expected]
     out = tmp_path / "cal_units"
     child = ginscal("calibrate", scenario, "--gins", unit_csv, "--backend", "direct", "-o", out)
     assert child.returncode == 0, child.stderr

@@ -232,7 +232,8 @@ def _write_and_summarize(scenario: Scenario, out_dir: Path, runs: int, todo: lis
                                   f"{record.status.removeprefix('partial: ')}")
             else:
                 k = outcome.run_index
-                message = record.status.removeprefix("failed: ") if record is not None else outcome.message
+                message = (record.failure.message if record is not None and record.misfit  # the fit's one line
+                           else record.status.removeprefix("failed: ") if record is not None else outcome.message)
                 drawn = drawn_with_units(scenario, record.drawn if record is not None else scenario.drawn(k))
                 write_failure(runs_dir, k, message, outcome.attempts,
                               record.failure.time if record is not None else None, drawn, _now())

@@ -21,6 +21,7 @@ import numpy as np
 from .. import SINGLE_THREAD_BLAS
 from ..cosim.master import Master
 from ..cosim.records import make_master
+from ..results.fit import judge
 from ..results.recording import Recording
 from ..scenario import Scenario
 from .runs import decimation
@@ -76,6 +77,8 @@ def run_one(job: BatchJob, run_index: int) -> Recording:
     except Exception as error:
         raise WorkerSetupError(f"{type(error).__name__}: {' '.join(str(error).split())}") from None
     result = master.run(run_index)
+    if result.ok:  # the goodness of fit on the full-rate signals: a misfit is a failed run (status misfit)
+        judge(result, f"run {run_index} of {job.scenario.source}")
     rows = decimation(len(result.time), job.scenario.step, job.record_every) if result.ok else []
     return dataclasses.replace(result, time=result.time[rows], values=np.ascontiguousarray(result.values[rows]),
-                               parameters={}, scenario=None, wall_time=_time.perf_counter() - started)
+                               parameters={}, scenario=None, fits=(), wall_time=_time.perf_counter() - started)
