@@ -7,8 +7,8 @@ column, the time grid — and must end in one line: exit 2 when the record is
 refused before anything runs, exit 4 when its estimates do not fit the
 scenario's model (the files still written, status misfit). At 1000 s the fit
 test still discriminates: its 99.9 % interval of the normalized batch cost is
-1 ± 3.3·√(0.8/4004) ≈ 1 ± 0.047, a truncated record's ≈ 1 + 3 (a bias of q/2
-is 3 σ² per channel).
+1 ± 3.3·√(0.8/4004) ≈ 1 ± 0.047; a bias of q/2 is 3 σ² per channel, of which
+the sensor errors absorb part: a truncated record gives 2.6.
 """
 import csv
 import json
