@@ -19,7 +19,7 @@ true-model outputs at t. ``do_step(t, h)`` updates with z(t) = GINS − true
 the true-model inputs at t; the outputs are the prediction for t + h. Before
 the first step the outputs are the prior (estimates 0, σ the prior σ,
 navigation σ 0, innovations and NIS 0). The health of x̂ and P is checked at
-every step (:func:`~ginscal.components.kalman.check_covariance`).
+every step (:func:`~ginscal.components.estimation.kalman.check_covariance`).
 
 Propagation, cases 1 and 2: x⁺ = Φ x̂, P⁺ = Φ P Φᵀ + Q_d with Φ = expm(F h),
 F at the true-model inputs at t (held over the step), Q_d by van Loan's

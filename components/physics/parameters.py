@@ -42,7 +42,7 @@ INJECTION_PARAMETERS = (
           parameter(east, "m/s", f"East velocity error added at injection {k} (0: slot unused)", 0.0, "ft/s"))),
     parameter("max_step", "s", "Largest RK4 step; a longer communication step is sub-stepped", 1.0, min=POSITIVE),
 )
-"""The velocity-error injections (v0 and the slots of :data:`~ginscal.components.ins.INJECTION_SLOT_NAMES`)
+"""The velocity-error injections (v0 and the slots of :data:`~ginscal.components.physics.ins.INJECTION_SLOT_NAMES`)
 and the integration step, the same on GinsPlatform and TrueModel so that one scenario value sets both
 (docs/design.md §3)."""
 

@@ -272,7 +272,7 @@ def check_record(record: Record, scenario: Scenario, instance: str, keys: Mappin
     """RecordError (one line: record, column, row) unless every value is plausible and the first row is the
     scenario's site and injection within :data:`FIRST_ROW_QUANTA` quanta (the outputs it has of
     latitude, longitude, v_north, v_east)."""
-    from ...components.calibration_bound import SENSOR_ERROR_NAMES, prior_sigma
+    from ...components.estimation.calibration_bound import SENSOR_ERROR_NAMES, prior_sigma
 
     out, where = record.outputs, record.source
     resolved = scenario.resolved_parameters(run_index)
