@@ -1,0 +1,99 @@
+"""Cost and consistency of the iterated smoother (shared/DESIGN.md §4c) against BatchCalibration (§4a).
+
+    .venv/bin/python bench/smoother_cost.py cost [STEPS] [RUNS]
+    .venv/bin/python bench/smoother_cost.py mc STEPS RUNS
+
+``cost``: seconds per run (median of RUNS, default 3) on the paper's test of STEPS
+seconds (default 5000), θ ~ Table 1: the smoother without process noise (the problem
+of §4a) and at navigation grade (ARW 0.001 deg/√h, VRW 10 µg/√Hz), and the batch
+MAP on the same records; construction (the truth, the batch's first sensitivity pass)
+is timed apart.
+
+``mc``: RUNS records of the GinsPlatform with navigation-grade white noise (seeds
+7000 + run, θ from default_rng(2025)), both estimators on each: mean full NEES
+(11 dof) with its 95 % χ² interval, and RMS error / mean σ per parameter.
+"""
+import math
+import sys
+import time
+
+import numpy as np
+from scipy.stats import chi2
+
+from ginscal.components import batch
+from ginscal.components.platform_models import GinsPlatformModel, TrueModelModel
+from ginscal.components.sensors import SENSOR_ERROR_NAMES, SENSOR_ERROR_SHORT_NAMES, TABLE1_SIGMA
+from ginscal.components.smoother import IteratedSmoother, NoiseModel
+
+ARW = 0.001 * math.pi / 180.0 / 60.0
+VRW = 10e-6 * 9.80665
+NAV = NoiseModel(gyro_random_walk=ARW, accel_random_walk=VRW)
+PRIOR = TABLE1_SIGMA.as_array()
+
+
+def record(theta, seed, steps, truth, walks):
+    p = {**dict(zip(SENSOR_ERROR_NAMES, theta.tolist())), "seed": seed,
+         "gyro_random_walk": walks[0], "accel_random_walk": walks[1]}
+    g = GinsPlatformModel(p).simulate(0.0, 1.0, steps, np.empty((steps, 0)))
+    return batch.measurement_record(g[:, :4], truth[:, :4])
+
+
+def setup(steps):
+    tm = TrueModelModel()
+    x0 = tm.x.copy()                                   # before simulate(), which leaves the model at t_N
+    truth = tm.simulate(0.0, 1.0, steps, np.empty((steps, 0)))
+    return tm.site, x0, truth
+
+
+def cost(steps, runs):
+    site, x0, truth = setup(steps)
+    t = time.perf_counter(); cal = batch.BatchCalibration(site, x0, 1.0, steps); t_cal = time.perf_counter() - t
+    t = time.perf_counter(); quiet = IteratedSmoother(site, x0, 1.0, steps); t_q = time.perf_counter() - t
+    nav = IteratedSmoother(site, x0, 1.0, steps, noise=NAV)
+    rng = np.random.default_rng(11)
+    rows = {"batch, no noise": [], "smoother, no noise": [], "batch, nav grade": [], "smoother, nav grade": []}
+    its = {k: [] for k in rows}
+    for run in range(runs):
+        theta = rng.standard_normal(11) * PRIOR
+        for label, walks in (("no noise", (0.0, 0.0)), ("nav grade", (ARW, VRW))):
+            z = record(theta, 100 + run, steps, truth, walks)
+            for name, est in (("batch", cal), ("smoother", quiet if walks[0] == 0.0 else nav)):
+                t = time.perf_counter(); res = est.estimate(z); dt = time.perf_counter() - t
+                rows[f"{name}, {label}"].append(dt); its[f"{name}, {label}"].append(res.iterations)
+    print(f"{steps}-s test, {runs} runs; construction: batch {t_cal:.2f} s, smoother {t_q:.2f} s")
+    for k, v in rows.items():
+        print(f"  {k:22s} median {np.median(v):6.2f} s/run  (min {min(v):.2f}, max {max(v):.2f}; "
+              f"iterations {its[k]})")
+
+
+def mc(steps, runs):
+    site, x0, truth = setup(steps)
+    sm = IteratedSmoother(site, x0, 1.0, steps, noise=NAV)
+    cal = batch.BatchCalibration(site, x0, 1.0, steps)
+    rng = np.random.default_rng(2025)
+    out = {"smoother": ([], [], []), "batch": ([], [], [])}
+    t0 = time.perf_counter()
+    for run in range(runs):
+        theta = rng.standard_normal(11) * PRIOR
+        z = record(theta, 7000 + run, steps, truth, (ARW, VRW))
+        for name, est in (("smoother", sm), ("batch", cal)):
+            res = est.estimate(z)
+            e = res.theta - theta
+            out[name][0].append(e); out[name][1].append(res.sigma)
+            out[name][2].append(float(e @ np.linalg.solve(res.covariance, e)))
+    lo, hi = chi2.ppf(0.025, 11 * runs) / runs, chi2.ppf(0.975, 11 * runs) / runs
+    print(f"{steps}-s test, {runs} runs, ARW 0.001 deg/√h, VRW 10 µg/√Hz ({time.perf_counter() - t0:.0f} s)")
+    print(f"  95 % interval of the mean full NEES: [{lo:.2f}, {hi:.2f}]")
+    print("  " + " " * 10 + " ".join(f"{n:>7s}" for n in SENSOR_ERROR_SHORT_NAMES))
+    for name, (e, s, f) in out.items():
+        e, s = np.array(e), np.array(s)
+        ratio = np.sqrt((e ** 2).mean(axis=0)) / s.mean(axis=0)
+        print(f"  {name:9s} " + " ".join(f"{r:7.3g}" for r in ratio) + f"   RMS/σ; mean NEES {np.mean(f):.4g}")
+
+
+if __name__ == "__main__":
+    mode = sys.argv[1]
+    if mode == "cost":
+        cost(int(sys.argv[2]) if len(sys.argv) > 2 else 5000, int(sys.argv[3]) if len(sys.argv) > 3 else 3)
+    else:
+        mc(int(sys.argv[2]), int(sys.argv[3]))
