@@ -1,7 +1,7 @@
 """Cost and consistency of the iterated smoother (shared/DESIGN.md §4c) against BatchCalibration (§4a).
 
     .venv/bin/python bench/smoother_cost.py cost [STEPS] [RUNS]
-    .venv/bin/python bench/smoother_cost.py mc STEPS RUNS
+    .venv/bin/python bench/smoother_cost.py mc STEPS RUNS [BASE]
 
 ``cost``: seconds per run (median of RUNS, default 3) on the paper's test of STEPS
 seconds (default 5000), θ ~ Table 1: the smoother without process noise (the problem
@@ -10,7 +10,7 @@ MAP on the same records; construction (the truth, the batch's first sensitivity 
 is timed apart.
 
 ``mc``: RUNS records of the GinsPlatform with navigation-grade white noise (seeds
-7000 + run, θ from default_rng(2025)), both estimators on each: mean full NEES
+7000 + 1000 BASE + run, θ from default_rng(2025 + BASE)), both estimators on each: mean full NEES
 (11 dof) with its 95 % χ² interval, and RMS error / mean σ per parameter.
 """
 import math
@@ -66,16 +66,16 @@ def cost(steps, runs):
               f"iterations {its[k]})")
 
 
-def mc(steps, runs):
+def mc(steps, runs, base=0):
     site, x0, truth = setup(steps)
     sm = IteratedSmoother(site, x0, 1.0, steps, noise=NAV)
     cal = batch.BatchCalibration(site, x0, 1.0, steps)
-    rng = np.random.default_rng(2025)
+    rng = np.random.default_rng(2025 + base)
     out = {"smoother": ([], [], []), "batch": ([], [], [])}
     t0 = time.perf_counter()
     for run in range(runs):
         theta = rng.standard_normal(11) * PRIOR
-        z = record(theta, 7000 + run, steps, truth, (ARW, VRW))
+        z = record(theta, 7000 + 1000 * base + run, steps, truth, (ARW, VRW))
         for name, est in (("smoother", sm), ("batch", cal)):
             res = est.estimate(z)
             e = res.theta - theta
@@ -89,6 +89,8 @@ def mc(steps, runs):
         e, s = np.array(e), np.array(s)
         ratio = np.sqrt((e ** 2).mean(axis=0)) / s.mean(axis=0)
         print(f"  {name:9s} " + " ".join(f"{r:7.3g}" for r in ratio) + f"   RMS/σ; mean NEES {np.mean(f):.4g}")
+    np.savez(f"/tmp/smoother_mc_{steps}_{runs}_{base}.npz", **{f"{k}_{i}": np.array(v[i]) for k, v in out.items()
+                                                              for i in range(3)})
 
 
 if __name__ == "__main__":
@@ -96,4 +98,4 @@ if __name__ == "__main__":
     if mode == "cost":
         cost(int(sys.argv[2]) if len(sys.argv) > 2 else 5000, int(sys.argv[3]) if len(sys.argv) > 3 else 3)
     else:
-        mc(int(sys.argv[2]), int(sys.argv[3]))
+        mc(int(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4]) if len(sys.argv) > 4 else 0)
