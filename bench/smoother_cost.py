@@ -20,10 +20,10 @@ import time
 import numpy as np
 from scipy.stats import chi2
 
-from ginscal.components import batch
-from ginscal.components.platform_models import GinsPlatformModel, TrueModelModel
-from ginscal.components.sensors import SENSOR_ERROR_NAMES, SENSOR_ERROR_SHORT_NAMES, TABLE1_SIGMA
-from ginscal.components.smoother import IteratedSmoother, NoiseModel
+from ginscal.components.estimation import batch
+from ginscal.components.models.platform import GinsPlatformModel, TrueModelModel
+from ginscal.components.physics.sensors import SENSOR_ERROR_NAMES, SENSOR_ERROR_SHORT_NAMES, TABLE1_SIGMA
+from ginscal.components.estimation.smoother import IteratedSmoother, NoiseModel
 
 ARW = 0.001 * math.pi / 180.0 / 60.0
 VRW = 10e-6 * 9.80665

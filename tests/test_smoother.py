@@ -12,10 +12,11 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
-from ginscal.components import batch, ins
-from ginscal.components.platform_models import GinsPlatformModel, TrueModelModel
-from ginscal.components.sensors import POSITION_QUANTUM, SENSOR_ERROR_NAMES, TABLE1_SIGMA, VELOCITY_QUANTUM
-from ginscal.components.smoother import CHANNEL_SLOTS, IteratedSmoother, NoiseModel
+from ginscal.components.estimation import batch
+from ginscal.components.physics import ins
+from ginscal.components.models.platform import GinsPlatformModel, TrueModelModel
+from ginscal.components.physics.sensors import POSITION_QUANTUM, SENSOR_ERROR_NAMES, TABLE1_SIGMA, VELOCITY_QUANTUM
+from ginscal.components.estimation.smoother import CHANNEL_SLOTS, IteratedSmoother, NoiseModel
 
 TRUE_MODEL = TrueModelModel()                         # the paper's site and −1500 ft/s east injection
 SITE, X0 = TRUE_MODEL.site, TRUE_MODEL.x.copy()

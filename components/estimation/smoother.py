@@ -5,7 +5,7 @@ velocity random walk N_a on each horizontal accelerometer, bias instability
 (first-order Gauss–Markov b, ḃ = −b/τ + w, stationary σ_b) on the gyro and
 accelerometer biases — GINS − true depends on the noise path as well as on
 the 11 sensor errors θ, and the θ-only MAP of docs/design.md §4a
-(:class:`~ginscal.components.batch.BatchCalibration`) is no longer the MAP.
+(:class:`~ginscal.components.estimation.batch.BatchCalibration`) is no longer the MAP.
 :class:`IteratedSmoother` estimates θ jointly with the noise path.
 
 **Unknowns and cost** (eq. S1). θ (11), a white-noise draw w_k (5: accel x,
@@ -22,11 +22,11 @@ absent, as is a white-noise channel with N = 0)::
     x_0 = x0,  x_{k+1} = Ψ(x_k, θ + E (b_k + w_k))   (then the injections due at t_{k+1})   (S2)
 
 with x_k the GINS state of docs/design.md §3 (8), Ψ its one-step map
-(:func:`~ginscal.components.ins_tangent.step_tangent`), E the embedding of
+(:func:`~ginscal.components.physics.ins_tangent.step_tangent`), E the embedding of
 the 5 channels into the bias slots of θ (B_x, B_y, w_dx, w_dy, w_dz), the
 truth x_k^T = x_k(θ = 0, no noise) known, z_k = GINS_k − truth_k and
 H x_k = the first 4 components of x_k − x_k^T (the longitude difference
-wrapped as :func:`~ginscal.components.batch.output_difference` does),
+wrapped as :func:`~ginscal.components.estimation.batch.output_difference` does),
 R = diag(q_p², q_p², q_v², q_v²)/12 and P_θ the Table 1 prior.
 
 The GINS state is a deterministic function (S2) of the controls
@@ -75,7 +75,7 @@ increase J. The reported covariance of θ is the filter's at the last
 linearization.
 
 At zero process noise the controls reduce to θ and the problem is §4a's: the
-fixed point is :class:`~ginscal.components.batch.BatchCalibration`'s
+fixed point is :class:`~ginscal.components.estimation.batch.BatchCalibration`'s
 (tested).
 
 Precision: e_k is formed as x_k − x_k^T of two INS states of size ≈ 0.64 rad
@@ -92,12 +92,12 @@ import numpy as np
 from scipy.linalg.lapack import dgeqrf
 
 from .batch import output_difference
-from .compiled import AVAILABLE as _COMPILED
-from .ins import Site, apply_injections, step as ins_step
-from .ins_tangent import step_tangent
-from .kernels import tangent_step as _tangent_kernel
+from ..compiled import AVAILABLE as _COMPILED
+from ..physics.ins import Site, apply_injections, step as ins_step
+from ..physics.ins_tangent import step_tangent
+from ..physics.ins_tangent import tangent_step as _tangent_kernel
 from .observability import N_MEAS, measurement_noise, scheduled_trajectory
-from .sensors import POSITION_QUANTUM, SENSOR_ERROR_NAMES, TABLE1_SIGMA, VELOCITY_QUANTUM, SensorErrors
+from ..physics.sensors import POSITION_QUANTUM, SENSOR_ERROR_NAMES, TABLE1_SIGMA, VELOCITY_QUANTUM, SensorErrors
 
 N_STATE = 8
 """GINS state size [L, l, V_N, V_E, q0…q3]."""
@@ -187,7 +187,7 @@ class SmootherResult:
     bias: np.ndarray | None = None
 
     def errors(self) -> SensorErrors:
-        """θ̂ as :class:`~ginscal.components.sensors.SensorErrors`."""
+        """θ̂ as :class:`~ginscal.components.physics.sensors.SensorErrors`."""
         return SensorErrors.from_array(self.theta)
 
 
@@ -259,13 +259,13 @@ class IteratedSmoother:
     Parameters
     ----------
     site : the test site; x0 : (8,) the initial state of GINS and truth
-        (:func:`ginscal.components.ins.initial_state`).
+        (:func:`ginscal.components.physics.ins.initial_state`).
     h : communication step [s]; steps : N (the record has N + 1 samples); substeps : RK4 steps per h.
         With substeps > 1 a white-noise draw is modelled as held over the whole communication step
         (the GinsPlatform draws per sub-step: exact for substeps = 1, the default experiment).
     noise : :class:`NoiseModel` (quanta, random walks, bias instabilities).
     prior_sigma : (11,) prior σ of θ (default Table 1, SI); prior mean 0.
-    injections : the velocity injections after t = 0 (:func:`ginscal.components.ins.injection_schedule`).
+    injections : the velocity injections after t = 0 (:func:`ginscal.components.physics.ins.injection_schedule`).
     tolerance : stop when every |Δθ_i| < tolerance · σ_i; max_iterations : Gauss–Newton step limit.
     """
 
@@ -447,7 +447,7 @@ class IteratedSmoother:
         Parameters
         ----------
         z : (N+1, 4) GINS − true [rad, rad, m/s, m/s] at t = 0, h, …, N h
-            (:func:`ginscal.components.batch.measurement_record`).
+            (:func:`ginscal.components.estimation.batch.measurement_record`).
         theta0 : (11,) start (SI), default 0 (the noise path starts at 0).
 
         Returns
