@@ -12,11 +12,11 @@ Print the graph between subpackages (and, with ``--modules``, between modules)::
 """
 from __future__ import annotations
 
-import ast
 import sys
 from pathlib import Path
 
-from ..components._layout import cycles  # the same cycle finder as the components' layout
+from ..components import _layout as components_layout
+from ..components._layout import cycles  # the same graph reader and cycle finder as the components'
 
 ROOT = Path(__file__).resolve().parent
 PACKAGE = "ginscal.orchestrator"
@@ -46,31 +46,8 @@ def modules() -> dict[str, Path]:
 
 def imports(name: str, path: Path) -> set[str]:
     """The modules ``name`` imports (absolute names; ``from X import y`` gives ``X.y`` when that is a module)."""
-    is_package = path.name == "__init__.py"
-    package = name if is_package else name.rpartition(".")[0]
-    known = modules()
-    found = set()
-    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"), str(path))):
-        if isinstance(node, ast.Import):
-            found |= {alias.name for alias in node.names}
-        elif isinstance(node, ast.ImportFrom):
-            if node.level:
-                base = package.split(".")
-                base = base[:len(base) - node.level + 1]
-                target = ".".join(base + ([node.module] if node.module else []))
-            else:
-                target = node.module
-            for alias in node.names:
-                candidate = f"{target}.{alias.name}"
-                found.add(candidate if candidate in known or candidate.startswith("ginscal.components.")
-                          and _is_components_module(candidate) else target)
-    found.discard(name)
-    return found
-
-
-def _is_components_module(name: str) -> bool:
-    components = ROOT.parent / "components"
-    return (components / (name.removeprefix("ginscal.components.").replace(".", "/") + ".py")).is_file()
+    known = set(modules()) | set(components_layout.module_files(ROOT.parent / "components"))
+    return {edge.target for edge in components_layout.import_edges(name, path, known)}
 
 
 def module_graph() -> dict[str, set[str]]:
