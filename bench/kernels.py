@@ -79,6 +79,7 @@ def kernel_costs(repeats: int) -> dict[str, list[float]]:
     """µs per call: (reference, kernel) of the INS step, the tangent step, and the filter step of cases
     1, 2, 3 (on the state after 50 steps of the paper's test), and the models' whole do_step."""
     from ginscal.components.estimation import filters, gain_sequence
+    from ginscal.components.models.calibration_filter import CalibrationFilterModel
     from ginscal.components.physics import ins, ins_tangent
     from ginscal.components.models import warm as kernels
     from ginscal.components.physics.parameters import PAPER_LATITUDE, PAPER_LONGITUDE, PAPER_V0_EAST
@@ -110,7 +111,7 @@ def kernel_costs(repeats: int) -> dict[str, list[float]]:
     def filter_run(case, function, site_arg, steps):
         """Mean over ``steps`` consecutive steps of the paper's test, from a new filter each time."""
         def run():
-            m = filters.CalibrationFilterModel({"case": case})
+            m = CalibrationFilterModel({"case": case})
             terms = m._discretization(1.0)[0]
             start = time.thread_time_ns()
             for u in inputs[:steps]:
@@ -124,7 +125,7 @@ def kernel_costs(repeats: int) -> dict[str, list[float]]:
         process's gain sequence (built by two runs first), else stepped as usual (:func:`gain_sequence.stepping_only`)."""
         def run():
             with contextlib.nullcontext() if follow else gain_sequence.stepping_only():
-                m = filters.CalibrationFilterModel({"case": case})
+                m = CalibrationFilterModel({"case": case})
             start = time.thread_time_ns()
             for k, u in enumerate(inputs[:steps]):
                 m.set_input_array(u)

@@ -80,3 +80,13 @@ def test_the_per_step_writes_of_every_input_and_reads_of_every_output_equal_the_
         assert slave.get_real(outputs[::-1]) == model.output_array().tolist()[::-1]
     assert slave.get_real(inputs) == u
     assert model.output_array()[CalibrationFilterModel.output_names().index("est_gyro_bias_x")] != 0.0
+
+
+def test_pythonfmu_is_the_minor_the_loader_and_the_slave_are_written_for():
+    """fmus/loader/ginscal_loader.c and fmus/slave.py rely on pythonfmu 0.7's internals (pyproject.toml pins it)."""
+    import pythonfmu
+
+    assert pythonfmu.__version__.split(".")[:2] == ["0", "7"], (
+        f"pythonfmu {pythonfmu.__version__} is installed, but the loader and the slave are written for 0.7: check "
+        f"the internals they use (ginscal_loader.c: the slave instance layout; slave.py: Fmi2Slave's variable "
+        f"dispatch) before moving the pin in pyproject.toml")
