@@ -105,8 +105,8 @@ def main(argv=None) -> None:
         cost = np.concatenate(costs[c]) * 1e6
         print(f"\n## case {c}: full NEES mean {full.mean():.4g} (median {np.median(full):.4g}); "
               f"step cost median {np.median(cost):.0f} µs (p90 {np.percentile(cost, 90):.0f} µs)")
-        print(f"| parameter | RMS/prior | mean σ/prior | RMS/mean σ | NEES |")
-        print(f"|---|---|---|---|---|")
+        print("| parameter | RMS/prior | mean σ/prior | RMS/mean σ | NEES |")
+        print("|---|---|---|---|---|")
         for j, name in enumerate(SENSOR_ERROR_NAMES):
             print(f"| {name} | {rms[j] / (a.scale * PRIOR[j]):.3g} | {sigma[:, j].mean() / (a.scale * PRIOR[j]):.3g} | "
                   f"{rms[j] / sigma[:, j].mean():.3g} | {nees[j]:.3g} |")

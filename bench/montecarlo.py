@@ -346,7 +346,7 @@ def section_linearity(args, stop: float, backends: list[str], root: Path) -> dic
 
 def section_memory(args, stop: float, backends: list[str], root: Path, batches: dict, linearity: dict) -> dict:
     small = args.linearity_runs[1]
-    print(f"\n== 3. Memory: peak resident memory per worker process (VmHWM), 2 workers")
+    print("\n== 3. Memory: peak resident memory per worker process (VmHWM), 2 workers")
     result = {}
     for backend in backends:
         lin = linearity.get(backend, {}).get("peak_mb_many")

@@ -57,8 +57,6 @@ class TimedSink:
 def one_run(master, rrd: Path | None, pool_copy: bool = True) -> dict:
     """Wall and CPU times [s] of run 0, with a file sink when ``rrd`` is given."""
     from ginscal.orchestrator.viz import arrow as rerun_sink
-    from ginscal.orchestrator.viz.options import RerunOptions
-    from ginscal.orchestrator.viz.sink import RerunSink
 
     copy = rerun_sink._PoolCopy.as_arrow_array
     if not pool_copy:

@@ -15,7 +15,6 @@ from ginscal.components.physics import error_model as em
 from ginscal.components.models.calibration_filter import CalibrationFilterModel
 from ginscal.components.physics.sensors import POSITION_QUANTUM
 from ginscal.components.estimation.kalman import FilterHealthError
-from ginscal.components.physics.parameters import PAPER_V0_EAST
 from ginscal.components.models.platform import GinsPlatformModel, TrueModelModel
 from ginscal.components.physics.sensors import SENSOR_ERROR_NAMES, TABLE1_SIGMA, VELOCITY_QUANTUM
 from ginscal.components.units import DISPLAY_UNITS, SI_UNITS

@@ -11,7 +11,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import yaml
 from scipy import stats
 
 from ginscal.components import MODELS
@@ -475,7 +474,7 @@ def test_fmu_paths_stay_in_the_scenario_folder_or_the_project_fmu_folder(faulty,
     (folder / "link.fmu").symlink_to(tmp_path / "outside.fmu")
     ok = scenario_from_dict(fmu_scenario("models/Faulty.fmu"), base_dir=folder)
     assert ok.instances["f"].interface.fmu == folder / "models" / "Faulty.fmu"
-    assert ok.warnings == (f"<scenario>: instances.f: input u is not connected; it keeps its start value 0.0",)
+    assert ok.warnings == ("<scenario>: instances.f: input u is not connected; it keeps its start value 0.0",)
     assert scenario_from_dict(fmu_scenario(str(folder / "models" / "Faulty.fmu")), base_dir=folder).instances
     for given in ("../outside.fmu", str(tmp_path / "outside.fmu"), "link.fmu", "models/../../outside.fmu"):
         with pytest.raises(ScenarioError) as info:
@@ -516,7 +515,7 @@ def test_files_that_are_not_usable_fmus(faulty, tmp_path):
                         ("folder.fmu", "no FMU file"), ("missing.fmu", "no FMU file")]:
         with pytest.raises(ScenarioError) as info:
             scenario_from_dict(fmu_scenario(name), source="s.yaml", base_dir=tmp_path)
-        assert str(info.value).startswith(f"s.yaml: instances.f.fmu: ") and words in str(info.value), str(info.value)
+        assert str(info.value).startswith("s.yaml: instances.f.fmu: ") and words in str(info.value), str(info.value)
 
 
 # --------------------------------------------------------------------------- model checks

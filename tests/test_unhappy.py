@@ -439,7 +439,7 @@ def test_a_scheduler_without_workers_is_said_at_once_and_a_dying_worker_too(mc_s
             assert child.poll() is None, "\n".join(err.lines)
             time.sleep(0.02)
         first.kill()  # SIGKILL mid-batch: its runs in flight are Dask's to reschedule
-        err.wait_for(f"ginscal: warning: worker ", child)
+        err.wait_for("ginscal: warning: worker ", child)
         died = next(line for line in err.lines if line.startswith("ginscal: warning: worker "))
         assert " died mid-batch with run" in died and "re-queued (attempt 2 of 3), once a worker joins" in died, died
         err.wait_for(waiting, child, count=2)  # no worker left: said again

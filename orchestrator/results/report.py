@@ -158,7 +158,7 @@ def write_report(result: Recording, out_dir: str | Path, inputs: ReportInputs | 
                            f"{instance}: residuals z − h(θ̂), ±σ band (σ = q/√12)")
             paths[name] = out_dir / name
             rms = np.sqrt(np.mean(residual ** 2, axis=0)) / inputs.noise_sigma
-            lines += [f"Residual RMS/σ: " + ", ".join(f"{ch[0]} {v:.3f}" for ch, v in zip(CHANNELS, rms)), "",
+            lines += ["Residual RMS/σ: " + ", ".join(f"{ch[0]} {v:.3f}" for ch, v in zip(CHANNELS, rms)), "",
                       f"![residuals of {instance}]({name})", ""]
     if inputs.weakest:
         lines += ["## Weakest directions of the test (Cramér–Rao bound, docs/design.md §4b)", "",
