@@ -72,7 +72,8 @@ import numpy as np
 from ..physics.ins import Site, initial_state
 from ..physics.ins_tangent import step_tangent
 from ..physics.parameters import SENSOR_PARAMETERS
-from ..physics.sensors import POSITION_QUANTUM, SENSOR_ERROR_NAMES, TABLE1_SIGMA, VELOCITY_QUANTUM
+from ..physics import sensors
+from ..physics.sensors import SENSOR_ERROR_NAMES, TABLE1_SIGMA
 from ..units import DISPLAY_UNITS, si_value
 
 N_STATE = 8
@@ -88,43 +89,19 @@ BIAS_COLUMNS = np.array([SENSOR_ERROR_NAMES.index(name) for name in BIAS_NAMES])
 """Columns of Γ = ∂y/∂θ through which w and b enter δx (E1)."""
 
 
-class NoiseModel(NamedTuple):
-    """Every noise of the scenario, SI (docs/design.md §3, design reference §4c).
+class NoiseModel(sensors.NoiseModel):
+    """:class:`~ginscal.components.physics.sensors.NoiseModel` with the bound's channel order,
+    :data:`BIAS_NAMES` (gyro x, y, z, accel x, y) (design reference §4c)."""
 
-    Attributes
-    ----------
-    position_quantum : q_p [rad], latitude and longitude output quantum (> 0).
-    velocity_quantum : q_v [m/s], velocity output quantum (> 0).
-    gyro_random_walk : N_g [rad/√s], white noise on each of the three gyro rates (ARW).
-    accel_random_walk : N_a [m/s/√s], white noise on each horizontal accelerometer (VRW).
-    gyro_bias_instability : σ_b [rad/s], stationary σ of the Gauss–Markov gyro bias (each axis).
-    gyro_bias_correlation_time : τ [s] of that process (> 0).
-    accel_bias_instability : σ_b [m/s²] of the accelerometer bias (x, y).
-    accel_bias_correlation_time : τ [s] (> 0).
-    """
-
-    position_quantum: float = POSITION_QUANTUM
-    velocity_quantum: float = VELOCITY_QUANTUM
-    gyro_random_walk: float = 0.0
-    accel_random_walk: float = 0.0
-    gyro_bias_instability: float = 0.0
-    gyro_bias_correlation_time: float = 3600.0
-    accel_bias_instability: float = 0.0
-    accel_bias_correlation_time: float = 3600.0
-
-    def measurement_variance(self) -> np.ndarray:
-        """(4,) diagonal of R = diag(q_p², q_p², q_v², q_v²)/12 [rad², rad², m²/s², m²/s²] (E5)."""
-        qp, qv = float(self.position_quantum), float(self.velocity_quantum)
-        return np.array([qp * qp, qp * qp, qv * qv, qv * qv]) / 12.0
+    __slots__ = ()
 
     def white_density(self) -> np.ndarray:
         """(5,) white-noise densities N² on (gyro x, y, z, accel x, y) [rad²/s, rad²/s, rad²/s, m²/s³, m²/s³]."""
-        return np.array([self.gyro_random_walk] * 3 + [self.accel_random_walk] * 2, dtype=float) ** 2
+        return self.channels(BIAS_NAMES)[0] ** 2
 
     def instability(self) -> tuple[np.ndarray, np.ndarray]:
         """(5,) stationary σ_b and (5,) τ [s] of the bias Gauss–Markov states (gyro x, y, z, accel x, y)."""
-        sigma = np.array([self.gyro_bias_instability] * 3 + [self.accel_bias_instability] * 2, dtype=float)
-        tau = np.array([self.gyro_bias_correlation_time] * 3 + [self.accel_bias_correlation_time] * 2, dtype=float)
+        _, sigma, tau = self.channels(BIAS_NAMES)
         return sigma, tau
 
 

@@ -97,7 +97,8 @@ from ..physics.ins import Site, apply_injections, step as ins_step
 from ..physics.ins_tangent import step_tangent
 from ..physics.ins_tangent import tangent_step as _tangent_kernel
 from .observability import N_MEAS, measurement_noise, scheduled_trajectory
-from ..physics.sensors import POSITION_QUANTUM, SENSOR_ERROR_NAMES, TABLE1_SIGMA, VELOCITY_QUANTUM, SensorErrors
+from ..physics import sensors
+from ..physics.sensors import SENSOR_ERROR_NAMES, TABLE1_SIGMA, SensorErrors
 
 N_STATE = 8
 """GINS state size [L, l, V_N, V_E, q0…q3]."""
@@ -107,47 +108,27 @@ NOISE_CHANNELS = ("accel_bias_x", "accel_bias_y", "gyro_bias_x", "gyro_bias_y", 
 """The θ slots a white-noise draw w_k and a bias-instability state b_k act in, in channel order."""
 CHANNEL_SLOTS = np.array([SENSOR_ERROR_NAMES.index(n) for n in NOISE_CHANNELS])
 """Indices of :data:`NOISE_CHANNELS` in θ (the embedding E of eq. S2)."""
-_GYRO_CHANNEL = np.array([False, False, True, True, True])
 MAX_HALVINGS = 30
 """Line-search halvings of a step before the iteration gives up (eq. S6)."""
 
 
-class NoiseModel(NamedTuple):
-    """The GINS noise the smoother models (SI), the GinsPlatform's parameter names where it has them.
+class NoiseModel(sensors.NoiseModel):
+    """:class:`~ginscal.components.physics.sensors.NoiseModel` with the smoother's channel order,
+    :data:`NOISE_CHANNELS` (accel x, y, gyro x, y, z)."""
 
-    Attributes
-    ----------
-    position_quantum : q_p [rad], output quantum of latitude and longitude; R = q_p²/12.
-    velocity_quantum : q_v [m/s], output quantum of v_north, v_east; R = q_v²/12.
-    gyro_random_walk : N_g [rad/√s], white noise on each of the three gyro rates (0: none).
-    accel_random_walk : N_a [m/s/√s], white noise on each horizontal accelerometer (0: none).
-    gyro_bias_instability : σ_b [rad/s], stationary σ of the Gauss–Markov gyro bias (0: none).
-    gyro_bias_correlation_time : τ [s] of that process (> 0).
-    accel_bias_instability : σ_b [m/s²] of the Gauss–Markov accelerometer bias (0: none).
-    accel_bias_correlation_time : τ [s] (> 0).
-    """
-
-    position_quantum: float = POSITION_QUANTUM
-    velocity_quantum: float = VELOCITY_QUANTUM
-    gyro_random_walk: float = 0.0
-    accel_random_walk: float = 0.0
-    gyro_bias_instability: float = 0.0
-    gyro_bias_correlation_time: float = 3600.0
-    accel_bias_instability: float = 0.0
-    accel_bias_correlation_time: float = 3600.0
+    __slots__ = ()
 
     def white_sigma(self, h: float) -> np.ndarray:
         """√diag Q_k (5,) of the draw held over a step h [s]: N/√h per channel [m/s², m/s², rad/s ×3]."""
-        n = np.where(_GYRO_CHANNEL, self.gyro_random_walk, self.accel_random_walk)
-        return n / math.sqrt(h)
+        return self.channels(NOISE_CHANNELS)[0] / math.sqrt(h)
 
     def bias_sigma(self) -> np.ndarray:
         """Stationary σ_b (5,) per channel [m/s², m/s², rad/s ×3]."""
-        return np.where(_GYRO_CHANNEL, self.gyro_bias_instability, self.accel_bias_instability).astype(float)
+        return self.channels(NOISE_CHANNELS)[1]
 
     def bias_decay(self, h: float) -> np.ndarray:
         """a = e^{−h/τ} (5,) per channel over a step h [s]."""
-        tau = np.where(_GYRO_CHANNEL, self.gyro_bias_correlation_time, self.accel_bias_correlation_time)
+        tau = self.channels(NOISE_CHANNELS)[2]
         if np.any(~(tau > 0.0)):
             raise ValueError(f"bias correlation times must be > 0 s, got {tau[[0, 2]]}")
         return np.exp(-h / tau)

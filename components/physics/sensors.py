@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 from collections import namedtuple
 from dataclasses import astuple, dataclass, fields, replace
+from typing import NamedTuple
 
 import numpy as np
 
@@ -117,6 +118,51 @@ VELOCITY_QUANTUM = si_value("0.15", "ft/s")
 
 POSITION_QUANTUM = 2.0 * math.pi / 2**32
 """Position output quantum of the GINS: a 32-bit binary angle, 2π/2³² [rad] (docs/design.md §3)."""
+
+
+class NoiseModel(NamedTuple):
+    """Every noise of the GINS, SI, by the GinsPlatform's parameter names (docs/design.md §3).
+
+    The estimators that model the noise (``estimation.posterior_bound``,
+    ``estimation.smoother``) take this record, each through a subclass that
+    orders the channels its own way (:meth:`channels`).
+
+    Attributes
+    ----------
+    position_quantum : q_p [rad], latitude and longitude output quantum; R = q_p²/12.
+    velocity_quantum : q_v [m/s], v_north and v_east output quantum; R = q_v²/12.
+    gyro_random_walk : N_g [rad/√s], white noise on each of the three gyro rates (ARW; 0: none).
+    accel_random_walk : N_a [m/s/√s], white noise on each horizontal accelerometer (VRW; 0: none).
+    gyro_bias_instability : σ_b [rad/s], stationary σ of the Gauss–Markov gyro bias, each axis (0: none).
+    gyro_bias_correlation_time : τ [s] of that process (> 0).
+    accel_bias_instability : σ_b [m/s²] of the Gauss–Markov accelerometer bias, x and y (0: none).
+    accel_bias_correlation_time : τ [s] (> 0).
+    """
+
+    position_quantum: float = POSITION_QUANTUM
+    velocity_quantum: float = VELOCITY_QUANTUM
+    gyro_random_walk: float = 0.0
+    accel_random_walk: float = 0.0
+    gyro_bias_instability: float = 0.0
+    gyro_bias_correlation_time: float = 3600.0
+    accel_bias_instability: float = 0.0
+    accel_bias_correlation_time: float = 3600.0
+
+    def measurement_variance(self) -> np.ndarray:
+        """(4,) diagonal of R = diag(q_p², q_p², q_v², q_v²)/12 [rad², rad², m²/s², m²/s²]."""
+        qp, qv = float(self.position_quantum), float(self.velocity_quantum)
+        return np.array([qp * qp, qp * qp, qv * qv, qv * qv]) / 12.0
+
+    def channels(self, biases) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """N, σ_b and τ of the channels acting on the sensor errors ``biases`` (``gyro_bias_*``, ``accel_bias_*``).
+
+        Returns three arrays of len(biases): the white-noise density N [rad/√s or m/s/√s],
+        the bias instability σ_b [rad/s or m/s²] and its correlation time τ [s].
+        """
+        gyro = np.array([b.startswith("gyro_bias_") for b in biases])
+        return (np.where(gyro, self.gyro_random_walk, self.accel_random_walk).astype(float),
+                np.where(gyro, self.gyro_bias_instability, self.accel_bias_instability).astype(float),
+                np.where(gyro, self.gyro_bias_correlation_time, self.accel_bias_correlation_time).astype(float))
 
 
 @compiled.jitable
