@@ -69,11 +69,11 @@ static wchar_t *widen(const char *s)
     return w;
 }
 
-/* The functions ginscal_python_check calls; 0 when LIB has them all. */
-static int resolve_check_api(void *lib, python_api *api)
+/* The functions ginscal_python_check calls, from LIB; NULL when LIB has them all, else the first missing name. */
+static const char *resolve_check_api(void *lib, python_api *api)
 {
 #define SYM(field, name) \
-    if (!(*(void **)(&api->field) = dlsym(lib, name))) return -1;
+    if (!(*(void **)(&api->field) = dlsym(lib, name))) return name;
     SYM(GetVersion, "Py_GetVersion");
     SYM(GILEnsure, "PyGILState_Ensure");
     SYM(GILRelease, "PyGILState_Release");
@@ -86,37 +86,27 @@ static int resolve_check_api(void *lib, python_api *api)
     SYM(AsUTF8, "PyUnicode_AsUTF8");
     SYM(DecRef, "Py_DecRef");
 #undef SYM
-    return 0;
+    return NULL;
 }
 
+/* Everything a host without Python needs from LIB: the start-up functions, then those of the check. */
 static int resolve_api(void *lib, python_api *api, char *err, size_t err_size)
 {
-#define SYM(field, name)                                                              \
-    do {                                                                              \
-        *(void **)(&api->field) = dlsym(lib, name);                                   \
-        if (!api->field) {                                                            \
-            snprintf(err, err_size, "the loaded libpython has no %s: not a CPython 3 " \
-                     "library, set GINSCAL_LIBPYTHON", name);                         \
-            return -1;                                                                \
-        }                                                                             \
-    } while (0)
+    const char *missing = NULL;
+#define SYM(field, name) \
+    if (!missing && !(*(void **)(&api->field) = dlsym(lib, name))) missing = name;
     SYM(IsInitialized, "Py_IsInitialized");
-    SYM(GetVersion, "Py_GetVersion");
     SYM(SetProgramName, "Py_SetProgramName");
     SYM(SetPythonHome, "Py_SetPythonHome");
     SYM(InitializeEx, "Py_InitializeEx");
     SYM(SaveThread, "PyEval_SaveThread");
-    SYM(GILEnsure, "PyGILState_Ensure");
-    SYM(GILRelease, "PyGILState_Release");
-    SYM(ImportModule, "PyImport_ImportModule");
-    SYM(CallMethod, "PyObject_CallMethod");
-    SYM(GetAttrString, "PyObject_GetAttrString");
-    SYM(SysGetObject, "PySys_GetObject");
-    SYM(ErrFetch, "PyErr_Fetch");
-    SYM(Str, "PyObject_Str");
-    SYM(AsUTF8, "PyUnicode_AsUTF8");
-    SYM(DecRef, "Py_DecRef");
 #undef SYM
+    if (!missing) missing = resolve_check_api(lib, api);
+    if (missing) {
+        snprintf(err, err_size, "the loaded libpython has no %s: not a CPython 3 library, set GINSCAL_LIBPYTHON",
+                 missing);
+        return -1;
+    }
     return 0;
 }
 
@@ -191,7 +181,7 @@ static int start_python(const char *resources_dir, char *err, size_t err_size)
     *(void **)(&host_initialized) = dlsym(RTLD_DEFAULT, "Py_IsInitialized");
     if (host_initialized && host_initialized()) { /* a Python host: check, then forward */
         in_python_host = 1;
-        have_check_api = resolve_check_api(RTLD_DEFAULT, &check_api) == 0;
+        have_check_api = resolve_check_api(RTLD_DEFAULT, &check_api) == NULL;
         return 0;
     }
 
