@@ -117,3 +117,10 @@ def test_quantizer_draws_are_numpys_uniform_draw_for_draw():
         expected = np.zeros(4)
         expected[active] = rng.uniform(-0.5 * quanta[active], 0.5 * quanta[active])
         np.testing.assert_array_equal(quantizer.sample(), expected)
+
+
+def test_noise_parameters_are_the_noise_record():
+    """Each noise parameter of the GINS is a field of the NoiseModel record the estimators take, and the reverse."""
+    from ginscal.components.physics.parameters import NOISE_NAMES
+    from ginscal.components.physics.sensors import NoiseModel
+    assert sorted(NOISE_NAMES) == sorted(NoiseModel._fields)

@@ -15,6 +15,8 @@ from ..variables import POSITIVE, parameter
 from . import ins
 from .sensors import (
     POSITION_QUANTUM,
+    QUANTIZATION_DITHER,
+    QUANTIZATION_MODES,
     SENSOR_ERROR_NAMES,
     VELOCITY_QUANTUM,
 )
@@ -79,8 +81,25 @@ NOISE_PARAMETERS = (
     parameter("accel_random_walk", "m/s1.5",
               "Accelerometer white noise (velocity random walk) on the x and y accelerometers (0 disables)",
               0.0, "µg/√Hz", min=0.0),
+    parameter("gyro_bias_instability", "rad/s",
+              "Gyro bias instability: stationary 1 sigma of a first-order Gauss-Markov process added to each of "
+              "the x, y, z gyro biases (0 disables)", 0.0, "deg/h", min=0.0),
+    parameter("gyro_bias_correlation_time", "s",
+              "Correlation time of the gyro bias instability (Gauss-Markov tau)", 3600.0, min=POSITIVE),
+    parameter("accel_bias_instability", "m/s2",
+              "Accelerometer bias instability: stationary 1 sigma of a first-order Gauss-Markov process added "
+              "to each of the x, y accelerometer biases (0 disables)", 0.0, "µg", min=0.0),
+    parameter("accel_bias_correlation_time", "s",
+              "Correlation time of the accelerometer bias instability (Gauss-Markov tau)", 3600.0, min=POSITIVE),
+    parameter("quantization_mode", "1",
+              "Output quantization of latitude, longitude, v_north and v_east: 0 dither (uniform noise of one "
+              "quantum added, the default), 1 round (q round(x/q)), 2 floor (q floor(x/q), mean -q/2)",
+              QUANTIZATION_DITHER, type="Integer", min=0, max=len(QUANTIZATION_MODES) - 1),
 )
-"""The GINS's noise: output quantization and sensor white noise (docs/design.md §3)."""
+"""The GINS's noise: output quantization, sensor white noise and bias instability (docs/design.md §3)."""
+
+NOISE_NAMES: tuple[str, ...] = tuple(v.name for v in NOISE_PARAMETERS)
+"""The names of :data:`NOISE_PARAMETERS`: the field names of :class:`~.sensors.NoiseModel` (a test checks it)."""
 
 
 FEATURED_BY_INJECTION = {

@@ -120,6 +120,14 @@ POSITION_QUANTUM = 2.0 * math.pi / 2**32
 """Position output quantum of the GINS: a 32-bit binary angle, 2π/2³² [rad] (docs/design.md §3)."""
 
 
+QUANTIZATION_MODES: tuple[str, ...] = ("dither", "round", "floor")
+"""The output quantization modes, by their ``quantization_mode`` value (index), docs/design.md §3:
+dither x + U(−q/2, q/2); round q·round(x/q); floor q·floor(x/q), whose error has mean −q/2.
+All three have error variance q²/12 for a signal that moves many quanta per sample."""
+QUANTIZATION_DITHER, QUANTIZATION_ROUND, QUANTIZATION_FLOOR = range(3)
+"""``quantization_mode`` values of :data:`QUANTIZATION_MODES`."""
+
+
 class NoiseModel(NamedTuple):
     """Every noise of the GINS, SI, by the GinsPlatform's parameter names (docs/design.md §3).
 
@@ -137,6 +145,7 @@ class NoiseModel(NamedTuple):
     gyro_bias_correlation_time : τ [s] of that process (> 0).
     accel_bias_instability : σ_b [m/s²] of the Gauss–Markov accelerometer bias, x and y (0: none).
     accel_bias_correlation_time : τ [s] (> 0).
+    quantization_mode : index of :data:`QUANTIZATION_MODES` (0 dither, 1 round, 2 floor).
     """
 
     position_quantum: float = POSITION_QUANTUM
@@ -147,11 +156,26 @@ class NoiseModel(NamedTuple):
     gyro_bias_correlation_time: float = 3600.0
     accel_bias_instability: float = 0.0
     accel_bias_correlation_time: float = 3600.0
+    quantization_mode: int = QUANTIZATION_DITHER
 
     def measurement_variance(self) -> np.ndarray:
-        """(4,) diagonal of R = diag(q_p², q_p², q_v², q_v²)/12 [rad², rad², m²/s², m²/s²]."""
+        """(4,) diagonal of R = diag(q_p², q_p², q_v², q_v²)/12 [rad², rad², m²/s², m²/s²] (every mode)."""
         qp, qv = float(self.position_quantum), float(self.velocity_quantum)
         return np.array([qp * qp, qp * qp, qv * qv, qv * qv]) / 12.0
+
+    def measurement_mean(self) -> np.ndarray:
+        """(4,) mean of the quantization error on (latitude, longitude, v_north, v_east) [rad, rad, m/s, m/s]:
+        −q/2 for ``floor``, 0 for ``dither`` and ``round`` (docs/design.md §3)."""
+        if int(self.quantization_mode) != QUANTIZATION_FLOOR:
+            return np.zeros(4)
+        qp, qv = float(self.position_quantum), float(self.velocity_quantum)
+        return -0.5 * np.array([qp, qp, qv, qv])
+
+    @classmethod
+    def of(cls, parameters) -> "NoiseModel":
+        """The record of a parameter mapping that holds every field name (others ignored), SI."""
+        return cls(**{name: (int(parameters[name]) if name == "quantization_mode" else float(parameters[name]))
+                      for name in cls._fields if name in parameters})
 
     def channels(self, biases) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """N, σ_b and τ of the channels acting on the sensor errors ``biases`` (``gyro_bias_*``, ``accel_bias_*``).
