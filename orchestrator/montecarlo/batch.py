@@ -236,7 +236,8 @@ def _write_and_summarize(scenario: Scenario, out_dir: Path, runs: int, todo: lis
                            else record.status.removeprefix("failed: ") if record is not None else outcome.message)
                 drawn = drawn_with_units(scenario, record.drawn if record is not None else scenario.drawn(k))
                 write_failure(runs_dir, k, message, outcome.attempts,
-                              record.failure.time if record is not None else None, drawn, _now())
+                              record.failure.time if record is not None else None, drawn, _now(),
+                              status="misfit" if record is not None and record.misfit else "failed")
                 failed[k] = message
                 progress.note(f"run {k} failed: {message}")
             progress.update(record is not None and record.ok)

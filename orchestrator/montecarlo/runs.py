@@ -88,10 +88,16 @@ def write_run(runs_dir: Path, record: Recording, scenario: Scenario, scenario_ha
 
 
 def write_failure(runs_dir: Path, run_index: int, message: str, attempts: int | None,
-                  simulated_time: float | None, drawn: dict, recorded_at: str) -> Path:
-    """Write ``run-XXXXX.failed.json``: the message, simulated time [s], attempts, draws, UTC time."""
+                  simulated_time: float | None, drawn: dict, recorded_at: str, status: str = "failed") -> Path:
+    """Write ``run-XXXXX.failed.json``: the status, message, simulated time [s], attempts, draws, UTC time.
+
+    ``status`` is ``failed`` (the run stopped or was lost) or ``misfit`` (it ran to its end and its record
+    does not fit the scenario's model: :func:`~ginscal.orchestrator.results.fit.judge`).
+    """
+    if status not in ("failed", "misfit"):
+        raise ValueError(f"a failed run's status is failed or misfit, got {status!r}")
     return write_json_atomically(runs_dir / failed_name(run_index), {
-        "run_index": run_index, "status": "failed", "message": " ".join(message.split()),
+        "run_index": run_index, "status": status, "message": " ".join(message.split()),
         "failed_at_s": simulated_time, "attempts": attempts, "recorded_at": recorded_at,
         "drawn": {k: {"value": v, "unit": u} for k, (v, u) in drawn.items()}})
 

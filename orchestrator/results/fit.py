@@ -186,7 +186,10 @@ def misfit(found: list[Fit]) -> Fit | None:
 
 
 def misfit_message(source: str, fit: Fit) -> str:
-    """The one line of a record or run that does not fit."""
+    """The one line of a record or run that does not fit, or whose batch estimator did not converge."""
+    if fit.converged is False:
+        return (f"{source}: {fit.line()}, so its estimates are not the solution; allow more iterations "
+                f"(max_iterations) or check the record: {CAUSES}")
     return f"{source} does not fit the scenario's model: {fit.line()}; likely causes, in order: {CAUSES}"
 
 
