@@ -41,8 +41,7 @@ SOURCES = {"gins": ("GinsPlatform", PARAMETERS["GinsPlatform"][0]), "ref": ("Tru
 
 @pytest.fixture(params=list(build.SLAVE_SCRIPTS))
 def name(request, built_fmus):
-    if request.param not in built_fmus:
-        pytest.skip(f"{request.param} FMU not built: its model is not in ginscal.components yet")
+    assert request.param in built_fmus, f"{request.param} FMU was not built (see the build's warning)"
     return request.param
 
 

@@ -17,20 +17,12 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from .curves import BatchCurves  # noqa: E402
-from .drawing import draw  # noqa: E402
 from .figure_data import NEES_FIGURE, nees_job  # noqa: E402,F401
 from .figures import fixed_layout, log_axis, save, series  # noqa: E402
 from .metrics import nees_bounds  # noqa: E402
-from .nees import FullNees  # noqa: E402
 
 NEES_MARGINS = (0.75, 0.15, 0.5, 0.35, 0.6, 0.65)
 """(left, right, bottom, top, between columns, between rows) [inch] (:func:`~.figures.fixed_layout`)"""
-
-
-def plot_nees(path: Path, curves: BatchCurves, full: list[FullNees]) -> Path:
-    """Write ``fig_nees.png`` (module docstring) in this process; returns ``path``."""
-    return draw(nees_job(path, curves, full))["nees"]
 
 
 def draw_nees(path: Path, time_s: np.ndarray, runs: int, panels) -> tuple[Path]:
