@@ -195,6 +195,18 @@ class ModelSlave(Fmi2Slave):
         self.fast_io = self._attach_to_loader()
         """Whether ginscal's loader serves the host's output reads and input writes from the arrays."""
 
+    _FAST_IO_ARRAYS = frozenset({"_inputs", "_outputs"})
+    """The arrays whose addresses the loader keeps (:meth:`_attach_to_loader`): bound once, never rebound."""
+
+    def __setattr__(self, name: str, value) -> None:
+        """Refuse to rebind :data:`_FAST_IO_ARRAYS`: the loader reads and writes them through the addresses it
+        was given at instantiation, so a new array would leave it serving the old one. Write into them instead
+        (``self._inputs[:] = values``)."""
+        if name in self._FAST_IO_ARRAYS and name in self.__dict__:
+            raise AttributeError(f"{type(self).__name__}.{name} is the loader's fast-I/O array: write into it "
+                                 f"({name}[:] = ...), do not rebind it")
+        super().__setattr__(name, value)
+
     # --- FMI calls -------------------------------------------------------
 
     def exit_initialization_mode(self):

@@ -90,3 +90,16 @@ def test_pythonfmu_is_the_minor_the_loader_and_the_slave_are_written_for():
         f"pythonfmu {pythonfmu.__version__} is installed, but the loader and the slave are written for 0.7: check "
         f"the internals they use (ginscal_loader.c: the slave instance layout; slave.py: Fmi2Slave's variable "
         f"dispatch) before moving the pin in pyproject.toml")
+
+
+def test_the_fast_io_arrays_cannot_be_rebound(slave):
+    """The loader keeps the addresses of the input and output arrays: rebinding them raises, writing into them
+    is what a step does."""
+    import numpy as np
+
+    for name in ("_inputs", "_outputs"):
+        array = getattr(slave, name)
+        with pytest.raises(AttributeError, match="fast-I/O array"):
+            setattr(slave, name, np.zeros_like(array))
+        assert getattr(slave, name) is array
+        array[:] = array  # writing into it is allowed
