@@ -152,13 +152,36 @@ def test_report_for_takes_the_priors_and_the_sub_steps():
     np.testing.assert_allclose(wider.unbiased_sigma_t[-1], base.unbiased_sigma_t[-1],
                                rtol=_conditioning_rtol(base.report.bound))   # J itself has no prior
     assert cb.report_for(_gins(max_step=0.25), 0.0, 10.0, 1.0).substeps == 4
-    noisy = cb.report_for(_gins(gyro_random_walk=1e-6), 0.0, 10.0, 1.0)
-    assert noisy.ignored_noise == {"gyro_random_walk": 1e-6}
+    assert base.process_noise == {} and base.budget is None
+
+
+def test_with_process_noise_the_report_is_the_posterior_bound_of_the_same_test():
+    """report_for with a random walk is :func:`posterior_bound` of the test it rebuilds (the same calls, so
+    the same bits), above the quantization-only bound, and its budget's total is its final σ."""
+    from ginscal.components.estimation import posterior_bound as pcrb
+
+    walk = 1e-6                                   # rad/√s ≈ 0.0034 deg/√h
+    noisy = cb.report_for(_gins(gyro_random_walk=walk), 0.0, 100.0, 1.0, budget=True)
+    assert noisy.process_noise == {"gyro_random_walk": walk}
+    p = _gins(gyro_random_walk=walk)
+    site = ins.Site.at(p["latitude0"], p["longitude0"], p["height0"])
+    noise = pcrb.NoiseModel.of(p)
+    direct = pcrb.posterior_bound(site, ins.initial_state(site, p["v0_north"], p["v0_east"]), 1.0, 100, 1, noise,
+                                  PRIOR)
+    np.testing.assert_array_equal(noisy.report.sigma_t, direct.sigma)
+    np.testing.assert_array_equal(noisy.budget.total, direct.sigma[-1])
+    quiet = cb.report_for(_gins(), 0.0, 100.0, 1.0)
+    # more noise never lowers the bound; the two paths agree to ~1e-10 at equal noise (test_posterior_bound)
+    assert np.all(noisy.report.sigma_t[-1] >= quiet.report.sigma_t[-1] * (1 - 1e-9))
+    np.testing.assert_allclose(noisy.report.bound.sigma_bayes, direct.sigma[-1], rtol=11 * ob.EPS)
+    assert np.all(noisy.unbiased_sigma_t[-1] >= noisy.report.sigma_t[-1])   # the prior only adds information
 
 
 @pytest.mark.parametrize("parameters, prior, message", [
     ({"latitude0": 0.6}, None, "lack longitude0"),
-    (_gins(position_quantum=0.0), None, "quanta must be > 0"),
+    (_gins(position_quantum=0.0), None, "position_quantum must be > 0"),
+    (_gins(accel_random_walk=-1.0), None, "accel_random_walk must be finite and >= 0"),
+    (_gins(gyro_bias_instability=1e-9, gyro_bias_correlation_time=0.0), None, "gyro_bias_correlation_time must"),
     (_gins(), {"accel_bias_x": 0.0}, "accel_bias_x must be > 0"),
 ])
 def test_report_for_refuses_what_has_no_bound(parameters, prior, message):
@@ -236,6 +259,50 @@ def test_the_csv_md_and_figures_are_written(command):
     assert "wrote observability.json, observability.csv, observability.md" in stdout
 
 
+NOISY_SETS = ("parameters.gyro_random_walk=0.001 deg/sqrt(h)", "parameters.accel_random_walk=10 ug/sqrt(Hz)",
+              "parameters.gyro_bias_instability=0.003 deg/h")
+
+
+@pytest.fixture(scope="module")
+def noisy_command(tmp_path_factory):
+    """``ginscal observability`` of the 600 s scenario at navigation grade with gyro bias instability."""
+    path = write_scenario(tmp_path_factory.mktemp("noisy") / "bound_test.yaml")
+    out = tmp_path_factory.mktemp("observability_noisy") / "out"
+    capture = pytest.MonkeyPatch()
+    stdout = io.StringIO()
+    capture.setattr(sys, "stdout", stdout)
+    try:
+        status = cli.main(["observability", str(path), "-o", str(out)]
+                          + [a for s in NOISY_SETS for a in ("--set", s)])
+    finally:
+        capture.undo()
+    return status, out, stdout.getvalue(), load_scenario(path, sets=NOISY_SETS)
+
+
+def test_with_noise_observability_prints_the_posterior_bound_and_its_error_budget(noisy_command):
+    status, out, stdout, scenario = noisy_command
+    assert status == 0 and "Posterior Cramér–Rao bound" in stdout and "Error budget" in stdout
+    assert "gyro_random_walk = 0.001 " in stdout and "gyro_bias_instability = 0.003 " in stdout
+    gins = scenario.resolved_parameters(0)["gins"]
+    prior = {n: scenario.resolved_parameters(0)["case1"][f"prior_{n}"] for n in SENSOR_ERROR_NAMES}
+    expected = cb.report_for(gins, 0.0, STOP, 1.0, prior, budget=True)
+    [entry] = json.loads((out / "observability.json").read_text())["bounds"]
+    assert [row["crb_sigma_si"] for row in entry["parameters"]] == expected.report.sigma_t[-1].tolist()
+    budget = entry["error_budget"]
+    assert budget["all_sigma_si"] == expected.budget.total.tolist() == expected.report.sigma_t[-1].tolist()
+    assert budget["sigma_si"]["accel BI"] == [None] * 11           # not in this scenario's noise
+    with open(out / "observability_budget.csv", newline="", encoding="utf-8") as f:
+        table = list(csv.DictReader(f))
+    assert [r["parameter"] for r in table] == list(SENSOR_ERROR_NAMES)
+    for i, r in enumerate(table):
+        alone = [float(r[s]) for s in ("quantization", "ARW", "VRW", "gyro BI")]
+        # adding a noise source never lowers the bound: all ≥ each source alone (to round-off)
+        assert float(r["all"]) >= max(alone) * (1 - 1e-9)
+        assert r["accel BI"] == "" and r["limiting"] == expected.budget.limiting[i]
+        assert f"| {r['parameter']} | {r['unit']} |" in stdout and r["limiting"] in stdout
+    assert (out / "observability_budget.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
 def _no_estimator(data):
     data["instances"] = {k: v for k, v in data["instances"].items() if k in ("gins", "truth")}
     data["connections"] = []
@@ -247,7 +314,7 @@ def _no_position_noise(data):
 
 
 @pytest.mark.parametrize("edit, message", [(_no_estimator, "no instance estimates another's parameters"),
-                                           (_no_position_noise, "instance gins (model GinsPlatform): quanta")])
+                                           (_no_position_noise, "instance gins (model GinsPlatform): position_quantum must be > 0")])
 def test_a_scenario_without_a_bound_exits_2_with_one_line(edit, message, tmp_path, capsys):
     path = write_scenario(tmp_path / "s.yaml", edit)
     assert cli.main(["observability", str(path), "-o", str(tmp_path / "out")]) == 2

@@ -250,6 +250,69 @@ def crb(information: np.ndarray, prior_sigma=None) -> CramerRaoBound:
     return _bound(j, d, lam, vec, lam[0] > n * EPS * lam[-1], prior_sigma is not None)
 
 
+def posterior_eigen(factor: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
+    """D J D = V Λ Vᵀ from a posterior factor F, P̃ = F Fᵀ = D⁻¹ (J + P_θ⁻¹)⁻¹ D⁻¹ (design reference §4c).
+
+    P̃ = (D J D + I)⁻¹, so with F = U S Wᵀ (SVD), μ = S² and Λ = (1 − μ)/μ, V = U. The singular
+    values carry an absolute error ~ ε (‖F‖ ≤ 1: the prior is I), so μ keeps ~ ε/√μ relative — the
+    precision of :func:`crb_from_sensitivities` — and no covariance is inverted. Λ < 0 from
+    round-off (μ a hair above 1: no information) is set to 0.
+
+    Parameters
+    ----------
+    factor : (n, p) F.
+
+    Returns
+    -------
+    lam : (n,) Λ ascending; vec : (n, n) V (columns); resolved : J invertible to working precision:
+        λ_min > n ε (1 − μ has an absolute error ~ ε, so a direction with less data information than n ε
+        × the prior's cannot be told from none) and λ_min > (n ε)² λ_max (the criterion of
+        :func:`crb_from_sensitivities`, σ_min > n ε σ_max of the square-root information).
+    """
+    u, sv, _ = np.linalg.svd(np.asarray(factor, dtype=float), full_matrices=False)
+    mu = sv ** 2
+    lam = np.maximum((1.0 - mu) / mu, 0.0)
+    order = np.argsort(lam, kind="stable")
+    lam, vec = lam[order], u[:, order]
+    tiny = len(lam) * EPS
+    return lam, vec, bool(lam[0] > tiny and lam[0] > tiny * tiny * lam[-1])
+
+
+def crb_from_posterior(factor: np.ndarray, prior_sigma) -> CramerRaoBound:
+    """:class:`CramerRaoBound` of a posterior bound given by its normalized factor (:func:`posterior_eigen`).
+
+    The Bayesian bound (J + P_θ⁻¹)⁻¹ is D F Fᵀ D itself; J, J⁻¹ and the eigen-analysis are those
+    of the information the data add to the prior, J = P⁻¹ − P_θ⁻¹ (with process noise, the
+    equivalent information of the test).
+    """
+    d = np.asarray(prior_sigma, dtype=float)
+    lam, vec, resolved = posterior_eigen(factor)
+    information = ((vec * lam) @ vec.T) / np.outer(d, d)
+    return _bound(information, d, lam, vec, resolved, True)
+
+
+def unbiased_sigma_over_time(covariances: np.ndarray, prior_sigma) -> np.ndarray:
+    """(T, n) √diag J(t)⁻¹ of the information the data add, J = P(t)⁻¹ − P_θ⁻¹, from posterior covariances.
+
+    P̃ = D⁻¹ P D⁻¹ = V diag(μ) Vᵀ (eigh, absolute error ~ ε), J⁻¹ = D V diag(μ/(1 − μ)) Vᵀ D; inf at the
+    times J is singular to working precision (:func:`posterior_eigen`'s criterion). For a posterior whose
+    μ stay well above ε (process noise bounds the information) this keeps ~ ε/μ_min relative.
+
+    Parameters
+    ----------
+    covariances : (T, n, n) P(t) (SI); prior_sigma : (n,) D.
+    """
+    d = np.asarray(prior_sigma, dtype=float)
+    mu, vec = np.linalg.eigh(np.asarray(covariances, dtype=float) / np.outer(d, d)[None])
+    lam = np.maximum((1.0 - mu) / mu, 0.0)
+    tiny = len(d) * EPS
+    resolved = (lam.min(axis=1) > tiny) & (lam.min(axis=1) > tiny * tiny * lam.max(axis=1))
+    with np.errstate(divide="ignore"):
+        sigma = d[None, :] * np.sqrt(np.einsum("tik,tk->ti", vec ** 2, 1.0 / lam))
+    sigma[~resolved] = np.inf
+    return sigma
+
+
 def whitened_sensitivities(s_meas: np.ndarray, r_diag: np.ndarray, d: np.ndarray) -> np.ndarray:
     """R^{-1/2} S_k D, shape (K, m, n), for sensitivities (K, m, n), variances (m,), scale (n,).
 

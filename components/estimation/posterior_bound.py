@@ -30,9 +30,11 @@ white noise. (E1)+(E3) is how the GINS draws its white noise
 over each RK4 sub-step, added to the biases), so the noise enters exactly
 through the bias columns of the sub-step Jacobian; chaining per sub-step makes
 the bound exact for m > 1 too (no O(h²/m) approximation). (E2) is the bias
-instability of the design reference §4c: the GINS of
-:mod:`~ginscal.components.physics.parameters` has none, so it is a property of the
-bound's model only (the value a future GINS would use). Measurements exist at
+instability of the design reference §4c, as the GINS draws it
+(``gyro_bias_instability``, ``accel_bias_instability``: held over each RK4
+sub-step, stationary at the start). Velocity injections during the run add
+the same θ-free increment to the GINS and the true model, so they move the
+linearization trajectory and leave (E1) as it is. Measurements exist at
 the communication points t_k = k h; z_0 carries no information (δx_0 = 0).
 
 Numerics. The information on θ grows to ~1e12 × the prior, so the recursion
@@ -69,8 +71,9 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ..physics.ins import Site, initial_state
-from ..physics.ins_tangent import step_tangent
+from .. import compiled
+from ..physics.ins import Site, apply_injections, due_injections, initial_state
+from ..physics.ins_tangent import step_tangent, tangent_step
 from ..physics.parameters import SENSOR_PARAMETERS
 from ..physics import sensors
 from ..physics.sensors import SENSOR_ERROR_NAMES, TABLE1_SIGMA
@@ -149,20 +152,27 @@ class Linearization(NamedTuple):
     gamma: np.ndarray
 
 
-def linearize(site: Site, x0: np.ndarray, h: float, steps: int, substeps: int = 1, theta=None) -> Linearization:
+def linearize(site: Site, x0: np.ndarray, h: float, steps: int, substeps: int = 1, theta=None,
+              schedule: tuple = ()) -> Linearization:
     """Φ_j, Γ_j of every RK4 sub-step along the trajectory at θ (E1).
 
-    Each communication step is ``substeps`` calls of
-    :func:`~ginscal.components.physics.ins_tangent.step_tangent` with one sub-step of
-    h/m, so the chained product is that of ``step_tangent(x, h, m)`` (the same
-    RK4 stages, the same order) and the sub-step Jacobians are available for
-    the white noise drawn per sub-step.
+    Each communication step is ``substeps`` tangent steps of one sub-step of
+    h/m (:func:`~ginscal.components.physics.ins_tangent.step_tangent`, or its
+    compiled :func:`~ginscal.components.physics.ins_tangent.tangent_step` when
+    numba is there: the same equations), so the chained product is that of
+    ``step_tangent(x, h, m)`` and the sub-step Jacobians are available for the
+    white noise drawn per sub-step. The injections of ``schedule`` due at a
+    communication point after t = 0 are added to the trajectory there
+    (:func:`~ginscal.components.physics.ins.apply_injections`), as the GINS and
+    the true model add them; those at t = 0 are the caller's x0.
 
     Parameters
     ----------
     site : the test site; x0 : (8,) initial state [L, l, V_N, V_E, q0..q3].
     h : communication step [s]; steps : N; substeps : m ≥ 1.
     theta : (11,) linearization point θ_lin (SI), default 0 (the true model).
+    schedule : :class:`~ginscal.components.physics.ins.Injection` tuple
+        (:func:`~ginscal.components.physics.ins.injection_schedule`), default none.
 
     Returns
     -------
@@ -173,13 +183,22 @@ def linearize(site: Site, x0: np.ndarray, h: float, steps: int, substeps: int = 
         raise ValueError(f"need substeps >= 1 and steps >= 0, got {substeps}, {steps}")
     theta = np.zeros(N_THETA) if theta is None else np.asarray(theta, dtype=float)
     hs = float(h) / m
+    later = tuple(i for i in schedule if due_injections((i,), 0.0, steps * h))
     x = np.empty((steps + 1, N_STATE))
     phi = np.empty((steps, m, N_STATE, N_STATE))
     gamma = np.empty((steps, m, N_STATE, N_THETA))
     x[0] = y = np.asarray(x0, dtype=float)
+    site_values = site.as_array()
     for k in range(steps):
         for j in range(m):
-            y, phi[k, j], gamma[k, j] = step_tangent(y, hs, 1, site, theta)
+            if compiled.AVAILABLE:
+                out = np.empty(N_STATE)
+                tangent_step(y, hs, 1, site_values, theta, out, phi[k, j], gamma[k, j])
+                y = out
+            else:
+                y, phi[k, j], gamma[k, j] = step_tangent(y, hs, 1, site, theta)
+        if later:
+            y = apply_injections(y, later, k * h, (k + 1) * h)
         x[k + 1] = y
     return Linearization(site, float(h), m, x, phi, gamma)
 
@@ -267,6 +286,8 @@ class PosteriorBound(NamedTuple):
     covariance : (11, 11) the PCRB of θ at the end (SI) (= covariances[-1]).
     nav_sigma : (T, 8) PCRB σ of δx (filtered, SI: rad, rad, m/s, m/s, 1 × 4).
     noise : the :class:`NoiseModel`.
+    factor : (11, n) the θ rows of the final normalized factor S, F Fᵀ = D⁻¹ P D⁻¹ (D = diag prior σ),
+        for :func:`~.observability.crb_from_posterior`.
     """
 
     names: tuple[str, ...]
@@ -277,6 +298,7 @@ class PosteriorBound(NamedTuple):
     covariance: np.ndarray
     nav_sigma: np.ndarray
     noise: NoiseModel
+    factor: np.ndarray
 
     def ratio(self) -> np.ndarray:
         """(11,) final PCRB σ / prior σ."""
@@ -344,7 +366,7 @@ def bound_of_linearization(lin: Linearization, noise: NoiseModel, prior_sigma=No
         if slot < len(record) and record[slot] == k + 1:
             store(slot)
             slot += 1
-    return PosteriorBound(SENSOR_ERROR_NAMES, times, prior, sig, cov, cov[-1].copy(), nav, noise)
+    return PosteriorBound(SENSOR_ERROR_NAMES, times, prior, sig, cov, cov[-1].copy(), nav, noise, s[th].copy())
 
 
 def posterior_bound(site: Site, x0: np.ndarray, h: float, steps: int, substeps: int, noise: NoiseModel,
@@ -417,10 +439,8 @@ class ErrorBudget(NamedTuple):
 
 
 def error_budget(site: Site, x0: np.ndarray, h: float, steps: int, substeps: int, noise: NoiseModel,
-                 prior_sigma=None, theta=None) -> ErrorBudget:
+                 prior_sigma=None, theta=None, schedule: tuple = ()) -> ErrorBudget:
     """The error budget: the PCRB per noise source (quantization + source) and with all (design reference §4c).
-
-    One :func:`linearize` serves every bound (the linearization does not depend on the noise).
 
     Parameters
     ----------
@@ -428,19 +448,31 @@ def error_budget(site: Site, x0: np.ndarray, h: float, steps: int, substeps: int
 
     Returns
     -------
-    :class:`ErrorBudget`.
+    :class:`ErrorBudget` (:func:`budget_of_linearization` on one :func:`linearize`).
     """
-    lin = linearize(site, x0, h, steps, substeps, theta)
+    return budget_of_linearization(linearize(site, x0, h, steps, substeps, theta, schedule), noise, prior_sigma)
+
+
+def budget_of_linearization(lin: Linearization, noise: NoiseModel, prior_sigma=None,
+                            total: np.ndarray | None = None) -> ErrorBudget:
+    """:func:`error_budget` on a given :class:`Linearization` (the linearization does not depend on the noise).
+
+    ``total``: the final σ (11,) with every source when the caller has it already (the last row of a
+    :func:`bound_of_linearization` of ``noise``), else computed.
+    """
+    steps = lin.phi.shape[0]
     prior = TABLE1_SIGMA.as_array() if prior_sigma is None else np.asarray(prior_sigma, dtype=float)
     sigma = np.full((len(SOURCES), N_THETA), np.nan)
     for i, source in enumerate(SOURCES):
         alone = source_noise(noise, source)
         if alone is not None:
             sigma[i] = bound_of_linearization(lin, alone, prior, record_every=max(steps, 1)).sigma[-1]
-    total = bound_of_linearization(lin, noise, prior, record_every=max(steps, 1)).sigma[-1]
+    if total is None:
+        total = bound_of_linearization(lin, noise, prior, record_every=max(steps, 1)).sigma[-1]
     distance = np.where(np.isnan(sigma), np.inf, np.abs(np.log(sigma / total[None, :])))
     limiting = tuple(SOURCES[i] for i in np.argmin(distance, axis=0))
-    return ErrorBudget(SENSOR_ERROR_NAMES, SOURCES, prior, lin.h * steps, sigma, total, limiting, noise)
+    return ErrorBudget(SENSOR_ERROR_NAMES, SOURCES, prior, lin.h * steps, sigma, np.asarray(total, dtype=float),
+                       limiting, noise)
 
 
 _DISPLAY = {v.name: v.display_unit or v.unit for v in SENSOR_PARAMETERS}

@@ -1,11 +1,13 @@
 """``ginscal observability SCENARIO.yaml [-o OUTDIR]``: the Cramér–Rao bound of the test, without Monte Carlo.
 
 For every instance whose parameters the scenario's estimators estimate (the
-GINS), the bound of its test (docs/design.md §4b) — computed by
-:mod:`ginscal.orchestrator.montecarlo.bound` — is printed as a table (per
-parameter: prior, CRB σ at the end, CRB / prior, the test duration to reach
-10 % and 1 % of the prior, with and without the prior), with the largest
-correlations, the weakest parameter combinations and the condition number;
+GINS), the posterior bound of its test with every noise of the GINS
+(docs/design.md §4b, §4c) — computed by :mod:`ginscal.orchestrator.montecarlo.bound`
+— is printed as a table (per parameter: prior, CRB σ at the end, CRB / prior,
+the test duration to reach 10 % and 1 % of the prior, with and without the
+prior), with the error budget (the bound with each noise source alone and
+with all, the source limiting each parameter), the largest correlations, the
+weakest parameter combinations and the condition number;
 the files of :mod:`ginscal.orchestrator.montecarlo.bound_files` are written
 into OUTDIR. No co-simulation is run and no FMU is needed. Exit status 2 when
 the scenario has no estimator or its bound cannot be computed (one line).
@@ -16,12 +18,13 @@ import argparse
 import time
 from pathlib import Path
 
-from .common import CommandError, add_set_argument, fail, load, output_problem, warn
+from .common import CommandError, add_set_argument, fail, load, output_problem
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.description = ("Compute the Cramér-Rao bound of a scenario's calibration test (no Monte Carlo); "
-                          "write observability.json, .csv, .md and figures.")
+    parser.description = ("Compute the posterior Cramér-Rao bound of a scenario's calibration test with every "
+                          "noise of the GINS, and its error budget (no Monte Carlo); write observability.json, "
+                          ".csv, .md, observability_budget.csv and figures.")
     parser.add_argument("scenario", metavar="SCENARIO.yaml")
     parser.add_argument("-o", "--output", metavar="OUTDIR",
                         help="output folder (default: out/<scenario name>-observability)")
@@ -48,7 +51,7 @@ def run(args) -> int:
             line.show(done, f"{scenario.name}: observability: {what} ... (wall {clock(line.wall())})")
 
     try:
-        bounds = scenario_bounds(scenario, progress)
+        bounds = scenario_bounds(scenario, progress, budget=True)
     except ValueError as error:
         raise CommandError(f"{scenario.source}: no bound: {error}") from None
     finally:
@@ -58,9 +61,6 @@ def run(args) -> int:
                            f"(an est_NAME/sigma_NAME output pair fed by an instance with parameter NAME)")
     wall = time.perf_counter() - started
     for b in bounds:
-        if b.bound.ignored_noise:
-            warn(f"the bound of {b.source} counts its output quantization only, not "
-                 f"{', '.join(b.bound.ignored_noise)}: it is optimistic")
         print(table(scenario, b))
         print()
     try:

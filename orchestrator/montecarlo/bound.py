@@ -1,4 +1,4 @@
-"""The Cramér–Rao bound of a scenario's test: for ``ginscal observability`` and the Monte Carlo summary.
+"""The (posterior) Cramér–Rao bound of a scenario's test: for ``ginscal observability`` and the Monte Carlo summary.
 
 Which test is bounded is read from the scenario, as the estimates table pairs
 them (:func:`ginscal.orchestrator.results.estimates.estimates`): an instance
@@ -7,8 +7,8 @@ output pair ``est_NAME`` / ``sigma_NAME`` and is fed by the source, which has
 a parameter ``NAME``. For each distinct source and set of priors (the
 estimator's parameters ``prior_NAME``), the source's resolved parameters go
 once to :func:`ginscal.components.estimation.calibration_bound.report_for`, which
-rebuilds the test from them (docs/design.md §4b); nothing here knows what the
-parameters mean. The parameters are those of run 0: the bound is taken at
+rebuilds the test from them with every noise of the source (docs/design.md §4b,
+§4c); nothing here knows what the parameters mean. The parameters are those of run 0: the bound is taken at
 θ = 0, so the drawn sensor errors do not enter it.
 
 The Monte Carlo summary (:mod:`.summary`) gets, per estimator and parameter,
@@ -78,8 +78,10 @@ class SourceBound:
     bound: CalibrationBound
 
 
-def scenario_bounds(scenario: Scenario, progress: Callable[[float, str], None] | None = None) -> list[SourceBound]:
-    """One :class:`SourceBound` per distinct (source, priors) of :func:`estimators`.
+def scenario_bounds(scenario: Scenario, progress: Callable[[float, str], None] | None = None,
+                    budget: bool = False) -> list[SourceBound]:
+    """One :class:`SourceBound` per distinct (source, priors) of :func:`estimators`, each with its error
+    budget when ``budget`` (:func:`~ginscal.components.estimation.calibration_bound.report_for`).
 
     Raises
     ------
@@ -94,7 +96,7 @@ def scenario_bounds(scenario: Scenario, progress: Callable[[float, str], None] |
     for (source, prior), mine in groups.items():
         model = scenario.instances[source].model
         try:
-            bound = report_for(resolved[source], scenario.start, scenario.stop, scenario.step, dict(prior), progress)
+            bound = report_for(resolved[source], scenario.start, scenario.stop, scenario.step, dict(prior), progress, budget)
         except ValueError as error:
             raise ValueError(f"instance {source} (model {model}): {error}") from None
         names = tuple(dict.fromkeys(p for e in mine for p in e.parameters))

@@ -1,11 +1,15 @@
 """The files of ``ginscal observability``: the bound's table, ``observability.{json,csv,md}`` and figures.
 
-For each :class:`~.bound.SourceBound` of a scenario (docs/design.md §4b):
+For each :class:`~.bound.SourceBound` of a scenario (docs/design.md §4b, §4c):
 
 - per estimated parameter, in the display unit of the source's declaration:
-  prior σ, Bayesian CRB σ at the end (J + P_θ⁻¹, the bound every ginscal
-  estimator is compared with), CRB / prior, the test duration after which
-  σ(t) ≤ 10 % and ≤ 1 % of the prior; the same without the prior (J⁻¹);
+  prior σ, the posterior CRB σ at the end with every noise of the GINS (the
+  bound every ginscal estimator is compared with), CRB / prior, the test
+  duration after which σ(t) ≤ 10 % and ≤ 1 % of the prior; the same without
+  the prior (J⁻¹ of the information the data add);
+- with :attr:`~ginscal.components.estimation.calibration_bound.CalibrationBound.budget`,
+  the error budget: the bound with the quantization and each noise source
+  alone, with all, and per parameter the source that limits it;
 - the correlation matrix of the bound, its largest |ρ| pairs;
 - the weakest directions: unit eigenvectors of D J D (D = diag prior σ, so
   the coordinates are θ_i / σ_prior,i) with the smallest eigenvalues λ, the
@@ -13,9 +17,11 @@ For each :class:`~.bound.SourceBound` of a scenario (docs/design.md §4b):
 
 Files: ``observability.json`` (everything, SI values next to display ones,
 σ(t) at about :data:`OVER_TIME_SAMPLES` samples), ``observability.csv`` (the table, exact numbers),
-``observability.md`` (the printed text), ``observability_crb.png`` (σ(t) /
-prior on log axes, one curve per parameter) and
-``observability_correlation.png`` (the correlation matrix as a heat map);
+``observability.md`` (the printed text), ``observability_budget.csv`` (the
+error budget, SI), ``observability_crb.png`` (σ(t) / prior on log axes, one
+curve per parameter), ``observability_budget.png`` (σ / prior per source and
+parameter) and ``observability_correlation.png`` (the correlation matrix as
+a heat map);
 with several sources or prior sets, the second and later get the name of
 their first estimator as suffix. Non-finite numbers (a bound not yet
 resolved, a fraction never reached) are ``null`` in JSON and empty in CSV.
@@ -46,6 +52,11 @@ OVER_TIME_SAMPLES = 1000
 """At most about this many samples of σ(t) in ``observability.json`` (:func:`over_time_samples`)."""
 
 JSON_NAME, CSV_NAME, MD_NAME = "observability.json", "observability.csv", "observability.md"
+BUDGET_CSV_NAME = "observability_budget.csv"
+NOISE_NAMES = ("gyro_random_walk", "accel_random_walk", "gyro_bias_instability", "gyro_bias_correlation_time",
+               "accel_bias_instability", "accel_bias_correlation_time")
+"""The process-noise parameters of the bound, as the GINS declares them (a correlation time shown only
+with its instability)."""
 CSV_HEADER = ("source", "estimators", "parameter", "unit", "prior", "crb_sigma", "crb_over_prior",
               "t_10pct_s", "t_1pct_s", "unbiased_sigma", "unbiased_over_prior", "unbiased_t_10pct_s",
               "unbiased_t_1pct_s")
@@ -104,17 +115,84 @@ def _g(value: float) -> str:
     return "inf" if math.isinf(value) else f"{value:.4g}"
 
 
+def _quantity(scenario: Scenario, source: str, name: str, value: float) -> str:
+    """``value`` [SI] of the source's parameter ``name`` in its display unit, e.g. ``0.001 deg/sqrt(h)``."""
+    unit = display_unit(scenario, source, name)
+    return f"{value / DISPLAY_UNITS[unit].factor:.4g} {unit}"
+
+
+def noise_text(scenario: Scenario, b: SourceBound) -> str:
+    """The noises of the bound in words: the quanta, then each process noise > 0 (display units)."""
+    noise = b.bound.noise
+    parts = [f"q_position = {_quantity(scenario, b.source, 'position_quantum', noise.position_quantum)}",
+             f"q_velocity = {_quantity(scenario, b.source, 'velocity_quantum', noise.velocity_quantum)} (R = q²/12)"]
+    declared = scenario.instances[b.source].interface.by_name
+    for kind in ("gyro", "accel"):
+        walk, instability, tau = (f"{kind}_random_walk", f"{kind}_bias_instability",
+                                  f"{kind}_bias_correlation_time")
+        if getattr(noise, walk) > 0.0 and walk in declared:
+            parts.append(f"{walk} = {_quantity(scenario, b.source, walk, getattr(noise, walk))}")
+        if getattr(noise, instability) > 0.0 and instability in declared:
+            parts.append(f"{instability} = {_quantity(scenario, b.source, instability, getattr(noise, instability))}"
+                         f" (τ = {_quantity(scenario, b.source, tau, getattr(noise, tau))})")
+    return ", ".join(parts)
+
+
+def budget_rows(scenario: Scenario, b: SourceBound) -> list[dict]:
+    """One dict per estimated parameter of the error budget: display-unit σ per source ('' absent), all,
+    all/prior, the limiting source, and the SI values."""
+    budget = b.bound.budget
+    if budget is None:
+        return []
+    out = []
+    for i, name in enumerate(budget.names):
+        if name not in b.parameters:
+            continue
+        unit = display_unit(scenario, b.source, name)
+        factor = DISPLAY_UNITS[unit].factor
+        row = {"parameter": name, "unit": unit, "prior": float(budget.prior[i] / factor)}
+        for k, source in enumerate(budget.sources):
+            row[source] = float(budget.sigma[k, i] / factor)
+        row.update({"all": float(budget.total[i] / factor), "all_over_prior": float(budget.total[i] / budget.prior[i]),
+                    "limiting": budget.limiting[i]})
+        out.append(row)
+    return out
+
+
+def budget_text(scenario: Scenario, b: SourceBound) -> list[str]:
+    """The error-budget lines of :func:`table` (none without a budget)."""
+    budget = b.bound.budget
+    if budget is None:
+        return ["", "Error budget: the output quantization is the only noise of this test."] \
+            if not b.bound.process_noise else []
+    present = [k for k, source in enumerate(budget.sources) if np.isfinite(budget.sigma[k]).any()]
+    head = ["parameter", "unit", "prior"] + [("quantization" if budget.sources[k] == "quantization"
+                                              else f"+ {budget.sources[k]}") for k in present]
+    lines = ["", f"Error budget: the bound at {budget.duration:g} s with the output quantization and each "
+             "noise source alone ('+ source'), with all, and the source that limits each parameter "
+             "(its bound alone closest to the bound with all):", "",
+             "| " + " | ".join(head + ["all", "all/prior", "limited by"]) + " |",
+             "|---|---|" + "---:|" * (len(present) + 3) + "---|"]
+    for row in budget_rows(scenario, b):
+        cells = [row["parameter"], row["unit"], _g(row["prior"])]
+        cells += [_g(row[budget.sources[k]]) for k in present]
+        cells += [_g(row["all"]), f"{row['all_over_prior']:.3g}", row["limiting"]]
+        lines.append("| " + " | ".join(cells) + " |")
+    return lines
+
+
 def table(scenario: Scenario, b: SourceBound) -> str:
     """The text printed (and written to ``observability.md``) for one source."""
     r, bound = b.bound.report, b.bound.report.bound
-    qp, qv = (display_unit(scenario, b.source, n) for n in ("position_quantum", "velocity_quantum"))
-    lines = [f"Cramér–Rao bound of {scenario.name}: instance {b.source} ({b.model}) as estimated by "
-             f"{', '.join(b.estimators)}; {r.times[-1]:g} s at {scenario.step:g} s ({len(r.times)} samples, "
-             f"{b.bound.substeps} RK4 sub-step{'s' if b.bound.substeps > 1 else ''}), sensitivities at θ = 0, "
-             f"quantization noise q_position = {b.bound.position_quantum / DISPLAY_UNITS[qp].factor:.4g} {qp}, "
-             f"q_velocity = {b.bound.velocity_quantum / DISPLAY_UNITS[qv].factor:.4g} {qv} (R = q²/12).",
-             "CRB σ = √diag (J + P⁻¹)⁻¹ with the estimators' prior P; 'no prior' = √diag J⁻¹; "
-             "t(f) = test duration [s] after which σ ≤ f · prior.", "",
+    posterior = bool(b.bound.process_noise)
+    lines = [f"{'Posterior ' if posterior else ''}Cramér–Rao bound of {scenario.name}: instance {b.source} "
+             f"({b.model}) as estimated by {', '.join(b.estimators)}; {r.times[-1]:g} s at {scenario.step:g} s "
+             f"({len(r.times)} samples, {b.bound.substeps} RK4 sub-step{'s' if b.bound.substeps > 1 else ''}), "
+             f"linearized at θ = 0; noise: {noise_text(scenario, b)}"
+             f"{'' if posterior else ', no process noise'}.",
+             "CRB σ = √diag of the posterior bound P with the estimators' prior and every noise above "
+             "(without process noise P = (J + P⁻¹)⁻¹); 'no prior' = √diag J⁻¹, J = P⁻¹ − P_prior⁻¹ the "
+             "information the test adds; t(f) = test duration [s] after which σ ≤ f · prior.", "",
              "| parameter | unit | prior | CRB σ | CRB/prior | t(10 %) | t(1 %) "
              "| no prior: σ/prior | t(10 %) | t(1 %) |",
              "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
@@ -123,6 +201,7 @@ def table(scenario: Scenario, b: SourceBound) -> str:
                      f"| {row['crb_over_prior']:.3g} | {_t(row['t_10pct_s'])} | {_t(row['t_1pct_s'])} "
                      f"| {row['unbiased_over_prior']:.3g} | {_t(row['unbiased_t_10pct_s'])} "
                      f"| {_t(row['unbiased_t_1pct_s'])} |")
+    lines += budget_text(scenario, b)
     lines += ["", "Largest correlations of the bound:"]
     lines += [f"  {rho:+.4f}  {a} – {c}" for a, c, rho in correlation_pairs(r.names, bound.correlation)]
     lines += ["", f"Weakest directions (eigenvectors of D J D, D = diag prior σ; coordinates θ_i/prior_i), "
@@ -131,9 +210,6 @@ def table(scenario: Scenario, b: SourceBound) -> str:
         lam = bound.eigenvalues[k]
         lines.append(f"  λ = {lam:.3g} (σ along it {1.0 / math.sqrt(lam + 1.0):.2g} prior): "
                      f"{direction(r.names, bound.eigenvectors[:, k])}")
-    if b.bound.ignored_noise:
-        lines += ["", "Not in the bound (it counts the output quantization only, so it is optimistic here): "
-                  + ", ".join(f"{n} = {v:.3g} SI" for n, v in b.bound.ignored_noise.items()) + "."]
     return "\n".join(lines)
 
 
@@ -161,7 +237,13 @@ def as_json(scenario: Scenario, bounds: list[SourceBound], wall_time: float) -> 
         entries.append({
             "source": b.source, "model": b.model, "estimators": list(b.estimators),
             "position_quantum_rad": b.bound.position_quantum, "velocity_quantum_m_s": b.bound.velocity_quantum,
-            "substeps": b.bound.substeps, "ignored_noise_si": b.bound.ignored_noise,
+            "substeps": b.bound.substeps,
+            "noise_si": {name: float(value) for name, value in b.bound.noise._asdict().items()},
+            "error_budget": None if b.bound.budget is None else {
+                "sources": list(b.bound.budget.sources), "duration_s": b.bound.budget.duration,
+                "sigma_si": {source: [_finite(v) for v in b.bound.budget.sigma[k]]
+                             for k, source in enumerate(b.bound.budget.sources)},
+                "all_sigma_si": b.bound.budget.total.tolist(), "limiting": list(b.bound.budget.limiting)},
             "parameters": [{k: _finite(v) if isinstance(v, float) else v for k, v in row.items()}
                            for row in rows(scenario, b)],
             "names": list(r.names),
@@ -227,6 +309,65 @@ def plot_bound(path: Path, b: SourceBound, title: str) -> Path:
     return path
 
 
+def write_budget_csv(path: Path, scenario: Scenario, bounds: list[SourceBound]) -> Path | None:
+    """``observability_budget.csv``: source, parameter, unit, prior, σ per noise source, all, limiting
+    (display units, numbers as ``repr``, empty for an absent source); None when no bound has a budget."""
+    if not any(b.bound.budget is not None for b in bounds):
+        return None
+    sources = next(b.bound.budget.sources for b in bounds if b.bound.budget is not None)
+
+    def write(temporary: Path) -> None:
+        with open(temporary, "w", newline="", encoding="utf-8") as f:
+            writer = csv.writer(f, lineterminator="\n")
+            writer.writerow(["source", "parameter", "unit", "prior", *sources, "all", "all_over_prior", "limiting"])
+            for b in bounds:
+                for row in budget_rows(scenario, b):
+                    numbers = [row[k] for k in ("prior", *sources, "all", "all_over_prior")]
+                    writer.writerow([b.source, row["parameter"], row["unit"],
+                                     *(repr(v) if math.isfinite(v) else "" for v in numbers), row["limiting"]])
+    return write_atomically(path, write)
+
+
+def plot_budget(path: Path, b: SourceBound, title: str) -> Path:
+    """The error budget as bars: per parameter, σ / prior with the quantization and each source alone, and
+    with all (log scale), the limiting source named at the right."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    budget = b.bound.budget
+    present = [k for k in range(len(budget.sources)) if np.isfinite(budget.sigma[k]).any()]
+    names = [n for n in budget.names if n in b.parameters]
+    index = [budget.names.index(n) for n in names]
+    fig, ax = plt.subplots(figsize=(9, 0.55 * len(names) + 1.6), dpi=120)
+    bars = len(present) + 1
+    width = 0.8 / bars
+    colours = plt.cm.tab10(np.arange(bars))
+    y = np.arange(len(names))
+    for j, k in enumerate(present):
+        label = budget.sources[k] if budget.sources[k] == "quantization" else f"quantization + {budget.sources[k]}"
+        ax.barh(y - 0.4 + (j + 0.5) * width, budget.sigma[k, index] / budget.prior[index], width,
+                color=colours[j], label=label)
+    ax.barh(y - 0.4 + (bars - 0.5) * width, budget.total[index] / budget.prior[index], width, color="k",
+            label="all")
+    ax.set_xscale("log")
+    ax.set_yticks(y, names, fontsize=8)
+    ax.invert_yaxis()
+    ax.axvline(1.0, color="0.5", lw=0.8, ls=":")
+    for i, n in zip(y, index):
+        ax.annotate(budget.limiting[n], (1.0, i), xytext=(4, 0), textcoords="offset points", va="center",
+                    fontsize=7, xycoords=("axes fraction", "data"))
+    ax.set_xlabel(f"bound σ / prior σ at {budget.duration:g} s (log)")
+    ax.set_title(title, fontsize=9)
+    ax.grid(alpha=0.3, axis="x", which="both")
+    ax.legend(fontsize=7, loc="lower left")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
 def plot_correlation(path: Path, b: SourceBound, title: str) -> Path:
     """The correlation matrix of the bound as a heat map (−1 … 1), values written in the cells."""
     import matplotlib
@@ -258,6 +399,9 @@ def write_files(out_dir: Path, scenario: Scenario, bounds: list[SourceBound], wa
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = [write_json_atomically(out_dir / JSON_NAME, as_json(scenario, bounds, wall_time)),
              write_csv(out_dir / CSV_NAME, scenario, bounds)]
+    budget_csv = write_budget_csv(out_dir / BUDGET_CSV_NAME, scenario, bounds)
+    if budget_csv is not None:
+        paths.append(budget_csv)
     text = "\n\n".join(f"# Cramér–Rao bound: {scenario.name}, {b.source}\n\n{table(scenario, b)}\n\n"
                        f"## Correlation matrix\n\n{correlation_markdown(b)}" for b in bounds) + "\n"
     paths.append(write_atomically(out_dir / MD_NAME, lambda p: p.write_text(text, encoding="utf-8")))
@@ -265,7 +409,10 @@ def write_files(out_dir: Path, scenario: Scenario, bounds: list[SourceBound], wa
         for k, b in enumerate(bounds):
             what = f"{scenario.name}, {b.source} ({', '.join(b.estimators)})"
             paths.append(plot_bound(out_dir / f"observability_crb{_suffix(bounds, k)}.png", b,
-                                    f"Cramér–Rao bound (with the prior) over the test: {what}"))
+                                    f"{'Posterior ' if b.bound.process_noise else ''}Cramér–Rao bound (with the prior) over the test: {what}"))
+            if b.bound.budget is not None:
+                paths.append(plot_budget(out_dir / f"observability_budget{_suffix(bounds, k)}.png", b,
+                                         f"Error budget: {what}"))
             paths.append(plot_correlation(out_dir / f"observability_correlation{_suffix(bounds, k)}.png", b,
                                           f"Correlations of the bound at {b.bound.report.times[-1]:g} s: {what}"))
     return paths
