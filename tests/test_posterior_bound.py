@@ -1,4 +1,4 @@
-"""Posterior Cramér–Rao bound with every noise of the scenario (design reference §4c).
+"""Posterior Cramér–Rao bound with every noise of the scenario (docs/design.md §4b).
 
 Every tolerance is derived in the test that uses it; ε = 2.2e-16.
 """

@@ -251,7 +251,7 @@ def crb(information: np.ndarray, prior_sigma=None) -> CramerRaoBound:
 
 
 def posterior_eigen(factor: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
-    """D J D = V Λ Vᵀ from a posterior factor F, P̃ = F Fᵀ = D⁻¹ (J + P_θ⁻¹)⁻¹ D⁻¹ (design reference §4c).
+    """D J D = V Λ Vᵀ from a posterior factor F, P̃ = F Fᵀ = D⁻¹ (J + P_θ⁻¹)⁻¹ D⁻¹ (docs/design.md §4b).
 
     P̃ = (D J D + I)⁻¹, so with F = U S Wᵀ (SVD), μ = S² and Λ = (1 − μ)/μ, V = U. The singular
     values carry an absolute error ~ ε (‖F‖ ≤ 1: the prior is I), so μ keeps ~ ε/√μ relative — the

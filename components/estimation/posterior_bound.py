@@ -1,9 +1,9 @@
 """Posterior Cramér–Rao bound of a calibration test with every noise of the scenario.
 
-Design reference §4c (the posterior bound and the error budget; the shared
-DESIGN.md), built on docs/design.md §3 (the INS, its sensor white noise and
-quantized outputs), §4.1 (measurement, R), §4.2 (process noise) and §4b (the
-quantization-only bound of :mod:`~ginscal.components.estimation.observability`).
+docs/design.md §4b (the posterior bound and the error budget), built on §3
+(the INS, its sensor white noise, bias instability and quantized outputs),
+§4.1 (measurement, R), §4.2 (process noise) and the quantization-only bound
+of §4b (:mod:`~ginscal.components.estimation.observability`).
 
 Method (P. Tichavský, C. Muravchik, A. Nehorai, "Posterior Cramér–Rao bounds
 for discrete-time nonlinear filtering", IEEE TSP 46(5), 1998). For a model
@@ -30,7 +30,7 @@ white noise. (E1)+(E3) is how the GINS draws its white noise
 over each RK4 sub-step, added to the biases), so the noise enters exactly
 through the bias columns of the sub-step Jacobian; chaining per sub-step makes
 the bound exact for m > 1 too (no O(h²/m) approximation). (E2) is the bias
-instability of the design reference §4c, as the GINS draws it
+instability of docs/design.md §3, as the GINS draws it
 (``gyro_bias_instability``, ``accel_bias_instability``: held over each RK4
 sub-step, stationary at the start). Velocity injections during the run add
 the same θ-free increment to the GINS and the true model, so they move the
@@ -94,7 +94,7 @@ BIAS_COLUMNS = np.array([SENSOR_ERROR_NAMES.index(name) for name in BIAS_NAMES])
 
 class NoiseModel(sensors.NoiseModel):
     """:class:`~ginscal.components.physics.sensors.NoiseModel` with the bound's channel order,
-    :data:`BIAS_NAMES` (gyro x, y, z, accel x, y) (design reference §4c)."""
+    :data:`BIAS_NAMES` (gyro x, y, z, accel x, y) (docs/design.md §4b)."""
 
     __slots__ = ()
 
@@ -126,7 +126,7 @@ QUANTIZATION_ONLY = NoiseModel()
 """The paper's noise: output quantization only (VELOCITY_QUANTUM, POSITION_QUANTUM)."""
 NAVIGATION_GRADE = NoiseModel(gyro_random_walk=si_value("0.001", "deg/√h"),
                               accel_random_walk=si_value("10", "µg/√Hz"))
-"""Quantization + navigation-grade white noise: ARW 0.001 deg/√h, VRW 10 µg/√Hz (design reference §4c)."""
+"""Quantization + navigation-grade white noise: ARW 0.001 deg/√h, VRW 10 µg/√Hz (docs/design.md §4b)."""
 NAVIGATION_GRADE_BIAS_INSTABILITY = NAVIGATION_GRADE._replace(
     gyro_bias_instability=si_value("0.003", "deg/h"), accel_bias_instability=si_value("10", "µg"),
     gyro_bias_correlation_time=3600.0, accel_bias_correlation_time=3600.0)
@@ -274,7 +274,7 @@ def measurement_update(s: np.ndarray) -> np.ndarray:
 
 
 class PosteriorBound(NamedTuple):
-    """The PCRB of one test over time (design reference §4c).
+    """The PCRB of one test over time (docs/design.md §4b).
 
     Attributes
     ----------
@@ -371,7 +371,7 @@ def bound_of_linearization(lin: Linearization, noise: NoiseModel, prior_sigma=No
 
 def posterior_bound(site: Site, x0: np.ndarray, h: float, steps: int, substeps: int, noise: NoiseModel,
                     prior_sigma=None, theta=None, record_every: int = 1) -> PosteriorBound:
-    """PCRB of θ for one test with every noise of ``noise`` (design reference §4c; (E1)–(E7)).
+    """PCRB of θ for one test with every noise of ``noise`` (docs/design.md §4b; (E1)–(E7)).
 
     Parameters
     ----------
@@ -411,7 +411,7 @@ def source_noise(noise: NoiseModel, source: str) -> NoiseModel | None:
 
 
 class ErrorBudget(NamedTuple):
-    """The PCRB with each noise source alone (quantization + source) and all together (design reference §4c).
+    """The PCRB with each noise source alone (quantization + source) and all together (docs/design.md §4b).
 
     Attributes
     ----------
@@ -440,7 +440,7 @@ class ErrorBudget(NamedTuple):
 
 def error_budget(site: Site, x0: np.ndarray, h: float, steps: int, substeps: int, noise: NoiseModel,
                  prior_sigma=None, theta=None, schedule: tuple = ()) -> ErrorBudget:
-    """The error budget: the PCRB per noise source (quantization + source) and with all (design reference §4c).
+    """The error budget: the PCRB per noise source (quantization + source) and with all (docs/design.md §4b).
 
     Parameters
     ----------
