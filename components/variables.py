@@ -46,6 +46,8 @@ class Variable:
         the model feeding it, when that one declares the same name (an
         estimator's noise model and integration step, the simulated GINS's;
         docs/design.md §4.1): the orchestrator warns when they differ.
+    choices : for an Integer parameter whose values are named, the names of 0, 1, …
+        in order (a scenario may write the name for the integer); empty otherwise.
     """
 
     name: str
@@ -59,11 +61,14 @@ class Variable:
     max: float | None = None
     required: bool = False
     shared: bool = False
+    choices: tuple[str, ...] = ()
 
 
-def parameter(name, unit, description, start=0.0, display_unit=None, type="Real", min=None, max=None) -> Variable:
-    """A parameter declaration."""
-    return Variable(name, "parameter", unit, description, start, display_unit, type, min, max)
+def parameter(name, unit, description, start=0.0, display_unit=None, type="Real", min=None, max=None,
+              choices=()) -> Variable:
+    """A parameter declaration (``choices``: the names of an Integer parameter's values 0, 1, …)."""
+    return Variable(name, "parameter", unit, description, start, display_unit, type, min, max,
+                    choices=tuple(choices))
 
 
 def input_(name, unit, description, start=0.0, display_unit=None, required=False) -> Variable:

@@ -1,8 +1,8 @@
 """The GINS platform and the true model as co-simulation models (docs/design.md §3).
 
 Both run :mod:`ginscal.components.physics.ins`; the GINS with its 11 sensor errors,
-optional sensor white noise and quantized velocity and position outputs, the
-true model error-free. Both take the same velocity-error injections: the
+optional sensor white noise and Gauss–Markov bias instability, and quantized
+velocity and position outputs, the true model error-free. Both take the same velocity-error injections: the
 initial ``v0_north``/``v0_east`` and a schedule of up to four more
 (:data:`INJECTION_PARAMETERS`). Defaults are the
 paper's test: 36.4° N, 127.4° E, h = 0, −1500 ft/s injected on the east
@@ -18,10 +18,15 @@ from ..physics import ins
 from ..physics.parameters import (FEATURED_BY_INJECTION, INJECTION_PARAMETERS, NOISE_PARAMETERS, SENSOR_PARAMETERS,
                                   SITE_PARAMETERS)
 from ..physics.sensors import (
+    QUANTIZATION_DITHER,
     SENSOR_ERROR_NAMES,
     OutputQuantizer,
     SensorErrors,
+    gauss_markov_coefficients,
+    gauss_markov_step,
     noise_generator,
+    quantize,
+    with_bias_instability,
     with_white_noise,
 )
 from ..variables import Model, check_declared, output, parameter
@@ -96,6 +101,11 @@ class InsModel(Model):
         """The sensor errors (11,) for the next RK4 step of h, or None when they are the constant ones."""
         return None
 
+    def _quantize(self, values: np.ndarray) -> np.ndarray:
+        """The deterministic quantization of (latitude, longitude, v_north, v_east) (..., 4), in place:
+        none here (the output noise, if any, is already in :meth:`_next_noise`)."""
+        return values
+
     def do_step(self, t: float, h: float) -> None:
         """Advance the INS state from t to t + h (RK4, sub-stepped to ``max_step``), then inject what is due at t + h.
 
@@ -127,8 +137,10 @@ class InsModel(Model):
     def output_array(self) -> np.ndarray:
         """The outputs (13,) in :meth:`output_names` order (:func:`~ginscal.components.physics.ins.outputs_into`),
         in a buffer the next step overwrites."""
-        return self._write_outputs(self.x, self._site_values, self._error_values, self.sensed_errors, self.noise,
-                                   self._out)
+        out = self._write_outputs(self.x, self._site_values, self._error_values, self.sensed_errors, self.noise,
+                                  self._out)
+        self._quantize(out[:4])
+        return out
 
     def simulate(self, t0: float, h: float, steps: int, inputs: np.ndarray, memo: dict | None = None) -> np.ndarray:
         """The whole record in one compiled call per stretch between injections (:meth:`Model.simulate`).
@@ -138,7 +150,9 @@ class InsModel(Model):
         noise drawn in one block from the same stream (:meth:`_noise_block`), the
         injections applied at the points :meth:`do_step` applies them. Falls back
         to stepping when numba is unavailable or the noise draws interleave with
-        the steps (sensor white noise).
+        the steps (sensor white noise, bias instability). A deterministic output
+        quantization (:meth:`_quantize`) is applied to the block's rows as
+        :meth:`output_array` applies it to one row.
         """
         record = ins.recorder()
         block = self._noise_block(steps) if record is not None else None
@@ -160,6 +174,7 @@ class InsModel(Model):
                                     noise[last], out[last])
             first = last
         self.noise = noise[-1].copy()
+        self._quantize(out[:, :4])
         return out
 
     def _injection_steps(self, t0: float, h: float, steps: int) -> list[int]:
@@ -183,29 +198,43 @@ class InsModel(Model):
 
 
 class GinsPlatformModel(InsModel):
-    """The gimballed INS under test: sensor errors, sensor white noise, quantized outputs.
+    """The gimballed INS under test: sensor errors, sensor white noise, bias instability, quantized outputs.
 
     All its noise comes from one generator ``PCG64(seed)``, drawn in this
-    order: at construction the output noise of t = 0; then in each
-    communication step, for each RK4 sub-step of h, the gyro noise (x, y, z;
-    only if ``gyro_random_walk`` > 0) and the accelerometer noise (x, y; only
-    if ``accel_random_walk`` > 0), each a standard normal
-    (:func:`~ginscal.components.physics.sensors.with_white_noise`), and after the
-    step the output noise of t + h: v_north, v_east (only if
+    order: at construction the stationary bias instability b_0 ~ N(0, σ²)
+    (gyro x, y, z, only if ``gyro_bias_instability`` > 0; then accelerometer
+    x, y, only if ``accel_bias_instability`` > 0; each σ times a standard
+    normal) and then the output noise of t = 0; then in each communication
+    step, for each RK4 sub-step of h_s = h / n, the gyro noise (x, y, z; only
+    if ``gyro_random_walk`` > 0) and the accelerometer noise (x, y; only if
+    ``accel_random_walk`` > 0), each a standard normal
+    (:func:`~ginscal.components.physics.sensors.with_white_noise`), then the
+    Gauss–Markov increments that take b to the next sub-step (gyro x, y, z,
+    then accelerometer x, y, each only if its σ > 0; b ← a b + σ√(1 − a²) n,
+    :func:`~ginscal.components.physics.sensors.gauss_markov_coefficients`),
+    and after the step the output noise of t + h: v_north, v_east (only if
     ``velocity_quantum`` > 0), then latitude, longitude (only if
     ``position_quantum`` > 0), each uniform over its quantum. A noise that is
-    zero draws nothing: with ``position_quantum`` = 0 and both random walks
-    0 the velocity draws are those of a GINS with velocity quantization only.
+    zero draws nothing: with ``position_quantum`` = 0, both random walks 0 and
+    both bias instabilities 0 the velocity draws are those of a GINS with
+    velocity quantization only.
+
+    Over a sub-step the sensor errors are the random constants plus b (held
+    over the sub-step, :func:`~ginscal.components.physics.sensors.with_bias_instability`)
+    plus the white noise. ``quantization_mode`` ``round`` or ``floor`` replaces
+    the uniform output noise (which then draws nothing) by q·round(x/q) or
+    q·floor(x/q) of each output with q > 0
+    (:func:`~ginscal.components.physics.sensors.quantize`).
     """
 
     name = "GinsPlatform"
     description = ("Gimballed local-level INS at rest with an injected velocity error, "
-                   "11 sensor error coefficients, optional sensor white noise and quantized "
-                   "velocity and position outputs (ginscal)")
+                   "11 sensor error coefficients, optional sensor white noise and Gauss-Markov bias "
+                   "instability, and quantized velocity and position outputs (ginscal)")
     featured = FEATURED_BY_INJECTION
     variables = (
         *SITE_PARAMETERS, *INJECTION_PARAMETERS, *SENSOR_PARAMETERS, *NOISE_PARAMETERS,
-        parameter("seed", "1", "Seed of the output quantization and sensor white noise", 0,
+        parameter("seed", "1", "Seed of the output quantization, sensor white noise and bias instability", 0,
                   type="Integer", min=0, max=2**31 - 1),
         *_ins_outputs("accelerometer output (sensor errors included)"),
     )
@@ -215,8 +244,24 @@ class GinsPlatformModel(InsModel):
         self.rng = noise_generator(p["seed"])
         self.gyro_random_walk = float(p["gyro_random_walk"])
         self.accel_random_walk = float(p["accel_random_walk"])
+        self.gyro_bias_instability = float(p["gyro_bias_instability"])
+        self.accel_bias_instability = float(p["accel_bias_instability"])
+        self.gyro_bias_correlation_time = float(p["gyro_bias_correlation_time"])
+        self.accel_bias_correlation_time = float(p["accel_bias_correlation_time"])
+        self._markov = self.gyro_bias_instability > 0.0 or self.accel_bias_instability > 0.0
+        self._markov_steps: dict[float, tuple] = {}   # h_s -> the (a, σ_w) of both kinds
+        self.bias_instability = np.zeros(5)
+        """The Gauss–Markov biases b (5,) of the next sub-step: gyro x, y, z [rad/s], accelerometer x, y [m/s²]."""
+        if self.gyro_bias_instability > 0.0:
+            self.bias_instability[:3] = self.gyro_bias_instability * self.rng.standard_normal(3)
+        if self.accel_bias_instability > 0.0:
+            self.bias_instability[3:] = self.accel_bias_instability * self.rng.standard_normal(2)
         qv, qp = p["velocity_quantum"], p["position_quantum"]
-        self.quantizer = OutputQuantizer((qv, qv, qp, qp), self.rng)
+        self.quantization_mode = int(p["quantization_mode"])
+        self.output_quanta = (qp, qp, qv, qv)
+        """The quanta of (latitude, longitude, v_north, v_east) [rad, rad, m/s, m/s]."""
+        dither = self.quantization_mode == QUANTIZATION_DITHER
+        self.quantizer = OutputQuantizer((qv, qv, qp, qp) if dither else (0.0,) * 4, self.rng)
         super().__init__(p)
 
     def _sensor_errors(self, p):
@@ -228,24 +273,52 @@ class GinsPlatformModel(InsModel):
         return self.quantizer.sample()
 
     def _noise_block(self, samples):
-        if self.gyro_random_walk > 0.0 or self.accel_random_walk > 0.0:
+        if self.gyro_random_walk > 0.0 or self.accel_random_walk > 0.0 or self._markov:
             return None
         return self.quantizer.samples(samples)
 
+    def _quantize(self, values):
+        return quantize(values, self.output_quanta, self.quantization_mode)
+
     def _step_error_values(self, h):
-        if self.gyro_random_walk == 0.0 and self.accel_random_walk == 0.0:
+        white = self.gyro_random_walk > 0.0 or self.accel_random_walk > 0.0
+        if not (white or self._markov):
             return None
-        gyro = self.rng.standard_normal(3) if self.gyro_random_walk > 0.0 else np.zeros(3)
-        accel = self.rng.standard_normal(2) if self.accel_random_walk > 0.0 else np.zeros(2)
-        return with_white_noise(self.errors, gyro, accel, self.gyro_random_walk, self.accel_random_walk,
-                                h).as_array()
+        errors = self.errors
+        if white:
+            gyro = self.rng.standard_normal(3) if self.gyro_random_walk > 0.0 else np.zeros(3)
+            accel = self.rng.standard_normal(2) if self.accel_random_walk > 0.0 else np.zeros(2)
+        if self._markov:
+            b = self.bias_instability
+            errors = with_bias_instability(errors, b[:3], b[3:])
+            self.bias_instability = self._markov_step(b, h)
+        if white:
+            errors = with_white_noise(errors, gyro, accel, self.gyro_random_walk, self.accel_random_walk, h)
+        return errors.as_array()
+
+    def _markov_step(self, b: np.ndarray, h: float) -> np.ndarray:
+        """b after a sub-step of h: the Gauss–Markov increments drawn gyro x, y, z then accelerometer x, y,
+        each kind only if its σ > 0 (that kind then stays 0)."""
+        if h not in self._markov_steps:
+            self._markov_steps[h] = (
+                gauss_markov_coefficients(self.gyro_bias_instability, self.gyro_bias_correlation_time, h),
+                gauss_markov_coefficients(self.accel_bias_instability, self.accel_bias_correlation_time, h))
+        (a_g, w_g), (a_a, w_a) = self._markov_steps[h]
+        out = b.copy()
+        if self.gyro_bias_instability > 0.0:
+            out[:3] = gauss_markov_step(b[:3], a_g, w_g, self.rng.standard_normal(3))
+        if self.accel_bias_instability > 0.0:
+            out[3:] = gauss_markov_step(b[3:], a_a, w_a, self.rng.standard_normal(2))
+        return out
 
     def get_state(self) -> dict:
-        return {**super().get_state(), "rng": self.rng.bit_generator.state}
+        return {**super().get_state(), "rng": self.rng.bit_generator.state,
+                "bias_instability": [float(v) for v in self.bias_instability]}
 
     def set_state(self, state: dict) -> None:
         super().set_state(state)
         self.rng.bit_generator.state = state["rng"]
+        self.bias_instability = np.array(state["bias_instability"], dtype=float)
 
 
 class TrueModelModel(InsModel):

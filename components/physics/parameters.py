@@ -94,7 +94,8 @@ NOISE_PARAMETERS = (
     parameter("quantization_mode", "1",
               "Output quantization of latitude, longitude, v_north and v_east: 0 dither (uniform noise of one "
               "quantum added, the default), 1 round (q round(x/q)), 2 floor (q floor(x/q), mean -q/2)",
-              QUANTIZATION_DITHER, type="Integer", min=0, max=len(QUANTIZATION_MODES) - 1),
+              QUANTIZATION_DITHER, type="Integer", min=0, max=len(QUANTIZATION_MODES) - 1,
+              choices=QUANTIZATION_MODES),
 )
 """The GINS's noise: output quantization, sensor white noise and bias instability (docs/design.md §3)."""
 

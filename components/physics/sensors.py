@@ -238,6 +238,91 @@ def with_white_noise(e: SensorErrors, gyro_noise: np.ndarray, accel_noise: np.nd
                    accel_bias_x=e.accel_bias_x + float(a[0]), accel_bias_y=e.accel_bias_y + float(a[1]))
 
 
+def gauss_markov_coefficients(sigma: float, tau: float, h: float) -> tuple[float, float]:
+    """The exact discretization of a first-order Gauss–Markov process over a step h (docs/design.md §3).
+
+    ḃ = −b/τ + w (w white) with stationary variance σ², sampled every h:
+    b_{k+1} = a b_k + w_k, a = exp(−h/τ), Var w_k = σ²(1 − a²), with
+    1 − a² computed as −expm1(−2h/τ) (no cancellation when h ≪ τ): the
+    solution of the linear SDE over h, exact for any h (the first-order
+    Gauss–Markov process of R. G. Brown and P. Y. C. Hwang, *Introduction to
+    Random Signals and Applied Kalman Filtering*, Wiley).
+
+    Parameters
+    ----------
+    sigma : σ, stationary 1σ [the unit of b], ≥ 0.
+    tau : τ, correlation time [s], > 0.
+    h : step [s], > 0.
+
+    Returns
+    -------
+    a : the one-step correlation exp(−h/τ) [1].
+    sigma_w : the 1σ of the increment w, σ √(1 − a²) [the unit of b].
+    """
+    return math.exp(-h / tau), sigma * math.sqrt(-math.expm1(-2.0 * h / tau))
+
+
+def gauss_markov_step(b: np.ndarray, a: float, sigma_w: float, draws: np.ndarray) -> np.ndarray:
+    """b ← a b + σ_w n: one step of :func:`gauss_markov_coefficients`'s recursion, n standard normal draws.
+
+    Parameters
+    ----------
+    b : (k,) the process at t [its unit].
+    a, sigma_w : :func:`gauss_markov_coefficients` of the step.
+    draws : (k,) standard normal n.
+
+    Returns
+    -------
+    (k,) the process at t + h (a new array).
+    """
+    return a * np.asarray(b, dtype=float) + sigma_w * np.asarray(draws, dtype=float)
+
+
+def with_bias_instability(e: SensorErrors, gyro_bias: np.ndarray, accel_bias: np.ndarray) -> SensorErrors:
+    """The sensor errors with the Gauss–Markov biases added (docs/design.md §3).
+
+    w_d,i ← w_d,i + b_g,i (i = x, y, z), B_j ← B_j + b_a,j (j = x, y): the bias
+    instability held constant over one RK4 sub-step.
+
+    Parameters
+    ----------
+    e : the random-constant errors.
+    gyro_bias : (3,) b_g [rad/s]; accel_bias : (2,) b_a [m/s²].
+    """
+    g, a = np.asarray(gyro_bias, dtype=float), np.asarray(accel_bias, dtype=float)
+    return replace(e, gyro_bias_x=e.gyro_bias_x + float(g[0]), gyro_bias_y=e.gyro_bias_y + float(g[1]),
+                   gyro_bias_z=e.gyro_bias_z + float(g[2]),
+                   accel_bias_x=e.accel_bias_x + float(a[0]), accel_bias_y=e.accel_bias_y + float(a[1]))
+
+
+def quantize(values: np.ndarray, quanta, mode: int) -> np.ndarray:
+    """Deterministic output quantization, in place (docs/design.md §3).
+
+    Column i of ``values`` (its last axis) becomes q_i round(x/q_i) (``round``,
+    numpy's round half to even) or q_i floor(x/q_i) (``floor``); a column with
+    q_i = 0 is left exact, and ``dither`` (whose quantization is the added
+    noise of :class:`OutputQuantizer`) leaves every column as it is. The same
+    elementwise operations on a row or a block of rows give the same bits.
+
+    Parameters
+    ----------
+    values : (..., k) outputs [their units], overwritten.
+    quanta : (k,) quantum of each column [its unit], ≥ 0.
+    mode : a :data:`QUANTIZATION_MODES` index.
+
+    Returns
+    -------
+    ``values``.
+    """
+    if mode == QUANTIZATION_DITHER:
+        return values
+    operation = np.round if mode == QUANTIZATION_ROUND else np.floor
+    for i, q in enumerate(quanta):
+        if q > 0.0:
+            values[..., i] = q * operation(values[..., i] / q)
+    return values
+
+
 def noise_generator(seed: int) -> np.random.Generator:
     """The one generator of a GINS's noise: ``Generator(PCG64(seed))``."""
     return np.random.Generator(np.random.PCG64(int(seed)))

@@ -152,7 +152,7 @@ def _fmu_range(v) -> tuple[float | None, float | None]:
     return low, high
 
 
-def _fmu_variable(v) -> Variable | None:
+def _fmu_variable(v, model=None) -> Variable | None:
     if v.causality not in ("parameter", "input", "output") or v.type not in ("Real", "Integer"):
         return None
     declared = v.declaredType
@@ -160,7 +160,10 @@ def _fmu_variable(v) -> Variable | None:
     display = v.displayUnit or (declared.displayUnit if declared is not None else None)
     cast = float if v.type == "Real" else int
     start = cast(v.start) if v.start is not None else cast(0)
-    return Variable(v.name, v.causality, unit, v.description or "", start, display, v.type)
+    # FMI 2.0 Integers carry no names: an FMU of a built-in model names them as the model declares
+    declared_here = {d.name: d for d in model.variables} if model is not None else {}
+    choices = declared_here[v.name].choices if v.type == "Integer" and v.name in declared_here else ()
+    return Variable(v.name, v.causality, unit, v.description or "", start, display, v.type, choices=choices)
 
 
 _FMU_INTERFACES: dict[tuple[str, int, int], ModelInterface] = {}
@@ -192,9 +195,9 @@ def fmu_interface(path: str | os.PathLike) -> ModelInterface:
         if platform not in platforms:
             raise ValueError(f"has no binary for this platform ({platform}); it has: "
                              f"{', '.join(p for p in platforms) or 'none'}")
-        variables = [(v, _fmu_variable(v)) for v in md.modelVariables]
-        kept = [(v, var) for v, var in variables if var is not None]
         identifier = md.coSimulation.modelIdentifier
+        variables = [(v, _fmu_variable(v, MODELS.get(identifier))) for v in md.modelVariables]
+        kept = [(v, var) for v, var in variables if var is not None]
         ranges = {var.name: _fmu_range(v) for v, var in kept if _fmu_range(v) != (None, None)}
         required = (_builtin_required_inputs(MODELS[identifier]) if identifier in MODELS else frozenset())
         _FMU_INTERFACES[key] = ModelInterface(

@@ -124,7 +124,7 @@ def parse_number_with_unit(text: str) -> tuple[Decimal, str | None]:
     return value, unit
 
 
-def parse_quantity(value, unit: str, type: str = "Real") -> float | int:
+def parse_quantity(value, unit: str, type: str = "Real", choices: tuple[str, ...] = ()) -> float | int:
     """A scenario value for a variable declared in SI ``unit``, in SI.
 
     Parameters
@@ -136,13 +136,21 @@ def parse_quantity(value, unit: str, type: str = "Real") -> float | int:
         The variable's declared SI unit.
     type : "Real" or "Integer"
         Integer variables take integers only (no bool, float or unit).
+    choices : str tuple
+        For an Integer variable whose values are named (:attr:`~ginscal.components.variables.Variable.choices`):
+        the names of 0, 1, …; the value may be one of these names, which stands for its index.
 
     Raises
     ------
     QuantityError
-        Wrong type, non-finite number, unknown unit or a unit of another dimension.
+        Wrong type, non-finite number, unknown unit, a unit of another dimension or an unknown name.
     """
     if type == "Integer":
+        if choices and isinstance(value, str):
+            if value.strip() not in choices:
+                named = ", ".join(f"{name} ({i})" for i, name in enumerate(choices))
+                raise QuantityError(f"unknown name {shown(value)}; the choices are {named}")
+            return choices.index(value.strip())
         if isinstance(value, bool) or not isinstance(value, Integral):
             raise QuantityError(f"expected an integer, got {shown(value)}")
         if not INT32_RANGE[0] <= value <= INT32_RANGE[1]:

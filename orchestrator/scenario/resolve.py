@@ -63,7 +63,7 @@ class Resolver:
               interface: ModelInterface | None = None) -> float | int:
         """``value`` in SI for ``variable``, inside the range ``interface`` declares for it."""
         try:
-            result = parse_quantity(value, variable.unit, variable.type)
+            result = parse_quantity(value, variable.unit, variable.type, variable.choices)
         except QuantityError as error:
             raise self.error(path, str(error)) from None
         violation = interface.range_violation(variable.name, result) if interface else None
