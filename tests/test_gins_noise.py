@@ -318,8 +318,11 @@ def test_dither_is_the_default_and_today_s_uniform_noise():
                           expected)
 
 
-def test_the_fmu_quantizes_as_the_model(built_fmus, tmp_path):
-    """The GinsPlatform FMU (through fmpy) in floor mode with bias instability gives the direct model's outputs."""
+@pytest.mark.parametrize("mode", range(len(QUANTIZATION_MODES)))
+def test_the_fmu_gives_the_direct_model_s_outputs_with_every_noise(built_fmus, tmp_path, mode):
+    """The GinsPlatform FMU (through fmpy) with white noise, both bias instabilities, two sub-steps per
+    step and each quantization mode: the direct model's outputs bit for bit (the same Python code on the
+    same generator), and its FMU state (get, run on, set back) continues bit for bit, bias included."""
     from fmpy import extract, read_model_description
     from fmpy.fmi2 import FMU2Slave
 
@@ -327,8 +330,10 @@ def test_the_fmu_quantizes_as_the_model(built_fmus, tmp_path):
     md = read_model_description(str(path))
     ref = {v.name: v.valueReference for v in md.modelVariables}
     names = [v.name for v in GinsPlatformModel.of_causality("output")]
-    parameters = {"seed": 8, "quantization_mode": QUANTIZATION_FLOOR, "gyro_bias_instability": 1e-7,
-                  "accel_bias_instability": 1e-4, "gyro_bias_correlation_time": 50.0}
+    vrs = [ref[n] for n in names]
+    parameters = {"seed": 8, **ERRORS, "quantization_mode": mode, "max_step": 0.5, "gyro_random_walk": 1e-6,
+                  "accel_random_walk": 3e-5, "gyro_bias_instability": 1e-7, "gyro_bias_correlation_time": 50.0,
+                  "accel_bias_instability": 1e-4, "accel_bias_correlation_time": 80.0}
     fmu = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(path), str(tmp_path / "x")),
                     modelIdentifier=md.coSimulation.modelIdentifier, instanceName="g")
     fmu.instantiate()
@@ -337,10 +342,23 @@ def test_the_fmu_quantizes_as_the_model(built_fmus, tmp_path):
         (fmu.setInteger if isinstance(value, int) else fmu.setReal)([ref[key]], [value])
     fmu.enterInitializationMode()
     fmu.exitInitializationMode()
-    rows = [fmu.getReal([ref[n] for n in names])]
+    rows = [fmu.getReal(vrs)]
     for k in range(20):
         fmu.doStep(float(k), 1.0)
-        rows.append(fmu.getReal([ref[n] for n in names]))
+        rows.append(fmu.getReal(vrs))
+    state = fmu.getFMUstate()
+    ahead = []
+    for k in range(20, 30):
+        fmu.doStep(float(k), 1.0)
+        ahead.append(fmu.getReal(vrs))
+    fmu.setFMUstate(state)
+    fmu.freeFMUstate(state)
+    again = []
+    for k in range(20, 30):
+        fmu.doStep(float(k), 1.0)
+        again.append(fmu.getReal(vrs))
     fmu.terminate()
     fmu.freeInstance()
-    assert np.array_equal(np.array(rows), _stepped(GinsPlatformModel(parameters), 20)[0])
+    direct = _stepped(GinsPlatformModel(parameters), 30)[0]
+    assert np.array_equal(np.array(rows + ahead), direct)
+    assert np.array_equal(np.array(again), direct[21:])
