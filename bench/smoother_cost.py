@@ -2,12 +2,22 @@
 
     .venv/bin/python bench/smoother_cost.py cost [STEPS] [RUNS]
     .venv/bin/python bench/smoother_cost.py mc STEPS RUNS [BASE]
+    .venv/bin/python bench/smoother_cost.py model [STEPS] [RUNS]
 
 ``cost``: seconds per run (median of RUNS, default 3) on the paper's test of STEPS
 seconds (default 5000), θ ~ Table 1: the smoother without process noise (the problem
 of §4a) and at navigation grade (ARW 0.001 deg/√h, VRW 10 µg/√Hz), and the batch
 MAP on the same records; construction (the truth, the batch's first sensitivity pass)
 is timed apart.
+
+``model``: seconds per run (median of RUNS, default 2) of the ``batch`` instance's model
+(:class:`~ginscal.components.models.analyses.BatchCalibrationModel`, what ``ginscal run`` and
+``ginscal mc`` call) on the paper's test of STEPS seconds (default 5000): without process noise
+(BatchCalibration), at navigation grade (ARW 0.001 deg/√h, VRW 10 µg/√Hz) and with that plus bias
+instability (0.003 deg/h, 10 µg, τ 3600 s) (the iterated smoother). The records are made here step
+by step (ins.step, white noise and Gauss–Markov biases per the shared convention, dithered quanta),
+so they need no GINS model with bias instability; the first run of each row includes the
+construction of the estimator (cached for the others).
 
 ``mc``: RUNS records of the GinsPlatform with navigation-grade white noise (seeds
 7000 + 1000 BASE + run, θ from default_rng(2025 + BASE)), both estimators on each: mean full NEES
@@ -93,9 +103,65 @@ def mc(steps, runs, base=0):
                                                               for i in range(3)})
 
 
+GYRO_BI = 0.003 * math.pi / 180.0 / 3600.0
+ACCEL_BI = 10e-6 * 9.80665
+
+
+def noisy_record(site, x0, theta, steps, walks, instability, rng):
+    """GINS outputs (N+1, 4) with white noise (walks: N_g, N_a) and Gauss–Markov biases (instability: σ_g, σ_a;
+    τ = 3600 s), dithered quanta; one draw per 1-s step (substeps = 1)."""
+    from ginscal.components.estimation.smoother import CHANNEL_SLOTS
+    from ginscal.components.physics import ins
+    from ginscal.components.physics.sensors import POSITION_QUANTUM, VELOCITY_QUANTUM
+
+    white = np.array([walks[1], walks[1], walks[0], walks[0], walks[0]])       # accel x, y, gyro x, y, z per √s
+    sb = np.array([instability[1], instability[1], instability[0], instability[0], instability[0]])
+    a = math.exp(-1.0 / 3600.0)
+    gain = math.sqrt(-math.expm1(-2.0 / 3600.0))
+    b = sb * rng.standard_normal(5)
+    x, values = np.empty((steps + 1, 8)), site.as_array()
+    x[0] = x0
+    for k in range(steps):
+        v = theta.copy()
+        v[CHANNEL_SLOTS] += b + white * rng.standard_normal(5)
+        x[k + 1] = ins.step(x[k].copy(), 1.0, 1, values, v)
+        b = a * b + sb * gain * rng.standard_normal(5)
+    quanta = np.array([POSITION_QUANTUM, POSITION_QUANTUM, VELOCITY_QUANTUM, VELOCITY_QUANTUM])
+    return x[:, :4] + rng.uniform(-0.5, 0.5, (steps + 1, 4)) * quanta
+
+
+def model(steps, runs):
+    from ginscal.components.models.analyses import BatchCalibrationModel
+
+    site, x0, truth = setup(steps)
+    time_grid = np.arange(steps + 1, dtype=float)
+    rng = np.random.default_rng(17)
+    cases = (("no process noise", {}, (0.0, 0.0), (0.0, 0.0)),
+             ("nav grade", {"gyro_random_walk": ARW, "accel_random_walk": VRW}, (ARW, VRW), (0.0, 0.0)),
+             ("nav grade + BI", {"gyro_random_walk": ARW, "accel_random_walk": VRW, "gyro_bias_instability": GYRO_BI,
+                                 "accel_bias_instability": ACCEL_BI}, (ARW, VRW), (GYRO_BI, ACCEL_BI)))
+    print(f"BatchCalibrationModel.analyse on the {steps}-s paper test, {runs} runs per row")
+    for label, params, walks, instability in cases:
+        analysis = BatchCalibrationModel(params)
+        seconds, out = [], []
+        for run in range(runs):
+            theta = rng.standard_normal(11) * PRIOR
+            g = noisy_record(site, x0, theta, steps, walks, instability, rng)
+            inputs = {**{f"gins_{n}": g[:, i] for i, n in enumerate(batch.MEASUREMENT_NAMES)},
+                      **{f"ref_{n}": truth[:, i] for i, n in enumerate(batch.MEASUREMENT_NAMES)}}
+            t = time.perf_counter(); res = analysis.analyse(time_grid, inputs); seconds.append(time.perf_counter() - t)
+            out.append(res)
+        kind = type(analysis.estimator(1.0, steps)).__name__
+        print(f"  {label:17s} ({kind}): median {np.median(seconds):6.2f} s/run (min {min(seconds):.2f}, "
+              f"max {max(seconds):.2f}); iterations {[int(r['iterations']) for r in out]}, "
+              f"cost/4(N+1) {[round(r['cost'] / (4 * (steps + 1)), 4) for r in out]}")
+
+
 if __name__ == "__main__":
     mode = sys.argv[1]
     if mode == "cost":
         cost(int(sys.argv[2]) if len(sys.argv) > 2 else 5000, int(sys.argv[3]) if len(sys.argv) > 3 else 3)
+    elif mode == "model":
+        model(int(sys.argv[2]) if len(sys.argv) > 2 else 5000, int(sys.argv[3]) if len(sys.argv) > 3 else 2)
     else:
         mc(int(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4]) if len(sys.argv) > 4 else 0)

@@ -19,20 +19,20 @@ from __future__ import annotations
 import collections
 import dataclasses
 import math
-import warnings
 from typing import Any, Mapping
 
 import numpy as np
 
 from ..estimation.batch import BatchCalibration, measurement_record
 from ..estimation.kalman import correlations
+from ..estimation.smoother import IteratedSmoother, NoiseModel as SmootherNoise
 from ..physics import ins
-from ..physics.parameters import INJECTION_PARAMETERS, SENSOR_PARAMETERS, SITE_PARAMETERS
-from ..physics.sensors import CORRELATION_NAMES, CORRELATION_PAIRS, SENSOR_ERROR_NAMES
-from ..variables import Model, Variable, check_declared, output, parameter
+from ..physics.parameters import INJECTION_PARAMETERS, NOISE_PARAMETERS, SENSOR_PARAMETERS, SITE_PARAMETERS
+from ..physics.sensors import CORRELATION_NAMES, CORRELATION_PAIRS, SENSOR_ERROR_NAMES, NoiseModel
+from ..variables import POSITIVE, Model, Variable, check_declared, output, parameter
 from .calibration_filter import CalibrationFilterModel
 
-__all__ = ["BatchCalibrationModel", "GRID_TOLERANCE", "shared_batch"]
+__all__ = ["BatchCalibrationModel", "GRID_TOLERANCE", "shared_batch", "shared_smoother"]
 
 GRID_TOLERANCE = 1e-9
 """Relative tolerance on a uniform time grid (times t0 + k h computed, not accumulated)."""
@@ -43,9 +43,16 @@ _BATCHES: collections.OrderedDict = collections.OrderedDict()
 
 _FILTER = {v.name: v for v in CalibrationFilterModel.variables}
 _SENSOR = {v.name: v for v in SENSOR_PARAMETERS}
-_NOISE = ("velocity_quantum", "position_quantum", "gyro_random_walk", "accel_random_walk")
+_QUANTA = ("velocity_quantum", "position_quantum")
+"""The noise parameters that must be > 0 for the estimator (R = q²/12)."""
 _MEASUREMENT_INPUTS = tuple(f"{source}_{name}" for source in ("gins", "ref")
                             for name in ("latitude", "longitude", "v_north", "v_east"))
+
+
+def _noise_parameter(v: Variable) -> Variable:
+    """The GINS's declaration of noise parameter ``v``, shared (one scenario value sets the GINS and the batch);
+    the quanta > 0 (they are the measurement noise of the MAP)."""
+    return dataclasses.replace(v, shared=True, **({"min": POSITIVE} if v.name in _QUANTA else {}))
 
 
 def _variables() -> tuple[Variable, ...]:
@@ -53,7 +60,7 @@ def _variables() -> tuple[Variable, ...]:
                       for v in INJECTION_PARAMETERS)
     params = (
         *SITE_PARAMETERS, *injection,
-        *(_FILTER[name] for name in _NOISE),
+        *(_noise_parameter(v) for v in NOISE_PARAMETERS),
         *(_FILTER[f"prior_{n}"] for n in SENSOR_ERROR_NAMES),
         parameter("tolerance", "1", "Gauss-Newton stops when every step component is below this fraction "
                   "of its posterior sigma", 1e-3, min=0.0),
@@ -92,6 +99,18 @@ def _bits(values) -> tuple[str, ...]:
     return tuple(float(v).hex() for v in np.ravel(np.asarray(values, dtype=float)))
 
 
+def _shared(key: tuple, build):
+    """The cached object of ``key`` (built by ``build()`` when absent), the :data:`BATCH_CACHE_SIZE` most
+    recently used kept."""
+    made = _BATCHES.pop(key, None)
+    if made is None:
+        made = build()
+    _BATCHES[key] = made
+    while len(_BATCHES) > BATCH_CACHE_SIZE:
+        _BATCHES.popitem(last=False)
+    return made
+
+
 def shared_batch(site: ins.Site, x0: np.ndarray, h: float, steps: int, substeps: int, position_quantum: float,
                  velocity_quantum: float, prior_sigma, tolerance: float, max_iterations: int,
                  injections: tuple) -> BatchCalibration:
@@ -101,20 +120,30 @@ def shared_batch(site: ins.Site, x0: np.ndarray, h: float, steps: int, substeps:
     (docs/design.md §4a), the same for every run of a test; its
     :meth:`~.batch.BatchCalibration.estimate` changes nothing in it, so the
     runs of a Monte Carlo worker reuse it and get the bits a new one would
-    give. The last :data:`BATCH_CACHE_SIZE` are kept, keyed by the exact
-    bits of every argument.
+    give. The last :data:`BATCH_CACHE_SIZE` estimators (of either kind) are
+    kept, keyed by the exact bits of every argument.
     """
-    key = (_bits(site.as_array()), _bits(x0), _bits((h, position_quantum, velocity_quantum, tolerance)),
+    key = ("batch", _bits(site.as_array()), _bits(x0), _bits((h, position_quantum, velocity_quantum, tolerance)),
            int(steps), int(substeps), _bits(prior_sigma), int(max_iterations),
            tuple(_bits(injection) for injection in injections))
-    batch = _BATCHES.pop(key, None)
-    if batch is None:
-        batch = BatchCalibration(site, x0, h, steps, substeps, position_quantum, velocity_quantum, prior_sigma,
-                                 tolerance, max_iterations, injections)
-    _BATCHES[key] = batch
-    while len(_BATCHES) > BATCH_CACHE_SIZE:
-        _BATCHES.popitem(last=False)
-    return batch
+    return _shared(key, lambda: BatchCalibration(site, x0, h, steps, substeps, position_quantum, velocity_quantum,
+                                                 prior_sigma, tolerance, max_iterations, injections))
+
+
+def shared_smoother(site: ins.Site, x0: np.ndarray, h: float, steps: int, substeps: int, noise: NoiseModel,
+                    prior_sigma, tolerance: float, max_iterations: int, injections: tuple) -> IteratedSmoother:
+    """The :class:`~.smoother.IteratedSmoother` of these arguments, shared by the analyses of one process.
+
+    What it holds depends on the test alone (the truth x_k(0), the noise channels
+    and scales; docs/design.md §4c) and :meth:`~.smoother.IteratedSmoother.estimate`
+    changes nothing in it, so it is reused as :func:`shared_batch` reuses a
+    :class:`~.batch.BatchCalibration`, in the same cache.
+    """
+    key = ("smoother", _bits(site.as_array()), _bits(x0), _bits((h, tolerance)), _bits(noise[:-1]),
+           int(noise.quantization_mode), int(steps), int(substeps), _bits(prior_sigma), int(max_iterations),
+           tuple(_bits(injection) for injection in injections))
+    return _shared(key, lambda: IteratedSmoother(site, x0, h, steps, substeps, SmootherNoise(*noise), prior_sigma,
+                                                 injections, tolerance, max_iterations))
 
 
 class BatchCalibrationModel(Model):
@@ -125,10 +154,27 @@ class BatchCalibrationModel(Model):
     description = ("Batch (MAP Gauss-Newton) calibration of the 11 sensor error coefficients over a whole "
                    "recorded test, from GINS minus true-model position and velocity (ginscal)")
     variables = _variables()
-    sigma_meaning = ("posterior 1σ at the MAP estimate over the whole record (inverse of the information), a "
-                     "usable uncertainty: on the paper's test (100-run Monte Carlo, docs/results.md) the "
-                     "errors match it, RMS/σ 0.85–1.02 and full NEES of all 11 errors 10.9 (95 % interval "
-                     "[10.1, 11.9]); `ginscal mc` checks it for any scenario")
+    sigma_meaning = ("posterior 1σ at the MAP estimate over the whole record (inverse of the information; no "
+                     "process noise: the MAP over θ alone, docs/design.md §4a), a usable uncertainty: on the "
+                     "paper's test (100-run Monte Carlo, docs/results.md) the errors match it, RMS/σ 0.85–1.02 "
+                     "and full NEES of all 11 errors 10.9 (95 % interval [10.1, 11.9]); `ginscal mc` checks it "
+                     "for any scenario")
+    """The σ without process noise; :meth:`sigma_meaning_of` gives it for a scenario's parameters."""
+
+    @classmethod
+    def sigma_meaning_of(cls, parameters: Mapping[str, Any]) -> str:
+        """What σ is under the noise of these parameters (``ginscal run`` prints it above the estimates)."""
+        p = cls.with_defaults({k: v for k, v in parameters.items() if k in cls.default_parameters()})
+        names = {"gyro_random_walk": "ARW", "accel_random_walk": "VRW", "gyro_bias_instability": "gyro bias "
+                 "instability", "accel_bias_instability": "accelerometer bias instability"}
+        present = [label for name, label in names.items() if float(p[name]) > 0.0]
+        if not present:
+            return cls.sigma_meaning
+        return (f"posterior 1σ of θ smoothed over the whole record at the MAP of θ jointly with the sensor noise "
+                f"path ({', '.join(present)} and the output quantization, the iterated Kalman smoother of "
+                "docs/design.md §4c; the covariance of θ of its last linearization), a usable uncertainty: on "
+                "the navigation-grade Monte Carlo of docs/design.md §4c the full NEES of all 11 errors is within "
+                "its 95 % interval; `ginscal mc` checks it for any scenario")
 
     def __init__(self, parameters: Mapping[str, Any] | None = None):
         self.parameters = self.with_defaults(parameters)
@@ -140,6 +186,25 @@ class BatchCalibrationModel(Model):
         self.x0 = ins.apply_injections(ins.initial_state(self.site, p["v0_north"], p["v0_east"]),
                                        self.schedule, None, 0.0)
         self.p = p
+        self.noise = NoiseModel.of(p)
+
+    @property
+    def process_noise(self) -> bool:
+        """The scenario's GINS has process noise (a random walk or a bias instability > 0)."""
+        n = self.noise
+        return any(v > 0.0 for v in (n.gyro_random_walk, n.accel_random_walk, n.gyro_bias_instability,
+                                     n.accel_bias_instability))
+
+    def estimator(self, h: float, steps: int) -> BatchCalibration | IteratedSmoother:
+        """The MAP estimator of this test with ``steps`` steps of ``h`` [s] (docs/design.md §4c): the iterated
+        smoother with process noise, else :class:`~.batch.BatchCalibration` (the same MAP, cheaper)."""
+        p = self.p
+        args = (self.site, self.x0, h, steps, ins.substep_count(h, p["max_step"]))
+        prior = [p[f"prior_{n}"] for n in SENSOR_ERROR_NAMES]
+        if self.process_noise:
+            return shared_smoother(*args, self.noise, prior, p["tolerance"], p["max_iterations"], self.schedule)
+        return shared_batch(*args, p["position_quantum"], p["velocity_quantum"], prior, p["tolerance"],
+                            p["max_iterations"], self.schedule)
 
     def analyse(self, time: np.ndarray, inputs: Mapping[str, np.ndarray]) -> dict[str, float]:
         """The outputs at the final time from the record (time (N,) [s], inputs name → (N,) SI).
@@ -155,17 +220,11 @@ class BatchCalibrationModel(Model):
         missing = [n for n in _MEASUREMENT_INPUTS if n not in inputs]
         if missing:
             raise ValueError(f"inputs {', '.join(missing)} are missing")
-        if p["gyro_random_walk"] > 0.0 or p["accel_random_walk"] > 0.0:
-            warnings.warn("BatchCalibration with sensor white noise: the residuals are correlated in time, the "
-                          "cost is not the likelihood and its sigma only a bound (docs/design.md §4a)",
-                          RuntimeWarning, stacklevel=2)
         z = measurement_record({n: inputs[f"gins_{n}"] for n in ("latitude", "longitude", "v_north", "v_east")},
                                {n: inputs[f"ref_{n}"] for n in ("latitude", "longitude", "v_north", "v_east")})
-        batch = shared_batch(self.site, self.x0, h, len(z) - 1, ins.substep_count(h, p["max_step"]),
-                             p["position_quantum"], p["velocity_quantum"],
-                             [p[f"prior_{n}"] for n in SENSOR_ERROR_NAMES], p["tolerance"],
-                             p["max_iterations"], self.schedule)
-        result = batch.estimate(z)
+        noise = self.noise
+        z = z - noise.measurement_mean()          # floor quantization: its known mean −q/2 (docs/design.md §4c)
+        result = self.estimator(h, len(z) - 1).estimate(z)
         out = {}
         for i, n in enumerate(SENSOR_ERROR_NAMES):
             out[f"est_{n}"] = float(result.theta[i])

@@ -38,17 +38,28 @@ MISFIT_STATUS = 4
 """Exit status of a run or record that does not fit the scenario's model (docs/guarantees.md)."""
 
 
-def sigma_lines(scenario, table) -> list[str]:
-    """What the σ column of each estimator's table means (its model's ``sigma_meaning``), then a blank line."""
+def sigma_lines(scenario, table, parameters=None) -> list[str]:
+    """What the σ column of each estimator's table means, then a blank line.
+
+    The text is the model's ``sigma_meaning_of(instance parameters)`` where it has one (the meaning
+    depends on the scenario's noise, e.g. the batch estimator's, docs/design.md §4c), else its
+    ``sigma_meaning``; ``parameters`` is instance → resolved parameters (the run's), the scenario's
+    run 0 when not given or empty. Instances of one model with the same meaning share a line.
+    """
     from ...components import MODELS
 
-    by_model: dict[str, list[str]] = {}
+    resolved = parameters or scenario.resolved_parameters(0)
+    by_meaning: dict[tuple[str, str], list[str]] = {}
     for instance in dict.fromkeys(row.instance for row in table):
-        by_model.setdefault(scenario.instances[instance].model, []).append(instance)
-    # a model loaded from an .fmu file is not in MODELS and says nothing of its σ
-    meanings = {model: MODELS[model].sigma_meaning for model in by_model if model in MODELS}
-    lines = [f"σ of {', '.join(instances)} ({model}): {meanings[model]}." for model, instances in by_model.items()
-             if meanings.get(model)]
+        model = scenario.instances[instance].model
+        cls = MODELS.get(model)      # a model loaded from an .fmu file is not in MODELS and says nothing of its σ
+        if cls is None:
+            continue
+        meaning_of = getattr(cls, "sigma_meaning_of", None)
+        meaning = meaning_of(resolved.get(instance, {})) if meaning_of else cls.sigma_meaning
+        if meaning:
+            by_meaning.setdefault((model, meaning), []).append(instance)
+    lines = [f"σ of {', '.join(instances)} ({model}): {meaning}." for (model, meaning), instances in by_meaning.items()]
     return lines + [""] if lines else []
 
 
@@ -115,7 +126,7 @@ def run(args, prepare=None) -> int:
         return fail(f"cannot write results to {out_dir}: {error.strerror or error}", 1)
     table = estimates(result, truth)
     if table or result.failures:
-        for line in sigma_lines(result.scenario, table):
+        for line in sigma_lines(result.scenario, table, result.parameters):
             print(line)
         print(estimates_markdown(table, result.failures))
     print(f"wrote {', '.join(sorted(p.name for p in paths.values()))} to {out_dir}/")

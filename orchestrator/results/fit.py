@@ -21,10 +21,15 @@ too wide (a false-alarm rate of ~1e-7 instead of 1e-3, a test blind to a
 10 % excess of noise). A filter's innovation is the prediction error
 (Gaussian when θ is drawn from the Gaussian prior) plus the uniform noise,
 its squares' variance between 0.8 and 2 per scalar: the χ²(m·N) interval,
-the wider, is used. With sensor white noise (``gyro_random_walk``,
-``accel_random_walk`` > 0) the batch residuals are correlated in time and its
-cost is not a χ² (§4a): it is not tested; the filters' NIS still is (their
-model has the process noise).
+the wider, is used. With process noise (``gyro_random_walk``,
+``accel_random_walk``, ``gyro_bias_instability`` or ``accel_bias_instability``
+> 0) the batch estimator is the iterated smoother (docs/design.md §4c), whose
+cost J also holds the noise path's terms; at the MAP of a linear-Gaussian
+model J is a sum of the squared normalized innovations of its forward
+filter, m·(N+1) of them (the prior pseudo-measurements of every control —
+θ, b_0, each w_k — cancel its unknowns), so its degrees of freedom are the
+same m·(N+1); an innovation is the uniform noise plus a Gaussian prediction
+error, so the wider χ²(m·(N+1)) interval is used, as for the filters.
 
 Verdict of the run: the record fits the scenario's model when at least one
 estimator's statistic is inside its interval (an estimator whose statistic
@@ -46,6 +51,8 @@ LEVEL = 0.999
 """The probability of the interval: a good record is refused once in 1000 by one test."""
 UNIFORM_SQUARE_VARIANCE = 0.8
 """Var[w²] of a whitened uniform w (E[w⁴] = 9/5 for w uniform on [−√3, √3])."""
+PROCESS_NOISE = ("gyro_random_walk", "accel_random_walk", "gyro_bias_instability", "accel_bias_instability")
+"""The batch estimator's parameters that make it the iterated smoother when > 0 (docs/design.md §4c)."""
 CAUSES = ("the sign or unit of a column, the quantization mode, the noise levels, the site or the injection")
 """What makes a record not fit, most likely first (the message's tail)."""
 
@@ -151,16 +158,13 @@ def fits(result: Recording) -> list[Fit]:
         if {"cost", "converged"} <= outputs and f"{name}.cost" in result.columns:
             value = float(result.column(f"{name}.cost")[-1])
             dof = m * rows
-            noisy = [n for n in ("gyro_random_walk", "accel_random_walk") if float(p.get(n, 0.0) or 0.0) > 0.0]
+            noisy = [n for n in PROCESS_NOISE if float(p.get(n, 0.0) or 0.0) > 0.0]
             converged = bool(result.column(f"{name}.converged")[-1] == 1.0)
             iterations = int(result.column(f"{name}.iterations")[-1]) if f"{name}.iterations" in result.columns \
                 else None
-            if noisy:
-                out.append(Fit(name, spec.model, "cost", value, dof, None, None, converged, iterations, "—",
-                               f"not a χ² with sensor white noise ({', '.join(noisy)} > 0; §4a)"))
-            else:
-                low, high = interval(dof, "uniform")
-                out.append(Fit(name, spec.model, "cost", value, dof, low, high, converged, iterations, "uniform"))
+            noise = "gaussian" if noisy else "uniform"
+            low, high = interval(dof, noise)
+            out.append(Fit(name, spec.model, "cost", value, dof, low, high, converged, iterations, noise))
         elif "nis" in outputs and f"{name}.nis" in result.columns:
             nis = result.column(f"{name}.nis")
             value = float(np.sum(nis[1:]))
