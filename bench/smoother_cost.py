@@ -3,6 +3,7 @@
     .venv/bin/python bench/smoother_cost.py cost [STEPS] [RUNS]
     .venv/bin/python bench/smoother_cost.py mc STEPS RUNS [BASE]
     .venv/bin/python bench/smoother_cost.py model [STEPS] [RUNS]
+    .venv/bin/python bench/smoother_cost.py fit [STEPS] [RUNS]
 
 ``cost``: seconds per run (median of RUNS, default 3) on the paper's test of STEPS
 seconds (default 5000), θ ~ Table 1: the smoother without process noise (the problem
@@ -18,6 +19,12 @@ instability (0.003 deg/h, 10 µg, τ 3600 s) (the iterated smoother). The record
 by step (ins.step, white noise and Gauss–Markov biases per the shared convention, dithered quanta),
 so they need no GINS model with bias instability; the first run of each row includes the
 construction of the estimator (cached for the others).
+
+``fit``: the smoother's cost J at its MAP over RUNS records (default 20) of a STEPS-s test
+(default 1000) made as ``model`` makes them, at navigation grade and with bias instability: mean and
+standard deviation of J/(m(N+1)) against the 99.9 % interval the goodness-of-fit test
+(orchestrator/results/fit.py) applies, and the spread a sum of m(N+1) squared whitened uniforms
+(√(0.8/(m(N+1)))) or Gaussians (√(2/(m(N+1)))) would have.
 
 ``mc``: RUNS records of the GinsPlatform with navigation-grade white noise (seeds
 7000 + 1000 BASE + run, θ from default_rng(2025 + BASE)), both estimators on each: mean full NEES
@@ -157,10 +164,42 @@ def model(steps, runs):
               f"cost/4(N+1) {[round(r['cost'] / (4 * (steps + 1)), 4) for r in out]}")
 
 
+def fit(steps, runs):
+    from ginscal.orchestrator.results.fit import UNIFORM_SQUARE_VARIANCE, interval
+
+    site, x0, truth = setup(steps)
+    dof = 4 * (steps + 1)
+    low, high = interval(dof, "gaussian")
+    print(f"J/(4(N+1)) of the smoother at its MAP, {steps}-s test, {runs} runs; fit.py's 99.9 % interval "
+          f"[{low:.4f}, {high:.4f}]; spread of one run: uniform {math.sqrt(UNIFORM_SQUARE_VARIANCE / dof):.4f}, "
+          f"Gaussian {math.sqrt(2.0 / dof):.4f}")
+    for label, noise, instability in (
+            ("nav grade", NAV, (0.0, 0.0)),
+            ("nav grade + BI", NoiseModel(gyro_random_walk=ARW, accel_random_walk=VRW, gyro_bias_instability=GYRO_BI,
+                                          accel_bias_instability=ACCEL_BI), (GYRO_BI, ACCEL_BI))):
+        sm = IteratedSmoother(site, x0, 1.0, steps, noise=noise)
+        rng = np.random.default_rng(2026)
+        values, nees = [], []
+        for run in range(runs):
+            theta = rng.standard_normal(11) * PRIOR
+            g = noisy_record(site, x0, theta, steps, (ARW, VRW), instability, rng)
+            res = sm.estimate(batch.measurement_record(g, truth[:, :4]))
+            values.append(res.cost / dof)
+            e = res.theta - theta
+            nees.append(float(e @ np.linalg.solve(res.covariance, e)))
+        v = np.array(values)
+        lo, hi = chi2.ppf(0.0005, 11 * runs) / runs, chi2.ppf(0.9995, 11 * runs) / runs
+        print(f"  {label:15s} mean {v.mean():.4f} ± {v.std(ddof=1) / math.sqrt(runs):.4f} (s.e.), sd {v.std(ddof=1):.4f}, "
+              f"min {v.min():.4f}, max {v.max():.4f}, outside {int(np.sum((v < low) | (v > high)))}; "
+              f"mean full NEES {np.mean(nees):.2f} (99.9 % [{lo:.2f}, {hi:.2f}])")
+
+
 if __name__ == "__main__":
     mode = sys.argv[1]
     if mode == "cost":
         cost(int(sys.argv[2]) if len(sys.argv) > 2 else 5000, int(sys.argv[3]) if len(sys.argv) > 3 else 3)
+    elif mode == "fit":
+        fit(int(sys.argv[2]) if len(sys.argv) > 2 else 1000, int(sys.argv[3]) if len(sys.argv) > 3 else 20)
     elif mode == "model":
         model(int(sys.argv[2]) if len(sys.argv) > 2 else 5000, int(sys.argv[3]) if len(sys.argv) > 3 else 2)
     else:
