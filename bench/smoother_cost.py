@@ -1,4 +1,4 @@
-"""Cost and consistency of the iterated smoother (shared/DESIGN.md §4c) against BatchCalibration (§4a).
+"""Cost and consistency of the iterated smoother (docs/design.md §4c) against BatchCalibration (§4a).
 
     .venv/bin/python bench/smoother_cost.py cost [STEPS] [RUNS]
     .venv/bin/python bench/smoother_cost.py mc STEPS RUNS [BASE]

@@ -6,9 +6,9 @@
 # Specification Format Guide and Test Procedure for Single-Axis
 # Interferometric Fiber Optic Gyros; the values are typical navigation-grade
 # figures (D. H. Titterton, J. L. Weston, Strapdown Inertial Navigation
-# Technology, 2nd ed., IEE/AIAA, 2004) and lie in the design reference's
-# "typical values", navigation grade ARW 0.001-0.003 deg/sqrt(h), VRW
-# 5-20 ug/sqrt(Hz) (DESIGN.md §4c). Otherwise as
+# Technology, 2nd ed., IEE/AIAA, 2004) and lie in the typical values of
+# docs/design.md §4c: navigation grade ARW 0.001-0.003 deg/sqrt(h), VRW
+# 5-20 ug/sqrt(Hz). Otherwise as
 # paper_east_1500.yaml.
 name: noise_navigation_grade
 description: Paper test with navigation-grade white noise (ARW 0.001 deg/sqrt(h), VRW 10 ug/sqrt(Hz)) - 36.4 N 127.4 E, -1500 ft/s east, Table 1 sensor errors, filter cases 1-3, 5000 s at 1 s

@@ -10,9 +10,9 @@
 # modelled here as a Gauss-Markov process of correlation time tau); the values
 # are typical navigation-grade figures (D. H. Titterton, J. L. Weston,
 # Strapdown Inertial Navigation Technology, 2nd ed., IEE/AIAA, 2004) and lie in
-# the design reference's "typical values": navigation grade ARW
+# the typical values of docs/design.md §4c: navigation grade ARW
 # 0.001-0.003 deg/sqrt(h), VRW 5-20 ug/sqrt(Hz), bias instability
-# 0.002-0.005 deg/h and 5-10 ug, tau ~ 1 h (DESIGN.md §4c).
+# 0.002-0.005 deg/h and 5-10 ug, tau ~ 1 h.
 # Otherwise as paper_east_1500.yaml.
 name: noise_navigation_grade_bi
 description: Paper test with navigation-grade noise and bias instability (ARW 0.001 deg/sqrt(h), VRW 10 ug/sqrt(Hz), BI 0.003 deg/h and 10 ug, tau 1 h) - 36.4 N 127.4 E, -1500 ft/s east, Table 1 sensor errors, filter cases 1-3, 5000 s at 1 s

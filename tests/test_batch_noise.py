@@ -2,7 +2,7 @@
 
 With every process noise at 0 the ``batch`` instance (BatchCalibrationModel) is
 BatchCalibration, the θ-only MAP; with a random walk or a bias instability > 0 it is
-the iterated Kalman smoother (shared/DESIGN.md §4c), whose σ, cost and fit are tested
+the iterated Kalman smoother (docs/design.md §4c), whose σ, cost and fit are tested
 here through the model, the run and the CLI.
 
 Sizes (≈ 40–60 s on 2 cores): the zero-noise comparison on one 1500-s synthetic record;
@@ -106,7 +106,7 @@ def test_without_process_noise_the_instance_is_batch_calibration_and_the_smoothe
     point: |θ̂_s − θ̂_b| < 1e-3 σ, both at their default tolerance of 1e-3 σ (each takes its last Gauss–Newton
     step, so each is far closer to the MAP; measured 4e-5 σ apart; a tighter batch tolerance stops on
     round-off, not converged). σ: two square-root factors of the same information at points < 1e-3 σ apart; S changes ±5 % per prior σ
-    (shared/DESIGN.md §4b), so 2 · 0.05 · 1e-3 · max σ/σ_prior, plus a few ε √cond per sample over √K."""
+    (docs/design.md §4b), so 2 · 0.05 · 1e-3 · max σ/σ_prior, plus a few ε √cond per sample over √K."""
     steps = 1500
     model = BatchCalibrationModel()
     assert not model.process_noise and isinstance(model.estimator(1.0, steps), BatchCalibration)

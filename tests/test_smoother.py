@@ -1,4 +1,4 @@
-"""MAP calibration with process noise: the iterated Kalman smoother (shared/DESIGN.md §4c).
+"""MAP calibration with process noise: the iterated Kalman smoother (docs/design.md §4c).
 
 Sizes (runtime ≈ 30–40 s on 2 cores): the zero-noise comparison with the batch
 MAP on one 1500-s record of the paper's test; the navigation-grade Monte Carlo
@@ -34,7 +34,7 @@ def test_zero_process_noise_reaches_the_batch_fixed_point():
     The batch runs to a 1e-5 σ tolerance (its chord steps stop short of that within 50 steps at
     most by round-off), the smoother to its default 1e-3 σ after which it takes its last step, so
     |θ̂_s − θ̂_b| < 1e-3 σ. Both σ are square-root factors of the same information at points less
-    than 1e-3 σ apart: S depends on θ by ±5 % per prior σ (shared/DESIGN.md §4b), so the σ differ
+    than 1e-3 σ apart: S depends on θ by ±5 % per prior σ (docs/design.md §4b), so the σ differ
     by at most 2 · 0.05 · 1e-3 · max σ_i/σ_prior,i relative, plus the round-off of a QR factor,
     a few ε √(cond of the normalized information) per sample accumulated over √K samples.
     """
@@ -95,7 +95,7 @@ def test_smoother_is_consistent_at_navigation_grade_and_the_batch_is_not(navigat
     """Full NEES (11 dof): if the smoother's covariance is right, Σ_runs NEES ~ χ²(11 RUNS), so the
     mean over runs lies in [χ²_0.025(11R), χ²_0.975(11R)]/R (R = 25: [9.3, 12.9]) — the brief's 95 %.
     The batch MAP of §4a on the same records ignores the noise path: its NEES is above the interval
-    by orders of magnitude (shared/DESIGN.md §4c measured 2e13 on the 5000-s test)."""
+    by orders of magnitude (docs/design.md §4c measured 2e13 on the 5000-s test)."""
     mc = navigation_grade
     dof = 11 * RUNS
     lo, hi = chi2.ppf(0.025, dof) / RUNS, chi2.ppf(0.975, dof) / RUNS

@@ -1,6 +1,6 @@
 """Calibration with sensor noise: the iterated Kalman smoother as Gauss–Newton on the MAP cost.
 
-shared/DESIGN.md §4c. With sensor noise — angle random walk N_g on each gyro,
+docs/design.md §4c. With sensor noise — angle random walk N_g on each gyro,
 velocity random walk N_a on each horizontal accelerometer, bias instability
 (first-order Gauss–Markov b, ḃ = −b/τ + w, stationary σ_b) on the gyro and
 accelerometer biases — GINS − true depends on the noise path as well as on
@@ -136,7 +136,7 @@ class NoiseModel(sensors.NoiseModel):
 
 @dataclass(frozen=True)
 class SmootherResult:
-    """Outcome of one smoother calibration (shared/DESIGN.md §4c); field names as :class:`~.batch.BatchResult`.
+    """Outcome of one smoother calibration (docs/design.md §4c); field names as :class:`~.batch.BatchResult`.
 
     Attributes
     ----------
@@ -232,7 +232,7 @@ _UPPER: dict[int, np.ndarray] = {}
 
 
 class IteratedSmoother:
-    """MAP calibration with process noise by the iterated extended Kalman smoother (shared/DESIGN.md §4c).
+    """MAP calibration with process noise by the iterated extended Kalman smoother (docs/design.md §4c).
 
     Construction integrates the true model once; :meth:`estimate` serves any
     number of records of the same test.
@@ -423,7 +423,7 @@ class IteratedSmoother:
 
     # ---- Gauss–Newton with a line search (S6) ---------------------------------------------------------
     def estimate(self, z: np.ndarray, theta0=None) -> SmootherResult:
-        """θ̂, its covariance and the noise path from a measurement record (shared/DESIGN.md §4c).
+        """θ̂, its covariance and the noise path from a measurement record (docs/design.md §4c).
 
         Parameters
         ----------

@@ -10,7 +10,8 @@ from __future__ import annotations
 import math
 from collections import namedtuple
 from dataclasses import astuple, dataclass, fields, replace
-from typing import NamedTuple
+from collections.abc import Mapping
+from typing import Any, NamedTuple, Self
 
 import numpy as np
 
@@ -172,7 +173,7 @@ class NoiseModel(NamedTuple):
         return -0.5 * np.array([qp, qp, qv, qv])
 
     @classmethod
-    def of(cls, parameters) -> "NoiseModel":
+    def of(cls, parameters: Mapping[str, Any]) -> Self:
         """The record of a parameter mapping that holds every field name (others ignored), SI."""
         return cls(**{name: (int(parameters[name]) if name == "quantization_mode" else float(parameters[name]))
                       for name in cls._fields if name in parameters})
