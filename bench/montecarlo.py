@@ -3,9 +3,9 @@
 ::
 
     .venv/bin/python bench/montecarlo.py [--runs 100] [--stop 5000 s] [--workers 1 2]
-        [--backends fmu direct batch] [--skip batches,linearity,memory,first-step,no-numba,breakdown]
+        [--backends fmu direct record] [--skip batches,linearity,memory,first-step,no-numba,breakdown]
         [--linearity-runs 4 12] [--linearity-repeats 3] [--no-numba-stop 300] [--first-step-repeats 3]
-        [--breakdown-steps 1000] [--batch-rtol 1e-10] [--json PATH] [--keep DIR]
+        [--breakdown-steps 1000] [--record-rtol 1e-10] [--json PATH] [--keep DIR]
 
 One invocation, on ``scenarios/paper_east_1500.yaml`` with all its
 estimators (the GINS, the true model, filter cases 1, 2, 3 and the batch
@@ -16,7 +16,7 @@ estimator; by default 100 runs × 5000 s at 1 s), measures:
    ``ginscal mc`` does (LocalCluster start-up, tasks, run files, summary and
    figures), for every backend × worker count; the ratios 1 worker / 2
    workers; whether the fmu and direct configurations wrote byte-identical
-   run files and summary.csv; for the batch backend, the largest relative
+   run files and summary.csv; for the record backend, the largest relative
    difference of its summary.csv numbers and of its run files' numbers from
    the others'. A backend that the ``ginscal mc`` command line does not
    offer in this checkout is reported as not available and skipped.
@@ -29,7 +29,7 @@ estimator; by default 100 runs × 5000 s at 1 s), measures:
    cost) agree (within :data:`LINEARITY_TOLERANCE`); the same ratio of the
    wall time is printed too, but it also holds the batch's own costs that
    grow with the duration and not with the runs (the summary's Cramér–Rao
-   curves and figures, the batch backend's truth record per worker).
+   curves and figures, the record backend's truth record per worker).
 3. **memory** — the peak resident memory (``VmHWM`` of ``/proc/PID/status``,
    sampled every 0.1 s) of every Dask worker process (the child processes
    of this one that the LocalCluster spawns) during the 12-run batch of
@@ -77,7 +77,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 PAPER = ROOT / "scenarios" / "paper_east_1500.yaml"
 SECTIONS = ("batches", "linearity", "memory", "first-step", "no-numba", "breakdown")
-WALL_TARGETS = {"fmu": 25.0, "direct": 15.0, "batch": 8.0}
+WALL_TARGETS = {"fmu": 25.0, "direct": 15.0, "record": 8.0}
 """Wall time [s] of the paper's 100-run batch on 2 workers, per backend (issue 13)."""
 ONE_OVER_TWO_WORKERS = 1.8
 LINEARITY_TOLERANCE = 0.15
@@ -278,15 +278,16 @@ def section_batches(args, scenario, backends: list[str], root: Path) -> dict:
         result["fmu_direct_identical"] = all(digests[k] == first for k in same)
         print(f"run files and summary.csv byte-identical across {', '.join(f'{b}/{w}' for b, w in same)}: "
               f"{result['fmu_direct_identical']}")
-    batch = [k for k in digests if k[0] == "batch"]
-    if len(batch) > 1:
-        result["batch_identical_across_workers"] = all(digests[k] == digests[batch[0]] for k in batch)
-        print(f"batch backend: files byte-identical across worker counts: {result['batch_identical_across_workers']}")
-    if batch and same:
-        c = result["batch_vs_others"] = compare_batches(folders[same[0]], folders[batch[0]])
-        print(f"batch vs {same[0][0]}: max relative difference, summary.csv numbers {c['summary_rel']:.3g} "
+    record = [k for k in digests if k[0] == "record"]
+    if len(record) > 1:
+        result["record_identical_across_workers"] = all(digests[k] == digests[record[0]] for k in record)
+        print(f"record backend: files byte-identical across worker counts: "
+              f"{result['record_identical_across_workers']}")
+    if record and same:
+        c = result["record_vs_others"] = compare_batches(folders[same[0]], folders[record[0]])
+        print(f"record vs {same[0][0]}: max relative difference, summary.csv numbers {c['summary_rel']:.3g} "
               f"({c['summary_rows_compared']} rows), run files {c['runs_rel']:.3g}"
-              + (f"; columns missing in batch: {', '.join(c['columns_missing'])}" if c["columns_missing"] else ""))
+              + (f"; columns missing in record: {', '.join(c['columns_missing'])}" if c["columns_missing"] else ""))
     ratios = {}
     for backend in backends:
         if (backend, 1) in walls and (backend, 2) in walls:
@@ -340,7 +341,7 @@ def section_linearity(args, stop: float, backends: list[str], root: Path) -> dic
               f"duration {r['worker_marginal_duration_us_per_run_s']:.1f} µs per run-second, ratio "
               f"{worker_ratio:.2f} (the verdict: the wall ratio also holds the batch's own cost that grows "
               f"with the duration but not with the runs — the summary's Cramér–Rao curves and figures over "
-              f"the recorded times, the batch backend's shared truth record per worker)")
+              f"the recorded times, the record backend's shared truth record per worker)")
     return result
 
 
@@ -568,14 +569,14 @@ def verdicts(args, stop: float, backends, unavailable, report: dict) -> list[dic
     if "fmu_direct_identical" in b:
         add("run files + summary.csv byte-identical, fmu/direct × worker counts", b["fmu_direct_identical"],
             "identical", b["fmu_direct_identical"])
-    if "batch_identical_across_workers" in b:
-        add("batch backend files byte-identical across worker counts", b["batch_identical_across_workers"],
-            "identical", b["batch_identical_across_workers"])
-    if "batch_vs_others" in b:
-        c = b["batch_vs_others"]
+    if "record_identical_across_workers" in b:
+        add("record backend files byte-identical across worker counts", b["record_identical_across_workers"],
+            "identical", b["record_identical_across_workers"])
+    if "record_vs_others" in b:
+        c = b["record_vs_others"]
         for key, what in (("summary_rel", "summary.csv numbers"), ("runs_rel", "run files' numbers")):
-            add(f"batch vs fmu/direct, max relative difference of {what}", c[key], f"<= {args.batch_rtol:g}",
-                c[key] <= args.batch_rtol)
+            add(f"record vs fmu/direct, max relative difference of {what}", c[key], f"<= {args.record_rtol:g}",
+                c[key] <= args.record_rtol)
     for backend, r in report.get("linearity", {}).items():
         add(f"linearity, {backend}: runs' cost in the workers, marginal per run-second, runs / duration",
             r["worker_ratio"], f"1 ± {LINEARITY_TOLERANCE:g}", abs(r["worker_ratio"] - 1) <= LINEARITY_TOLERANCE)
@@ -616,16 +617,16 @@ def main(argv=None) -> int:
     parser.add_argument("--stop", nargs="+", default=None, metavar="STOP",
                         help="stop time of the runs, e.g. 60 s (default: the scenario's, 5000 s)")
     parser.add_argument("--workers", type=int, nargs="+", default=[1, 2])
-    parser.add_argument("--backends", nargs="+", default=["fmu", "direct", "batch"],
-                        choices=["fmu", "direct", "batch"])
+    parser.add_argument("--backends", nargs="+", default=["fmu", "direct", "record"],
+                        choices=["fmu", "direct", "record"])
     parser.add_argument("--skip", default="", help=f"comma-separated sections to leave out: {','.join(SECTIONS)}")
     parser.add_argument("--linearity-runs", type=int, nargs=2, default=[4, 12], metavar=("FEW", "MANY"))
     parser.add_argument("--linearity-repeats", type=int, default=3)
     parser.add_argument("--first-step-repeats", type=int, default=3)
     parser.add_argument("--no-numba-stop", type=float, default=300.0, help="run length of section 5 [s]")
     parser.add_argument("--breakdown-steps", type=int, default=1000, help="steps of the breakdown run (0: skip)")
-    parser.add_argument("--batch-rtol", type=float, default=1e-10,
-                        help="largest relative difference allowed between the batch backend and the others")
+    parser.add_argument("--record-rtol", type=float, default=1e-10,
+                        help="largest relative difference allowed between the record backend and the others")
     parser.add_argument("--json", type=Path, help="write every figure and verdict to this JSON file")
     parser.add_argument("--keep", type=Path, help="keep the batch folders under this folder")
     args = parser.parse_args(argv)

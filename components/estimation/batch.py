@@ -125,8 +125,8 @@ def measurement_record(gins, truth) -> np.ndarray:
 
 
 @dataclass(frozen=True)
-class BatchResult:
-    """Outcome of one batch calibration (docs/design.md §4a).
+class CalibrationResult:
+    """Outcome of one :meth:`BatchCalibration.estimate` (docs/design.md §4a).
 
     Attributes
     ----------
@@ -213,7 +213,7 @@ class BatchCalibration:
         x, s = scheduled_sensitivities(self.site, self.x0, self.h, self.steps, self.substeps, theta, self.injections)
         return *self._residual(theta, z, x), self._whitened(s), True
 
-    def estimate(self, z: np.ndarray, theta0=None) -> BatchResult:
+    def estimate(self, z: np.ndarray, theta0=None) -> CalibrationResult:
         """θ̂ and its covariance from a measurement record z (N+1, 4) (docs/design.md §4a).
 
         Parameters
@@ -224,7 +224,7 @@ class BatchCalibration:
 
         Returns
         -------
-        :class:`BatchResult`; non-convergence within ``max_iterations`` is
+        :class:`CalibrationResult`; non-convergence within ``max_iterations`` is
         reported by ``converged = False``, not raised.
         """
         z = np.asarray(z, dtype=float)
@@ -283,7 +283,7 @@ class BatchCalibration:
             passes, history[-1] = passes + made, cost
             tri_inv = solve_triangular(_factor(a, r, theta / self.prior)[0], np.eye(n))
         cov = self.prior[:, None] * (tri_inv @ tri_inv.T) * self.prior[None, :]
-        return BatchResult(theta, cov, np.sqrt(np.diag(cov)), iterations, cost, converged, tuple(history), passes)
+        return CalibrationResult(theta, cov, np.sqrt(np.diag(cov)), iterations, cost, converged, tuple(history), passes)
 
 
 def _factor(a: np.ndarray, r: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -136,7 +136,7 @@ class NoiseModel(sensors.NoiseModel):
 
 @dataclass(frozen=True)
 class SmootherResult:
-    """Outcome of one smoother calibration (docs/design.md §4c); field names as :class:`~.batch.BatchResult`.
+    """Outcome of one smoother calibration (docs/design.md §4c); field names as :class:`~.batch.CalibrationResult`.
 
     Attributes
     ----------

@@ -52,7 +52,7 @@ def warm() -> dict[str, int]:
         model.output_array()
         if case == 3:
             model.simulate(1.0, 1.0, 1, np.array([list(model.inputs.values())]))
-    for case in (1, 2):  # the stepped filters' gain sequence and the batch backend's
+    for case in (1, 2):  # the stepped filters' gain sequence and the record backend's
         model = CalibrationFilterModel({"case": case})
         model.simulate(0.0, 1.0, 2, np.tile(model._u, (2, 1)), {})
         for _ in range(3):  # the first marks the configuration, the second builds its sequence, the third follows

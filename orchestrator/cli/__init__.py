@@ -2,7 +2,7 @@
 
 ::
 
-    ginscal run SCENARIO.yaml [-o OUTDIR] [--backend fmu|direct|batch] [--run-index K] [--no-build] [--rerun-*]
+    ginscal run SCENARIO.yaml [-o OUTDIR] [--backend fmu|direct|record] [--run-index K] [--no-build] [--rerun-*]
     ginscal validate SCENARIO.yaml
     ginscal calibrate SCENARIO.yaml --gins RECORD.{csv,parquet} [-o OUTDIR] [--instance NAME] [--backend ...]
     ginscal mc SCENARIO.yaml --runs N [--workers W | --scheduler ADDRESS] [-o OUTDIR] [--resume] [--dry-run] ...

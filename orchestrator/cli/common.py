@@ -84,12 +84,33 @@ def check_output(out_dir, kind: str = "folder") -> None:
         raise CommandError(problem)
 
 
+BACKEND_CHOICES = ("fmu", "direct", "record")
+"""The ``--backend`` names (those of ``ginscal.orchestrator.cosim.records.MASTER_BACKENDS``)."""
+
+
+def backend_name(text: str) -> str:
+    """An argparse ``type`` for ``--backend``: ``text``, or the name a renamed backend has now.
+
+    A former name (``ginscal.orchestrator.cosim.records.RENAMED_BACKENDS``: ``batch``) is accepted with one
+    warning line, ``ginscal: warning: --backend batch is now --backend record``; any other name is left to
+    the choices.
+    """
+    if text in BACKEND_CHOICES:
+        return text
+    from ..cosim.records import RENAMED_BACKENDS
+
+    if text in RENAMED_BACKENDS:
+        warn(f"--backend {text} is now --backend {RENAMED_BACKENDS[text]}")
+        return RENAMED_BACKENDS[text]
+    return text
+
+
 def add_backend_argument(parser) -> None:
-    """The ``--backend`` option (the names of ``ginscal.orchestrator.cosim.records.MASTER_BACKENDS``)."""
-    parser.add_argument("--backend", choices=("fmu", "direct", "batch"), default="fmu",
+    """The ``--backend`` option (:data:`BACKEND_CHOICES`; a former name through :func:`backend_name`)."""
+    parser.add_argument("--backend", type=backend_name, choices=BACKEND_CHOICES, default="fmu",
                         help="fmu: the built FMUs through fmpy (default); direct: the model classes in-process; "
-                             "batch: the model classes instance by instance over whole records (feed-forward "
-                             "scenarios)")
+                             "record: the model classes instance by instance, each over its whole record "
+                             "(feed-forward scenarios; formerly 'batch', still accepted)")
 
 
 def backend_problem(scenario, backend: str) -> str | None:
@@ -98,9 +119,9 @@ def backend_problem(scenario, backend: str) -> str | None:
         fmu = [n for n, spec in scenario.instances.items() if spec.interface.fmu is not None]
         if fmu:
             return f"{scenario.source}: instances.{fmu[0]}.fmu: the direct backend runs built-in models only"
-    elif backend == "batch":
-        from ..cosim.records import batch_problem
-        return batch_problem(scenario)
+    elif backend == "record":
+        from ..cosim.records import record_problem
+        return record_problem(scenario)
     return None
 
 

@@ -3,7 +3,7 @@
 ::
 
     ginscal mc SCENARIO.yaml --runs N [--workers W | --scheduler ADDRESS] [-o OUTDIR]
-               [--resume] [--backend fmu|direct|batch] [--retries R] [--record-every DURATION]
+               [--resume] [--backend fmu|direct|record] [--retries R] [--record-every DURATION]
                [--scheduler-timeout SECONDS] [--dry-run] [--no-build] [--rerun-save PATH.rrd ...]
 
 --runs and --record-every default to a resumed batch's, else to the

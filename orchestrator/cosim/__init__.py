@@ -3,7 +3,7 @@
 Owns :mod:`.instance` (the life cycle every backend implements), :mod:`.fmu`
 and :mod:`.fmu_files` (FMI 2.0 FMUs through fmpy), :mod:`.direct` (the
 built-in model classes in-process), :mod:`.master` (:class:`Master`),
-:mod:`.records` (the batch backend: :class:`RecordMaster`, feed-forward
+:mod:`.records` (the record backend: :class:`RecordMaster`, feed-forward
 scenarios instance by instance over whole records; :func:`make_master`,
 :func:`run_scenario`), :mod:`.sinks` (what observers are told while a run
 goes) and :mod:`.progress` (the progress line on stderr).

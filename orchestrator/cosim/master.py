@@ -111,7 +111,7 @@ class Master:
 
     stop_requested: bool = False
     backends: tuple[str, ...] = tuple(BACKENDS)
-    """The backends this class runs (:class:`~.records.RecordMaster`: "batch")."""
+    """The backends this class runs (:class:`~.records.RecordMaster`: "record")."""
 
     def __init__(self, scenario: Scenario, backend: str = "fmu", recorded: Mapping[str, Record] | None = None):
         if backend not in self.backends:

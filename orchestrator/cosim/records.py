@@ -1,4 +1,4 @@
-"""The batch backend: a feed-forward scenario evaluated instance by instance, each over its whole record.
+"""The record backend: a feed-forward scenario evaluated instance by instance, each over its whole record.
 
 The Jacobi master (docs/design.md §5) gives every instance, at the step
 t_k → t_{k+1}, the outputs of its sources at t_k (row k of the recording;
@@ -15,19 +15,21 @@ recording as the stepped master, with the same failures: the first failure
 in the stepped order (step, then set_inputs < do_step < outputs, then
 instance order) ends the recording after the rows it had recorded.
 
-:class:`RecordMaster` is a :class:`~.master.Master` ("batch" backend) that
+:class:`RecordMaster` is a :class:`~.master.Master` ("record" backend) that
 keeps, between the runs of one process, the last records of each instance
 (:data:`MEMO_ENTRIES` per instance): an instance whose parameters and input
 series equal those of a kept record gives that record without running (the
 models are deterministic given their parameters; seeds are parameters), so
 the true model of a Monte Carlo batch is run once per worker. It also keeps
 one ``memo`` dict per instance for the model's ``simulate``. Scenarios with a
-cycle or an instance read from an FMU file are refused (:func:`batch_problem`).
+cycle or an instance read from an FMU file are refused (:func:`record_problem`).
 :func:`make_master` builds the master of any backend, :func:`run_scenario` is
-the one-call API.
+the one-call API. The backend was called "batch" before; that name is still
+accepted (:data:`RENAMED_BACKENDS`).
 """
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 from typing import Mapping, Sequence
 
@@ -69,15 +71,15 @@ def topological_order(scenario: Scenario) -> tuple[list[str], list[str]]:
     return order, []
 
 
-def batch_problem(scenario: Scenario) -> str | None:
-    """Why the batch backend cannot run ``scenario`` (one line), or None."""
+def record_problem(scenario: Scenario) -> str | None:
+    """Why the record backend cannot run ``scenario`` (one line), or None."""
     fmu = [n for n, spec in scenario.instances.items() if spec.interface.fmu is not None]
     if fmu:
-        return (f"{scenario.source}: instances.{fmu[0]}.fmu: the batch backend runs built-in models only "
+        return (f"{scenario.source}: instances.{fmu[0]}.fmu: the record backend runs built-in models only "
                 f"(use --backend fmu)")
     _, cycle = topological_order(scenario)
     if cycle:
-        return (f"{scenario.source}: the batch backend runs feed-forward scenarios only; instances "
+        return (f"{scenario.source}: the record backend runs feed-forward scenarios only; instances "
                 f"{', '.join(cycle)} are connected in a cycle (or fed by one; use --backend direct)")
     return None
 
@@ -98,13 +100,33 @@ def column_runs(slots: Sequence[int], sources: Sequence[int]) -> tuple[tuple[sli
     return tuple(runs)
 
 
-def make_master(scenario: Scenario, backend: str = "fmu", recorded: Mapping[str, Record] | None = None) -> Master:
-    """The master of ``backend``: :class:`RecordMaster` for "batch", else the stepped :class:`~.master.Master`."""
-    return (RecordMaster if backend == "batch" else Master)(scenario, backend, recorded)
-
-
-MASTER_BACKENDS = (*BACKENDS, "batch")
+RECORD_BACKEND = "record"
+"""The name of this module's backend (:class:`RecordMaster`)."""
+MASTER_BACKENDS = (*BACKENDS, RECORD_BACKEND)
 """Every backend name :func:`make_master` takes."""
+RENAMED_BACKENDS = {"batch": RECORD_BACKEND}
+"""Former backend name → its name now; the former is still accepted (``--backend batch``, with a warning)."""
+
+
+def current_backend(backend: str) -> str:
+    """``backend``, or the name a renamed backend has now (:data:`RENAMED_BACKENDS`); any other name unchanged.
+
+    Passing a former name from Python gives a :class:`DeprecationWarning` (the command line warns itself:
+    :func:`ginscal.orchestrator.cli.common.backend_name`).
+    """
+    if backend in RENAMED_BACKENDS:
+        warnings.warn(f"backend {backend!r} is now {RENAMED_BACKENDS[backend]!r}", DeprecationWarning, stacklevel=3)
+        return RENAMED_BACKENDS[backend]
+    return backend
+
+
+def make_master(scenario: Scenario, backend: str = "fmu", recorded: Mapping[str, Record] | None = None) -> Master:
+    """The master of ``backend``: :class:`RecordMaster` for "record", else the stepped :class:`~.master.Master`.
+
+    A former backend name is taken as its name now (:func:`current_backend`).
+    """
+    backend = current_backend(backend)
+    return (RecordMaster if backend == RECORD_BACKEND else Master)(scenario, backend, recorded)
 
 
 def run_scenario(scenario: Scenario, backend: str = "fmu", run_index: int = 0,
@@ -122,21 +144,21 @@ def run_scenario(scenario: Scenario, backend: str = "fmu", run_index: int = 0,
 
 
 class RecordMaster(Master):
-    """The batch backend's master: the instances in topological order, each over its whole record.
+    """The record backend's master: the instances in topological order, each over its whole record.
 
     Same constructor, :meth:`run` and :meth:`close` as :class:`~.master.Master`
-    (module docstring); ``backend`` must be "batch".
+    (module docstring); ``backend`` must be "record".
 
     Raises
     ------
     ValueError
-        The scenario has a cycle or an FMU-file instance (:func:`batch_problem`).
+        The scenario has a cycle or an FMU-file instance (:func:`record_problem`).
     """
 
-    backends = ("batch",)
+    backends = (RECORD_BACKEND,)
 
     def _create_instances(self, index, first_column, recorded):
-        problem = batch_problem(self.scenario)
+        problem = record_problem(self.scenario)
         if problem:
             raise ValueError(problem)
         s = self.scenario

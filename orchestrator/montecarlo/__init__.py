@@ -20,6 +20,6 @@ May import: :mod:`ginscal.orchestrator.scenario`, :mod:`ginscal.orchestrator.cos
 ``ginscal.fmus.build`` (the model sources' hash); not :mod:`ginscal.orchestrator.viz`
 (a Rerun recorder is handed in) nor the CLI.
 """
-from .batch import BatchProgress, BatchResult, run_batch
+from .batch import BatchProgress, MonteCarloResult, run_batch
 
-__all__ = ["BatchProgress", "BatchResult", "run_batch"]
+__all__ = ["BatchProgress", "MonteCarloResult", "run_batch"]

@@ -41,6 +41,7 @@ from typing import TextIO
 import numpy as np
 
 from ..cosim.progress import ProgressLine, clock
+from ..cosim.records import current_backend
 from ..results.atomic import write_json_atomically
 from ..scenario import Scenario
 from .drawing import close_pool, figure_pool
@@ -90,8 +91,9 @@ class BatchProgress:
 
 
 @dataclass
-class BatchResult:
-    """What :func:`run_batch` did."""
+class MonteCarloResult:
+    """What :func:`run_batch` did (a Monte Carlo batch; not the estimator's
+    :class:`ginscal.components.estimation.batch.CalibrationResult`)."""
 
     out_dir: Path
     runs: int
@@ -137,7 +139,7 @@ def run_batch(scenario: Scenario, out_dir: str | Path, runs: int, *, workers: in
               backend: str = "fmu", retries: int = DEFAULT_RETRIES,
               record_every: float = DEFAULT_RECORD_EVERY, resume: bool = False,
               progress: BatchProgress | None = None, figures: bool = True, recorder=None,
-              sets=None, cluster=None, drawing=None) -> BatchResult:
+              sets=None, cluster=None, drawing=None) -> MonteCarloResult:
     """Run the runs 0 … ``runs`` − 1 of ``scenario`` that ``out_dir`` lacks, then summarize.
 
     ``workers=0`` runs in this process; ``workers=None`` means one per core.
@@ -149,7 +151,10 @@ def run_batch(scenario: Scenario, out_dir: str | Path, runs: int, *, workers: in
     ``cluster``: the LocalCluster of ``scheduler`` when this process started it for several batches
     (:mod:`.multi`; its workers are killed on a stop). ``drawing``: their figure pool
     (:func:`~.drawing.figure_pool`), used and left open; None: the batch starts its own and closes it.
+    ``backend``: a name of :data:`~ginscal.orchestrator.cosim.records.MASTER_BACKENDS` (a former name is
+    taken as its name now, which ``batch.json`` records).
     """
+    backend = current_backend(backend)
     if runs < 1:
         raise ValueError(f"--runs must be >= 1, got {runs}")
     if retries < 0:
@@ -199,7 +204,7 @@ def run_batch(scenario: Scenario, out_dir: str | Path, runs: int, *, workers: in
 
 def _write_and_summarize(scenario: Scenario, out_dir: Path, runs: int, todo: list[int], batch: dict | None,
                          progress: BatchProgress, started: float, pool, figures: bool, recorder, job: BatchJob,
-                         outcomes) -> BatchResult:
+                         outcomes) -> MonteCarloResult:
     """Write each run's file as ``outcomes`` yields it, then the summary (:func:`run_batch`)."""
     from .bound import crb_curves
     from .curves import HeldRuns, record_curves
@@ -259,5 +264,5 @@ def _write_and_summarize(scenario: Scenario, out_dir: Path, runs: int, todo: lis
         if recorder is not None:  # the bound at the curves' times (computed here when no run of this session had it)
             record_curves(recorder, curves, crb[1] if crb is not None and np.array_equal(crb[0], curves.time)
                           else crb_curves(scenario, curves.time))
-    return BatchResult(out_dir, runs, todo, sorted(k for k in on_disk.finished if k < runs),
+    return MonteCarloResult(out_dir, runs, todo, sorted(k for k in on_disk.finished if k < runs),
                        failed, wall, paths, seconds)

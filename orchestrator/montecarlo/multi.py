@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterator
 
-from .batch import BatchResult, run_batch
+from .batch import MonteCarloResult, run_batch
 from .drawing import close_pool, figure_pool
 from .execution import DEFAULT_SCHEDULER_TIMEOUT, WORKER_CONFIG, _kill_local_workers, _sigint_ignored_in_children, _silence_teardown_logs
 from .worker import THREAD_ENVIRONMENT
@@ -61,11 +61,11 @@ class ItemOutcome:
     """What became of one item: its batch result, and the one-line failure if any."""
 
     item: BatchItem
-    result: BatchResult | None = None
+    result: MonteCarloResult | None = None
     failure: str | None = None
 
 
-def failure_line(result: BatchResult) -> str | None:
+def failure_line(result: MonteCarloResult) -> str | None:
     """One line for a batch whose runs did not all finish, or None."""
     missing = result.runs - len(result.finished)
     if not missing:

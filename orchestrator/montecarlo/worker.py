@@ -37,7 +37,7 @@ class BatchJob:
     Attributes
     ----------
     scenario : the validated scenario.
-    backend : "fmu", "direct" or "batch" (:mod:`~ginscal.orchestrator.cosim.records`: the batch master keeps
+    backend : "fmu", "direct" or "record" (:mod:`~ginscal.orchestrator.cosim.records`: the record master keeps
         records and gain sequences between the runs of its process).
     scenario_hash : :func:`~ginscal.orchestrator.montecarlo.identity.scenario_hash` of it (the cache key).
     record_every : record interval [s] of the run files.

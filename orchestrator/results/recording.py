@@ -53,7 +53,7 @@ class Recording:
     parameters : instance → parameter → value used [SI] (empty when not known).
     drawn : (instance, parameter) → drawn value [SI].
     scenario : the scenario run, or None (a worker's recording, a file read back alone).
-    backend : "fmu" or "direct", None when not known.
+    backend : "fmu", "direct" or "record", None when not known.
     wall_time : seconds of wall-clock time of the run, initialization included.
     out_dir : the folder its result files were written to, if any.
     """

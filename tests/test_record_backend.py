@@ -1,6 +1,6 @@
-"""The batch backend (``--backend batch``): the same records as the stepped master, the gain-sequence reuse.
+"""The record backend (``--backend record``): the same records as the stepped master, the gain-sequence reuse.
 
-Tolerance: none. The batch backend runs each instance over its whole record
+Tolerance: none. The record backend runs each instance over its whole record
 through :meth:`~ginscal.components.variables.Model.simulate`, whose default
 makes the direct backend's model calls, and the filter's cases 1–2 reuse
 their gain sequence with the stepped filter's operations in its order
@@ -23,7 +23,7 @@ from ginscal.components.models.calibration_filter import CalibrationFilterModel
 from ginscal.components.variables import Model, SimulationFailure
 from ginscal.orchestrator.cli import main as cli_main
 from ginscal.orchestrator.cosim import Master, RecordMaster, make_master, run_scenario
-from ginscal.orchestrator.cosim.records import MEMO_ENTRIES, batch_problem, column_runs
+from ginscal.orchestrator.cosim.records import MEMO_ENTRIES, column_runs, record_problem
 from ginscal.orchestrator.scenario import load_scenario, scenario_from_dict
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -43,25 +43,25 @@ def paper():
 
 @pytest.fixture(scope="module")
 def recordings(paper):
-    """Runs 0, 1, 2 of the shortened paper scenario on the direct backend and, in one master, the batch one."""
+    """Runs 0, 1, 2 of the shortened paper scenario on the direct backend and, in one master, the record one."""
     out = {}
-    for backend in ("direct", "batch"):
+    for backend in ("direct", "record"):
         with make_master(paper, backend) as master:
             out[backend] = [master.run(k) for k in range(3)]
-            if backend == "batch":
+            if backend == "record":
                 out["kept"] = {name: len(kept) for name, kept in master._records.items()}
                 out["truth"] = master._records["truth"][-1][2]
     return out
 
 
-def test_batch_records_equal_the_direct_ones_bit_for_bit(recordings):
-    for direct, batch in zip(recordings["direct"], recordings["batch"]):
-        assert direct.status == batch.status == "ok"
-        assert batch.backend == "batch" and batch.columns == direct.columns and batch.units == direct.units
-        assert any(c.startswith("batch.") for c in batch.columns)  # the analysis columns are compared too
-        assert np.array_equal(batch.time, direct.time)
-        assert same(batch.values, direct.values)
-    assert not same(recordings["batch"][0].values, recordings["batch"][1].values)  # the draws differ
+def test_record_backend_records_equal_the_direct_ones_bit_for_bit(recordings):
+    for direct, whole in zip(recordings["direct"], recordings["record"]):
+        assert direct.status == whole.status == "ok"
+        assert whole.backend == "record" and whole.columns == direct.columns and whole.units == direct.units
+        assert any(c.startswith("batch.") for c in whole.columns)  # the analysis `batch`: its columns compared too
+        assert np.array_equal(whole.time, direct.time)
+        assert same(whole.values, direct.values)
+    assert not same(recordings["record"][0].values, recordings["record"][1].values)  # the draws differ
 
 
 @pytest.mark.parametrize("slots, sources, runs", [
@@ -91,22 +91,22 @@ def test_a_failed_run_fails_as_on_the_direct_backend(gyro_bias_x, failure):
     data.pop("random")
     data["instances"]["gins"]["parameters"] = {"gyro_bias_x": gyro_bias_x}
     scenario = scenario_from_dict(data, source="absurd.yaml").with_time(stop=50.0)
-    direct, batch = (run_scenario(scenario, backend) for backend in ("direct", "batch"))
-    assert batch.status == direct.status and batch.status.startswith(failure)
-    assert batch.failure == direct.failure and batch.failures == direct.failures and batch.columns == direct.columns
+    direct, whole = (run_scenario(scenario, backend) for backend in ("direct", "record"))
+    assert whole.status == direct.status and whole.status.startswith(failure)
+    assert whole.failure == direct.failure and whole.failures == direct.failures and whole.columns == direct.columns
     assert [(f.instance, f.time) for f in direct.failures] == ([("case3", 1.0)] if gyro_bias_x == "1e5 rad/s" else [])
-    assert np.array_equal(batch.time, direct.time) and same(batch.values, direct.values)
+    assert np.array_equal(whole.time, direct.time) and same(whole.values, direct.values)
 
 
 def test_the_true_model_is_run_once_per_master_and_the_memo_is_bounded(recordings, paper):
     # the truth's parameters and (empty) inputs are those of every run: one record kept, reused
     assert recordings["kept"]["truth"] == 1
     assert all(n <= MEMO_ENTRIES for n in recordings["kept"].values())
-    columns = [i for i, c in enumerate(recordings["batch"][2].columns) if c.startswith("truth.")]
-    assert np.array_equal(recordings["batch"][2].values[:, columns], recordings["truth"])
+    columns = [i for i, c in enumerate(recordings["record"][2].columns) if c.startswith("truth.")]
+    assert np.array_equal(recordings["record"][2].values[:, columns], recordings["truth"])
 
 
-def test_the_batch_backend_refuses_a_cycle(paper):
+def test_the_record_backend_refuses_a_cycle(paper):
     data = yaml.safe_load(PAPER.read_text())
     data["instances"] = {k: v for k, v in data["instances"].items() if k in ("truth", "case1", "case2")}
     data["connections"] = [
@@ -121,10 +121,10 @@ def test_the_batch_backend_refuses_a_cycle(paper):
     ]
     data.pop("random")
     scenario = scenario_from_dict(data, source="cyclic.yaml")
-    assert batch_problem(scenario) == ("cyclic.yaml: the batch backend runs feed-forward scenarios only; instances "
-                                       "case1, case2 are connected in a cycle (or fed by one; use --backend direct)")
+    assert record_problem(scenario) == ("cyclic.yaml: the record backend runs feed-forward scenarios only; instances "
+                                        "case1, case2 are connected in a cycle (or fed by one; use --backend direct)")
     with pytest.raises(ValueError, match="feed-forward"):
-        RecordMaster(scenario, "batch")
+        RecordMaster(scenario, "record")
     with Master(scenario, "direct") as master:  # the stepped master runs it
         assert len(master.run(0).time) > 1
 
@@ -143,29 +143,69 @@ def test_the_cli_refuses_an_fmu_file_instance_in_one_line(built_fmus, tmp_path):
     path.write_text(yaml.safe_dump(data))
     for command in (["run", str(path), "-o", str(tmp_path / "run")], ["mc", str(path), "--runs", "2", "-o",
                                                                       str(tmp_path / "mc")]):
-        status, err = run_cli([*command, "--backend", "batch"])
+        status, err = run_cli([*command, "--backend", "record"])
         assert status == 2
-        assert err.count("\n") == 1 and "instances.truth.fmu: the batch backend runs built-in models only" in err
+        assert err.count("\n") == 1 and "instances.truth.fmu: the record backend runs built-in models only" in err
     assert not (tmp_path / "run").exists() and not (tmp_path / "mc").exists()
 
 
-def test_mc_batch_writes_the_run_files_and_summary_of_the_direct_backend(tmp_path):
+def test_mc_on_the_record_backend_writes_the_run_files_and_summary_of_the_direct_backend(tmp_path):
     folders = {}
-    for backend in ("direct", "batch"):
+    for backend in ("direct", "record"):
         folders[backend] = tmp_path / backend
         status, err = run_cli(["mc", str(PAPER), "--set", f"time.stop={STOP:g} s", "--runs", "3", "--workers", "0",
                                "--no-figures", "--backend", backend, "-o", str(folders[backend])])
         assert status == 0, err
-    assert json.loads((folders["batch"] / "batch.json").read_text())["last_session"]["backend"] == "batch"
+    assert json.loads((folders["record"] / "batch.json").read_text())["last_session"]["backend"] == "record"
     runs = sorted(p.name for p in (folders["direct"] / "runs").iterdir())
-    assert runs == sorted(p.name for p in (folders["batch"] / "runs").iterdir()) and len(runs) == 3
+    assert runs == sorted(p.name for p in (folders["record"] / "runs").iterdir()) and len(runs) == 3
     for name in runs:
-        direct, batch = (pq.read_table(folders[b] / "runs" / name) for b in ("direct", "batch"))
-        assert direct.column_names == batch.column_names
-        assert same(np.column_stack([c.to_numpy() for c in batch.columns]),
+        direct, whole = (pq.read_table(folders[b] / "runs" / name) for b in ("direct", "record"))
+        assert direct.column_names == whole.column_names
+        assert same(np.column_stack([c.to_numpy() for c in whole.columns]),
                     np.column_stack([c.to_numpy() for c in direct.columns]))
-    summaries = [(folders[b] / "summary.csv").read_text() for b in ("direct", "batch")]
+    summaries = [(folders[b] / "summary.csv").read_text() for b in ("direct", "record")]
     assert summaries[0] == summaries[1] and summaries[0].count("\n") > 3
+
+
+RENAMED = "ginscal: warning: --backend batch is now --backend record"
+"""The one line ``--backend batch`` (the record backend's former name) prints."""
+
+
+def test_the_former_name_batch_runs_the_record_backend_with_one_warning_line(tmp_path):
+    """``ginscal run --backend batch`` still works for users' scripts: one warning line, then the files of
+    ``--backend record`` byte for byte (summary.json: the same but its wall time), the backend written as
+    "record"; ``ginscal mc --backend batch`` records "record" in batch.json."""
+    errors, folders = {}, {}
+    for name in ("batch", "record"):
+        folders[name] = tmp_path / name
+        status, errors[name] = run_cli(["run", str(PAPER), "--set", "time.stop=20 s", "--backend", name,
+                                        "-o", str(folders[name])])
+        assert status == 0, errors[name]
+    assert [line for line in errors["batch"].splitlines() if "warning" in line] == [RENAMED]
+    assert "warning" not in errors["record"]
+    files = sorted(p.name for p in folders["record"].iterdir())
+    assert files == sorted(p.name for p in folders["batch"].iterdir()) and "signals.parquet" in files
+    for name in files:
+        if name != "summary.json":
+            assert (folders["batch"] / name).read_bytes() == (folders["record"] / name).read_bytes(), name
+    summaries = [json.loads((folders[b] / "summary.json").read_text()) for b in ("batch", "record")]
+    assert summaries[0]["backend"] == summaries[1]["backend"] == "record"
+    assert {k for k in summaries[0] if summaries[0][k] != summaries[1][k]} <= {"wall_time_s"}
+    status, err = run_cli(["mc", str(PAPER), "--set", "time.stop=20 s", "--runs", "1", "--workers", "0",
+                           "--no-figures", "--backend", "batch", "-o", str(tmp_path / "mc")])
+    assert status == 0, err
+    assert [line for line in err.splitlines() if "warning" in line] == [RENAMED]
+    assert json.loads((tmp_path / "mc" / "batch.json").read_text())["last_session"]["backend"] == "record"
+
+
+def test_the_former_name_batch_from_python_is_the_record_backend_with_a_deprecation_warning(paper):
+    with pytest.warns(DeprecationWarning, match="'batch' is now 'record'"):
+        master = make_master(paper, "batch")
+    with master:
+        assert type(master) is RecordMaster and master.backend == "record"
+    with pytest.raises(ValueError, match="unknown backend 'batch'"):  # the class itself takes the name now only
+        RecordMaster(paper, "batch")
 
 
 # --------------------------------------------------------------------------- the gain sequence
@@ -243,13 +283,13 @@ def test_the_gain_sequence_is_reused_across_runs_and_recomputed_where_the_refere
 
 def test_the_model_is_left_where_stepping_leaves_it(filter_inputs):
     inputs = filter_inputs[0]
-    batch, step = CalibrationFilterModel({"case": 2}), CalibrationFilterModel({"case": 2})
-    batch.simulate(0.0, 1.0, len(inputs), inputs, {})
+    whole, step = CalibrationFilterModel({"case": 2}), CalibrationFilterModel({"case": 2})
+    whole.simulate(0.0, 1.0, len(inputs), inputs, {})
     Model.simulate(step, 0.0, 1.0, len(inputs), inputs)
-    assert np.array_equal(batch.x, step.x) and np.array_equal(batch.P, step.P) and batch.nis == step.nis
-    batch.do_step(float(len(inputs)), 1.0)  # and continues as the stepped one
+    assert np.array_equal(whole.x, step.x) and np.array_equal(whole.P, step.P) and whole.nis == step.nis
+    whole.do_step(float(len(inputs)), 1.0)  # and continues as the stepped one
     step.do_step(float(len(inputs)), 1.0)
-    assert np.array_equal(batch.output_array(), step.output_array())
+    assert np.array_equal(whole.output_array(), step.output_array())
 
 
 def test_what_the_stepped_filter_refuses_fails_the_same_way(filter_inputs):
@@ -259,13 +299,13 @@ def test_what_the_stepped_filter_refuses_fails_the_same_way(filter_inputs):
     data = filter_inputs[0].copy()
     data[60:, names.index("gins_latitude")] = np.nan  # the sequence holds, the state update fails at step 60
     for inputs, step in ((reference, 37), (data, 60)):
-        with pytest.raises(SimulationFailure) as batch:
+        with pytest.raises(SimulationFailure) as whole:
             CalibrationFilterModel({"case": 1}).simulate(0.0, 1.0, len(inputs), inputs, {})
         with pytest.raises(SimulationFailure) as stepping:
             stepped(1, inputs)
-        assert batch.value.step == step and batch.value.stage == "do_step"
-        assert str(batch.value.error) == str(stepping.value.error) and "measurement" in str(batch.value.error)
-        assert batch.value.step == stepping.value.step and same(batch.value.outputs, stepping.value.outputs)
+        assert whole.value.step == step and whole.value.stage == "do_step"
+        assert str(whole.value.error) == str(stepping.value.error) and "measurement" in str(whole.value.error)
+        assert whole.value.step == stepping.value.step and same(whole.value.outputs, stepping.value.outputs)
 
 
 def test_case_3_in_one_compiled_call_is_the_stepped_filter(filter_inputs):
@@ -280,12 +320,12 @@ def test_case_3_in_one_compiled_call_is_the_stepped_filter(filter_inputs):
     assert np.array_equal(whole.output_array(), step.output_array())
     broken = inputs.copy()
     broken[60:, CalibrationFilterModel.input_names().index("gins_latitude")] = np.nan
-    with pytest.raises(SimulationFailure) as batch:
+    with pytest.raises(SimulationFailure) as whole:
         CalibrationFilterModel({"case": 3}).simulate(0.0, 1.0, len(broken), broken, {})
     with pytest.raises(SimulationFailure) as stepping:
         stepped(3, broken)
-    assert batch.value.step == stepping.value.step == 60 and str(batch.value.error) == str(stepping.value.error)
-    assert same(batch.value.outputs, stepping.value.outputs)
+    assert whole.value.step == stepping.value.step == 60 and str(whole.value.error) == str(stepping.value.error)
+    assert same(whole.value.outputs, stepping.value.outputs)
 
 
 def test_a_5000_step_sequence_takes_tens_of_megabytes():
