@@ -278,10 +278,10 @@ def test_run_cli_with_noise_says_what_each_sigma_means_and_warns_nothing(tmp_pat
 
 
 def test_mc_workers_with_noise_run_the_smoother_without_any_runtime_warning(tmp_path):
-    """The worker's code path (``--workers 0``: in this process) on the batch backend with navigation-grade
+    """The worker's code path (``--workers 0``: in this process) on the record backend with navigation-grade
     noise: every RuntimeWarning is an error here, and both runs finish and fit."""
     scenario = load_scenario(write_scenario(tmp_path / "mc.yaml", stop=300.0, **NAV_TEXT))
     with warnings.catch_warnings():
         warnings.simplefilter("error", RuntimeWarning)
-        result = run_batch(scenario, tmp_path / "mc", 2, workers=0, backend="batch", figures=False)
+        result = run_batch(scenario, tmp_path / "mc", 2, workers=0, backend="record", figures=False)
     assert result.finished == [0, 1] and not result.failed

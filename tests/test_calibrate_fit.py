@@ -1,6 +1,6 @@
 """``ginscal calibrate`` on records made with the project's own GINS, then altered (docs/design.md §4a).
 
-A 1000 s paper test is run once (``ginscal run``, batch backend); its GINS
+A 1000 s paper test is run once (``ginscal run``, record backend); its GINS
 signals are the good record. Each alteration is what goes wrong with a real
 record — a sign, a unit label, the quantization mode, the site, a duplicate
 column, the time grid — and must end in one line: exit 2 when the record is
@@ -42,7 +42,7 @@ def good(tmp_path_factory):
     scenario = tmp / "paper_1000.yaml"
     scenario.write_text(yaml.safe_dump(data, sort_keys=False, allow_unicode=True))
     out = tmp / "run"
-    child = ginscal("run", scenario, "--backend", "batch", "-o", out)
+    child = ginscal("run", scenario, "--backend", "record", "-o", out)
     assert child.returncode == 0, child.stderr
     from ginscal.orchestrator.results import read_signals
 
@@ -104,7 +104,7 @@ def test_an_altered_record_ends_in_one_line(good, tmp_path, what, status, messag
     scenario, _, columns = good
     record = write_csv(tmp_path / "record.csv", alter(columns, what))
     out = tmp_path / "out"
-    child = ginscal("calibrate", scenario, "--gins", record, "--backend", "batch", "-o", out)
+    child = ginscal("calibrate", scenario, "--gins", record, "--backend", "record", "-o", out)
     print(f"| {what} | {child.returncode} | {child.stderr.splitlines()[-1] if child.stderr else ''} |")
     assert child.returncode == status, child.stderr
     errors = [line for line in child.stderr.splitlines() if line.startswith("ginscal: error:")]
@@ -125,7 +125,7 @@ def test_a_good_record_fits_gives_the_run_s_estimates_without_invented_truth_and
     scenario, run_out, columns = good
     record = write_csv(tmp_path / "record.csv", columns)
     out = tmp_path / "out"
-    child = ginscal("calibrate", scenario, "--gins", record, "--backend", "batch", "-o", out)
+    child = ginscal("calibrate", scenario, "--gins", record, "--backend", "record", "-o", out)
     assert child.returncode == 0, child.stderr
     with open(run_out / "estimates.csv", newline="") as f:
         expected = list(csv.DictReader(f))
@@ -155,7 +155,7 @@ def test_truth_file_gives_the_true_and_error_columns(good, tmp_path):
                                      else f"{v['value']!r} {v['unit']}" for n, v in drawn.items()}))
     out = tmp_path / "out"
     child = ginscal("calibrate", scenario, "--gins", write_csv(tmp_path / "r.csv", columns), "--truth", truth,
-                    "--backend", "batch", "-o", out)
+                    "--backend", "record", "-o", out)
     assert child.returncode == 0, child.stderr
     with open(out / "estimates.csv", newline="") as f:
         got = {(r["instance"], r["parameter"]): r for r in csv.DictReader(f)}
@@ -217,7 +217,7 @@ def test_a_record_written_by_another_host_for_the_exported_ssp_is_accepted(good,
         record = _omsimulator_mat(tmp_path / "om_res.mat", time,
                                   {f"model.root.gins.{n}": v for n, v in zip(NAMES, values)})
     out = tmp_path / "out"
-    child = ginscal("calibrate", scenario, "--gins", record, "--backend", "batch", "-o", out)
+    child = ginscal("calibrate", scenario, "--gins", record, "--backend", "record", "-o", out)
     assert child.returncode == 0, child.stderr
     with open(run_out / "estimates.csv", newline="") as f:
         expected = [(r["instance"], r["estimate"]) for r in csv.DictReader(f)]
@@ -228,7 +228,7 @@ def test_a_record_written_by_another_host_for_the_exported_ssp_is_accepted(good,
 def test_run_with_report_writes_it(good, tmp_path):
     scenario, _, _ = good
     out = tmp_path / "out"
-    child = ginscal("run", scenario, "--backend", "batch", "--report", "-o", out)
+    child = ginscal("run", scenario, "--backend", "record", "--report", "-o", out)
     assert child.returncode == 0, child.stderr
     assert (out / "report.md").is_file() and (out / "report_residuals_batch.png").is_file()
     assert "| true |" in (out / "estimates.md").read_text()  # a run knows its true values

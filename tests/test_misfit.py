@@ -37,7 +37,7 @@ def test_a_monte_carlo_run_that_does_not_fit_is_a_failed_run_with_status_misfit(
     misfit and the fit's one line; no run file and no summary of finished runs."""
     scenario = write_scenario(tmp_path / "misfit_mc.yaml", gins={"velocity_quantum": "1.5 ft/s"})
     out = tmp_path / "mc"
-    result = run_batch(load_scenario(scenario), out, 2, workers=0, backend="batch", figures=False)
+    result = run_batch(load_scenario(scenario), out, 2, workers=0, backend="record", figures=False)
     assert result.finished == [] and sorted(result.failed) == [0, 1]
     for k in (0, 1):
         failure = json.loads((out / "runs" / f"run-{k:05d}.failed.json").read_text())
@@ -64,7 +64,7 @@ def test_a_batch_estimator_that_does_not_converge_fails_the_run_in_its_own_words
     scenario = tmp_path / "one_step.yaml"
     scenario.write_text(yaml.safe_dump(data, sort_keys=False, allow_unicode=True))
     out = tmp_path / "run"
-    assert cli.main(["run", str(scenario), "--backend", "batch", "-o", str(out)]) == 4
+    assert cli.main(["run", str(scenario), "--backend", "record", "-o", str(out)]) == 4
     err = [line for line in capsys.readouterr().err.splitlines() if line.startswith("ginscal: error:")]
     assert len(err) == 1
     assert "the batch estimator batch did not converge in 1 iterations" in err[0]

@@ -610,10 +610,10 @@ def test_the_resume_hint_repeats_the_scheduler():
     from ginscal.orchestrator.cli.mc import _resume_command
 
     args = argparse.Namespace(scenario="s.yaml", set=[V0, "time.stop=600 s"], scheduler="tcp://10.0.0.1:8786",
-                              backend="batch")
+                              backend="record")
     assert _resume_command(args, Path("out dir")) == (
         "ginscal mc s.yaml -o 'out dir' --resume --set 'parameters.v0_east=-1000 ft/s' --set 'time.stop=600 s' "
-        "--scheduler tcp://10.0.0.1:8786 --backend batch")
+        "--scheduler tcp://10.0.0.1:8786 --backend record")
 
 
 def test_a_resume_that_differs_by_an_override_is_refused_naming_it(mc_scenario, tmp_path, capsys):
@@ -755,7 +755,7 @@ ABSURD_PRIOR = "case1.prior_gyro_bias_x=1e30 deg/h"
 """A real way to make case 1 fail early: S = H P H' + R loses positive definiteness at t = 1 s."""
 
 
-@pytest.mark.parametrize("backend", ["direct", "batch", "fmu"])
+@pytest.mark.parametrize("backend", ["direct", "record", "fmu"])
 def test_a_failed_estimator_is_marked_and_the_others_run_on_bit_for_bit(backend, tmp_path, built_fmus):
     scenario = shortened(PAPER, tmp_path, 60.0)
     child = ginscal("run", scenario, "--set", ABSURD_PRIOR, "--backend", backend, "-o", tmp_path / "failing")
