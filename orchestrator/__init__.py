@@ -9,7 +9,8 @@ prints the graph):
 - :mod:`.results` — the one recording type (:class:`~.results.Recording`) and
   the files of a run.
 - :mod:`.cosim` — instances on the FMU and direct backends, the Jacobi
-  master, its sinks and the progress line.
+  master, the record backend (each instance over its whole record), its
+  sinks and the progress line.
 - :mod:`.montecarlo` — batches on Dask workers, run files, the summary.
 - :mod:`.viz` — Rerun recordings of a run and of a batch.
 - :mod:`.export` — drop-in use by other hosts: SSP archive, host environment.
