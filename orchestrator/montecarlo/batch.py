@@ -92,8 +92,7 @@ class BatchProgress:
 
 @dataclass
 class MonteCarloResult:
-    """What :func:`run_batch` did (a Monte Carlo batch; not the estimator's
-    :class:`ginscal.components.estimation.batch.CalibrationResult`)."""
+    """What :func:`run_batch` did: one Monte Carlo batch's runs, failures, wall time and summary files."""
 
     out_dir: Path
     runs: int
