@@ -296,14 +296,12 @@ def paper_inputs(steps, gins_parameters):
 
 
 def run_filter(model, inputs, step, site):
-    """``step`` (the reference filters.filter_step or filters.filter_step_kernel) over the inputs; (x, P) after."""
+    """``step`` (the reference filters.filter_step or filters.filter_step_kernel) over the inputs, the model's
+    :class:`~ginscal.components.estimation.filters.FilterConfig` with ``site``; (x, P) after."""
     x, p, f, innovation = model.x.copy(), model.P.copy(), model._F.copy(), np.zeros(4)
+    config = model._configuration(1.0)._replace(site=site)
     for k, u in enumerate(inputs):
-        h = 1.0
-        terms, substeps = model._discretization(h)
-        status, _ = step(model.case, np.ascontiguousarray(u), x, p, model._r, h, terms, substeps,
-                         site, model.accel_random_walk, model.gyro_random_walk, f, model._groups.starts,
-                         model._groups.index, innovation)
+        status, _ = step(config, np.ascontiguousarray(u), x, p, f, innovation)
         assert status == 0, (k, status)
     return x, p
 
@@ -311,24 +309,45 @@ def run_filter(model, inputs, step, site):
 @pytest.mark.usefixtures("same_products")
 @pytest.mark.parametrize("case", [1, 2, 3])
 @pytest.mark.parametrize("noise", [0.0, 1.0])
-def test_filter_kernel_matches_the_reference_after_100_steps(case, noise):
+@pytest.mark.parametrize("instability", [0.0, 1.0])
+def test_filter_kernel_matches_the_reference_after_100_steps(case, noise, instability):
     """x̂ and P after 100 steps of the paper's test (Table 1 errors 3σ, quantization; with noise: the
-    GINS's white noise and the filter's Q) through the compiled step and the numpy reference."""
+    GINS's white noise and the filter's Q; with instability: the filter's five Gauss–Markov states)
+    through the compiled step and the numpy reference."""
     walks = {"gyro_random_walk": noise * 1e-3 * DEG / 60.0, "accel_random_walk": noise * 3e-5}
     gins_parameters = {**{n: getattr(ERRORS, n) for n in SENSOR_ERROR_NAMES}, "seed": 3, **walks}
     inputs = paper_inputs(100, gins_parameters)
-    model = CalibrationFilterModel({"case": case, **walks})
+    biases = {"gyro_bias_instability": instability * 0.005 * DEG / 3600.0,
+              "accel_bias_instability": instability * 1e-4, "gyro_bias_correlation_time": 600.0}
+    model = CalibrationFilterModel({"case": case, **walks, **biases})
+    assert len(model.gauss_markov) == 5 * instability
     x_ref, p_ref = run_filter(model, inputs, filters.filter_step, model.site)
-    x_k, p_k = run_filter(model, inputs, filters.filter_step_kernel, model.site.as_array())
+    x_k, p_k = run_filter(model, inputs, filters.filter_step_kernel, ins.site_tuple(model.site.as_array()))
     np.testing.assert_array_equal(x_k, x_ref)
     np.testing.assert_array_equal(p_k, p_ref)
     n = model.n_nav
     assert np.all(np.diag(p_ref)[n:] < np.diag(model.P)[n:])  # the filter learned something on every state
-    assert np.count_nonzero(x_ref[n:]) == 11
+    assert np.count_nonzero(x_ref[n:]) == 11 + 5 * instability
 
 
 def test_filter_model_runs_the_kernel():
     assert CalibrationFilterModel({"case": 2})._step is filters.filter_step_kernel
+
+
+def test_no_kernel_takes_more_than_eight_arguments():
+    """Issue #23: a filter's configuration and output slots are named tuples, so no kernel, compiled or its
+    numpy reference, has a long positional signature."""
+    import inspect
+    from ginscal.components.estimation import gain_sequence, kalman
+    from ginscal.components.models.warm import KERNELS
+    functions = [getattr(k, "py_func", k) for name, k in KERNELS.items() if not name.startswith(("ins", "tangent",
+                                                                                                 "sensitivity"))]
+    functions += [f for module in (filters, gain_sequence, kalman) for f in vars(module).values()
+                  if inspect.isfunction(f) and f.__module__ == module.__name__]
+    assert len(functions) > 20
+    long = {f.__qualname__: len(inspect.signature(f).parameters) for f in functions
+            if len(inspect.signature(f).parameters) > 8}
+    assert not long, long
 
 
 @pytest.mark.usefixtures("same_products")
@@ -437,11 +456,9 @@ def test_filter_outputs_kernel_equals_the_reference_with_a_zero_variance(case):
         model.do_step(float(k), 1.0)
     compiled_out = model.output_array().copy()
     reference_out = np.full_like(compiled_out, np.nan)
-    args = (model.x, model.P, model.innovation, model.nis, model._est_slots, model._sigma_slots,
-            model._innovation_slots, model._nis_slot, model._corr_slots, model._corr_rows, model._corr_cols)
-    filters.filter_outputs(*args, reference_out)
-    written = np.concatenate([model._est_slots, model._sigma_slots, model._innovation_slots, [model._nis_slot],
-                              model._corr_slots])
+    filters.filter_outputs(model.x, model.P, model.innovation, model.nis, model._slots, reference_out)
+    slots = model._slots
+    written = np.concatenate([slots.est, slots.sigma, slots.innovation, [slots.nis], slots.corr])
     np.testing.assert_array_equal(compiled_out[written], reference_out[written])
     names = CalibrationFilterModel.output_names()
     out = dict(zip(names, compiled_out))

@@ -5,10 +5,16 @@ and :func:`filter_record` are the numpy reference; ``*_kernel`` are the same
 functions compiled (the site as :meth:`~ginscal.components.physics.ins.Site.as_array`).
 The model that runs them, and what each case does, is
 :class:`~ginscal.components.models.calibration_filter.CalibrationFilterModel`.
+
+A filter's constant configuration is one :class:`FilterConfig`, its output slots one
+:class:`OutputSlots`, and its inputs are read at the slots named once here
+(:data:`INPUT_NAMES`, :data:`GINS_LATITUDE` …): numba compiles the named tuples
+as they are, so no kernel takes more than eight arguments.
 """
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 
@@ -16,17 +22,18 @@ from .. import compiled
 from ..linalg import matmul
 from ..physics.error_model import (
     exact_error_map,
+    N_SENSOR,
     exact_process_noise,
     process_noise_density,
     reference_point,
     system_matrix,
 )
-from ..physics.ins import site_tuple
 from ..physics.transform import wrapped_difference
 from .kalman import (
     COVARIANCE_HEALTHY,
     correlation_coefficients,
     covariance_health,
+    gauss_markov_covariance,
     joseph_form,
     propagate_covariance,
     symmetrize,
@@ -34,41 +41,145 @@ from .kalman import (
     van_loan_process_noise,
 )
 
+INPUT_NAMES = ("gins_latitude", "gins_longitude", "gins_v_north", "gins_v_east",
+               "ref_latitude", "ref_longitude", "ref_v_north", "ref_v_east",
+               "ref_q0", "ref_q1", "ref_q2", "ref_q3", "ref_f_x", "ref_f_y", "ref_f_z")
+"""The filter's inputs in slot order (the model declares them in this order)."""
+GINS_LATITUDE, GINS_LONGITUDE, GINS_V_NORTH, GINS_V_EAST = (INPUT_NAMES.index(f"gins_{n}") for n in (
+    "latitude", "longitude", "v_north", "v_east"))
+"""Slots of the GINS outputs (the measured quantities)."""
+REF_LATITUDE, REF_LONGITUDE, REF_V_NORTH, REF_V_EAST = (INPUT_NAMES.index(f"ref_{n}") for n in (
+    "latitude", "longitude", "v_north", "v_east"))
+"""Slots of the true-model latitude, longitude, north and east velocity."""
+REF_Q0, REF_Q1, REF_Q2, REF_Q3 = (INPUT_NAMES.index(f"ref_q{i}") for i in range(4))
+"""Slots of the true-model attitude quaternion."""
+REF_F_X, REF_F_Y = INPUT_NAMES.index("ref_f_x"), INPUT_NAMES.index("ref_f_y")
+"""Slots of the true-model specific force (x, y; z is not used)."""
+REF_STATE, REF_STATE_END = REF_LATITUDE, REF_Q3 + 1
+"""The true-model INS state x_T = [L, l, V_N, V_E, q0 … q3] is ``u[REF_STATE:REF_STATE_END]``."""
+assert REF_STATE_END - REF_STATE == 8 and REF_Q0 == REF_V_EAST + 1
+
 MEASUREMENT_NOT_FINITE, TRANSITION_NOT_FINITE, STATE_NOT_FINITE = 101, 102, 103
 """Results of :func:`filter_step` besides the codes of :func:`~ginscal.components.estimation.kalman.covariance_health`."""
 
 
+class FilterConfig(NamedTuple):
+    """The constant configuration of one calibration filter at one communication step h (docs/design.md §4).
+
+    Attributes
+    ----------
+    case : 1, 2 or 3.
+    r : (4, 4) measurement noise covariance R.
+    z_mean : (4,) known mean of the measurement noise [rad, rad, m/s, m/s], subtracted from z (−q/2 per
+        channel for ``floor`` quantization, else 0).
+    h : communication step [s]; terms : Taylor terms of cases 1, 2
+        (:func:`~ginscal.components.estimation.kalman.series_terms`); substeps : RK4 sub-steps of case 3.
+    site : the test site (:class:`~ginscal.components.physics.ins.SiteTuple`, or a
+        :class:`~ginscal.components.physics.ins.Site` for the numpy reference).
+    accel_random_walk, gyro_random_walk : N_a [m/s/√s], N_g [rad/√s].
+    gm_slots : (B,) the sensor-error index (in θ) whose bias each Gauss–Markov state adds to.
+    gm_decay : (B,) a = e^{−h/τ} of each Gauss–Markov state; gm_variance : (B,) σ²(1 − a²) (B = 0: none).
+    starts, index : :func:`~ginscal.components.estimation.kalman.state_groups` of the state.
+    """
+
+    case: int
+    r: np.ndarray
+    z_mean: np.ndarray
+    h: float
+    terms: int
+    substeps: int
+    site: object
+    accel_random_walk: float
+    gyro_random_walk: float
+    gm_slots: np.ndarray
+    gm_decay: np.ndarray
+    gm_variance: np.ndarray
+    starts: np.ndarray
+    index: np.ndarray
+
+
+class OutputSlots(NamedTuple):
+    """Where each output of the filter goes in its output buffer (docs/design.md §4.7).
+
+    Attributes
+    ----------
+    est, sigma : (K,) output index of est_/sigma_ of the first K states (navigation and θ; the
+        Gauss–Markov states have no outputs).
+    innovation : (4,); nis : index of ``nis``.
+    corr : (C,) index of each correlation output, of the pair (corr_rows[c], corr_cols[c]) of states.
+    """
+
+    est: np.ndarray
+    sigma: np.ndarray
+    innovation: np.ndarray
+    nis: int
+    corr: np.ndarray
+    corr_rows: np.ndarray
+    corr_cols: np.ndarray
+
+
 @compiled.jitable
 def measurement(u: np.ndarray) -> np.ndarray:
-    """z(t) = GINS − true (latitude, longitude, V_N, V_E) from the inputs (23,) in input order (docs/design.md §4)."""
-    return np.array([u[0] - u[4], wrapped_difference(u[1] - u[5]), u[2] - u[6], u[3] - u[7]])
+    """z(t) = GINS − true (latitude, longitude, V_N, V_E) from the inputs (15,) in input order (docs/design.md §4)."""
+    return np.array([u[GINS_LATITUDE] - u[REF_LATITUDE], wrapped_difference(u[GINS_LONGITUDE] - u[REF_LONGITUDE]),
+                     u[GINS_V_NORTH] - u[REF_V_NORTH], u[GINS_V_EAST] - u[REF_V_EAST]])
 
 
 @compiled.jitable
-def filter_step(case: int, u: np.ndarray, x: np.ndarray, p: np.ndarray, r: np.ndarray, h: float, terms: int,
-                substeps: int, site, accel_random_walk: float, gyro_random_walk: float, f: np.ndarray,
-                starts: np.ndarray, index: np.ndarray, innovation: np.ndarray) -> tuple[int, float]:
+def reference_of(site, u: np.ndarray):
+    """The linearization point of cases 1, 2 from the true-model inputs ``u`` (:func:`reference_point`)."""
+    return reference_point(site, u[REF_LATITUDE], u[REF_V_NORTH], u[REF_V_EAST],
+                           (u[REF_Q0], u[REF_Q1], u[REF_Q2], u[REF_Q3]), u[REF_F_X], u[REF_F_Y])
+
+
+@compiled.jitable
+def linear_transition(config: FilterConfig, ref, f: np.ndarray) -> np.ndarray:
+    """Φ_top (n, N) of cases 1, 2 at the linearization point ``ref`` (:func:`reference_of`), F written into
+    ``f`` (docs/design.md §4.5).
+
+    Φ_top = expm(F h) top rows (:func:`~ginscal.components.estimation.kalman.transition_top`); the column of
+    each Gauss–Markov state is that of the θ slot it adds to (exact for a bias held over the step).
+    """
+    n = 7 if config.case == 1 else 8
+    system_matrix(f, ref, config.case)
+    phi_top = transition_top(f[:n], config.h, config.terms)
+    with_gauss_markov_columns(phi_top, n, config.gm_slots)
+    return phi_top
+
+
+@compiled.jitable
+def with_gauss_markov_columns(phi_top: np.ndarray, n: int, gm_slots: np.ndarray) -> None:
+    """Φ_top's column n + 11 + j ← its column n + gm_slots[j], in place (b_j acts as that θ slot does)."""
+    m = n + N_SENSOR
+    for j in range(gm_slots.shape[0]):
+        for i in range(phi_top.shape[0]):
+            phi_top[i, m + j] = phi_top[i, n + gm_slots[j]]
+
+
+@compiled.jitable
+def filter_step(config: FilterConfig, u: np.ndarray, x: np.ndarray, p: np.ndarray, f: np.ndarray,
+                innovation: np.ndarray) -> tuple[int, float]:
     """One step of the calibration filter: update with z(t), propagate to t + h (docs/design.md §4, §5).
 
     A pure function over arrays, compiled as is into the filter's one call per
     step (:func:`ginscal.components.estimation.filters.filter_step_kernel`). Update: Joseph
-    form (:func:`~ginscal.components.estimation.kalman.joseph_form`). Propagation, cases
-    1 and 2: Φ = expm(F h) by :func:`~ginscal.components.estimation.kalman.transition_top`
+    form (:func:`~ginscal.components.estimation.kalman.joseph_form`) with z − ``config.z_mean``.
+    Propagation, cases 1 and 2: Φ = expm(F h) by :func:`linear_transition`
     with F at the true-model inputs at t, Q_d by van Loan; case 3: the exact
-    step (:func:`~ginscal.components.physics.error_model.exact_error_map`) and
-    :func:`~ginscal.components.physics.error_model.exact_process_noise`. Then the
+    step (:func:`~ginscal.components.physics.error_model.exact_error_map`) from θ̂ + E b̂ and
+    :func:`~ginscal.components.physics.error_model.exact_process_noise`. Gauss–Markov states b
+    (``config.gm_slots``): each acts on the navigation as the bias slot of θ it adds to, held over the
+    step (its Φ columns are that slot's), then x_b ← a x_b, P ← M P M + Q_b
+    (:func:`~ginscal.components.estimation.kalman.gauss_markov_covariance`). Then the
     health test of P (:func:`~ginscal.components.estimation.kalman.covariance_health`)
     and P ← ½ (P + Pᵀ).
 
     Parameters
     ----------
-    case : 1, 2 or 3; u : (23,) inputs at t in :meth:`CalibrationFilterModel.input_names` order.
+    config : the filter's :class:`FilterConfig` at this step's h.
+    u : (15,) inputs at t in :data:`INPUT_NAMES` order.
     x : (N,) state, p : (N, N) covariance (C order), innovation : (4,): updated in place.
-    r : (4, 4) R; h : step [s]; terms : Taylor terms (:func:`~ginscal.components.estimation.kalman.series_terms`);
-    substeps : RK4 sub-steps of case 3; site : the test site (or the kernels' tuple of it).
-    accel_random_walk, gyro_random_walk : N_a [m/s/√s], N_g [rad/√s].
-    f : (N, N) work array of F (cases 1, 2; its sensor rows stay zero).
-    starts, index : :func:`~ginscal.components.estimation.kalman.state_groups` of the state.
+    f : (N, N) work array of F (cases 1, 2; its sensor and Gauss–Markov rows and columns stay zero).
 
     Returns
     -------
@@ -82,38 +193,54 @@ def filter_step(case: int, u: np.ndarray, x: np.ndarray, p: np.ndarray, r: np.nd
     numpy.linalg.LinAlgError
         S not positive definite.
     """
-    z = measurement(u)
+    z = measurement(u) - config.z_mean
     if not math.isfinite(z.sum()):
         return MEASUREMENT_NOT_FINITE, 0.0
-    x_new, p_new, nu, nis = joseph_form(x, p, z, r)
+    x_new, p_new, nu, nis = joseph_form(x, p, z, config.r)
     x[:] = x_new
     p[:] = p_new
     innovation[:] = nu
+    case, h = config.case, config.h
     n = 7 if case == 1 else 8
+    m = n + N_SENSOR
+    gauss_markov = config.gm_slots.shape[0] > 0
+    accel_random_walk, gyro_random_walk = config.accel_random_walk, config.gyro_random_walk
     noise = accel_random_walk > 0.0 or gyro_random_walk > 0.0
     qd = np.zeros((n, n))
     if case == 3:
-        dx, phi_top = exact_error_map(np.ascontiguousarray(u[4:12]), x[:n].copy(), x[n:].copy(), h, substeps,
-                                      site)
-        if not math.isfinite(phi_top.sum()):
+        theta = x[n:m].copy()
+        for j in range(config.gm_slots.shape[0]):
+            theta[config.gm_slots[j]] += x[m + j]
+        dx, phi_sensor = exact_error_map(np.ascontiguousarray(u[REF_STATE:REF_STATE_END]), x[:n].copy(), theta,
+                                         h, config.substeps, config.site)
+        if not math.isfinite(phi_sensor.sum()):
             return TRANSITION_NOT_FINITE, nis
         x[:n] = dx
         if noise and h > 0.0:
-            qd = exact_process_noise(phi_top[:, n:], h, accel_random_walk, gyro_random_walk)
+            qd = exact_process_noise(phi_sensor[:, n:], h, accel_random_walk, gyro_random_walk)
+        if gauss_markov:
+            phi_top = np.zeros((n, x.shape[0]))
+            phi_top[:, :m] = phi_sensor
+            with_gauss_markov_columns(phi_top, n, config.gm_slots)
+        else:
+            phi_top = phi_sensor
     else:
-        ref = reference_point(site, u[4], u[6], u[7], (u[8], u[9], u[10], u[11]), u[12], u[13])
-        system_matrix(f, ref, case)
-        phi_top = transition_top(f[:n], h, terms)
+        ref = reference_of(config.site, u)
+        phi_top = linear_transition(config, ref, f)
         x[:n] = matmul(phi_top, x)
         if noise:
             qc = process_noise_density(ref, case, accel_random_walk, gyro_random_walk)
-            qd = van_loan_process_noise(np.ascontiguousarray(f[:n, :n]), qc, h, terms)
+            qd = van_loan_process_noise(np.ascontiguousarray(f[:n, :n]), qc, h, config.terms)
+    if gauss_markov:
+        x[m:] = config.gm_decay * x[m:]
     if not math.isfinite(x.sum()):
         return STATE_NOT_FINITE, nis
     propagate_covariance(p, phi_top)
+    if gauss_markov:
+        gauss_markov_covariance(p, config.gm_decay, config.gm_variance)
     if noise:
         p[:n, :n] += qd
-    status = covariance_health(p, starts, index)
+    status = covariance_health(p, config.starts, config.index)
     if status != COVARIANCE_HEALTHY:
         return status, nis
     symmetrize(p)
@@ -121,9 +248,8 @@ def filter_step(case: int, u: np.ndarray, x: np.ndarray, p: np.ndarray, r: np.nd
 
 
 @compiled.jitable
-def filter_outputs(x: np.ndarray, p: np.ndarray, innovation: np.ndarray, nis: float, est_slots: np.ndarray,
-                   sigma_slots: np.ndarray, innovation_slots: np.ndarray, nis_slot: int, corr_slots: np.ndarray,
-                   corr_rows: np.ndarray, corr_cols: np.ndarray, out: np.ndarray) -> None:
+def filter_outputs(x: np.ndarray, p: np.ndarray, innovation: np.ndarray, nis: float, slots: OutputSlots,
+                   out: np.ndarray) -> None:
     """Every output of the filter written into ``out`` at its slot (docs/design.md §4.7).
 
     A pure function over arrays, compiled as is into the filter's one output
@@ -134,25 +260,21 @@ def filter_outputs(x: np.ndarray, p: np.ndarray, innovation: np.ndarray, nis: fl
     Parameters
     ----------
     x : (N,) state; p : (N, N) covariance; innovation : (4,) last innovation; nis : last NIS.
-    est_slots, sigma_slots : (N,) output index of est_/sigma_ of each state; innovation_slots : (4,);
-    nis_slot : index of ``nis``; corr_slots : (K,) index of each correlation output, of the pair
-    (corr_rows[k], corr_cols[k]) of states.
+    slots : the :class:`OutputSlots` (est_/sigma_ of the first K states: the Gauss–Markov states after
+        them have none).
     out : (n_outputs,) written at those slots; the others (the states a case lacks) are left as they are.
     """
-    out[est_slots] = x
-    out[sigma_slots] = np.sqrt(np.maximum(np.diag(p), 0.0))
-    out[innovation_slots] = innovation
-    out[nis_slot] = nis
-    out[corr_slots] = correlation_coefficients(p, corr_rows, corr_cols)
+    k = slots.est.shape[0]
+    out[slots.est] = x[:k]
+    out[slots.sigma] = np.sqrt(np.maximum(np.diag(p)[:k], 0.0))
+    out[slots.innovation] = innovation
+    out[slots.nis] = nis
+    out[slots.corr] = correlation_coefficients(p, slots.corr_rows, slots.corr_cols)
 
 
 @compiled.jitable
-def filter_record(case: int, inputs: np.ndarray, x: np.ndarray, p: np.ndarray, r: np.ndarray, h: float,
-                  terms: int, substeps: int, site, accel_random_walk: float, gyro_random_walk: float,
-                  f: np.ndarray, starts: np.ndarray, index: np.ndarray, innovation: np.ndarray,
-                  est_slots: np.ndarray, sigma_slots: np.ndarray, innovation_slots: np.ndarray, nis_slot: int,
-                  corr_slots: np.ndarray, corr_rows: np.ndarray, corr_cols: np.ndarray, out: np.ndarray
-                  ) -> tuple[int, int, float]:
+def filter_record(config: FilterConfig, inputs: np.ndarray, x: np.ndarray, p: np.ndarray, f: np.ndarray,
+                  innovation: np.ndarray, slots: OutputSlots, out: np.ndarray) -> tuple[int, int, float]:
     """The filter over a whole record: :func:`filter_step` with ``inputs[k]``, then :func:`filter_outputs`
     into ``out[k + 1]``, for k = 0 … steps − 1 (docs/design.md §4, §5).
 
@@ -162,7 +284,7 @@ def filter_record(case: int, inputs: np.ndarray, x: np.ndarray, p: np.ndarray, r
 
     Parameters
     ----------
-    inputs : (steps, 23) the inputs at t_k; out : (steps + 1, n_outputs), rows 1 … written (row 0 and the
+    inputs : (steps, 15) the inputs at t_k; out : (steps + 1, n_outputs), rows 1 … written (row 0 and the
         slots :func:`filter_outputs` leaves are the caller's).
     The others as :func:`filter_step` and :func:`filter_outputs`; x, p, innovation are advanced in place.
 
@@ -172,43 +294,33 @@ def filter_record(case: int, inputs: np.ndarray, x: np.ndarray, p: np.ndarray, r
     """
     nis = 0.0
     for k in range(inputs.shape[0]):
-        status, nis = filter_step(case, inputs[k], x, p, r, h, terms, substeps, site, accel_random_walk,
-                                  gyro_random_walk, f, starts, index, innovation)
+        status, nis = filter_step(config, inputs[k], x, p, f, innovation)
         if status != 0:
             return k, status, nis
-        filter_outputs(x, p, innovation, nis, est_slots, sigma_slots, innovation_slots, nis_slot, corr_slots,
-                       corr_rows, corr_cols, out[k + 1])
+        filter_outputs(x, p, innovation, nis, slots, out[k + 1])
     return inputs.shape[0], 0, nis
 
 
 # --- compiled kernels: the filter's calls per step and per record (docs/design.md §4, §5) ---------------
 
 @compiled.jit
-def filter_step_kernel(case, u, x, p, r, h, terms, substeps, site_values, accel_random_walk, gyro_random_walk, f,
-                       starts, index, innovation):
-    """:func:`filter_step` compiled, the site given as :meth:`~..physics.ins.Site.as_array` (7,).
+def filter_step_kernel(config, u, x, p, f, innovation):
+    """:func:`filter_step` compiled (``config.site`` a :class:`~..physics.ins.SiteTuple`).
 
     The calibration filter's one call per communication step (update,
     propagation, health test; docs/design.md §4, §5).
     """
-    return filter_step(case, u, x, p, r, h, terms, substeps, site_tuple(site_values), accel_random_walk,
-                       gyro_random_walk, f, starts, index, innovation)
+    return filter_step(config, u, x, p, f, innovation)
 
 
 @compiled.jit
-def filter_outputs_kernel(x, p, innovation, nis, est_slots, sigma_slots, innovation_slots, nis_slot, corr_slots,
-                          corr_rows, corr_cols, out):
+def filter_outputs_kernel(x, p, innovation, nis, slots, out):
     """:func:`filter_outputs` compiled: the filter's one output call per step (docs/design.md §4.7)."""
-    filter_outputs(x, p, innovation, nis, est_slots, sigma_slots, innovation_slots, nis_slot, corr_slots,
-                   corr_rows, corr_cols, out)
+    filter_outputs(x, p, innovation, nis, slots, out)
 
 
 @compiled.jit
-def filter_record_kernel(case, inputs, x, p, r, h, terms, substeps, site_values, accel_random_walk,
-                         gyro_random_walk, f, starts, index, innovation, est_slots, sigma_slots, innovation_slots,
-                         nis_slot, corr_slots, corr_rows, corr_cols, out):
-    """:func:`filter_record` compiled, the site as :meth:`~..physics.ins.Site.as_array` (7,): a whole record of
-    the calibration filter in one call (docs/design.md §4, §5)."""
-    return filter_record(case, inputs, x, p, r, h, terms, substeps, site_tuple(site_values), accel_random_walk,
-                         gyro_random_walk, f, starts, index, innovation, est_slots, sigma_slots, innovation_slots,
-                         nis_slot, corr_slots, corr_rows, corr_cols, out)
+def filter_record_kernel(config, inputs, x, p, f, innovation, slots, out):
+    """:func:`filter_record` compiled: a whole record of the calibration filter in one call
+    (docs/design.md §4, §5)."""
+    return filter_record(config, inputs, x, p, f, innovation, slots, out)

@@ -10,7 +10,7 @@ covariance path is the one every run takes), and keeps S_k, K_k, Φ_k and the
 P-dependent outputs (σ, correlations) in preallocated arrays. :func:`simulate`
 then runs only the data-dependent part of each step,
 
-    ν_k = z_k − x[:4],  x ← x + K_k ν_k,  NIS_k = ν_kᵀ S_k⁻¹ ν_k,  x[:n] ← Φ_k x,
+    ν_k = z_k − x[:4],  x ← x + K_k ν_k,  NIS_k = ν_kᵀ S_k⁻¹ ν_k,  x[:n] ← Φ_k x,  x_b ← a x_b,
 
 with the operations of :func:`~.kalman.joseph_form` and
 :func:`~.filters.filter_step` in their order, compiled as they are, so the
@@ -49,16 +49,21 @@ import contextlib
 import math
 import threading
 from collections import OrderedDict
+from typing import NamedTuple
 
 import numpy as np
 
 from .. import compiled
 from ..linalg import matmul, spd_solve
-from ..physics.error_model import reference_point, system_matrix
-from ..physics.ins import site_tuple
 from ..variables import Model, raise_if_interrupted
-from .filters import MEASUREMENT_NOT_FINITE, STATE_NOT_FINITE, filter_step_kernel, measurement
-from .kalman import transition_top
+from .filters import (
+    MEASUREMENT_NOT_FINITE,
+    STATE_NOT_FINITE,
+    filter_step,
+    linear_transition,
+    measurement,
+    reference_of,
+)
 
 CHECKPOINT = 64
 """Steps between two kept covariances P_k (the restart points of a recomputation)."""
@@ -74,18 +79,35 @@ REFERENCE_DIFFERS = -1
 _FOLLOWING = [True]
 
 
+class SequenceArrays(NamedTuple):
+    """The kept arrays of a :class:`GainSequence` as the kernels take them (steps k < its length).
+
+    Attributes
+    ----------
+    ref_slots : (n_ref,) the input slots of the reference inputs; ref : (≥ steps, n_ref) their values at each t_k.
+    gain : (≥ steps, N, 4) K_k; s : (≥ steps, 4, 4) S_k; phi : (≥ steps, n, N) Φ_k top rows.
+    base : (≥ steps + 1, n_outputs) the P-dependent outputs after each step.
+    """
+
+    ref_slots: np.ndarray
+    ref: np.ndarray
+    gain: np.ndarray
+    s: np.ndarray
+    phi: np.ndarray
+    base: np.ndarray
+
+
 @compiled.jitable
-def covariance_step(case, u, p, r, h, terms, site_values, accel_random_walk, gyro_random_walk, f, starts, index,
-                    gain, s, phi):
+def covariance_step(config, u, p, f, gain, s, phi):
     """One step of the covariance path: S_k, K_k, Φ_k written, P ← P_{k+1} (docs/design.md §4).
 
     Parameters
     ----------
-    case : 1 or 2; u : (23,) inputs at t_k whose GINS inputs equal the reference ones (z = 0).
+    config : the filter's :class:`~.filters.FilterConfig` (case 1 or 2).
+    u : (15,) inputs at t_k whose GINS inputs equal the reference ones (z = 0).
     p : (N, N) P_k before the update at t_k, replaced by the propagated, symmetrized P_{k+1}.
-    r, h, terms, site_values, accel_random_walk, gyro_random_walk, f, starts, index :
-        as :func:`~.filters.filter_step_kernel`.
-    gain : (N, 4) K_k; s : (4, 4) S_k; phi : (n, N) Φ_k top rows: written.
+    f : (N, N) work array of F.
+    gain : (N, 4) K_k; s : (4, 4) S_k; phi : (n, N) Φ_k top rows (with the Gauss–Markov columns): written.
 
     Returns
     -------
@@ -96,26 +118,23 @@ def covariance_step(case, u, p, r, h, terms, site_values, accel_random_walk, gyr
     numpy.linalg.LinAlgError
         S not positive definite.
     """
+    r = config.r
     m = r.shape[0]
     s[:] = p[:m, :m] + r
     gain[:] = spd_solve(s, np.ascontiguousarray(p[:m])).T
-    n = phi.shape[0]
-    site = site_tuple(site_values)
-    ref = reference_point(site, u[4], u[6], u[7], (u[8], u[9], u[10], u[11]), u[12], u[13])
-    system_matrix(f, ref, case)
-    phi[:] = transition_top(f[:n], h, terms)
-    status, _ = filter_step_kernel(case, u, np.zeros(p.shape[0]), p, r, h, terms, 1, site_values,
-                                    accel_random_walk, gyro_random_walk, f, starts, index, np.zeros(m))
+    phi[:] = linear_transition(config, reference_of(config.site, u), f)
+    status, _ = filter_step(config, u, np.zeros(p.shape[0]), p, f, np.zeros(m))
     return status
 
 
-def state_updates(u, x, gain, s, phi, est, innovation, nis):
+def state_updates(config, u, x, arrays, est, innovation, nis):
     """The data-dependent part of the steps k = 0 … len(nis) − 1 (module docstring).
 
     Parameters
     ----------
-    u : (≥ steps, 23) inputs at each t_k; x : (N,) state at t_0, advanced in place.
-    gain : (≥ steps, N, 4) K_k; s : (≥ steps, 4, 4) S_k; phi : (≥ steps, n, N) Φ_k.
+    config : the filter's :class:`~.filters.FilterConfig` (its ``z_mean`` and ``gm_decay``).
+    u : (≥ steps, 15) inputs at each t_k; x : (N,) state at t_0, advanced in place.
+    arrays : the :class:`SequenceArrays` (``gain``, ``s``, ``phi`` of each step).
     est : (steps, N) x after step k; innovation : (steps, 4) ν_k; nis : (steps,) NIS_k: written.
 
     Returns
@@ -124,7 +143,8 @@ def state_updates(u, x, gain, s, phi, est, innovation, nis):
     :data:`~.filters.STATE_NOT_FINITE` and the step where it was found.
     """
     for k in range(nis.shape[0]):
-        status, nis[k] = state_update(measurement(u[k]), x, gain[k], s[k], phi[k], innovation[k])
+        status, nis[k] = state_update(measurement(u[k]) - config.z_mean, x, arrays.gain[k], arrays.s[k],
+                                      arrays.phi[k], config.gm_decay, innovation[k])
         if status != 0:
             return status, k
         est[k] = x
@@ -132,13 +152,15 @@ def state_updates(u, x, gain, s, phi, est, innovation, nis):
 
 
 @compiled.jitable
-def state_update(z, x, gain, s, phi, innovation):
-    """The data-dependent part of one step (module docstring): ν = z − x[:4], x ← x + Kν, x[:n] ← Φx.
+def state_update(z, x, gain, s, phi, decay, innovation):
+    """The data-dependent part of one step (module docstring): ν = z − x[:4], x ← x + Kν, x[:n] ← Φx,
+    then x_b ← a x_b for the Gauss–Markov states.
 
     Parameters
     ----------
-    z : (4,) measurement [rad, rad, m/s, m/s]; x : (N,) state, advanced in place.
-    gain : (N, 4) K_k; s : (4, 4) S_k; phi : (n, N) Φ_k; innovation : (4,) ν written (when healthy).
+    z : (4,) measurement less its known mean [rad, rad, m/s, m/s]; x : (N,) state, advanced in place.
+    gain : (N, 4) K_k; s : (4, 4) S_k; phi : (n, N) Φ_k; decay : (B,) a of the last B states;
+    innovation : (4,) ν written (when healthy).
 
     Returns
     -------
@@ -154,48 +176,50 @@ def state_update(z, x, gain, s, phi, innovation):
     nis = matmul(nu, spd_solve(s, nu))
     x[:] = x_new
     x[:n] = matmul(phi, x)
+    if decay.shape[0] > 0:
+        b = x.shape[0] - decay.shape[0]
+        x[b:] = decay * x[b:]
     if not math.isfinite(x.sum()):
         return STATE_NOT_FINITE, nis
     innovation[:] = nu
     return 0, nis
 
 
-def follow_step(k, u, ref_slots, ref, gain, s, phi, base, x, innovation, work, out, est_slots, innovation_slots,
-                nis_slot):
+def follow_step(k, u, config, arrays, x, innovation, out, slots):
     """Step k of a stepped filter along its sequence: the reference inputs checked, the state updated, the outputs
     written (:class:`Follower`).
 
     Parameters
     ----------
-    k : the step; u : (n_inputs,) the filter's inputs at t_k; ref_slots : (n_ref,) their reference slots.
-    ref, gain, s, phi, base : :attr:`GainSequence.ref`, ``gain``, ``s``, ``phi``, ``base`` (k < their length).
+    k : the step; u : (n_inputs,) the filter's inputs at t_k.
+    config : the filter's :class:`~.filters.FilterConfig`; arrays : the :class:`SequenceArrays` (k < its length).
     x : (N,) x̂ and innovation : (4,) ν of the filter, advanced in place when the step is taken.
-    work : (N + 4,) scratch; out : (n_outputs,) the filter's output buffer, written when the step is taken.
-    est_slots, innovation_slots, nis_slot : where x̂, ν and NIS go in ``out``.
+    out : (n_outputs,) the filter's output buffer, written when the step is taken.
+    slots : the filter's :class:`~.filters.OutputSlots` (where x̂, ν and NIS go in ``out``).
 
     Returns
     -------
     (status, NIS): status 0 (taken), :data:`REFERENCE_DIFFERS` (a reference input is not the kept one bit
     for bit) or that of :func:`state_update`; x, innovation and out are unchanged unless 0.
     """
-    kept = ref[k]
+    kept = arrays.ref[k]
+    ref_slots = arrays.ref_slots
     for i in range(ref_slots.shape[0]):
         if not same_bits(u[ref_slots[i]], kept[i]):
             return REFERENCE_DIFFERS, 0.0
-    size = x.shape[0]
-    trial, nu = work[:size], work[size:]
-    trial[:] = x
-    status, nis = state_update(measurement(u), trial, gain[k], s[k], phi[k], nu)
+    trial = x.copy()
+    status, nis = state_update(measurement(u) - config.z_mean, trial, arrays.gain[k], arrays.s[k], arrays.phi[k],
+                               config.gm_decay, innovation)
     if status != 0:
         return status, nis
     x[:] = trial
-    innovation[:] = nu
-    out[:] = base[k + 1]
-    for i in range(size):
-        out[est_slots[i]] = x[i]
+    out[:] = arrays.base[k + 1]
+    est = slots.est
+    for i in range(est.shape[0]):
+        out[est[i]] = x[i]
     for i in range(innovation.shape[0]):
-        out[innovation_slots[i]] = innovation[i]
-    out[nis_slot] = nis
+        out[slots.innovation[i]] = innovation[i]
+    out[slots.nis] = nis
     return 0, nis
 
 
@@ -224,11 +248,8 @@ class GainSequence:
 
     def __init__(self, model, h: float):
         self.key = sequence_key(model, h)
-        self.h, self.terms = h, model._discretization(h)[0]
-        self.case, self.r = model.case, model._r
-        self.noise = (model.accel_random_walk, model.gyro_random_walk)
-        self.site_values = model.site.as_array()
-        self.groups = model._groups
+        self.h, self.case = h, model.case
+        self.config = model._configuration(h)
         self.n_inputs = len(model.input_names())
         self.ref_slots = np.array([i for i, name in enumerate(model.input_names()) if name.startswith("ref_")])
         self.gins_slots = np.array([model.input_names().index("gins" + model.input_names()[i][3:])
@@ -308,8 +329,7 @@ class GainSequence:
             u[:] = inputs[k - start]
             u[self.gins_slots] = u[self.ref_slots[:4]]
             try:
-                status = covariance_kernel(self.case, u, p, self.r, self.h, self.terms, self.site_values,
-                                           *self.noise, f, self.groups.starts, self.groups.index, gain, s, phi)
+                status = covariance_kernel(self.config, u, p, f, gain, s, phi)
             except Exception as error:  # S not positive definite, math on absurd inputs: the stepped filter says so
                 raise_if_interrupted(error)
                 return k
@@ -318,6 +338,10 @@ class GainSequence:
             if store:
                 self.base[k + 1] = self._outputs(p)
         return stop
+
+    def arrays(self) -> SequenceArrays:
+        """The kept arrays as the kernels take them (as allocated now: an extension may replace them)."""
+        return SequenceArrays(self.ref_slots, self.ref, self.gain, self.s, self.phi, self.base)
 
     def _outputs(self, p: np.ndarray) -> np.ndarray:
         """The filter's outputs with covariance ``p`` (state, innovation and NIS zero)."""
@@ -356,9 +380,10 @@ def write_state_outputs(model, x, innovation, nis, out: np.ndarray) -> None:
     model : the filter (its output slots); x : (…, N); innovation : (…, 4); nis : (…) or a float.
     out : (…, n_outputs) rows of :attr:`GainSequence.base`, completed in place into the filter's outputs.
     """
-    out[..., model._est_slots] = x
-    out[..., model._innovation_slots] = innovation
-    out[..., model._nis_slot] = nis
+    slots = model._slots
+    out[..., slots.est] = x[..., :slots.est.shape[0]]
+    out[..., slots.innovation] = innovation
+    out[..., slots.nis] = nis
 
 
 def registered(model, h: float) -> GainSequence | None:
@@ -387,10 +412,9 @@ def clear() -> None:
         SEQUENCES.clear()
 
 
-def follower(size: int) -> Follower | None:
-    """The :class:`Follower` of a new case-1 or case-2 filter of N = ``size`` states; None within
-    :func:`stepping_only`."""
-    return Follower(size) if _FOLLOWING[0] else None
+def follower() -> Follower | None:
+    """The :class:`Follower` of a new case-1 or case-2 filter; None within :func:`stepping_only`."""
+    return Follower() if _FOLLOWING[0] else None
 
 
 @contextlib.contextmanager
@@ -406,19 +430,14 @@ def stepping_only():
 class Follower:
     """Where a stepped case-1 or case-2 filter is on the process's gain sequence (module docstring).
 
-    Parameters
-    ----------
-    size : N, the number of states.
-
     Attributes
     ----------
     steps : the steps made along :attr:`sequence` (all since the filter was constructed).
     sequence : the :class:`GainSequence` followed (None before the first step).
     """
 
-    def __init__(self, size: int):
+    def __init__(self):
         self.steps, self.sequence = 0, None
-        self._work = np.empty(size + 4)
 
     def step(self, model, h: float) -> bool:
         """:meth:`~.filters.CalibrationFilterModel.do_step` by the sequence: the state update of step
@@ -432,9 +451,8 @@ class Follower:
             return False
         try:
             with model._errstate():
-                status, nis = follow_kernel(k, model._u, sequence.ref_slots, sequence.ref, sequence.gain, sequence.s,
-                                            sequence.phi, sequence.base, model.x, model.innovation, self._work,
-                                            model._out, model._est_slots, model._innovation_slots, model._nis_slot)
+                status, nis = follow_kernel(k, model._u, sequence.config, sequence.arrays(), model.x,
+                                            model.innovation, model._out, model._slots)
         except Exception as error:  # an overflowing innovation in the compiled solve: the full step says so
             raise_if_interrupted(error)
             return False
@@ -473,7 +491,7 @@ def simulate(model, t0: float, h: float, steps: int, inputs: np.ndarray, memo: d
         return Model.simulate(model, t0, h, steps, inputs, memo)
     x = model.x.copy()
     est, innovation, nis = np.empty((steps, x.size)), np.empty((steps, 4)), np.empty(steps)
-    status, _ = update_kernel(inputs, x, sequence.gain, sequence.s, sequence.phi, est, innovation, nis)
+    status, _ = update_kernel(sequence.config, inputs, x, sequence.arrays(), est, innovation, nis)
     if status != 0:
         return Model.simulate(model, t0, h, steps, inputs, memo)
     out = sequence.base[:steps + 1].copy()

@@ -150,6 +150,32 @@ def propagate_covariance(p: np.ndarray, phi_top: np.ndarray) -> None:
     p[:n, :n] = matmul(t, phi_top.T)
 
 
+@compiled.jitable
+def gauss_markov_covariance(p: np.ndarray, decay: np.ndarray, variance: np.ndarray) -> None:
+    """The Gauss–Markov rows of a covariance propagation, in place: P ← M P M + Q_b (docs/design.md §4.2).
+
+    The last B = ``decay.size`` states are first-order Gauss–Markov biases held over the step,
+    b⁺ = a b + w, Var w = σ²(1 − a²). With Φ = diag(I, D)·Φ_I, D = diag(a), the caller has already
+    made P ← Φ_I P Φ_Iᵀ (:func:`propagate_covariance`); this applies M = diag(1 … 1, a) — the b rows and
+    columns of P times a, so the b–b block gets a_i a_j — then adds Q_b = diag(``variance``) on the b–b
+    diagonal. Entry by entry in a fixed order: compiled and numpy give the same bits.
+
+    Parameters
+    ----------
+    p : (N, N) covariance; decay : (B,) a = e^{−h/τ}; variance : (B,) σ²(1 − a²).
+    """
+    size = p.shape[0]
+    m = size - decay.shape[0]
+    for j in range(decay.shape[0]):
+        a, b = decay[j], m + j
+        for i in range(size):
+            p[b, i] = a * p[b, i]
+        for i in range(size):
+            p[i, b] = a * p[i, b]
+    for j in range(decay.shape[0]):
+        p[m + j, m + j] += variance[j]
+
+
 def joseph_update(x: np.ndarray, p: np.ndarray, z: np.ndarray, r: np.ndarray):
     """Measurement update for z = H x + v, H = [I_m 0], R diagonal, Joseph form.
 

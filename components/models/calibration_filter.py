@@ -57,9 +57,12 @@ import numpy as np
 from .. import compiled
 from ..estimation import gain_sequence
 from ..estimation.filters import (
+    INPUT_NAMES,
     MEASUREMENT_NOT_FINITE,
     STATE_NOT_FINITE,
     TRANSITION_NOT_FINITE,
+    FilterConfig,
+    OutputSlots,
     filter_outputs,
     filter_outputs_kernel,
     filter_record_kernel,
@@ -93,7 +96,7 @@ from ..physics.parameters import (
     SENSOR_PARAMETERS,
     SITE_PARAMETERS,
 )
-from ..physics.sensors import CORRELATION_NAMES, CORRELATION_PAIRS, SENSOR_ERROR_NAMES, TABLE1_SIGMA
+from ..physics.sensors import CORRELATION_NAMES, CORRELATION_PAIRS, SENSOR_ERROR_NAMES, TABLE1_SIGMA, NoiseModel
 from ..variables import POSITIVE, Model, Variable, check_declared, input_, output, parameter, raise_if_interrupted
 
 __all__ = ["CalibrationFilterModel", "FilterHealthError"]
@@ -103,14 +106,20 @@ _MAX_STEP = {v.name: v for v in INJECTION_PARAMETERS}["max_step"]
 _GINS_NOISE = {v.name: v for v in NOISE_PARAMETERS}
 
 
-def _gins_noise(name: str, role: str, minimum: float = 0.0) -> Variable:
-    """The GINS's declaration of noise parameter ``name`` (same unit, display unit and default), for the filter.
+def _gins_noise(name: str, role: str, minimum: float | None = None) -> Variable:
+    """The GINS's declaration of noise parameter ``name`` (same unit, display unit, default and, unless
+    ``minimum`` is given, range), for the filter.
 
     One scenario value then sets the simulated noise and the filter's model of it
     (docs/design.md §4); ``role`` says what the filter derives from it.
     """
-    return dataclasses.replace(_GINS_NOISE[name], description=f"{role} (same name as the GinsPlatform's)",
-                               min=minimum, shared=True)
+    declared = _GINS_NOISE[name]
+    return dataclasses.replace(declared, description=f"{role} (same name as the GinsPlatform's)",
+                               min=declared.min if minimum is None else minimum, shared=True)
+
+
+GAUSS_MARKOV_CHANNELS = ("gyro_bias_x", "gyro_bias_y", "gyro_bias_z", "accel_bias_x", "accel_bias_y")
+"""The sensor biases a Gauss–Markov bias instability adds to, in the order of the filter's Gauss–Markov states."""
 
 
 _EULER_ONLY = " (case 1 only; 0 in cases 2 and 3)"
@@ -156,6 +165,14 @@ def _variables() -> tuple:
                     "attitude error"),
         _gins_noise("accel_random_walk", "Accelerometer white noise (velocity random walk) of the GINS: process "
                     "noise on the velocity errors"),
+        _gins_noise("gyro_bias_instability", "Gyro bias instability of the GINS: one Gauss-Markov state per gyro "
+                    "axis (none if 0)"),
+        _gins_noise("gyro_bias_correlation_time", "Correlation time of the GINS's gyro bias instability"),
+        _gins_noise("accel_bias_instability", "Accelerometer bias instability of the GINS: one Gauss-Markov state "
+                    "per horizontal accelerometer (none if 0)"),
+        _gins_noise("accel_bias_correlation_time", "Correlation time of the GINS's accelerometer bias instability"),
+        _gins_noise("quantization_mode", "Output quantization of the GINS: with 2 (floor) its known mean -q/2 is "
+                    "removed from each measured difference (R is quantum^2/12 in every mode)"),
         dataclasses.replace(_MAX_STEP, description="Largest RK4 step of the case-3 prediction (same name and "
                             "rule as the GinsPlatform's: a longer communication step is sub-stepped)", shared=True),
         *SITE_PARAMETERS,
@@ -207,45 +224,54 @@ class CalibrationFilterModel(Model):
         p = check_declared(self.variables, self.parameters)
         self.case = p["case"]
         self.max_step = p["max_step"]
-        qv, qp = p["velocity_quantum"], p["position_quantum"]
+        noise = NoiseModel.of(p)
         self.accel_random_walk = p["accel_random_walk"]
         self.gyro_random_walk = p["gyro_random_walk"]
         self.site = Site.at(p["latitude0"], p["longitude0"], p["height0"])
         prior = [p[f"prior_{n}"] for n in SENSOR_ERROR_NAMES]
+        _, sigma, tau = noise.channels(GAUSS_MARKOV_CHANNELS)
+        on = sigma > 0.0
+        self.gauss_markov = tuple(np.array(GAUSS_MARKOV_CHANNELS)[on].tolist())
+        """The biases with a Gauss–Markov state, in state order (after the navigation errors and θ)."""
+        self._gm_slots = np.array([SENSOR_ERROR_NAMES.index(b) for b in self.gauss_markov], dtype=np.intp)
+        self._gm_sigma, self._gm_tau = sigma[on], tau[on]
 
-        self.state_names = state_names(self.case)
         self.n_nav = len(nav_names(self.case))
-        size = self.n_nav + N_SENSOR
+        self.state_names = state_names(self.case) + tuple(f"gauss_markov_{b}" for b in self.gauss_markov)
+        size = len(self.state_names)
         self.x = np.zeros(size)
         # P is kept in C order (the layout of the products that update it), so that a restored P
         # takes the same BLAS paths and a restored filter continues bit-identically
         self._follower = None
-        self.P = np.ascontiguousarray(np.diag(np.concatenate([np.zeros(self.n_nav), np.square(prior)])))
+        self.P = np.ascontiguousarray(np.diag(np.concatenate([np.zeros(self.n_nav), np.square(prior),
+                                                              np.square(self._gm_sigma)])))
         self.innovation = np.zeros(4)
         self.nis = 0.0
         self._u = np.array([float(v.start) for v in self.of_causality("input")])
         self._input_slot = {name: i for i, name in enumerate(self.input_names())}
         self._F = np.zeros((size, size))
-        self._r_diag = np.array([qp * qp, qp * qp, qv * qv, qv * qv]) / 12.0
+        self._r_diag = noise.measurement_variance()
         self._r = np.diag(self._r_diag)
-        self._groups = state_groups(vector_groups(self.case))
-        self._terms: dict[float, tuple[int, int]] = {}
+        self._z_mean = noise.measurement_mean()
+        groups = vector_groups(self.case)
+        self._groups = state_groups(np.concatenate([groups, groups[-1] + 1 + np.arange(len(self.gauss_markov))]))
+        self._configurations: dict[float, FilterConfig] = {}
         slot = {name: i for i, name in enumerate(self.output_names())}
-        self._est_slots = np.array([slot[f"est_{n}"] for n in self.state_names])
-        self._sigma_slots = np.array([slot[f"sigma_{n}"] for n in self.state_names])
-        self._innovation_slots = np.array([slot[f"innovation_{m[0]}"] for m in _MEASUREMENTS])
-        self._nis_slot = slot["nis"]
-        self._corr_slots = np.array([slot[name] for name in CORRELATION_NAMES])
-        self._corr_rows = np.array([self.n_nav + i for i, _ in CORRELATION_PAIRS])
-        self._corr_cols = np.array([self.n_nav + j for _, j in CORRELATION_PAIRS])
+        names = self.state_names[:self.n_nav + N_SENSOR]
+        self._slots = OutputSlots(np.array([slot[f"est_{n}"] for n in names]),
+                                  np.array([slot[f"sigma_{n}"] for n in names]),
+                                  np.array([slot[f"innovation_{m[0]}"] for m in _MEASUREMENTS]), slot["nis"],
+                                  np.array([slot[name] for name in CORRELATION_NAMES]),
+                                  np.array([self.n_nav + i for i, _ in CORRELATION_PAIRS]),
+                                  np.array([self.n_nav + j for _, j in CORRELATION_PAIRS]))
         self._out = np.zeros(len(slot))
         if compiled.AVAILABLE:
-            self._step, self._outputs, self._site_arg = filter_step_kernel, filter_outputs_kernel, self.site.as_array()
+            self._step, self._outputs = filter_step_kernel, filter_outputs_kernel
             self._errstate = contextlib.nullcontext  # compiled code sets no floating-point flags
         else:
-            self._step, self._outputs, self._site_arg = filter_step, filter_outputs, self.site
+            self._step, self._outputs = filter_step, filter_outputs
             self._errstate = functools.partial(np.errstate, over="ignore", invalid="ignore")  # numpy on absurd estimates
-        self._follower = gain_sequence.follower(size) if self.case != 3 else None
+        self._follower = gain_sequence.follower() if self.case != 3 else None
         """Cases 1, 2: where the filter is on the process's gain sequence; None once it steps as usual."""
 
     @property
@@ -290,7 +316,7 @@ class CalibrationFilterModel(Model):
         ValueError
             A negative step, or (cases 1, 2) one too long for the discretization.
         """
-        terms, substeps = self._discretization(h)
+        config = self._configuration(h)
         h = float(h)
         if self._follower is not None:
             if self._follower.step(self, h):
@@ -299,9 +325,7 @@ class CalibrationFilterModel(Model):
         try:
             try:
                 with self._errstate():
-                    status, nis = self._step(self.case, self._u, self.x, self.P, self._r, h, terms, substeps,
-                                             self._site_arg, self.accel_random_walk, self.gyro_random_walk,
-                                             self._F, self._groups.starts, self._groups.index, self.innovation)
+                    status, nis = self._step(config, self._u, self.x, self.P, self._F, self.innovation)
             except np.linalg.LinAlgError as e:
                 raise FilterHealthError(f"innovation covariance S is not positive definite ({e})") from None
             except (ValueError, OverflowError, ZeroDivisionError) as e:  # math.* on an absurd estimate
@@ -321,10 +345,10 @@ class CalibrationFilterModel(Model):
         same, bit-identical to stepping (:mod:`.gain_sequence`). Case 3 steps.
         """
         if self.case == 3:
-            return self._simulate_case3(t0, h, steps, inputs, memo)
+            return self._simulate_record(t0, h, steps, inputs, memo)
         return gain_sequence.simulate(self, t0, h, steps, inputs, {} if memo is None else memo)
 
-    def _simulate_case3(self, t0: float, h: float, steps: int, inputs: np.ndarray, memo: dict | None) -> np.ndarray:
+    def _simulate_record(self, t0: float, h: float, steps: int, inputs: np.ndarray, memo: dict | None) -> np.ndarray:
         """Case 3's whole record in one compiled call (:func:`filter_record`), bit for bit the stepped one.
 
         Where a step fails (a defect status or an exception in the kernel), the
@@ -341,11 +365,8 @@ class CalibrationFilterModel(Model):
         try:
             with np.errstate(over="ignore", invalid="ignore"):
                 done, status, nis = filter_record_kernel(
-                    self.case, np.ascontiguousarray(inputs[:steps], dtype=float), self.x, self.P, self._r, h,
-                    *self._discretization(h), self._site_arg, self.accel_random_walk,
-                    self.gyro_random_walk, self._F, self._groups.starts, self._groups.index, self.innovation,
-                    self._est_slots, self._sigma_slots, self._innovation_slots, self._nis_slot, self._corr_slots,
-                    self._corr_rows, self._corr_cols, out)
+                    self._configuration(h), np.ascontiguousarray(inputs[:steps], dtype=float), self.x, self.P,
+                    self._F, self.innovation, self._slots, out)
         except Exception as error:
             raise_if_interrupted(error)
             status = -1
@@ -375,13 +396,27 @@ class CalibrationFilterModel(Model):
 
         Raises ValueError for a negative step, or (cases 1, 2) one too long for the discretization.
         """
-        known = self._terms.get(h)
+        config = self._configuration(h)
+        return config.terms, config.substeps
+
+    def _configuration(self, h: float) -> FilterConfig:
+        """The :class:`~..estimation.filters.FilterConfig` of a step h, kept per h: Taylor terms (cases 1, 2),
+        RK4 sub-steps (case 3), and the Gauss–Markov states' a = e^{−h/τ} and σ²(1 − a²).
+
+        Raises ValueError for a negative step, or (cases 1, 2) one too long for the discretization.
+        """
+        known = self._configurations.get(h)
         if known is None:
             if not h >= 0.0:
                 raise ValueError(f"communication step must be >= 0 s, got {h!r}")
             h = float(h)
-            known = self._terms[h] = ((0, ins.substep_count(h, self.max_step)) if self.case == 3
-                                      else (series_terms(h), 1))
+            terms, substeps = (0, ins.substep_count(h, self.max_step)) if self.case == 3 else (series_terms(h), 1)
+            decay = np.exp(-h / self._gm_tau)
+            variance = self._gm_sigma ** 2 * -np.expm1(-2.0 * h / self._gm_tau)
+            known = self._configurations[h] = FilterConfig(
+                self.case, self._r, self._z_mean, h, terms, substeps, ins.site_tuple(self.site.as_array().tolist()),
+                float(self.accel_random_walk), float(self.gyro_random_walk), self._gm_slots, decay, variance,
+                self._groups.starts, self._groups.index)
         return known
 
     @property
@@ -402,9 +437,7 @@ class CalibrationFilterModel(Model):
         along the gain sequence the buffer its last step wrote (:func:`~.gain_sequence.follow_step`)."""
         if self._follower is not None and self._follower.steps:
             return self._out
-        self._outputs(self.x, self.P, self.innovation, self.nis, self._est_slots, self._sigma_slots,
-                      self._innovation_slots, self._nis_slot, self._corr_slots, self._corr_rows, self._corr_cols,
-                      self._out)
+        self._outputs(self.x, self.P, self.innovation, self.nis, self._slots, self._out)
         return self._out
 
     def outputs(self) -> dict[str, float]:
@@ -428,3 +461,6 @@ class CalibrationFilterModel(Model):
         self.innovation = np.array(state["innovation"], dtype=float)
         self.nis = float(state["nis"])
         self.set_inputs(state["inputs"])
+
+
+assert CalibrationFilterModel.input_names() == INPUT_NAMES, "the inputs are declared in the slot order of filters.py"
