@@ -1,9 +1,9 @@
 """Posterior Cramér–Rao bound of a calibration test with every noise of the scenario.
 
-Design reference §4c (the posterior bound and the error budget; the shared
-DESIGN.md), built on docs/design.md §3 (the INS, its sensor white noise and
-quantized outputs), §4.1 (measurement, R), §4.2 (process noise) and §4b (the
-quantization-only bound of :mod:`~ginscal.components.estimation.observability`).
+docs/design.md §4b (the posterior bound and the error budget), built on §3
+(the INS, its sensor white noise, bias instability and quantized outputs),
+§4.1 (measurement, R), §4.2 (process noise) and the quantization-only bound
+of §4b (:mod:`~ginscal.components.estimation.observability`).
 
 Method (P. Tichavský, C. Muravchik, A. Nehorai, "Posterior Cramér–Rao bounds
 for discrete-time nonlinear filtering", IEEE TSP 46(5), 1998). For a model
@@ -30,9 +30,11 @@ white noise. (E1)+(E3) is how the GINS draws its white noise
 over each RK4 sub-step, added to the biases), so the noise enters exactly
 through the bias columns of the sub-step Jacobian; chaining per sub-step makes
 the bound exact for m > 1 too (no O(h²/m) approximation). (E2) is the bias
-instability of the design reference §4c: the GINS of
-:mod:`~ginscal.components.physics.parameters` has none, so it is a property of the
-bound's model only (the value a future GINS would use). Measurements exist at
+instability of docs/design.md §3, as the GINS draws it
+(``gyro_bias_instability``, ``accel_bias_instability``: held over each RK4
+sub-step, stationary at the start). Velocity injections during the run add
+the same θ-free increment to the GINS and the true model, so they move the
+linearization trajectory and leave (E1) as it is. Measurements exist at
 the communication points t_k = k h; z_0 carries no information (δx_0 = 0).
 
 Numerics. The information on θ grows to ~1e12 × the prior, so the recursion
@@ -69,8 +71,9 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ..physics.ins import Site, initial_state
-from ..physics.ins_tangent import step_tangent
+from .. import compiled
+from ..physics.ins import Site, apply_injections, due_injections, initial_state
+from ..physics.ins_tangent import step_tangent, tangent_step
 from ..physics.parameters import SENSOR_PARAMETERS
 from ..physics import sensors
 from ..physics.sensors import SENSOR_ERROR_NAMES, TABLE1_SIGMA
@@ -91,7 +94,7 @@ BIAS_COLUMNS = np.array([SENSOR_ERROR_NAMES.index(name) for name in BIAS_NAMES])
 
 class NoiseModel(sensors.NoiseModel):
     """:class:`~ginscal.components.physics.sensors.NoiseModel` with the bound's channel order,
-    :data:`BIAS_NAMES` (gyro x, y, z, accel x, y) (design reference §4c)."""
+    :data:`BIAS_NAMES` (gyro x, y, z, accel x, y) (docs/design.md §4b)."""
 
     __slots__ = ()
 
@@ -123,7 +126,7 @@ QUANTIZATION_ONLY = NoiseModel()
 """The paper's noise: output quantization only (VELOCITY_QUANTUM, POSITION_QUANTUM)."""
 NAVIGATION_GRADE = NoiseModel(gyro_random_walk=si_value("0.001", "deg/√h"),
                               accel_random_walk=si_value("10", "µg/√Hz"))
-"""Quantization + navigation-grade white noise: ARW 0.001 deg/√h, VRW 10 µg/√Hz (design reference §4c)."""
+"""Quantization + navigation-grade white noise: ARW 0.001 deg/√h, VRW 10 µg/√Hz (docs/design.md §4b)."""
 NAVIGATION_GRADE_BIAS_INSTABILITY = NAVIGATION_GRADE._replace(
     gyro_bias_instability=si_value("0.003", "deg/h"), accel_bias_instability=si_value("10", "µg"),
     gyro_bias_correlation_time=3600.0, accel_bias_correlation_time=3600.0)
@@ -149,20 +152,27 @@ class Linearization(NamedTuple):
     gamma: np.ndarray
 
 
-def linearize(site: Site, x0: np.ndarray, h: float, steps: int, substeps: int = 1, theta=None) -> Linearization:
+def linearize(site: Site, x0: np.ndarray, h: float, steps: int, substeps: int = 1, theta=None,
+              schedule: tuple = ()) -> Linearization:
     """Φ_j, Γ_j of every RK4 sub-step along the trajectory at θ (E1).
 
-    Each communication step is ``substeps`` calls of
-    :func:`~ginscal.components.physics.ins_tangent.step_tangent` with one sub-step of
-    h/m, so the chained product is that of ``step_tangent(x, h, m)`` (the same
-    RK4 stages, the same order) and the sub-step Jacobians are available for
-    the white noise drawn per sub-step.
+    Each communication step is ``substeps`` tangent steps of one sub-step of
+    h/m (:func:`~ginscal.components.physics.ins_tangent.step_tangent`, or its
+    compiled :func:`~ginscal.components.physics.ins_tangent.tangent_step` when
+    numba is there: the same equations), so the chained product is that of
+    ``step_tangent(x, h, m)`` and the sub-step Jacobians are available for the
+    white noise drawn per sub-step. The injections of ``schedule`` due at a
+    communication point after t = 0 are added to the trajectory there
+    (:func:`~ginscal.components.physics.ins.apply_injections`), as the GINS and
+    the true model add them; those at t = 0 are the caller's x0.
 
     Parameters
     ----------
     site : the test site; x0 : (8,) initial state [L, l, V_N, V_E, q0..q3].
     h : communication step [s]; steps : N; substeps : m ≥ 1.
     theta : (11,) linearization point θ_lin (SI), default 0 (the true model).
+    schedule : :class:`~ginscal.components.physics.ins.Injection` tuple
+        (:func:`~ginscal.components.physics.ins.injection_schedule`), default none.
 
     Returns
     -------
@@ -173,13 +183,22 @@ def linearize(site: Site, x0: np.ndarray, h: float, steps: int, substeps: int = 
         raise ValueError(f"need substeps >= 1 and steps >= 0, got {substeps}, {steps}")
     theta = np.zeros(N_THETA) if theta is None else np.asarray(theta, dtype=float)
     hs = float(h) / m
+    later = tuple(i for i in schedule if due_injections((i,), 0.0, steps * h))
     x = np.empty((steps + 1, N_STATE))
     phi = np.empty((steps, m, N_STATE, N_STATE))
     gamma = np.empty((steps, m, N_STATE, N_THETA))
     x[0] = y = np.asarray(x0, dtype=float)
+    site_values = site.as_array()
     for k in range(steps):
         for j in range(m):
-            y, phi[k, j], gamma[k, j] = step_tangent(y, hs, 1, site, theta)
+            if compiled.AVAILABLE:
+                out = np.empty(N_STATE)
+                tangent_step(y, hs, 1, site_values, theta, out, phi[k, j], gamma[k, j])
+                y = out
+            else:
+                y, phi[k, j], gamma[k, j] = step_tangent(y, hs, 1, site, theta)
+        if later:
+            y = apply_injections(y, later, k * h, (k + 1) * h)
         x[k + 1] = y
     return Linearization(site, float(h), m, x, phi, gamma)
 
@@ -255,7 +274,7 @@ def measurement_update(s: np.ndarray) -> np.ndarray:
 
 
 class PosteriorBound(NamedTuple):
-    """The PCRB of one test over time (design reference §4c).
+    """The PCRB of one test over time (docs/design.md §4b).
 
     Attributes
     ----------
@@ -267,6 +286,8 @@ class PosteriorBound(NamedTuple):
     covariance : (11, 11) the PCRB of θ at the end (SI) (= covariances[-1]).
     nav_sigma : (T, 8) PCRB σ of δx (filtered, SI: rad, rad, m/s, m/s, 1 × 4).
     noise : the :class:`NoiseModel`.
+    factor : (11, n) the θ rows of the final normalized factor S, F Fᵀ = D⁻¹ P D⁻¹ (D = diag prior σ),
+        for :func:`~.observability.crb_from_posterior`.
     """
 
     names: tuple[str, ...]
@@ -277,6 +298,7 @@ class PosteriorBound(NamedTuple):
     covariance: np.ndarray
     nav_sigma: np.ndarray
     noise: NoiseModel
+    factor: np.ndarray
 
     def ratio(self) -> np.ndarray:
         """(11,) final PCRB σ / prior σ."""
@@ -344,12 +366,12 @@ def bound_of_linearization(lin: Linearization, noise: NoiseModel, prior_sigma=No
         if slot < len(record) and record[slot] == k + 1:
             store(slot)
             slot += 1
-    return PosteriorBound(SENSOR_ERROR_NAMES, times, prior, sig, cov, cov[-1].copy(), nav, noise)
+    return PosteriorBound(SENSOR_ERROR_NAMES, times, prior, sig, cov, cov[-1].copy(), nav, noise, s[th].copy())
 
 
 def posterior_bound(site: Site, x0: np.ndarray, h: float, steps: int, substeps: int, noise: NoiseModel,
                     prior_sigma=None, theta=None, record_every: int = 1) -> PosteriorBound:
-    """PCRB of θ for one test with every noise of ``noise`` (design reference §4c; (E1)–(E7)).
+    """PCRB of θ for one test with every noise of ``noise`` (docs/design.md §4b; (E1)–(E7)).
 
     Parameters
     ----------
@@ -389,7 +411,7 @@ def source_noise(noise: NoiseModel, source: str) -> NoiseModel | None:
 
 
 class ErrorBudget(NamedTuple):
-    """The PCRB with each noise source alone (quantization + source) and all together (design reference §4c).
+    """The PCRB with each noise source alone (quantization + source) and all together (docs/design.md §4b).
 
     Attributes
     ----------
@@ -417,10 +439,8 @@ class ErrorBudget(NamedTuple):
 
 
 def error_budget(site: Site, x0: np.ndarray, h: float, steps: int, substeps: int, noise: NoiseModel,
-                 prior_sigma=None, theta=None) -> ErrorBudget:
-    """The error budget: the PCRB per noise source (quantization + source) and with all (design reference §4c).
-
-    One :func:`linearize` serves every bound (the linearization does not depend on the noise).
+                 prior_sigma=None, theta=None, schedule: tuple = ()) -> ErrorBudget:
+    """The error budget: the PCRB per noise source (quantization + source) and with all (docs/design.md §4b).
 
     Parameters
     ----------
@@ -428,19 +448,31 @@ def error_budget(site: Site, x0: np.ndarray, h: float, steps: int, substeps: int
 
     Returns
     -------
-    :class:`ErrorBudget`.
+    :class:`ErrorBudget` (:func:`budget_of_linearization` on one :func:`linearize`).
     """
-    lin = linearize(site, x0, h, steps, substeps, theta)
+    return budget_of_linearization(linearize(site, x0, h, steps, substeps, theta, schedule), noise, prior_sigma)
+
+
+def budget_of_linearization(lin: Linearization, noise: NoiseModel, prior_sigma=None,
+                            total: np.ndarray | None = None) -> ErrorBudget:
+    """:func:`error_budget` on a given :class:`Linearization` (the linearization does not depend on the noise).
+
+    ``total``: the final σ (11,) with every source when the caller has it already (the last row of a
+    :func:`bound_of_linearization` of ``noise``), else computed.
+    """
+    steps = lin.phi.shape[0]
     prior = TABLE1_SIGMA.as_array() if prior_sigma is None else np.asarray(prior_sigma, dtype=float)
     sigma = np.full((len(SOURCES), N_THETA), np.nan)
     for i, source in enumerate(SOURCES):
         alone = source_noise(noise, source)
         if alone is not None:
             sigma[i] = bound_of_linearization(lin, alone, prior, record_every=max(steps, 1)).sigma[-1]
-    total = bound_of_linearization(lin, noise, prior, record_every=max(steps, 1)).sigma[-1]
+    if total is None:
+        total = bound_of_linearization(lin, noise, prior, record_every=max(steps, 1)).sigma[-1]
     distance = np.where(np.isnan(sigma), np.inf, np.abs(np.log(sigma / total[None, :])))
     limiting = tuple(SOURCES[i] for i in np.argmin(distance, axis=0))
-    return ErrorBudget(SENSOR_ERROR_NAMES, SOURCES, prior, lin.h * steps, sigma, total, limiting, noise)
+    return ErrorBudget(SENSOR_ERROR_NAMES, SOURCES, prior, lin.h * steps, sigma, np.asarray(total, dtype=float),
+                       limiting, noise)
 
 
 _DISPLAY = {v.name: v.display_unit or v.unit for v in SENSOR_PARAMETERS}
