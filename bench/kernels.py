@@ -112,11 +112,11 @@ def kernel_costs(repeats: int) -> dict[str, list[float]]:
         """Mean over ``steps`` consecutive steps of the paper's test, from a new filter each time."""
         def run():
             m = CalibrationFilterModel({"case": case})
-            terms = m._discretization(1.0)[0]
+            config = m._configuration(1.0)
+            config = config._replace(site=m.site) if site_arg is None else config
             start = time.thread_time_ns()
             for u in inputs[:steps]:
-                function(case, u, m.x, m.P, m._r, 1.0, terms, 1, m.site if site_arg is None else site_arg, 0.0, 0.0,
-                         m._F, m._groups.starts, m._groups.index, m.innovation)
+                function(config, u, m.x, m.P, m._F, m.innovation)
             return (time.thread_time_ns() - start) / 1e3 / steps
         return run
 

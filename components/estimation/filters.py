@@ -200,6 +200,26 @@ def filter_step(config: FilterConfig, u: np.ndarray, x: np.ndarray, p: np.ndarra
     x[:] = x_new
     p[:] = p_new
     innovation[:] = nu
+    return filter_propagate(config, u, x, p, f), nis
+
+
+@compiled.jitable
+def filter_propagate(config: FilterConfig, u: np.ndarray, x: np.ndarray, p: np.ndarray, f: np.ndarray) -> int:
+    """The propagation of :func:`filter_step` from t to t + h, then the health test and P ← ½ (P + Pᵀ)
+    (docs/design.md §4.2, §4.5, §4.6): no measurement.
+
+    Parameters
+    ----------
+    config : the filter's :class:`FilterConfig` at this step's h.
+    u : (15,) inputs at t in :data:`INPUT_NAMES` order (the true-model ones are used).
+    x : (N,) state, p : (N, N) covariance (C order): advanced in place to t + h.
+    f : (N, N) work array of F (cases 1, 2).
+
+    Returns
+    -------
+    0, or the first defect found (:data:`TRANSITION_NOT_FINITE`, :data:`STATE_NOT_FINITE`, a
+    :func:`~ginscal.components.estimation.kalman.covariance_health` code).
+    """
     case, h = config.case, config.h
     n = 7 if case == 1 else 8
     m = n + N_SENSOR
@@ -214,7 +234,7 @@ def filter_step(config: FilterConfig, u: np.ndarray, x: np.ndarray, p: np.ndarra
         dx, phi_sensor = exact_error_map(np.ascontiguousarray(u[REF_STATE:REF_STATE_END]), x[:n].copy(), theta,
                                          h, config.substeps, config.site)
         if not math.isfinite(phi_sensor.sum()):
-            return TRANSITION_NOT_FINITE, nis
+            return TRANSITION_NOT_FINITE
         x[:n] = dx
         if noise and h > 0.0:
             qd = exact_process_noise(phi_sensor[:, n:], h, accel_random_walk, gyro_random_walk)
@@ -234,7 +254,7 @@ def filter_step(config: FilterConfig, u: np.ndarray, x: np.ndarray, p: np.ndarra
     if gauss_markov:
         x[m:] = config.gm_decay * x[m:]
     if not math.isfinite(x.sum()):
-        return STATE_NOT_FINITE, nis
+        return STATE_NOT_FINITE
     propagate_covariance(p, phi_top)
     if gauss_markov:
         gauss_markov_covariance(p, config.gm_decay, config.gm_variance)
@@ -242,9 +262,9 @@ def filter_step(config: FilterConfig, u: np.ndarray, x: np.ndarray, p: np.ndarra
         p[:n, :n] += qd
     status = covariance_health(p, config.starts, config.index)
     if status != COVARIANCE_HEALTHY:
-        return status, nis
+        return status
     symmetrize(p)
-    return 0, nis
+    return 0
 
 
 @compiled.jitable
