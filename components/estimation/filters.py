@@ -164,7 +164,7 @@ def filter_step(config: FilterConfig, u: np.ndarray, x: np.ndarray, p: np.ndarra
     A pure function over arrays, compiled as is into the filter's one call per
     step (:func:`ginscal.components.estimation.filters.filter_step_kernel`). Update: Joseph
     form (:func:`~ginscal.components.estimation.kalman.joseph_form`) with z − ``config.z_mean``.
-    Propagation, cases 1 and 2: Φ = expm(F h) by :func:`linear_transition`
+    Propagation (:func:`filter_propagate`), cases 1 and 2: Φ = expm(F h) by :func:`linear_transition`
     with F at the true-model inputs at t, Q_d by van Loan; case 3: the exact
     step (:func:`~ginscal.components.physics.error_model.exact_error_map`) from θ̂ + E b̂ and
     :func:`~ginscal.components.physics.error_model.exact_process_noise`. Gauss–Markov states b

@@ -5,7 +5,7 @@ the reference inputs at t_k and h), S_k = P_k[:4, :4] + R,
 K_k = P_k Hᵀ S_k⁻¹ and the covariance P_k do not depend on the GINS data,
 only on the reference inputs, the step and the parameters (prior, R, Q, the
 site). A :class:`GainSequence` computes them once, by the filter's own step
-(:func:`~.filters.filter_step_kernel` on a zero state and a zero measurement: its
+(:func:`~.filters.filter_step`, compiled, on a zero state and a zero measurement: its
 covariance path is the one every run takes), and keeps S_k, K_k, Φ_k and the
 P-dependent outputs (σ, correlations) in preallocated arrays. :func:`simulate`
 then runs only the data-dependent part of each step,
@@ -278,7 +278,7 @@ class GainSequence:
             self.checkpoints[:len(old)] = old[:len(self.checkpoints)]
 
     def ensure(self, inputs: np.ndarray, steps: int) -> int:
-        """Make steps 0 … steps − 1 those of ``inputs`` (steps, 23): reuse each step whose reference inputs equal
+        """Make steps 0 … steps − 1 those of ``inputs`` (steps, 15): reuse each step whose reference inputs equal
         the kept ones, recompute from the first that differs; the number of valid steps (< steps: the
         covariance path fails there)."""
         ref = inputs[:steps, self.ref_slots]

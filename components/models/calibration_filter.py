@@ -33,8 +33,13 @@ so that one scenario value sets both: R = diag(q_p², q_p², q_v², q_v²)/12
 (uniform quantization of ``position_quantum`` q_p [rad] on latitude and
 longitude, ``velocity_quantum`` q_v [m/s] on the velocities), Q from
 ``accel_random_walk`` and ``gyro_random_walk`` (zero by default, as in
-Table 1). Both quanta must be > 0 (declared with the smallest positive
-double as minimum, FMI ``min`` being inclusive), unlike the GINS's where 0
+Table 1), and with ``gyro_bias_instability`` or ``accel_bias_instability`` > 0 one
+first-order Gauss–Markov state per enabled bias after the 18/19 states, with the
+GINS's decay e^{−h/τ} and increment variance σ²(1 − e^{−2h/τ}) (none at σ = 0:
+the filter is then the one without them bit for bit; docs/design.md §4.2);
+``quantization_mode`` floor has its known mean −q/2 subtracted from z. Both
+quanta must be > 0 (declared with the smallest positive double as minimum,
+FMI ``min`` being inclusive), unlike the GINS's where 0
 disables the noise: R must be positive definite. A zero quantum is not
 handled as an exact measurement: S = R is singular at t = 0 (navigation P =
 0), and after the first updates the Joseph-form P of the errors the exact
