@@ -16,7 +16,7 @@ from scipy.stats import chi2
 from ginscal.components.estimation import filters, gain_sequence
 from ginscal.components.models.calibration_filter import GAUSS_MARKOV_CHANNELS, CalibrationFilterModel
 from ginscal.components.models.platform import GinsPlatformModel, TrueModelModel
-from ginscal.components.physics.error_model import N_SENSOR
+from ginscal.components.physics.error_model import N_SENSOR, exact_error_map
 from ginscal.components.physics.sensors import (POSITION_QUANTUM, QUANTIZATION_FLOOR, SENSOR_ERROR_NAMES,
                                                 TABLE1_SIGMA, VELOCITY_QUANTUM)
 from ginscal.components.units import FOOT, si_value
@@ -165,13 +165,13 @@ def test_a_gauss_markov_state_acts_on_the_navigation_as_its_constant_bias(case):
 
 
 def _case3_jacobian(model, config, u, x):
-    """Φ top rows (n, N) of a case-3 step from (x, P): the filter's own Jacobian with its b columns."""
+    """Φ top rows (n, N) of a case-3 step from x: ∂Ψ/∂(δx, θ) at (x_T + δx̂, θ̂ + E b̂), each b column that of its
+    θ slot (Ψ depends on θ + E b only)."""
     n = model.n_nav
     m = n + N_SENSOR
     theta = x[n:m].copy()
     for j, slot in enumerate(config.gm_slots):
         theta[slot] += x[m + j]
-    from ginscal.components.physics.error_model import exact_error_map
     _, phi_sensor = exact_error_map(np.ascontiguousarray(u[filters.REF_STATE:filters.REF_STATE_END]),
                                     x[:n].copy(), theta, 1.0, config.substeps, config.site)
     phi = np.zeros((n, x.size))
