@@ -30,6 +30,7 @@ import hashlib
 import os
 import warnings
 from pathlib import Path
+from typing import Any, Callable, TypeVar
 
 DISABLE_VARIABLE = "GINSCAL_NO_NUMBA"
 """Environment variable: set to anything but ``""`` or ``"0"`` to force the numpy reference."""
@@ -182,7 +183,11 @@ if AVAILABLE:
                       RuntimeWarning, stacklevel=2)
 
 
-def jit(func):
+F = TypeVar("F", bound=Callable[..., Any])
+"""A function type kept by the decorators below (a compiled dispatcher is called as the function is)."""
+
+
+def jit(func: F) -> F:
     """``numba.njit(cache=True)`` of ``func``; ``func`` itself where numba is unavailable.
 
     No ``fastmath``: the kernels must reproduce the reference's IEEE
@@ -191,10 +196,11 @@ def jit(func):
     """
     if not AVAILABLE:
         return func
-    return numba.njit(cache=True)(func)
+    compiled: F = numba.njit(cache=True)(func)
+    return compiled
 
 
-def jitable(func):
+def jitable(func: F) -> F:
     """Make ``func`` callable from compiled code (``numba.extending.register_jitable``).
 
     ``func`` is returned unchanged, and stays a plain Python function for
@@ -206,7 +212,7 @@ def jitable(func):
     return func
 
 
-def compiled_as(reference, loops_by_ndim: dict):
+def compiled_as(reference: F, loops_by_ndim: dict[tuple[int, ...], Callable[..., Any]]) -> F:
     """Make compiled code run hand-written loops where it calls ``reference``.
 
     ``reference`` stays what every Python caller runs (numpy, BLAS and
@@ -221,7 +227,7 @@ def compiled_as(reference, loops_by_ndim: dict):
         for loops in loops_by_ndim.values():
             register_jitable(loops)
 
-        def typer(*args):
+        def typer(*args: Any) -> Callable[..., Any] | None:
             return loops_by_ndim.get(tuple(getattr(a, "ndim", 0) for a in args))
 
         overload(reference, strict=False)(typer)
@@ -251,4 +257,6 @@ def warn_fallback() -> None:
     global _warned
     if not AVAILABLE and not _warned:
         _warned = True
-        warnings.warn(fallback_notice(), FallbackWarning, stacklevel=3)
+        notice = fallback_notice()
+        assert notice is not None  # a notice exists whenever the kernels are not compiled
+        warnings.warn(notice, FallbackWarning, stacklevel=3)

@@ -78,6 +78,14 @@ compiled.compiled_as(matmul, {(2, 2): matmul_mm, (2, 1): matmul_mv, (1, 2): matm
                              (1, 1): matmul_vv})
 
 
+def triangular_factor(a: np.ndarray) -> np.ndarray:
+    """The upper-triangular factor R (min(m, n), n) of the QR decomposition of ``a`` (m, n): LAPACK's, as
+    ``numpy.linalg.qr(a, mode="r")`` returns it (typed: numpy's stubs give that call the ``QRResult`` of the
+    other modes). Python callers only; the kernels do not factorize."""
+    r: np.ndarray = np.linalg.qr(a, mode="r")  # type: ignore[assignment]
+    return r
+
+
 def cholesky(a: np.ndarray) -> np.ndarray:
     """The lower Cholesky factor L of a symmetric positive definite A = L Lᵀ, shape (n, n).
 

@@ -7,7 +7,6 @@ parameters, inputs and outputs.
 """
 from __future__ import annotations
 
-import functools
 import math
 from dataclasses import dataclass
 from typing import Any, ClassVar, Literal, Mapping
@@ -76,7 +75,7 @@ def input_(name, unit, description, start=0.0, display_unit=None, required=False
     return Variable(name, "input", unit, description, start, display_unit, required=required)
 
 
-def output(name, unit, description, display_unit=None) -> Variable:
+def output(name: str, unit: str, description: str, display_unit: str | None = None) -> Variable:
     """An output declaration."""
     return Variable(name, "output", unit, description, 0.0, display_unit)
 
@@ -110,7 +109,7 @@ def check_declared(variables: tuple[Variable, ...], values: Mapping[str, Any]) -
     ParameterError
         Naming the parameter, its range and the value.
     """
-    out = {}
+    out: dict[str, float | int] = {}
     for v in variables:
         if v.causality != "parameter":
             continue
@@ -147,7 +146,7 @@ def raise_if_interrupted(error: BaseException) -> None:
     ``SystemError: ... returned a result with an exception set``, caused by the
     KeyboardInterrupt; a model call caught as a failure would swallow the stop.
     """
-    cause = error
+    cause: BaseException | None = error
     while cause is not None:
         if isinstance(cause, KeyboardInterrupt):
             raise KeyboardInterrupt from None
@@ -197,6 +196,8 @@ class Model:
     featured: ClassVar[Mapping[str, tuple[str, ...]]] = {}
     """Parameter name → the parameters that figures feature when that parameter is non-zero in a scenario
     (metadata for the orchestrator, which knows no physics; empty: nothing featured)."""
+    inputs: dict[str, float]
+    """The current input values by name (set by :meth:`set_inputs`; a model creates it)."""
     sigma_meaning: ClassVar[str | None] = None
     """For an estimator (outputs ``est_<name>``/``sigma_<name>``): what its σ is, one sentence
     that ``ginscal run`` prints above the estimates table."""
@@ -308,6 +309,13 @@ class Model:
         raise NotImplementedError
 
 
-@functools.lru_cache(maxsize=None)
-def _names_of(model_class: type, causality: Causality) -> tuple[str, ...]:
-    return tuple(v.name for v in model_class.of_causality(causality))
+_NAMES: dict[tuple[type[Model], str], tuple[str, ...]] = {}
+
+
+def _names_of(model_class: type[Model], causality: Causality) -> tuple[str, ...]:
+    """The names of ``model_class``'s variables of one causality, in declaration order (computed once)."""
+    key = (model_class, causality)
+    names = _NAMES.get(key)
+    if names is None:
+        names = _NAMES[key] = tuple(v.name for v in model_class.of_causality(causality))
+    return names

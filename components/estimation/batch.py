@@ -48,6 +48,7 @@ import numpy as np
 from scipy.linalg import solve_triangular
 from scipy.linalg.lapack import dgeqrf
 
+from ..linalg import triangular_factor
 from ..physics import ins
 from ..physics.ins import Site
 from ..physics.sensors import POSITION_QUANTUM, SENSOR_ERROR_NAMES, TABLE1_SIGMA, VELOCITY_QUANTUM, SensorErrors
@@ -258,8 +259,8 @@ class BatchCalibration:
                 break
             if damping > 0.0:     # Marquardt: rows √λ diag(‖A e_i‖) appended, zero right-hand side
                 marquardt = math.sqrt(damping) * np.diag(np.linalg.norm(tri, axis=0))
-                tri2 = np.linalg.qr(np.column_stack([np.vstack([tri, marquardt]),
-                                                     np.concatenate([rhs, np.zeros(n)])]), mode="r")
+                tri2 = triangular_factor(np.column_stack([np.vstack([tri, marquardt]),
+                                                   np.concatenate([rhs, np.zeros(n)])]))
                 du = solve_triangular(tri2[:n, :n], tri2[:n, n])
             iterations += 1
             trial = theta + du * self.prior

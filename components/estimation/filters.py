@@ -79,7 +79,7 @@ class FilterConfig(NamedTuple):
     accel_random_walk, gyro_random_walk : N_a [m/s/√s], N_g [rad/√s].
     gm_slots : (B,) the sensor-error index (in θ) whose bias each Gauss–Markov state adds to.
     gm_decay : (B,) a = e^{−h/τ} of each Gauss–Markov state; gm_variance : (B,) σ²(1 − a²) (B = 0: none).
-    starts, index : :func:`~ginscal.components.estimation.kalman.state_groups` of the state.
+    starts, group_of : :func:`~ginscal.components.estimation.kalman.state_groups` of the state.
     """
 
     case: int
@@ -95,7 +95,7 @@ class FilterConfig(NamedTuple):
     gm_decay: np.ndarray
     gm_variance: np.ndarray
     starts: np.ndarray
-    index: np.ndarray
+    group_of: np.ndarray
 
 
 class OutputSlots(NamedTuple):
@@ -260,7 +260,7 @@ def filter_propagate(config: FilterConfig, u: np.ndarray, x: np.ndarray, p: np.n
         gauss_markov_covariance(p, config.gm_decay, config.gm_variance)
     if noise:
         p[:n, :n] += qd
-    status = covariance_health(p, config.starts, config.index)
+    status = covariance_health(p, config.starts, config.group_of)
     if status != COVARIANCE_HEALTHY:
         return status
     symmetrize(p)

@@ -246,6 +246,17 @@ class GainSequence:
     h : communication step [s].
     """
 
+    gain: np.ndarray
+    """(steps, N, 4) K_k."""
+    s: np.ndarray
+    """(steps, 4, 4) innovation covariances S_k."""
+    phi: np.ndarray
+    """(steps, n_nav, N) the navigation rows of Φ_k."""
+    ref: np.ndarray
+    """(steps, n_ref) the true-model inputs of step k (the sequence holds only for these)."""
+    base: np.ndarray
+    """(steps + 1, n_outputs) the P-dependent outputs after k steps."""
+
     def __init__(self, model, h: float):
         self.key = sequence_key(model, h)
         self.h, self.case = h, model.case

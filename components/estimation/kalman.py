@@ -237,7 +237,7 @@ class StateGroups(NamedTuple):
 
     starts: np.ndarray
     """First state of each group."""
-    index: np.ndarray
+    group_of: np.ndarray
     """Group of each state."""
 
 
@@ -256,7 +256,7 @@ def covariance_scale(p: np.ndarray, groups: StateGroups | None = None) -> np.nda
     """
     if groups is None:
         return p.diagonal().copy()
-    return group_maxima(np.ascontiguousarray(p.diagonal()), groups.starts, groups.index)
+    return group_maxima(np.ascontiguousarray(p.diagonal()), groups.starts, groups.group_of)
 
 
 @compiled.jitable
@@ -332,7 +332,7 @@ def check_covariance(p: np.ndarray, name: str = "P", names=None, groups: StateGr
         Naming the quantity (``name``, and the state from ``names`` where one is at fault).
     """
     groups = groups if groups is not None else state_groups(np.arange(p.shape[0]))
-    status = covariance_health(p, groups.starts, groups.index)
+    status = covariance_health(p, groups.starts, groups.group_of)
     if status == ASYMMETRIC:
         check_finite(p, f"covariance {name}")
     if status != COVARIANCE_HEALTHY:
@@ -350,7 +350,7 @@ def covariance_defect(p: np.ndarray, status: int, name: str, names, groups: Stat
     c = p * inv_s * inv_s[:, None]
     if status == ASYMMETRIC:
         asym = np.abs(c - c.T)
-        i, j = np.unravel_index(int(asym.argmax()), asym.shape)
+        i, j = (int(k) for k in np.unravel_index(int(asym.argmax()), asym.shape))
         return (f"covariance {name} is not symmetric: scaled asymmetry "
                 f"{asym.max():.3g} between {label(i)} and {label(j)}")
     w, v = np.linalg.eigh(0.5 * (c + c.T))

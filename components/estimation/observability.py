@@ -34,7 +34,7 @@ import numpy as np
 from scipy.linalg import solve_triangular
 
 from .. import compiled
-from ..linalg import matmul
+from ..linalg import matmul, triangular_factor
 from ..physics import ins, ins_tangent
 from ..physics.ins import Site
 from ..physics.parameters import SENSOR_PARAMETERS
@@ -365,12 +365,12 @@ def information_factor(s_meas: np.ndarray, r_diag: np.ndarray, prior_sigma: np.n
     w = whitened_sensitivities(s_meas, r_diag, prior_sigma)
     n = w.shape[-1]
     if upto is None:
-        return np.linalg.qr(np.vstack([np.eye(n), w.reshape(-1, n)]), mode="r")
+        return triangular_factor(np.vstack([np.eye(n), w.reshape(-1, n)]))
     upto = _check_upto(upto, len(w))
     out = np.empty((upto.size, n, n))
     tri, start = np.eye(n), 0
     for j, stop in enumerate(upto):
-        tri = np.linalg.qr(np.vstack([tri, w[start:stop + 1].reshape(-1, n)]), mode="r")
+        tri = triangular_factor(np.vstack([tri, w[start:stop + 1].reshape(-1, n)]))
         out[j], start = tri, stop + 1
     return out
 
@@ -601,7 +601,7 @@ def sigma_over_time(s_meas: np.ndarray, r_diag: np.ndarray, prior_sigma: np.ndar
     factors = np.zeros((upto.size, n, n))
     tri, start = np.zeros((0, n)), 0
     for j, stop in enumerate(upto):
-        tri = np.linalg.qr(np.vstack([tri, w[start:stop + 1].reshape(-1, n)]), mode="r")
+        tri = triangular_factor(np.vstack([tri, w[start:stop + 1].reshape(-1, n)]))
         factors[j, :len(tri)], start = tri, stop + 1
     _, sv, vt = np.linalg.svd(factors)
     vt2 = vt ** 2

@@ -72,6 +72,7 @@ from typing import NamedTuple
 import numpy as np
 
 from .. import compiled
+from ..linalg import triangular_factor
 from ..physics.ins import Site, apply_injections, due_injections, initial_state
 from ..physics.ins_tangent import step_tangent, tangent_step
 from ..physics.parameters import SENSOR_PARAMETERS
@@ -251,7 +252,7 @@ def time_update(s: np.ndarray, phi_n: np.ndarray, gamma_n: np.ndarray, gamma_b: 
     low[:N_STATE, :p] = noise_x
     if nb:
         low[N_STATE + N_THETA + np.arange(nb), p + np.arange(nb)] = noise_b
-    return np.linalg.qr(np.vstack([fs.T, low.T]), mode="r").T
+    return triangular_factor(np.vstack([fs.T, low.T])).T
 
 
 def measurement_update(s: np.ndarray) -> np.ndarray:
@@ -270,7 +271,7 @@ def measurement_update(s: np.ndarray) -> np.ndarray:
     pre_t[:N_MEAS, :N_MEAS] = np.eye(N_MEAS)
     pre_t[N_MEAS:, :N_MEAS] = s[:N_MEAS].T
     pre_t[N_MEAS:, N_MEAS:] = s.T
-    return np.linalg.qr(pre_t, mode="r").T[N_MEAS:, N_MEAS:]
+    return triangular_factor(pre_t).T[N_MEAS:, N_MEAS:]
 
 
 class PosteriorBound(NamedTuple):

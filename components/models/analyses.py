@@ -52,7 +52,7 @@ _MEASUREMENT_INPUTS = tuple(f"{source}_{name}" for source in ("gins", "ref")
 def _noise_parameter(v: Variable) -> Variable:
     """The GINS's declaration of noise parameter ``v``, shared (one scenario value sets the GINS and the batch);
     the quanta > 0 (they are the measurement noise of the MAP)."""
-    return dataclasses.replace(v, shared=True, **({"min": POSITIVE} if v.name in _QUANTA else {}))
+    return dataclasses.replace(v, shared=True, min=POSITIVE if v.name in _QUANTA else v.min)
 
 
 def _variables() -> tuple[Variable, ...]:
@@ -215,7 +215,6 @@ class BatchCalibrationModel(Model):
             A non-uniform time grid, a missing input, records of different
             lengths or non-finite values (one line).
         """
-        p = self.p
         h = uniform_step(time)
         missing = [n for n in _MEASUREMENT_INPUTS if n not in inputs]
         if missing:

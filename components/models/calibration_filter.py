@@ -55,7 +55,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import functools
-from typing import Any, Mapping
+from typing import Any, Callable, Mapping
 
 import numpy as np
 
@@ -129,7 +129,7 @@ GAUSS_MARKOV_CHANNELS = ("gyro_bias_x", "gyro_bias_y", "gyro_bias_z", "accel_bia
 
 _EULER_ONLY = " (case 1 only; 0 in cases 2 and 3)"
 _QUATERNION_ONLY = " (cases 2 and 3 only; 0 in case 1)"
-_NAV_DOC = {
+_NAV_DOC: dict[str, tuple[str, str | None, str, str]] = {
     "d_latitude": ("rad", "arcsec", "latitude error δL", ""),
     "d_longitude": ("rad", "arcsec", "longitude error δl", ""),
     "d_v_north": ("m/s", "ft/s", "north velocity error δV_N", ""),
@@ -199,9 +199,9 @@ def _variables() -> tuple:
         outputs.append(output(f"est_{n}", v.unit, f"Estimate of the {_meaning(n)}", v.display_unit))
         outputs.append(output(f"sigma_{n}", v.unit, f"Filter 1 sigma of the {_meaning(n)}", v.display_unit))
     for n in _NAV_ALL:
-        unit, display, meaning, note = _NAV_DOC[n]
+        unit, nav_display, meaning, note = _NAV_DOC[n]
         outputs.append(output(f"est_{n}", unit, f"Predicted {meaning} (GINS minus true) at the next "
-                              f"communication point{note}", display))
+                              f"communication point{note}", nav_display))
         outputs.append(output(f"sigma_{n}", unit, f"Filter 1 sigma of the predicted {meaning}{note}", display))
     outputs += [output(f"innovation_{name}", unit, f"Innovation of the {meaning} difference at the last update",
                        "arcsec" if unit == "rad" else display) for name, unit, display, meaning in _MEASUREMENTS]
@@ -270,6 +270,7 @@ class CalibrationFilterModel(Model):
                                   np.array([self.n_nav + i for i, _ in CORRELATION_PAIRS]),
                                   np.array([self.n_nav + j for _, j in CORRELATION_PAIRS]))
         self._out = np.zeros(len(slot))
+        self._errstate: Callable[[], contextlib.AbstractContextManager]
         if compiled.AVAILABLE:
             self._step, self._outputs = filter_step_kernel, filter_outputs_kernel
             self._errstate = contextlib.nullcontext  # compiled code sets no floating-point flags
@@ -295,8 +296,9 @@ class CalibrationFilterModel(Model):
 
     def _stop_following(self) -> None:
         """Step as usual from now on, from P recomputed after the steps made along the gain sequence."""
-        if self._follower.steps:
-            self._P = self._follower.covariance()
+        follower = self._follower
+        if follower is not None and follower.steps:
+            self._P = follower.covariance()
         self._follower = None
 
     @property
@@ -421,11 +423,11 @@ class CalibrationFilterModel(Model):
             known = self._configurations[h] = FilterConfig(
                 self.case, self._r, self._z_mean, h, terms, substeps, ins.site_tuple(self.site.as_array().tolist()),
                 float(self.accel_random_walk), float(self.gyro_random_walk), self._gm_slots, decay, variance,
-                self._groups.starts, self._groups.index)
+                self._groups.starts, self._groups.group_of)
         return known
 
     @property
-    def inputs(self) -> dict[str, float]:
+    def inputs(self) -> dict[str, float]:  # type: ignore[override]  # read-only: a view of _u (set_inputs sets it)
         """The inputs at the current communication point, by name."""
         return dict(zip(self.input_names(), self._u.tolist()))
 

@@ -71,8 +71,8 @@ class InsModel(Model):
         self.errors = self._sensor_errors(p)
         self.max_step = p["max_step"]
         self.schedule = ins.injection_schedule(p)
-        self.t_start = None  # time of the first communication point, known at the first do_step
-        self.inputs = {}
+        self.t_start: float | None = None  # time of the first communication point, known at the first do_step
+        self.inputs: dict[str, float] = {}
         self._site_values = self.site.as_array()
         self._error_values = self.errors.as_array()
         self._step = ins.stepper()
@@ -182,6 +182,7 @@ class InsModel(Model):
         with :meth:`do_step`'s times)."""
         if not self.schedule:
             return []
+        assert self.t_start is not None  # set by simulate before the first step
         return [k + 1 for k in range(steps)
                 if ins.due_injections(self.schedule, t0 + k * h - self.t_start, t0 + k * h + h - self.t_start)]
 

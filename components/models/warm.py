@@ -60,4 +60,5 @@ def warm() -> dict[str, int]:
             model.do_step(0.0, 1.0)
     if not compiled.AVAILABLE:
         return dict.fromkeys(KERNELS, 0)
-    return {name: sum(kernel.stats.cache_hits.values()) for name, kernel in KERNELS.items()}
+    return {name: sum(kernel.stats.cache_hits.values())  # type: ignore[attr-defined]  # numba dispatchers
+            for name, kernel in KERNELS.items()}

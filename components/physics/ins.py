@@ -408,7 +408,7 @@ def apply_injections(x: np.ndarray, schedule: tuple[Injection, ...], t_previous:
 
 # --- compiled kernels: one call per step or per record (docs/design.md §3, §5) -----------------------
 
-SiteTuple = namedtuple("SiteTuple", [f.name for f in fields(Site)])
+SiteTuple = namedtuple("SiteTuple", [f.name for f in fields(Site)])  # type: ignore[misc]  # fields from Site
 """:class:`Site` as compiled code reads it (same attribute names)."""
 
 

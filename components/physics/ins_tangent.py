@@ -196,7 +196,7 @@ def rk4_step_tangent(x: np.ndarray, h: float, site: Site,
 
 
 @compiled.jitable
-def _stage_derivative(x: np.ndarray, c: float, d_prev: np.ndarray, site, errors):
+def _stage_derivative(x: np.ndarray, c: float, d_prev: np.ndarray | None, site, errors):
     """k = f(X) and Dk = ∂k/∂(x, θ) (8, 19) of the RK4 stage X = x + c k_prev, DX = [I 0] + c Dk_prev.
 
     Dk = A DX + [0, B] = [A, B] + c A Dk_prev, A and B of :func:`jacobians_into` at X

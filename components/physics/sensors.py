@@ -56,7 +56,7 @@ def errors_from_array(values: np.ndarray) -> SensorErrors:
 SENSOR_ERROR_NAMES: tuple[str, ...] = tuple(f.name for f in fields(SensorErrors))
 """The 11 coefficient names, in state order."""
 
-ErrorsTuple = namedtuple("ErrorsTuple", SENSOR_ERROR_NAMES)
+ErrorsTuple = namedtuple("ErrorsTuple", SENSOR_ERROR_NAMES)  # type: ignore[misc]  # fields from the declaration
 """:class:`SensorErrors` as compiled code reads it (same attribute names)."""
 
 
@@ -175,8 +175,9 @@ class NoiseModel(NamedTuple):
     @classmethod
     def of(cls, parameters: Mapping[str, Any]) -> Self:
         """The record of a parameter mapping that holds every field name (others ignored), SI."""
-        return cls(**{name: (int(parameters[name]) if name == "quantization_mode" else float(parameters[name]))
-                      for name in cls._fields if name in parameters})
+        values: dict[str, Any] = {name: (int(parameters[name]) if name == "quantization_mode"
+                                        else float(parameters[name])) for name in cls._fields if name in parameters}
+        return cls(**values)
 
     def channels(self, biases) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """N, σ_b and τ of the channels acting on the sensor errors ``biases`` (``gyro_bias_*``, ``accel_bias_*``).

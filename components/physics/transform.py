@@ -41,7 +41,7 @@ def quat_rate(q: np.ndarray, omega_body: np.ndarray, omega_frame: np.ndarray) ->
 
 
 @compiled.jitable
-def dcm_from_quat(q: np.ndarray) -> np.ndarray:
+def dcm_from_quat(q: np.ndarray | tuple[float, float, float, float]) -> np.ndarray:
     """Direction cosine matrix C(q), shape (3, 3), v^n = C v^p (docs/design.md §2)."""
     q0, q1, q2, q3 = q
     return np.array((  # rows as tuples: compiled, a nested list is built as lists first (15× slower)
@@ -52,7 +52,7 @@ def dcm_from_quat(q: np.ndarray) -> np.ndarray:
 
 
 @compiled.jitable
-def quat_rate_matrix(q: np.ndarray) -> np.ndarray:
+def quat_rate_matrix(q: np.ndarray | tuple[float, float, float, float]) -> np.ndarray:
     """U(q), shape (4, 3): ½ U(q) δω is the change of q̇ for a body-rate change δω.
 
     U(q) = [[-q1,-q2,-q3],[q0,-q3,q2],[q3,q0,-q1],[-q2,q1,q0]] (docs/design.md §4),
