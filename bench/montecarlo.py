@@ -5,9 +5,9 @@
     .venv/bin/python bench/montecarlo.py [--runs 100] [--stop 5000 s] [--workers 1 2]
         [--backends fmu direct record] [--skip batches,linearity,memory,first-step,no-numba,breakdown]
         [--linearity-runs 4 12] [--linearity-repeats 3] [--no-numba-stop 300] [--first-step-repeats 3]
-        [--breakdown-steps 1000] [--record-rtol 1e-10] [--json PATH] [--keep DIR]
+        [--breakdown-steps 1000] [--record-rtol 1e-10] [--scenario PATH] [--json PATH] [--keep DIR]
 
-One invocation, on ``scenarios/paper_east_1500.yaml`` with all its
+One invocation, on ``scenarios/paper_east_1500.yaml`` (section 1: or ``--scenario``) with all its
 estimators (the GINS, the true model, filter cases 1, 2, 3 and the batch
 estimator; by default 100 runs × 5000 s at 1 s), measures:
 
@@ -118,11 +118,11 @@ def git_head() -> str:
     return head.stdout.strip() + (" (modified)" if dirty else "")
 
 
-def scenario_at(stop: str):
-    """The paper's scenario with ``time.stop`` overridden as ``ginscal mc --set time.stop=STOP`` does."""
+def scenario_at(stop: str, path: Path = PAPER):
+    """The scenario (default the paper's) with ``time.stop`` overridden as ``ginscal mc --set time.stop=STOP`` does."""
     from ginscal.orchestrator.scenario import load_scenario
 
-    return load_scenario(PAPER, sets=[f"time.stop={stop}"])
+    return load_scenario(path, sets=[f"time.stop={stop}"])
 
 
 def backend_offered(backend: str) -> bool:
@@ -627,6 +627,9 @@ def main(argv=None) -> int:
     parser.add_argument("--breakdown-steps", type=int, default=1000, help="steps of the breakdown run (0: skip)")
     parser.add_argument("--record-rtol", type=float, default=1e-10,
                         help="largest relative difference allowed between the record backend and the others")
+    parser.add_argument("--scenario", type=Path, default=PAPER,
+                        help="scenario of the section-1 batches (default scenarios/paper_east_1500.yaml; e.g. "
+                             "scenarios/noise_navigation_grade.yaml for the cost with sensor noise)")
     parser.add_argument("--json", type=Path, help="write every figure and verdict to this JSON file")
     parser.add_argument("--keep", type=Path, help="keep the batch folders under this folder")
     args = parser.parse_args(argv)
@@ -642,7 +645,7 @@ def main(argv=None) -> int:
     stop_text = " ".join(args.stop) if args.stop else None
     if stop_text and not any(c.isalpha() for c in stop_text):
         stop_text += " s"
-    scenario = scenario_at(stop_text) if stop_text else scenario_at("5000 s")
+    scenario = scenario_at(stop_text or "5000 s", args.scenario)
     stop = scenario.stop
     backends, unavailable = [], []
     for b in args.backends:

@@ -128,7 +128,7 @@ def run_crb() -> None:
 
 def run_mc() -> None:
     for label, (scenario, sets, runs) in MC_POINTS.items():
-        command = [GINSCAL, "mc", scenario, "--runs", str(runs), "--workers", "2", "--backend", "batch",
+        command = [GINSCAL, "mc", scenario, "--runs", str(runs), "--workers", "2", "--backend", "record",
                    "--no-figures", "--resume", "-o", str(OUT / "mc" / label)]
         for s in sets:
             command += ["--set", s]

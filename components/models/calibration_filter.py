@@ -202,7 +202,7 @@ def _variables() -> tuple:
         unit, nav_display, meaning, note = _NAV_DOC[n]
         outputs.append(output(f"est_{n}", unit, f"Predicted {meaning} (GINS minus true) at the next "
                               f"communication point{note}", nav_display))
-        outputs.append(output(f"sigma_{n}", unit, f"Filter 1 sigma of the predicted {meaning}{note}", display))
+        outputs.append(output(f"sigma_{n}", unit, f"Filter 1 sigma of the predicted {meaning}{note}", nav_display))
     outputs += [output(f"innovation_{name}", unit, f"Innovation of the {meaning} difference at the last update",
                        "arcsec" if unit == "rad" else display) for name, unit, display, meaning in _MEASUREMENTS]
     outputs.append(output("nis", "1", "Normalized innovation squared of the last update (chi-square, 4 dof)"))
