@@ -50,6 +50,7 @@ SCHEDULES = {
     "north": "[{time: 0 s, v_north: -1500 ft/s}]",
     "east_then_north": "[{time: 0 s, v_east: -1500 ft/s}, {time: 2500 s, v_north: -1500 ft/s}]",
     "east_then_north_750": "[{time: 0 s, v_east: -750 ft/s}, {time: 2500 s, v_north: -750 ft/s}]",
+    "east_then_north_3000": "[{time: 0 s, v_east: -3000 ft/s}, {time: 2500 s, v_north: -3000 ft/s}]",
 }
 PAPER = "scenarios/study/magnitude.yaml"
 SCHEDULED = "scenarios/study/schedules.yaml"
@@ -62,6 +63,8 @@ MC_POINTS = {
                                    (f"parameters.injections={SCHEDULES['east_then_north']}",), 50),
     "east_then_north_navigation_bi": ("scenarios/noise_navigation_grade_bi.yaml",
                                       (f"parameters.injections={SCHEDULES['east_then_north']}",), 50),
+    "recommended_navigation": ("scenarios/noise_navigation_grade.yaml",
+                               (f"parameters.injections={SCHEDULES['east_then_north_3000']}", "time.stop=15000 s"), 50),
 }
 
 
@@ -111,7 +114,7 @@ def points() -> dict[str, tuple[str, list[str]]]:
         for name in ("east", "east_then_north"):
             out[f"lat{lat}-{name}"] = (SCHEDULED, [*nav, f"parameters.injections={SCHEDULES[name]}",
                                                    f"parameters.latitude0={lat} deg"])
-    for name in ("east", "east_then_north"):
+    for name in ("east", "east_then_north", "east_then_north_3000"):
         for level in ("none", STUDY_LEVEL, "navigation+BI"):
             out[f"long-{name}-{level}"] = (SCHEDULED, [*noise_sets(level), "time.stop=15000 s",
                                                        f"parameters.injections={SCHEDULES[name]}"])
