@@ -187,6 +187,24 @@ def mc_summary(label: str) -> dict[tuple[str, str], dict]:
         return {(r["instance"], r["parameter"]): r for r in csv.DictReader(f)}
 
 
+def mc_digest() -> list[str]:
+    """Markdown: per Monte Carlo batch and estimator, the range of RMS/PCRB, NEES inside and the full NEES."""
+    lines = ["| batch | runs | estimator | RMS/PCRB (11 errors) | per-parameter NEES inside | full NEES [95 % interval] |",
+             "|---|---:|---|---|---|---|"]
+    for lab in MC_POINTS:
+        if not (OUT / "mc" / lab / "summary.csv").exists():
+            continue
+        s = mc_summary(lab)
+        for est in ("case1", "case2", "case3", "batch"):
+            rows = [r for (i, p), r in s.items() if i == est and p != "all"]
+            full = s[(est, "all")]
+            ratio = [float(r["rms_over_crb"]) for r in rows]
+            inside = sum(r["nees_consistent"] == "yes" for r in rows)
+            lines.append(f"| {lab} | {full['runs']} | {est} | {min(ratio):.3g}–{max(ratio):.3g} | {inside} of 11 | "
+                         f"{g(full['nees'])} [{g(full['nees_lower_95'])}, {g(full['nees_upper_95'])}] |")
+    return lines + [""]
+
+
 def _plt():
     import matplotlib
     matplotlib.use("Agg")
@@ -342,6 +360,7 @@ def report() -> None:
                     if not (p == "schedule" and n not in SCHEDULES)})
     for lab in ("schedule-east_then_north-navigation+BI", "schedule-east-navigation+BI"):
         lines += [f"## Error budget, {lab} (σ/prior)", ""] + budget_table(lab)
+    lines += ["## Monte Carlo batches: RMS / PCRB and NEES", ""] + mc_digest()
     for lab in MC_POINTS:
         if not (OUT / "mc" / lab / "summary.csv").exists():
             continue
