@@ -121,6 +121,35 @@ def test_an_altered_record_ends_in_one_line(good, tmp_path, what, status, messag
         assert (out / "estimates.csv").is_file() and (out / "report.md").is_file()
 
 
+def test_a_truncated_record_fits_once_the_scenario_says_floor(good, tmp_path):
+    """The cure the misfit line names: the truncated record of the case above, calibrated with
+    ``quantization_mode=floor``, fits, and its batch estimates are the good record's within 1e-3 σ.
+
+    Truncating the dithered output x + u (u uniform over a quantum) is x + u − q/2: an error uniform
+    over [−q, 0], of mean −q/2 and variance q²/12, the floor model the estimators then assume
+    (docs/design.md §3). They subtract the known mean, so the measured differences are the good
+    record's up to the round-off of subtracting and adding q/2 to values of ≈ 0.64 rad and ≈ 460 m/s
+    (a few ulp: 1e-16 rad, 1e-13 m/s, against quanta of 1.5e-9 rad and 0.046 m/s); θ̂ moves by that
+    fraction of a quantum's σ, far below the 1e-3 σ asserted."""
+    scenario, run_out, columns = good
+    record = write_csv(tmp_path / "record.csv", alter(columns, "truncated instead of rounded"))
+    out = tmp_path / "out"
+    child = ginscal("calibrate", scenario, "--gins", record, "--backend", "record", "-o", out,
+                    "--set", "parameters.quantization_mode=floor")
+    assert child.returncode == 0, child.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "ok"
+    assert {f["instance"]: f["verdict"] for f in summary["fit"]}["batch"] == "fits"
+    with open(run_out / "estimates.csv", newline="") as f:
+        good_rows = {(r["instance"], r["parameter"]): r for r in csv.DictReader(f)}
+    with open(out / "estimates.csv", newline="") as f:
+        rows = [r for r in csv.DictReader(f) if r["instance"] == "batch"]
+    assert len(rows) == 11
+    for r in rows:
+        ref = good_rows[("batch", r["parameter"])]
+        assert abs(float(r["estimate"]) - float(ref["estimate"])) < 1e-3 * float(ref["sigma"]), r["parameter"]
+
+
 def test_a_good_record_fits_gives_the_run_s_estimates_without_invented_truth_and_a_report(good, tmp_path):
     scenario, run_out, columns = good
     record = write_csv(tmp_path / "record.csv", columns)
