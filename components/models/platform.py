@@ -165,7 +165,7 @@ class InsModel(Model):
         out = np.empty((steps + 1, len(self._out)))
         first = 0
         for last in [*self._injection_steps(t0, h, steps), steps]:
-            record(self.x, h, last - first, n, self._site_values, self._error_values, self.sensed_errors,
+            record(self.x, h, n, self._site_values, self._error_values, self.sensed_errors,
                    noise[first:last + 1], out[first:last + 1])
             if last < steps:   # the injection due at t_last: the outputs there are post-injection
                 t = t0 + (last - 1) * h

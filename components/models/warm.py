@@ -41,7 +41,7 @@ def warm() -> dict[str, int]:
     ins.ins_rk4(x, 1.0, 1, site_values, theta, np.empty(8))
     for sensed in (True, False):
         ins.ins_outputs(x, site_values, theta, sensed, np.zeros(4), np.empty(ins.OUTPUT_COUNT))
-        ins.ins_record(x.copy(), 1.0, 2, 1, site_values, theta, sensed, np.zeros((3, 4)),
+        ins.ins_record(x.copy(), 1.0, 1, site_values, theta, sensed, np.zeros((3, 4)),
                        np.empty((3, ins.OUTPUT_COUNT)))
     ins_tangent.tangent_step(x, 1.0, 1, site_values, theta, np.empty(8), np.empty((8, 8)), np.empty((8, 11)))
     ins_tangent.sensitivity_run(1.0, 2, 1, site_values, theta, np.array([x, x, x]), np.zeros((3, 8, 11)))

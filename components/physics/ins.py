@@ -265,9 +265,9 @@ def outputs_into(x: np.ndarray, gravity: float, errors, sensed_errors: bool, noi
 
 
 @compiled.jitable
-def record_into(x: np.ndarray, h: float, steps: int, n_sub: int, site, errors, sensed_errors: bool,
+def record_into(x: np.ndarray, h: float, n_sub: int, site, errors, sensed_errors: bool,
                 noise: np.ndarray, out: np.ndarray) -> None:
-    """A whole record of an INS model: ``steps`` steps of h from x, the outputs at every point.
+    """A whole record of an INS model: ``steps`` = len(noise) − 1 steps of h from x, the outputs at every point.
 
     Row k of ``out`` is :func:`outputs_into` at t_k = k h with ``noise[k]``
     of the trajectory of :func:`integrate` (each step ``n_sub`` :func:`rk4_step`
@@ -277,11 +277,12 @@ def record_into(x: np.ndarray, h: float, steps: int, n_sub: int, site, errors, s
     Parameters
     ----------
     x : (8,) state at t_0, overwritten with the state at t_steps.
-    h : step [s]; steps : number of steps; n_sub : RK4 sub-steps per step (≥ 1).
+    h : step [s]; n_sub : RK4 sub-steps per step (≥ 1).
     site : the test site (or the kernels' tuple); errors : the sensor errors (or the kernels' tuple).
-    sensed_errors : as :func:`outputs_into`; noise : (steps + 1, 4) output noise.
+    sensed_errors : as :func:`outputs_into`; noise : (steps + 1, 4) output noise (its rows set ``steps``).
     out : (steps + 1, 13) written.
     """
+    steps = noise.shape[0] - 1
     states = integrate(x, h, steps, site, errors, n_sub)
     for k in range(steps + 1):
         outputs_into(states[k], site.gravity, errors, sensed_errors, noise[k], out[k])
@@ -461,16 +462,16 @@ def ins_outputs(x, site_values, error_values, sensed_errors, noise, out):
 
 
 @compiled.jit
-def ins_record(x, h, steps, n_sub, site_values, error_values, sensed_errors, noise, out):
+def ins_record(x, h, n_sub, site_values, error_values, sensed_errors, noise, out):
     """:func:`record_into` compiled: a whole record of an INS model in one call (docs/design.md §3, §5).
 
     Parameters
     ----------
-    x : (8,) state at t_0, overwritten with the state at t_steps; h : step [s]; steps; n_sub : sub-steps.
+    x : (8,) state at t_0, overwritten with the state at t_steps; h : step [s]; n_sub : sub-steps.
     site_values : (7,); error_values : (11,); sensed_errors : bool.
-    noise : (steps + 1, 4) output noise; out : (steps + 1, 13) written.
+    noise : (steps + 1, 4) output noise (its rows set ``steps``); out : (steps + 1, 13) written.
     """
-    record_into(x, h, steps, n_sub, site_tuple(site_values), errors_tuple(error_values), sensed_errors, noise, out)
+    record_into(x, h, n_sub, site_tuple(site_values), errors_tuple(error_values), sensed_errors, noise, out)
 
 
 @compiled.jit
