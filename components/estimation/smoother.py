@@ -97,6 +97,7 @@ from ..physics.ins import Site, apply_injections, step as ins_step
 from ..physics.ins_tangent import step_tangent
 from ..physics.ins_tangent import tangent_step as _tangent_kernel
 from .observability import N_MEAS, measurement_noise, scheduled_trajectory
+from .smoother_kernel import smoother_pass
 from ..physics import sensors
 from ..physics.sensors import SENSOR_ERROR_NAMES, TABLE1_SIGMA, SensorErrors
 
@@ -421,6 +422,17 @@ class IteratedSmoother:
             rho = g
         return _Controls(theta, rho[bb].copy(), u), cov_theta, rho[th].copy()
 
+    def smooth(self, lin: Linearization) -> tuple[_Controls, np.ndarray, np.ndarray]:
+        """:meth:`solve`, compiled where numba is available
+        (:func:`~ginscal.components.estimation.smoother_kernel.smoother_pass`: the same equations,
+        results within round-off of :meth:`solve`'s); :meth:`solve` itself where it is not."""
+        if not _COMPILED:
+            return self.solve(lin)
+        theta, bias0, u, cov_theta, theta_smoothed = smoother_pass(
+            np.ascontiguousarray(lin.top), np.ascontiguousarray(lin.g_nav), np.ascontiguousarray(lin.offset),
+            np.ascontiguousarray(lin.z), np.ascontiguousarray(self.decay, dtype=float))
+        return _Controls(theta, bias0, u), cov_theta, theta_smoothed
+
     # ---- Gauss–Newton with a line search (S6) ---------------------------------------------------------
     def estimate(self, z: np.ndarray, theta0=None) -> SmootherResult:
         """θ̂, its covariance and the noise path from a measurement record (docs/design.md §4c).
@@ -444,7 +456,7 @@ class IteratedSmoother:
         history, iterations, passes, converged = [cost], 0, 0, False
         while True:
             lin = self.linearize(c, z)
-            new, cov, _ = self.solve(lin)
+            new, cov, _ = self.smooth(lin)
             passes += 1
             sigma = np.sqrt(np.diag(cov))
             step = new.minus(c)
