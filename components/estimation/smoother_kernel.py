@@ -118,7 +118,7 @@ def measurement_update(upper, s, z, arr, work, gain_t, weighted):
     s : (n,) the predicted normalized state s̃; on return the updated s̃ + K ν.
     z : (N_MEAS,) the normalized measurement z̃_k (H̃ s̃ = s̃[:N_MEAS]).
     arr : (2 N_MEAS, N_MEAS + n) scratch: the rows of [[I, H̃L], [0, L]]ᵀ that the QR changes.
-    work : (≥ 3 N_MEAS + n + N_MEAS,) scratch of :func:`householder_r`.
+    work : (≥ 3 N_MEAS + n,) scratch of :func:`householder_r`.
     gain_t : (N_MEAS, n) written with Kᵀ = S^{-½ᵀ} K̄ᵀ.
     weighted : (N_MEAS,) written with S⁻¹ ν (ν = z − H̃ s̃).
     """
