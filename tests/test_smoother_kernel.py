@@ -241,3 +241,16 @@ def test_without_numba_smooth_is_solve():
     env = {**os.environ, compiled.DISABLE_VARIABLE: "1"}
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300)
     assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr
+
+
+def test_bias_path_is_the_numpy_recursion_bit_for_bit():
+    """biases(): the compiled recursion gives the numpy loop's bits (same products and sum, no FMA)."""
+    sm = IteratedSmoother(SITE, X0, 1.0, 400, noise=WITH_BIAS)
+    rng = np.random.default_rng(12)
+    c = sm._zero_controls()._replace(bias0=rng.standard_normal(sm.nb), u=rng.standard_normal((400, sm.nw + sm.nb)))
+    gain = np.sqrt(1.0 - sm.decay ** 2)
+    ref = np.empty((400, sm.nb))
+    ref[0] = c.bias0
+    for k in range(399):
+        ref[k + 1] = sm.decay * ref[k] + gain * c.u[k, sm.nw:]
+    np.testing.assert_array_equal(sm.biases(c), ref)

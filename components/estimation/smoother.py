@@ -97,7 +97,7 @@ from ..physics.ins import Site, apply_injections, step as ins_step
 from ..physics.ins_tangent import step_tangent
 from ..physics.ins_tangent import tangent_step as _tangent_kernel
 from .observability import N_MEAS, measurement_noise, scheduled_trajectory
-from .smoother_kernel import smoother_pass
+from .smoother_kernel import bias_path, smoother_pass
 from ..physics import sensors
 from ..physics.sensors import SENSOR_ERROR_NAMES, TABLE1_SIGMA, SensorErrors
 
@@ -285,9 +285,14 @@ class IteratedSmoother:
         return _Controls(t, np.zeros(self.nb), np.zeros((self.steps, self.nw + self.nb)))
 
     def biases(self, c: _Controls) -> np.ndarray:
-        """b̃_k (N, n_b) of the controls: b̃_0, b̃_{k+1} = a b̃_k + √(1 − a²) w̃_b,k (normalized)."""
+        """b̃_k (N, n_b) of the controls: b̃_0, b̃_{k+1} = a b̃_k + √(1 − a²) w̃_b,k (normalized).
+
+        Compiled where numba is available (:func:`~ginscal.components.estimation.smoother_kernel.bias_path`,
+        the same bits as this numpy loop)."""
         b = np.empty((self.steps, self.nb))
-        if self.nb:
+        if self.nb and _COMPILED:
+            bias_path(c.bias0, self.decay, np.sqrt(1.0 - self.decay ** 2), np.ascontiguousarray(c.u[:, self.nw:]), b)
+        elif self.nb:
             gain = np.sqrt(1.0 - self.decay ** 2)
             b[0] = c.bias0
             for k in range(self.steps - 1):

@@ -292,3 +292,25 @@ def smoother_pass(top, g_nav, offset, z, decay):
         for j in range(n):
             rho[j] = g[j]
     return theta, rho[bb:].copy(), u, cov_theta, rho[th:bb].copy()
+
+
+@compiled.jit
+def bias_path(bias0, decay, gain, w, b):
+    """The bias-instability states of the controls, compiled: b̃_0 = bias0, b̃_{k+1} = a b̃_k + √(1 − a²) w̃_b,k.
+
+    The loop of :meth:`~.smoother.IteratedSmoother.biases` (numpy, one step at a time), the same
+    products and sum per element (``a * b + gain * w``, no fused multiply-add): the same bits.
+
+    Parameters
+    ----------
+    bias0 : (n_b,) b̃_0; decay : (n_b,) a; gain : (n_b,) √(1 − a²); w : (N, n_b) w̃_b,k (normalized).
+    b : (N, n_b) float64, written with b̃_0 … b̃_{N−1}.
+    """
+    steps, nb = b.shape
+    if steps == 0:
+        return
+    for q in range(nb):
+        b[0, q] = bias0[q]
+    for k in range(steps - 1):
+        for q in range(nb):
+            b[k + 1, q] = decay[q] * b[k, q] + gain[q] * w[k, q]
