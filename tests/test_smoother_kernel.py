@@ -30,6 +30,8 @@ from ginscal.components.estimation.smoother import (CHANNEL_SLOTS, IteratedSmoot
 from ginscal.components.estimation.smoother_kernel import householder_r, measurement_update
 from ginscal.components.models.platform import TrueModelModel
 from ginscal.components.physics import ins
+from ginscal.components.physics.ins import Injection, apply_injections
+from ginscal.components.physics.ins_tangent import tangent_step
 from ginscal.components.physics.sensors import POSITION_QUANTUM, TABLE1_SIGMA, VELOCITY_QUANTUM
 
 TRUE_MODEL = TrueModelModel()
@@ -254,3 +256,31 @@ def test_bias_path_is_the_numpy_recursion_bit_for_bit():
     for k in range(399):
         ref[k + 1] = sm.decay * ref[k] + gain * c.u[k, sm.nw:]
     np.testing.assert_array_equal(sm.biases(c), ref)
+
+
+@needs_numba
+def test_compiled_runs_are_the_step_by_step_runs_bit_for_bit():
+    """trajectory() and linearize(): one compiled call each, the bits of ins.step / tangent_step called step by
+    step with apply_injections after each, here with later injections (two due at the same point, in order,
+    one between points)."""
+    steps = 300
+    injections = (Injection(100.0, 1.5, -2.0), Injection(100.0, 0.1, 0.3), Injection(250.5, -0.7, 0.0))
+    sm = IteratedSmoother(SITE, X0, 1.0, steps, noise=WITH_BIAS, injections=injections)
+    rng = np.random.default_rng(21)
+    c = sm._zero_controls(rng.standard_normal(11) * PRIOR)._replace(
+        bias0=rng.standard_normal(sm.nb), u=rng.standard_normal((steps, sm.nw + sm.nb)))
+    v = sm.step_errors(c)
+    x = np.empty((steps + 1, 8))
+    xt, phi, gam = x.copy(), np.empty((steps, 8, 8)), np.empty((steps, 8, 11))
+    x[0] = xt[0] = X0
+    y = np.empty(8)
+    for k in range(steps):
+        x[k + 1] = apply_injections(ins.step(x[k].copy(), 1.0, 1, SITE.as_array(), v[k]), injections, k * 1.0, k + 1.0)
+        tangent_step(xt[k], 1.0, 1, SITE.as_array(), v[k], y, phi[k], gam[k])
+        xt[k + 1] = apply_injections(y, injections, k * 1.0, k + 1.0)
+    np.testing.assert_array_equal(sm._events, [[100, 1.5, -2.0], [100, 0.1, 0.3], [251, -0.7, 0.0]])
+    np.testing.assert_array_equal(sm.trajectory(c), x)
+    lin = sm.linearize(c, np.zeros((steps + 1, 4)))
+    np.testing.assert_array_equal(lin.x, xt)
+    np.testing.assert_array_equal(lin.phi, phi)
+    np.testing.assert_array_equal(lin.gamma, gam)

@@ -93,11 +93,10 @@ from scipy.linalg.lapack import dgeqrf
 
 from .batch import output_difference
 from ..compiled import AVAILABLE as _COMPILED
-from ..physics.ins import Site, apply_injections, step as ins_step
+from ..physics.ins import Site, apply_injections, due_injections, step as ins_step
 from ..physics.ins_tangent import step_tangent
-from ..physics.ins_tangent import tangent_step as _tangent_kernel
 from .observability import N_MEAS, measurement_noise, scheduled_trajectory
-from .smoother_kernel import bias_path, smoother_pass
+from .smoother_kernel import bias_path, smoother_pass, tangent_run, trajectory_run
 from ..physics import sensors
 from ..physics.sensors import SENSOR_ERROR_NAMES, TABLE1_SIGMA, SensorErrors
 
@@ -276,6 +275,9 @@ class IteratedSmoother:
         schuler = math.sqrt(site.gravity / 6.371e6)
         q_scale = math.sqrt(self.r_diag[2]) * schuler / (2.0 * site.gravity)
         self.nav_scale = np.concatenate([np.sqrt(self.r_diag), np.full(4, q_scale)])
+        self._events = np.array([(k + 1, i.v_north, i.v_east) for k in range(self.steps)
+                                 for i in due_injections(self.injections, k * self.h, (k + 1) * self.h)],
+                                dtype=float).reshape(-1, 3)      # [step, Δ_N, Δ_E] for the compiled runs
         self.truth = scheduled_trajectory(site, self.x0, self.h, self.steps, self.substeps,
                                           np.zeros(N_THETA), self.injections)
 
@@ -309,13 +311,19 @@ class IteratedSmoother:
         return v
 
     def trajectory(self, c: _Controls) -> np.ndarray:
-        """x_k (N+1, 8) of eq. (S2) for the controls (the INS run, injections included)."""
+        """x_k (N+1, 8) of eq. (S2) for the controls (the INS run, injections included).
+
+        One compiled call where numba is available
+        (:func:`~ginscal.components.estimation.smoother_kernel.trajectory_run`, the bits of this step loop)."""
         if self.nw + self.nb == 0:
             return scheduled_trajectory(self.site, self.x0, self.h, self.steps, self.substeps,
                                         c.theta * self.prior, self.injections)
         v = self.step_errors(c)
         x = np.empty((self.steps + 1, N_STATE))
         x[0] = self.x0
+        if _COMPILED:
+            trajectory_run(self.h, self.substeps, self._site_values, v, self._events, x)
+            return x
         for k in range(self.steps):
             y = ins_step(x[k].copy(), self.h, self.substeps, self._site_values, v[k])
             x[k + 1] = apply_injections(y, self.injections, k * self.h, (k + 1) * self.h)
@@ -329,7 +337,11 @@ class IteratedSmoother:
 
     # ---- linearization (S3) --------------------------------------------------------------------------
     def linearize(self, c: _Controls, z: np.ndarray) -> Linearization:
-        """The normalized linear model (S3) about the iterate c: one tangent-linear pass of the INS."""
+        """The normalized linear model (S3) about the iterate c: one tangent-linear pass of the INS.
+
+        The pass is one compiled call where numba is available
+        (:func:`~ginscal.components.estimation.smoother_kernel.tangent_run`, the bits of
+        :func:`~ginscal.components.physics.ins_tangent.tangent_step` called step by step)."""
         v = self.step_errors(c)
         b = self.biases(c)
         n, N = self.n, self.steps
@@ -337,14 +349,12 @@ class IteratedSmoother:
         phi = np.empty((N, N_STATE, N_STATE))
         gamma = np.empty((N, N_STATE, N_THETA))
         x[0] = self.x0
-        y = np.empty(N_STATE)
-        for k in range(N):
-            if _COMPILED:
-                _tangent_kernel(x[k], self.h, self.substeps, self._site_values, v[k], y, phi[k], gamma[k])
-                yk = y
-            else:
+        if _COMPILED:
+            tangent_run(self.h, self.substeps, self._site_values, v, self._events, x, phi, gamma)
+        else:
+            for k in range(N):
                 yk, phi[k], gamma[k] = step_tangent(x[k], self.h, self.substeps, self.site, v[k])
-            x[k + 1] = apply_injections(yk, self.injections, k * self.h, (k + 1) * self.h)
+                x[k + 1] = apply_injections(yk, self.injections, k * self.h, (k + 1) * self.h)
         de = self.nav_scale
         e = (x - self.truth) / de                                             # ẽ̄_k (N+1, 8)
         top = np.empty((N, N_STATE, n))

@@ -42,6 +42,8 @@ import math
 import numpy as np
 
 from .. import compiled
+from ..physics.ins import ins_rk4
+from ..physics.ins_tangent import tangent_step
 
 N_STATE = 8
 """GINS error-state size (the navigation rows of the smoother's state)."""
@@ -314,3 +316,51 @@ def bias_path(bias0, decay, gain, w, b):
     for k in range(steps - 1):
         for q in range(nb):
             b[k + 1, q] = decay[q] * b[k, q] + gain[q] * w[k, q]
+
+
+@compiled.jitable
+def _inject(y, k, events, e):
+    """The injections of ``events`` (E, 3) [step, Δ_N, Δ_E] due at step ``k`` from index ``e`` on, in order:
+    V_N += Δ_N, V_E += Δ_E each (as :func:`~ginscal.components.physics.ins.apply_injections`). Returns the
+    next event index."""
+    while e < events.shape[0] and events[e, 0] == k:
+        y[2] += events[e, 1]
+        y[3] += events[e, 2]
+        e += 1
+    return e
+
+
+@compiled.jit
+def trajectory_run(h, n_sub, site_values, v, events, x):
+    """The INS run of :meth:`~.smoother.IteratedSmoother.trajectory` in one call: x_{k+1} = Ψ(x_k, v_k), then
+    the injections due at t_{k+1} (the same :func:`~ginscal.components.physics.ins.ins_rk4` steps and sums: the
+    same bits as the step-by-step loop).
+
+    Parameters
+    ----------
+    h : step [s]; n_sub : RK4 sub-steps; site_values : (7,) :meth:`~ginscal.components.physics.ins.Site.as_array`.
+    v : (N, 11) float64, the sensor errors over each step (SI).
+    events : (E, 3) float64, the injections [step k + 1 at whose end they apply, Δ_N, Δ_E], in schedule order.
+    x : (N+1, 8) float64: rows 1 … N written from row 0.
+    """
+    e = 0
+    for k in range(v.shape[0]):
+        ins_rk4(x[k], h, n_sub, site_values, v[k], x[k + 1])
+        e = _inject(x[k + 1], k + 1, events, e)
+
+
+@compiled.jit
+def tangent_run(h, n_sub, site_values, v, events, x, phi, gamma):
+    """The tangent-linear pass of :meth:`~.smoother.IteratedSmoother.linearize` in one call: x_{k+1}, Φ_k, Γ_k
+    by :func:`~ginscal.components.physics.ins_tangent.tangent_step`, then the injections due at t_{k+1}
+    (the same bits as the step-by-step loop).
+
+    Parameters
+    ----------
+    h, n_sub, site_values, v, events : as for :func:`trajectory_run`.
+    x : (N+1, 8) float64: rows 1 … N written from row 0; phi : (N, 8, 8), gamma : (N, 8, 11) float64, written.
+    """
+    e = 0
+    for k in range(v.shape[0]):
+        tangent_step(x[k], h, n_sub, site_values, v[k], x[k + 1], phi[k], gamma[k])
+        e = _inject(x[k + 1], k + 1, events, e)
