@@ -81,6 +81,13 @@ fixed point is :class:`~ginscal.components.estimation.batch.BatchCalibration`'s
 Precision: e_k is formed as x_k − x_k^T of two INS states of size ≈ 0.64 rad
 and ≈ 460 m/s, with the resolution of the measurement itself (docs/design.md
 §4.6).
+
+Computation (docs/design.md §4c): :meth:`IteratedSmoother.solve` is the numpy
+reference of the pass (S4, S5); :meth:`IteratedSmoother.smooth`, which
+:meth:`~IteratedSmoother.estimate` calls, runs its compiled twin
+(:func:`~ginscal.components.estimation.smoother_kernel.smoother_pass`, equal
+to round-off) where numba is available, and the INS runs are one compiled
+call each (same bits as the step loops kept here as the fallback).
 """
 from __future__ import annotations
 
