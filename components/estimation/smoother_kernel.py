@@ -32,8 +32,13 @@ The equations are the reference's; what differs is how they are computed:
 - The prediction's QR skips the rows it knows to be zero: the bias-noise rows
   of [F̃ L, G̃]ᵀ are zero in the columns of e and θ, and stay so.
 
-Costs and the agreement with the reference are measured in
-``tests/test_smoother_kernel.py`` and ``bench/smoother_cost.py``.
+The INS runs of an iteration are compiled here too, each the bits of the step
+loop it replaces: :func:`bias_path` (the bias-instability recursion),
+:func:`trajectory_run` (the trajectory of a trial) and :func:`tangent_run`
+(the tangent-linear pass), with the velocity injections as precomputed events.
+
+The agreement with the reference is tested in ``tests/test_smoother_kernel.py``;
+the costs are in docs/design.md §4c (``bench/smoother_cost.py model``).
 """
 from __future__ import annotations
 
@@ -68,8 +73,8 @@ def householder_r(a, stop, split, work):
 
     For column j: α = a_jj, ξ = ‖a_{j+1:,j}‖; ξ = 0 leaves the column (τ = 0, R_jj = α, its sign
     whatever it is); otherwise β = −sign(α) √(α² + ξ²), v = [1, a_{j+1:,j}/(α − β)], τ = (β − α)/β,
-    R_jj = β and A_{j:,j+1:} ← (I − τ v vᵀ) A_{j:,j+1:} (dlarfg, dlarf; no rescaling of tiny β,
-    which does not arise: the columns are of norm ≥ 1e-12 here or exactly 0).
+    R_jj = β and A_{j:,j+1:} ← (I − τ v vᵀ) A_{j:,j+1:} (dlarfg, dlarf; without dlarfg's rescaling of
+    a β below the underflow threshold, ~1e-292, far from the normalized factors here).
     """
     m, n = a.shape
     v = work[:m]
