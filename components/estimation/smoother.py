@@ -81,6 +81,13 @@ fixed point is :class:`~ginscal.components.estimation.batch.BatchCalibration`'s
 Precision: e_k is formed as x_k − x_k^T of two INS states of size ≈ 0.64 rad
 and ≈ 460 m/s, with the resolution of the measurement itself (docs/design.md
 §4.6).
+
+Computation (docs/design.md §4c): :meth:`IteratedSmoother.solve` is the numpy
+reference of the pass (S4, S5); :meth:`IteratedSmoother.smooth`, which
+:meth:`~IteratedSmoother.estimate` calls, runs its compiled twin
+(:func:`~ginscal.components.estimation.smoother_kernel.smoother_pass`, equal
+to round-off) where numba is available, and the INS runs are one compiled
+call each (same bits as the step loops kept here as the fallback).
 """
 from __future__ import annotations
 
@@ -93,10 +100,10 @@ from scipy.linalg.lapack import dgeqrf
 
 from .batch import output_difference
 from ..compiled import AVAILABLE as _COMPILED
-from ..physics.ins import Site, apply_injections, step as ins_step
+from ..physics.ins import Site, apply_injections, due_injections, step as ins_step
 from ..physics.ins_tangent import step_tangent
-from ..physics.ins_tangent import tangent_step as _tangent_kernel
 from .observability import N_MEAS, measurement_noise, scheduled_trajectory
+from .smoother_kernel import bias_path, smoother_pass, tangent_run, trajectory_run
 from ..physics import sensors
 from ..physics.sensors import SENSOR_ERROR_NAMES, TABLE1_SIGMA, SensorErrors
 
@@ -275,6 +282,9 @@ class IteratedSmoother:
         schuler = math.sqrt(site.gravity / 6.371e6)
         q_scale = math.sqrt(self.r_diag[2]) * schuler / (2.0 * site.gravity)
         self.nav_scale = np.concatenate([np.sqrt(self.r_diag), np.full(4, q_scale)])
+        self._events = np.array([(k + 1, i.v_north, i.v_east) for k in range(self.steps)
+                                 for i in due_injections(self.injections, k * self.h, (k + 1) * self.h)],
+                                dtype=float).reshape(-1, 3)      # [step, Δ_N, Δ_E] for the compiled runs
         self.truth = scheduled_trajectory(site, self.x0, self.h, self.steps, self.substeps,
                                           np.zeros(N_THETA), self.injections)
 
@@ -284,9 +294,14 @@ class IteratedSmoother:
         return _Controls(t, np.zeros(self.nb), np.zeros((self.steps, self.nw + self.nb)))
 
     def biases(self, c: _Controls) -> np.ndarray:
-        """b̃_k (N, n_b) of the controls: b̃_0, b̃_{k+1} = a b̃_k + √(1 − a²) w̃_b,k (normalized)."""
+        """b̃_k (N, n_b) of the controls: b̃_0, b̃_{k+1} = a b̃_k + √(1 − a²) w̃_b,k (normalized).
+
+        Compiled where numba is available (:func:`~ginscal.components.estimation.smoother_kernel.bias_path`,
+        the same bits as this numpy loop)."""
         b = np.empty((self.steps, self.nb))
-        if self.nb:
+        if self.nb and _COMPILED:
+            bias_path(c.bias0, self.decay, np.sqrt(1.0 - self.decay ** 2), np.ascontiguousarray(c.u[:, self.nw:]), b)
+        elif self.nb:
             gain = np.sqrt(1.0 - self.decay ** 2)
             b[0] = c.bias0
             for k in range(self.steps - 1):
@@ -303,13 +318,19 @@ class IteratedSmoother:
         return v
 
     def trajectory(self, c: _Controls) -> np.ndarray:
-        """x_k (N+1, 8) of eq. (S2) for the controls (the INS run, injections included)."""
+        """x_k (N+1, 8) of eq. (S2) for the controls (the INS run, injections included).
+
+        One compiled call where numba is available
+        (:func:`~ginscal.components.estimation.smoother_kernel.trajectory_run`, the bits of this step loop)."""
         if self.nw + self.nb == 0:
             return scheduled_trajectory(self.site, self.x0, self.h, self.steps, self.substeps,
                                         c.theta * self.prior, self.injections)
         v = self.step_errors(c)
         x = np.empty((self.steps + 1, N_STATE))
         x[0] = self.x0
+        if _COMPILED:
+            trajectory_run(self.h, self.substeps, self._site_values, v, self._events, x)
+            return x
         for k in range(self.steps):
             y = ins_step(x[k].copy(), self.h, self.substeps, self._site_values, v[k])
             x[k + 1] = apply_injections(y, self.injections, k * self.h, (k + 1) * self.h)
@@ -323,7 +344,11 @@ class IteratedSmoother:
 
     # ---- linearization (S3) --------------------------------------------------------------------------
     def linearize(self, c: _Controls, z: np.ndarray) -> Linearization:
-        """The normalized linear model (S3) about the iterate c: one tangent-linear pass of the INS."""
+        """The normalized linear model (S3) about the iterate c: one tangent-linear pass of the INS.
+
+        The pass is one compiled call where numba is available
+        (:func:`~ginscal.components.estimation.smoother_kernel.tangent_run`, the bits of
+        :func:`~ginscal.components.physics.ins_tangent.tangent_step` called step by step)."""
         v = self.step_errors(c)
         b = self.biases(c)
         n, N = self.n, self.steps
@@ -331,14 +356,12 @@ class IteratedSmoother:
         phi = np.empty((N, N_STATE, N_STATE))
         gamma = np.empty((N, N_STATE, N_THETA))
         x[0] = self.x0
-        y = np.empty(N_STATE)
-        for k in range(N):
-            if _COMPILED:
-                _tangent_kernel(x[k], self.h, self.substeps, self._site_values, v[k], y, phi[k], gamma[k])
-                yk = y
-            else:
+        if _COMPILED:
+            tangent_run(self.h, self.substeps, self._site_values, v, self._events, x, phi, gamma)
+        else:
+            for k in range(N):
                 yk, phi[k], gamma[k] = step_tangent(x[k], self.h, self.substeps, self.site, v[k])
-            x[k + 1] = apply_injections(yk, self.injections, k * self.h, (k + 1) * self.h)
+                x[k + 1] = apply_injections(yk, self.injections, k * self.h, (k + 1) * self.h)
         de = self.nav_scale
         e = (x - self.truth) / de                                             # ẽ̄_k (N+1, 8)
         top = np.empty((N, N_STATE, n))
@@ -421,6 +444,17 @@ class IteratedSmoother:
             rho = g
         return _Controls(theta, rho[bb].copy(), u), cov_theta, rho[th].copy()
 
+    def smooth(self, lin: Linearization) -> tuple[_Controls, np.ndarray, np.ndarray]:
+        """:meth:`solve`, compiled where numba is available
+        (:func:`~ginscal.components.estimation.smoother_kernel.smoother_pass`: the same equations,
+        results within round-off of :meth:`solve`'s); :meth:`solve` itself where it is not."""
+        if not _COMPILED:
+            return self.solve(lin)
+        theta, bias0, u, cov_theta, theta_smoothed = smoother_pass(
+            np.ascontiguousarray(lin.top), np.ascontiguousarray(lin.g_nav), np.ascontiguousarray(lin.offset),
+            np.ascontiguousarray(lin.z), np.ascontiguousarray(self.decay, dtype=float))
+        return _Controls(theta, bias0, u), cov_theta, theta_smoothed
+
     # ---- Gauss–Newton with a line search (S6) ---------------------------------------------------------
     def estimate(self, z: np.ndarray, theta0=None) -> SmootherResult:
         """θ̂, its covariance and the noise path from a measurement record (docs/design.md §4c).
@@ -444,7 +478,7 @@ class IteratedSmoother:
         history, iterations, passes, converged = [cost], 0, 0, False
         while True:
             lin = self.linearize(c, z)
-            new, cov, _ = self.solve(lin)
+            new, cov, _ = self.smooth(lin)
             passes += 1
             sigma = np.sqrt(np.diag(cov))
             step = new.minus(c)
