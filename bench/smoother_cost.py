@@ -16,8 +16,8 @@ is timed apart.
 ``ginscal mc`` call) on the paper's test of STEPS seconds (default 5000): without process noise
 (BatchCalibration), at navigation grade (ARW 0.001 deg/√h, VRW 10 µg/√Hz) and with that plus bias
 instability (0.003 deg/h, 10 µg, τ 3600 s) (the iterated smoother). The records are made here step
-by step (ins.step, white noise and Gauss–Markov biases per the shared convention, dithered quanta),
-so they need no GINS model with bias instability; the first run of each row includes the
+by step (ins.step, white noise and Gauss–Markov biases per the shared convention, dithered quanta:
+an independent generator, not the GinsPlatform's code); the first run of each row includes the
 construction of the estimator (cached for the others).
 
 ``fit``: the smoother's cost J at its MAP over RUNS records (default 20) of a STEPS-s test

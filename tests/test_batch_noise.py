@@ -21,12 +21,13 @@ import pytest
 import yaml
 from scipy.stats import chi2, norm
 
+from noisy_records import gauss_markov_outputs
+
 from ginscal.components.estimation import batch
 from ginscal.components.estimation.batch import BatchCalibration
-from ginscal.components.estimation.smoother import CHANNEL_SLOTS, IteratedSmoother, NoiseModel
+from ginscal.components.estimation.smoother import IteratedSmoother, NoiseModel
 from ginscal.components.models.analyses import BatchCalibrationModel
 from ginscal.components.models.platform import GinsPlatformModel, TrueModelModel
-from ginscal.components.physics import ins
 from ginscal.components.physics.sensors import (CORRELATION_NAMES, CORRELATION_PAIRS, POSITION_QUANTUM,
                                                 SENSOR_ERROR_NAMES, TABLE1_SIGMA, VELOCITY_QUANTUM)
 from ginscal.orchestrator import cli
@@ -64,23 +65,9 @@ def inputs_of(gins, truth):
 
 
 def gauss_markov_gins(theta, params, steps, rng):
-    """GINS outputs (N+1, 4) with white noise and Gauss–Markov biases per the shared convention, made step by
-    step (ins.step, one draw per 1-s step): b_0 ~ N(0, σ_b²), b ← a b + w, a = e^{−h/τ},
-    Var w = σ_b² (−expm1(−2h/τ)); dithered quanta."""
-    noise = NoiseModel.of({**NoiseModel()._asdict(), **params})
-    white, sb = noise.white_sigma(1.0), noise.bias_sigma()
-    tau = noise.channels(("accel_bias_x", "accel_bias_y", "gyro_bias_x", "gyro_bias_y", "gyro_bias_z"))[2]
-    a, gain = np.exp(-1.0 / tau), np.sqrt(-np.expm1(-2.0 / tau))
-    b = sb * rng.standard_normal(5)
-    x, site_values = np.empty((steps + 1, 8)), SITE.as_array()
-    x[0] = X0
-    for k in range(steps):
-        v = theta.copy()
-        v[CHANNEL_SLOTS] += b + white * rng.standard_normal(5)
-        x[k + 1] = ins.step(x[k].copy(), 1.0, 1, site_values, v)
-        b = a * b + sb * gain * rng.standard_normal(5)
-    quanta = np.array([POSITION_QUANTUM, POSITION_QUANTUM, VELOCITY_QUANTUM, VELOCITY_QUANTUM])
-    return x[:, :4] + rng.uniform(-0.5, 0.5, (steps + 1, 4)) * quanta
+    """GINS outputs (N+1, 4) with the noise of ``params`` (SI), made independently of the GinsPlatform
+    (tests/noisy_records.py)."""
+    return gauss_markov_outputs(theta, NoiseModel.of({**NoiseModel()._asdict(), **params}), steps, SITE, X0, rng)
 
 
 def platform_gins(theta, seed, steps, params):

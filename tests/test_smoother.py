@@ -12,11 +12,13 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
+from noisy_records import gauss_markov_outputs
+
 from ginscal.components.estimation import batch
 from ginscal.components.physics import ins
 from ginscal.components.models.platform import GinsPlatformModel, TrueModelModel
-from ginscal.components.physics.sensors import POSITION_QUANTUM, SENSOR_ERROR_NAMES, TABLE1_SIGMA, VELOCITY_QUANTUM
-from ginscal.components.estimation.smoother import CHANNEL_SLOTS, IteratedSmoother, NoiseModel
+from ginscal.components.physics.sensors import SENSOR_ERROR_NAMES, TABLE1_SIGMA
+from ginscal.components.estimation.smoother import IteratedSmoother, NoiseModel
 
 TRUE_MODEL = TrueModelModel()                         # the paper's site and −1500 ft/s east injection
 SITE, X0 = TRUE_MODEL.site, TRUE_MODEL.x.copy()
@@ -129,20 +131,9 @@ def test_smoother_rms_error_is_within_its_sigma(navigation_grade):
 
 
 def _gauss_markov_record(theta, noise: NoiseModel, steps, truth, rng):
-    """z of a GINS with white noise and Gauss–Markov biases, simulated here step by step (ins.step):
-    the GinsPlatform has no bias instability. b_0 ~ N(0, σ_b²), b_{k+1} = a b_k + σ_b √(1 − a²) n_k."""
-    w, sb, a = noise.white_sigma(1.0), noise.bias_sigma(), noise.bias_decay(1.0)
-    b = sb * rng.standard_normal(5)
-    x, site_values = np.empty((steps + 1, 8)), SITE.as_array()
-    x[0] = X0
-    for k in range(steps):
-        v = theta.copy()
-        v[CHANNEL_SLOTS] += b + w * rng.standard_normal(5)
-        x[k + 1] = ins.step(x[k].copy(), 1.0, 1, site_values, v)
-        b = a * b + sb * np.sqrt(1.0 - a * a) * rng.standard_normal(5)
-    quanta = np.array([POSITION_QUANTUM, POSITION_QUANTUM, VELOCITY_QUANTUM, VELOCITY_QUANTUM])
-    gins = x[:, :4] + rng.uniform(-0.5, 0.5, (steps + 1, 4)) * quanta
-    return batch.measurement_record(gins, truth[:, :4])
+    """z of a GINS with white noise and Gauss–Markov biases made independently of the GinsPlatform
+    (tests/noisy_records.py)."""
+    return batch.measurement_record(gauss_markov_outputs(theta, noise, steps, SITE, X0, rng), truth[:, :4])
 
 
 FULL_NOISE = NoiseModel(gyro_random_walk=ARW, accel_random_walk=VRW,
