@@ -24,15 +24,17 @@ import sys
 import numpy as np
 import pytest
 
+from noisy_records import gauss_markov_outputs
+
 from ginscal.components import compiled
 from ginscal.components.estimation import batch
-from ginscal.components.estimation.smoother import (CHANNEL_SLOTS, IteratedSmoother, NoiseModel, _triangular)
+from ginscal.components.estimation.smoother import (IteratedSmoother, NoiseModel, _triangular)
 from ginscal.components.estimation.smoother_kernel import householder_r, measurement_update
 from ginscal.components.models.platform import TrueModelModel
 from ginscal.components.physics import ins
 from ginscal.components.physics.ins import Injection, apply_injections
 from ginscal.components.physics.ins_tangent import tangent_step
-from ginscal.components.physics.sensors import POSITION_QUANTUM, TABLE1_SIGMA, VELOCITY_QUANTUM
+from ginscal.components.physics.sensors import TABLE1_SIGMA
 
 TRUE_MODEL = TrueModelModel()
 SITE, X0 = TRUE_MODEL.site, TRUE_MODEL.x.copy()
@@ -53,20 +55,10 @@ def gamma(k: float) -> float:
 
 
 def record(noise: NoiseModel, steps: int, truth: np.ndarray, seed: int):
-    """θ ~ Table 1 and z of a GINS with white noise and Gauss–Markov biases, step by step (ins.step), quanta dithered."""
+    """θ ~ Table 1 and z of a GINS with white noise and Gauss–Markov biases (tests/noisy_records.py)."""
     rng = np.random.default_rng(seed)
     theta = rng.standard_normal(11) * PRIOR
-    w, sb, a = noise.white_sigma(1.0), noise.bias_sigma(), noise.bias_decay(1.0)
-    b = sb * rng.standard_normal(5)
-    x, site_values = np.empty((steps + 1, 8)), SITE.as_array()
-    x[0] = X0
-    for k in range(steps):
-        v = theta.copy()
-        v[CHANNEL_SLOTS] += b + w * rng.standard_normal(5)
-        x[k + 1] = ins.step(x[k].copy(), 1.0, 1, site_values, v)
-        b = a * b + sb * np.sqrt(1.0 - a * a) * rng.standard_normal(5)
-    quanta = np.array([POSITION_QUANTUM, POSITION_QUANTUM, VELOCITY_QUANTUM, VELOCITY_QUANTUM])
-    return theta, batch.measurement_record(x[:, :4] + rng.uniform(-0.5, 0.5, (steps + 1, 4)) * quanta, truth[:, :4])
+    return theta, batch.measurement_record(gauss_markov_outputs(theta, noise, steps, SITE, X0, rng), truth[:, :4])
 
 
 def qr_r(a: np.ndarray, stop=None, split=None) -> np.ndarray:
