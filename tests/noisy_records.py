@@ -1,13 +1,23 @@
-"""GINS outputs with sensor noise made step by step here, independently of the GinsPlatform's code.
+"""The smoother tests' paper test and noise levels, and GINS outputs with sensor noise made step by step
+here, independently of the GinsPlatform's code.
 
 The smoother's tests use these records so that a convention shared by mistake between the GINS and the
 estimators (the draw of a white-noise step, the Gauss–Markov discretization) would show as a failure.
 """
+import math
+
 import numpy as np
 
 from ginscal.components.estimation.smoother import CHANNEL_SLOTS, NoiseModel
+from ginscal.components.models.platform import TrueModelModel
 from ginscal.components.physics import ins
-from ginscal.components.physics.sensors import POSITION_QUANTUM, VELOCITY_QUANTUM
+from ginscal.components.physics.sensors import POSITION_QUANTUM, TABLE1_SIGMA, VELOCITY_QUANTUM
+
+TRUE_MODEL = TrueModelModel()                         # the paper's site and −1500 ft/s east injection
+SITE, X0 = TRUE_MODEL.site, TRUE_MODEL.x.copy()
+PRIOR = TABLE1_SIGMA.as_array()
+ARW = 0.001 * math.pi / 180.0 / 60.0                  # navigation grade: 0.001 deg/√h in rad/√s
+VRW = 10e-6 * 9.80665                                 # and 10 µg/√Hz in m/s/√s
 
 
 def gauss_markov_outputs(theta: np.ndarray, noise: NoiseModel, steps: int, site: ins.Site, x0: np.ndarray,

@@ -21,7 +21,7 @@ import pytest
 import yaml
 from scipy.stats import chi2, norm
 
-from noisy_records import gauss_markov_outputs
+from noisy_records import ARW, PRIOR, SITE, VRW, X0, gauss_markov_outputs
 
 from ginscal.components.estimation import batch
 from ginscal.components.estimation.batch import BatchCalibration
@@ -29,7 +29,7 @@ from ginscal.components.estimation.smoother import IteratedSmoother, NoiseModel
 from ginscal.components.models.analyses import BatchCalibrationModel
 from ginscal.components.models.platform import GinsPlatformModel, TrueModelModel
 from ginscal.components.physics.sensors import (CORRELATION_NAMES, CORRELATION_PAIRS, POSITION_QUANTUM,
-                                                SENSOR_ERROR_NAMES, TABLE1_SIGMA, VELOCITY_QUANTUM)
+                                                SENSOR_ERROR_NAMES, VELOCITY_QUANTUM)
 from ginscal.orchestrator import cli
 from ginscal.orchestrator.cosim import run_scenario
 from ginscal.orchestrator.montecarlo import run_batch
@@ -39,12 +39,7 @@ from ginscal.orchestrator.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 PAPER = ROOT / "scenarios" / "paper_east_1500.yaml"
-TRUE_MODEL = TrueModelModel()                         # the paper's site and −1500 ft/s east injection
-SITE, X0 = TRUE_MODEL.site, TRUE_MODEL.x.copy()
-PRIOR = TABLE1_SIGMA.as_array()
 EPS = np.finfo(float).eps
-ARW = 0.001 * math.pi / 180.0 / 60.0                  # 0.001 deg/√h in rad/√s
-VRW = 10e-6 * 9.80665                                 # 10 µg/√Hz in m/s/√s
 GYRO_BI = 0.003 * math.pi / 180.0 / 3600.0            # 0.003 deg/h
 ACCEL_BI = 10e-6 * 9.80665                            # 10 µg
 NAV = {"gyro_random_walk": ARW, "accel_random_walk": VRW}

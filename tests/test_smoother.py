@@ -12,20 +12,15 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
-from noisy_records import gauss_markov_outputs
+from noisy_records import ARW, PRIOR, SITE, VRW, X0, gauss_markov_outputs
 
 from ginscal.components.estimation import batch
 from ginscal.components.physics import ins
 from ginscal.components.models.platform import GinsPlatformModel, TrueModelModel
-from ginscal.components.physics.sensors import SENSOR_ERROR_NAMES, TABLE1_SIGMA
+from ginscal.components.physics.sensors import SENSOR_ERROR_NAMES
 from ginscal.components.estimation.smoother import IteratedSmoother, NoiseModel
 
-TRUE_MODEL = TrueModelModel()                         # the paper's site and −1500 ft/s east injection
-SITE, X0 = TRUE_MODEL.site, TRUE_MODEL.x.copy()
-PRIOR = TABLE1_SIGMA.as_array()
 EPS = np.finfo(float).eps
-ARW = 0.001 * math.pi / 180.0 / 60.0                  # 0.001 deg/√h in rad/√s
-VRW = 10e-6 * 9.80665                                 # 10 µg/√Hz in m/s/√s
 NAV_GRADE = NoiseModel(gyro_random_walk=ARW, accel_random_walk=VRW)
 MC_STEPS, RUNS = 1200, 25
 

@@ -24,24 +24,17 @@ import sys
 import numpy as np
 import pytest
 
-from noisy_records import gauss_markov_outputs
+from noisy_records import ARW, PRIOR, SITE, VRW, X0, gauss_markov_outputs
 
 from ginscal.components import compiled
 from ginscal.components.estimation import batch
 from ginscal.components.estimation.smoother import (IteratedSmoother, NoiseModel, _triangular)
 from ginscal.components.estimation.smoother_kernel import householder_r, measurement_update
-from ginscal.components.models.platform import TrueModelModel
 from ginscal.components.physics import ins
 from ginscal.components.physics.ins import Injection, apply_injections
 from ginscal.components.physics.ins_tangent import tangent_step
-from ginscal.components.physics.sensors import TABLE1_SIGMA
 
-TRUE_MODEL = TrueModelModel()
-SITE, X0 = TRUE_MODEL.site, TRUE_MODEL.x.copy()
-PRIOR = TABLE1_SIGMA.as_array()
 U = 2.0 ** -53                                        # unit roundoff
-ARW = 0.001 * math.pi / 180.0 / 60.0                  # 0.001 deg/√h in rad/√s
-VRW = 10e-6 * 9.80665                                 # 10 µg/√Hz in m/s/√s
 NAV_GRADE = NoiseModel(gyro_random_walk=ARW, accel_random_walk=VRW)
 WITH_BIAS = NoiseModel(gyro_random_walk=ARW, accel_random_walk=VRW,
                        gyro_bias_instability=0.003 * math.pi / 180 / 3600, gyro_bias_correlation_time=3600.0,

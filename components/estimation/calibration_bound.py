@@ -53,9 +53,6 @@ from .observability import (
 REQUIRED_PARAMETERS = ("latitude0", "longitude0", "height0", "v0_north", "v0_east", "max_step",
                        "velocity_quantum", "position_quantum")
 """The parameters :func:`report_for` needs of the estimated instance (those of a GinsPlatform)."""
-PROCESS_NOISE_PARAMETERS = ("gyro_random_walk", "accel_random_walk", "gyro_bias_instability",
-                            "accel_bias_instability")
-"""The GINS's process-noise parameters (the noise of the sensors, beside the output quantization)."""
 
 
 @dataclass(frozen=True)
@@ -85,8 +82,7 @@ class CalibrationBound:
     @property
     def process_noise(self) -> dict[str, float]:
         """name → value [SI] of each non-zero process noise of the bound (empty: quantization only)."""
-        return {name: float(getattr(self.noise, name)) for name in PROCESS_NOISE_PARAMETERS
-                if getattr(self.noise, name) > 0.0}
+        return self.noise.process_noise()
 
     def unbiased_time_to_fraction(self, fraction: float) -> np.ndarray:
         """(11,) test duration [s] for each σ without the prior to reach ``fraction`` of the prior (NaN: never)."""
@@ -146,7 +142,7 @@ def report_for(parameters: Mapping[str, float], start: float, stop: float, step:
     schedule = ins.injection_schedule(p)
     x0 = ins.apply_injections(ins.initial_state(site, p["v0_north"], p["v0_east"]), schedule, None, 0.0)
     substeps = ins.substep_count(step, p["max_step"])
-    if not any(getattr(noise, name) > 0.0 for name in PROCESS_NOISE_PARAMETERS):
+    if not noise.process_noise():
         return _quantization_bound(site, x0, step, steps, substeps, sigma0, schedule, noise, progress)
     if progress:
         progress(0.0, f"linearization of {steps} steps")

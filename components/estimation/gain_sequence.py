@@ -283,6 +283,7 @@ class GainSequence:
             if old is not None:
                 new[:len(old)] = old[:len(new)]
             setattr(self, name, new)
+        self._arrays = SequenceArrays(self.ref_slots, self.ref, self.gain, self.s, self.phi, self.base)
         old = getattr(self, "checkpoints", None)
         self.checkpoints = np.empty((steps // CHECKPOINT + 1, size, size))
         if old is not None:
@@ -351,8 +352,9 @@ class GainSequence:
         return stop
 
     def arrays(self) -> SequenceArrays:
-        """The kept arrays as the kernels take them (as allocated now: an extension may replace them)."""
-        return SequenceArrays(self.ref_slots, self.ref, self.gain, self.s, self.phi, self.base)
+        """The kept arrays as the kernels take them (as allocated now: an extension replaces them, and this
+        record with them; built once per allocation, not per followed step)."""
+        return self._arrays
 
     def _outputs(self, p: np.ndarray) -> np.ndarray:
         """The filter's outputs with covariance ``p`` (state, innovation and NIS zero)."""

@@ -390,7 +390,7 @@ def posterior_bound(site: Site, x0: np.ndarray, h: float, steps: int, substeps: 
     return bound_of_linearization(linearize(site, x0, h, steps, substeps, theta), noise, prior_sigma, record_every)
 
 
-SOURCES = ("quantization", "ARW", "VRW", "gyro BI", "accel BI")
+SOURCES = ("quantization", *sensors.PROCESS_NOISE_SOURCES)
 """The noise sources of the error budget: output quantization, angle random walk, velocity random walk,
 gyro bias instability, accelerometer bias instability."""
 
@@ -403,10 +403,9 @@ def source_noise(noise: NoiseModel, source: str) -> NoiseModel | None:
     """
     base = NoiseModel(noise.position_quantum, noise.velocity_quantum, 0.0, 0.0, 0.0,
                       noise.gyro_bias_correlation_time, 0.0, noise.accel_bias_correlation_time)
-    field = {"quantization": None, "ARW": "gyro_random_walk", "VRW": "accel_random_walk",
-             "gyro BI": "gyro_bias_instability", "accel BI": "accel_bias_instability"}[source]
-    if field is None:
+    if source == "quantization":
         return base
+    field = sensors.PROCESS_NOISE_SOURCES[source]
     value = getattr(noise, field)
     return base._replace(**{field: value}) if value > 0.0 else None
 

@@ -276,6 +276,7 @@ class IteratedSmoother:
         self.white_scale = white[self.white_channels]                      # √Q_k per active channel
         self.bias_scale = bias[self.bias_channels]                         # σ_b
         self.decay = self.noise.bias_decay(self.h)[self.bias_channels]     # a
+        self.bias_gain = np.sqrt(1.0 - self.decay ** 2)                    # √(1 − a²), the normalized increment
         self.nw, self.nb = len(self.white_channels), len(self.bias_channels)
         self.n = N_STATE + N_THETA + self.nb
         # D_e: √R on position and velocity; δq scaled so that its velocity effect (2g δq/ω_s) is √R_v
@@ -300,9 +301,9 @@ class IteratedSmoother:
         the same bits as this numpy loop)."""
         b = np.empty((self.steps, self.nb))
         if self.nb and _COMPILED:
-            bias_path(c.bias0, self.decay, np.sqrt(1.0 - self.decay ** 2), np.ascontiguousarray(c.u[:, self.nw:]), b)
+            bias_path(c.bias0, self.decay, self.bias_gain, np.ascontiguousarray(c.u[:, self.nw:]), b)
         elif self.nb:
-            gain = np.sqrt(1.0 - self.decay ** 2)
+            gain = self.bias_gain
             b[0] = c.bias0
             for k in range(self.steps - 1):
                 b[k + 1] = self.decay * b[k] + gain * c.u[k, self.nw:]
@@ -390,8 +391,7 @@ class IteratedSmoother:
         """
         n, nw, nb, N = self.n, self.nw, self.nb, self.steps
         th, bb = slice(N_STATE, N_STATE + N_THETA), slice(N_STATE + N_THETA, n)
-        decay = self.decay
-        bias_gain = np.sqrt(1.0 - decay ** 2)
+        decay, bias_gain = self.decay, self.bias_gain
         s = np.zeros(n)
         low = np.zeros((n, n))                              # L, P̃ = L Lᵀ; the prior: e known, θ̃, b̃ ~ N(0, I)
         low[N_STATE:, N_STATE:] = np.eye(n - N_STATE)
@@ -452,7 +452,8 @@ class IteratedSmoother:
             return self.solve(lin)
         theta, bias0, u, cov_theta, theta_smoothed = smoother_pass(
             np.ascontiguousarray(lin.top), np.ascontiguousarray(lin.g_nav), np.ascontiguousarray(lin.offset),
-            np.ascontiguousarray(lin.z), np.ascontiguousarray(self.decay, dtype=float))
+            np.ascontiguousarray(lin.z), np.ascontiguousarray(self.decay, dtype=float),
+            np.ascontiguousarray(self.bias_gain, dtype=float))
         return _Controls(theta, bias0, u), cov_theta, theta_smoothed
 
     # ---- Gauss–Newton with a line search (S6) ---------------------------------------------------------

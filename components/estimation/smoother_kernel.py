@@ -175,7 +175,7 @@ def measurement_update(upper, s, z, arr, work, gain_t, weighted):
 
 
 @compiled.jit
-def smoother_pass(top, g_nav, offset, z, decay):
+def smoother_pass(top, g_nav, offset, z, decay, bias_gain):
     """The forward square-root filter and the backward Bryson–Frazier pass of one linearization.
 
     The compiled twin of :meth:`~.smoother.IteratedSmoother.solve` (eqs. S4, S5 of :mod:`.smoother`),
@@ -187,7 +187,7 @@ def smoother_pass(top, g_nav, offset, z, decay):
     g_nav : (N, 8, n_w) float64, the navigation rows of G̃_k.
     offset : (N, 8) float64, d̃_k.
     z : (N+1, 4) float64, z̃_k.
-    decay : (n_b,) float64, a = e^{−h/τ} of the bias-instability channels.
+    decay : (n_b,) float64, a = e^{−h/τ} of the bias-instability channels; bias_gain : (n_b,) √(1 − a²).
 
     Returns
     -------
@@ -203,7 +203,6 @@ def smoother_pass(top, g_nav, offset, z, decay):
     th = N_STATE
     bb = N_STATE + N_THETA
     m = n + nw + nb
-    bias_gain = np.sqrt(1.0 - decay ** 2)
     s = np.zeros(n)
     upper = np.zeros((n, n))                             # U = Lᵀ; the prior: e known, θ̃, b̃ ~ N(0, I)
     for i in range(N_STATE, n):

@@ -167,7 +167,8 @@ class BatchCalibrationModel(Model):
         p = cls.with_defaults({k: v for k, v in parameters.items() if k in cls.default_parameters()})
         names = {"gyro_random_walk": "ARW", "accel_random_walk": "VRW", "gyro_bias_instability": "gyro bias "
                  "instability", "accel_bias_instability": "accelerometer bias instability"}
-        present = [label for name, label in names.items() if float(p[name]) > 0.0]
+        noisy = NoiseModel.of(p).process_noise()
+        present = [label for name, label in names.items() if name in noisy]
         if not present:
             return cls.sigma_meaning
         return (f"posterior 1σ of θ smoothed over the whole record at the MAP of θ jointly with the sensor noise "
@@ -191,9 +192,7 @@ class BatchCalibrationModel(Model):
     @property
     def process_noise(self) -> bool:
         """The scenario's GINS has process noise (a random walk or a bias instability > 0)."""
-        n = self.noise
-        return any(v > 0.0 for v in (n.gyro_random_walk, n.accel_random_walk, n.gyro_bias_instability,
-                                     n.accel_bias_instability))
+        return bool(self.noise.process_noise())
 
     def estimator(self, h: float, steps: int) -> BatchCalibration | IteratedSmoother:
         """The MAP estimator of this test with ``steps`` steps of ``h`` [s] (docs/design.md §4c): the iterated

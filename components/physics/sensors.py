@@ -130,6 +130,12 @@ QUANTIZATION_DITHER, QUANTIZATION_ROUND, QUANTIZATION_FLOOR = range(3)
 """``quantization_mode`` values of :data:`QUANTIZATION_MODES`."""
 
 
+PROCESS_NOISE_SOURCES: dict[str, str] = {"ARW": "gyro_random_walk", "VRW": "accel_random_walk",
+                                         "gyro BI": "gyro_bias_instability", "accel BI": "accel_bias_instability"}
+"""The GINS's process noise (the sensors' noise, beside the output quantization): short name (angle and
+velocity random walk, gyro and accelerometer bias instability) → its :class:`NoiseModel` field."""
+
+
 class NoiseModel(NamedTuple):
     """Every noise of the GINS, SI, by the GinsPlatform's parameter names (docs/design.md §3).
 
@@ -172,6 +178,12 @@ class NoiseModel(NamedTuple):
             return np.zeros(4)
         qp, qv = float(self.position_quantum), float(self.velocity_quantum)
         return -0.5 * np.array([qp, qp, qv, qv])
+
+    def process_noise(self) -> dict[str, float]:
+        """field → value [SI] of each non-zero process noise (:data:`PROCESS_NOISE_SOURCES`; empty: the output
+        quantization only)."""
+        return {name: float(getattr(self, name)) for name in PROCESS_NOISE_SOURCES.values()
+                if getattr(self, name) > 0.0}
 
     @classmethod
     def of(cls, parameters: Mapping[str, Any]) -> Self:
@@ -236,9 +248,7 @@ def with_white_noise(e: SensorErrors, gyro_noise: np.ndarray, accel_noise: np.nd
     """
     g = gyro_random_walk / np.sqrt(h) * np.asarray(gyro_noise, dtype=float)
     a = accel_random_walk / np.sqrt(h) * np.asarray(accel_noise, dtype=float)
-    return replace(e, gyro_bias_x=e.gyro_bias_x + float(g[0]), gyro_bias_y=e.gyro_bias_y + float(g[1]),
-                   gyro_bias_z=e.gyro_bias_z + float(g[2]),
-                   accel_bias_x=e.accel_bias_x + float(a[0]), accel_bias_y=e.accel_bias_y + float(a[1]))
+    return with_bias_instability(e, g, a)   # the same addition to the five biases
 
 
 def gauss_markov_coefficients(sigma: float, tau: float, h: float) -> tuple[float, float]:
@@ -282,10 +292,10 @@ def gauss_markov_step(b: np.ndarray, a: float, sigma_w: float, draws: np.ndarray
 
 
 def with_bias_instability(e: SensorErrors, gyro_bias: np.ndarray, accel_bias: np.ndarray) -> SensorErrors:
-    """The sensor errors with the Gauss–Markov biases added (docs/design.md §3).
+    """The sensor errors with bias offsets added (docs/design.md §3).
 
     w_d,i ← w_d,i + b_g,i (i = x, y, z), B_j ← B_j + b_a,j (j = x, y): the bias
-    instability held constant over one RK4 sub-step.
+    instability, or the white rate of :func:`with_white_noise`, held constant over one RK4 sub-step.
 
     Parameters
     ----------

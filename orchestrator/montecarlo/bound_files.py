@@ -53,10 +53,6 @@ OVER_TIME_SAMPLES = 1000
 
 JSON_NAME, CSV_NAME, MD_NAME = "observability.json", "observability.csv", "observability.md"
 BUDGET_CSV_NAME = "observability_budget.csv"
-NOISE_NAMES = ("gyro_random_walk", "accel_random_walk", "gyro_bias_instability", "gyro_bias_correlation_time",
-               "accel_bias_instability", "accel_bias_correlation_time")
-"""The process-noise parameters of the bound, as the GINS declares them (a correlation time shown only
-with its instability)."""
 CSV_HEADER = ("source", "estimators", "parameter", "unit", "prior", "crb_sigma", "crb_over_prior",
               "t_10pct_s", "t_1pct_s", "unbiased_sigma", "unbiased_over_prior", "unbiased_t_10pct_s",
               "unbiased_t_1pct_s")
