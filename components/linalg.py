@@ -139,7 +139,13 @@ def spd_solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def spd_solve_matrix(a, b):
     """:func:`spd_solve` for B (n, m): L Y = B, then Lᵀ X = Y, column by column."""
-    lo = cholesky_loops(a)
+    return cholesky_solve_loops(cholesky_loops(a), b)
+
+
+@compiled.jitable
+def cholesky_solve_loops(lo, b):
+    """X = (L Lᵀ)⁻¹ B from the lower Cholesky factor L (n, n) of :func:`cholesky_loops`, B (n, m): L Y = B,
+    then Lᵀ X = Y, column by column (compiled callers that need the factor once for several solves)."""
     n, m = b.shape
     x = np.empty((n, m))
     for j in range(m):

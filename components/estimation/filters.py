@@ -267,7 +267,6 @@ def filter_propagate(config: FilterConfig, u: np.ndarray, x: np.ndarray, p: np.n
     return 0
 
 
-@compiled.jitable
 def filter_outputs(x: np.ndarray, p: np.ndarray, innovation: np.ndarray, nis: float, slots: OutputSlots,
                    out: np.ndarray) -> None:
     """Every output of the filter written into ``out`` at its slot (docs/design.md §4.7).
@@ -290,6 +289,24 @@ def filter_outputs(x: np.ndarray, p: np.ndarray, innovation: np.ndarray, nis: fl
     out[slots.innovation] = innovation
     out[slots.nis] = nis
     out[slots.corr] = correlation_coefficients(p, slots.corr_rows, slots.corr_cols)
+
+
+def filter_outputs_loops(x, p, innovation, nis, slots, out):
+    """:func:`filter_outputs` slot by slot (no index arrays gathered); σ of a NaN variance is NaN, as the
+    reference's ``np.maximum`` gives."""
+    for i in range(slots.est.shape[0]):
+        out[slots.est[i]] = x[i]
+        variance = p[i, i]
+        out[slots.sigma[i]] = math.sqrt(0.0 if variance < 0.0 else variance)
+    for i in range(innovation.shape[0]):
+        out[slots.innovation[i]] = innovation[i]
+    out[slots.nis] = nis
+    corr = correlation_coefficients(p, slots.corr_rows, slots.corr_cols)
+    for i in range(corr.shape[0]):
+        out[slots.corr[i]] = corr[i]
+
+
+compiled.compiled_as(filter_outputs, {(1, 2, 1, 0, 0, 1): filter_outputs_loops})
 
 
 @compiled.jitable

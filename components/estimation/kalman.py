@@ -28,7 +28,7 @@ from typing import NamedTuple
 import numpy as np
 
 from .. import compiled
-from ..linalg import cholesky, matmul, spd_solve
+from ..linalg import cholesky, cholesky_loops, cholesky_solve_loops, matmul, spd_solve
 
 RATE_BOUND = 2e-3
 """Bound on the scaled ∞-norm of A11 [rad/s] (tests check it along the paper's test)."""
@@ -92,7 +92,6 @@ def expm_series(m: np.ndarray, terms: int) -> np.ndarray:
     return y
 
 
-@compiled.jitable
 def transition_top(f_top: np.ndarray, h: float, terms: int) -> np.ndarray:
     """Φ_top, the first n rows of expm(F h) for F = [[f_top], [0]] (docs/design.md §4).
 
@@ -116,6 +115,35 @@ def transition_top(f_top: np.ndarray, h: float, terms: int) -> np.ndarray:
     return y
 
 
+def transition_top_loops(f_top, h, terms):
+    """:func:`transition_top` in loops: the reference's operations in its order (B Y as
+    :func:`~..linalg.matmul_mm` sums it, then ``* (1/k) + Y1``), two buffers instead of three new arrays a term."""
+    n, size = f_top.shape
+    y1 = np.empty((n, size))
+    for i in range(n):
+        for j in range(size):
+            y1[i, j] = f_top[i, j] * h
+    y, product = y1.copy(), np.empty((n, size))
+    for k in range(terms, 1, -1):
+        scale = 1.0 / k
+        for i in range(n):
+            for j in range(size):
+                product[i, j] = 0.0
+            for m in range(n):
+                b = y1[i, m]
+                for j in range(size):
+                    product[i, j] += b * y[m, j]
+        for i in range(n):
+            for j in range(size):
+                y[i, j] = product[i, j] * scale + y1[i, j]
+    for i in range(n):
+        y[i, i] += 1.0
+    return y
+
+
+compiled.compiled_as(transition_top, {(2, 0, 0): transition_top_loops})
+
+
 @compiled.jitable
 def van_loan_process_noise(a11: np.ndarray, qc: np.ndarray, h: float, terms: int) -> np.ndarray:
     """Q_d = ∫₀ʰ e^{A11 τ} Qc e^{A11ᵀ τ} dτ by Van Loan's method, shape (n, n).
@@ -136,7 +164,6 @@ def van_loan_process_noise(a11: np.ndarray, qc: np.ndarray, h: float, terms: int
     return 0.5 * (qd + qd.T)
 
 
-@compiled.jitable
 def propagate_covariance(p: np.ndarray, phi_top: np.ndarray) -> None:
     """P ← Φ P Φᵀ in place, for Φ = [[phi_top], [0 I]] (n navigation rows).
 
@@ -148,6 +175,31 @@ def propagate_covariance(p: np.ndarray, phi_top: np.ndarray) -> None:
     p[:n, n:] = t[:, n:]
     p[n:, :n] = t[:, n:].T
     p[:n, :n] = matmul(t, phi_top.T)
+
+
+def propagate_covariance_loops(p, phi_top):
+    """:func:`propagate_covariance` in loops, the products summed as :func:`~..linalg.matmul_mm` sums them
+    (T = Φ_top P row by row, then T Φ_topᵀ), no transposed copy."""
+    n, size = phi_top.shape
+    t = np.zeros((n, size))
+    for i in range(n):
+        for k in range(size):
+            a = phi_top[i, k]
+            for j in range(size):
+                t[i, j] += a * p[k, j]
+    for i in range(n):
+        for j in range(n, size):
+            p[i, j] = t[i, j]
+            p[j, i] = t[i, j]
+    for i in range(n):
+        for j in range(n):
+            s = 0.0
+            for k in range(size):
+                s += t[i, k] * phi_top[j, k]
+            p[i, j] = s
+
+
+compiled.compiled_as(propagate_covariance, {(2, 2): propagate_covariance_loops})
 
 
 @compiled.jitable
@@ -205,7 +257,6 @@ def joseph_update(x: np.ndarray, p: np.ndarray, z: np.ndarray, r: np.ndarray):
     return x_new, p_new, nu, float(nis)
 
 
-@compiled.jitable
 def joseph_form(x: np.ndarray, p: np.ndarray, z: np.ndarray, r: np.ndarray):
     """:func:`joseph_update`; raises ``numpy.linalg.LinAlgError`` if S is not positive definite."""
     m, size = z.shape[0], x.shape[0]
@@ -217,6 +268,77 @@ def joseph_form(x: np.ndarray, p: np.ndarray, z: np.ndarray, r: np.ndarray):
     i_kh[:, :m] -= k
     p_new = matmul(matmul(i_kh, p), np.ascontiguousarray(i_kh.T)) + matmul(k, matmul(r, kt))
     return x + matmul(k, nu), p_new, nu, matmul(nu, spd_solve(s, nu))
+
+
+def joseph_form_loops(x, p, z, r):
+    """:func:`joseph_form` in loops that skip the zeros of I − K H, H = [I_m 0] (docs/design.md §4.6).
+
+    Row i of I − K H is e_i − K_i· on its first m columns and e_i after them, so each sum of the
+    reference's dense products (:func:`~..linalg.matmul_mm`, summed k = 0, 1, …) keeps its non-zero terms
+    in their order: the same value, with m + 1 terms instead of N (only the sign of an exact zero may
+    differ). S is factorized once for K and the NIS (the same factor :func:`~..linalg.spd_solve` computes
+    twice). About a third of the reference's multiplications at N = 19.
+    """
+    m, size = z.shape[0], x.shape[0]
+    nu = np.empty(m)
+    for i in range(m):
+        nu[i] = z[i] - x[i]
+    s = np.empty((m, m))
+    for i in range(m):
+        for j in range(m):
+            s[i, j] = p[i, j] + r[i, j]
+    lo = cholesky_loops(s)  # LinAlgError: S not positive definite
+    kt = cholesky_solve_loops(lo, np.ascontiguousarray(p[:m]))
+    ikh_t = np.empty((m, size))  # (I − K H)ᵀ's first m rows: ikh_t[l, j] = δ_jl − K_jl
+    for l in range(m):
+        for j in range(size):
+            ikh_t[l, j] = (1.0 if j == l else 0.0) - kt[l, j]
+    a = np.zeros((size, size))  # (I − K H) P
+    for i in range(size):
+        for l in range(m):
+            c = ikh_t[l, i]
+            for j in range(size):
+                a[i, j] += c * p[l, j]
+        if i >= m:
+            for j in range(size):
+                a[i, j] += p[i, j]
+    rk = np.zeros((m, size))  # R Kᵀ
+    for i in range(m):
+        for l in range(m):
+            c = r[i, l]
+            for j in range(size):
+                rk[i, j] += c * kt[l, j]
+    p_new = np.zeros((size, size))
+    krk = np.zeros(size)
+    for i in range(size):
+        for l in range(m):  # ((I − K H) P)(I − K H)ᵀ row i: columns l < m, then column j ≥ m adds a[i, j]
+            c = a[i, l]
+            for j in range(size):
+                p_new[i, j] += c * ikh_t[l, j]
+        for j in range(m, size):
+            p_new[i, j] += a[i, j]
+        for j in range(size):
+            krk[j] = 0.0
+        for l in range(m):  # K R Kᵀ row i
+            c = kt[l, i]
+            for j in range(size):
+                krk[j] += c * rk[l, j]
+        for j in range(size):
+            p_new[i, j] += krk[j]
+    x_new = np.empty(size)
+    for i in range(size):
+        g = 0.0
+        for l in range(m):
+            g += kt[l, i] * nu[l]
+        x_new[i] = x[i] + g
+    w = cholesky_solve_loops(lo, nu.reshape(m, 1))
+    nis = 0.0
+    for i in range(m):
+        nis += nu[i] * w[i, 0]
+    return x_new, p_new, nu, nis
+
+
+compiled.compiled_as(joseph_form, {(1, 2, 1, 2): joseph_form_loops})
 
 
 def check_finite(a: np.ndarray, name: str) -> None:
@@ -278,7 +400,6 @@ COVARIANCE_HEALTHY, NEGATIVE_VARIANCE, ASYMMETRIC, INDEFINITE = 0, 1, 2, 3
 """Results of :func:`covariance_health`."""
 
 
-@compiled.jitable
 def covariance_health(p: np.ndarray, starts: np.ndarray, index: np.ndarray) -> int:
     """The test of :func:`check_covariance` as a code: :data:`COVARIANCE_HEALTHY` or the first defect found.
 
@@ -307,6 +428,39 @@ def covariance_health(p: np.ndarray, starts: np.ndarray, index: np.ndarray) -> i
     except Exception:  # numpy.linalg.LinAlgError (the only exception numba's cholesky raises)
         return INDEFINITE
     return COVARIANCE_HEALTHY
+
+
+def covariance_health_loops(p, starts, index):
+    """:func:`covariance_health` in loops: C = D⁻¹ P D⁻¹ formed entry by entry as the reference's
+    ``p * inv_s * inv_s[:, None]`` rounds it, no temporaries."""
+    size = p.shape[0]
+    d = np.empty(size)
+    for i in range(size):
+        d[i] = p[i, i]
+    top = group_maxima(d, starts, index)
+    inv_s = np.empty(size)
+    for i in range(size):
+        if d[i] < -VARIANCE_ROUND_OFF * abs(top[i]) or top[i] < 0.0:
+            return NEGATIVE_VARIANCE
+        inv_s[i] = (top[i] + 1e-300) ** -0.5
+    c = np.empty((size, size))
+    for i in range(size):
+        for j in range(size):
+            c[i, j] = p[i, j] * inv_s[j] * inv_s[i]
+    for i in range(size):
+        for j in range(i + 1):
+            if not abs(c[i, j] - c[j, i]) <= SYMMETRY_TOLERANCE:
+                return ASYMMETRIC
+    for i in range(size):
+        c[i, i] += PSD_TOLERANCE
+    try:
+        cholesky_loops(c)
+    except Exception:  # numpy.linalg.LinAlgError
+        return INDEFINITE
+    return COVARIANCE_HEALTHY
+
+
+compiled.compiled_as(covariance_health, {(2, 1, 1): covariance_health_loops})
 
 
 def check_covariance(p: np.ndarray, name: str = "P", names=None, groups: StateGroups | None = None) -> None:
@@ -359,13 +513,23 @@ def covariance_defect(p: np.ndarray, status: int, name: str, names, groups: Stat
             f"has eigenvalue {w[0]:.3g} (direction mostly {label(i)})")
 
 
-@compiled.jitable
 def symmetrize(p: np.ndarray) -> None:
     """P ← ½ (P + Pᵀ) in place (through a new array: compiled code does not see that Pᵀ overlaps P)."""
     p[:] = 0.5 * (p + p.T)
 
 
-@compiled.jitable
+def symmetrize_loops(p):
+    """:func:`symmetrize` entry pair by entry pair, in place (a + b = b + a in IEEE: both get the same bits)."""
+    for i in range(p.shape[0]):
+        for j in range(i + 1):
+            v = 0.5 * (p[i, j] + p[j, i])
+            p[i, j] = v
+            p[j, i] = v
+
+
+compiled.compiled_as(symmetrize, {(2,): symmetrize_loops})
+
+
 def correlation_coefficients(p: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
     """Correlation coefficients ρ_k = P_ij / (√P_ii √P_jj), (i, j) = (rows[k], cols[k]), of a covariance P.
 
@@ -388,6 +552,19 @@ def correlation_coefficients(p: np.ndarray, rows: np.ndarray, cols: np.ndarray) 
     out = np.zeros(rows.size)
     out[ok] = p.ravel()[(rows * p.shape[1] + cols)[ok]] / (np.sqrt(var_i[ok]) * np.sqrt(var_j[ok]))
     return out
+
+
+def correlation_coefficients_loops(p, rows, cols):
+    """:func:`correlation_coefficients` pair by pair."""
+    out = np.zeros(rows.shape[0])
+    for k in range(rows.shape[0]):
+        i, j = rows[k], cols[k]
+        if p[i, i] > 0.0 and p[j, j] > 0.0:
+            out[k] = p[i, j] / (math.sqrt(p[i, i]) * math.sqrt(p[j, j]))
+    return out
+
+
+compiled.compiled_as(correlation_coefficients, {(2, 1, 1): correlation_coefficients_loops})
 
 
 def correlations(p: np.ndarray, pairs) -> list[float]:
