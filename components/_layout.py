@@ -52,7 +52,7 @@ def module_files(root: Path = ROOT, package: str = PACKAGE) -> dict[str, Path]:
     return out
 
 
-def import_edges(name: str, path: Path, known: set[str] | dict) -> list[Edge]:
+def import_edges(name: str, path: Path, known: set[str] | dict[str, Path]) -> list[Edge]:
     """The imports of module ``name`` (file ``path``): absolute targets; ``from X import y`` gives ``X.y``
     when that is one of the ``known`` modules."""
     package = name if path.name == "__init__.py" else name.rpartition(".")[0]

@@ -30,7 +30,10 @@ import hashlib
 import os
 import warnings
 from pathlib import Path
-from typing import Any, Callable, TypeVar
+from typing import Any, Callable, TypeAlias, TypeVar, cast
+
+import numpy as np
+from numpy.typing import NDArray
 
 DISABLE_VARIABLE = "GINSCAL_NO_NUMBA"
 """Environment variable: set to anything but ``""`` or ``"0"`` to force the numpy reference."""
@@ -40,11 +43,17 @@ PACKAGE_DIR = Path(__file__).resolve().parent
 """The folder of this package: the sources whose functions this module's locator caches."""
 
 
+Array: TypeAlias = NDArray[np.float64]
+"""The type of the kernels' float64 vectors and matrices (any shape), in annotations."""
+IndexArray: TypeAlias = NDArray[np.intp]
+"""The type of the kernels' index arrays, in annotations."""
+
+
 class FallbackWarning(RuntimeWarning):
     """The compiled kernels are unavailable; the numpy reference runs instead."""
 
 
-def _import_numba():
+def _import_numba() -> tuple[Any, str | None]:
     """(numba module, None) or (None, why it is not used)."""
     flag = os.environ.get(DISABLE_VARIABLE, "")
     if flag not in ("", "0"):
@@ -132,14 +141,14 @@ def cache_dir(package: str) -> Path:
     return cache_root() / f"{package}-numba{version}"
 
 
-def _content_locator():
+def _content_locator() -> type[Any]:
     """numba's cache locator class for this package's functions, keyed by source content."""
     from numba.core import caching
 
     class ContentCacheLocator(caching._CacheLocator):
         """numba cache locator for the functions of this package, keyed by source content."""
 
-        def __init__(self, py_func, py_file):
+        def __init__(self, py_func: Callable[..., Any], py_file: str) -> None:
             self._lineno = py_func.__code__.co_firstlineno
             module = py_func.__module__
             root = module[:module.index(".components") + len(".components")]  # ginscal(_fmu).components
@@ -156,13 +165,13 @@ def _content_locator():
             return str(self._lineno)
 
         @classmethod
-        def from_function(cls, py_func, py_file):
+        def from_function(cls, py_func: Callable[..., Any], py_file: str) -> ContentCacheLocator | None:
             """A locator for functions defined in this package's folders; None for any other."""
             if not Path(py_file).resolve().is_relative_to(PACKAGE_DIR) or ".components" not in py_func.__module__:
                 return None
             self = cls(py_func, py_file)
             try:
-                self.ensure_cache_path()
+                cast("Callable[[], None]", self.ensure_cache_path)()  # numba's method is unannotated
             except OSError:  # not writable: numba's own locators are tried next
                 return None
             return self

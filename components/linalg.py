@@ -15,13 +15,15 @@ Every loop function is tested against its reference (``tests/test_linalg.py``).
 from __future__ import annotations
 
 import math
+from typing import cast
 
 import numpy as np
 
 from . import compiled
+from .compiled import Array
 
 
-def matmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+def matmul(a: Array, b: Array) -> Array:
     """A B: ``a @ b`` for 2-D or 1-D float64 arrays (matrix, matrix-vector, vector-matrix or inner product).
 
     Compiled: :func:`matmul_mm`, :func:`matmul_mv`, :func:`matmul_vm`, :func:`matmul_vv`
@@ -30,7 +32,7 @@ def matmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return a @ b
 
 
-def matmul_mm(a, b):
+def matmul_mm(a: Array, b: Array) -> Array:
     """(n, k) × (k, m) → (n, m), each C_ij = Σ_k A_ik B_kj summed in k order."""
     n, kk = a.shape
     m = b.shape[1]
@@ -43,7 +45,7 @@ def matmul_mm(a, b):
     return c
 
 
-def matmul_mv(a, b):
+def matmul_mv(a: Array, b: Array) -> Array:
     """(n, k) × (k,) → (n,)."""
     n, kk = a.shape
     c = np.zeros(n)
@@ -55,7 +57,7 @@ def matmul_mv(a, b):
     return c
 
 
-def matmul_vm(a, b):
+def matmul_vm(a: Array, b: Array) -> Array:
     """(k,) × (k, m) → (m,)."""
     kk, m = b.shape
     c = np.zeros(m)
@@ -66,7 +68,7 @@ def matmul_vm(a, b):
     return c
 
 
-def matmul_vv(a, b):
+def matmul_vv(a: Array, b: Array) -> float:
     """(k,) · (k,) → float."""
     s = 0.0
     for k in range(a.shape[0]):
@@ -78,15 +80,15 @@ compiled.compiled_as(matmul, {(2, 2): matmul_mm, (2, 1): matmul_mv, (1, 2): matm
                              (1, 1): matmul_vv})
 
 
-def triangular_factor(a: np.ndarray) -> np.ndarray:
+def triangular_factor(a: Array) -> Array:
     """The upper-triangular factor R (min(m, n), n) of the QR decomposition of ``a`` (m, n): LAPACK's, as
     ``numpy.linalg.qr(a, mode="r")`` returns it (typed: numpy's stubs give that call the ``QRResult`` of the
     other modes). Python callers only; the kernels do not factorize."""
-    r: np.ndarray = np.linalg.qr(a, mode="r")  # type: ignore[assignment]
+    r: Array = np.linalg.qr(a, mode="r")  # type: ignore[assignment]
     return r
 
 
-def cholesky(a: np.ndarray) -> np.ndarray:
+def cholesky(a: Array) -> Array:
     """The lower Cholesky factor L of a symmetric positive definite A = L Lᵀ, shape (n, n).
 
     Only the lower triangle of A is read. Compiled: :func:`cholesky_loops`.
@@ -96,10 +98,10 @@ def cholesky(a: np.ndarray) -> np.ndarray:
     numpy.linalg.LinAlgError
         If A is not positive definite (or not finite).
     """
-    return np.linalg.cholesky(a)
+    return cast(Array, np.linalg.cholesky(a))  # numpy's stubs: floating; float64 for float64 input
 
 
-def cholesky_loops(a):
+def cholesky_loops(a: Array) -> Array:
     """:func:`cholesky` by the Cholesky–Banachiewicz recursion (row by row)."""
     n = a.shape[0]
     lo = np.zeros((n, n))
@@ -120,7 +122,7 @@ def cholesky_loops(a):
 compiled.compiled_as(cholesky, {(2,): cholesky_loops})
 
 
-def spd_solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+def spd_solve(a: Array, b: Array) -> Array:
     """A⁻¹ B for a symmetric positive definite A (n, n) and B (n,) or (n, m).
 
     Reference: ``np.linalg.cholesky`` (the test of definiteness) then
@@ -134,10 +136,10 @@ def spd_solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:
         If A is not positive definite.
     """
     np.linalg.cholesky(a)
-    return np.linalg.solve(a, b)
+    return cast(Array, np.linalg.solve(a, b))  # numpy's stubs: floating; float64 for float64 input
 
 
-def spd_solve_matrix(a, b):
+def spd_solve_matrix(a: Array, b: Array) -> Array:
     """:func:`spd_solve` for B (n, m): L Y = B, then Lᵀ X = Y, column by column."""
     lo = cholesky_loops(a)
     n, m = b.shape
@@ -156,7 +158,7 @@ def spd_solve_matrix(a, b):
     return x
 
 
-def spd_solve_vector(a, b):
+def spd_solve_vector(a: Array, b: Array) -> Array:
     """:func:`spd_solve` for B (n,)."""
     lo = cholesky_loops(a)
     n = b.shape[0]

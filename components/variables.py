@@ -9,9 +9,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, ClassVar, Literal, Mapping
+from typing import Any, ClassVar, Iterable, Literal, Mapping
 
 import numpy as np
+
+from .compiled import Array
 
 Causality = Literal["parameter", "input", "output"]
 
@@ -63,14 +65,16 @@ class Variable:
     choices: tuple[str, ...] = ()
 
 
-def parameter(name, unit, description, start=0.0, display_unit=None, type="Real", min=None, max=None,
-              choices=()) -> Variable:
+def parameter(name: str, unit: str, description: str, start: float = 0.0, display_unit: str | None = None,
+              type: Literal["Real", "Integer"] = "Real", min: float | None = None, max: float | None = None,
+              choices: Iterable[str] = ()) -> Variable:
     """A parameter declaration (``choices``: the names of an Integer parameter's values 0, 1, …)."""
     return Variable(name, "parameter", unit, description, start, display_unit, type, min, max,
                     choices=tuple(choices))
 
 
-def input_(name, unit, description, start=0.0, display_unit=None, required=False) -> Variable:
+def input_(name: str, unit: str, description: str, start: float = 0.0, display_unit: str | None = None,
+           required: bool = False) -> Variable:
     """An input declaration (``required``: its start value is a placeholder a host must replace)."""
     return Variable(name, "input", unit, description, start, display_unit, required=required)
 
@@ -164,7 +168,7 @@ class SimulationFailure(RuntimeError):
     error : the model's exception (also ``__cause__``).
     """
 
-    def __init__(self, step: int, stage: str, outputs: np.ndarray, error: Exception):
+    def __init__(self, step: int, stage: str, outputs: Array, error: Exception):
         super().__init__(f"{stage} raised {type(error).__name__} at step {step}: {error}")
         self.step, self.stage, self.outputs, self.error = step, stage, outputs, error
 
@@ -232,11 +236,11 @@ class Model:
         """The output names in declaration order: the order of :meth:`output_array`."""
         return _names_of(cls, "output")
 
-    def set_input_array(self, values: np.ndarray) -> None:
+    def set_input_array(self, values: Array) -> None:
         """Set every input, ``values`` (n_inputs,) in :meth:`input_names` order (values at t)."""
         self.set_inputs(dict(zip(self.input_names(), np.asarray(values, dtype=float).tolist())))
 
-    def output_array(self) -> np.ndarray:
+    def output_array(self) -> Array:
         """Every output, shape (n_outputs,) in :meth:`output_names` order.
 
         The caller only reads it before the next :meth:`do_step`: an
@@ -245,7 +249,7 @@ class Model:
         values = self.outputs()
         return np.array([values[name] for name in self.output_names()], dtype=float)
 
-    def simulate(self, t0: float, h: float, steps: int, inputs: np.ndarray, memo: dict | None = None) -> np.ndarray:
+    def simulate(self, t0: float, h: float, steps: int, inputs: Array, memo: dict[str, Any] | None = None) -> Array:
         """The whole record: the outputs at t_k = t0 + k h, k = 0 … steps, from the inputs at each t_k.
 
         What a fixed-step Jacobi master records for this model when its inputs
@@ -301,11 +305,11 @@ class Model:
     def outputs(self) -> dict[str, float]:  # pragma: no cover - abstract
         raise NotImplementedError
 
-    def get_state(self) -> dict:  # pragma: no cover - abstract
+    def get_state(self) -> dict[str, Any]:  # pragma: no cover - abstract
         """Every internal quantity, JSON-serialisable."""
         raise NotImplementedError
 
-    def set_state(self, state: dict) -> None:  # pragma: no cover - abstract
+    def set_state(self, state: dict[str, Any]) -> None:  # pragma: no cover - abstract
         raise NotImplementedError
 
 
