@@ -14,6 +14,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from ..compiled import Array
 from ..physics import ins
 from ..physics.parameters import (FEATURED_BY_INJECTION, INJECTION_PARAMETERS, NOISE_PARAMETERS, SENSOR_PARAMETERS,
                                   SITE_PARAMETERS)
@@ -29,10 +30,10 @@ from ..physics.sensors import (
     with_bias_instability,
     with_white_noise,
 )
-from ..variables import Model, check_declared, output, parameter
+from ..variables import Model, Variable, check_declared, output, parameter
 
 
-def _ins_outputs(accel_doc: str) -> tuple:
+def _ins_outputs(accel_doc: str) -> tuple[Variable, ...]:
     return (
         output("latitude", "rad", "Latitude computed by the navigation computer", "deg"),
         output("longitude", "rad", "Longitude computed by the navigation computer", "deg"),
@@ -88,20 +89,20 @@ class InsModel(Model):
     def _sensor_errors(self, p: Mapping[str, Any]) -> SensorErrors:
         return SensorErrors()
 
-    def _next_noise(self) -> np.ndarray:
+    def _next_noise(self) -> Array:
         """Output noise (4,) of the next sample on (v_north, v_east, latitude, longitude)."""
         return np.zeros(4)
 
-    def _noise_block(self, samples: int) -> np.ndarray | None:
+    def _noise_block(self, samples: int) -> Array | None:
         """The output noise (samples, 4) of the next ``samples`` samples at once, drawn as
         :meth:`_next_noise` would draw them one by one, or None when it cannot be (draws interleave)."""
         return np.zeros((samples, 4))
 
-    def _step_error_values(self, h: float) -> np.ndarray | None:
+    def _step_error_values(self, h: float) -> Array | None:
         """The sensor errors (11,) for the next RK4 step of h, or None when they are the constant ones."""
         return None
 
-    def _quantize(self, values: np.ndarray) -> np.ndarray:
+    def _quantize(self, values: Array) -> Array:
         """The deterministic quantization of (latitude, longitude, v_north, v_east) (..., 4), in place:
         none here (the output noise, if any, is already in :meth:`_next_noise`)."""
         return values
@@ -124,17 +125,18 @@ class InsModel(Model):
             for k in range(n):
                 if k > 0:
                     values = self._step_error_values(h / n)
+                    assert values is not None  # the errors vary per sub-step: every sub-step has its own
                 self._step(x, h / n, 1, self._site_values, values, x)
         if self.schedule:
             self.x = ins.apply_injections(x, self.schedule, t - self.t_start, t + h - self.t_start)
         self.noise = self._next_noise()
 
-    def set_input_array(self, values: np.ndarray) -> None:
+    def set_input_array(self, values: Array) -> None:
         """The INS models have no inputs: ``values`` must be empty."""
         if len(values):
             raise ValueError(f"{self.name} has no inputs, got {len(values)} values")
 
-    def output_array(self) -> np.ndarray:
+    def output_array(self) -> Array:
         """The outputs (13,) in :meth:`output_names` order (:func:`~ginscal.components.physics.ins.outputs_into`),
         in a buffer the next step overwrites."""
         out = self._write_outputs(self.x, self._site_values, self._error_values, self.sensed_errors, self.noise,
@@ -142,7 +144,7 @@ class InsModel(Model):
         self._quantize(out[:4])
         return out
 
-    def simulate(self, t0: float, h: float, steps: int, inputs: np.ndarray, memo: dict | None = None) -> np.ndarray:
+    def simulate(self, t0: float, h: float, steps: int, inputs: Array, memo: dict[str, Any] | None = None) -> Array:
         """The whole record in one compiled call per stretch between injections (:meth:`Model.simulate`).
 
         Bit for bit the record of the stepping master: the same compiled step and
@@ -164,6 +166,7 @@ class InsModel(Model):
         n = ins.substep_count(h, self.max_step)
         out = np.empty((steps + 1, len(self._out)))
         first = 0
+        assert record is not None  # a block is drawn only with a recorder
         for last in [*self._injection_steps(t0, h, steps), steps]:
             record(self.x, h, n, self._site_values, self._error_values, self.sensed_errors,
                    noise[first:last + 1], out[first:last + 1])
@@ -189,10 +192,10 @@ class InsModel(Model):
     def outputs(self) -> dict[str, float]:
         return dict(zip(self.output_names(), self.output_array().tolist()))
 
-    def get_state(self) -> dict:
+    def get_state(self) -> dict[str, Any]:
         return {"x": [float(v) for v in self.x], "noise": [float(v) for v in self.noise], "t_start": self.t_start}
 
-    def set_state(self, state: dict) -> None:
+    def set_state(self, state: dict[str, Any]) -> None:
         self.x = np.array(state["x"], dtype=float)
         self.noise = np.array(state["noise"], dtype=float)
         self.t_start = state["t_start"]
@@ -250,7 +253,8 @@ class GinsPlatformModel(InsModel):
         self.gyro_bias_correlation_time = float(p["gyro_bias_correlation_time"])
         self.accel_bias_correlation_time = float(p["accel_bias_correlation_time"])
         self._markov = self.gyro_bias_instability > 0.0 or self.accel_bias_instability > 0.0
-        self._markov_steps: dict[float, tuple] = {}   # h_s -> the (a, σ_w) of both kinds
+        # h_s -> the (a, σ_w) of both kinds
+        self._markov_steps: dict[float, tuple[tuple[float, float], tuple[float, float]]] = {}
         self.bias_instability = np.zeros(5)
         """The Gauss–Markov biases b (5,) of the next sub-step: gyro x, y, z [rad/s], accelerometer x, y [m/s²]."""
         if self.gyro_bias_instability > 0.0:
@@ -265,23 +269,23 @@ class GinsPlatformModel(InsModel):
         self.quantizer = OutputQuantizer((qv, qv, qp, qp) if dither else (0.0,) * 4, self.rng)
         super().__init__(p)
 
-    def _sensor_errors(self, p):
+    def _sensor_errors(self, p: Mapping[str, Any]) -> SensorErrors:
         return SensorErrors(**{name: float(p[name]) for name in SENSOR_ERROR_NAMES})
 
     sensed_errors = True
 
-    def _next_noise(self):
+    def _next_noise(self) -> Array:
         return self.quantizer.sample()
 
-    def _noise_block(self, samples):
+    def _noise_block(self, samples: int) -> Array | None:
         if self.gyro_random_walk > 0.0 or self.accel_random_walk > 0.0 or self._markov:
             return None
         return self.quantizer.samples(samples)
 
-    def _quantize(self, values):
+    def _quantize(self, values: Array) -> Array:
         return quantize(values, self.output_quanta, self.quantization_mode)
 
-    def _step_error_values(self, h):
+    def _step_error_values(self, h: float) -> Array | None:
         white = self.gyro_random_walk > 0.0 or self.accel_random_walk > 0.0
         if not (white or self._markov):
             return None
@@ -297,7 +301,7 @@ class GinsPlatformModel(InsModel):
             errors = with_white_noise(errors, gyro, accel, self.gyro_random_walk, self.accel_random_walk, h)
         return errors.as_array()
 
-    def _markov_step(self, b: np.ndarray, h: float) -> np.ndarray:
+    def _markov_step(self, b: Array, h: float) -> Array:
         """b after a sub-step of h: the Gauss–Markov increments drawn gyro x, y, z then accelerometer x, y,
         each kind only if its σ > 0 (that kind then stays 0)."""
         if h not in self._markov_steps:
@@ -312,11 +316,11 @@ class GinsPlatformModel(InsModel):
             out[3:] = gauss_markov_step(b[3:], a_a, w_a, self.rng.standard_normal(2))
         return out
 
-    def get_state(self) -> dict:
+    def get_state(self) -> dict[str, Any]:
         return {**super().get_state(), "rng": self.rng.bit_generator.state,
                 "bias_instability": [float(v) for v in self.bias_instability]}
 
-    def set_state(self, state: dict) -> None:
+    def set_state(self, state: dict[str, Any]) -> None:
         super().set_state(state)
         self.rng.bit_generator.state = state["rng"]
         self.bias_instability = np.array(state["bias_instability"], dtype=float)

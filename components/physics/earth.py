@@ -37,7 +37,8 @@ def meridian_radius(lat: float) -> float:
     R_M = a (1 - e²) / (1 - e² sin²L)^(3/2).
     """
     s = math.sin(lat)
-    return A * (1.0 - E2) / (1.0 - E2 * s * s) ** 1.5
+    radius: float = A * (1.0 - E2) / (1.0 - E2 * s * s) ** 1.5  # typed: a float power is Any to the checker
+    return radius
 
 
 @compiled.jitable
@@ -54,14 +55,16 @@ def prime_vertical_radius(lat: float) -> float:
 def meridian_radius_derivative(lat: float) -> float:
     """dR_M/dL [m/rad] = 3 a (1 - e²) e² sinL cosL / (1 - e² sin²L)^(5/2)."""
     s, c = math.sin(lat), math.cos(lat)
-    return 3.0 * A * (1.0 - E2) * E2 * s * c / (1.0 - E2 * s * s) ** 2.5
+    derivative: float = 3.0 * A * (1.0 - E2) * E2 * s * c / (1.0 - E2 * s * s) ** 2.5  # typed: see meridian_radius
+    return derivative
 
 
 @compiled.jitable
 def prime_vertical_radius_derivative(lat: float) -> float:
     """dR_N/dL [m/rad] = a e² sinL cosL / (1 - e² sin²L)^(3/2)."""
     s, c = math.sin(lat), math.cos(lat)
-    return A * E2 * s * c / (1.0 - E2 * s * s) ** 1.5
+    derivative: float = A * E2 * s * c / (1.0 - E2 * s * s) ** 1.5  # typed: see meridian_radius
+    return derivative
 
 
 def normal_gravity(lat: float, height: float = 0.0) -> float:

@@ -27,11 +27,12 @@ their latitude derivatives are kept (docs/design.md §4).
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
+from typing import Any, NamedTuple, Sequence
 
 import numpy as np
 
 from .. import compiled
+from ..compiled import Array, IndexArray
 from ..linalg import matmul
 from . import earth
 from .ins import Site, rk4_step, torquing_command
@@ -64,7 +65,7 @@ def state_names(case: int) -> tuple[str, ...]:
     return nav_names(case) + SENSOR_ERROR_NAMES
 
 
-def vector_groups(case: int) -> np.ndarray:
+def vector_groups(case: int) -> IndexArray:
     """Group number of each state, states of one vector quantity sharing one, shape (N,).
 
     Position (δL, δl), velocity (δV_N, δV_E), attitude (ε or δq); each sensor
@@ -113,7 +114,8 @@ class Reference(NamedTuple):
 
 
 @compiled.jitable
-def reference_point(site: Site, lat: float, vn: float, ve: float, q, fx: float, fy: float) -> Reference:
+def reference_point(site: Site, lat: float, vn: float, ve: float, q: Array | Sequence[float], fx: float,
+                    fy: float) -> Reference:
     """The linearization point from the true model's outputs at one instant.
 
     Parameters
@@ -142,7 +144,7 @@ def reference_point(site: Site, lat: float, vn: float, ve: float, q, fx: float, 
 
 
 @compiled.jitable
-def rate_error_rows(m, ref: Reference, att) -> list[tuple]:
+def rate_error_rows(m: Array, ref: Reference, att: Sequence[Sequence[float]]) -> list[tuple[float, ...]]:
     """Rows of M ∂δω/∂x: the platform rate error δω mapped by a (k, 3) matrix M (docs/design.md §4).
 
     δω = δω_cmd + δω_sensor: δω_cmd = ∂ω_cmd/∂L δL + [0, −1/R_M, 0] δV_N
@@ -171,7 +173,7 @@ def rate_error_rows(m, ref: Reference, att) -> list[tuple]:
 
 
 @compiled.jitable
-def navigation_rows(ref: Reference, att_vn, att_ve) -> list[tuple]:
+def navigation_rows(ref: Reference, att_vn: tuple[float, ...], att_ve: tuple[float, ...]) -> list[tuple[float, ...]]:
     """The position and velocity rows of F (docs/design.md §4, with the radius-derivative terms)::
 
         δL̇   = δV_N / R_M − V_N R_M'/R_M² δL
@@ -202,7 +204,7 @@ def navigation_rows(ref: Reference, att_vn, att_ve) -> list[tuple]:
 
 
 @compiled.jitable
-def system_matrix_euler(F: np.ndarray, ref: Reference) -> np.ndarray:
+def system_matrix_euler(F: Array, ref: Reference) -> Array:
     """Case 1 system matrix (18, 18), written into F and returned (docs/design.md §4).
 
     ε̇ = −ω_in^n × ε + C(q_T) δω, δω of :func:`rate_error_rows`;
@@ -217,7 +219,7 @@ def system_matrix_euler(F: np.ndarray, ref: Reference) -> np.ndarray:
 
 
 @compiled.jitable
-def quaternion_kinematics_matrix(w, n) -> tuple:
+def quaternion_kinematics_matrix(w: Sequence[float], n: Sequence[float]) -> tuple[tuple[float, ...], ...]:
     """∂q̇/∂q of q̇ = ½ q ⊗ [0, w] − ½ [0, n] ⊗ q, as 4 row tuples (docs/design.md §3).
 
     Parameters
@@ -230,7 +232,7 @@ def quaternion_kinematics_matrix(w, n) -> tuple:
 
 
 @compiled.jitable
-def tilt_coupling(q, g: float) -> tuple:
+def tilt_coupling(q: Sequence[float], g: float) -> tuple[tuple[float, ...], tuple[float, ...]]:
     """∂(−g C31(q))/∂q and ∂(−g C32(q))/∂q, two 4-tuples [m/s²] (docs/design.md §4).
 
     −g δC31 = 2g (q2 δq0 − q3 δq1 + q0 δq2 − q1 δq3),
@@ -243,13 +245,13 @@ def tilt_coupling(q, g: float) -> tuple:
 
 
 @compiled.jitable
-def tuple_zeros(like):
+def tuple_zeros(like: tuple[float, ...]) -> tuple[float, ...]:
     """A tuple of zeros as long as the tuple ``like`` (3 or 4)."""
     return (0.0, 0.0, 0.0) if len(like) == 3 else (0.0, 0.0, 0.0, 0.0)
 
 
 @compiled.jitable
-def write_rows(F: np.ndarray, rows) -> None:
+def write_rows(F: Array, rows: Sequence[Sequence[float]]) -> None:
     """F[i, j] = rows[i][j] for each row tuple of ``rows`` (the leading rows of F)."""
     for i in range(len(rows)):
         row = rows[i]
@@ -258,7 +260,7 @@ def write_rows(F: np.ndarray, rows) -> None:
 
 
 @compiled.jitable
-def system_matrix_quaternion(F: np.ndarray, ref: Reference) -> np.ndarray:
+def system_matrix_quaternion(F: Array, ref: Reference) -> Array:
     """Cases 2/3 system matrix (19, 19), written into F and returned (docs/design.md §4).
 
     δq̇ = ½ δq ⊗ [0, ω_ip,T] − ½ [0, ω_in^n] ⊗ δq + ½ U(q_T) δω,
@@ -271,14 +273,14 @@ def system_matrix_quaternion(F: np.ndarray, ref: Reference) -> np.ndarray:
 
 
 @compiled.jitable
-def system_matrix(F: np.ndarray, ref: Reference, case: int) -> np.ndarray:
+def system_matrix(F: Array, ref: Reference, case: int) -> Array:
     """The system matrix of ``case`` (1: Euler, 2 and 3: quaternion) into F (only its first rows are written)."""
     return system_matrix_euler(F, ref) if case == 1 else system_matrix_quaternion(F, ref)
 
 
 @compiled.jitable
 def process_noise_density(ref: Reference, case: int, accel_random_walk: float,
-                          gyro_random_walk: float) -> np.ndarray:
+                          gyro_random_walk: float) -> Array:
     """Continuous process-noise density of the navigation states, shape (n_nav, n_nav) (docs/design.md §4).
 
     The GINS's sensor white noise: N_a² [m²/s³] on each horizontal velocity
@@ -298,8 +300,8 @@ def process_noise_density(ref: Reference, case: int, accel_random_walk: float,
     return qc
 
 
-def exact_error_step(x_true: np.ndarray, dx: np.ndarray, theta: np.ndarray, h: float, substeps: int,
-                     site: Site) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def exact_error_step(x_true: Array, dx: Array, theta: Array, h: float, substeps: int,
+                     site: Site) -> tuple[Array, Array, Array]:
     """Case-3 prediction: the exact one-step map of the error and its Jacobian (docs/design.md §4).
 
     With Ψ the GINS's own integrator over one communication step
@@ -336,9 +338,10 @@ def exact_error_step(x_true: np.ndarray, dx: np.ndarray, theta: np.ndarray, h: f
 
 
 @compiled.jitable
-def exact_error_map(x_true: np.ndarray, dx: np.ndarray, theta: np.ndarray, h: float, substeps: int,
-                    site) -> tuple[np.ndarray, np.ndarray]:
-    """(δx⁻, Φ_top) of :func:`exact_error_step` (compiled as is by the kernels; ``site`` a Site or its tuple)."""
+def exact_error_map(x_true: Array, dx: Array, theta: Array, h: float, substeps: int,
+                    site: Any) -> tuple[Array, Array]:
+    """(δx⁻, Φ_top) of :func:`exact_error_step` (compiled as is by the kernels; ``site`` a Site or its tuple,
+    typed ``Any``: the filters' ``FilterConfig.site`` holds either and is declared ``object``)."""
     y, d = tangent_map(x_true + dx, h, substeps, site, errors_from_array(theta))
     x = x_true
     no_errors = errors_from_array(np.zeros(N_SENSOR))
@@ -352,8 +355,8 @@ _RANDOM_WALK_COLUMNS = np.array([SENSOR_ERROR_NAMES.index(name) for name in (
 
 
 @compiled.jitable
-def exact_process_noise(gamma: np.ndarray, h: float, accel_random_walk: float,
-                        gyro_random_walk: float) -> np.ndarray:
+def exact_process_noise(gamma: Array, h: float, accel_random_walk: float,
+                        gyro_random_walk: float) -> Array:
     """Case-3 Q_d (8, 8) of the GINS's sensor white noise over one communication step (docs/design.md §3, §4).
 
     The GINS adds its white noise as a rate held over the step, N n/√h on the

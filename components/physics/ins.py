@@ -11,15 +11,23 @@ from __future__ import annotations
 import math
 from collections import namedtuple
 from dataclasses import dataclass, fields
-from typing import Mapping, NamedTuple
+from typing import TYPE_CHECKING, Callable, Mapping, NamedTuple, Sequence
 
 import numpy as np
 
 from .. import compiled
+from ..compiled import Array
 from ..linalg import matmul
 from . import earth
 from .sensors import SensorErrors, accelerometer_output, errors_tuple, gyro_drift
 from .transform import azimuth_angle, tilt_angle
+
+Stepper = Callable[[Array, float, int, Array, Array, Array], Array]
+"""The type of :func:`stepper`'s function ``f(x, h, n_sub, site_values, error_values, out) -> out``."""
+OutputWriter = Callable[[Array, Array, Array, bool, Array, Array], Array]
+"""The type of :func:`output_writer`'s ``f(x, site_values, error_values, sensed_errors, noise, out) -> out``."""
+Recorder = Callable[[Array, float, int, Array, Array, bool, Array, Array], None]
+"""The type of :func:`recorder`'s ``f(x, h, n_sub, site_values, error_values, sensed_errors, noise, out)``."""
 
 STATE_NAMES = ("latitude", "longitude", "v_north", "v_east", "q0", "q1", "q2", "q3")
 """Names of the INS state components, in order."""
@@ -49,12 +57,12 @@ class Site:
         return cls(latitude, longitude, height, earth.normal_gravity(latitude, height),
                    earth.earth_rate_ned(latitude))
 
-    def as_array(self) -> np.ndarray:
+    def as_array(self) -> Array:
         """[L0, l0, h0, g, ω_x, ω_y, ω_z], shape (7,): the site as the compiled step takes it."""
         return np.array([self.latitude, self.longitude, self.height, self.gravity, *self.earth_rate])
 
     @classmethod
-    def from_array(cls, values: np.ndarray) -> "Site":
+    def from_array(cls, values: Array) -> "Site":
         """Inverse of :meth:`as_array`."""
         v = [float(a) for a in values]
         return cls(v[0], v[1], v[2], v[3], (v[4], v[5], v[6]))
@@ -74,7 +82,7 @@ def torquing_command(lat: float, v_north: float, v_east: float, height: float) -
 
 
 @compiled.jitable
-def specific_force_platform(q: np.ndarray, gravity: float) -> tuple[float, float, float]:
+def specific_force_platform(q: Array, gravity: float) -> tuple[float, float, float]:
     """Specific force at rest sensed in platform axes f^p = C(q)ᵀ [0, 0, −g] [m/s²].
 
     f_x = −g C31, f_y = −g C32, f_z = −g C33 (docs/design.md §3).
@@ -105,7 +113,7 @@ def navigation_rates(lat: float, v_north: float, v_east: float, fx: float, fy: f
 
 
 @compiled.jitable
-def ins_derivative(x: np.ndarray, site: Site, errors: SensorErrors) -> np.ndarray:
+def ins_derivative(x: Array, site: Site, errors: SensorErrors) -> Array:
     """ẋ of the INS state (8,) at rest on ``site`` with ``errors`` (docs/design.md §3).
 
     The platform's inertial rate is ω_ip^p = ω_cmd + δω; q̇ = ½ q ⊗ [0, ω_ip^p]
@@ -130,7 +138,7 @@ def ins_derivative(x: np.ndarray, site: Site, errors: SensorErrors) -> np.ndarra
 
 
 @compiled.jitable
-def rk4_step(x: np.ndarray, h: float, site: Site, errors: SensorErrors) -> np.ndarray:
+def rk4_step(x: Array, h: float, site: Site, errors: SensorErrors) -> Array:
     """One classical Runge–Kutta step of :func:`ins_derivative`, then q renormalized.
 
     Parameters
@@ -151,8 +159,8 @@ def rk4_step(x: np.ndarray, h: float, site: Site, errors: SensorErrors) -> np.nd
     return y
 
 
-def step(x: np.ndarray, h: float, n_sub: int, site_values: np.ndarray, error_values: np.ndarray,
-         out: np.ndarray | None = None) -> np.ndarray:
+def step(x: Array, h: float, n_sub: int, site_values: Array, error_values: Array,
+         out: Array | None = None) -> Array:
     """``n_sub`` :func:`rk4_step` steps of size h / n_sub, compiled where available.
 
     Runs :func:`ins_rk4` when numba is available,
@@ -175,7 +183,7 @@ def step(x: np.ndarray, h: float, n_sub: int, site_values: np.ndarray, error_val
     return stepper()(x, float(h), int(n_sub), site_values, error_values, np.empty(8) if out is None else out)
 
 
-def stepper():
+def stepper() -> Stepper:
     """The INS step function ``f(x, h, n_sub, site_values, error_values, out) -> out`` of :func:`step`.
 
     The compiled kernel :func:`ins_rk4` when numba is available, else :func:`reference_step`.
@@ -183,7 +191,7 @@ def stepper():
     return ins_rk4 if compiled.AVAILABLE else reference_step
 
 
-def output_writer():
+def output_writer() -> OutputWriter:
     """The output function ``f(x, site_values, error_values, sensed_errors, noise, out)`` of :func:`outputs_into`.
 
     The compiled kernel :func:`ins_outputs` when numba is available, else :func:`reference_outputs`.
@@ -191,7 +199,7 @@ def output_writer():
     return ins_outputs if compiled.AVAILABLE else reference_outputs
 
 
-def recorder():
+def recorder() -> Recorder | None:
     """The compiled whole-record function :func:`ins_record` of :func:`record_into`, or None without numba.
 
     ``f(x, h, steps, n_sub, site_values, error_values, sensed_errors, noise, out)``; without numba a
@@ -200,14 +208,14 @@ def recorder():
     return ins_record if compiled.AVAILABLE else None
 
 
-def reference_outputs(x: np.ndarray, site_values: np.ndarray, error_values: np.ndarray, sensed_errors: bool,
-                      noise: np.ndarray, out: np.ndarray) -> np.ndarray:
+def reference_outputs(x: Array, site_values: Array, error_values: Array, sensed_errors: bool,
+                      noise: Array, out: Array) -> Array:
     """:func:`outputs_into` with the site and errors as arrays, in numpy (the fallback)."""
     return outputs_into(x, float(site_values[3]), SensorErrors.from_array(error_values), sensed_errors, noise, out)
 
 
-def reference_step(x: np.ndarray, h: float, n_sub: int, site_values: np.ndarray,
-                   error_values: np.ndarray, out: np.ndarray) -> np.ndarray:
+def reference_step(x: Array, h: float, n_sub: int, site_values: Array,
+                   error_values: Array, out: Array) -> Array:
     """:func:`step` through :func:`rk4_step` in numpy (the fallback); warns once per process."""
     compiled.warn_fallback()
     site, errors = Site.from_array(site_values), SensorErrors.from_array(error_values)
@@ -222,8 +230,8 @@ OUTPUT_COUNT = 13
 
 
 @compiled.jitable
-def outputs_into(x: np.ndarray, gravity: float, errors, sensed_errors: bool, noise: np.ndarray,
-                 out: np.ndarray) -> np.ndarray:
+def outputs_into(x: Array, gravity: float, errors: SensorErrors, sensed_errors: bool, noise: Array,
+                 out: Array) -> Array:
     """The outputs of an INS model at state x, written into ``out`` (docs/design.md §3).
 
     [L + u_L, l + u_l, V_N + u_N, V_E + u_E, q0, q1, q2, q3, f_x, f_y, f_z, tilt, azimuth]:
@@ -265,8 +273,8 @@ def outputs_into(x: np.ndarray, gravity: float, errors, sensed_errors: bool, noi
 
 
 @compiled.jitable
-def record_into(x: np.ndarray, h: float, n_sub: int, site, errors, sensed_errors: bool,
-                noise: np.ndarray, out: np.ndarray) -> None:
+def record_into(x: Array, h: float, n_sub: int, site: Site, errors: SensorErrors, sensed_errors: bool,
+                noise: Array, out: Array) -> None:
     """A whole record of an INS model: ``steps`` = len(noise) − 1 steps of h from x, the outputs at every point.
 
     Row k of ``out`` is :func:`outputs_into` at t_k = k h with ``noise[k]``
@@ -289,7 +297,7 @@ def record_into(x: np.ndarray, h: float, n_sub: int, site, errors, sensed_errors
     x[:] = states[steps]
 
 
-def initial_state(site: Site, v_north: float, v_east: float) -> np.ndarray:
+def initial_state(site: Site, v_north: float, v_east: float) -> Array:
     """x(0): computed position at the site, the injected velocity, q = [1, 0, 0, 0]."""
     return np.array([site.latitude, site.longitude, v_north, v_east, 1.0, 0.0, 0.0, 0.0])
 
@@ -305,8 +313,8 @@ def substep_count(h: float, max_step: float) -> int:
 
 
 @compiled.jitable
-def integrate(x0: np.ndarray, h: float, steps: int, site: Site, errors: SensorErrors,
-              substeps: int = 1) -> np.ndarray:
+def integrate(x0: Array, h: float, steps: int, site: Site, errors: SensorErrors,
+              substeps: int = 1) -> Array:
     """The trajectory of ``steps`` RK4 steps of size h (``substeps`` each).
 
     A pure function, compiled as is (``site`` and ``errors`` then the kernels' tuples):
@@ -389,8 +397,8 @@ def due_injections(schedule: tuple[Injection, ...], t_previous: float | None,
                  and i.time - INJECTION_TOLERANCE <= t_now)
 
 
-def apply_injections(x: np.ndarray, schedule: tuple[Injection, ...], t_previous: float | None,
-                     t_now: float) -> np.ndarray:
+def apply_injections(x: Array, schedule: tuple[Injection, ...], t_previous: float | None,
+                     t_now: float) -> Array:
     """The INS state (8,) at ``t_now`` after the injections due there (docs/design.md §3).
 
     V_N += Δ_N, V_E += Δ_E for each of :func:`due_injections`, in schedule
@@ -409,18 +417,21 @@ def apply_injections(x: np.ndarray, schedule: tuple[Injection, ...], t_previous:
 
 # --- compiled kernels: one call per step or per record (docs/design.md §3, §5) -----------------------
 
-SiteTuple = namedtuple("SiteTuple", [f.name for f in fields(Site)])  # type: ignore[misc]  # fields from Site
-""":class:`Site` as compiled code reads it (same attribute names)."""
+if TYPE_CHECKING:  # the type checker reads the tuple as the class it mirrors: the same fields, in the same order
+    SiteTuple = Site
+else:
+    SiteTuple = namedtuple("SiteTuple", [f.name for f in fields(Site)])  # fields from Site
+""":class:`Site` as compiled code reads it (same attribute names; typed as :class:`Site`)."""
 
 
 @compiled.jitable
-def site_tuple(values):
+def site_tuple(values: Array | Sequence[float]) -> Site:
     """The :class:`SiteTuple` of ``values`` (7,) = :meth:`Site.as_array`."""
     return SiteTuple(values[0], values[1], values[2], values[3], (values[4], values[5], values[6]))
 
 
 @compiled.jit
-def ins_rk4(x, h, n_sub, site_values, error_values, out):
+def ins_rk4(x: Array, h: float, n_sub: int, site_values: Array, error_values: Array, out: Array) -> Array:
     """``n_sub`` steps of :func:`rk4_step` of size h / n_sub, compiled (docs/design.md §3).
 
     Parameters
@@ -446,7 +457,8 @@ def ins_rk4(x, h, n_sub, site_values, error_values, out):
 
 
 @compiled.jit
-def ins_outputs(x, site_values, error_values, sensed_errors, noise, out):
+def ins_outputs(x: Array, site_values: Array, error_values: Array, sensed_errors: bool, noise: Array,
+                out: Array) -> Array:
     """:func:`outputs_into` compiled: an INS model's 13 outputs at state x (docs/design.md §3).
 
     Parameters
@@ -462,7 +474,8 @@ def ins_outputs(x, site_values, error_values, sensed_errors, noise, out):
 
 
 @compiled.jit
-def ins_record(x, h, n_sub, site_values, error_values, sensed_errors, noise, out):
+def ins_record(x: Array, h: float, n_sub: int, site_values: Array, error_values: Array, sensed_errors: bool,
+               noise: Array, out: Array) -> None:
     """:func:`record_into` compiled: a whole record of an INS model in one call (docs/design.md §3, §5).
 
     Parameters
@@ -475,7 +488,8 @@ def ins_record(x, h, n_sub, site_values, error_values, sensed_errors, noise, out
 
 
 @compiled.jit
-def ins_run(x0, h, steps, n_sub, site_values, error_values, x):
+def ins_run(x0: Array, h: float, steps: int, n_sub: int, site_values: Array, error_values: Array,
+            x: Array) -> None:
     """:func:`integrate` compiled: ``steps`` × ``n_sub`` :func:`rk4_step` in one call (docs/design.md §3).
 
     Parameters

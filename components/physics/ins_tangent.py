@@ -25,6 +25,7 @@ import math
 import numpy as np
 
 from .. import compiled
+from ..compiled import Array
 from ..linalg import matmul
 from . import earth, ins, sensors
 from .ins import Site, site_tuple
@@ -37,7 +38,7 @@ N_THETA = 11
 """Number of sensor error coefficients."""
 
 
-def derivative_jacobians(x: np.ndarray, site: Site, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def derivative_jacobians(x: Array, site: Site, theta: Array) -> tuple[Array, Array, Array]:
     """ẋ = f(x, θ) of :func:`ginscal.components.physics.ins.ins_derivative` and its exact Jacobians.
 
     With f^p = [−g C31(q), −g C32(q)], f̃ = (1 + K) f + B, c = 2Ω sinL + V_E tanL/R_N,
@@ -70,7 +71,7 @@ def derivative_jacobians(x: np.ndarray, site: Site, theta: np.ndarray) -> tuple[
 
 
 @compiled.jitable
-def jacobians_into(x: np.ndarray, site, errors, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+def jacobians_into(x: Array, site: Site, errors: SensorErrors, a: Array, b: Array) -> Array:
     """:func:`derivative_jacobians` with the errors as an object, A and B written into ``a``, ``b``.
 
     A pure function over arrays and scalars, compiled as is by
@@ -161,7 +162,7 @@ def jacobians_into(x: np.ndarray, site, errors, a: np.ndarray, b: np.ndarray) ->
 
 
 @compiled.jitable
-def normalization_jacobian(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def normalization_jacobian(q: Array) -> tuple[Array, Array]:
     """q/|q| and its Jacobian (I − q̂ q̂ᵀ)/|q|, shapes (4,) and (4, 4).
 
     The renormalization after each RK4 step projects a perturbation of q onto
@@ -172,8 +173,8 @@ def normalization_jacobian(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return unit, (np.eye(4) - np.expand_dims(unit, 1) * unit) / norm  # compiled, np.outer is slower
 
 
-def rk4_step_tangent(x: np.ndarray, h: float, site: Site,
-                     theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def rk4_step_tangent(x: Array, h: float, site: Site,
+                     theta: Array) -> tuple[Array, Array, Array]:
     """One RK4 step y = Ψ_h(x, θ) and its exact Jacobians (docs/design.md §3, §4).
 
     The stages X₁ = x, X₂ = x + ½h k₁, X₃ = x + ½h k₂, X₄ = x + h k₃, k_i = f(X_i, θ)
@@ -196,7 +197,8 @@ def rk4_step_tangent(x: np.ndarray, h: float, site: Site,
 
 
 @compiled.jitable
-def _stage_derivative(x: np.ndarray, c: float, d_prev: np.ndarray | None, site, errors):
+def _stage_derivative(x: Array, c: float, d_prev: Array | None, site: Site,
+                      errors: SensorErrors) -> tuple[Array, Array]:
     """k = f(X) and Dk = ∂k/∂(x, θ) (8, 19) of the RK4 stage X = x + c k_prev, DX = [I 0] + c Dk_prev.
 
     Dk = A DX + [0, B] = [A, B] + c A Dk_prev, A and B of :func:`jacobians_into` at X
@@ -210,7 +212,7 @@ def _stage_derivative(x: np.ndarray, c: float, d_prev: np.ndarray | None, site, 
 
 
 @compiled.jitable
-def rk4_tangent(x: np.ndarray, h: float, site, errors) -> tuple[np.ndarray, np.ndarray]:
+def rk4_tangent(x: Array, h: float, site: Site, errors: SensorErrors) -> tuple[Array, Array]:
     """y and D = [∂y/∂x, ∂y/∂θ] (8, 19) of :func:`rk4_step_tangent`, errors as an object (compiled as is)."""
     k1, d1 = _stage_derivative(x, 0.0, None, site, errors)
     k2, d2 = _stage_derivative(x + (0.5 * h) * k1, 0.5 * h, d1, site, errors)
@@ -226,8 +228,8 @@ def rk4_tangent(x: np.ndarray, h: float, site, errors) -> tuple[np.ndarray, np.n
     return y, dy
 
 
-def step_tangent(x: np.ndarray, h: float, substeps: int, site: Site,
-                 theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def step_tangent(x: Array, h: float, substeps: int, site: Site,
+                 theta: Array) -> tuple[Array, Array, Array]:
     """``substeps`` RK4 steps of h/substeps and their chained Jacobians.
 
     Φ = Φ_m ⋯ Φ_1, G = Σ_j Φ_m ⋯ Φ_{j+1} G_j (the chain rule through the sub-steps).
@@ -241,14 +243,16 @@ def step_tangent(x: np.ndarray, h: float, substeps: int, site: Site,
 
 
 @compiled.jitable
-def tangent_steps(x: np.ndarray, h: float, substeps: int, site, errors) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def tangent_steps(x: Array, h: float, substeps: int, site: Site,
+                  errors: SensorErrors) -> tuple[Array, Array, Array]:
     """:func:`step_tangent` with the errors as an object (compiled as is by the kernels)."""
     y, d = tangent_map(x, h, substeps, site, errors)
     return y, np.ascontiguousarray(d[:, :N_STATE]), np.ascontiguousarray(d[:, N_STATE:])
 
 
 @compiled.jitable
-def tangent_map(x: np.ndarray, h: float, substeps: int, site, errors) -> tuple[np.ndarray, np.ndarray]:
+def tangent_map(x: Array, h: float, substeps: int, site: Site,
+                errors: SensorErrors) -> tuple[Array, Array]:
     """y and D = [Φ, G] (8, 19) of :func:`step_tangent`: D ← Φ_j D + [0, G_j] sub-step by sub-step."""
     y, d = rk4_tangent(x, h / substeps, site, errors)
     for _ in range(substeps - 1):
@@ -262,7 +266,8 @@ def tangent_map(x: np.ndarray, h: float, substeps: int, site, errors) -> tuple[n
 # --- compiled kernels (docs/design.md §4a, §4b) ---------------------------------------------------------
 
 @compiled.jit
-def tangent_step(x, h, n_sub, site_values, theta, y, phi, gamma):
+def tangent_step(x: Array, h: float, n_sub: int, site_values: Array, theta: Array, y: Array, phi: Array,
+                 gamma: Array) -> None:
     """:func:`step_tangent` into preallocated arrays, compiled (docs/design.md §3, §4).
 
     Parameters
@@ -279,7 +284,8 @@ def tangent_step(x, h, n_sub, site_values, theta, y, phi, gamma):
 
 
 @compiled.jit
-def sensitivity_run(h, steps, n_sub, site_values, theta, x, s):
+def sensitivity_run(h: float, steps: int, n_sub: int, site_values: Array, theta: Array, x: Array,
+                    s: Array) -> None:
     """The trajectory and sensitivities of :func:`~ginscal.components.estimation.observability.sensitivities`
     in one call.
 

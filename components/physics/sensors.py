@@ -10,12 +10,13 @@ from __future__ import annotations
 import math
 from collections import namedtuple
 from dataclasses import dataclass, fields, replace
-from collections.abc import Mapping
-from typing import Any, NamedTuple, Self
+from collections.abc import Mapping, Sequence
+from typing import TYPE_CHECKING, Any, NamedTuple, Self, cast
 
 import numpy as np
 
 from .. import compiled
+from ..compiled import Array
 from ..units import si_value
 
 
@@ -38,18 +39,18 @@ class SensorErrors:
     accel_scale_x: float = 0.0
     accel_scale_y: float = 0.0
 
-    def as_array(self) -> np.ndarray:
+    def as_array(self) -> Array:
         """The coefficients in field order, shape (11,) (read field by field: ``dataclasses.astuple``
         deep-copies, 40 µs a call, and the GINS with sensor noise calls this every RK4 sub-step)."""
         return np.array([getattr(self, name) for name in SENSOR_ERROR_NAMES])
 
     @classmethod
-    def from_array(cls, values: np.ndarray) -> "SensorErrors":
+    def from_array(cls, values: Array) -> "SensorErrors":
         """Inverse of :meth:`as_array`."""
         return cls(*map(float, values))
 
 
-def errors_from_array(values: np.ndarray) -> SensorErrors:
+def errors_from_array(values: Array) -> SensorErrors:
     """:meth:`SensorErrors.from_array` as a function (compiled code gets the kernels' tuple of the same fields)."""
     return SensorErrors.from_array(values)
 
@@ -57,18 +58,21 @@ def errors_from_array(values: np.ndarray) -> SensorErrors:
 SENSOR_ERROR_NAMES: tuple[str, ...] = tuple(f.name for f in fields(SensorErrors))
 """The 11 coefficient names, in state order."""
 
-ErrorsTuple = namedtuple("ErrorsTuple", SENSOR_ERROR_NAMES)  # type: ignore[misc]  # fields from the declaration
-""":class:`SensorErrors` as compiled code reads it (same attribute names)."""
+if TYPE_CHECKING:  # the type checker reads the tuple as the class it mirrors: the same fields, in the same order
+    ErrorsTuple = SensorErrors
+else:
+    ErrorsTuple = namedtuple("ErrorsTuple", SENSOR_ERROR_NAMES)  # fields from the declaration
+""":class:`SensorErrors` as compiled code reads it (same attribute names; typed as :class:`SensorErrors`)."""
 
 
 @compiled.jitable
-def errors_tuple(values):
+def errors_tuple(values: Array) -> SensorErrors:
     """The :class:`ErrorsTuple` of ``values`` (11,) = :meth:`SensorErrors.as_array`."""
     return ErrorsTuple(values[0], values[1], values[2], values[3], values[4], values[5],
                        values[6], values[7], values[8], values[9], values[10])
 
 
-def _errors_of_values(values):
+def _errors_of_values(values: Array) -> SensorErrors:
     """What compiled code runs for :func:`errors_from_array`: the :class:`ErrorsTuple`."""
     return errors_tuple(values)
 
@@ -166,18 +170,18 @@ class NoiseModel(NamedTuple):
     accel_bias_correlation_time: float = 3600.0
     quantization_mode: int = QUANTIZATION_DITHER
 
-    def measurement_variance(self) -> np.ndarray:
+    def measurement_variance(self) -> Array:
         """(4,) diagonal of R = diag(q_p², q_p², q_v², q_v²)/12 [rad², rad², m²/s², m²/s²] (every mode)."""
         qp, qv = float(self.position_quantum), float(self.velocity_quantum)
-        return np.array([qp * qp, qp * qp, qv * qv, qv * qv]) / 12.0
+        return cast(Array, np.array([qp * qp, qp * qp, qv * qv, qv * qv]) / 12.0)
 
-    def measurement_mean(self) -> np.ndarray:
+    def measurement_mean(self) -> Array:
         """(4,) mean of the quantization error on (latitude, longitude, v_north, v_east) [rad, rad, m/s, m/s]:
         −q/2 for ``floor``, 0 for ``dither`` and ``round`` (docs/design.md §3)."""
         if int(self.quantization_mode) != QUANTIZATION_FLOOR:
             return np.zeros(4)
         qp, qv = float(self.position_quantum), float(self.velocity_quantum)
-        return -0.5 * np.array([qp, qp, qv, qv])
+        return cast(Array, -0.5 * np.array([qp, qp, qv, qv]))
 
     def process_noise(self) -> dict[str, float]:
         """field → value [SI] of each non-zero process noise (:data:`PROCESS_NOISE_SOURCES`; empty: the output
@@ -192,7 +196,7 @@ class NoiseModel(NamedTuple):
                                         else float(parameters[name])) for name in cls._fields if name in parameters}
         return cls(**values)
 
-    def channels(self, biases) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def channels(self, biases: Sequence[str]) -> tuple[Array, Array, Array]:
         """N, σ_b and τ of the channels acting on the sensor errors ``biases`` (``gyro_bias_*``, ``accel_bias_*``).
 
         Returns three arrays of len(biases): the white-noise density N [rad/√s or m/s/√s],
@@ -225,7 +229,7 @@ def accelerometer_output(e: SensorErrors, fx: float, fy: float) -> tuple[float, 
             fy + e.accel_bias_y + e.accel_scale_y * fy)
 
 
-def with_white_noise(e: SensorErrors, gyro_noise: np.ndarray, accel_noise: np.ndarray,
+def with_white_noise(e: SensorErrors, gyro_noise: Array, accel_noise: Array,
                      gyro_random_walk: float, accel_random_walk: float, h: float) -> SensorErrors:
     """The sensor errors over one integration step of h with white noise (docs/design.md §3).
 
@@ -275,7 +279,7 @@ def gauss_markov_coefficients(sigma: float, tau: float, h: float) -> tuple[float
     return math.exp(-h / tau), sigma * math.sqrt(-math.expm1(-2.0 * h / tau))
 
 
-def gauss_markov_step(b: np.ndarray, a: float, sigma_w: float, draws: np.ndarray) -> np.ndarray:
+def gauss_markov_step(b: Array, a: float, sigma_w: float, draws: Array) -> Array:
     """b ← a b + σ_w n: one step of :func:`gauss_markov_coefficients`'s recursion, n standard normal draws.
 
     Parameters
@@ -288,10 +292,10 @@ def gauss_markov_step(b: np.ndarray, a: float, sigma_w: float, draws: np.ndarray
     -------
     (k,) the process at t + h (a new array).
     """
-    return a * np.asarray(b, dtype=float) + sigma_w * np.asarray(draws, dtype=float)
+    return cast(Array, a * np.asarray(b, dtype=float) + sigma_w * np.asarray(draws, dtype=float))
 
 
-def with_bias_instability(e: SensorErrors, gyro_bias: np.ndarray, accel_bias: np.ndarray) -> SensorErrors:
+def with_bias_instability(e: SensorErrors, gyro_bias: Array, accel_bias: Array) -> SensorErrors:
     """The sensor errors with bias offsets added (docs/design.md §3).
 
     w_d,i ← w_d,i + b_g,i (i = x, y, z), B_j ← B_j + b_a,j (j = x, y): the bias
@@ -308,7 +312,7 @@ def with_bias_instability(e: SensorErrors, gyro_bias: np.ndarray, accel_bias: np
                    accel_bias_x=e.accel_bias_x + float(a[0]), accel_bias_y=e.accel_bias_y + float(a[1]))
 
 
-def quantize(values: np.ndarray, quanta, mode: int) -> np.ndarray:
+def quantize(values: Array, quanta: Sequence[float] | Array, mode: int) -> Array:
     """Deterministic output quantization, in place (docs/design.md §3).
 
     Column i of ``values`` (its last axis) becomes q_i round(x/q_i) (``round``,
@@ -355,14 +359,14 @@ class OutputQuantizer:
     rng : the generator (shared with the other noise of the same GINS).
     """
 
-    def __init__(self, quanta, rng: np.random.Generator):
+    def __init__(self, quanta: Sequence[float] | Array, rng: np.random.Generator) -> None:
         self.quanta = np.array(quanta, dtype=float)
         self._active = self.quanta > 0.0
         self._half = 0.5 * self.quanta[self._active]
         self._low, self._width = -self._half, 2.0 * self._half
         self._rng = rng
 
-    def sample(self) -> np.ndarray:
+    def sample(self) -> Array:
         """The noise u (k,) of the next output sample.
 
         −q/2 + q r with r = ``rng.random()``: ``rng.uniform(−q/2, q/2)`` draw for draw
@@ -373,7 +377,7 @@ class OutputQuantizer:
             u[self._active] = self._low + self._width * self._rng.random(self._half.size)
         return u
 
-    def samples(self, count: int) -> np.ndarray:
+    def samples(self, count: int) -> Array:
         """The noise (count, k) of the next ``count`` samples: :meth:`sample` ``count`` times, draw for draw.
 
         One ``rng.random((count, k_active))`` takes the same doubles from the

@@ -8,14 +8,16 @@ than vectorised numpy.
 from __future__ import annotations
 
 import math
+from typing import cast
 
 import numpy as np
 
 from .. import compiled
+from ..compiled import Array
 from ..linalg import matmul
 
 
-def quat_product(p: np.ndarray, q: np.ndarray) -> np.ndarray:
+def quat_product(p: Array, q: Array) -> Array:
     """Hamilton product p ⊗ q, both shape (4,), scalar first."""
     p0, p1, p2, p3 = p
     q0, q1, q2, q3 = q
@@ -27,7 +29,7 @@ def quat_product(p: np.ndarray, q: np.ndarray) -> np.ndarray:
     ])
 
 
-def quat_rate(q: np.ndarray, omega_body: np.ndarray, omega_frame: np.ndarray) -> np.ndarray:
+def quat_rate(q: Array, omega_body: Array, omega_frame: Array) -> Array:
     """Kinematics q̇ = ½ q ⊗ [0, ω_body] − ½ [0, ω_frame] ⊗ q (docs/design.md §3).
 
     Parameters
@@ -41,7 +43,7 @@ def quat_rate(q: np.ndarray, omega_body: np.ndarray, omega_frame: np.ndarray) ->
 
 
 @compiled.jitable
-def dcm_from_quat(q: np.ndarray | tuple[float, float, float, float]) -> np.ndarray:
+def dcm_from_quat(q: Array | tuple[float, float, float, float]) -> Array:
     """Direction cosine matrix C(q), shape (3, 3), v^n = C v^p (docs/design.md §2)."""
     q0, q1, q2, q3 = q
     return np.array((  # rows as tuples: compiled, a nested list is built as lists first (15× slower)
@@ -52,7 +54,7 @@ def dcm_from_quat(q: np.ndarray | tuple[float, float, float, float]) -> np.ndarr
 
 
 @compiled.jitable
-def quat_rate_matrix(q: np.ndarray | tuple[float, float, float, float]) -> np.ndarray:
+def quat_rate_matrix(q: Array | tuple[float, float, float, float]) -> Array:
     """U(q), shape (4, 3): ½ U(q) δω is the change of q̇ for a body-rate change δω.
 
     U(q) = [[-q1,-q2,-q3],[q0,-q3,q2],[q3,q0,-q1],[-q2,q1,q0]] (docs/design.md §4),
@@ -63,18 +65,18 @@ def quat_rate_matrix(q: np.ndarray | tuple[float, float, float, float]) -> np.nd
 
 
 @compiled.jitable
-def half_quat_rate_matrix(q) -> np.ndarray:
+def half_quat_rate_matrix(q: Array | tuple[float, float, float, float]) -> Array:
     """½ U(q) = U(q/2), shape (4, 3) (:func:`quat_rate_matrix` is linear): q̇ = ½ U(q) ω."""
     return quat_rate_matrix((0.5 * q[0], 0.5 * q[1], 0.5 * q[2], 0.5 * q[3]))
 
 
-def normalize(q: np.ndarray) -> np.ndarray:
+def normalize(q: Array) -> Array:
     """q / |q|."""
     return q / math.sqrt(float(matmul(q, q)))
 
 
 @compiled.jitable
-def tilt_angle(q: np.ndarray) -> float:
+def tilt_angle(q: Array) -> float:
     """Angle between the platform z axis and the true down direction [rad].
 
     The platform z axis in n is the third column of C(q), so
@@ -87,18 +89,18 @@ def tilt_angle(q: np.ndarray) -> float:
 
 
 @compiled.jitable
-def azimuth_angle(q: np.ndarray) -> float:
+def azimuth_angle(q: Array) -> float:
     """Heading of the platform x axis from true north about down [rad], atan2(C21, C11)."""
     q0, q1, q2, q3 = q
     return math.atan2(2 * (q1 * q2 + q0 * q3), q0 * q0 + q1 * q1 - q2 * q2 - q3 * q3)
 
 
-def euler_from_small_dcm(dc: np.ndarray) -> np.ndarray:
+def euler_from_small_dcm(dc: Array) -> Array:
     """Small-angle vector ε = [δφ, δθ, δψ] from C_G C_Tᵀ = I + [ε×] (docs/design.md §4, case 1).
 
     Uses the antisymmetric part of ``dc`` (3, 3).
     """
-    return 0.5 * np.array([dc[2, 1] - dc[1, 2], dc[0, 2] - dc[2, 0], dc[1, 0] - dc[0, 1]])
+    return cast(Array, 0.5 * np.array([dc[2, 1] - dc[1, 2], dc[0, 2] - dc[2, 0], dc[1, 0] - dc[0, 1]]))
 
 
 @compiled.jitable
