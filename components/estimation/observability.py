@@ -29,14 +29,17 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Sequence, cast
 
 import numpy as np
+from numpy.typing import ArrayLike
 from scipy.linalg import solve_triangular
 
 from .. import compiled
+from ..compiled import Array, IndexArray
 from ..linalg import matmul, triangular_factor
 from ..physics import ins, ins_tangent
-from ..physics.ins import Site
+from ..physics.ins import Injection, Site
 from ..physics.parameters import SENSOR_PARAMETERS
 from ..physics.sensors import POSITION_QUANTUM, SENSOR_ERROR_NAMES, TABLE1_SIGMA, VELOCITY_QUANTUM, SensorErrors
 from ..units import DISPLAY_UNITS
@@ -50,7 +53,7 @@ EPS = float(np.finfo(float).eps)
 
 
 def measurement_noise(position_quantum: float = POSITION_QUANTUM,
-                      velocity_quantum: float = VELOCITY_QUANTUM) -> np.ndarray:
+                      velocity_quantum: float = VELOCITY_QUANTUM) -> Array:
     """Diagonal of R for the rows [L, l, V_N, V_E] (docs/design.md §4).
 
     Uniform quantization noise of width q has variance q²/12:
@@ -67,11 +70,11 @@ def measurement_noise(position_quantum: float = POSITION_QUANTUM,
     qp, qv = float(position_quantum), float(velocity_quantum)
     if not (qp > 0.0 and qv > 0.0):
         raise ValueError(f"quanta must be > 0 for a finite information, got q_p = {qp} rad, q_v = {qv} m/s")
-    return np.array([qp * qp, qp * qp, qv * qv, qv * qv]) / 12.0
+    return cast(Array, np.array([qp * qp, qp * qp, qv * qv, qv * qv]) / 12.0)
 
 
-def sensitivities(site: Site, x0: np.ndarray, h: float, steps: int, substeps: int,
-                  theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def sensitivities(site: Site, x0: Array, h: float, steps: int, substeps: int,
+                  theta: Array) -> tuple[Array, Array]:
     """Trajectory x_k(θ) and its sensitivities S_k = ∂x_k/∂θ (docs/design.md §4a, §4b).
 
     S_0 = 0, S_{k+1} = Φ_k S_k + G_k with (x_{k+1}, Φ_k, G_k) from
@@ -97,7 +100,7 @@ def sensitivities(site: Site, x0: np.ndarray, h: float, steps: int, substeps: in
     return x, s
 
 
-def _start(x0: np.ndarray, steps: int) -> tuple[np.ndarray, np.ndarray]:
+def _start(x0: Array, steps: int) -> tuple[Array, Array]:
     """x (N+1, 8) with x[0] = x0 and S (N+1, 8, 11) with S[0] = 0, the rest to be written."""
     x = np.empty((steps + 1, ins_tangent.N_STATE))
     s = np.empty((steps + 1, ins_tangent.N_STATE, ins_tangent.N_THETA))
@@ -105,7 +108,7 @@ def _start(x0: np.ndarray, steps: int) -> tuple[np.ndarray, np.ndarray]:
     return x, s
 
 
-def _sensitivity_steps(site: Site, h: float, substeps: int, theta: np.ndarray, x: np.ndarray, s: np.ndarray,
+def _sensitivity_steps(site: Site, h: float, substeps: int, theta: Array, x: Array, s: Array,
                        use_kernel: bool) -> None:
     """Rows 1 … N of x and S from row 0: the compiled call, or its numpy reference step by step."""
     if use_kernel:
@@ -116,8 +119,8 @@ def _sensitivity_steps(site: Site, h: float, substeps: int, theta: np.ndarray, x
         s[k + 1] = matmul(phi, s[k]) + gamma
 
 
-def reference_sensitivities(site: Site, x0: np.ndarray, h: float, steps: int, substeps: int,
-                            theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def reference_sensitivities(site: Site, x0: Array, h: float, steps: int, substeps: int,
+                            theta: Array) -> tuple[Array, Array]:
     """:func:`sensitivities` step by step in numpy (the documented reference and the fallback)."""
     compiled.warn_fallback()
     x, s = _start(x0, steps)
@@ -125,7 +128,7 @@ def reference_sensitivities(site: Site, x0: np.ndarray, h: float, steps: int, su
     return x, s
 
 
-def fisher_information(s_meas: np.ndarray, r_diag: np.ndarray, upto=None) -> np.ndarray:
+def fisher_information(s_meas: Array, r_diag: Array, upto: ArrayLike | None = None) -> Array:
     """Fisher information J = Σ_k S_kᵀ R⁻¹ S_k of independent samples (docs/design.md §4b).
 
     Parameters
@@ -156,7 +159,7 @@ def fisher_information(s_meas: np.ndarray, r_diag: np.ndarray, upto=None) -> np.
     return out
 
 
-def _check_upto(upto, k: int) -> np.ndarray:
+def _check_upto(upto: ArrayLike, k: int) -> IndexArray:
     upto = np.asarray(upto, dtype=int)
     if upto.ndim != 1 or np.any(np.diff(upto) < 0) or upto.size and (upto[0] < 0 or upto[-1] >= k):
         raise ValueError("upto must be increasing sample indices within the record")
@@ -184,27 +187,29 @@ class CramerRaoBound:
     condition : λ_max/λ_min of D J D (inf when singular).
     """
 
-    information: np.ndarray
-    scale: np.ndarray
-    covariance: np.ndarray
-    sigma: np.ndarray
-    covariance_bayes: np.ndarray | None
-    sigma_bayes: np.ndarray | None
-    correlation: np.ndarray
-    eigenvalues: np.ndarray
-    eigenvectors: np.ndarray
+    information: Array
+    scale: Array
+    covariance: Array
+    sigma: Array
+    covariance_bayes: Array | None
+    sigma_bayes: Array | None
+    correlation: Array
+    eigenvalues: Array
+    eigenvectors: Array
     condition: float
 
 
-def correlation_matrix(covariance: np.ndarray) -> np.ndarray:
+def correlation_matrix(covariance: Array) -> Array:
     """C_ij / √(C_ii C_jj) of a covariance (n, n)."""
     s = np.sqrt(np.diag(covariance))
-    return covariance / np.outer(s, s)
+    return cast(Array, covariance / np.outer(s, s))
 
 
-def _bound(information: np.ndarray, d: np.ndarray, lam: np.ndarray, vec: np.ndarray, resolved: bool,
+def _bound(information: Array, d: Array, lam: Array, vec: Array, resolved: bool,
            bayesian: bool) -> CramerRaoBound:
     """The bound from the eigen-decomposition D J D = V Λ Vᵀ (ascending Λ)."""
+    cov_b: Array | None
+    sigma_b: Array | None
     n = len(d)
     if resolved:
         cov = d[:, None] * ((vec / lam) @ vec.T) * d[None, :]
@@ -224,7 +229,7 @@ def _bound(information: np.ndarray, d: np.ndarray, lam: np.ndarray, vec: np.ndar
     return CramerRaoBound(information, d, cov, sigma, cov_b, sigma_b, corr, lam, vec, condition)
 
 
-def crb(information: np.ndarray, prior_sigma=None) -> CramerRaoBound:
+def crb(information: Array, prior_sigma: ArrayLike | None = None) -> CramerRaoBound:
     """Cramér–Rao bound of an information matrix J (docs/design.md §4b).
 
     Computed in the normalized coordinates u = D⁻¹θ (D = diag(prior σ), or
@@ -250,7 +255,7 @@ def crb(information: np.ndarray, prior_sigma=None) -> CramerRaoBound:
     return _bound(j, d, lam, vec, lam[0] > n * EPS * lam[-1], prior_sigma is not None)
 
 
-def posterior_eigen(factor: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
+def posterior_eigen(factor: Array) -> tuple[Array, Array, bool]:
     """D J D = V Λ Vᵀ from a posterior factor F, P̃ = F Fᵀ = D⁻¹ (J + P_θ⁻¹)⁻¹ D⁻¹ (docs/design.md §4b).
 
     P̃ = (D J D + I)⁻¹, so with F = U S Wᵀ (SVD), μ = S² and Λ = (1 − μ)/μ, V = U. The singular
@@ -278,7 +283,7 @@ def posterior_eigen(factor: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
     return lam, vec, bool(lam[0] > tiny and lam[0] > tiny * tiny * lam[-1])
 
 
-def crb_from_posterior(factor: np.ndarray, prior_sigma) -> CramerRaoBound:
+def crb_from_posterior(factor: Array, prior_sigma: ArrayLike) -> CramerRaoBound:
     """:class:`CramerRaoBound` of a posterior bound given by its normalized factor (:func:`posterior_eigen`).
 
     The Bayesian bound (J + P_θ⁻¹)⁻¹ is D F Fᵀ D itself; J, J⁻¹ and the eigen-analysis are those
@@ -291,7 +296,7 @@ def crb_from_posterior(factor: np.ndarray, prior_sigma) -> CramerRaoBound:
     return _bound(information, d, lam, vec, resolved, True)
 
 
-def unbiased_sigma_over_time(covariances: np.ndarray, prior_sigma) -> np.ndarray:
+def unbiased_sigma_over_time(covariances: Array, prior_sigma: ArrayLike) -> Array:
     """(T, n) √diag J(t)⁻¹ of the information the data add, J = P(t)⁻¹ − P_θ⁻¹, from posterior covariances.
 
     P̃ = D⁻¹ P D⁻¹ = V diag(μ) Vᵀ (eigh, absolute error ~ ε), J⁻¹ = D V diag(μ/(1 − μ)) Vᵀ D; inf at the
@@ -310,20 +315,21 @@ def unbiased_sigma_over_time(covariances: np.ndarray, prior_sigma) -> np.ndarray
     with np.errstate(divide="ignore"):
         sigma = d[None, :] * np.sqrt(np.einsum("tik,tk->ti", vec ** 2, 1.0 / lam))
     sigma[~resolved] = np.inf
-    return sigma
+    return cast(Array, sigma)
 
 
-def whitened_sensitivities(s_meas: np.ndarray, r_diag: np.ndarray, d: np.ndarray) -> np.ndarray:
+def whitened_sensitivities(s_meas: Array, r_diag: Array, d: Array) -> Array:
     """R^{-1/2} S_k D, shape (K, m, n), for sensitivities (K, m, n), variances (m,), scale (n,).
 
     (S_k / √r) · d element by element, the product taken in place (one (K, m, n) array made, not two).
     """
     w = np.asarray(s_meas, dtype=float) / np.sqrt(np.asarray(r_diag, dtype=float))[None, :, None]
     w *= np.asarray(d, dtype=float)[None, None, :]
-    return w
+    return cast(Array, w)
 
 
-def crb_from_sensitivities(s_meas: np.ndarray, r_diag: np.ndarray, prior_sigma=None) -> CramerRaoBound:
+def crb_from_sensitivities(s_meas: Array, r_diag: Array,
+                           prior_sigma: ArrayLike | None = None) -> CramerRaoBound:
     """:func:`crb` of J = Σ S_kᵀR⁻¹S_k, by the SVD of the whitened stack instead of J (docs/design.md §4b).
 
     With A = [R^{-1/2} S_k D]_k (stacked rows) = U Σ Vᵀ, D J D = V Σ² Vᵀ; the
@@ -346,7 +352,8 @@ def crb_from_sensitivities(s_meas: np.ndarray, r_diag: np.ndarray, prior_sigma=N
     return _bound(w.T @ w, d, sv[::-1] ** 2, vt[::-1].T, sv[-1] > n * EPS * sv[0], prior_sigma is not None)
 
 
-def information_factor(s_meas: np.ndarray, r_diag: np.ndarray, prior_sigma: np.ndarray, upto=None) -> np.ndarray:
+def information_factor(s_meas: Array, r_diag: Array, prior_sigma: Array,
+                       upto: ArrayLike | None = None) -> Array:
     """Square-root information T with Tᵀ T = D J D + I, D = diag(prior σ) (docs/design.md §4b).
 
     Accumulated sample by sample (or segment by segment between the ``upto``
@@ -375,7 +382,7 @@ def information_factor(s_meas: np.ndarray, r_diag: np.ndarray, prior_sigma: np.n
     return out
 
 
-def bayesian_sigma(factors: np.ndarray, prior_sigma: np.ndarray) -> np.ndarray:
+def bayesian_sigma(factors: Array, prior_sigma: Array) -> Array:
     """σ_i(t) = √diag (J(t) + P_θ⁻¹)⁻¹ from square-root information factors (docs/design.md §4b).
 
     (J + P_θ⁻¹)⁻¹ = D T⁻¹ T⁻ᵀ D, so σ_i = D_i ‖row i of T⁻¹‖.
@@ -391,10 +398,10 @@ def bayesian_sigma(factors: np.ndarray, prior_sigma: np.ndarray) -> np.ndarray:
     d = np.asarray(prior_sigma, dtype=float)
     eye = np.eye(len(d))
     inv = np.stack([solve_triangular(t, eye) for t in factors])
-    return d[None, :] * np.sqrt(np.einsum("tij,tij->ti", inv, inv))
+    return cast(Array, d[None, :] * np.sqrt(np.einsum("tij,tij->ti", inv, inv)))
 
 
-def time_to_fraction(sigma_t: np.ndarray, prior: np.ndarray, fraction: float, times: np.ndarray) -> np.ndarray:
+def time_to_fraction(sigma_t: Array, prior: Array, fraction: float, times: Array) -> Array:
     """First time at which each parameter's σ(t) is at most ``fraction`` of its prior.
 
     Parameters
@@ -429,12 +436,12 @@ class ObservabilityReport:
     """
 
     names: tuple[str, ...]
-    times: np.ndarray
-    prior: np.ndarray
-    sigma_t: np.ndarray
+    times: Array
+    prior: Array
+    sigma_t: Array
     bound: CramerRaoBound
 
-    def time_to_fraction(self, fraction: float) -> np.ndarray:
+    def time_to_fraction(self, fraction: float) -> Array:
         """(n,) test duration [s] for each σ to reach ``fraction`` of its prior (NaN: not reached)."""
         return time_to_fraction(self.sigma_t, self.prior, fraction, self.times)
 
@@ -452,7 +459,7 @@ class ObservabilityReport:
         order = np.argsort(-np.abs(v))[:terms]
         return " ".join(f"{v[i]:+.2f} {self.names[i]}" for i in order)
 
-    def table(self, fractions=(0.1, 0.01)) -> str:
+    def table(self, fractions: Sequence[float] = (0.1, 0.01)) -> str:
         """A plain-text table: prior, CRB σ (display units), σ/prior, time to each fraction."""
         b = self.bound
         sig_b = b.sigma_bayes if b.sigma_bayes is not None else b.sigma
@@ -475,10 +482,10 @@ class ObservabilityReport:
         return "\n".join(lines)
 
 
-def observability_report(site: Site, x0: np.ndarray, h: float, steps: int, substeps: int = 1,
+def observability_report(site: Site, x0: Array, h: float, steps: int, substeps: int = 1,
                          position_quantum: float = POSITION_QUANTUM,
                          velocity_quantum: float = VELOCITY_QUANTUM,
-                         prior_sigma=None, theta=None) -> ObservabilityReport:
+                         prior_sigma: ArrayLike | None = None, theta: ArrayLike | None = None) -> ObservabilityReport:
     """The CRB of one test: sensitivities at θ (default 0), J(t), σ(t), eigen-analysis (docs/design.md §4b).
 
     Parameters
@@ -496,12 +503,12 @@ def observability_report(site: Site, x0: np.ndarray, h: float, steps: int, subst
     _, s = sensitivities(site, x0, h, steps, substeps, theta)
     r = measurement_noise(position_quantum, velocity_quantum)
     factors = information_factor(s[:, :N_MEAS], r, prior, upto=np.arange(steps + 1))
-    return ObservabilityReport(SENSOR_ERROR_NAMES, h * np.arange(steps + 1), prior,
+    return ObservabilityReport(SENSOR_ERROR_NAMES, cast(Array, h * np.arange(steps + 1)), prior,
                                bayesian_sigma(factors, prior), crb_from_sensitivities(s[:, :N_MEAS], r, prior))
 
 
-def scheduled_sensitivities(site: Site, x0: np.ndarray, h: float, steps: int, substeps: int, theta: np.ndarray,
-                            schedule: tuple = ()) -> tuple[np.ndarray, np.ndarray]:
+def scheduled_sensitivities(site: Site, x0: Array, h: float, steps: int, substeps: int, theta: Array,
+                            schedule: tuple[Injection, ...] = ()) -> tuple[Array, Array]:
     """:func:`sensitivities` of a test with velocity injections during the run (docs/design.md §3, §4b).
 
     At each communication point the injections due there
@@ -535,13 +542,13 @@ def scheduled_sensitivities(site: Site, x0: np.ndarray, h: float, steps: int, su
     return x, s
 
 
-def _later_injections(schedule: tuple, h: float, steps: int) -> tuple:
+def _later_injections(schedule: tuple[Injection, ...], h: float, steps: int) -> tuple[Injection, ...]:
     """The injections of ``schedule`` due at a communication point after t = 0 (docs/design.md §3)."""
     return tuple(i for i in schedule if ins.due_injections((i,), 0.0, steps * h))
 
 
-def scheduled_trajectory(site: Site, x0: np.ndarray, h: float, steps: int, substeps: int, theta: np.ndarray,
-                         schedule: tuple = ()) -> np.ndarray:
+def scheduled_trajectory(site: Site, x0: Array, h: float, steps: int, substeps: int, theta: Array,
+                         schedule: tuple[Injection, ...] = ()) -> Array:
     """x_k(θ) of :func:`scheduled_sensitivities` without the sensitivities (docs/design.md §3).
 
     The same RK4 steps and injections, at the cost of the INS alone: one
@@ -572,8 +579,8 @@ def scheduled_trajectory(site: Site, x0: np.ndarray, h: float, steps: int, subst
     return x
 
 
-def sigma_over_time(s_meas: np.ndarray, r_diag: np.ndarray, prior_sigma: np.ndarray,
-                    upto) -> tuple[np.ndarray, np.ndarray]:
+def sigma_over_time(s_meas: Array, r_diag: Array, prior_sigma: Array,
+                    upto: ArrayLike) -> tuple[Array, Array]:
     """CRB σ_i(t) with and without the prior, over time, from one factor per time (docs/design.md §4b).
 
     The factor T(t) with Tᵀ T = D J(t) D (D = diag prior σ) is accumulated by

@@ -93,14 +93,15 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import NamedTuple
+from typing import NamedTuple, cast
 
 import numpy as np
+from numpy.typing import ArrayLike
 from scipy.linalg.lapack import dgeqrf
 
 from .batch import output_difference
-from ..compiled import AVAILABLE as _COMPILED
-from ..physics.ins import Site, apply_injections, due_injections, step as ins_step
+from ..compiled import AVAILABLE as _COMPILED, Array
+from ..physics.ins import Injection, Site, apply_injections, due_injections, step as ins_step
 from ..physics.ins_tangent import step_tangent
 from .observability import N_MEAS, measurement_noise, scheduled_trajectory
 from .smoother_kernel import bias_path, smoother_pass, tangent_run, trajectory_run
@@ -125,15 +126,15 @@ class NoiseModel(sensors.NoiseModel):
 
     __slots__ = ()
 
-    def white_sigma(self, h: float) -> np.ndarray:
+    def white_sigma(self, h: float) -> Array:
         """√diag Q_k (5,) of the draw held over a step h [s]: N/√h per channel [m/s², m/s², rad/s ×3]."""
         return self.channels(NOISE_CHANNELS)[0] / math.sqrt(h)
 
-    def bias_sigma(self) -> np.ndarray:
+    def bias_sigma(self) -> Array:
         """Stationary σ_b (5,) per channel [m/s², m/s², rad/s ×3]."""
         return self.channels(NOISE_CHANNELS)[1]
 
-    def bias_decay(self, h: float) -> np.ndarray:
+    def bias_decay(self, h: float) -> Array:
         """a = e^{−h/τ} (5,) per channel over a step h [s]."""
         tau = self.channels(NOISE_CHANNELS)[2]
         if np.any(~(tau > 0.0)):
@@ -162,17 +163,17 @@ class SmootherResult:
     bias : (N, 5) the estimated bias-instability states b_k (0 in absent channels).
     """
 
-    theta: np.ndarray
-    covariance: np.ndarray
-    sigma: np.ndarray
+    theta: Array
+    covariance: Array
+    sigma: Array
     iterations: int
     cost: float
     converged: bool
     cost_history: tuple[float, ...] = field(default_factory=tuple)
     dof: int = 0
     passes: int = 0
-    noise: np.ndarray | None = None
-    bias: np.ndarray | None = None
+    noise: Array | None = None
+    bias: Array | None = None
 
     def errors(self) -> SensorErrors:
         """θ̂ as :class:`~ginscal.components.physics.sensors.SensorErrors`."""
@@ -182,17 +183,17 @@ class SmootherResult:
 class _Controls(NamedTuple):
     """An iterate in normalized coordinates: θ̃ (11), b̃_0 (n_b), ũ (N, n_w + n_b) = [w̃_k, w̃_b,k]."""
 
-    theta: np.ndarray
-    bias0: np.ndarray
-    u: np.ndarray
+    theta: Array
+    bias0: Array
+    u: Array
 
-    def __add__(self, other):                      # c + α Δ
+    def __add__(self, other: _Controls) -> _Controls:  # type: ignore[override]  # c + α Δ, not tuple concatenation
         return _Controls(self.theta + other.theta, self.bias0 + other.bias0, self.u + other.u)
 
     def scaled(self, alpha: float) -> "_Controls":
         return _Controls(alpha * self.theta, alpha * self.bias0, alpha * self.u)
 
-    def minus(self, other) -> "_Controls":
+    def minus(self, other: _Controls) -> "_Controls":
         return _Controls(self.theta - other.theta, self.bias0 - other.bias0, self.u - other.u)
 
     def prior_cost(self) -> float:
@@ -213,16 +214,16 @@ class Linearization(NamedTuple):
     phi, gamma : (N, 8, 8), (N, 8, 11) the raw Jacobians ∂Ψ/∂x, ∂Ψ/∂θ (SI) at the iterate.
     """
 
-    x: np.ndarray
-    top: np.ndarray
-    g_nav: np.ndarray
-    offset: np.ndarray
-    z: np.ndarray
-    phi: np.ndarray
-    gamma: np.ndarray
+    x: Array
+    top: Array
+    g_nav: Array
+    offset: Array
+    z: Array
+    phi: Array
+    gamma: Array
 
 
-def _triangular(a: np.ndarray) -> np.ndarray:
+def _triangular(a: Array) -> Array:
     """R (n, n) upper triangular of the Householder QR of a (m ≥ n, n) (LAPACK dgeqrf; Q never formed)."""
     qr, _, _, info = dgeqrf(np.array(a, order="F"), overwrite_a=True)
     if info != 0:
@@ -231,10 +232,10 @@ def _triangular(a: np.ndarray) -> np.ndarray:
     mask = _UPPER.get(n)
     if mask is None:
         mask = _UPPER[n] = np.triu(np.ones((n, n)))
-    return qr[:n, :n] * mask
+    return cast(Array, qr[:n, :n] * mask)
 
 
-_UPPER: dict[int, np.ndarray] = {}
+_UPPER: dict[int, Array] = {}
 """Upper-triangular masks by size (np.triu costs more than the QR at these sizes)."""
 
 
@@ -257,9 +258,10 @@ class IteratedSmoother:
     tolerance : stop when every |Δθ_i| < tolerance · σ_i; max_iterations : Gauss–Newton step limit.
     """
 
-    def __init__(self, site: Site, x0: np.ndarray, h: float, steps: int, substeps: int = 1,
-                 noise: NoiseModel = NoiseModel(), prior_sigma=None, injections: tuple = (),
-                 tolerance: float = 1e-3, max_iterations: int = 20):
+    def __init__(self, site: Site, x0: Array, h: float, steps: int, substeps: int = 1,
+                 noise: NoiseModel = NoiseModel(), prior_sigma: ArrayLike | None = None,
+                 injections: tuple[Injection, ...] = (),
+                 tolerance: float = 1e-3, max_iterations: int = 20) -> None:
         self.site, self.h, self.steps, self.substeps = site, float(h), int(steps), int(substeps)
         self.x0 = np.asarray(x0, dtype=float)
         self.noise = NoiseModel(*noise)
@@ -290,11 +292,11 @@ class IteratedSmoother:
                                           np.zeros(N_THETA), self.injections)
 
     # ---- the iterate: controls → per-step errors → trajectory → cost ---------------------------------
-    def _zero_controls(self, theta0=None) -> _Controls:
+    def _zero_controls(self, theta0: ArrayLike | None = None) -> _Controls:
         t = np.zeros(N_THETA) if theta0 is None else np.asarray(theta0, dtype=float) / self.prior
         return _Controls(t, np.zeros(self.nb), np.zeros((self.steps, self.nw + self.nb)))
 
-    def biases(self, c: _Controls) -> np.ndarray:
+    def biases(self, c: _Controls) -> Array:
         """b̃_k (N, n_b) of the controls: b̃_0, b̃_{k+1} = a b̃_k + √(1 − a²) w̃_b,k (normalized).
 
         Compiled where numba is available (:func:`~ginscal.components.estimation.smoother_kernel.bias_path`,
@@ -309,7 +311,7 @@ class IteratedSmoother:
                 b[k + 1] = self.decay * b[k] + gain * c.u[k, self.nw:]
         return b
 
-    def step_errors(self, c: _Controls) -> np.ndarray:
+    def step_errors(self, c: _Controls) -> Array:
         """θ + E (b_k + w_k) (N, 11) [SI], the sensor errors the GINS has over step k (eq. S2)."""
         v = np.broadcast_to(c.theta * self.prior, (self.steps, N_THETA)).copy()
         if self.nw:
@@ -318,7 +320,7 @@ class IteratedSmoother:
             v[:, CHANNEL_SLOTS[self.bias_channels]] += self.biases(c) * self.bias_scale
         return v
 
-    def trajectory(self, c: _Controls) -> np.ndarray:
+    def trajectory(self, c: _Controls) -> Array:
         """x_k (N+1, 8) of eq. (S2) for the controls (the INS run, injections included).
 
         One compiled call where numba is available
@@ -337,14 +339,14 @@ class IteratedSmoother:
             x[k + 1] = apply_injections(y, self.injections, k * self.h, (k + 1) * self.h)
         return x
 
-    def cost(self, c: _Controls, z: np.ndarray, x: np.ndarray | None = None) -> float:
+    def cost(self, c: _Controls, z: Array, x: Array | None = None) -> float:
         """J of eq. (S1) at the controls (their trajectory x is integrated if not given)."""
         x = self.trajectory(c) if x is None else x
         r = (z - output_difference(x, self.truth)) * self.whiten
         return float(np.sum(r * r)) + c.prior_cost()
 
     # ---- linearization (S3) --------------------------------------------------------------------------
-    def linearize(self, c: _Controls, z: np.ndarray) -> Linearization:
+    def linearize(self, c: _Controls, z: Array) -> Linearization:
         """The normalized linear model (S3) about the iterate c: one tangent-linear pass of the INS.
 
         The pass is one compiled call where numba is available
@@ -380,7 +382,7 @@ class IteratedSmoother:
         return Linearization(x, top, g_nav, offset, z_lin, phi, gamma)
 
     # ---- the linear smoother: square-root filter forward (S4), Bryson–Frazier backward (S5) ----------
-    def solve(self, lin: Linearization) -> tuple[_Controls, np.ndarray, np.ndarray]:
+    def solve(self, lin: Linearization) -> tuple[_Controls, Array, Array]:
         """The Gauss–Newton point of the linear model: smoothed controls and θ's normalized covariance.
 
         Returns
@@ -444,7 +446,7 @@ class IteratedSmoother:
             rho = g
         return _Controls(theta, rho[bb].copy(), u), cov_theta, rho[th].copy()
 
-    def smooth(self, lin: Linearization) -> tuple[_Controls, np.ndarray, np.ndarray]:
+    def smooth(self, lin: Linearization) -> tuple[_Controls, Array, Array]:
         """:meth:`solve`, compiled where numba is available
         (:func:`~ginscal.components.estimation.smoother_kernel.smoother_pass`: the same equations,
         results within round-off of :meth:`solve`'s); :meth:`solve` itself where it is not."""
@@ -457,7 +459,7 @@ class IteratedSmoother:
         return _Controls(theta, bias0, u), cov_theta, theta_smoothed
 
     # ---- Gauss–Newton with a line search (S6) ---------------------------------------------------------
-    def estimate(self, z: np.ndarray, theta0=None) -> SmootherResult:
+    def estimate(self, z: Array, theta0: ArrayLike | None = None) -> SmootherResult:
         """θ̂, its covariance and the noise path from a measurement record (docs/design.md §4c).
 
         Parameters

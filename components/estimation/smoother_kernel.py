@@ -47,6 +47,7 @@ import math
 import numpy as np
 
 from .. import compiled
+from ..compiled import Array
 from ..physics.ins import ins_rk4
 from ..physics.ins_tangent import tangent_step
 
@@ -59,7 +60,7 @@ N_MEAS = 4
 
 
 @compiled.jitable
-def householder_r(a, stop, split, work):
+def householder_r(a: Array, stop: int, split: int, work: Array) -> None:
     """In place, the R of the Householder QR of ``a`` (m, n): LAPACK dgeqr2's reflections and signs.
 
     Parameters
@@ -115,7 +116,8 @@ def householder_r(a, stop, split, work):
 
 
 @compiled.jitable
-def measurement_update(upper, s, z, arr, work, gain_t, weighted):
+def measurement_update(upper: Array, s: Array, z: Array, arr: Array, work: Array, gain_t: Array,
+                       weighted: Array) -> None:
     """The update of one sample by the array algorithm, in place (eq. S4 of :mod:`.smoother`).
 
     Parameters
@@ -175,7 +177,8 @@ def measurement_update(upper, s, z, arr, work, gain_t, weighted):
 
 
 @compiled.jit
-def smoother_pass(top, g_nav, offset, z, decay, bias_gain):
+def smoother_pass(top: Array, g_nav: Array, offset: Array, z: Array, decay: Array,
+                  bias_gain: Array) -> tuple[Array, Array, Array, Array, Array]:
     """The forward square-root filter and the backward Bryson–Frazier pass of one linearization.
 
     The compiled twin of :meth:`~.smoother.IteratedSmoother.solve` (eqs. S4, S5 of :mod:`.smoother`),
@@ -301,7 +304,7 @@ def smoother_pass(top, g_nav, offset, z, decay, bias_gain):
 
 
 @compiled.jit
-def bias_path(bias0, decay, gain, w, b):
+def bias_path(bias0: Array, decay: Array, gain: Array, w: Array, b: Array) -> None:
     """The bias-instability states of the controls, compiled: b̃_0 = bias0, b̃_{k+1} = a b̃_k + √(1 − a²) w̃_b,k.
 
     The loop of :meth:`~.smoother.IteratedSmoother.biases` (numpy, one step at a time), the same
@@ -323,7 +326,7 @@ def bias_path(bias0, decay, gain, w, b):
 
 
 @compiled.jitable
-def _inject(y, k, events, e):
+def _inject(y: Array, k: int, events: Array, e: int) -> int:
     """The injections of ``events`` (E, 3) [step, Δ_N, Δ_E] due at step ``k`` from index ``e`` on, in order:
     V_N += Δ_N, V_E += Δ_E each (as :func:`~ginscal.components.physics.ins.apply_injections`). Returns the
     next event index."""
@@ -335,7 +338,7 @@ def _inject(y, k, events, e):
 
 
 @compiled.jit
-def trajectory_run(h, n_sub, site_values, v, events, x):
+def trajectory_run(h: float, n_sub: int, site_values: Array, v: Array, events: Array, x: Array) -> None:
     """The INS run of :meth:`~.smoother.IteratedSmoother.trajectory` in one call: x_{k+1} = Ψ(x_k, v_k), then
     the injections due at t_{k+1} (the same :func:`~ginscal.components.physics.ins.ins_rk4` steps and sums: the
     same bits as the step-by-step loop).
@@ -354,7 +357,8 @@ def trajectory_run(h, n_sub, site_values, v, events, x):
 
 
 @compiled.jit
-def tangent_run(h, n_sub, site_values, v, events, x, phi, gamma):
+def tangent_run(h: float, n_sub: int, site_values: Array, v: Array, events: Array, x: Array, phi: Array,
+                gamma: Array) -> None:
     """The tangent-linear pass of :meth:`~.smoother.IteratedSmoother.linearize` in one call: x_{k+1}, Φ_k, Γ_k
     by :func:`~ginscal.components.physics.ins_tangent.tangent_step`, then the injections due at t_{k+1}
     (the same bits as the step-by-step loop).
