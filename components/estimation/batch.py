@@ -42,15 +42,17 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Mapping
+from typing import Mapping, cast
 
 import numpy as np
+from numpy.typing import ArrayLike
 from scipy.linalg import solve_triangular
 from scipy.linalg.lapack import dgeqrf
 
+from ..compiled import Array
 from ..linalg import triangular_factor
 from ..physics import ins
-from ..physics.ins import Site
+from ..physics.ins import Injection, Site
 from ..physics.sensors import POSITION_QUANTUM, SENSOR_ERROR_NAMES, TABLE1_SIGMA, VELOCITY_QUANTUM, SensorErrors
 from ..physics.transform import wrapped_difference
 from .observability import (
@@ -67,7 +69,7 @@ CHORD_CONTRACTION = 1e-3
 """A chord step is taken only while it is at most this fraction of the step before it (docs/design.md §4a)."""
 
 
-def output_difference(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+def output_difference(a: Array, b: Array) -> Array:
     """a − b of (…, 4) rows [L, l, V_N, V_E], the longitude wrapped to [−π, π] (docs/design.md §4).
 
     Parameters
@@ -83,10 +85,10 @@ def output_difference(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     # wrapped_difference is d itself for |d| < π: only the differences across the cut are computed
     across = np.isfinite(longitude) & (np.abs(longitude) >= math.pi)
     longitude[across] = [wrapped_difference(v) for v in longitude[across]]
-    return d
+    return cast(Array, d)
 
 
-def _columns(signals) -> np.ndarray:
+def _columns(signals: Mapping[str, ArrayLike] | ArrayLike) -> Array:
     if isinstance(signals, Mapping):
         missing = [n for n in MEASUREMENT_NAMES if n not in signals]
         if missing:
@@ -98,7 +100,7 @@ def _columns(signals) -> np.ndarray:
     return a[:, :N_MEAS]
 
 
-def measurement_record(gins, truth) -> np.ndarray:
+def measurement_record(gins: Mapping[str, ArrayLike] | ArrayLike, truth: Mapping[str, ArrayLike] | ArrayLike) -> Array:
     """The measurement record z_k = GINS − true from two recorded output series (docs/design.md §4).
 
     Parameters
@@ -141,9 +143,9 @@ class CalibrationResult:
     passes : sensitivity passes made (the one at θ = 0 made at construction not counted).
     """
 
-    theta: np.ndarray
-    covariance: np.ndarray
-    sigma: np.ndarray
+    theta: Array
+    covariance: Array
+    sigma: Array
     iterations: int
     cost: float
     converged: bool
@@ -173,9 +175,10 @@ class BatchCalibration:
     injections : the velocity injections after t = 0 (:func:`ginscal.components.physics.ins.injection_schedule`).
     """
 
-    def __init__(self, site: Site, x0: np.ndarray, h: float, steps: int, substeps: int = 1,
+    def __init__(self, site: Site, x0: Array, h: float, steps: int, substeps: int = 1,
                  position_quantum: float = POSITION_QUANTUM, velocity_quantum: float = VELOCITY_QUANTUM,
-                 prior_sigma=None, tolerance: float = 1e-3, max_iterations: int = 20, injections: tuple = ()):
+                 prior_sigma: ArrayLike | None = None, tolerance: float = 1e-3, max_iterations: int = 20,
+                 injections: tuple[Injection, ...] = ()) -> None:
         self.site, self.h, self.steps, self.substeps = site, float(h), int(steps), int(substeps)
         self.x0 = np.asarray(x0, dtype=float)
         self.prior = TABLE1_SIGMA.as_array() if prior_sigma is None else np.asarray(prior_sigma, dtype=float)
@@ -187,26 +190,26 @@ class BatchCalibration:
                                        np.zeros(len(SENSOR_ERROR_NAMES)), self.injections)
         self._at_zero = (np.zeros(len(SENSOR_ERROR_NAMES)), self.truth, self._whitened(s0))
 
-    def predicted(self, x: np.ndarray) -> np.ndarray:
+    def predicted(self, x: Array) -> Array:
         """h_k(θ) = x_k(θ)[:4] − x_k(0)[:4] for a trajectory x (N+1, 8) → (N+1, 4)."""
         return output_difference(x, self.truth)
 
-    def _whitened(self, s: np.ndarray) -> np.ndarray:
+    def _whitened(self, s: Array) -> Array:
         """The whitened Jacobian in u, R^{-1/2} S_k D stacked (4(N+1), 11), of sensitivities (N+1, 8, 11)."""
         return whitened_sensitivities(s[:, :N_MEAS], self.r_diag, self.prior).reshape(-1, len(self.prior))
 
-    def _residual(self, theta: np.ndarray, z: np.ndarray, x: np.ndarray):
+    def _residual(self, theta: Array, z: Array, x: Array) -> tuple[Array, float]:
         """Whitened residual (4(N+1),) and cost at θ, of the trajectory x (N+1, 8) of θ."""
         r = ((z - self.predicted(x)) * self.whiten).ravel()
         u = theta / self.prior
         return r, float(r @ r + u @ u)
 
-    def _evaluate(self, theta: np.ndarray, z: np.ndarray):
+    def _evaluate(self, theta: Array, z: Array) -> tuple[Array, float]:
         """Whitened residual and cost at θ from the trajectory alone (no sensitivities)."""
         x = scheduled_trajectory(self.site, self.x0, self.h, self.steps, self.substeps, theta, self.injections)
         return self._residual(theta, z, x)
 
-    def _linearize(self, theta: np.ndarray, z: np.ndarray):
+    def _linearize(self, theta: Array, z: Array) -> tuple[Array, float, Array, bool]:
         """Whitened residual (4(N+1),), whitened Jacobian in u (4(N+1), 11), cost at θ; whether a pass was made."""
         if np.array_equal(theta, self._at_zero[0]):
             x, a = self._at_zero[1:]
@@ -214,7 +217,7 @@ class BatchCalibration:
         x, s = scheduled_sensitivities(self.site, self.x0, self.h, self.steps, self.substeps, theta, self.injections)
         return *self._residual(theta, z, x), self._whitened(s), True
 
-    def estimate(self, z: np.ndarray, theta0=None) -> CalibrationResult:
+    def estimate(self, z: Array, theta0: ArrayLike | None = None) -> CalibrationResult:
         """θ̂ and its covariance from a measurement record z (N+1, 4) (docs/design.md §4a).
 
         Parameters
@@ -287,7 +290,7 @@ class BatchCalibration:
         return CalibrationResult(theta, cov, np.sqrt(np.diag(cov)), iterations, cost, converged, tuple(history), passes)
 
 
-def _factor(a: np.ndarray, r: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _factor(a: Array, r: Array, u: Array) -> tuple[Array, Array]:
     """T (n, n) and the first n entries of Qᵀb of the QR of [A | b], A = [a; I], b = [r; −u] (docs/design.md §4a).
 
     Householder QR by LAPACK ``dgeqrf`` (what ``numpy.linalg.qr`` calls) of
@@ -306,9 +309,9 @@ def _factor(a: np.ndarray, r: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np
     return np.triu(qr[:n, :n]), qr[:n, n].copy()
 
 
-def synthetic_record(site: Site, x0: np.ndarray, h: float, steps: int, substeps: int, theta: np.ndarray,
+def synthetic_record(site: Site, x0: Array, h: float, steps: int, substeps: int, theta: Array,
                      quanta: tuple[float, float] = (POSITION_QUANTUM, VELOCITY_QUANTUM),
-                     rng: np.random.Generator | None = None, truth: np.ndarray | None = None) -> np.ndarray:
+                     rng: np.random.Generator | None = None, truth: Array | None = None) -> Array:
     """A measurement record of a simulated test: GINS with θ plus quantization noise, minus truth.
 
     The GINS run is :func:`ginscal.components.physics.ins.integrate` with sensor errors θ;

@@ -35,6 +35,7 @@ from typing import Callable, Mapping
 
 import numpy as np
 
+from ..compiled import Array
 from ..physics import ins
 from ..physics.sensors import SENSOR_ERROR_NAMES, TABLE1_SIGMA
 from . import posterior_bound as pcrb
@@ -72,7 +73,7 @@ class CalibrationBound:
     """
 
     report: ObservabilityReport
-    unbiased_sigma_t: np.ndarray
+    unbiased_sigma_t: Array
     substeps: int
     position_quantum: float
     velocity_quantum: float
@@ -84,12 +85,12 @@ class CalibrationBound:
         """name → value [SI] of each non-zero process noise of the bound (empty: quantization only)."""
         return self.noise.process_noise()
 
-    def unbiased_time_to_fraction(self, fraction: float) -> np.ndarray:
+    def unbiased_time_to_fraction(self, fraction: float) -> Array:
         """(11,) test duration [s] for each σ without the prior to reach ``fraction`` of the prior (NaN: never)."""
         return time_to_fraction(self.unbiased_sigma_t, self.report.prior, fraction, self.report.times)
 
 
-def prior_sigma(prior: Mapping[str, float] | None) -> np.ndarray:
+def prior_sigma(prior: Mapping[str, float] | None) -> Array:
     """(11,) prior σ [SI]: ``prior[name]`` where given, else Table 1; ValueError unless each is > 0 and finite."""
     table1 = dict(zip(SENSOR_ERROR_NAMES, TABLE1_SIGMA.as_array()))
     values = np.array([float((prior or {}).get(name, table1[name])) for name in SENSOR_ERROR_NAMES])
@@ -161,7 +162,9 @@ def report_for(parameters: Mapping[str, float], start: float, stop: float, step:
                             noise.position_quantum, noise.velocity_quantum, noise, made)
 
 
-def _quantization_bound(site, x0, step, steps, substeps, sigma0, schedule, noise, progress) -> CalibrationBound:
+def _quantization_bound(site: ins.Site, x0: Array, step: float, steps: int, substeps: int, sigma0: Array,
+                        schedule: tuple[ins.Injection, ...], noise: pcrb.NoiseModel,
+                        progress: Callable[[float, str], None] | None) -> CalibrationBound:
     """The bound of a test whose only noise is the output quantization: §4b's, from the sensitivities."""
     if progress:
         progress(0.0, f"sensitivities of {steps} steps")

@@ -67,13 +67,15 @@ from __future__ import annotations
 
 import math
 import time
-from typing import NamedTuple
+from typing import NamedTuple, cast
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .. import compiled
+from ..compiled import Array
 from ..linalg import triangular_factor
-from ..physics.ins import Site, apply_injections, due_injections, initial_state
+from ..physics.ins import Injection, Site, apply_injections, due_injections, initial_state
 from ..physics.ins_tangent import step_tangent, tangent_step
 from ..physics.parameters import SENSOR_PARAMETERS
 from ..physics import sensors
@@ -99,11 +101,11 @@ class NoiseModel(sensors.NoiseModel):
 
     __slots__ = ()
 
-    def white_density(self) -> np.ndarray:
+    def white_density(self) -> Array:
         """(5,) white-noise densities N² on (gyro x, y, z, accel x, y) [rad²/s, rad²/s, rad²/s, m²/s³, m²/s³]."""
         return self.channels(BIAS_NAMES)[0] ** 2
 
-    def instability(self) -> tuple[np.ndarray, np.ndarray]:
+    def instability(self) -> tuple[Array, Array]:
         """(5,) stationary σ_b and (5,) τ [s] of the bias Gauss–Markov states (gyro x, y, z, accel x, y)."""
         _, sigma, tau = self.channels(BIAS_NAMES)
         return sigma, tau
@@ -148,13 +150,13 @@ class Linearization(NamedTuple):
     site: Site
     h: float
     substeps: int
-    x: np.ndarray
-    phi: np.ndarray
-    gamma: np.ndarray
+    x: Array
+    phi: Array
+    gamma: Array
 
 
-def linearize(site: Site, x0: np.ndarray, h: float, steps: int, substeps: int = 1, theta=None,
-              schedule: tuple = ()) -> Linearization:
+def linearize(site: Site, x0: Array, h: float, steps: int, substeps: int = 1, theta: ArrayLike | None = None,
+              schedule: tuple[Injection, ...] = ()) -> Linearization:
     """Φ_j, Γ_j of every RK4 sub-step along the trajectory at θ (E1).
 
     Each communication step is ``substeps`` tangent steps of one sub-step of
@@ -204,7 +206,7 @@ def linearize(site: Site, x0: np.ndarray, h: float, steps: int, substeps: int = 
     return Linearization(site, float(h), m, x, phi, gamma)
 
 
-def state_scale(site: Site, noise: NoiseModel) -> np.ndarray:
+def state_scale(site: Site, noise: NoiseModel) -> Array:
     """(8,) T of the normalized INS error T δx: position and velocity per measurement σ, δq per k_q/σ_v.
 
     T = [1/σ_p, 1/σ_p, 1/σ_v, 1/σ_v, k_q/σ_v (× 4)], σ = q/√12, k_q = 2g/ω_s, ω_s = √(g/a)
@@ -215,7 +217,7 @@ def state_scale(site: Site, noise: NoiseModel) -> np.ndarray:
     return np.array([1.0 / sp, 1.0 / sp, 1.0 / sv, 1.0 / sv] + [kq / sv] * 4)
 
 
-def initial_factor(n_bias: int) -> np.ndarray:
+def initial_factor(n_bias: int) -> Array:
     """S_0 (n, n), n = 8 + 11 + n_bias, of P_0 = blockdiag(0, I, I) in normalized coordinates (δx_0 = 0 known)."""
     n = N_STATE + N_THETA + n_bias
     s = np.zeros((n, n))
@@ -223,8 +225,8 @@ def initial_factor(n_bias: int) -> np.ndarray:
     return s
 
 
-def time_update(s: np.ndarray, phi_n: np.ndarray, gamma_n: np.ndarray, gamma_b: np.ndarray, decay: np.ndarray,
-                noise_x: np.ndarray, noise_b: np.ndarray) -> np.ndarray:
+def time_update(s: Array, phi_n: Array, gamma_n: Array, gamma_b: Array, decay: Array,
+                noise_x: Array, noise_b: Array) -> Array:
     """One sub-step of (E1), (E2) on the factor S (E6), normalized coordinates.
 
     Parameters
@@ -255,7 +257,7 @@ def time_update(s: np.ndarray, phi_n: np.ndarray, gamma_n: np.ndarray, gamma_b: 
     return triangular_factor(np.vstack([fs.T, low.T])).T
 
 
-def measurement_update(s: np.ndarray) -> np.ndarray:
+def measurement_update(s: Array) -> Array:
     """The update (E7) by z = [I_4 0] u + v, v ~ N(0, I) (normalized coordinates).
 
     Parameters
@@ -292,21 +294,21 @@ class PosteriorBound(NamedTuple):
     """
 
     names: tuple[str, ...]
-    times: np.ndarray
-    prior: np.ndarray
-    sigma: np.ndarray
-    covariances: np.ndarray
-    covariance: np.ndarray
-    nav_sigma: np.ndarray
+    times: Array
+    prior: Array
+    sigma: Array
+    covariances: Array
+    covariance: Array
+    nav_sigma: Array
     noise: NoiseModel
-    factor: np.ndarray
+    factor: Array
 
-    def ratio(self) -> np.ndarray:
+    def ratio(self) -> Array:
         """(11,) final PCRB σ / prior σ."""
-        return self.sigma[-1] / self.prior
+        return cast(Array, self.sigma[-1] / self.prior)
 
 
-def bound_of_linearization(lin: Linearization, noise: NoiseModel, prior_sigma=None,
+def bound_of_linearization(lin: Linearization, noise: NoiseModel, prior_sigma: ArrayLike | None = None,
                            record_every: int = 1) -> PosteriorBound:
     """The PCRB recursion (E1)–(E7) on a given :class:`Linearization`.
 
@@ -370,8 +372,9 @@ def bound_of_linearization(lin: Linearization, noise: NoiseModel, prior_sigma=No
     return PosteriorBound(SENSOR_ERROR_NAMES, times, prior, sig, cov, cov[-1].copy(), nav, noise, s[th].copy())
 
 
-def posterior_bound(site: Site, x0: np.ndarray, h: float, steps: int, substeps: int, noise: NoiseModel,
-                    prior_sigma=None, theta=None, record_every: int = 1) -> PosteriorBound:
+def posterior_bound(site: Site, x0: Array, h: float, steps: int, substeps: int, noise: NoiseModel,
+                    prior_sigma: ArrayLike | None = None, theta: ArrayLike | None = None,
+                    record_every: int = 1) -> PosteriorBound:
     """PCRB of θ for one test with every noise of ``noise`` (docs/design.md §4b; (E1)–(E7)).
 
     Parameters
@@ -426,10 +429,10 @@ class ErrorBudget(NamedTuple):
 
     names: tuple[str, ...]
     sources: tuple[str, ...]
-    prior: np.ndarray
+    prior: Array
     duration: float
-    sigma: np.ndarray
-    total: np.ndarray
+    sigma: Array
+    total: Array
     limiting: tuple[str, ...]
     noise: NoiseModel
 
@@ -438,8 +441,9 @@ class ErrorBudget(NamedTuple):
         return budget_table(self)
 
 
-def error_budget(site: Site, x0: np.ndarray, h: float, steps: int, substeps: int, noise: NoiseModel,
-                 prior_sigma=None, theta=None, schedule: tuple = ()) -> ErrorBudget:
+def error_budget(site: Site, x0: Array, h: float, steps: int, substeps: int, noise: NoiseModel,
+                 prior_sigma: ArrayLike | None = None, theta: ArrayLike | None = None,
+                 schedule: tuple[Injection, ...] = ()) -> ErrorBudget:
     """The error budget: the PCRB per noise source (quantization + source) and with all (docs/design.md §4b).
 
     Parameters
@@ -453,8 +457,8 @@ def error_budget(site: Site, x0: np.ndarray, h: float, steps: int, substeps: int
     return budget_of_linearization(linearize(site, x0, h, steps, substeps, theta, schedule), noise, prior_sigma)
 
 
-def budget_of_linearization(lin: Linearization, noise: NoiseModel, prior_sigma=None,
-                            total: np.ndarray | None = None) -> ErrorBudget:
+def budget_of_linearization(lin: Linearization, noise: NoiseModel, prior_sigma: ArrayLike | None = None,
+                            total: Array | None = None) -> ErrorBudget:
     """:func:`error_budget` on a given :class:`Linearization` (the linearization does not depend on the noise).
 
     ``total``: the final σ (11,) with every source when the caller has it already (the last row of a
