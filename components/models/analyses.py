@@ -19,10 +19,12 @@ from __future__ import annotations
 import collections
 import dataclasses
 import math
-from typing import Any, Mapping
+from typing import Any, Callable, Mapping, TypeVar
 
 import numpy as np
+from numpy.typing import ArrayLike
 
+from ..compiled import Array
 from ..estimation.batch import BatchCalibration, measurement_record
 from ..estimation.kalman import correlations
 from ..estimation.smoother import IteratedSmoother, NoiseModel as SmootherNoise
@@ -39,7 +41,7 @@ GRID_TOLERANCE = 1e-9
 BATCH_CACHE_SIZE = 2
 """Most :class:`~.batch.BatchCalibration` objects :func:`shared_batch` keeps (each holds the truth and its
 sensitivities, 96 doubles per sample)."""
-_BATCHES: collections.OrderedDict = collections.OrderedDict()
+_BATCHES: collections.OrderedDict[tuple[object, ...], Any] = collections.OrderedDict()
 
 _FILTER = {v.name: v for v in CalibrationFilterModel.variables}
 _SENSOR = {v.name: v for v in SENSOR_PARAMETERS}
@@ -82,7 +84,7 @@ def _variables() -> tuple[Variable, ...]:
     return (*params, *inputs, *tuple(outputs))
 
 
-def uniform_step(time: np.ndarray) -> float:
+def uniform_step(time: Array) -> float:
     """The step h [s] of a uniform time grid t_k = t0 + k h (ValueError, one line, otherwise)."""
     time = np.asarray(time, dtype=float)
     if time.ndim != 1 or len(time) < 2:
@@ -94,15 +96,19 @@ def uniform_step(time: np.ndarray) -> float:
     return float(h)
 
 
-def _bits(values) -> tuple[str, ...]:
+def _bits(values: ArrayLike) -> tuple[str, ...]:
     """``float.hex`` of each value: equal for bit-equal floats only (0.0 and −0.0 differ)."""
     return tuple(float(v).hex() for v in np.ravel(np.asarray(values, dtype=float)))
 
 
-def _shared(key: tuple, build):
+_Shared = TypeVar("_Shared")
+"""The type of an object of the :func:`_shared` cache."""
+
+
+def _shared(key: tuple[object, ...], build: Callable[[], _Shared]) -> _Shared:
     """The cached object of ``key`` (built by ``build()`` when absent), the :data:`BATCH_CACHE_SIZE` most
     recently used kept."""
-    made = _BATCHES.pop(key, None)
+    made: _Shared | None = _BATCHES.pop(key, None)
     if made is None:
         made = build()
     _BATCHES[key] = made
@@ -111,9 +117,9 @@ def _shared(key: tuple, build):
     return made
 
 
-def shared_batch(site: ins.Site, x0: np.ndarray, h: float, steps: int, substeps: int, position_quantum: float,
-                 velocity_quantum: float, prior_sigma, tolerance: float, max_iterations: int,
-                 injections: tuple) -> BatchCalibration:
+def shared_batch(site: ins.Site, x0: Array, h: float, steps: int, substeps: int, position_quantum: float,
+                 velocity_quantum: float, prior_sigma: ArrayLike, tolerance: float, max_iterations: int,
+                 injections: tuple[ins.Injection, ...]) -> BatchCalibration:
     """The :class:`~.batch.BatchCalibration` of these arguments, shared by the analyses of one process.
 
     Its construction integrates the truth and its sensitivities at θ = 0
@@ -130,8 +136,9 @@ def shared_batch(site: ins.Site, x0: np.ndarray, h: float, steps: int, substeps:
                                                  prior_sigma, tolerance, max_iterations, injections))
 
 
-def shared_smoother(site: ins.Site, x0: np.ndarray, h: float, steps: int, substeps: int, noise: NoiseModel,
-                    prior_sigma, tolerance: float, max_iterations: int, injections: tuple) -> IteratedSmoother:
+def shared_smoother(site: ins.Site, x0: Array, h: float, steps: int, substeps: int, noise: NoiseModel,
+                    prior_sigma: ArrayLike, tolerance: float, max_iterations: int,
+                    injections: tuple[ins.Injection, ...]) -> IteratedSmoother:
     """The :class:`~.smoother.IteratedSmoother` of these arguments, shared by the analyses of one process.
 
     What it holds depends on the test alone (the truth x_k(0), the noise channels
@@ -205,7 +212,7 @@ class BatchCalibrationModel(Model):
         return shared_batch(*args, p["position_quantum"], p["velocity_quantum"], prior, p["tolerance"],
                             p["max_iterations"], self.schedule)
 
-    def analyse(self, time: np.ndarray, inputs: Mapping[str, np.ndarray]) -> dict[str, float]:
+    def analyse(self, time: Array, inputs: Mapping[str, Array]) -> dict[str, float]:
         """The outputs at the final time from the record (time (N,) [s], inputs name → (N,) SI).
 
         Raises
