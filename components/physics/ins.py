@@ -202,8 +202,8 @@ def output_writer() -> OutputWriter:
 def recorder() -> Recorder | None:
     """The compiled whole-record function :func:`ins_record` of :func:`record_into`, or None without numba.
 
-    ``f(x, h, steps, n_sub, site_values, error_values, sensed_errors, noise, out)``; without numba a
-    model records step by step instead.
+    ``f(x, h, n_sub, site_values, error_values, sensed_errors, noise, out)`` (the record's length is that of
+    ``noise``); without numba a model records step by step instead.
     """
     return ins_record if compiled.AVAILABLE else None
 
@@ -426,7 +426,7 @@ else:
 
 @compiled.jitable
 def site_tuple(values: Array | Sequence[float]) -> Site:
-    """The :class:`SiteTuple` of ``values`` (7,) = :meth:`Site.as_array`."""
+    """The :class:`SiteTuple` of ``values`` (7,) = :meth:`Site.as_array` (an array or its list)."""
     return SiteTuple(values[0], values[1], values[2], values[3], (values[4], values[5], values[6]))
 
 
