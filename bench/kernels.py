@@ -12,10 +12,8 @@ in this process unless said otherwise:
    ``ins.ins_rk4``), the tangent-linear step (``ins_tangent.step_tangent``
    vs ``ins_tangent.tangent_step``), the filter step of cases 1, 2, 3
    (``filters.filter_step`` vs ``filters.filter_step_kernel``, on the state after
-   50 steps), the filter models' whole ``do_step`` with array I/O (cases 1,
-   2 stepped as usual, and following the process's gain sequence as the
-   third and later runs of a configuration do) and the GINS model's
-   ``do_step``.
+   50 steps), the filter models' whole ``do_step`` with array I/O and the
+   GINS model's ``do_step``.
 2. **FMU slave wrapper**, the Python side of one communication step for the
    paper's five instances (gins, truth, case1-3): ``set_real`` of the
    connected inputs + ``do_step`` + ``get_real`` of every output, called on
@@ -35,13 +33,11 @@ in this process unless said otherwise:
    by ``ginscal build-fmus``); numba's import time is listed apart.
 4. **Whole steps**: the paper's scenario run by the Master on the FMUs
    (lean slave) and on the direct backend, each run in a process of its own, alternately; thread CPU time
-   per step, master included, of the third run of the process (the first two load the kernels and build
-   the gain sequences of cases 1–2, which the later runs follow).
+   per step, master included, of the third run of the process (the first loads the kernels).
 """
 from __future__ import annotations
 
 import argparse
-import contextlib
 import importlib.util
 import json
 import os
@@ -78,7 +74,7 @@ def summary(values: list[float]) -> str:
 def kernel_costs(repeats: int) -> dict[str, list[float]]:
     """µs per call: (reference, kernel) of the INS step, the tangent step, and the filter step of cases
     1, 2, 3 (on the state after 50 steps of the paper's test), and the models' whole do_step."""
-    from ginscal.components.estimation import filters, gain_sequence
+    from ginscal.components.estimation import filters
     from ginscal.components.models.calibration_filter import CalibrationFilterModel
     from ginscal.components.physics import ins, ins_tangent
     from ginscal.components.models import warm as kernels
@@ -113,27 +109,23 @@ def kernel_costs(repeats: int) -> dict[str, list[float]]:
         def run():
             m = CalibrationFilterModel({"case": case})
             config = m._configuration(1.0)
-            config = config._replace(site=m.site) if site_arg is None else config
+            config = config._replace(site=m.site) if site_arg is None else filters.plain_config(config)
             start = time.thread_time_ns()
             for u in inputs[:steps]:
                 function(config, u, m.x, m.P, m._F, m.innovation)
             return (time.thread_time_ns() - start) / 1e3 / steps
         return run
 
-    def model_run(case, steps, follow=False):
-        """Mean over ``steps`` steps of a new filter model each time; cases 1, 2 with ``follow``: along the
-        process's gain sequence (built by two runs first), else stepped as usual (:func:`gain_sequence.stepping_only`)."""
+    def model_run(case, steps):
+        """Mean over ``steps`` steps of a new filter model each time."""
         def run():
-            with contextlib.nullcontext() if follow else gain_sequence.stepping_only():
-                m = CalibrationFilterModel({"case": case})
+            m = CalibrationFilterModel({"case": case})
             start = time.thread_time_ns()
             for k, u in enumerate(inputs[:steps]):
                 m.set_input_array(u)
                 m.do_step(float(k), 1.0)
                 m.output_array()
             return (time.thread_time_ns() - start) / 1e3 / steps
-        if follow:
-            run(), run()
         return run
 
     runs = {}
@@ -143,8 +135,6 @@ def kernel_costs(repeats: int) -> dict[str, list[float]]:
         runs[f"filter case {case}, kernel filters.filter_step_kernel"] = filter_run(case, filters.filter_step_kernel,
                                                                              site_values, 2000)
         runs[f"filter case {case}, model set_input_array + do_step + output_array"] = model_run(case, 2000)
-        if case != 3:
-            runs[f"filter case {case}, model following the gain sequence (3rd run on)"] = model_run(case, 2000, True)
     calls["GINS model do_step + output_array"] = (lambda: (gins.do_step(50.0, 1.0), gins.output_array()), 20000)
     calls["TrueModel do_step + output_array"] = (lambda: (truth.do_step(50.0, 1.0), truth.output_array()), 20000)
     results = {name: [] for name in [*calls, *runs]}
@@ -296,8 +286,8 @@ from ginscal.orchestrator.scenario import load_scenario
 scenario = load_scenario(sys.argv[1])
 scenario = scenario.with_time(stop=float(sys.argv[2]))
 with Master(scenario, sys.argv[3]) as master:
-    master.run(0)  # warm-up; the filters of cases 1-2 mark their configuration (docs/design.md §5)
-    master.run(1)  # and build its gain sequence: from run 2 on they follow it
+    master.run(0)  # warm-up: the first calls of the kernels
+    master.run(1)
     cpu = time.thread_time()
     master.run(2)
     cpu = time.thread_time() - cpu

@@ -145,7 +145,7 @@ def spd_solve_matrix(a: Array, b: Array) -> Array:
 
 
 @compiled.jitable
-def cholesky_solve_loops(lo, b):
+def cholesky_solve_loops(lo: Array, b: Array) -> Array:
     """X = (L Lᵀ)⁻¹ B from the lower Cholesky factor L (n, n) of :func:`cholesky_loops`, B (n, m): L Y = B,
     then Lᵀ X = Y, column by column (compiled callers that need the factor once for several solves)."""
     n, m = b.shape

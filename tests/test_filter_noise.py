@@ -98,12 +98,11 @@ def test_without_instability_the_correlation_times_change_nothing():
     rng = np.random.default_rng(3)
     inputs, _ = record_inputs(120, {**drawn_errors(rng), "seed": 5})
     for case in (1, 3):
-        with gain_sequence.stepping_only():
-            expected = stepped(CalibrationFilterModel({"case": case}), inputs)
-            model = CalibrationFilterModel({"case": case, "gyro_bias_correlation_time": 7.0,
-                                            "accel_bias_correlation_time": 11.0})
-            assert model.x.size == (18 if case == 1 else 19)
-            assert np.array_equal(stepped(model, inputs), expected)
+        expected = stepped(CalibrationFilterModel({"case": case}), inputs)
+        model = CalibrationFilterModel({"case": case, "gyro_bias_correlation_time": 7.0,
+                                        "accel_bias_correlation_time": 11.0})
+        assert model.x.size == (18 if case == 1 else 19)
+        assert np.array_equal(stepped(model, inputs), expected)
 
 
 # --- the model: as the constant bias, decay and variance --------------------------------------------------------
@@ -133,10 +132,9 @@ def test_a_gauss_markov_state_acts_on_the_navigation_as_its_constant_bias(case):
     walks = {"gyro_random_walk": 1e-7, "accel_random_walk": 1e-4}
     rng = np.random.default_rng(11)
     inputs, _ = record_inputs(301, {**drawn_errors(rng), **INSTABILITY, **walks, "seed": 2, "v0_east": -1500 * FOOT})
-    with gain_sequence.stepping_only():
-        full = CalibrationFilterModel({"case": case, **INSTABILITY, **walks})
-        stepped(full, inputs[:300])  # a P with every correlation, b included
-        reduced = CalibrationFilterModel({"case": case, **walks})
+    full = CalibrationFilterModel({"case": case, **INSTABILITY, **walks})
+    stepped(full, inputs[:300])  # a P with every correlation, b included
+    reduced = CalibrationFilterModel({"case": case, **walks})
     n, size = full.n_nav, full.x.size
     t = _sum_map(full)
     x, p, u = full.x.copy(), full.P.copy(), inputs[300]
@@ -199,9 +197,8 @@ def test_without_measurements_the_bias_variance_relaxes_to_sigma2(case):
     rng = np.random.default_rng(4)
     steps, free = 200, 2000
     inputs, _ = record_inputs(steps + 1, {**drawn_errors(rng), **INSTABILITY, "seed": 9})
-    with gain_sequence.stepping_only():
-        model = CalibrationFilterModel({"case": case, **INSTABILITY})
-        stepped(model, inputs[:steps])
+    model = CalibrationFilterModel({"case": case, **INSTABILITY})
+    stepped(model, inputs[:steps])
     n, size = model.n_nav, model.x.size
     m = n + N_SENSOR
     config = model._configuration(1.0)._replace(site=model.site)
@@ -244,42 +241,14 @@ def test_the_whole_record_equals_the_stepped_filter_with_gauss_markov_states(cas
     parameters = {"case": case, **INSTABILITY, "quantization_mode": QUANTIZATION_FLOOR}
     first, second = unstable_inputs
     memo = {}
-    with gain_sequence.stepping_only():
-        for inputs in (first, second):
-            usual = CalibrationFilterModel(parameters)
-            expected = stepped(usual, inputs)
-            whole = CalibrationFilterModel(parameters)
-            assert np.array_equal(whole.simulate(0.0, 1.0, len(inputs), inputs, memo), expected)
-            assert whole.get_state() == usual.get_state()
+    for inputs in (first, second):
+        usual = CalibrationFilterModel(parameters)
+        expected = stepped(usual, inputs)
+        whole = CalibrationFilterModel(parameters)
+        assert np.array_equal(whole.simulate(0.0, 1.0, len(inputs), inputs, memo), expected)
+        assert whole.get_state() == usual.get_state()
     if case != 3:
         assert memo[gain_sequence.SEQUENCE_KEY].size == 19 - (case == 1) + 5
-
-
-@pytest.mark.parametrize("case", [1, 2])
-def test_a_follower_with_gauss_markov_states_equals_a_stepping_filter(case, unstable_inputs):
-    """Along the process's gain sequence (third run of a configuration on) the filter with Gauss–Markov
-    states gives the stepped record bit for bit. A configuration that differs only by the instability (other
-    size, other a and Q_b) is another key: it does not follow the sequence of the filter without it."""
-    first, second = unstable_inputs
-    gain_sequence.clear()
-    plain = {"case": case, "quantization_mode": QUANTIZATION_FLOOR}
-    unstable = {**plain, **INSTABILITY}
-    for _ in range(3):  # a sequence of the configuration without instability, followed
-        model = CalibrationFilterModel(plain)
-        stepped(model, first)
-    assert model.following
-    assert gain_sequence.sequence_key(CalibrationFilterModel(plain), 1.0) != \
-        gain_sequence.sequence_key(CalibrationFilterModel(unstable), 1.0)
-    for run, inputs in enumerate((first, second, first, second)):
-        with gain_sequence.stepping_only():
-            usual = CalibrationFilterModel(unstable)
-            expected = stepped(usual, inputs)
-        model = CalibrationFilterModel(unstable)
-        assert np.array_equal(stepped(model, inputs), expected)
-        assert model.following == (run > 0)  # the first marks the key, the second builds its sequence
-        assert model.get_state() == usual.get_state()
-    sequences = [s for s in gain_sequence.SEQUENCES.values() if s is not None]
-    assert sorted(s.size for s in sequences) == [18 + (case == 2), 23 + (case == 2)]
 
 
 @pytest.mark.parametrize("case", [1, 3])
@@ -321,8 +290,7 @@ def test_the_fmu_gives_the_direct_filter_s_outputs_with_gauss_markov_states(case
         again.append(fmu.getReal(outputs))
     fmu.terminate()
     fmu.freeInstance()
-    with gain_sequence.stepping_only():
-        direct = stepped(CalibrationFilterModel(parameters), inputs)
+    direct = stepped(CalibrationFilterModel(parameters), inputs)
     assert np.array_equal(np.array(rows), direct)
     assert np.array_equal(np.array(again), direct[81:])
 

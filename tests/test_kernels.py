@@ -270,7 +270,7 @@ def test_build_warms_the_cache_of_the_direct_backend_and_of_the_bundled_copy(bui
                           capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
     direct = json.loads(done.stdout)
-    assert fmu.keys() == direct.keys() and {"ins_rk4", "covariance_kernel", "follow_kernel"} <= fmu.keys()
+    assert fmu.keys() == direct.keys() and {"ins_rk4", "filter_step", "covariance_kernel"} <= fmu.keys()
     assert all(n >= 1 for n in (*fmu.values(), *direct.values())), (fmu, direct)
 
 
@@ -300,6 +300,8 @@ def run_filter(model, inputs, step, site):
     :class:`~ginscal.components.estimation.filters.FilterConfig` with ``site``; (x, P) after."""
     x, p, f, innovation = model.x.copy(), model.P.copy(), model._F.copy(), np.zeros(4)
     config = model._configuration(1.0)._replace(site=site)
+    if step is filters.filter_step_kernel:  # it takes the configuration as a plain tuple
+        config = filters.plain_config(config)
     for k, u in enumerate(inputs):
         status, _ = step(config, np.ascontiguousarray(u), x, p, f, innovation)
         assert status == 0, (k, status)

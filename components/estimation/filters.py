@@ -14,20 +14,23 @@ as they are, so no kernel takes more than eight arguments.
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 
 from .. import compiled
+from ..compiled import Array, IndexArray
 from ..linalg import matmul
 from ..physics.error_model import (
     exact_error_map,
     N_SENSOR,
     exact_process_noise,
     process_noise_density,
+    Reference,
     reference_point,
     system_matrix,
 )
+from ..physics.ins import Site, SiteTuple
 from ..physics.transform import wrapped_difference
 from .kalman import (
     COVARIANCE_HEALTHY,
@@ -83,19 +86,19 @@ class FilterConfig(NamedTuple):
     """
 
     case: int
-    r: np.ndarray
-    z_mean: np.ndarray
+    r: Array
+    z_mean: Array
     h: float
     terms: int
     substeps: int
-    site: object
+    site: Site
     accel_random_walk: float
     gyro_random_walk: float
-    gm_slots: np.ndarray
-    gm_decay: np.ndarray
-    gm_variance: np.ndarray
-    starts: np.ndarray
-    group_of: np.ndarray
+    gm_slots: IndexArray
+    gm_decay: Array
+    gm_variance: Array
+    starts: IndexArray
+    group_of: IndexArray
 
 
 class OutputSlots(NamedTuple):
@@ -109,31 +112,31 @@ class OutputSlots(NamedTuple):
     corr : (C,) index of each correlation output, of the pair (corr_rows[c], corr_cols[c]) of states.
     """
 
-    est: np.ndarray
-    sigma: np.ndarray
-    innovation: np.ndarray
+    est: IndexArray
+    sigma: IndexArray
+    innovation: IndexArray
     nis: int
-    corr: np.ndarray
-    corr_rows: np.ndarray
-    corr_cols: np.ndarray
+    corr: IndexArray
+    corr_rows: IndexArray
+    corr_cols: IndexArray
 
 
 @compiled.jitable
-def measurement(u: np.ndarray) -> np.ndarray:
+def measurement(u: Array) -> Array:
     """z(t) = GINS − true (latitude, longitude, V_N, V_E) from the inputs (15,) in input order (docs/design.md §4)."""
     return np.array([u[GINS_LATITUDE] - u[REF_LATITUDE], wrapped_difference(u[GINS_LONGITUDE] - u[REF_LONGITUDE]),
                      u[GINS_V_NORTH] - u[REF_V_NORTH], u[GINS_V_EAST] - u[REF_V_EAST]])
 
 
 @compiled.jitable
-def reference_of(site, u: np.ndarray):
+def reference_of(site: Site, u: Array) -> Reference:
     """The linearization point of cases 1, 2 from the true-model inputs ``u`` (:func:`reference_point`)."""
     return reference_point(site, u[REF_LATITUDE], u[REF_V_NORTH], u[REF_V_EAST],
                            (u[REF_Q0], u[REF_Q1], u[REF_Q2], u[REF_Q3]), u[REF_F_X], u[REF_F_Y])
 
 
 @compiled.jitable
-def linear_transition(config: FilterConfig, ref, f: np.ndarray) -> np.ndarray:
+def linear_transition(config: FilterConfig, ref: Reference, f: Array) -> Array:
     """Φ_top (n, N) of cases 1, 2 at the linearization point ``ref`` (:func:`reference_of`), F written into
     ``f`` (docs/design.md §4.5).
 
@@ -148,7 +151,7 @@ def linear_transition(config: FilterConfig, ref, f: np.ndarray) -> np.ndarray:
 
 
 @compiled.jitable
-def with_gauss_markov_columns(phi_top: np.ndarray, n: int, gm_slots: np.ndarray) -> None:
+def with_gauss_markov_columns(phi_top: Array, n: int, gm_slots: IndexArray) -> None:
     """Φ_top's column n + 11 + j ← its column n + gm_slots[j], in place (b_j acts as that θ slot does)."""
     m = n + N_SENSOR
     for j in range(gm_slots.shape[0]):
@@ -157,8 +160,8 @@ def with_gauss_markov_columns(phi_top: np.ndarray, n: int, gm_slots: np.ndarray)
 
 
 @compiled.jitable
-def filter_step(config: FilterConfig, u: np.ndarray, x: np.ndarray, p: np.ndarray, f: np.ndarray,
-                innovation: np.ndarray) -> tuple[int, float]:
+def filter_step(config: FilterConfig, u: Array, x: Array, p: Array, f: Array,
+                innovation: Array) -> tuple[int, float]:
     """One step of the calibration filter: update with z(t), propagate to t + h (docs/design.md §4, §5).
 
     A pure function over arrays, compiled as is into the filter's one call per
@@ -204,7 +207,7 @@ def filter_step(config: FilterConfig, u: np.ndarray, x: np.ndarray, p: np.ndarra
 
 
 @compiled.jitable
-def filter_propagate(config: FilterConfig, u: np.ndarray, x: np.ndarray, p: np.ndarray, f: np.ndarray) -> int:
+def filter_propagate(config: FilterConfig, u: Array, x: Array, p: Array, f: Array) -> int:
     """The propagation of :func:`filter_step` from t to t + h, then the health test and P ← ½ (P + Pᵀ)
     (docs/design.md §4.2, §4.5, §4.6): no measurement.
 
@@ -267,8 +270,8 @@ def filter_propagate(config: FilterConfig, u: np.ndarray, x: np.ndarray, p: np.n
     return 0
 
 
-def filter_outputs(x: np.ndarray, p: np.ndarray, innovation: np.ndarray, nis: float, slots: OutputSlots,
-                   out: np.ndarray) -> None:
+def filter_outputs(x: Array, p: Array, innovation: Array, nis: float, slots: OutputSlots,
+                   out: Array) -> None:
     """Every output of the filter written into ``out`` at its slot (docs/design.md §4.7).
 
     A pure function over arrays, compiled as is into the filter's one output
@@ -291,7 +294,7 @@ def filter_outputs(x: np.ndarray, p: np.ndarray, innovation: np.ndarray, nis: fl
     out[slots.corr] = correlation_coefficients(p, slots.corr_rows, slots.corr_cols)
 
 
-def filter_outputs_loops(x, p, innovation, nis, slots, out):
+def filter_outputs_loops(x: Array, p: Array, innovation: Array, nis: float, slots: OutputSlots, out: Array) -> None:
     """:func:`filter_outputs` slot by slot (no index arrays gathered); σ of a NaN variance is NaN, as the
     reference's ``np.maximum`` gives."""
     for i in range(slots.est.shape[0]):
@@ -310,8 +313,8 @@ compiled.compiled_as(filter_outputs, {(1, 2, 1, 0, 0, 1): filter_outputs_loops})
 
 
 @compiled.jitable
-def filter_record(config: FilterConfig, inputs: np.ndarray, x: np.ndarray, p: np.ndarray, f: np.ndarray,
-                  innovation: np.ndarray, slots: OutputSlots, out: np.ndarray) -> tuple[int, int, float]:
+def filter_record(config: FilterConfig, inputs: Array, x: Array, p: Array, f: Array,
+                  innovation: Array, slots: OutputSlots, out: Array) -> tuple[int, int, float]:
     """The filter over a whole record: :func:`filter_step` with ``inputs[k]``, then :func:`filter_outputs`
     into ``out[k + 1]``, for k = 0 … steps − 1 (docs/design.md §4, §5).
 
@@ -340,24 +343,47 @@ def filter_record(config: FilterConfig, inputs: np.ndarray, x: np.ndarray, p: np
 
 # --- compiled kernels: the filter's calls per step and per record (docs/design.md §4, §5) ---------------
 
+def plain_config(config: FilterConfig) -> tuple[Any, ...]:
+    """``config`` as the per-step kernel takes it: a plain tuple, its site (a
+    :class:`~..physics.ins.SiteTuple`) a plain tuple too; :func:`named_config` names it again.
+
+    numba's dispatcher types a plain tuple of arrays and numbers in C, and a NamedTuple in Python:
+    1.0 against 4.5 µs a call (measured), a call per filter step.
+    """
+    site = config.site
+    return (*config[:6], (site.latitude, site.longitude, site.height, site.gravity, site.earth_rate), *config[7:])
+
+
+@compiled.jitable
+def named_config(values: tuple[Any, ...]) -> FilterConfig:
+    """The :class:`FilterConfig` of :func:`plain_config`'s ``values``."""
+    v = values
+    return FilterConfig(v[0], v[1], v[2], v[3], v[4], v[5], SiteTuple(*v[6]), v[7], v[8], v[9], v[10], v[11], v[12],
+                        v[13])
+
+
 @compiled.jit
-def filter_step_kernel(config, u, x, p, f, innovation):
-    """:func:`filter_step` compiled (``config.site`` a :class:`~..physics.ins.SiteTuple`).
+def filter_step_kernel(config: tuple[Any, ...], u: Array, x: Array, p: Array, f: Array,
+                       innovation: Array) -> tuple[int, float]:
+    """:func:`filter_step` compiled, ``config`` its :func:`plain_config`.
 
     The calibration filter's one call per communication step (update,
     propagation, health test; docs/design.md §4, §5).
     """
-    return filter_step(config, u, x, p, f, innovation)
+    return filter_step(named_config(config), u, x, p, f, innovation)
 
 
 @compiled.jit
-def filter_outputs_kernel(x, p, innovation, nis, slots, out):
-    """:func:`filter_outputs` compiled: the filter's one output call per step (docs/design.md §4.7)."""
-    filter_outputs(x, p, innovation, nis, slots, out)
+def filter_outputs_kernel(x: Array, p: Array, innovation: Array, nis: float, slots: tuple[Any, ...],
+                          out: Array) -> None:
+    """:func:`filter_outputs` compiled, ``slots`` the plain ``tuple(OutputSlots)`` (as :func:`plain_config`):
+    the filter's one output call per step (docs/design.md §4.7)."""
+    filter_outputs(x, p, innovation, nis, OutputSlots(*slots), out)
 
 
 @compiled.jit
-def filter_record_kernel(config, inputs, x, p, f, innovation, slots, out):
+def filter_record_kernel(config: FilterConfig, inputs: Array, x: Array, p: Array, f: Array, innovation: Array,
+                         slots: OutputSlots, out: Array) -> tuple[int, int, float]:
     """:func:`filter_record` compiled: a whole record of the calibration filter in one call
     (docs/design.md §4, §5)."""
     return filter_record(config, inputs, x, p, f, innovation, slots, out)

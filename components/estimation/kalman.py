@@ -23,11 +23,12 @@ functions compiled, and in numpy they are the documented reference.
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
+from typing import NamedTuple, Sequence
 
 import numpy as np
 
 from .. import compiled
+from ..compiled import Array, IndexArray
 from ..linalg import cholesky, cholesky_loops, cholesky_solve_loops, matmul, spd_solve
 
 RATE_BOUND = 2e-3
@@ -83,7 +84,7 @@ def series_terms(h: float, rate: float = RATE_BOUND, tolerance: float = SERIES_T
 
 
 @compiled.jitable
-def expm_series(m: np.ndarray, terms: int) -> np.ndarray:
+def expm_series(m: Array, terms: int) -> Array:
     """e^M by its Taylor series to M^terms/terms! (Horner), any square M (already times h)."""
     eye = np.eye(m.shape[0])
     y = eye.copy()
@@ -92,7 +93,7 @@ def expm_series(m: np.ndarray, terms: int) -> np.ndarray:
     return y
 
 
-def transition_top(f_top: np.ndarray, h: float, terms: int) -> np.ndarray:
+def transition_top(f_top: Array, h: float, terms: int) -> Array:
     """Φ_top, the first n rows of expm(F h) for F = [[f_top], [0]] (docs/design.md §4).
 
     Parameters
@@ -107,7 +108,7 @@ def transition_top(f_top: np.ndarray, h: float, terms: int) -> np.ndarray:
     n = f_top.shape[0]
     y1 = f_top * h
     b = np.ascontiguousarray(y1[:, :n])
-    y = y1.copy()
+    y: Array = y1.copy()
     for k in range(terms, 1, -1):
         y = matmul(b, y) * (1.0 / k) + y1
     for i in range(n):
@@ -115,7 +116,7 @@ def transition_top(f_top: np.ndarray, h: float, terms: int) -> np.ndarray:
     return y
 
 
-def transition_top_loops(f_top, h, terms):
+def transition_top_loops(f_top: Array, h: float, terms: int) -> Array:
     """:func:`transition_top` in loops: the reference's operations in its order (B Y as
     :func:`~..linalg.matmul_mm` sums it, then ``* (1/k) + Y1``), two buffers instead of three new arrays a term."""
     n, size = f_top.shape
@@ -145,7 +146,7 @@ compiled.compiled_as(transition_top, {(2, 0, 0): transition_top_loops})
 
 
 @compiled.jitable
-def van_loan_process_noise(a11: np.ndarray, qc: np.ndarray, h: float, terms: int) -> np.ndarray:
+def van_loan_process_noise(a11: Array, qc: Array, h: float, terms: int) -> Array:
     """Q_d = ∫₀ʰ e^{A11 τ} Qc e^{A11ᵀ τ} dτ by Van Loan's method, shape (n, n).
 
     expm([[−A11, Qc], [0, A11ᵀ]] h) = [[·, e^{−A11 h} Q_d], [0, e^{A11ᵀ h}]]
@@ -164,7 +165,7 @@ def van_loan_process_noise(a11: np.ndarray, qc: np.ndarray, h: float, terms: int
     return 0.5 * (qd + qd.T)
 
 
-def propagate_covariance(p: np.ndarray, phi_top: np.ndarray) -> None:
+def propagate_covariance(p: Array, phi_top: Array) -> None:
     """P ← Φ P Φᵀ in place, for Φ = [[phi_top], [0 I]] (n navigation rows).
 
     The random-constant block P22 is left as it is; the result is symmetric up
@@ -177,7 +178,7 @@ def propagate_covariance(p: np.ndarray, phi_top: np.ndarray) -> None:
     p[:n, :n] = matmul(t, phi_top.T)
 
 
-def propagate_covariance_loops(p, phi_top):
+def propagate_covariance_loops(p: Array, phi_top: Array) -> None:
     """:func:`propagate_covariance` in loops, the products summed as :func:`~..linalg.matmul_mm` sums them
     (T = Φ_top P row by row, then T Φ_topᵀ), no transposed copy."""
     n, size = phi_top.shape
@@ -203,7 +204,7 @@ compiled.compiled_as(propagate_covariance, {(2, 2): propagate_covariance_loops})
 
 
 @compiled.jitable
-def gauss_markov_covariance(p: np.ndarray, decay: np.ndarray, variance: np.ndarray) -> None:
+def gauss_markov_covariance(p: Array, decay: Array, variance: Array) -> None:
     """The Gauss–Markov rows of a covariance propagation, in place: P ← M P M + Q_b (docs/design.md §4.2).
 
     The last B = ``decay.size`` states are first-order Gauss–Markov biases held over the step,
@@ -228,7 +229,7 @@ def gauss_markov_covariance(p: np.ndarray, decay: np.ndarray, variance: np.ndarr
         p[m + j, m + j] += variance[j]
 
 
-def joseph_update(x: np.ndarray, p: np.ndarray, z: np.ndarray, r: np.ndarray):
+def joseph_update(x: Array, p: Array, z: Array, r: Array) -> tuple[Array, Array, Array, float]:
     """Measurement update for z = H x + v, H = [I_m 0], R diagonal, Joseph form.
 
     P⁺ = (I − K H) P (I − K H)ᵀ + K R Kᵀ, K = P Hᵀ S⁻¹, S = H P Hᵀ + R.
@@ -257,7 +258,7 @@ def joseph_update(x: np.ndarray, p: np.ndarray, z: np.ndarray, r: np.ndarray):
     return x_new, p_new, nu, float(nis)
 
 
-def joseph_form(x: np.ndarray, p: np.ndarray, z: np.ndarray, r: np.ndarray):
+def joseph_form(x: Array, p: Array, z: Array, r: Array) -> tuple[Array, Array, Array, float]:
     """:func:`joseph_update`; raises ``numpy.linalg.LinAlgError`` if S is not positive definite."""
     m, size = z.shape[0], x.shape[0]
     nu = z - x[:m]
@@ -267,10 +268,10 @@ def joseph_form(x: np.ndarray, p: np.ndarray, z: np.ndarray, r: np.ndarray):
     i_kh = np.eye(size)
     i_kh[:, :m] -= k
     p_new = matmul(matmul(i_kh, p), np.ascontiguousarray(i_kh.T)) + matmul(k, matmul(r, kt))
-    return x + matmul(k, nu), p_new, nu, matmul(nu, spd_solve(s, nu))
+    return x + matmul(k, nu), p_new, nu, float(matmul(nu, spd_solve(s, nu)))
 
 
-def joseph_form_loops(x, p, z, r):
+def joseph_form_loops(x: Array, p: Array, z: Array, r: Array) -> tuple[Array, Array, Array, float]:
     """:func:`joseph_form` in loops that skip the zeros of I − K H, H = [I_m 0] (docs/design.md §4.6).
 
     Row i of I − K H is e_i − K_i· on its first m columns and e_i after them, so each sum of the
@@ -341,7 +342,7 @@ def joseph_form_loops(x, p, z, r):
 compiled.compiled_as(joseph_form, {(1, 2, 1, 2): joseph_form_loops})
 
 
-def check_finite(a: np.ndarray, name: str) -> None:
+def check_finite(a: Array, name: str) -> None:
     """Raise :class:`FilterHealthError` naming ``name`` if ``a`` has a NaN or infinite entry.
 
     A sum is finite exactly when every term is (an overflowing sum of finite
@@ -357,19 +358,19 @@ def check_finite(a: np.ndarray, name: str) -> None:
 class StateGroups(NamedTuple):
     """Groups of consecutive states that form one vector quantity (see :func:`state_groups`)."""
 
-    starts: np.ndarray
+    starts: IndexArray
     """First state of each group."""
-    group_of: np.ndarray
+    group_of: IndexArray
     """Group of each state."""
 
 
-def state_groups(index) -> StateGroups:
+def state_groups(index: Sequence[int] | IndexArray) -> StateGroups:
     """The :class:`StateGroups` of a per-state group number (non-decreasing, consecutive groups)."""
     index = np.asarray(index)
     return StateGroups(np.flatnonzero(np.diff(index, prepend=index[0] - 1)), np.searchsorted(np.unique(index), index))
 
 
-def covariance_scale(p: np.ndarray, groups: StateGroups | None = None) -> np.ndarray:
+def covariance_scale(p: Array, groups: StateGroups | None = None) -> Array:
     """The variances that P is measured against in :func:`check_covariance`, shape (N,).
 
     diag(P), except that the states of a group (one vector quantity, e.g. the
@@ -382,7 +383,7 @@ def covariance_scale(p: np.ndarray, groups: StateGroups | None = None) -> np.nda
 
 
 @compiled.jitable
-def group_maxima(d: np.ndarray, starts: np.ndarray, index: np.ndarray) -> np.ndarray:
+def group_maxima(d: Array, starts: IndexArray, index: IndexArray) -> Array:
     """Each d_i replaced by the largest d of its group (:class:`StateGroups` ``starts``, ``index``), shape (N,)."""
     top = np.empty(starts.size)
     for g in range(starts.size):  # scalar loops: compiled, a slice's max costs as much as the whole loop
@@ -400,7 +401,7 @@ COVARIANCE_HEALTHY, NEGATIVE_VARIANCE, ASYMMETRIC, INDEFINITE = 0, 1, 2, 3
 """Results of :func:`covariance_health`."""
 
 
-def covariance_health(p: np.ndarray, starts: np.ndarray, index: np.ndarray) -> int:
+def covariance_health(p: Array, starts: IndexArray, index: IndexArray) -> int:
     """The test of :func:`check_covariance` as a code: :data:`COVARIANCE_HEALTHY` or the first defect found.
 
     :data:`NEGATIVE_VARIANCE` (a diagonal entry below −:data:`VARIANCE_ROUND_OFF` times the largest
@@ -430,7 +431,7 @@ def covariance_health(p: np.ndarray, starts: np.ndarray, index: np.ndarray) -> i
     return COVARIANCE_HEALTHY
 
 
-def covariance_health_loops(p, starts, index):
+def covariance_health_loops(p: Array, starts: IndexArray, index: IndexArray) -> int:
     """:func:`covariance_health` in loops: C = D⁻¹ P D⁻¹ formed entry by entry as the reference's
     ``p * inv_s * inv_s[:, None]`` rounds it, no temporaries."""
     size = p.shape[0]
@@ -463,7 +464,8 @@ def covariance_health_loops(p, starts, index):
 compiled.compiled_as(covariance_health, {(2, 1, 1): covariance_health_loops})
 
 
-def check_covariance(p: np.ndarray, name: str = "P", names=None, groups: StateGroups | None = None) -> None:
+def check_covariance(p: Array, name: str = "P", names: Sequence[str] | None = None,
+                     groups: StateGroups | None = None) -> None:
     """Check that P is finite, symmetric and positive semi-definite to round-off.
 
     Works on C = D⁻¹ P D⁻¹, D² = :func:`covariance_scale` (P's entries span many
@@ -493,7 +495,7 @@ def check_covariance(p: np.ndarray, name: str = "P", names=None, groups: StateGr
         raise FilterHealthError(covariance_defect(p, status, name, names, groups))
 
 
-def covariance_defect(p: np.ndarray, status: int, name: str, names, groups: StateGroups) -> str:
+def covariance_defect(p: Array, status: int, name: str, names: Sequence[str] | None, groups: StateGroups) -> str:
     """The message of a :func:`covariance_health` ``status`` other than healthy, naming the state at fault."""
     label = (lambda i: names[i]) if names is not None else (lambda i: f"state {i}")
     d = p.diagonal()
@@ -513,12 +515,12 @@ def covariance_defect(p: np.ndarray, status: int, name: str, names, groups: Stat
             f"has eigenvalue {w[0]:.3g} (direction mostly {label(i)})")
 
 
-def symmetrize(p: np.ndarray) -> None:
+def symmetrize(p: Array) -> None:
     """P ← ½ (P + Pᵀ) in place (through a new array: compiled code does not see that Pᵀ overlaps P)."""
     p[:] = 0.5 * (p + p.T)
 
 
-def symmetrize_loops(p):
+def symmetrize_loops(p: Array) -> None:
     """:func:`symmetrize` entry pair by entry pair, in place (a + b = b + a in IEEE: both get the same bits)."""
     for i in range(p.shape[0]):
         for j in range(i + 1):
@@ -530,7 +532,7 @@ def symmetrize_loops(p):
 compiled.compiled_as(symmetrize, {(2,): symmetrize_loops})
 
 
-def correlation_coefficients(p: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+def correlation_coefficients(p: Array, rows: IndexArray, cols: IndexArray) -> Array:
     """Correlation coefficients ρ_k = P_ij / (√P_ii √P_jj), (i, j) = (rows[k], cols[k]), of a covariance P.
 
     A pair with a variance that is not > 0 (zero, or negative by round-off)
@@ -554,7 +556,7 @@ def correlation_coefficients(p: np.ndarray, rows: np.ndarray, cols: np.ndarray) 
     return out
 
 
-def correlation_coefficients_loops(p, rows, cols):
+def correlation_coefficients_loops(p: Array, rows: IndexArray, cols: IndexArray) -> Array:
     """:func:`correlation_coefficients` pair by pair."""
     out = np.zeros(rows.shape[0])
     for k in range(rows.shape[0]):
@@ -567,7 +569,8 @@ def correlation_coefficients_loops(p, rows, cols):
 compiled.compiled_as(correlation_coefficients, {(2, 1, 1): correlation_coefficients_loops})
 
 
-def correlations(p: np.ndarray, pairs) -> list[float]:
+def correlations(p: Array, pairs: Sequence[tuple[int, int]]) -> list[float]:
     """:func:`correlation_coefficients` of the index ``pairs`` ((i, j), ...) of a covariance P (n, n), as floats."""
     rows, cols = np.array(pairs, dtype=np.intp).reshape(-1, 2).T
-    return correlation_coefficients(p, rows, cols).tolist()
+    values: list[float] = correlation_coefficients(p, rows, cols).tolist()
+    return values

@@ -68,12 +68,11 @@ from ..estimation.filters import (
     TRANSITION_NOT_FINITE,
     FilterConfig,
     OutputSlots,
-    filter_outputs,
     filter_outputs_kernel,
     filter_record_kernel,
-    filter_step,
     filter_step_kernel,
     measurement,
+    plain_config,
 )
 from ..estimation.kalman import (
     FilterHealthError,
@@ -155,7 +154,7 @@ def _meaning(sensor_error: str) -> str:
     return d[0].lower() + d[1:]
 
 
-def _variables() -> tuple:
+def _variables() -> tuple[Variable, ...]:
     params = (
         parameter("case", "1", "Filter model: 1 Euler-angle linear KF (18 states), 2 quaternion linear KF "
                   "(19 states), 3 quaternion EKF with the exact nonlinear INS step (19 states)", 3, type="Integer",
@@ -247,7 +246,6 @@ class CalibrationFilterModel(Model):
         self.x = np.zeros(size)
         # P is kept in C order (the layout of the products that update it), so that a restored P
         # takes the same BLAS paths and a restored filter continues bit-identically
-        self._follower = None
         self.P = np.ascontiguousarray(np.diag(np.concatenate([np.zeros(self.n_nav), np.square(prior),
                                                               np.square(self._gm_sigma)])))
         self.innovation = np.zeros(4)
@@ -261,6 +259,7 @@ class CalibrationFilterModel(Model):
         groups = vector_groups(self.case)
         self._groups = state_groups(np.concatenate([groups, groups[-1] + 1 + np.arange(len(self.gauss_markov))]))
         self._configurations: dict[float, FilterConfig] = {}
+        self._step_configurations: dict[float, tuple[Any, ...]] = {}
         slot = {name: i for i, name in enumerate(self.output_names())}
         names = self.state_names[:self.n_nav + N_SENSOR]
         self._slots = OutputSlots(np.array([slot[f"est_{n}"] for n in names]),
@@ -270,50 +269,19 @@ class CalibrationFilterModel(Model):
                                   np.array([self.n_nav + i for i, _ in CORRELATION_PAIRS]),
                                   np.array([self.n_nav + j for _, j in CORRELATION_PAIRS]))
         self._out = np.zeros(len(slot))
-        self._errstate: Callable[[], contextlib.AbstractContextManager]
+        self._slot_values = tuple(self._slots)  # as filter_outputs_kernel takes them (filters.plain_config)
+        self._step, self._outputs = filter_step_kernel, filter_outputs_kernel  # the numpy reference without numba
+        self._errstate: Callable[[], contextlib.AbstractContextManager[Any]]
         if compiled.AVAILABLE:
-            self._step, self._outputs = filter_step_kernel, filter_outputs_kernel
             self._errstate = contextlib.nullcontext  # compiled code sets no floating-point flags
         else:
-            self._step, self._outputs = filter_step, filter_outputs
             self._errstate = functools.partial(np.errstate, over="ignore", invalid="ignore")  # numpy on absurd estimates
-        self._follower = gain_sequence.follower() if self.case != 3 else None
-        """Cases 1, 2: where the filter is on the process's gain sequence; None once it steps as usual."""
-
-    @property
-    def P(self) -> np.ndarray:
-        """(N, N) covariance P (C order). Read after steps along the gain sequence, it is recomputed and the
-        filter steps as usual from then on (the caller may change it in place)."""
-        if self._follower is not None and self._follower.steps:
-            self._stop_following()
-        return self._P
-
-    @P.setter
-    def P(self, value: np.ndarray) -> None:
-        if self._follower is not None and self._follower.steps:
-            self._follower = None  # the caller's P: the filter steps as usual from it
-        self._P = value
-
-    def _stop_following(self) -> None:
-        """Step as usual from now on, from P recomputed after the steps made along the gain sequence."""
-        follower = self._follower
-        if follower is not None and follower.steps:
-            self._P = follower.covariance()
-        self._follower = None
-
-    @property
-    def following(self) -> bool:
-        """True while :meth:`do_step` follows the process's gain sequence (cases 1, 2; :mod:`.gain_sequence`)."""
-        return self._follower is not None and self._follower.sequence is not None
 
     # --- co-simulation ---------------------------------------------------
 
     def do_step(self, t: float, h: float) -> None:
-        """Update with the measurement at t, then propagate to t + h (docs/design.md §5).
-
-        Cases 1 and 2 follow the process's gain sequence while it holds (the state update only, bit for bit
-        the full step: :class:`~.gain_sequence.Follower`); else, and where it refuses the step, the full step
-        from P recomputed.
+        """Update with the measurement at t, then propagate to t + h (docs/design.md §5): one call of the compiled
+        :func:`~..estimation.filters.filter_step_kernel`.
 
         Raises
         ------
@@ -323,12 +291,9 @@ class CalibrationFilterModel(Model):
         ValueError
             A negative step, or (cases 1, 2) one too long for the discretization.
         """
-        config = self._configuration(h)
-        h = float(h)
-        if self._follower is not None:
-            if self._follower.step(self, h):
-                return
-            self._stop_following()
+        config = self._step_configurations.get(h)
+        if config is None:
+            config = self._step_configurations[h] = plain_config(self._configuration(h))
         try:
             try:
                 with self._errstate():
@@ -344,7 +309,8 @@ class CalibrationFilterModel(Model):
         except FilterHealthError as e:
             raise FilterHealthError(f"CalibrationFilter case {self.case} at t = {t:.9g} s: {e}") from None
 
-    def simulate(self, t0: float, h: float, steps: int, inputs: np.ndarray, memo: dict | None = None) -> np.ndarray:
+    def simulate(self, t0: float, h: float, steps: int, inputs: np.ndarray,
+                 memo: dict[str, Any] | None = None) -> np.ndarray:
         """:meth:`Model.simulate`; cases 1 and 2 through the gain sequence kept in ``memo``.
 
         Their covariance, gain and transition sequence depends on the reference
@@ -355,7 +321,8 @@ class CalibrationFilterModel(Model):
             return self._simulate_record(t0, h, steps, inputs, memo)
         return gain_sequence.simulate(self, t0, h, steps, inputs, {} if memo is None else memo)
 
-    def _simulate_record(self, t0: float, h: float, steps: int, inputs: np.ndarray, memo: dict | None) -> np.ndarray:
+    def _simulate_record(self, t0: float, h: float, steps: int, inputs: np.ndarray,
+                         memo: dict[str, Any] | None) -> np.ndarray:
         """Case 3's whole record in one compiled call (:func:`filter_record`), bit for bit the stepped one.
 
         Where a step fails (a defect status or an exception in the kernel), the
@@ -440,31 +407,27 @@ class CalibrationFilterModel(Model):
 
     def output_array(self) -> np.ndarray:
         """Estimates and σ of every state (0 for states the case lacks), innovations, NIS, sensor-error
-        correlations, in a buffer: one call of :func:`filter_outputs` (compiled where numba is available), or
-        along the gain sequence the buffer its last step wrote (:func:`~.gain_sequence.follow_step`)."""
-        if self._follower is not None and self._follower.steps:
-            return self._out
-        self._outputs(self.x, self.P, self.innovation, self.nis, self._slots, self._out)
+        correlations, in a buffer: one call of :func:`~..estimation.filters.filter_outputs_kernel`."""
+        self._outputs(self.x, self.P, self.innovation, self.nis, self._slot_values, self._out)
         return self._out
 
     def outputs(self) -> dict[str, float]:
         """:meth:`output_array` by name."""
         return dict(zip(self.output_names(), self.output_array().tolist()))
 
-    def get_state(self) -> dict:
+    def get_state(self) -> dict[str, Any]:
         """x̂, P, the last innovation and NIS and the latest inputs (JSON-able)."""
         return {"x": self.x.tolist(), "P": self.P.tolist(), "innovation": self.innovation.tolist(),
                 "nis": self.nis, "inputs": dict(self.inputs)}
 
-    def set_state(self, state: dict) -> None:
-        """Restore a :meth:`get_state` snapshot (of an instance with the same case); the filter steps as usual
-        from then on."""
+    def set_state(self, state: dict[str, Any]) -> None:
+        """Restore a :meth:`get_state` snapshot (of an instance with the same case)."""
         x = np.array(state["x"], dtype=float)
         p = np.array(state["P"], dtype=float, order="C")
         if x.shape != self.x.shape or p.shape != self.P.shape:
             raise ValueError(f"CalibrationFilter case {self.case} state needs {self.x.size} states, "
                              f"got x of shape {x.shape} and P of shape {p.shape}")
-        self.x, self.P, self._follower = x, p, None
+        self.x, self.P = x, p
         self.innovation = np.array(state["innovation"], dtype=float)
         self.nis = float(state["nis"])
         self.set_inputs(state["inputs"])

@@ -7,8 +7,6 @@ module that defines it (:mod:`..compiled`).
 """
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from .. import compiled
@@ -21,7 +19,7 @@ KERNELS = {
     "tangent_step": ins_tangent.tangent_step, "sensitivity_run": ins_tangent.sensitivity_run,
     "filter_step": filters.filter_step_kernel, "filter_outputs": filters.filter_outputs_kernel,
     "filter_record": filters.filter_record_kernel, "covariance_kernel": gain_sequence.covariance_kernel,
-    "update_kernel": gain_sequence.update_kernel, "follow_kernel": gain_sequence.follow_kernel,
+    "update_kernel": gain_sequence.update_kernel,
 }
 """Every compiled entry point, by name."""
 
@@ -52,12 +50,9 @@ def warm() -> dict[str, int]:
         model.output_array()
         if case == 3:
             model.simulate(1.0, 1.0, 1, np.array([list(model.inputs.values())]))
-    for case in (1, 2):  # the stepped filters' gain sequence and the record backend's
+    for case in (1, 2):  # the record backend's gain sequence
         model = CalibrationFilterModel({"case": case})
         model.simulate(0.0, 1.0, 2, np.tile(model._u, (2, 1)), {})
-        for _ in range(3):  # the first marks the configuration, the second builds its sequence, the third follows
-            model = CalibrationFilterModel({"case": case, "max_step": math.pi})  # a key of its own
-            model.do_step(0.0, 1.0)
     if not compiled.AVAILABLE:
         return dict.fromkeys(KERNELS, 0)
     return {name: sum(kernel.stats.cache_hits.values())  # type: ignore[attr-defined]  # numba dispatchers

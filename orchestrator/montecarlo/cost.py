@@ -4,26 +4,21 @@ Time comes from **timed probe runs** in this process: the scenario cut to
 its first :data:`PROBE_STEPS` communication steps (all of them when it has
 fewer), run 0's to 3's draws, on the batch's backend, four times on one
 master, as a worker process runs its first four runs. They differ: the
-first pays the first calls of the compiled kernels; the second of a
-configuration builds the filters' gain sequences (docs/design.md §5,
-≈ 3 × a later run per step); from the third on, a run follows them (the
-steady state of a batch). The steady run (the faster of the third and
+first pays the first calls of the compiled kernels and, on the record
+backend, builds the gain sequences of cases 1–2 in the instances' memos
+(docs/design.md §4.5), which the later runs reuse; from the third on, a run
+is the steady state of a batch. The steady run (the faster of the third and
 fourth probes) is scaled to the scenario's steps; the excess of the first
 and second over it is taken as one-off (first calls and loading of
-kernels, which dominate it on a short probe; the building of the gain
-sequences per step is ≈ 0.1 ms more, so on a long test the second run is
-underestimated by that, once per worker); building the master
+kernels, which dominate it on a short probe; on a long test the building
+of the gain sequences past the probe's steps is not counted, once per
+worker); building the master
 (instantiating the FMUs) is the set-up. A worker's share of
 ⌈runs / workers⌉ runs then costs set-up + first + second + the rest × the
 steady run, each plus the writing of a run file (timed on the probe's file): each
 worker process runs its share of the runs one after another, at the speed
 of the probe (a worker builds its master once; docs/performance.md), and
 every run file is written by the batch's process, on the same cores.
-
-(Before, one probe of 100 steps was timed on its *second* run — the one
-that builds the gain sequences and loads their kernels — and that time per
-step was scaled to every run: on the paper's 5000 s test, five to twenty
-times a steady run.)
 
 Disk comes from the same probe: its recording is written as a run file
 twice, with its first row only and with all its rows, which gives a run
@@ -49,7 +44,8 @@ from .runs import decimation, write_run
 PROBE_STEPS = 1000
 """Communication steps of the timed probe runs (fewer when the scenario has fewer)."""
 PROBE_RUNS = 4
-"""Probe runs on one master: the first, the second (builds the gain sequences), two steady ones."""
+"""Probe runs on one master: the first (first kernel calls; the record backend's gain sequences), the second, two
+steady ones."""
 
 
 @dataclass(frozen=True)
