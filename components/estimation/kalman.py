@@ -179,15 +179,10 @@ def propagate_covariance(p: Array, phi_top: Array) -> None:
 
 
 def propagate_covariance_loops(p: Array, phi_top: Array) -> None:
-    """:func:`propagate_covariance` in loops, the products summed as :func:`~..linalg.matmul_mm` sums them
-    (T = Φ_top P row by row, then T Φ_topᵀ), no transposed copy."""
+    """:func:`propagate_covariance` in loops: T = Φ_top P by :func:`~..linalg.matmul_mm`, then T Φ_topᵀ summed
+    as it sums, without the transposed copy."""
     n, size = phi_top.shape
-    t = np.zeros((n, size))
-    for i in range(n):
-        for k in range(size):
-            a = phi_top[i, k]
-            for j in range(size):
-                t[i, j] += a * p[k, j]
+    t = matmul(phi_top, p)
     for i in range(n):
         for j in range(n, size):
             p[i, j] = t[i, j]
