@@ -33,6 +33,7 @@ standard deviation of J/(m(N+1)) against the 99.9 % interval the goodness-of-fit
 import math
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 from scipy.stats import chi2
@@ -41,6 +42,9 @@ from ginscal.components.estimation import batch
 from ginscal.components.models.platform import GinsPlatformModel, TrueModelModel
 from ginscal.components.physics.sensors import SENSOR_ERROR_NAMES, SENSOR_ERROR_SHORT_NAMES, TABLE1_SIGMA
 from ginscal.components.estimation.smoother import IteratedSmoother, NoiseModel
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
+from noisy_records import gauss_markov_outputs  # noqa: E402  (the tests' independent GINS with noise)
 
 ARW = 0.001 * math.pi / 180.0 / 60.0
 VRW = 10e-6 * 9.80665
@@ -116,25 +120,10 @@ ACCEL_BI = 10e-6 * 9.80665
 
 def noisy_record(site, x0, theta, steps, walks, instability, rng):
     """GINS outputs (N+1, 4) with white noise (walks: N_g, N_a) and Gauss–Markov biases (instability: σ_g, σ_a;
-    τ = 3600 s), dithered quanta; one draw per 1-s step (substeps = 1)."""
-    from ginscal.components.estimation.smoother import CHANNEL_SLOTS
-    from ginscal.components.physics import ins
-    from ginscal.components.physics.sensors import POSITION_QUANTUM, VELOCITY_QUANTUM
-
-    white = np.array([walks[1], walks[1], walks[0], walks[0], walks[0]])       # accel x, y, gyro x, y, z per √s
-    sb = np.array([instability[1], instability[1], instability[0], instability[0], instability[0]])
-    a = math.exp(-1.0 / 3600.0)
-    gain = math.sqrt(-math.expm1(-2.0 / 3600.0))
-    b = sb * rng.standard_normal(5)
-    x, values = np.empty((steps + 1, 8)), site.as_array()
-    x[0] = x0
-    for k in range(steps):
-        v = theta.copy()
-        v[CHANNEL_SLOTS] += b + white * rng.standard_normal(5)
-        x[k + 1] = ins.step(x[k].copy(), 1.0, 1, values, v)
-        b = a * b + sb * gain * rng.standard_normal(5)
-    quanta = np.array([POSITION_QUANTUM, POSITION_QUANTUM, VELOCITY_QUANTUM, VELOCITY_QUANTUM])
-    return x[:, :4] + rng.uniform(-0.5, 0.5, (steps + 1, 4)) * quanta
+    τ = 3600 s), dithered quanta: the smoother tests' independent generator (tests/noisy_records.py)."""
+    noise = NoiseModel(gyro_random_walk=walks[0], accel_random_walk=walks[1], gyro_bias_instability=instability[0],
+                       accel_bias_instability=instability[1])
+    return gauss_markov_outputs(theta, noise, steps, site, x0, rng)
 
 
 def model(steps, runs):
