@@ -256,23 +256,12 @@ def test_the_fmu_gives_the_direct_filter_s_outputs_with_gauss_markov_states(case
                                                                           unstable_inputs):
     """The CalibrationFilter FMU through fmpy with bias instability and floor quantization: every output after
     each step, and after an FMU state set back, the direct model's bit for bit."""
-    from fmpy import extract, read_model_description
-    from fmpy.fmi2 import FMU2Slave
+    from fmu_instance import initialized
 
-    path = built_fmus["CalibrationFilter"]
-    md = read_model_description(str(path))
-    ref = {v.name: v.valueReference for v in md.modelVariables}
+    parameters = {"case": case, **INSTABILITY, "quantization_mode": QUANTIZATION_FLOOR}
+    fmu, ref = initialized(built_fmus["CalibrationFilter"], tmp_path / "f", "f", parameters)
     outputs = [ref[n] for n in CalibrationFilterModel.output_names()]
     inputs_vr = [ref[n] for n in CalibrationFilterModel.input_names()]
-    parameters = {"case": case, **INSTABILITY, "quantization_mode": QUANTIZATION_FLOOR}
-    fmu = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(path), str(tmp_path / "f")),
-                    modelIdentifier=md.coSimulation.modelIdentifier, instanceName="f")
-    fmu.instantiate()
-    fmu.setupExperiment(startTime=0.0)
-    for key, value in parameters.items():
-        (fmu.setInteger if isinstance(value, int) else fmu.setReal)([ref[key]], [value])
-    fmu.enterInitializationMode()
-    fmu.exitInitializationMode()
     inputs = unstable_inputs[0][:120]
     rows = [fmu.getReal(outputs)]
     for k, u in enumerate(inputs):

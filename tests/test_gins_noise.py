@@ -323,25 +323,14 @@ def test_the_fmu_gives_the_direct_model_s_outputs_with_every_noise(built_fmus, t
     """The GinsPlatform FMU (through fmpy) with white noise, both bias instabilities, two sub-steps per
     step and each quantization mode: the direct model's outputs bit for bit (the same Python code on the
     same generator), and its FMU state (get, run on, set back) continues bit for bit, bias included."""
-    from fmpy import extract, read_model_description
-    from fmpy.fmi2 import FMU2Slave
+    from fmu_instance import initialized
 
-    path = built_fmus["GinsPlatform"]
-    md = read_model_description(str(path))
-    ref = {v.name: v.valueReference for v in md.modelVariables}
-    names = [v.name for v in GinsPlatformModel.of_causality("output")]
-    vrs = [ref[n] for n in names]
     parameters = {"seed": 8, **ERRORS, "quantization_mode": mode, "max_step": 0.5, "gyro_random_walk": 1e-6,
                   "accel_random_walk": 3e-5, "gyro_bias_instability": 1e-7, "gyro_bias_correlation_time": 50.0,
                   "accel_bias_instability": 1e-4, "accel_bias_correlation_time": 80.0}
-    fmu = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(path), str(tmp_path / "x")),
-                    modelIdentifier=md.coSimulation.modelIdentifier, instanceName="g")
-    fmu.instantiate()
-    fmu.setupExperiment(startTime=0.0)
-    for key, value in parameters.items():
-        (fmu.setInteger if isinstance(value, int) else fmu.setReal)([ref[key]], [value])
-    fmu.enterInitializationMode()
-    fmu.exitInitializationMode()
+    fmu, ref = initialized(built_fmus["GinsPlatform"], tmp_path / "x", "g", parameters)
+    names = [v.name for v in GinsPlatformModel.of_causality("output")]
+    vrs = [ref[n] for n in names]
     rows = [fmu.getReal(vrs)]
     for k in range(20):
         fmu.doStep(float(k), 1.0)
