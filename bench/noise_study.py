@@ -276,41 +276,42 @@ def figure_duration() -> None:
     fig.savefig(FIGS / "noise_duration.png")
 
 
-def figure_latitude() -> None:
+def _east_and_east_then_north(x, ratios_at, title, path, suptitle=None, xlabel=None, xticklabels=None) -> None:
+    """Two panels, east and east then north: PCRB / prior σ of every parameter (a line each) against ``x``;
+    ``ratios_at(schedule, xi)`` the ratios of one point, ``title(schedule)`` a panel's title."""
     plt = _plt()
-    names = bound("lat0-east")["names"]
+    names = list(ratios_at("east", x[0]))
     colours = plt.get_cmap("tab20").colors
     fig, axes = plt.subplots(1, 2, figsize=(15, 5), dpi=70, sharey=True)
     for ax, name in zip(axes, ("east", "east_then_north")):
         for i, p in enumerate(names):
-            ax.plot(LATITUDES_DEG, [ratios(f"lat{x}-{name}")[p] for x in LATITUDES_DEG], "o-", ms=3, lw=1,
-                    color=colours[i], label=p)
-        ax.set_yscale("log"), ax.set_xlabel("site latitude [deg]"), ax.grid(True, which="both", lw=0.3)
-        ax.set_title(f"{name.replace('_', ' ')}, 1500 ft/s, 5000 s, {STUDY_LEVEL} grade")
+            ax.plot(x, [ratios_at(name, v)[p] for v in x], "o-", ms=3, lw=1, color=colours[i], label=p)
+        if xticklabels is not None:
+            ax.set_xticks(list(x)), ax.set_xticklabels(xticklabels, rotation=20, fontsize=8)
+        if xlabel is not None:
+            ax.set_xlabel(xlabel)
+        ax.set_yscale("log"), ax.grid(True, which="both", lw=0.3)
+        ax.set_title(title(name))
     axes[0].set_ylabel("PCRB / prior σ")
     axes[1].legend(fontsize=7, ncol=2)
+    if suptitle is not None:
+        fig.suptitle(suptitle)
     fig.tight_layout()
-    fig.savefig(FIGS / "noise_latitude.png")
+    fig.savefig(path)
+
+
+def figure_latitude() -> None:
+    _east_and_east_then_north(LATITUDES_DEG, lambda name, lat: ratios(f"lat{lat}-{name}"),
+                              lambda name: f"{name.replace('_', ' ')}, 1500 ft/s, 5000 s, {STUDY_LEVEL} grade",
+                              FIGS / "noise_latitude.png", xlabel="site latitude [deg]")
 
 
 def figure_levels() -> None:
-    plt = _plt()
-    names = bound("level-east-none")["names"]
-    colours = plt.get_cmap("tab20").colors
-    fig, axes = plt.subplots(1, 2, figsize=(15, 5), dpi=70, sharey=True)
-    x = range(len(LEVELS))
-    for ax, name in zip(axes, ("east", "east_then_north")):
-        for i, p in enumerate(names):
-            ax.plot(x, [ratios(f"level-{name}-{lv}")[p] for lv in LEVELS], "o-", ms=3, lw=1, color=colours[i],
-                    label=p)
-        ax.set_xticks(list(x)), ax.set_xticklabels(list(LEVELS), rotation=20, fontsize=8)
-        ax.set_yscale("log"), ax.grid(True, which="both", lw=0.3)
-        ax.set_title(f"{name.replace('_', ' ')}, 1500 ft/s, 5000 s, 36.4° N")
-    axes[0].set_ylabel("PCRB / prior σ")
-    axes[1].legend(fontsize=7, ncol=2)
-    fig.suptitle("The noise level, from the paper's none to tactical grade (values in bench/noise_study.py)")
-    fig.tight_layout()
-    fig.savefig(FIGS / "noise_levels.png")
+    _east_and_east_then_north(range(len(LEVELS)), lambda name, i: ratios(f"level-{name}-{list(LEVELS)[i]}"),
+                              lambda name: f"{name.replace('_', ' ')}, 1500 ft/s, 5000 s, 36.4° N",
+                              FIGS / "noise_levels.png", xticklabels=list(LEVELS),
+                              suptitle="The noise level, from the paper's none to tactical grade (values in "
+                                       "bench/noise_study.py)")
 
 
 def figure_mc() -> None:
