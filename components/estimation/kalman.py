@@ -276,15 +276,11 @@ def joseph_form_loops(x: Array, p: Array, z: Array, r: Array) -> tuple[Array, Ar
     twice). About a third of the reference's multiplications at N = 19.
     """
     m, size = z.shape[0], x.shape[0]
-    nu = np.empty(m)
-    for i in range(m):
-        nu[i] = z[i] - x[i]
-    s = np.empty((m, m))
-    for i in range(m):
-        for j in range(m):
-            s[i, j] = p[i, j] + r[i, j]
+    nu = z - x[:m]
+    s = p[:m, :m] + r
     lo = cholesky_loops(s)  # LinAlgError: S not positive definite
     kt = cholesky_solve_loops(lo, np.ascontiguousarray(p[:m]))
+    k = np.ascontiguousarray(kt.T)
     ikh_t = np.empty((m, size))  # (I − K H)ᵀ's first m rows: ikh_t[l, j] = δ_jl − K_jl
     for l in range(m):
         for j in range(size):
@@ -298,40 +294,17 @@ def joseph_form_loops(x: Array, p: Array, z: Array, r: Array) -> tuple[Array, Ar
         if i >= m:
             for j in range(size):
                 a[i, j] += p[i, j]
-    rk = np.zeros((m, size))  # R Kᵀ
-    for i in range(m):
-        for l in range(m):
-            c = r[i, l]
-            for j in range(size):
-                rk[i, j] += c * kt[l, j]
-    p_new = np.zeros((size, size))
-    krk = np.zeros(size)
+    p_new = np.zeros((size, size))  # ((I − K H) P)(I − K H)ᵀ: columns l < m, then column j ≥ m adds a[i, j]
     for i in range(size):
-        for l in range(m):  # ((I − K H) P)(I − K H)ᵀ row i: columns l < m, then column j ≥ m adds a[i, j]
+        for l in range(m):
             c = a[i, l]
             for j in range(size):
                 p_new[i, j] += c * ikh_t[l, j]
         for j in range(m, size):
             p_new[i, j] += a[i, j]
-        for j in range(size):
-            krk[j] = 0.0
-        for l in range(m):  # K R Kᵀ row i
-            c = kt[l, i]
-            for j in range(size):
-                krk[j] += c * rk[l, j]
-        for j in range(size):
-            p_new[i, j] += krk[j]
-    x_new = np.empty(size)
-    for i in range(size):
-        g = 0.0
-        for l in range(m):
-            g += kt[l, i] * nu[l]
-        x_new[i] = x[i] + g
-    w = cholesky_solve_loops(lo, nu.reshape(m, 1))
-    nis = 0.0
-    for i in range(m):
-        nis += nu[i] * w[i, 0]
-    return x_new, p_new, nu, nis
+    p_new += matmul(k, matmul(r, kt))  # K R Kᵀ, as the reference
+    nis = float(matmul(nu, cholesky_solve_loops(lo, nu.reshape(m, 1))[:, 0]))
+    return x + matmul(k, nu), p_new, nu, nis
 
 
 compiled.compiled_as(joseph_form, {(1, 2, 1, 2): joseph_form_loops})
